@@ -1,0 +1,98 @@
+"""``vibroelasto info`` and ``vibroelasto convert``."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from vibroelasto.io.readers import read_rf
+
+
+def register(sub) -> None:
+    p = sub.add_parser("info", help="what an RF file holds, validated",
+                       description="Open an RF file of any supported format, validate it and "
+                                   "print its shape and acquisition metadata.")
+    p.add_argument("file", type=Path)
+    p.add_argument("--json", action="store_true", help="machine-readable summary on stdout")
+    p.add_argument("--verify", action="store_true",
+                   help="also read every frame (checksums, finite samples); slow on big files")
+    p.set_defaults(handler=_info)
+
+    p = sub.add_parser("convert", help="any supported RF file to the native rf.h5",
+                       description="Convert an RF file of any supported format to the native "
+                                   "HDF5 format, atomically (nothing is left on failure).")
+    p.add_argument("input", type=Path)
+    p.add_argument("output", type=Path)
+    p.add_argument("--json", action="store_true", help="machine-readable summary on stdout")
+    p.set_defaults(handler=_convert)
+
+
+def summary(scan) -> dict:
+    """The ``info --json`` fields of a scan."""
+    out = {
+        "file": scan.source,
+        "format": scan.format,
+        "n_frames": scan.n_frames,
+        "n_lines": scan.n_lines,
+        "n_samples": scan.n_samples,
+        "dtype": str(scan.rf.dtype),
+        **scan.metadata(),
+        "duration_s": scan.n_frames / scan.frame_rate_hz,
+        "depth_range_m": [float(scan.depth_m[0]), float(scan.depth_m[-1])],
+        "has_probe_displacement": scan.probe_displacement_m is not None,
+        "has_truth": scan.truth is not None,
+        "defaults_used": list(scan.defaults_used),
+    }
+    return out
+
+
+def _print_summary(s: dict) -> None:
+    print(f"{s['file']}: {s['format']} RF, {s['n_frames']} frames x {s['n_lines']} lines x "
+          f"{s['n_samples']} samples ({s['dtype']})")
+    print(f"  sampling {s['sampling_frequency_hz'] / 1e6:g} MHz, centre "
+          f"{s['center_frequency_hz'] / 1e6:g} MHz, c = {s['speed_of_sound_m_s']:g} m/s")
+    print(f"  {s['frame_rate_hz']:g} frames/s ({s['duration_s']:.3g} s), line pitch "
+          f"{s['line_pitch_m'] * 1e3:g} mm, depth {s['depth_range_m'][0] * 1e3:.3g}-"
+          f"{s['depth_range_m'][1] * 1e3:.3g} mm")
+    extras = [name for key, name in (("has_probe_displacement", "probe displacement record"),
+                                     ("has_truth", "ground truth")) if s[key]]
+    if extras:
+        print("  also holds: " + ", ".join(extras))
+    for d in s["defaults_used"]:
+        print(f"  default used (not in the file): {d}")
+
+
+def _info(args) -> int:
+    from vibroelasto.cli import print_json
+
+    with read_rf(args.file) as scan:
+        if args.verify:
+            for _ in scan.iter_chunks(16):
+                pass
+        s = summary(scan)
+    s["verified"] = bool(args.verify)
+    if args.json:
+        print_json(s)
+    else:
+        _print_summary(s)
+    return 0
+
+
+def _convert(args) -> int:
+    from vibroelasto.cli import print_json
+    from vibroelasto.io.native import provenance_attrs, write_native
+    from vibroelasto.io.progress import progress_bar
+
+    with read_rf(args.input) as scan:
+        with progress_bar(total=scan.n_frames, desc="convert", unit="frame") as bar:
+            write_native(args.output, scan, provenance=provenance_attrs(args.input),
+                         progress=bar.update)
+        s = summary(scan)
+    s["output"] = str(args.output)
+    if args.json:
+        print_json(s)
+    else:
+        print(f"wrote {args.output} ({s['n_frames']} frames, {s['n_lines']} lines, "
+              f"{s['n_samples']} samples) from {args.input} [{s['format']}]", file=sys.stdout)
+        for d in s["defaults_used"]:
+            print(f"  default used (not in the file): {d}")
+    return 0

@@ -1,0 +1,305 @@
+"""The one RF container every reader returns: :class:`RFScan`.
+
+RF is ``(n_frames, n_lines, n_samples)``: beamformed A-lines, axial samples contiguous.
+The array may live in a file (an HDF5 dataset, a memory map): it is read in blocks of
+frames on demand, so opening a multi-GB scan costs almost nothing. Every block read
+through :meth:`RFScan.frames` is checked to hold finite samples.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Callable, Iterator
+
+import numpy as np
+
+from vibroelasto._validate import check_all_finite, check_positive, check_range
+from vibroelasto.errors import PhysicalRangeError, SchemaError
+
+#: Sample types an RF container accepts (real integers and floats).
+RF_DTYPE_KINDS = "iuf"
+SPEED_OF_SOUND_RANGE_M_S = (1000.0, 2000.0)
+
+
+class FrameSource:
+    """Frames of a 3-D array read on demand.
+
+    Parameters
+    ----------
+    data
+        Anything with ``shape``, ``dtype`` and numpy slicing along the first axis:
+        an ndarray, a ``np.memmap``, an ``h5py.Dataset``.
+    transform : callable, optional
+        Applied to every block read (``block -> block``), for readers whose file holds
+        the samples in another layout (IQ to RF, axis order). Must keep the first axis.
+    shape, dtype : optional
+        The shape and dtype *after* ``transform``; default: those of ``data``.
+    close : callable, optional
+        Releases the file behind ``data``.
+    """
+
+    def __init__(self, data, *, transform: Callable | None = None, shape=None, dtype=None,
+                 close: Callable | None = None):
+        self._data = data
+        self._transform = transform
+        self.shape = tuple(int(n) for n in (data.shape if shape is None else shape))
+        self.dtype = np.dtype(data.dtype if dtype is None else dtype)
+        self._close = close
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def read(self, start: int, stop: int) -> np.ndarray:
+        """Frames ``start:stop`` as an in-memory array."""
+        block = np.asarray(self._data[start:stop])
+        if self._transform is not None:
+            block = self._transform(block)
+        return block
+
+    def close(self) -> None:
+        if self._close is not None:
+            self._close()
+            self._close = None
+
+    @property
+    def in_memory(self) -> bool:
+        return isinstance(self._data, np.ndarray) and not isinstance(self._data, np.memmap) \
+            and self._transform is None
+
+
+def _shape(a) -> tuple:
+    return tuple(int(n) for n in (a.shape if hasattr(a, "shape") else np.shape(a)))
+
+
+def as_source(data) -> FrameSource:
+    """Wrap an array (or return a :class:`FrameSource` as it is)."""
+    return data if isinstance(data, FrameSource) else FrameSource(data)
+
+
+@dataclass(frozen=True)
+class Truth:
+    """Ground truth of a simulated scan (the ``/truth`` group of a native file).
+
+    Attributes
+    ----------
+    node_depth_m : (n_nodes,) depth of each chain node at rest, in metres.
+    node_displacement_m : FrameSource or array, (n_frames, n_lines, n_nodes): absolute axial
+        displacement of each node from its rest position, metres, + away from the probe.
+    probe_displacement_m : (n_frames,) absolute axial probe displacement, metres.
+    mass_kg, damping_n_s_per_m, stiffness_n_per_m : (n_lines, n_elements) chain parameters.
+    relative_modulus : (n_depths, n_lines) Young's modulus over the background's.
+    relative_modulus_depth_m : (n_depths,) depth of each row of ``relative_modulus``.
+    extra : further named arrays of the group (kept as read).
+    """
+    node_depth_m: np.ndarray
+    node_displacement_m: object
+    probe_displacement_m: np.ndarray
+    mass_kg: np.ndarray
+    damping_n_s_per_m: np.ndarray
+    stiffness_n_per_m: np.ndarray
+    relative_modulus: np.ndarray
+    relative_modulus_depth_m: np.ndarray
+    extra: dict = field(default_factory=dict)
+
+    def validate(self, n_frames: int, n_lines: int, *, where=None) -> None:
+        n_nodes = np.shape(self.node_depth_m)[0]
+        expect = {
+            "node_displacement_m": (n_frames, n_lines, n_nodes),
+            "probe_displacement_m": (n_frames,),
+        }
+        for name, shape in expect.items():
+            got = _shape(getattr(self, name))
+            if got != shape:
+                raise SchemaError(f"truth {name} has shape {got}, expected {shape} "
+                                  "(n_frames, n_lines, n_nodes from the RF and node_depth_m)",
+                                  path=where)
+        for name in ("mass_kg", "damping_n_s_per_m", "stiffness_n_per_m"):
+            got = np.shape(getattr(self, name))
+            if len(got) != 2 or got[0] != n_lines:
+                raise SchemaError(f"truth {name} has shape {got}, expected (n_lines={n_lines}, "
+                                  "n_elements)", path=where)
+        img = np.shape(self.relative_modulus)
+        if len(img) != 2 or img != (np.shape(self.relative_modulus_depth_m)[0], n_lines):
+            raise SchemaError(f"truth relative_modulus has shape {img}, expected (n_depths, "
+                              f"n_lines={n_lines}) with n_depths = len(depth_m)", path=where)
+
+
+@dataclass(frozen=True)
+class RFScan:
+    """Beamformed RF frames and the acquisition metadata, in SI units.
+
+    Attributes
+    ----------
+    rf : FrameSource
+        ``(n_frames, n_lines, n_samples)`` real samples, read on demand (see :meth:`frames`).
+    sampling_frequency_hz : float
+        Axial (fast-time) sampling frequency, in Hz.
+    center_frequency_hz : float
+        Transmit centre frequency, in Hz; below the Nyquist frequency.
+    speed_of_sound_m_s : float
+        Assumed speed of sound, in m/s, within [1000, 2000].
+    frame_rate_hz : float
+        Frames per second, in Hz.
+    line_pitch_m : float
+        Lateral distance between neighbouring A-lines, in metres.
+    start_depth_m : float
+        Depth of sample 0, in metres.
+    probe_displacement_m : (n_frames,) array, optional
+        Axial probe motion from an external tracker, metres, + away from the probe face.
+    truth : Truth, optional
+        Ground truth of a simulated scan.
+    lateral_m : (n_lines,) array, optional
+        Lateral position of each line, metres; default centred lines ``line_pitch_m`` apart.
+    source : str
+        The file the scan was read from.
+    format : str
+        The reader that produced it (``native``, ``uff``, ``ultrasonix``, ``mat``, ``npz``).
+    defaults_used : tuple of str
+        Metadata that the file lacked and a documented default supplied, as ``"name=value"``.
+    """
+    rf: FrameSource
+    sampling_frequency_hz: float
+    center_frequency_hz: float
+    speed_of_sound_m_s: float
+    frame_rate_hz: float
+    line_pitch_m: float
+    start_depth_m: float = 0.0
+    probe_displacement_m: np.ndarray | None = None
+    truth: Truth | None = None
+    lateral_m: np.ndarray | None = None
+    source: str = ""
+    format: str = "array"
+    defaults_used: tuple = ()
+
+    def __post_init__(self):
+        where = self.source or None
+        object.__setattr__(self, "rf", as_source(self.rf))
+        shape = self.rf.shape
+        if len(shape) != 3:
+            raise SchemaError(f"rf has shape {shape}, expected 3 axes (n_frames, n_lines, "
+                              "n_samples)", path=where)
+        if self.rf.dtype.kind not in RF_DTYPE_KINDS:
+            raise SchemaError(f"rf has dtype {self.rf.dtype}, expected real integers or floats "
+                              "(int16 or float32 in a native file); convert complex IQ to RF "
+                              "first", path=where)
+        n_frames, n_lines, n_samples = shape
+        if n_frames < 2:
+            raise SchemaError(f"rf has {n_frames} frame(s); at least 2 are needed to measure "
+                              "motion", path=where)
+        if n_lines < 1 or n_samples < 2:
+            raise SchemaError(f"rf has shape {shape}: need at least 1 line and 2 samples",
+                              path=where)
+        for name in ("sampling_frequency_hz", "center_frequency_hz", "frame_rate_hz",
+                     "line_pitch_m"):
+            object.__setattr__(self, name, check_positive(name, getattr(self, name), where=where))
+        lo, hi = SPEED_OF_SOUND_RANGE_M_S
+        object.__setattr__(self, "speed_of_sound_m_s", check_range(
+            "speed_of_sound_m_s", self.speed_of_sound_m_s, lo, hi, where=where, unit="m/s",
+            fix="soft tissue is about 1540 m/s"))
+        object.__setattr__(self, "start_depth_m", check_range(
+            "start_depth_m", self.start_depth_m, 0.0, 10.0, where=where, unit="m"))
+        nyquist = self.sampling_frequency_hz / 2
+        if self.center_frequency_hz >= nyquist:
+            raise PhysicalRangeError(
+                f"center_frequency_hz={self.center_frequency_hz:g} must be below the Nyquist "
+                f"frequency sampling_frequency_hz/2={nyquist:g}; check the units (Hz, not MHz)",
+                path=where)
+        if self.probe_displacement_m is not None:
+            p = np.asarray(self.probe_displacement_m, dtype=float)
+            if p.shape != (n_frames,):
+                raise SchemaError(f"probe_displacement_m has shape {p.shape}, expected "
+                                  f"(n_frames={n_frames},)", path=where)
+            check_all_finite("probe_displacement_m", p, where=where)
+            object.__setattr__(self, "probe_displacement_m", p)
+        if self.lateral_m is not None:
+            lat = np.asarray(self.lateral_m, dtype=float)
+            if lat.shape != (n_lines,):
+                raise SchemaError(f"lateral_m has shape {lat.shape}, expected (n_lines={n_lines},)",
+                                  path=where)
+            check_all_finite("lateral_m", lat, where=where)
+            object.__setattr__(self, "lateral_m", lat)
+        if self.truth is not None:
+            self.truth.validate(n_frames, n_lines, where=where)
+        object.__setattr__(self, "defaults_used", tuple(self.defaults_used))
+
+    # -- shape and axes --------------------------------------------------------------------
+    @property
+    def shape(self) -> tuple:
+        return self.rf.shape
+
+    @property
+    def n_frames(self) -> int:
+        return self.rf.shape[0]
+
+    @property
+    def n_lines(self) -> int:
+        return self.rf.shape[1]
+
+    @property
+    def n_samples(self) -> int:
+        return self.rf.shape[2]
+
+    @property
+    def axial_step_m(self) -> float:
+        """Depth between neighbouring samples, ``c / (2 fs)``, in metres."""
+        return self.speed_of_sound_m_s / (2.0 * self.sampling_frequency_hz)
+
+    @property
+    def depth_m(self) -> np.ndarray:
+        """(n_samples,) depth of each sample, ``start_depth + n c / (2 fs)``, in metres."""
+        return self.start_depth_m + np.arange(self.n_samples) * self.axial_step_m
+
+    @property
+    def lateral_positions_m(self) -> np.ndarray:
+        """(n_lines,) lateral position of each line, in metres."""
+        if self.lateral_m is not None:
+            return self.lateral_m
+        return (np.arange(self.n_lines) - (self.n_lines - 1) / 2.0) * self.line_pitch_m
+
+    @property
+    def time_s(self) -> np.ndarray:
+        """(n_frames,) acquisition time of each frame, in seconds."""
+        return np.arange(self.n_frames) / self.frame_rate_hz
+
+    def metadata(self) -> dict:
+        """The acquisition metadata as the native file's root attributes."""
+        return {name: getattr(self, name) for name in METADATA_FIELDS}
+
+    # -- data ------------------------------------------------------------------------------
+    def frames(self, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Frames ``start:stop`` read into memory, checked to be finite."""
+        stop = self.n_frames if stop is None else stop
+        if not 0 <= start <= stop <= self.n_frames:
+            raise IndexError(f"frames {start}:{stop} outside 0:{self.n_frames}")
+        block = self.rf.read(start, stop)
+        check_all_finite("rf", block, where=self.source or None, offset=start)
+        return block
+
+    def iter_chunks(self, chunk_frames: int = 64, *, start: int = 0,
+                    stop: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
+        """Yield ``(first_frame, block)`` over frames ``start:stop`` in blocks."""
+        stop = self.n_frames if stop is None else stop
+        if chunk_frames < 1:
+            raise ValueError(f"{chunk_frames=} must be >= 1")
+        for i in range(start, stop, chunk_frames):
+            yield i, self.frames(i, min(i + chunk_frames, stop))
+
+    def with_changes(self, **changes) -> "RFScan":
+        """A copy with some fields replaced (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def close(self) -> None:
+        """Release the file behind the frames (and the truth)."""
+        self.rf.close()
+        if self.truth is not None and isinstance(self.truth.node_displacement_m, FrameSource):
+            self.truth.node_displacement_m.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+METADATA_FIELDS = ("sampling_frequency_hz", "center_frequency_hz", "speed_of_sound_m_s",
+                   "frame_rate_hz", "line_pitch_m", "start_depth_m")

@@ -1,0 +1,263 @@
+"""The native RF file (``rf.h5``), format version 1: reader and atomic, streaming writer.
+
+Schema (see docs/FORMATS.md): dataset ``/rf`` ``(n_frames, n_lines, n_samples)`` int16 or
+float32, chunked one frame per chunk with the Fletcher-32 checksum filter; root attributes
+``format = "vibroelasto.rf"``, ``format_version = 1`` and the acquisition metadata; optional
+``/probe_displacement_m``, ``/lateral_m`` and ``/truth`` group.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from vibroelasto import __version__
+from vibroelasto.errors import CorruptFileError, SchemaError
+from vibroelasto.io.atomic import atomic_path
+from vibroelasto.io.container import METADATA_FIELDS, FrameSource, RFScan, Truth
+
+FORMAT_NAME = "vibroelasto.rf"
+FORMAT_VERSION = 1
+RF_DTYPES = (np.dtype("int16"), np.dtype("float32"))
+TRUTH_ARRAYS = ("node_depth_m", "node_displacement_m", "probe_displacement_m", "mass_kg",
+                "damping_n_s_per_m", "stiffness_n_per_m", "relative_modulus", "depth_m")
+REQUIRED_ATTRS = METADATA_FIELDS[:-1]  # start_depth_m defaults to 0
+
+
+def provenance_attrs(source=None, **extra) -> dict:
+    """Root attributes every product carries: who wrote it, when, from what."""
+    attrs = {
+        "created_by": f"vibroelasto {__version__}",
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "source": "" if source is None else str(source),
+    }
+    attrs.update({k: v for k, v in extra.items() if v is not None})
+    return attrs
+
+
+def open_hdf5(path, *, kind: str = "HDF5") -> h5py.File:
+    """Open an HDF5 file read-only, turning h5py's OSError into a :class:`CorruptFileError`."""
+    path = Path(path)
+    if not path.is_file():
+        raise CorruptFileError("no such file", path=path)
+    try:
+        return h5py.File(path, "r")
+    except OSError as exc:
+        reason = str(exc).split("(", 1)[-1].rstrip(")") if "(" in str(exc) else str(exc)
+        raise CorruptFileError(
+            f"cannot be opened as {kind} ({reason}); the file is truncated, damaged or not "
+            "an HDF5 file: copy it again from its source", path=path) from None
+
+
+def _attr(f, name, path):
+    if name not in f.attrs:
+        raise SchemaError(f"root attribute {name!r} is missing; a native RF file needs "
+                          f"{', '.join(REQUIRED_ATTRS)}", path=path)
+    value = f.attrs[name]
+    try:
+        return float(np.asarray(value).item())
+    except (TypeError, ValueError):
+        raise SchemaError(f"root attribute {name}={value!r} is not a number", path=path) from None
+
+
+def read_native(path) -> RFScan:
+    """Open a native ``rf.h5``; the frames stay in the file and are read on demand."""
+    path = Path(path)
+    f = open_hdf5(path, kind="a native RF file")
+    try:
+        fmt = f.attrs.get("format")
+        fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+        if fmt != FORMAT_NAME:
+            raise SchemaError(f"root attribute format={fmt!r}, expected {FORMAT_NAME!r}",
+                              path=path)
+        version = int(np.asarray(f.attrs.get("format_version", -1)).item())
+        if version != FORMAT_VERSION:
+            raise SchemaError(f"format_version={version} is not supported (this vibroelasto "
+                              f"reads version {FORMAT_VERSION}); convert it with the version "
+                              "that wrote it", path=path)
+        if "rf" not in f or not isinstance(f["rf"], h5py.Dataset):
+            raise SchemaError("dataset /rf is missing", path=path)
+        ds = f["rf"]
+        if ds.dtype not in RF_DTYPES:
+            raise SchemaError(f"/rf has dtype {ds.dtype}, expected int16 or float32", path=path)
+        meta = {name: _attr(f, name, path) for name in REQUIRED_ATTRS}
+        meta["start_depth_m"] = (_attr(f, "start_depth_m", path)
+                                 if "start_depth_m" in f.attrs else 0.0)
+        probe = _optional_array(f, "probe_displacement_m")
+        lateral = _optional_array(f, "lateral_m")
+        truth = _read_truth(f, path) if "truth" in f else None
+        return RFScan(rf=FrameSource(ds, close=f.close), probe_displacement_m=probe,
+                      truth=truth, lateral_m=lateral, source=str(path), format="native",
+                      **meta)
+    except BaseException:
+        f.close()
+        raise
+
+
+def _optional_array(f, name):
+    return np.asarray(f[name][...], dtype=float) if name in f else None
+
+
+def _read_truth(f, path) -> Truth:
+    g = f["truth"]
+    missing = [n for n in TRUTH_ARRAYS if n not in g]
+    if missing:
+        raise SchemaError(f"/truth lacks {', '.join(missing)}", path=path)
+    small = {n: np.asarray(g[n][...]) for n in TRUTH_ARRAYS if n != "node_displacement_m"}
+    extra = {n: np.asarray(g[n][...]) for n in g if n not in TRUTH_ARRAYS
+             and isinstance(g[n], h5py.Dataset)}
+    return Truth(node_depth_m=small["node_depth_m"],
+                 node_displacement_m=FrameSource(g["node_displacement_m"]),
+                 probe_displacement_m=small["probe_displacement_m"],
+                 mass_kg=small["mass_kg"], damping_n_s_per_m=small["damping_n_s_per_m"],
+                 stiffness_n_per_m=small["stiffness_n_per_m"],
+                 relative_modulus=small["relative_modulus"],
+                 relative_modulus_depth_m=small["depth_m"], extra=extra)
+
+
+class NativeRFWriter:
+    """Stream frames into a new native RF file, atomically.
+
+    Use as a context manager; the file appears at ``path`` only when the block ends
+    without an error and every frame was written.
+
+    Examples
+    --------
+    >>> with NativeRFWriter("scan.h5", n_frames=100, n_lines=64, n_samples=2048,
+    ...                     dtype="int16", metadata=meta) as w:   # doctest: +SKIP
+    ...     for first, block in blocks:
+    ...         w.write_frames(first, block)
+    """
+
+    def __init__(self, path, *, n_frames: int, n_lines: int, n_samples: int, dtype="float32",
+                 metadata: dict, provenance: dict | None = None,
+                 n_truth_nodes: int | None = None):
+        self.path = Path(path)
+        self.shape = (int(n_frames), int(n_lines), int(n_samples))
+        self.dtype = np.dtype(dtype)
+        if self.dtype not in RF_DTYPES:
+            raise SchemaError(f"a native RF file holds int16 or float32, not {self.dtype}",
+                              path=path)
+        missing = [n for n in METADATA_FIELDS if n not in metadata]
+        if missing:
+            raise SchemaError(f"metadata lacks {', '.join(missing)}", path=path)
+        self.metadata = {n: float(metadata[n]) for n in METADATA_FIELDS}
+        self.provenance = provenance_attrs() if provenance is None else provenance
+        self.n_truth_nodes = n_truth_nodes
+        self._written = np.zeros(self.shape[0], dtype=bool)
+        self._ctx = None
+        self.file = None
+
+    def __enter__(self):
+        self._ctx = atomic_path(self.path)
+        tmp = self._ctx.__enter__()
+        try:
+            self.file = h5py.File(tmp, "w")
+            f = self.file
+            f.attrs["format"] = FORMAT_NAME
+            f.attrs["format_version"] = FORMAT_VERSION
+            for k, v in self.metadata.items():
+                f.attrs[k] = v
+            for k, v in self.provenance.items():
+                f.attrs[k] = v
+            self.rf = f.create_dataset("rf", shape=self.shape, dtype=self.dtype,
+                                       chunks=(1,) + self.shape[1:], fletcher32=True)
+        except BaseException as exc:
+            self._abort(exc)
+            raise
+        return self
+
+    def write_frames(self, first: int, block) -> None:
+        """Write frames ``first : first + len(block)``."""
+        block = np.asarray(block)
+        if block.shape[1:] != self.shape[1:] or first < 0 or first + len(block) > self.shape[0]:
+            raise ValueError(f"block of shape {block.shape} at frame {first} does not fit "
+                             f"the file's shape {self.shape}")
+        if self.dtype.kind == "i":
+            info = np.iinfo(self.dtype)
+            if block.dtype.kind == "f":
+                block = np.clip(np.rint(block), info.min, info.max)
+        self.rf[first:first + len(block)] = block.astype(self.dtype, copy=False)
+        self._written[first:first + len(block)] = True
+
+    def write_array(self, name: str, data, *, chunk_frames: bool = False) -> None:
+        """Write a whole dataset (``probe_displacement_m``, ``lateral_m``, ``truth/...``)."""
+        data = np.asarray(data)
+        chunks = ((1,) + data.shape[1:]) if chunk_frames and data.ndim > 1 else True
+        self.file.create_dataset(name, data=data, chunks=chunks if data.size else None,
+                                 fletcher32=bool(data.size))
+
+    def create_truth_displacement(self, n_nodes: int, dtype="float32") -> h5py.Dataset:
+        """The ``/truth/node_displacement_m`` dataset, to fill block by block."""
+        return self.file.create_dataset(
+            "truth/node_displacement_m", shape=(self.shape[0], self.shape[1], int(n_nodes)),
+            dtype=dtype, chunks=(1, self.shape[1], int(n_nodes)), fletcher32=True)
+
+    def _abort(self, exc) -> None:
+        if self.file is not None:
+            self.file.close()
+            self.file = None
+        ctx, self._ctx = self._ctx, None
+        if ctx is not None:
+            ctx.__exit__(type(exc), exc, exc.__traceback__)
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None and not self._written.all():
+            missing = int((~self._written).sum())
+            exc = ValueError(f"{missing} of {self.shape[0]} frames were never written to "
+                             f"{self.path}; the file was not created")
+            self._abort(exc)
+            raise exc
+        if exc_type is not None:
+            self._abort(exc)
+            return False
+        self.file.close()
+        self.file = None
+        ctx, self._ctx = self._ctx, None
+        ctx.__exit__(None, None, None)
+        return False
+
+
+def write_native(path, scan: RFScan, *, dtype=None, chunk_frames: int = 32,
+                 provenance: dict | None = None, progress=None) -> Path:
+    """Write ``scan`` as a native RF file, atomically, reading it block by block.
+
+    ``dtype`` defaults to int16 for integer input that fits and float32 otherwise.
+    ``progress`` is a callable ``(n_frames_done) -> None`` (for a progress bar).
+    """
+    if dtype is None:
+        kind = scan.rf.dtype
+        dtype = "int16" if kind.kind in "iu" and kind.itemsize <= 2 and kind != np.uint16 \
+            else "float32"
+    prov = provenance_attrs(scan.source or None) if provenance is None else provenance
+    with NativeRFWriter(path, n_frames=scan.n_frames, n_lines=scan.n_lines,
+                        n_samples=scan.n_samples, dtype=dtype, metadata=scan.metadata(),
+                        provenance=prov) as w:
+        for first, block in scan.iter_chunks(chunk_frames):
+            w.write_frames(first, block)
+            if progress is not None:
+                progress(len(block))
+        if scan.probe_displacement_m is not None:
+            w.write_array("probe_displacement_m", scan.probe_displacement_m)
+        if scan.lateral_m is not None:
+            w.write_array("lateral_m", scan.lateral_m)
+        if scan.truth is not None:
+            _write_truth(w, scan.truth, chunk_frames)
+    return Path(path)
+
+
+def _write_truth(w: NativeRFWriter, t: Truth, chunk_frames: int) -> None:
+    for name, arr in (("node_depth_m", t.node_depth_m), ("probe_displacement_m",
+                      t.probe_displacement_m), ("mass_kg", t.mass_kg),
+                      ("damping_n_s_per_m", t.damping_n_s_per_m),
+                      ("stiffness_n_per_m", t.stiffness_n_per_m),
+                      ("relative_modulus", t.relative_modulus),
+                      ("depth_m", t.relative_modulus_depth_m), *t.extra.items()):
+        w.write_array(f"truth/{name}", arr)
+    src = t.node_displacement_m
+    src = src if isinstance(src, FrameSource) else FrameSource(np.asarray(src))
+    ds = w.create_truth_displacement(src.shape[2])
+    for i in range(0, src.shape[0], chunk_frames):
+        ds[i:i + chunk_frames] = src.read(i, min(i + chunk_frames, src.shape[0]))

@@ -1,0 +1,1 @@
+"""Windowed normalized cross-correlation along A-lines: displacement, quality and strain."""
