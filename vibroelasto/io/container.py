@@ -14,7 +14,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from vibroelasto._validate import check_all_finite, check_positive, check_range
-from vibroelasto.errors import PhysicalRangeError, SchemaError
+from vibroelasto.errors import CorruptFileError, PhysicalRangeError, SchemaError
 
 #: Sample types an RF container accepts (real integers and floats).
 RF_DTYPE_KINDS = "iuf"
@@ -36,11 +36,15 @@ class FrameSource:
         The shape and dtype *after* ``transform``; default: those of ``data``.
     close : callable, optional
         Releases the file behind ``data``.
+    where : optional
+        The file behind ``data``: a read that fails with ``OSError`` (a damaged chunk, a
+        failed checksum, a truncated file) raises :class:`CorruptFileError` naming it.
     """
 
     def __init__(self, data, *, transform: Callable | None = None, shape=None, dtype=None,
-                 close: Callable | None = None):
+                 close: Callable | None = None, where=None):
         self._data = data
+        self._where = where
         self._transform = transform
         self.shape = tuple(int(n) for n in (data.shape if shape is None else shape))
         self.dtype = np.dtype(data.dtype if dtype is None else dtype)
@@ -51,7 +55,13 @@ class FrameSource:
 
     def read(self, start: int, stop: int) -> np.ndarray:
         """Frames ``start:stop`` as an in-memory array."""
-        block = np.asarray(self._data[start:stop])
+        try:
+            block = np.asarray(self._data[start:stop])
+        except OSError as exc:
+            raise CorruptFileError(
+                f"frames {start}:{stop} cannot be read ({exc}); the file is damaged (a "
+                "checksum failed or data is missing): copy it again from its source",
+                path=self._where) from None
         if self._transform is not None:
             block = self._transform(block)
         return block

@@ -77,9 +77,13 @@ def read_native(path) -> RFScan:
             raise SchemaError(f"format_version={version} is not supported (this vibroelasto "
                               f"reads version {FORMAT_VERSION}); convert it with the version "
                               "that wrote it", path=path)
-        if "rf" not in f or not isinstance(f["rf"], h5py.Dataset):
+        from vibroelasto.io.readers import safe_item
+
+        ds = safe_item(f, "rf", path=path)
+        if not isinstance(ds, h5py.Dataset):
             raise SchemaError("dataset /rf is missing", path=path)
-        ds = f["rf"]
+        for name in ("probe_displacement_m", "lateral_m", "truth"):
+            safe_item(f, name, path=path)
         if ds.dtype not in RF_DTYPES:
             raise SchemaError(f"/rf has dtype {ds.dtype}, expected int16 or float32", path=path)
         meta = {name: _attr(f, name, path) for name in REQUIRED_ATTRS}
@@ -88,7 +92,7 @@ def read_native(path) -> RFScan:
         probe = _optional_array(f, "probe_displacement_m")
         lateral = _optional_array(f, "lateral_m")
         truth = _read_truth(f, path) if "truth" in f else None
-        return RFScan(rf=FrameSource(ds, close=f.close), probe_displacement_m=probe,
+        return RFScan(rf=FrameSource(ds, close=f.close, where=path), probe_displacement_m=probe,
                       truth=truth, lateral_m=lateral, source=str(path), format="native",
                       **meta)
     except BaseException:
@@ -102,6 +106,10 @@ def _optional_array(f, name):
 
 def _read_truth(f, path) -> Truth:
     g = f["truth"]
+    from vibroelasto.io.readers import safe_item
+
+    for n in g:
+        safe_item(g, n, path=path)
     missing = [n for n in TRUTH_ARRAYS if n not in g]
     if missing:
         raise SchemaError(f"/truth lacks {', '.join(missing)}", path=path)
@@ -109,7 +117,7 @@ def _read_truth(f, path) -> Truth:
     extra = {n: np.asarray(g[n][...]) for n in g if n not in TRUTH_ARRAYS
              and isinstance(g[n], h5py.Dataset)}
     return Truth(node_depth_m=small["node_depth_m"],
-                 node_displacement_m=FrameSource(g["node_displacement_m"]),
+                 node_displacement_m=FrameSource(g["node_displacement_m"], where=path),
                  probe_displacement_m=small["probe_displacement_m"],
                  mass_kg=small["mass_kg"], damping_n_s_per_m=small["damping_n_s_per_m"],
                  stiffness_n_per_m=small["stiffness_n_per_m"],

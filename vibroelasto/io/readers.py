@@ -2,43 +2,156 @@
 
 Each format has its own reader module returning an :class:`~vibroelasto.io.RFScan`;
 this module only decides which one to call, from the file's content first (HDF5, MAT
-and ZIP signatures) and its suffix second.
+and ZIP signatures) and its suffix second, and holds the checks every reader shares
+(no link is followed out of the input's folder, inside or outside an HDF5 file).
 """
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 
-from vibroelasto.errors import CorruptFileError, UnsupportedFormatError
+from vibroelasto.errors import CorruptFileError, InputError, UnsupportedFormatError
 from vibroelasto.io.container import RFScan
+from vibroelasto.io.sidecar import check_inside_folder, resolve_options
 
 HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+MAT5_TEXT = b"MATLAB 5.0 MAT-file"
+MAT73_TEXT = b"MATLAB 7.3 MAT-file"
+ZIP_SIGNATURES = (b"PK\x03\x04", b"PK\x05\x06")
+#: HDF5 looks for its superblock at 0, 512, 1024, ... (a user block comes first).
+HDF5_USERBLOCK_OFFSETS = (0, 512, 1024)
+
+FORMATS = ("native", "uff", "ultrasonix", "mat", "npz")
+_READERS = {
+    "native": ("vibroelasto.io.native", "read_native"),
+    "uff": ("vibroelasto.io.uff", "read_uff"),
+    "ultrasonix": ("vibroelasto.io.ultrasonix", "read_ultrasonix"),
+    "mat": ("vibroelasto.io.matlab", "read_mat"),
+    "npz": ("vibroelasto.io.npz", "read_npz"),
+}
+_SUFFIXES = {".h5": "native", ".hdf5": "native", ".hdf": "native", ".uff": "uff",
+             ".rf": "ultrasonix", ".mat": "mat", ".npz": "npz"}
 
 
 def _head(path: Path, n: int = 1024 + 8) -> bytes:
-    with open(path, "rb") as fh:
-        return fh.read(n)
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(n)
+    except OSError as exc:
+        raise InputError(f"cannot be read ({exc.strerror})", path=path) from None
+
+
+def _hdf5_kind(path: Path) -> str:
+    """``native``, ``uff`` or ``mat`` for an HDF5 file, from its root attributes."""
+    from vibroelasto.io.native import open_hdf5
+
+    with open_hdf5(path) as f:
+        fmt = f.attrs.get("format")
+        fmt = fmt.decode(errors="replace") if isinstance(fmt, bytes) else fmt
+        if fmt == "vibroelasto.rf":
+            return "native"
+        from vibroelasto.io.uff import find_uff_groups
+
+        if find_uff_groups(f):
+            return "uff"
+    suffix = path.suffix.lower()
+    return "mat" if suffix == ".mat" else "uff" if suffix == ".uff" else "native"
 
 
 def detect_format(path) -> str:
-    """Name of the reader for ``path``: ``native`` (more formats join as readers land)."""
+    """Name of the reader for ``path``: one of :data:`FORMATS`.
+
+    Content decides first: an HDF5 file is ``native`` (root attribute ``format``),
+    ``uff`` (a group with attribute ``class = "uff.beamformed_data"``) or ``mat`` (a
+    MATLAB 7.3 header, or suffix ``.mat``); ``MATLAB 5.0`` text means ``mat``; a ZIP
+    archive means ``npz``. Otherwise the suffix (``.rf`` for Ultrasonix) decides, and a
+    known suffix whose content does not match raises :class:`CorruptFileError`.
+    """
     path = Path(path)
     if not path.is_file():
-        raise CorruptFileError("no such file", path=path)
+        raise CorruptFileError("no such file" if not path.exists() else "is not a file",
+                               path=path)
     head = _head(path)
-    if head.startswith(HDF5_SIGNATURE) or path.suffix.lower() in (".h5", ".hdf5"):
-        return "native"
+    suffix = path.suffix.lower()
+    if head.startswith(MAT73_TEXT):
+        return "mat"
+    if any(head[o:o + 8] == HDF5_SIGNATURE for o in HDF5_USERBLOCK_OFFSETS):
+        return _hdf5_kind(path)
+    if head.startswith(MAT5_TEXT):
+        return "mat"
+    if head.startswith(ZIP_SIGNATURES):
+        return "npz"
+    if suffix == ".rf":
+        return "ultrasonix"
+    if suffix in _SUFFIXES:
+        what = {"native": "an HDF5 file", "uff": "an HDF5 (UFF) file",
+                "mat": "a MAT-file (no 'MATLAB 5.0' or 'MATLAB 7.3' header)",
+                "npz": "a .npz (ZIP) archive"}[_SUFFIXES[suffix]]
+        raise CorruptFileError(f"is named {suffix} but is not {what} (its first bytes are "
+                               f"{head[:8]!r}); the file is damaged or misnamed",
+                               path=path)
     raise UnsupportedFormatError(
-        f"unsupported file type {path.suffix or '(no suffix)'!r}; supported: native HDF5 (.h5)",
+        f"unsupported file type {suffix or '(no suffix)'!r}; supported: native HDF5 (.h5), "
+        "USTB UFF (.uff/.h5), Ultrasonix (.rf), MATLAB (.mat v5/v7.3), NumPy (.npz)",
         path=path)
 
 
-def read_rf(path, **options) -> RFScan:
-    """Open any supported RF file as an :class:`RFScan` (frames read on demand)."""
-    fmt = detect_format(path)
-    if fmt == "native":
-        from vibroelasto.io.native import read_native
+def read_rf(path, *, format: str | None = None, **options) -> RFScan:
+    """Open any supported RF file as an :class:`RFScan` (frames read on demand).
 
-        if options:
-            raise TypeError(f"a native RF file takes no reader options, got {sorted(options)}")
-        return read_native(path)
-    raise UnsupportedFormatError(f"no reader for format {fmt!r}", path=path)
+    Parameters
+    ----------
+    path : path-like
+        The input file. It must not be a link leading out of its folder.
+    format : str, optional
+        Skip detection and use this reader (one of :data:`FORMATS`).
+    **options
+        Reader options (docs/FORMATS.md, "Reader options"): metadata in SI units
+        (``sampling_frequency_hz``, ``center_frequency_hz``, ``speed_of_sound_m_s``,
+        ``frame_rate_hz``, ``line_pitch_m``, ``start_depth_m``) overriding or supplying
+        the file's, ``sidecar`` (a TOML file of options), and per format
+        ``rf_variable``, ``axis_order``, ``variables``, ``scale`` (``.mat``, ``.npz``),
+        ``group``, ``channel``, ``wave``, ``upsample`` (UFF). An unknown option raises
+        :class:`~vibroelasto.errors.ConfigError`.
+    """
+    path = Path(path)
+    check_inside_folder(path, what="input")
+    fmt = detect_format(path) if format is None else format
+    if fmt not in _READERS:
+        raise UnsupportedFormatError(f"no reader for format {fmt!r}; known: "
+                                     f"{', '.join(FORMATS)}", path=path)
+    opts = resolve_options(fmt, path, options)
+    module, func = _READERS[fmt]
+    reader = getattr(importlib.import_module(module), func)
+    scan = reader(path) if fmt == "native" else reader(path, opts)
+    if fmt == "native" and opts.values:
+        scan = scan.with_changes(**opts.values)
+    return scan
+
+
+# -- checks shared by the HDF5 readers -------------------------------------------------------
+def safe_item(group, name: str, *, path=None):
+    """``group[name]`` without following an external link, external storage or a
+    virtual dataset (which could read files outside the input's folder).
+
+    Returns ``None`` when ``name`` does not exist.
+    """
+    import h5py
+
+    node = group
+    for part in [p for p in name.split("/") if p]:
+        if not isinstance(node, h5py.Group):
+            return None
+        link = node.get(part, getlink=True)
+        if link is None:
+            return None
+        if isinstance(link, h5py.ExternalLink):
+            raise InputError(f"{node.name.rstrip('/')}/{part} is an external link to "
+                             f"{link.filename}:{link.path}; readers do not follow links out "
+                             "of the input file", path=path)
+        node = node[part]
+    if isinstance(node, h5py.Dataset) and (node.external or node.is_virtual):
+        raise InputError(f"dataset {node.name} keeps its data in other files (external or "
+                         "virtual storage); readers do not follow links out of the input "
+                         "file: repack it with h5repack", path=path)
+    return node

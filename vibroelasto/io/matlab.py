@@ -1,0 +1,246 @@
+"""MATLAB MAT-files: v5 (through :func:`scipy.io.loadmat`) and v7.3 (HDF5, through h5py).
+
+By default the RF is the variable ``rf`` of MATLAB size ``[n_samples x n_lines x
+n_frames]`` (one A-line per column) and the metadata are scalar variables named like the
+native attributes (``sampling_frequency_hz``, ...). Reader options or a TOML sidecar
+rename them (``rf_variable``, ``variables``), reorder the axes (``axis_order``, in
+MATLAB's ``size`` order) and rescale values (``scale``). A struct field is named
+``struct.field``. A v7.3 file keeps the RF in the file (read frame by frame); it is an
+HDF5 file whose dimensions h5py sees reversed, so ``[n_samples x n_lines x n_frames]`` is
+the h5py shape ``(n_frames, n_lines, n_samples)``. A v5 file is read into memory.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from vibroelasto.errors import CorruptFileError, SchemaError
+from vibroelasto.io.container import FrameSource, RFScan
+from vibroelasto.io.sidecar import ReaderOptions, metadata_from_variables, variable_name
+
+DEFAULT_RF_VARIABLE = "rf"
+DEFAULT_AXIS_ORDER = ("samples", "lines", "frames")   # MATLAB size order
+MAT73_TEXT = b"MATLAB 7.3 MAT-file"
+NOT_NUMERIC_CLASSES = ("char", "logical", "cell", "struct", "function_handle")
+
+
+class AxisView:
+    """A 3-D array seen with its axes permuted to ``(frames, lines, samples)``.
+
+    Slicing the first axis slices the array's frame axis, so an ``h5py.Dataset``
+    is read only where asked.
+    """
+
+    def __init__(self, data, perm):
+        self.data, self.perm = data, tuple(perm)   # perm[k] = source axis of output axis k
+        self.shape = tuple(data.shape[p] for p in self.perm)
+        self.dtype = data.dtype
+
+    def __getitem__(self, sl):
+        index = [slice(None)] * 3
+        index[self.perm[0]] = sl
+        block = np.asarray(self.data[tuple(index)])
+        return np.array(np.transpose(block, self.perm), order="C")  # a copy, writable
+
+
+def _perm(order_in_file) -> tuple:
+    """Source axis for each of (frames, lines, samples), given the file's axis names."""
+    order = list(order_in_file)
+    return tuple(order.index(a) for a in ("frames", "lines", "samples"))
+
+
+def read_mat(path, opts: ReaderOptions = ReaderOptions()) -> RFScan:
+    """Open a MAT-file (v5 or v7.3) as an :class:`RFScan`."""
+    path = Path(path)
+    with open(path, "rb") as fh:
+        head = fh.read(len(MAT73_TEXT))
+    if head == MAT73_TEXT or head.startswith(b"\x89HDF\r\n\x1a\n"):
+        return _read_v73(path, opts)
+    return _read_v5(path, opts)
+
+
+def _rf_shape_check(shape, name, order, path):
+    if len(shape) == 2:   # MATLAB drops a trailing singleton axis: one frame
+        return
+    if len(shape) != 3:
+        raise SchemaError(f"variable {name!r} has size {list(shape)}, expected 3 axes "
+                          f"[{' x '.join('n_' + a for a in order)}]", path=path)
+
+
+def _assemble(path, opts, rf_data, order, lookup, array_lookup, fmt_close=None) -> RFScan:
+    lateral = array_lookup(variable_name(opts, "lateral_m"))
+    probe = array_lookup(variable_name(opts, "probe_displacement_m"))
+    meta, used = metadata_from_variables(opts, lookup, where=path, lateral_m=lateral)
+    view = AxisView(rf_data, _perm(order))
+    return RFScan(rf=FrameSource(view, close=fmt_close), lateral_m=lateral,
+                  probe_displacement_m=probe, source=str(path), format="mat",
+                  defaults_used=used, **meta)
+
+
+# -- v5 -------------------------------------------------------------------------------------
+def _load_v5(path, names):
+    import scipy.io
+
+    try:
+        return scipy.io.loadmat(path, variable_names=names, squeeze_me=False,
+                                struct_as_record=True, mat_dtype=False)
+    except NotImplementedError:
+        raise CorruptFileError("is a MAT-file version this reader cannot read; save it with "
+                               "-v7 or -v7.3", path=path) from None
+    except Exception as exc:  # scipy raises ValueError, TypeError, OSError, zlib.error ...
+        raise CorruptFileError(f"cannot be read as a MATLAB v5 MAT-file ({type(exc).__name__}:"
+                               f" {exc}); the file is truncated or damaged", path=path) from None
+
+
+def _v5_get(variables, name):
+    top, *fields = name.split(".")
+    value = variables.get(top)
+    for f in fields:
+        if value is None:
+            return None
+        if not (isinstance(value, np.ndarray) and value.dtype.names and f in value.dtype.names
+                and value.size == 1):
+            return None
+        value = value.ravel()[0][f]
+    return value
+
+
+def _v5_scalar(variables, name, path):
+    v = _v5_get(variables, name)
+    if v is None:
+        return None
+    v = np.asarray(v)
+    if v.size == 0:
+        return None
+    if v.size != 1 or v.dtype.kind not in "iuf":
+        raise SchemaError(f"variable {name!r} has size {list(v.shape)} and class {v.dtype}, "
+                          "expected a real scalar", path=path)
+    return float(v.ravel()[0])
+
+
+def _v5_vector(variables, name, path):
+    v = _v5_get(variables, name)
+    if v is None or np.size(v) == 0:
+        return None
+    v = np.asarray(v)
+    if v.dtype.kind not in "iuf" or len([n for n in v.shape if n != 1]) > 1:
+        raise SchemaError(f"variable {name!r} has size {list(v.shape)}, expected a real "
+                          "vector", path=path)
+    return v.astype(float).ravel()
+
+
+def _read_v5(path, opts):
+    import scipy.io
+
+    rf_name = opts.rf_variable or DEFAULT_RF_VARIABLE
+    order = opts.axis_order or DEFAULT_AXIS_ORDER
+    try:
+        listing = {n: (shape, cls) for n, shape, cls in scipy.io.whosmat(path)}
+    except Exception as exc:
+        raise CorruptFileError(f"cannot be read as a MATLAB v5 MAT-file ({type(exc).__name__}:"
+                               f" {exc}); the file is truncated or damaged", path=path) from None
+    top = rf_name.split(".")[0]
+    if top not in listing:
+        raise SchemaError(f"no variable {rf_name!r} (the RF) in the file; it holds "
+                          f"{sorted(listing) or 'nothing'}: name the RF with the reader option "
+                          "rf_variable=NAME or in a sidecar", path=path)
+    fields = list(opts.variables.values()) + [variable_name(opts, n) for n in
+                                              ("sampling_frequency_hz", "center_frequency_hz",
+                                               "speed_of_sound_m_s", "frame_rate_hz",
+                                               "line_pitch_m", "start_depth_m", "lateral_m",
+                                               "probe_displacement_m")]
+    names = sorted({top} | {n.split(".")[0] for n in fields if n.split(".")[0] in listing})
+    variables = _load_v5(path, names)
+    rf = _v5_get(variables, rf_name)
+    if not isinstance(rf, np.ndarray) or rf.dtype.names or rf.dtype == object:
+        raise SchemaError(f"variable {rf_name!r} is not a numeric array (it is "
+                          f"{type(rf).__name__} of {getattr(rf, 'dtype', '?')})", path=path)
+    _rf_shape_check(rf.shape, rf_name, order, path)
+    if rf.ndim == 2:
+        rf = rf.reshape(rf.shape + (1,))
+    return _assemble(path, opts, rf, order, lambda n: _v5_scalar(variables, n, path),
+                     lambda n: _v5_vector(variables, n, path))
+
+
+# -- v7.3 -----------------------------------------------------------------------------------
+def _h5_get(f, name, path):
+    from vibroelasto.io.readers import safe_item
+
+    return safe_item(f, name.replace(".", "/"), path=path)
+
+
+def _matlab_class(ds) -> str:
+    c = ds.attrs.get("MATLAB_class", b"")
+    return c.decode(errors="replace") if isinstance(c, bytes) else str(c)
+
+
+def _h5_numeric(f, name, path):
+    import h5py
+
+    ds = _h5_get(f, name, path)
+    if ds is None:
+        return None
+    if not isinstance(ds, h5py.Dataset):
+        raise SchemaError(f"variable {name!r} is a {_matlab_class(ds) or 'group'}, expected "
+                          "a numeric array", path=path)
+    if int(np.asarray(ds.attrs.get("MATLAB_empty", 0)).ravel()[0]) == 1:
+        return None
+    cls = _matlab_class(ds)
+    if cls in NOT_NUMERIC_CLASSES or ds.dtype.kind not in "iuf":
+        raise SchemaError(f"variable {name!r} has MATLAB class {cls or ds.dtype}, expected "
+                          "real numbers", path=path)
+    return ds
+
+
+def _h5_scalar(f, name, path):
+    ds = _h5_numeric(f, name, path)
+    if ds is None:
+        return None
+    if ds.size != 1:
+        raise SchemaError(f"variable {name!r} has size {list(reversed(ds.shape))}, expected "
+                          "a scalar", path=path)
+    return float(np.asarray(ds[()]).ravel()[0])
+
+
+def _h5_vector(f, name, path):
+    ds = _h5_numeric(f, name, path)
+    if ds is None:
+        return None
+    if len([n for n in ds.shape if n != 1]) > 1:
+        raise SchemaError(f"variable {name!r} has size {list(reversed(ds.shape))}, expected "
+                          "a vector", path=path)
+    return np.asarray(ds[()], dtype=float).ravel()
+
+
+def _read_v73(path, opts):
+    from vibroelasto.io.native import open_hdf5
+
+    rf_name = opts.rf_variable or DEFAULT_RF_VARIABLE
+    order = opts.axis_order or DEFAULT_AXIS_ORDER
+    f = open_hdf5(path, kind="a MATLAB v7.3 MAT-file")
+    try:
+        ds = _h5_get(f, rf_name, path)
+        if ds is None:
+            names = sorted(k for k in f.keys() if not k.startswith("#"))
+            raise SchemaError(f"no variable {rf_name!r} (the RF) in the file; it holds "
+                              f"{names or 'nothing'}: name the RF with the reader option "
+                              "rf_variable=NAME or in a sidecar", path=path)
+        import h5py
+
+        if isinstance(ds, h5py.Dataset) and ds.dtype.names:
+            raise SchemaError(f"variable {rf_name!r} is complex; convert IQ to real RF "
+                              "before reading", path=path)
+        ds = _h5_numeric(f, rf_name, path)
+        if ds is None:
+            raise SchemaError(f"variable {rf_name!r} is empty", path=path)
+        shape = tuple(reversed(ds.shape))   # MATLAB size
+        _rf_shape_check(shape, rf_name, order, path)
+        data = ds if ds.ndim == 3 else np.asarray(ds[()])[np.newaxis]
+        # h5py sees the axes reversed: its axis k is MATLAB axis (2 - k).
+        h5_order = tuple(reversed(order))
+        return _assemble(path, opts, data, h5_order, lambda n: _h5_scalar(f, n, path),
+                         lambda n: _h5_vector(f, n, path), fmt_close=f.close)
+    except BaseException:
+        f.close()
+        raise

@@ -1,0 +1,287 @@
+"""Reader options: validation, the TOML sidecar, and metadata with documented defaults.
+
+Every reader takes the same keyword options (see docs/FORMATS.md, "Reader options"):
+metadata values that override or supply what the file holds, and format-specific
+choices (which variable holds the RF, in which axis order). They may also come from a
+small TOML *sidecar* beside the input (``scan.mat`` + ``scan.toml``); options passed to
+:func:`~vibroelasto.io.readers.read_rf` win over the sidecar, the sidecar over the file.
+Unknown options raise :class:`~vibroelasto.errors.ConfigError` naming the option.
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from vibroelasto.errors import ConfigError, InputError, SchemaError
+from vibroelasto.io.container import METADATA_FIELDS
+
+#: Documented defaults for metadata a file may lack (reported in ``RFScan.defaults_used``).
+DEFAULTS = {
+    "speed_of_sound_m_s": 1540.0,   # soft tissue, the usual beamforming assumption
+    "line_pitch_m": 3.0e-4,         # a typical linear-array element pitch (0.3 mm)
+    "start_depth_m": 0.0,           # sample 0 at the probe face
+}
+
+#: Options each format accepts besides the metadata fields and ``sidecar``.
+FORMAT_OPTIONS = {
+    "native": frozenset(),
+    "uff": frozenset({"group", "channel", "wave", "upsample"}),
+    "ultrasonix": frozenset(),
+    "mat": frozenset({"rf_variable", "axis_order", "variables", "scale"}),
+    "npz": frozenset({"rf_variable", "axis_order", "variables", "scale"}),
+}
+#: Array fields a ``variables`` table may name besides the metadata fields.
+ARRAY_FIELDS = ("probe_displacement_m", "lateral_m")
+AXIS_NAMES = ("frames", "lines", "samples")
+
+
+@dataclass(frozen=True)
+class ReaderOptions:
+    """Validated reader options (from the call and the sidecar, merged).
+
+    Attributes
+    ----------
+    values : dict
+        Metadata field -> value in SI units, overriding the file.
+    rf_variable : str or None
+        Name of the RF variable (``.mat``, ``.npz``); default ``rf``.
+    axis_order : tuple of str or None
+        Order of the RF variable's axes as the writing tool shows them, e.g.
+        ``("samples", "lines", "frames")`` (MATLAB's ``size``) or
+        ``("frames", "lines", "samples")`` (NumPy's ``shape``).
+    variables : dict
+        Metadata or array field -> name of the variable holding it in the file.
+    scale : dict
+        Metadata field -> factor turning the file's value into SI (e.g. 1e6 for MHz).
+    group, channel, wave, upsample
+        UFF choices (see :mod:`vibroelasto.io.uff`).
+    sidecar : Path or None
+        The sidecar file the options came from, if any.
+    """
+    values: dict = field(default_factory=dict)
+    rf_variable: str | None = None
+    axis_order: tuple | None = None
+    variables: dict = field(default_factory=dict)
+    scale: dict = field(default_factory=dict)
+    group: str | None = None
+    channel: int | None = None
+    wave: int | None = None
+    upsample: int | None = None
+    sidecar: Path | None = None
+
+
+def check_inside_folder(path, *, folder=None, what: str = "file") -> Path:
+    """Refuse a path that is, or passes through, a link resolving outside ``folder``.
+
+    ``folder`` defaults to the folder ``path`` appears in. Returns the resolved path.
+    """
+    path = Path(path)
+    folder = Path(os.path.abspath(path.parent if folder is None else folder))
+    real = Path(os.path.realpath(path))
+    real_folder = Path(os.path.realpath(folder))
+    if real != real_folder and real_folder not in real.parents:
+        raise InputError(f"the {what} is a link to {real}, outside its folder {folder}; "
+                         "readers do not follow links out of the input's folder: copy the "
+                         "file there instead", path=path)
+    return real
+
+
+def _load_toml(path: Path) -> dict:
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover - Python 3.10
+        import tomli as tomllib
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc}); see docs/FORMATS.md, "
+                          "'TOML sidecar'") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot be read ({exc.strerror})") from None
+
+
+def sidecar_path(path) -> Path:
+    """The sidecar looked for beside ``path``: the same name with suffix ``.toml``."""
+    return Path(path).with_suffix(".toml")
+
+
+def load_sidecar(path, *, input_path=None) -> dict:
+    """Read a sidecar (a flat TOML table plus ``[variables]`` and ``[scale]`` tables).
+
+    A sidecar must not be a link leading out of its folder (nor of the input's folder
+    when it was found beside the input).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"sidecar {path} does not exist")
+    check_inside_folder(path, folder=None if input_path is None else Path(input_path).parent,
+                        what="sidecar")
+    data = _load_toml(path)
+    return data
+
+
+def _number(name, value, source) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            raise ConfigError(f"option {name}={value!r} ({source}) must be a number in SI "
+                              "units") from None
+    v = float(value)
+    if not math.isfinite(v):
+        raise ConfigError(f"option {name}={value!r} ({source}) must be finite")
+    return v
+
+
+def _index(name, value, source) -> int:
+    try:
+        v = int(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"option {name}={value!r} ({source}) must be an integer") from None
+    if v != float(value) or v < 0:
+        raise ConfigError(f"option {name}={value!r} ({source}) must be an integer >= 0")
+    return v
+
+
+def _axis_order(value, source) -> tuple:
+    names = value.replace(",", " ").split() if isinstance(value, str) else list(value)
+    if sorted(names) != sorted(AXIS_NAMES):
+        raise ConfigError(f"option axis_order={value!r} ({source}) must name each of "
+                          f"{', '.join(AXIS_NAMES)} once, e.g. 'samples,lines,frames'")
+    return tuple(names)
+
+
+def _table(name, value, source, allowed, conv) -> dict:
+    if not isinstance(value, dict):
+        raise ConfigError(f"option {name} ({source}) must be a table of field = value, "
+                          f"got {value!r}")
+    out = {}
+    for k, v in value.items():
+        if k not in allowed:
+            raise ConfigError(f"unknown field {k!r} in option {name} ({source}); known: "
+                              f"{', '.join(allowed)}")
+        out[k] = conv(f"{name}.{k}", v, source)
+    return out
+
+
+def _variable_name(name, value, source) -> str:
+    if not isinstance(value, str) or not value:
+        raise ConfigError(f"option {name}={value!r} ({source}) must be a variable name")
+    return value
+
+
+def _check_keys(fmt: str, options: dict, source: str) -> None:
+    allowed = set(METADATA_FIELDS) | FORMAT_OPTIONS[fmt] | {"sidecar"}
+    for key in options:
+        if key not in allowed:
+            other = sorted(f for f, opts in FORMAT_OPTIONS.items() if key in opts)
+            hint = (f"; {key!r} applies to {', '.join(other)} files" if other else "")
+            raise ConfigError(f"unknown reader option {key!r} ({source}) for a {fmt} file; "
+                              f"known: {', '.join(sorted(allowed))}{hint}")
+
+
+def resolve_options(fmt: str, path, options: dict) -> ReaderOptions:
+    """Merge the sidecar (explicit ``sidecar=`` or ``<stem>.toml`` beside ``path``) with
+    the call's ``options`` and validate both."""
+    if fmt not in FORMAT_OPTIONS:
+        raise ConfigError(f"no reader options for format {fmt!r}")
+    options = dict(options)
+    _check_keys(fmt, options, "reader option")
+    side = options.pop("sidecar", None)
+    side_data, side_path = {}, None
+    if side is not None:
+        side_path = Path(side)
+        side_data = load_sidecar(side_path)
+    elif fmt != "native" and sidecar_path(path).is_file() and sidecar_path(path) != Path(path):
+        side_path = sidecar_path(path)
+        side_data = load_sidecar(side_path, input_path=path)
+    if side_path is not None:
+        _check_keys(fmt, side_data, f"sidecar {side_path}")
+        side_data.pop("sidecar", None)
+    merged = {**side_data, **options}
+    source = {k: ("reader option" if k in options else f"sidecar {side_path}") for k in merged}
+    kw = {"sidecar": side_path}
+    kw["values"] = {k: _number(k, merged[k], source[k]) for k in METADATA_FIELDS if k in merged}
+    if "rf_variable" in merged:
+        kw["rf_variable"] = _variable_name("rf_variable", merged["rf_variable"],
+                                           source["rf_variable"])
+    if "axis_order" in merged:
+        kw["axis_order"] = _axis_order(merged["axis_order"], source["axis_order"])
+    if "variables" in merged:
+        kw["variables"] = _table("variables", merged["variables"], source["variables"],
+                                 METADATA_FIELDS + ARRAY_FIELDS, _variable_name)
+    if "scale" in merged:
+        kw["scale"] = _table("scale", merged["scale"], source["scale"], METADATA_FIELDS,
+                             _number)
+    if "group" in merged:
+        kw["group"] = _variable_name("group", merged["group"], source["group"])
+    for k in ("channel", "wave", "upsample"):
+        if k in merged:
+            kw[k] = _index(k, merged[k], source[k])
+    if kw.get("upsample") == 0:
+        raise ConfigError("option upsample=0 must be an integer >= 1")
+    return ReaderOptions(**kw)
+
+
+def resolve_metadata(opts: ReaderOptions, found: dict, *, where=None,
+                     hints: dict | None = None) -> tuple[dict, tuple]:
+    """The six metadata fields: option, else the file's value (scaled), else a default.
+
+    Parameters
+    ----------
+    found : dict
+        Field -> value read from the file, already in SI units unless ``opts.scale``
+        says otherwise; missing or ``None`` when the file lacks it.
+    hints : dict, optional
+        Field -> where the file would hold it (for the error message).
+
+    Returns
+    -------
+    metadata, defaults_used
+        ``defaults_used`` lists ``"name=value"`` for each documented default applied.
+    """
+    meta, used = {}, []
+    for name in METADATA_FIELDS:
+        if name in opts.values:
+            meta[name] = opts.values[name]
+        elif found.get(name) is not None:
+            meta[name] = float(found[name]) * opts.scale.get(name, 1.0)
+        elif name in DEFAULTS:
+            meta[name] = DEFAULTS[name]
+            used.append(f"{name}={DEFAULTS[name]:g}")
+        else:
+            hint = (hints or {}).get(name)
+            raise SchemaError(
+                f"{name} is missing" + (f" ({hint})" if hint else "") +
+                f"; supply it with the reader option {name}=VALUE (CLI: --option "
+                f"{name}=VALUE) or in a TOML sidecar", path=where)
+    return meta, tuple(used)
+
+
+def variable_name(opts: ReaderOptions, field_name: str) -> str:
+    """The variable that holds ``field_name`` in a ``.mat``/``.npz`` (default: its name)."""
+    return opts.variables.get(field_name, field_name)
+
+
+def metadata_from_variables(opts: ReaderOptions, lookup, *, where=None,
+                            lateral_m=None) -> tuple[dict, tuple]:
+    """Resolve the metadata of a file of named variables (``.mat``, ``.npz``).
+
+    ``lookup(name)`` returns the scalar variable ``name`` as a float, or ``None`` when
+    the file lacks it. Without a line pitch, ``lateral_m`` (if given) supplies the mean
+    spacing of the lines.
+    """
+    found, hints = {}, {}
+    for name in METADATA_FIELDS:
+        var = variable_name(opts, name)
+        found[name] = lookup(var)
+        hints[name] = f"no scalar variable {var!r} in the file"
+    if found["line_pitch_m"] is None and lateral_m is not None and len(lateral_m) > 1:
+        import numpy as np
+
+        found["line_pitch_m"] = float(np.abs(np.diff(lateral_m)).mean())
+    return resolve_metadata(opts, found, where=where, hints=hints)
