@@ -18,6 +18,7 @@ from vibroelasto.errors import ConfigError, InputError
 # Modules whose ``register(subparsers)`` adds subcommands, in the order --help lists them.
 COMMAND_MODULES = (
     "vibroelasto.io.commands",
+    "vibroelasto.tracking.commands",
 )
 
 EXIT_OK, EXIT_INPUT, EXIT_USAGE = 0, 1, 2

@@ -1,0 +1,193 @@
+"""The tracking product ``displacement.h5``, format version 1: streaming atomic writer
+and reader.
+
+Schema (see docs/FORMATS.md, "Displacement product"): ``/displacement_m``,
+``/correlation`` and ``/outlier`` ``(n_frames, n_lines, n_windows)``, ``/depth_m``,
+``/time_s``, ``/lateral_m``, optional ``/probe_displacement_m`` and ``/replaced``; root
+attributes ``format = "vibroelasto.displacement"``, ``format_version``, ``frame_rate_hz``,
+the tracking parameters as ``tracking_<name>`` and the provenance attributes.
+"""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from vibroelasto.errors import SchemaError
+from vibroelasto.io.atomic import atomic_path
+from vibroelasto.io.native import open_hdf5, provenance_attrs
+
+FORMAT_NAME = "vibroelasto.displacement"
+FORMAT_VERSION = 1
+FIELDS = ("displacement_m", "correlation", "outlier")
+AXES = ("depth_m", "time_s", "lateral_m")
+
+
+class DisplacementWriter:
+    """Write ``displacement.h5`` block by block of frames; the file appears at ``path``
+    only when the ``with`` block ends without error and every frame was written."""
+
+    def __init__(self, path, *, n_frames: int, depth_m, time_s, lateral_m,
+                 frame_rate_hz: float, params, probe_displacement_m=None,
+                 provenance: dict | None = None, chunk_frames: int = 16):
+        self.path = Path(path)
+        self.depth_m = np.asarray(depth_m, float)
+        self.time_s = np.asarray(time_s, float)
+        self.lateral_m = np.asarray(lateral_m, float)
+        self.shape = (int(n_frames), self.lateral_m.size, self.depth_m.size)
+        if self.time_s.shape != (self.shape[0],):
+            raise ValueError(f"time_s has shape {self.time_s.shape}, expected "
+                             f"({self.shape[0]},)")
+        self.frame_rate_hz = float(frame_rate_hz)
+        self.params = params
+        self.probe = None if probe_displacement_m is None else np.asarray(
+            probe_displacement_m, float)
+        self.provenance = provenance_attrs() if provenance is None else provenance
+        self.chunk_frames = max(1, min(int(chunk_frames), self.shape[0]))
+        self._written = np.zeros(self.shape[0], bool)
+        self._ctx = self.file = None
+
+    def __enter__(self):
+        self._ctx = atomic_path(self.path)
+        tmp = self._ctx.__enter__()
+        try:
+            f = self.file = h5py.File(tmp, "w")
+            f.attrs["format"] = FORMAT_NAME
+            f.attrs["format_version"] = FORMAT_VERSION
+            f.attrs["frame_rate_hz"] = self.frame_rate_hz
+            for k, v in self.provenance.items():
+                f.attrs[k] = v
+            if self.params is not None:
+                for k, v in self.params.attrs().items():
+                    f.attrs[k] = v
+            chunks = (self.chunk_frames,) + self.shape[1:]
+            self.ds = {name: f.create_dataset(name, shape=self.shape, dtype=dt, chunks=chunks,
+                                              fletcher32=True)
+                       for name, dt in (("displacement_m", "float32"),
+                                        ("correlation", "float32"), ("outlier", "bool"))}
+            self.ds["displacement_m"].attrs["units"] = "m"
+            self.ds["displacement_m"].attrs["axes"] = "frame, line, window"
+            for name in AXES:
+                f.create_dataset(name, data=getattr(self, name), fletcher32=True,
+                                 chunks=True).attrs["units"] = name.rsplit("_", 1)[1]
+            if self.probe is not None:
+                f.create_dataset("probe_displacement_m", data=self.probe, fletcher32=True,
+                                 chunks=True)
+        except BaseException as exc:
+            self._abort(exc)
+            raise
+        return self
+
+    def write_block(self, first: int, displacement_m, correlation, outlier,
+                    replaced=None) -> None:
+        """Write frames ``first : first + len(displacement_m)``."""
+        n = len(displacement_m)
+        if first < 0 or first + n > self.shape[0]:
+            raise ValueError(f"block of {n} frames at frame {first} does not fit "
+                             f"{self.shape[0]} frames")
+        sl = slice(first, first + n)
+        self.ds["displacement_m"][sl] = np.asarray(displacement_m, np.float32)
+        self.ds["correlation"][sl] = np.asarray(correlation, np.float32)
+        self.ds["outlier"][sl] = np.asarray(outlier, bool)
+        if replaced is not None:
+            if "replaced" not in self.file:
+                self.file.create_dataset("replaced", shape=self.shape, dtype="bool",
+                                         chunks=self.ds["outlier"].chunks, fletcher32=True)
+            self.file["replaced"][sl] = np.asarray(replaced, bool)
+        self._written[sl] = True
+
+    def _abort(self, exc) -> None:
+        if self.file is not None:
+            self.file.close()
+            self.file = None
+        ctx, self._ctx = self._ctx, None
+        if ctx is not None:
+            ctx.__exit__(type(exc), exc, exc.__traceback__)
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None and not self._written.all():
+            exc = ValueError(f"{int((~self._written).sum())} of {self.shape[0]} frames were "
+                             f"never written to {self.path}; the file was not created")
+            self._abort(exc)
+            raise exc
+        if exc_type is not None:
+            self._abort(exc)
+            return False
+        self.file.close()
+        self.file = None
+        ctx, self._ctx = self._ctx, None
+        ctx.__exit__(None, None, None)
+        return False
+
+
+def write_displacement(path, disp, *, provenance: dict | None = None) -> Path:
+    """Write a :class:`~vibroelasto.tracking.Displacements` as ``displacement.h5``."""
+    prov = provenance_attrs(disp.source or None) if provenance is None else provenance
+    with DisplacementWriter(path, n_frames=disp.n_frames, depth_m=disp.depth_m,
+                            time_s=disp.time_s, lateral_m=disp.lateral_m,
+                            frame_rate_hz=disp.frame_rate_hz, params=disp.params,
+                            probe_displacement_m=disp.probe_displacement_m,
+                            provenance=prov) as w:
+        step = w.chunk_frames
+        for i in range(0, disp.n_frames, step):
+            sl = slice(i, i + step)
+            w.write_block(i, disp.displacement_m[sl], disp.correlation[sl], disp.outlier[sl],
+                          None if disp.replaced is None else disp.replaced[sl])
+    return Path(path)
+
+
+def _params_from_attrs(attrs):
+    from vibroelasto.tracking.params import TrackingParams
+
+    kw = {}
+    for fld in dataclasses.fields(TrackingParams):
+        key = f"tracking_{fld.name}"
+        if key in attrs:
+            v = attrs[key]
+            v = v.decode() if isinstance(v, bytes) else v
+            v = v.item() if isinstance(v, np.generic) else v
+            kw[fld.name] = v
+    return TrackingParams(**kw)
+
+
+def read_displacement(path):
+    """Read ``displacement.h5`` into a :class:`~vibroelasto.tracking.Displacements`."""
+    from vibroelasto.tracking.result import Displacements
+
+    path = Path(path)
+    with open_hdf5(path, kind="a displacement product") as f:
+        fmt = f.attrs.get("format")
+        fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+        if fmt != FORMAT_NAME:
+            raise SchemaError(f"root attribute format={fmt!r}, expected {FORMAT_NAME!r}",
+                              path=path)
+        version = int(np.asarray(f.attrs.get("format_version", -1)).item())
+        if version != FORMAT_VERSION:
+            raise SchemaError(f"format_version={version} is not supported (this vibroelasto "
+                              f"reads version {FORMAT_VERSION})", path=path)
+        missing = [n for n in FIELDS + AXES if n not in f]
+        if missing or "frame_rate_hz" not in f.attrs:
+            raise SchemaError(f"lacks {', '.join(missing or ['attribute frame_rate_hz'])}",
+                              path=path)
+        data = {n: f[n][...] for n in FIELDS + AXES}
+        try:
+            params = _params_from_attrs(f.attrs)
+        except (TypeError, ValueError) as exc:
+            raise SchemaError(f"tracking parameter attributes are invalid: {exc}",
+                              path=path) from None
+        probe = f["probe_displacement_m"][...] if "probe_displacement_m" in f else None
+        replaced = f["replaced"][...].astype(bool) if "replaced" in f else None
+        source = f.attrs.get("source", "")
+        source = source.decode() if isinstance(source, bytes) else str(source)
+        try:
+            return Displacements(
+                displacement_m=data["displacement_m"].astype(np.float32, copy=False),
+                correlation=data["correlation"].astype(np.float32, copy=False),
+                outlier=data["outlier"].astype(bool, copy=False), depth_m=data["depth_m"],
+                time_s=data["time_s"], lateral_m=data["lateral_m"],
+                frame_rate_hz=float(f.attrs["frame_rate_hz"]), params=params,
+                probe_displacement_m=probe, replaced=replaced, source=source)
+        except ValueError as exc:
+            raise SchemaError(str(exc), path=path) from None

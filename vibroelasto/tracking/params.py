@@ -1,0 +1,142 @@
+"""Tracking parameters (physical units) and their conversion to samples."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from vibroelasto.tracking._kernels import ESTIMATORS
+
+MODES = ("accumulate", "reference")
+
+
+@dataclass(frozen=True)
+class TrackingParams:
+    """Windowed normalized cross-correlation along A-lines.
+
+    Parameters
+    ----------
+    window_m : float
+        Axial length of the correlation window, in metres (1.5 mm is 78 samples at
+        40 MHz and 1540 m/s, about five wavelengths at 5 MHz).
+    overlap : float
+        Fraction of a window shared with the next one, in [0, 1).
+    search_m : float
+        Half-range of the full search, in metres, around the predicted displacement
+        (the previous frame's estimate of the same window). > 0.
+    max_search_m : float
+        Largest half-range the full search widens to (doubling) while its peak sits on
+        the edge of the range, in metres; the search follows motion larger than
+        ``search_m``. >= ``search_m``.
+    guided : bool
+        Prior-guided search: each window after the first of a line searches only
+        ``guided_m`` either side of the estimate of the window above; a full search
+        recovers wherever the guided peak is below ``recovery_correlation`` or on the
+        edge of its range.
+    guided_m : float
+        Half-range of the guided search, in metres (60 um = 3 samples at 40 MHz).
+    recovery_correlation : float
+        Peak NCC below which a guided estimate is redone with a full search, in [0, 1].
+    subsample : str
+        Sub-sample estimator: ``"sinc"`` (band-limited interpolation of the correlation,
+        maximised; the least biased), ``"cosine"`` (cosine fit of three points),
+        ``"parabolic"`` (parabola through three points; biased towards integer lags) or
+        ``"none"``.
+    mode : str
+        ``"accumulate"``: frame-to-frame tracking of windows that follow the tissue,
+        summed from frame 0; ``"reference"``: every frame against frame 0.
+    min_correlation : float
+        An estimate whose peak NCC is below this is flagged as an outlier, in [0, 1].
+    jump_m : float
+        An estimate further than this, in metres, from the median of its two neighbours
+        either side on the line (the frame-to-frame increment in accumulate mode) is
+        flagged as an outlier (a break of continuity).
+    replace_outliers : bool
+        Replace flagged estimates by linear interpolation of their unflagged neighbours on
+        the line (they stay flagged in ``Displacements.outlier``). Off by default: flagged
+        estimates are kept as measured.
+    chunk_frames : int
+        Frames read from the file per block when streaming.
+    """
+    window_m: float = 1.5e-3
+    overlap: float = 0.5
+    search_m: float = 0.3e-3
+    max_search_m: float = 1.5e-3
+    guided: bool = True
+    guided_m: float = 60e-6
+    recovery_correlation: float = 0.75
+    subsample: str = "sinc"
+    mode: str = "accumulate"
+    min_correlation: float = 0.5
+    jump_m: float = 50e-6
+    replace_outliers: bool = False
+    chunk_frames: int = 32
+
+    def __post_init__(self):
+        for name in ("window_m", "search_m", "max_search_m", "guided_m", "jump_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}={v!r} must be a finite length > 0 in metres"
+                                 + ("; a zero search range cannot follow any motion"
+                                    if "search" in name or name == "guided_m" else ""))
+        if not 0 <= self.overlap < 1:
+            raise ValueError(f"overlap={self.overlap!r} must be in [0, 1)")
+        if self.max_search_m < self.search_m:
+            raise ValueError(f"max_search_m={self.max_search_m!r} must be >= "
+                             f"search_m={self.search_m!r}")
+        for name in ("recovery_correlation", "min_correlation"):
+            v = getattr(self, name)
+            if not 0 <= v <= 1:
+                raise ValueError(f"{name}={v!r} must be in [0, 1]")
+        if self.subsample not in ESTIMATORS:
+            raise ValueError(f"subsample={self.subsample!r} must be one of "
+                             f"{', '.join(ESTIMATORS)}")
+        if self.mode not in MODES:
+            raise ValueError(f"mode={self.mode!r} must be one of {', '.join(MODES)}")
+        if int(self.chunk_frames) != self.chunk_frames or self.chunk_frames < 1:
+            raise ValueError(f"chunk_frames={self.chunk_frames!r} must be an integer >= 1")
+
+    def attrs(self) -> dict:
+        """The parameters as HDF5 attributes (``tracking_<name>``)."""
+        return {f"tracking_{k}": v for k, v in self.__dict__.items()}
+
+
+@dataclass(frozen=True)
+class SampleGrid:
+    """The parameters in samples for one RF geometry."""
+    window: int
+    step: int
+    n_windows: int
+    starts: object            # (n_windows,) int64, window starts on the line
+    half: int                 # full-search half-range
+    max_half: int
+    guided_half: int          # 0 when the guided search is off
+    jump: float               # samples
+    axial_step_m: float
+
+
+def sample_grid(params: TrackingParams, n_samples: int, *, fs_hz: float,
+                c_m_per_s: float) -> SampleGrid:
+    """Convert ``params`` to samples for lines of ``n_samples`` samples."""
+    import numpy as np
+
+    dz = c_m_per_s / (2.0 * fs_hz)   # axial sample spacing c / (2 fs)
+    w = int(round(params.window_m / dz))
+    if w < 4:
+        raise ValueError(f"window_m={params.window_m!r} is {w} samples at {dz * 1e6:.3g} um "
+                         "per sample; use a window of at least 4 samples")
+    if w > n_samples:
+        raise ValueError(f"window_m={params.window_m!r} is {w} samples, longer than the line "
+                         f"({n_samples} samples = {n_samples * dz * 1e3:.3g} mm); use a "
+                         "shorter window")
+    step = max(1, int(round(w * (1.0 - params.overlap))))
+    n_win = (n_samples - w) // step + 1
+    half = int(round(params.search_m / dz))
+    if half < 1:
+        raise ValueError(f"search_m={params.search_m!r} is less than half a sample "
+                         f"({dz * 1e6:.3g} um); the search range would be zero")
+    max_half = max(half, int(round(params.max_search_m / dz)))
+    guided_half = max(1, int(round(params.guided_m / dz))) if params.guided else 0
+    return SampleGrid(window=w, step=step, n_windows=n_win,
+                      starts=np.arange(n_win, dtype=np.int64) * step, half=half,
+                      max_half=max_half, guided_half=guided_half,
+                      jump=params.jump_m / dz, axial_step_m=dz)
