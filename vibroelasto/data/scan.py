@@ -1,0 +1,323 @@
+"""Complete synthetic scans: phantom chains + excitation + vibrating probe + RF, with truth.
+
+The exciter pushes the tissue with a total force ``F(t)`` spread uniformly over
+``force_area_m2``; each A-line's column (cross-section ``column_area_m2``) is pushed at
+the skin by ``F(t) column_area_m2 / force_area_m2``. The probe feels the reaction,
+``-F(t)`` (positive into the tissue), and moves according to controlsim's probe + hand +
+absorber model (or a motion the user gives). Every echo is timed from the moving probe.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from vibroelasto._validate import check_nonnegative, check_positive
+from vibroelasto.data.chain import ChainStepper
+from vibroelasto.data.excitation import Excitation, ForceSignal, make_force
+from vibroelasto.data.phantom import ChainParameters, Phantom, named_phantom, phantom_chains
+from vibroelasto.data.rf import RFParams, RFRenderer, make_scatterers
+from vibroelasto.errors import ConfigError
+
+ABSORBER_CHOICES = ("none", "passive", "dr", "pi")
+#: Tuning frequency of an active absorber when the excitation has no single frequency.
+DEFAULT_TUNE_HZ = 10.0
+
+
+@dataclass(frozen=True)
+class ScanConfig:
+    """Everything that defines a synthetic scan (all SI units).
+
+    Parameters
+    ----------
+    phantom : Phantom
+    absorber : str
+        ``none``, ``passive``, ``dr`` or ``pi`` (controlsim); ignored when
+        ``probe_displacement_m`` is given.
+    excitation : Excitation
+        Default: the 5-25 Hz sweep over 10 s, 0.5 N peak.
+    duration_s, frame_rate_hz : float
+        Scan length (10 s) and frames per second (100 Hz).
+    n_lines : int
+        A-lines, ``rf.line_pitch_m`` apart, centred on lateral 0 (128).
+    seed : int
+        Seeds the excitation noise, the scatterers and the electronic noise.
+    rf : RFParams
+    n_elements : int
+        Chain elements (= nodes) per line (40, i.e. 1 mm apart over 4 cm).
+    column_area_m2 : float
+        Cross-section of each line's tissue column (1 cm^2).
+    force_area_m2 : float
+        Area over which the exciter's force is spread (100 cm^2; an effective area of the
+        exciter plate and the tissue it loads: with 0.5 N it gives tissue displacements of
+        about 0.1-0.3 mm and, without an absorber, probe motion of about 0.1-0.5 mm).
+    absorber_params : controlsim SystemParams or None
+        None: Tables 3.1-3.4 (``thesis-ch3``).
+    absorber_tune_hz : float or None
+        Tuning of an active absorber; default: the tone's frequency, the sweep's
+        instantaneous frequency, or 10 Hz for noise, multi-tone and arrays.
+    probe_displacement_m : (n_frames,) array or None
+        A user-given probe motion at the frame instants (metres, + into the tissue).
+    max_step_s : float
+        Longest step of the piecewise-constant force (1 ms); the step is
+        ``1 / (frame_rate_hz * q)`` with the smallest integer ``q`` that respects it.
+    write_probe_record : bool
+        Also write the probe motion as ``/probe_displacement_m`` (an "external tracker"
+        record that the pipeline may use); it is always in ``/truth``.
+    chunk_frames : int
+        Frames simulated and written at a time (memory does not grow with the scan).
+    """
+    phantom: Phantom = field(default_factory=lambda: named_phantom("three-layer"))
+    absorber: str = "none"
+    excitation: Excitation = field(default_factory=Excitation)
+    duration_s: float = 10.0
+    frame_rate_hz: float = 100.0
+    n_lines: int = 128
+    seed: int = 0
+    rf: RFParams = field(default_factory=RFParams)
+    n_elements: int = 40
+    column_area_m2: float = 1e-4
+    force_area_m2: float = 1e-2
+    absorber_params: object = None
+    absorber_tune_hz: float | None = None
+    probe_displacement_m: np.ndarray | None = None
+    max_step_s: float = 1e-3
+    write_probe_record: bool = False
+    chunk_frames: int = 16
+
+    def __post_init__(self):
+        if not isinstance(self.phantom, Phantom):
+            raise TypeError(f"phantom must be a Phantom, not {type(self.phantom).__name__}")
+        if self.absorber not in ABSORBER_CHOICES:
+            raise ConfigError(f"absorber={self.absorber!r} must be one of "
+                              f"{', '.join(ABSORBER_CHOICES)}")
+        check_positive("duration_s", self.duration_s)
+        check_positive("frame_rate_hz", self.frame_rate_hz)
+        if int(self.n_lines) < 1:
+            raise ConfigError(f"n_lines={self.n_lines} must be >= 1")
+        if int(self.n_elements) < 1:
+            raise ConfigError(f"n_elements={self.n_elements} must be >= 1")
+        if self.n_frames < 2:
+            raise ConfigError(f"duration_s * frame_rate_hz = {self.n_frames} frames; need >= 2")
+        check_positive("column_area_m2", self.column_area_m2)
+        check_positive("force_area_m2", self.force_area_m2)
+        check_positive("max_step_s", self.max_step_s)
+        if self.absorber_tune_hz is not None:
+            check_positive("absorber_tune_hz", self.absorber_tune_hz)
+        if int(self.chunk_frames) < 1:
+            raise ConfigError(f"chunk_frames={self.chunk_frames} must be >= 1")
+        if self.probe_displacement_m is not None:
+            p = np.asarray(self.probe_displacement_m, float)
+            if p.shape != (self.n_frames,) or not np.all(np.isfinite(p)):
+                raise ConfigError(f"probe_displacement_m must be {self.n_frames} finite values "
+                                  f"(one per frame), got shape {p.shape}")
+            object.__setattr__(self, "probe_displacement_m", p)
+        check_nonnegative("seed", self.seed)
+
+    @property
+    def n_frames(self) -> int:
+        return int(round(self.duration_s * self.frame_rate_hz))
+
+    @property
+    def steps_per_frame(self) -> int:
+        return max(1, int(np.ceil(1.0 / (self.frame_rate_hz * self.max_step_s) - 1e-9)))
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / (self.frame_rate_hz * self.steps_per_frame)
+
+    @property
+    def lateral_m(self) -> np.ndarray:
+        return (np.arange(self.n_lines) - (self.n_lines - 1) / 2.0) * self.rf.line_pitch_m
+
+    @property
+    def image_depth_m(self) -> float:
+        return self.phantom.depth_m if self.rf.depth_m is None else self.rf.depth_m
+
+
+@dataclass(frozen=True)
+class ScanMotion:
+    """The mechanical part of a scan at the frame instants (no RF).
+
+    Attributes
+    ----------
+    time_s : (n_frames,) s.
+    node_displacement_m : (n_frames, n_lines, n_nodes) absolute, m, + deeper.
+    probe_displacement_m : (n_frames,) absolute, m, + into the tissue.
+    absorber_displacement_m : (n_frames,) m (zeros without an absorber or for a user motion).
+    total_force_n : (n_frames,) exciter force on the tissue, N (the probe feels minus it).
+    chains : ChainParameters
+    """
+    time_s: np.ndarray
+    node_displacement_m: np.ndarray
+    probe_displacement_m: np.ndarray
+    absorber_displacement_m: np.ndarray
+    total_force_n: np.ndarray
+    chains: ChainParameters
+
+
+def _seeds(seed: int):
+    excitation, scatterers, noise = np.random.SeedSequence(int(seed)).spawn(3)
+    return (np.random.default_rng(excitation), np.random.default_rng(scatterers),
+            int(noise.generate_state(1, dtype=np.uint64)[0]))
+
+
+def _tuning(config: ScanConfig, force: ForceSignal):
+    """(tune_frequency_hz, instantaneous_frequency_hz) for an active absorber."""
+    if config.absorber_tune_hz is not None:
+        return config.absorber_tune_hz, None
+    exc = config.excitation
+    if exc.kind == "tone":
+        return exc.frequency_hz, None
+    if exc.kind == "sweep":
+        return None, force.instantaneous_frequency_hz
+    return DEFAULT_TUNE_HZ, None
+
+
+def probe_motion_for(config: ScanConfig, total_force: ForceSignal):
+    """Probe (and absorber) displacement at every force step, from controlsim.
+
+    Returns ``(probe_displacement_m, absorber_displacement_m)``, each ``(T,)``.
+    """
+    from vibroelasto.controlsim import probe_motion
+
+    force_on_probe = -total_force.force_n      # the reaction of the force on the tissue
+    tune, inst = (None, None)
+    if config.absorber in ("dr", "pi"):
+        tune, inst = _tuning(config, total_force)
+    motion = probe_motion(force_on_probe, total_force.time_s[1] - total_force.time_s[0],
+                          absorber=config.absorber, params=config.absorber_params,
+                          tune_frequency_hz=tune, instantaneous_frequency_hz=inst)
+    return motion.probe_displacement_m, motion.absorber_displacement_m
+
+
+class _Simulation:
+    """The state shared by simulate_motion and simulate_scan."""
+
+    def __init__(self, config: ScanConfig):
+        self.config = c = config
+        self.rng_exc, self.rng_scat, self.noise_seed = _seeds(c.seed)
+        self.chains = phantom_chains(c.phantom, c.lateral_m, n_elements=c.n_elements,
+                                     column_area_m2=c.column_area_m2)
+        q = c.steps_per_frame
+        self.force = make_force(c.excitation, c.n_frames * q, c.dt_s, rng=self.rng_exc)
+        if c.probe_displacement_m is not None:
+            self.probe_frames = c.probe_displacement_m
+            self.absorber_frames = np.zeros(c.n_frames)
+        else:
+            probe, absorber = probe_motion_for(c, self.force)
+            self.probe_frames = probe[::q].copy()
+            self.absorber_frames = absorber[::q].copy()
+        self.column_force_n = self.force.force_n * (c.column_area_m2 / c.force_area_m2)
+        self.stepper = ChainStepper(self.chains.mass_kg, self.chains.damping_n_s_per_m,
+                                    self.chains.stiffness_n_per_m, c.dt_s, output_every=q)
+
+    def motion_chunks(self):
+        """Yield ``(first_frame, node_displacement (F, L, n))`` in chunks of frames."""
+        c = self.config
+        q = c.steps_per_frame
+        per = max(1, c.chunk_frames * q // self.stepper.block) * self.stepper.block // q
+        for first in range(0, c.n_frames, per):
+            stop = min(first + per, c.n_frames)
+            yield first, self.stepper.advance(self.column_force_n[first * q:stop * q])
+
+
+def simulate_motion(config: ScanConfig) -> ScanMotion:
+    """The tissue and probe motion of a scan, all frames in memory (no RF)."""
+    sim = _Simulation(config)
+    disp = np.concatenate([d for _, d in sim.motion_chunks()])
+    q = config.steps_per_frame
+    return ScanMotion(time_s=np.arange(config.n_frames) / config.frame_rate_hz,
+                      node_displacement_m=disp, probe_displacement_m=sim.probe_frames,
+                      absorber_displacement_m=sim.absorber_frames,
+                      total_force_n=sim.force.force_n[::q].copy(), chains=sim.chains)
+
+
+def _config_attrs(config: ScanConfig) -> dict:
+    rf = dataclasses.asdict(config.rf)
+    exc = {k: v for k, v in dataclasses.asdict(config.excitation).items() if k != "samples_n"}
+    return {
+        "phantom": json.dumps(dataclasses.asdict(config.phantom)),
+        "absorber": config.absorber if config.probe_displacement_m is None else "user",
+        "excitation": json.dumps(exc),
+        "rf_params": json.dumps(rf),
+        "seed": int(config.seed),
+        "duration_s": float(config.duration_s),
+        "column_area_m2": float(config.column_area_m2),
+        "force_area_m2": float(config.force_area_m2),
+        "force_step_s": float(config.dt_s),
+        "absorber_tune_hz": -1.0 if config.absorber_tune_hz is None else
+        float(config.absorber_tune_hz),
+    }
+
+
+def simulate_scan(config: ScanConfig, out_path, *, progress=None) -> Path:
+    """Simulate a scan and write it as a native RF file with the full ``/truth`` group.
+
+    Frames are simulated and written ``config.chunk_frames`` at a time. ``progress``:
+    None (a bar on a terminal), True/False, or a callable ``(n_frames_done) -> None``.
+    The file appears atomically; the same configuration and seed give the same datasets.
+    """
+    from vibroelasto.io.native import NativeRFWriter, provenance_attrs
+    from vibroelasto.io.progress import progress_bar
+
+    c = config
+    sim = _Simulation(c)
+    rfp = c.rf
+    n_samples = rfp.n_samples(c.image_depth_m)
+    scat = make_scatterers(rfp, n_lines=c.n_lines, tissue_depth_m=c.phantom.depth_m,
+                           rng=sim.rng_scat)
+    renderer = RFRenderer(rfp, scat, node_spacing_m=sim.chains.element_length_m,
+                          n_nodes=sim.chains.n_nodes, n_samples=n_samples)
+    meta = {"sampling_frequency_hz": rfp.sampling_frequency_hz,
+            "center_frequency_hz": rfp.center_frequency_hz,
+            "speed_of_sound_m_s": rfp.speed_of_sound_m_s, "frame_rate_hz": c.frame_rate_hz,
+            "line_pitch_m": rfp.line_pitch_m, "start_depth_m": rfp.start_depth_m}
+    prov = provenance_attrs(f"vibroelasto simulate phantom={c.phantom.name}",
+                            simulator="vibroelasto.data.simulate_scan")
+    ch = sim.chains
+    mod_depth = np.arange(0.0, c.phantom.depth_m, 0.25e-3)
+    callback = progress if callable(progress) else None
+    bar = progress_bar(total=c.n_frames, desc="simulate", unit="frame",
+                       enabled=None if progress is None or callback else bool(progress))
+    with bar, NativeRFWriter(out_path, n_frames=c.n_frames, n_lines=c.n_lines,
+                             n_samples=n_samples, dtype=rfp.dtype, metadata=meta,
+                             provenance=prov) as w:
+        truth_disp = w.create_truth_displacement(ch.n_nodes)
+        for first, disp in sim.motion_chunks():
+            stop = first + len(disp)
+            block = renderer.frames(disp, sim.probe_frames[first:stop], first_frame=first,
+                                    noise_seed=sim.noise_seed)
+            w.write_frames(first, block)
+            truth_disp[first:stop] = disp.astype(np.float32)
+            bar.update(len(disp))
+            if callback is not None:
+                callback(stop)
+        w.write_array("lateral_m", c.lateral_m)
+        if c.write_probe_record:
+            w.write_array("probe_displacement_m", sim.probe_frames)
+        q = c.steps_per_frame
+        for name, arr in (("node_depth_m", ch.node_depth_m),
+                          ("probe_displacement_m", sim.probe_frames),
+                          ("mass_kg", ch.mass_kg), ("damping_n_s_per_m", ch.damping_n_s_per_m),
+                          ("stiffness_n_per_m", ch.stiffness_n_per_m),
+                          ("relative_modulus", c.phantom.relative_modulus(mod_depth, c.lateral_m)),
+                          ("depth_m", mod_depth),
+                          ("absorber_displacement_m", sim.absorber_frames),
+                          ("total_force_n", sim.force.force_n[::q]),
+                          ("column_force_n", sim.column_force_n[::q]),
+                          ("lateral_m", c.lateral_m)):
+            w.write_array(f"truth/{name}", np.asarray(arr, dtype=np.float64))
+        g = w.file["truth"]
+        g.attrs["boundary_depth_m"] = float(ch.boundary_depth_m)
+        g.attrs["node_spacing_m"] = float(ch.element_length_m)
+        g.attrs["scatterers_per_column"] = int(scat.depth_m.shape[1])
+        g.attrs["beam_weights"] = renderer.weights.astype(np.float64)
+        g.attrs["noise_rms"] = float(renderer.noise_sigma * renderer.scale)
+        g.attrs["rf_scale"] = float(renderer.scale)
+        for k, v in _config_attrs(c).items():
+            g.attrs[k] = v
+    return Path(out_path)
