@@ -19,6 +19,7 @@ from vibroelasto.errors import ConfigError, InputError
 COMMAND_MODULES = (
     "vibroelasto.io.commands",
     "vibroelasto.tracking.commands",
+    "vibroelasto.pipeline.commands",
 )
 
 EXIT_OK, EXIT_INPUT, EXIT_USAGE = 0, 1, 2

@@ -1,0 +1,196 @@
+"""PNG images of the products: B-mode, strain, relative stiffness, coherence, line plots.
+
+Every image is ``(n_depths, n_lines)`` (depth down the rows), drawn with depth and lateral
+axes in millimetres and a colour bar, by matplotlib's Agg backend on a figure of its own
+(no pyplot state), and written through :func:`~vibroelasto.io.atomic.atomic_path` with the
+product's provenance as PNG text chunks (``metadata``: ``{str: str}``).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from vibroelasto.io.atomic import atomic_path
+
+FIGSIZE_IN = (6.4, 4.8)
+
+
+def _figure(figsize=FIGSIZE_IN):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig, path, *, dpi: int, metadata: dict | None) -> Path:
+    md = {str(k): str(v) for k, v in (metadata or {}).items()}
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi, metadata=md)
+    return Path(path)
+
+
+def _edges(centres_mm: np.ndarray) -> np.ndarray:
+    """Cell edges around (possibly uneven) centres, for pcolormesh."""
+    c = np.asarray(centres_mm, dtype=float)
+    if c.size == 1:
+        return np.array([c[0] - 0.5, c[0] + 0.5])
+    mid = (c[1:] + c[:-1]) / 2
+    return np.concatenate([[c[0] - (mid[0] - c[0])], mid, [c[-1] + (c[-1] - mid[-1])]])
+
+
+def bmode_db(rf_frame, *, dynamic_range_db: float = 50.0) -> np.ndarray:
+    """Log-compressed envelope of one RF frame, in dB below its maximum.
+
+    Parameters
+    ----------
+    rf_frame : (n_lines, n_samples) array
+        One frame of RF A-lines.
+    dynamic_range_db : float
+        Values below ``-dynamic_range_db`` are clipped to it.
+
+    Returns
+    -------
+    (n_samples, n_lines) array in [-dynamic_range_db, 0] dB (image orientation).
+    """
+    from scipy.signal import hilbert
+
+    rf = np.asarray(rf_frame, dtype=np.float64)
+    if rf.ndim != 2:
+        raise ValueError(f"rf_frame has shape {rf.shape}, expected (n_lines, n_samples)")
+    if not dynamic_range_db > 0:
+        raise ValueError(f"{dynamic_range_db=} must be > 0")
+    envelope = np.abs(hilbert(rf, axis=-1))   # analytic-signal magnitude along each line
+    peak = envelope.max()
+    if peak <= 0:
+        return np.full(rf.shape[::-1], -float(dynamic_range_db))
+    db = 20.0 * np.log10(np.maximum(envelope / peak, 10 ** (-dynamic_range_db / 20)))
+    return db.T
+
+
+def _image(path, image, *, depth_m, lateral_m, title, label, cmap, dpi, metadata, norm=None,
+           vmin=None, vmax=None, note=None) -> Path:
+    img = np.asarray(image, dtype=float)
+    depth_mm = np.asarray(depth_m, dtype=float) * 1e3
+    lat_mm = np.asarray(lateral_m, dtype=float) * 1e3
+    if img.shape != (depth_mm.size, lat_mm.size):
+        raise ValueError(f"image has shape {img.shape}, expected (n_depths={depth_mm.size}, "
+                         f"n_lines={lat_mm.size})")
+    fig = _figure()
+    ax = fig.add_subplot()
+    masked = np.ma.masked_invalid(img)
+    kw = dict(cmap=cmap, shading="flat")
+    kw.update(dict(norm=norm) if norm is not None else dict(vmin=vmin, vmax=vmax))
+    mesh = ax.pcolormesh(_edges(lat_mm), _edges(depth_mm), masked, rasterized=True, **kw)
+    ax.set_ylim(_edges(depth_mm)[-1], _edges(depth_mm)[0])   # depth grows downwards
+    ax.set_xlabel("lateral position (mm)")
+    ax.set_ylabel("depth (mm)")
+    ax.set_title(title)
+    ax.set_aspect("equal" if _aspect_ok(depth_mm, lat_mm) else "auto")
+    bar = fig.colorbar(mesh, ax=ax, label=label)
+    if norm is not None:  # log scale: plain numbers (0.5, 1, 2), not powers of ten
+        from matplotlib.ticker import FuncFormatter
+
+        fmt = FuncFormatter(lambda v, _: f"{v:.3g}")
+        bar.ax.yaxis.set_major_formatter(fmt)
+        bar.ax.yaxis.set_minor_formatter(fmt)
+    if note:
+        fig.text(0.01, 0.01, note, fontsize=7, color="0.3")
+    return _save(fig, path, dpi=dpi, metadata=metadata)
+
+
+def _aspect_ok(depth_mm, lat_mm) -> bool:
+    h = np.ptp(depth_mm) or 1.0
+    w = np.ptp(lat_mm) or 1.0
+    return 0.3 < h / w < 3.0
+
+
+def _limits(values, lo_pct=2.0, hi_pct=98.0, *, positive=False):
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v) & ((v > 0) if positive else True)]
+    if v.size == 0:
+        return (1.0, 10.0) if positive else (0.0, 1.0)
+    lo, hi = np.percentile(v, [lo_pct, hi_pct])
+    if not hi > lo:
+        lo, hi = (lo / 2, lo * 2) if positive else (lo - 0.5, lo + 0.5)
+    return float(lo), float(hi)
+
+
+def write_bmode(path, rf_frame, *, depth_m, lateral_m, dynamic_range_db: float = 50.0,
+                title: str = "B-mode", dpi: int = 100, metadata=None) -> Path:
+    """B-mode image of one RF frame (log-compressed envelope over ``dynamic_range_db``)."""
+    db = bmode_db(rf_frame, dynamic_range_db=dynamic_range_db)
+    return _image(path, db, depth_m=depth_m, lateral_m=lateral_m, title=title,
+                  label="echo amplitude (dB)", cmap="gray", vmin=-dynamic_range_db, vmax=0.0,
+                  dpi=dpi, metadata=metadata)
+
+
+def write_strain(path, strain, *, depth_m, lateral_m, title: str = "axial strain",
+                 dpi: int = 100, metadata=None, note=None) -> Path:
+    """Axial strain image ``(n_depths, n_lines)`` (dimensionless; shown in percent)."""
+    pct = np.asarray(strain, dtype=float) * 100.0
+    lo, hi = _limits(pct)
+    return _image(path, pct, depth_m=depth_m, lateral_m=lateral_m, title=title,
+                  label="axial strain (%), + = extension", cmap="gray", vmin=lo, vmax=hi,
+                  dpi=dpi, metadata=metadata, note=note)
+
+
+def write_stiffness(path, relative_stiffness, *, depth_m, lateral_m,
+                    title: str = "relative stiffness (elastogram)", dpi: int = 100,
+                    metadata=None, note=None) -> Path:
+    """Relative stiffness ``(n_elements, n_lines)`` on a logarithmic colour scale.
+
+    Values that are not positive and finite are left blank (masked).
+    """
+    from matplotlib.colors import LogNorm
+
+    img = np.asarray(relative_stiffness, dtype=float)
+    img = np.where(np.isfinite(img) & (img > 0), img, np.nan)
+    lo, hi = _limits(img, 1.0, 99.0, positive=True)
+    return _image(path, img, depth_m=depth_m, lateral_m=lateral_m, title=title,
+                  label="relative stiffness (log scale)", cmap="viridis",
+                  norm=LogNorm(vmin=lo, vmax=hi), dpi=dpi, metadata=metadata, note=note)
+
+
+def write_coherence(path, coherence, *, depth_m, lateral_m,
+                    title: str = "coherence over the identification band", dpi: int = 100,
+                    metadata=None) -> Path:
+    """Coherence image ``(n_elements, n_lines)`` on [0, 1]."""
+    return _image(path, coherence, depth_m=depth_m, lateral_m=lateral_m, title=title,
+                  label="coherence", cmap="magma", vmin=0.0, vmax=1.0, dpi=dpi,
+                  metadata=metadata)
+
+
+def write_curves(path, panels, *, title: str = "", dpi: int = 100, metadata=None,
+                 figsize=(6.4, 4.8)) -> Path:
+    """Line plots, one panel per entry of ``panels``.
+
+    ``panels``: list of dicts with ``x`` (array), ``curves`` (list of ``(label, y)``),
+    ``xlabel``, ``ylabel`` and optional ``logy`` (bool), ``ylim``, ``band`` (an ``(lo, hi)``
+    span of x to shade).
+    """
+    fig = _figure(figsize)
+    axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, p in zip(axes, panels):
+        x = np.asarray(p["x"], dtype=float)
+        for label, y in p["curves"]:
+            ax.plot(x, np.asarray(y, dtype=float), label=label, linewidth=1.0)
+        if p.get("logy"):
+            ax.set_yscale("log")
+        if p.get("ylim") is not None:
+            ax.set_ylim(*p["ylim"])
+        if p.get("band") is not None:
+            ax.axvspan(*p["band"], color="0.85", zorder=0, label="band used")
+        ax.set_ylabel(p.get("ylabel", ""))
+        ax.grid(True, linewidth=0.3)
+        if len(p["curves"]) > 1 or p.get("band") is not None:
+            ax.legend(fontsize=7, loc="best")
+    axes[-1].set_xlabel(panels[-1].get("xlabel", ""))
+    if title:
+        axes[0].set_title(title)
+    return _save(fig, path, dpi=dpi, metadata=metadata)

@@ -1,0 +1,231 @@
+"""The batch runner: many scans, one folder each, an append-only manifest, resumable.
+
+``run_batch(inputs, out_dir, config)``:
+
+1. expands the inputs (files, folders, glob patterns) into scans, each with its own folder
+   ``out_dir/<name>/`` (the file's stem, made unique);
+2. skips a scan whose last manifest record is ``ok`` with the same input hash,
+   configuration hash and code version, and whose outputs all exist;
+3. runs the others on the chosen executor, one task per scan; each task opens its own
+   files and returns a record, ``ok`` or ``failed`` with its error (one bad file never
+   stops the batch);
+4. appends each record to ``manifest.jsonl`` as it arrives (flush + fsync), then writes
+   ``index.html`` linking every scan's report.
+
+A batch killed at any point (even SIGKILL) leaves finished scans complete and recorded,
+and no half-written product under its final name; rerunning the same command finishes the
+rest without recomputing them (the stages of an interrupted scan that did finish are
+skipped too).
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import glob
+import hashlib
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+
+from vibroelasto.errors import ConfigError, InputError
+from vibroelasto.pipeline.config import PipelineConfig
+from vibroelasto.pipeline.hashing import code_version, config_sha256, file_sha256
+from vibroelasto.pipeline.manifest import Manifest
+from vibroelasto.pipeline.runner import ALL_PRODUCTS
+
+#: Suffixes a folder's files must have to join a batch (explicit files always join).
+INPUT_SUFFIXES = (".h5", ".hdf5", ".hdf", ".uff", ".rf", ".mat", ".npz")
+INDEX_NAME = "index.html"
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def expand_inputs(inputs, *, exclude=()) -> list[Path]:
+    """Files, folders (their files with a known RF suffix, recursively) and glob patterns,
+    in the order given, each file once. A name that is none of these is kept, so that the
+    batch reports it as a failed scan."""
+    exclude = {Path(e).resolve() for e in exclude}
+    seen, out = set(), []
+
+    def add(p: Path):
+        r = p.resolve()
+        if r in seen or any(r == e or e in r.parents for e in exclude):
+            return
+        seen.add(r)
+        out.append(p)
+
+    for item in inputs:
+        s = str(item)
+        p = Path(s)
+        if p.is_dir():
+            for f in sorted(p.rglob("*")):
+                if f.is_file() and f.suffix.lower() in INPUT_SUFFIXES \
+                        and not any(part.startswith(".") for part in f.relative_to(p).parts):
+                    add(f)
+        elif p.exists() or not glob.has_magic(s):
+            add(p)
+        else:
+            matches = sorted(glob.glob(s, recursive=True))
+            if not matches:
+                raise ConfigError(f"pattern {s!r} matches no file")
+            for m in matches:
+                if Path(m).is_file():
+                    add(Path(m))
+    if not out:
+        raise ConfigError(f"no input files found in {', '.join(map(str, inputs))}; give "
+                          f"files, folders (with {', '.join(INPUT_SUFFIXES)} files) or globs")
+    return out
+
+
+def scan_names(paths) -> list[str]:
+    """A folder name per input: its stem, with a short path hash when stems repeat."""
+    stems = [p.stem or p.name for p in paths]
+    counts = {s: stems.count(s) for s in stems}
+    return [s if counts[s] == 1 else
+            f"{s}-{hashlib.sha256(str(p.resolve()).encode()).hexdigest()[:8]}"
+            for s, p in zip(stems, paths)]
+
+
+@dataclass(frozen=True)
+class ScanTask:
+    """One scan of a batch: everything a worker needs (picklable)."""
+    input: str
+    scan: str
+    folder: str
+    batch_folder: str
+    config: PipelineConfig
+    previous: dict | None = None
+    progress: bool = False
+
+
+def _outputs_rel(task: ScanTask) -> dict:
+    return {p: f"{task.scan}/{p}" for p in ALL_PRODUCTS}
+
+
+def _done(task: ScanTask, sha: str) -> bool:
+    prev = task.previous
+    if not prev or prev.get("status") != "ok":
+        return False
+    if (prev.get("input_sha256"), prev.get("config_sha256"), prev.get("code_version")) != \
+            (sha, config_sha256(task.config, "image"), code_version()):
+        return False
+    batch = Path(task.batch_folder)
+    return all((batch / rel).is_file() for rel in (prev.get("outputs") or {}).values()) \
+        and bool(prev.get("outputs"))
+
+
+def process_scan(task: ScanTask) -> dict:
+    """Run (or skip) one scan; never raises for a bad input: returns its record.
+
+    ``status`` is ``ok``, ``failed`` (with ``error``) or ``skipped`` (already done; a
+    skipped scan adds no manifest record).
+    """
+    from vibroelasto.pipeline.runner import run_scan
+
+    started, t0 = _now(), time.perf_counter()
+    record = {"input": task.input, "scan": task.scan, "input_sha256": None,
+              "config_sha256": config_sha256(task.config, "image"),
+              "code_version": code_version(), "outputs": {}, "status": "failed",
+              "error": None, "started_utc": started}
+    try:
+        sha = file_sha256(task.input)
+        record["input_sha256"] = sha
+        if _done(task, sha):
+            return {**task.previous, "status": "skipped"}
+        run = run_scan(task.input, task.folder, task.config, progress=task.progress,
+                       input_sha256=sha)
+        record.update(status="ok", outputs=_outputs_rel(task), figures=run["figures"],
+                      stages=run["stages"])
+    except FileNotFoundError as exc:
+        record["error"] = f"InputError: {exc.filename or task.input}: no such file"
+    except (InputError, ValueError, OSError, ImportError) as exc:
+        record["error"] = f"{type(exc).__name__}: {exc}"
+    except Exception as exc:  # a bug, not bad input: keep the traceback's last frames
+        tb = traceback.format_exc(limit=-3).strip().replace("\n", " | ")
+        record["error"] = f"internal error {type(exc).__name__}: {exc} [{tb}]"
+    if record["status"] == "failed":
+        _remove_if_empty(Path(task.folder))
+    record["finished_utc"] = _now()
+    record["elapsed_s"] = round(time.perf_counter() - t0, 3)
+    return record
+
+
+def _remove_if_empty(folder: Path) -> None:
+    try:
+        folder.rmdir()  # only succeeds when nothing was written there
+    except OSError:
+        pass
+
+
+@dataclass(frozen=True)
+class BatchSummary:
+    n_scans: int
+    n_ok: int
+    n_failed: int
+    n_skipped: int
+    elapsed_s: float
+    out: str
+    manifest: str
+    index: str
+    failed: tuple   # (input, error) pairs
+
+    def as_dict(self) -> dict:
+        return {k: (list(map(list, v)) if k == "failed" else v)
+                for k, v in self.__dict__.items()}
+
+
+def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None = None,
+              executor: str | None = None, workers: int | None = None,
+              scheduler: str | None = None) -> BatchSummary:
+    """Run the pipeline over ``inputs`` into ``out_dir``; see the module docstring.
+
+    ``executor``, ``workers``, ``scheduler`` default to the configuration's ``[batch]``.
+    """
+    from vibroelasto.io.progress import progress_bar
+    from vibroelasto.pipeline.executors import run_tasks
+    from vibroelasto.pipeline.report import write_batch_index
+
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    b = config.batch
+    executor = b.executor if executor is None else executor
+    workers = b.workers if workers is None else workers
+    scheduler = b.scheduler if scheduler is None else scheduler
+    paths = expand_inputs(inputs, exclude=[out])
+    manifest = Manifest(out)
+    last = manifest.last_by_input()
+    tasks = [ScanTask(input=str(p), scan=name, folder=str(out / name),
+                      batch_folder=str(out), config=config, previous=last.get(str(p)))
+             for p, name in zip(paths, scan_names(paths))]
+    status = {t.input: (last.get(t.input) or {}) for t in tasks}
+    n_ok = n_failed = n_skipped = 0
+    failed = []
+    with progress_bar(total=len(tasks), desc="batch", unit="scan", enabled=progress) as bar:
+        for task, rec in run_tasks(process_scan, tasks, executor=executor, workers=workers,
+                                   scheduler=scheduler):
+            if rec.get("status") == "skipped":
+                n_skipped += 1
+                rec = {**rec, "status": "ok"}
+            else:
+                rec = {"input": task.input, "scan": task.scan, **rec}
+                manifest.append(rec)
+                if rec["status"] == "ok":
+                    n_ok += 1
+                else:
+                    n_failed += 1
+                    failed.append((task.input, rec.get("error")))
+            status[task.input] = rec
+            bar.update(1)
+    entries = [{"scan": t.scan, "input": t.input, "folder": t.folder,
+                "status": status[t.input].get("status", "pending"),
+                "error": status[t.input].get("error"),
+                "figures": status[t.input].get("figures")} for t in tasks]
+    index = write_batch_index(out / INDEX_NAME, entries)
+    return BatchSummary(n_scans=len(tasks), n_ok=n_ok, n_failed=n_failed, n_skipped=n_skipped,
+                        elapsed_s=round(time.perf_counter() - t0, 3), out=str(out),
+                        manifest=str(manifest.path), index=str(index), failed=tuple(failed))

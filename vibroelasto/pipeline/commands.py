@@ -1,0 +1,249 @@
+"""``vibroelasto run``, ``batch``, ``demo``, ``image`` and ``config``."""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from vibroelasto.errors import ConfigError
+
+
+def _config_args(p) -> None:
+    p.add_argument("--config", type=Path, metavar="FILE.toml",
+                   help="configuration file (see `vibroelasto config --dump-defaults`)")
+    p.add_argument("--set", dest="overrides", action="append", default=[],
+                   metavar="SECTION.KEY=VALUE",
+                   help="override one setting, e.g. --set track.window_m=0.002 (repeatable; "
+                        "wins over the file)")
+    p.add_argument("--json", action="store_true", help="machine-readable summary on stdout")
+    p.add_argument("--no-progress", dest="progress", action="store_false", default=None,
+                   help="no progress bars (they show only on a terminal anyway)")
+
+
+def _load(args, extra=None):
+    from vibroelasto.pipeline.config import load_config
+
+    overrides = dict(extra or {})
+    if args.overrides:
+        from vibroelasto.pipeline.config import parse_override
+
+        overrides.update(parse_override(o) for o in args.overrides)
+    return load_config(args.config, overrides=overrides)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("run", help="the whole pipeline on one scan",
+                       description="Ingest, track, compensate, identify and image one RF file "
+                                   "(any supported format). Writes DIR/rf.h5, "
+                                   "displacement.h5, compensated.h5, results.h5, "
+                                   "elastogram.png (and the other images), report.html and "
+                                   "summary.json. A stage whose products are current (same "
+                                   "input, configuration and code) is skipped.")
+    p.add_argument("input", type=Path, help="RF file: .h5 (native or UFF), .uff, .rf, .mat, "
+                                            ".npz")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR")
+    p.add_argument("--force", action="store_true", help="rerun every stage")
+    _config_args(p)
+    p.set_defaults(handler=_run)
+
+    p = sub.add_parser("batch", help="the pipeline over many scans (resumable)",
+                       description="Run the pipeline over files, folders and glob patterns, "
+                                   "one task per scan, each into DIR/<scan>/. "
+                                   "DIR/manifest.jsonl records every attempt; a rerun skips "
+                                   "finished scans; a failed scan is recorded with its error "
+                                   "and the rest go on (exit 1 if any failed). "
+                                   "DIR/index.html links every report.")
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="files, folders or globs "
+                                                                "(quote globs: 'data/*.h5')")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR")
+    p.add_argument("--executor", choices=("serial", "processes", "dask"),
+                   help="where scans run (default processes, or [batch].executor)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="worker processes (default: one per CPU core)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (implies "
+                        "--executor dask); without it dask starts a local cluster")
+    _config_args(p)
+    p.set_defaults(handler=_batch)
+
+    p = sub.add_parser("demo", help="simulate the three-layer phantom and run the pipeline",
+                       description="Simulate the default three-layer phantom (a stiff layer "
+                                   "between two soft ones) scanned with the hand-held probe "
+                                   "and the PI vibration absorber, then run the whole "
+                                   "pipeline on it.")
+    p.add_argument("--out", type=Path, default=Path("demo_output"), metavar="DIR")
+    p.add_argument("--absorber", choices=("none", "passive", "dr", "pi"), default="pi")
+    p.add_argument("--seed", type=int, default=1)
+    _config_args(p)
+    p.set_defaults(handler=_demo)
+
+    p = sub.add_parser("image", help="images and report from results.h5",
+                       description="Draw the elastogram, coherence, B-mode and strain images "
+                                   "and the report from a scan folder's products "
+                                   "(results.h5 with rf.h5 and displacement.h5 beside it).")
+    p.add_argument("results", type=Path, help="results.h5 (its folder must hold rf.h5 and "
+                                              "displacement.h5)")
+    p.add_argument("--out", type=Path, metavar="DIR",
+                   help="where the images go (default: the folder of results.h5)")
+    _config_args(p)
+    p.set_defaults(handler=_image)
+
+    p = sub.add_parser("config", help="print the default or the effective configuration",
+                       description="Print the pipeline configuration as TOML: the defaults "
+                                   "(--dump-defaults), or those of --config FILE with --set "
+                                   "overrides applied, validated.")
+    p.add_argument("--dump-defaults", action="store_true",
+                   help="print every setting at its default, with its meaning")
+    p.add_argument("--config", type=Path, metavar="FILE.toml")
+    p.add_argument("--set", dest="overrides", action="append", default=[],
+                   metavar="SECTION.KEY=VALUE")
+    p.add_argument("--json", action="store_true", help="as JSON instead of TOML")
+    p.set_defaults(handler=_config)
+
+
+def _figures_lines(fig: dict) -> list[str]:
+    s, rs = fig.get("scan", {}), fig.get("relative_stiffness", {})
+    tr, coh = fig.get("tracking", {}), fig.get("coherence", {})
+    out = [f"  scan: {s.get('n_frames')} frames x {s.get('n_lines')} lines x "
+           f"{s.get('n_samples')} samples, {s.get('duration_s', 0):.3g} s",
+           f"  relative stiffness ({fig.get('method')}): median {_g(rs.get('median'))}, "
+           f"5-95 % {_g(rs.get('p5'))}-{_g(rs.get('p95'))}; coherence median "
+           f"{_g(coh.get('median'))}",
+           f"  tracking: lost windows {_pct(tr.get('lost_window_fraction'))}, median "
+           f"correlation {_g(tr.get('median_correlation'), '.4f')}"]
+    t = fig.get("truth")
+    if t:
+        errs = ", ".join(f"{r['true_relative_modulus']:g}x at "
+                         f"{r['depth_range_m'][0] * 1e3:.0f}-{r['depth_range_m'][1] * 1e3:.0f}"
+                         f" mm: {_pct(r['relative_error'], '+.1%')}" for r in t["regions"])
+        out.append(f"  against truth: error per region {errs}")
+        out.append(f"  CNR {_g(t.get('cnr'))}, SNRe {_g(t.get('snr_e'))} (definitions in "
+                   "the report)")
+    return out
+
+
+def _g(v, spec=".3g"):
+    return "n/a" if v is None else format(v, spec)
+
+
+def _pct(v, spec=".2%"):
+    return "n/a" if v is None else format(v, spec)
+
+
+def _run(args) -> int:
+    from vibroelasto.cli import print_json
+    from vibroelasto.pipeline.runner import run_scan
+
+    config = _load(args)
+    t0 = time.perf_counter()
+    run = run_scan(args.input, args.out, config, force=args.force, progress=args.progress)
+    run["elapsed_s"] = round(time.perf_counter() - t0, 3)
+    if args.json:
+        print_json(run)
+        return 0
+    ran = [n for n, s in run["stages"].items() if s["ran"]]
+    skipped = [n for n, s in run["stages"].items() if not s["ran"]]
+    print(f"{args.input} -> {args.out}/ in {run['elapsed_s']:.1f} s "
+          f"(ran: {', '.join(ran) or 'nothing'}"
+          f"{'; skipped, up to date: ' + ', '.join(skipped) if skipped else ''})")
+    for line in _figures_lines(run["figures"]):
+        print(line)
+    print(f"  elastogram: {Path(args.out) / 'elastogram.png'}; report: "
+          f"{Path(args.out) / 'report.html'}")
+    return 0
+
+
+def _batch(args) -> int:
+    from vibroelasto.cli import print_json
+    from vibroelasto.pipeline.batch import run_batch
+
+    extra = {}
+    if args.executor:
+        extra["batch.executor"] = args.executor
+    if args.workers is not None:
+        extra["batch.workers"] = args.workers
+    if args.scheduler:
+        extra["batch.scheduler"] = args.scheduler
+        if args.executor not in (None, "dask"):
+            raise ConfigError(f"--scheduler needs --executor dask, not {args.executor}")
+        extra["batch.executor"] = "dask"
+    config = _load(args, extra)
+    summary = run_batch(args.inputs, args.out, config, progress=args.progress)
+    if args.json:
+        print_json(summary.as_dict())
+    else:
+        print(f"batch of {summary.n_scans} scans into {summary.out}/ in "
+              f"{summary.elapsed_s:.1f} s: {summary.n_ok} ok, {summary.n_skipped} already "
+              f"done (skipped), {summary.n_failed} failed")
+        for inp, err in summary.failed:
+            print(f"  FAILED {inp}: {err}", file=sys.stderr)
+        print(f"  manifest: {summary.manifest}; index: {summary.index}")
+    return 1 if summary.n_failed else 0
+
+
+def _demo(args) -> int:
+    from vibroelasto.cli import print_json
+    from vibroelasto.pipeline.demo import run_demo
+
+    config = _load(args)
+    out = run_demo(args.out, config, absorber=args.absorber, seed=args.seed,
+                   progress=args.progress)
+    if args.json:
+        print_json(out)
+        return 0
+    print(f"simulated {out['scan_file']} ({out['scan_description']}) in "
+          f"{out['simulate_s']:.1f} s; pipeline in {out['pipeline_s']:.1f} s")
+    for line in _figures_lines(out["run"]["figures"]):
+        print(line)
+    print(f"elastogram: {out['elastogram']}")
+    print(f"report:     {out['report']}  (open it in a browser)")
+    return 0
+
+
+def _image(args) -> int:
+    from vibroelasto.cli import print_json
+    from vibroelasto.pipeline.imaging import render_scan
+    from vibroelasto.pipeline.provenance import read_provenance
+    from vibroelasto.pipeline.runner import params
+
+    folder = args.results.parent
+    for need in ("rf.h5", "displacement.h5"):
+        if not (folder / need).is_file():
+            raise ConfigError(f"{args.results}: the image command needs {need} beside it in "
+                              f"{folder}/ (as `vibroelasto run` writes them)")
+    if not args.results.is_file():
+        raise ConfigError(f"{args.results}: no such file")
+    out = args.out or folder
+    config = _load(args)
+    out.mkdir(parents=True, exist_ok=True)
+    prov = dict(read_provenance(args.results) or {})
+    from vibroelasto.io.native import provenance_attrs
+
+    prov.update(provenance_attrs(args.results, pipeline_stage="image"))
+    summary = render_scan(out, params(config, "image"), provenance=prov, config=config,
+                          input_path=prov.get("source", args.results),
+                          rf_path=folder / "rf.h5", displacement_path=folder / "displacement.h5",
+                          results_path=args.results)
+    if args.json:
+        print_json({"out": str(out), **summary})
+    else:
+        print(f"wrote {', '.join(summary['products'])} in {out}/")
+    return 0
+
+
+def _config(args) -> int:
+    from vibroelasto.cli import print_json
+    from vibroelasto.pipeline.config import default_config, load_config
+    from vibroelasto.pipeline.toml_out import dump_toml
+
+    if args.dump_defaults and (args.config or args.overrides):
+        raise ConfigError("--dump-defaults prints the defaults alone; leave out --config "
+                          "and --set (or drop --dump-defaults to see their effect)")
+    config = default_config() if args.dump_defaults else \
+        load_config(args.config, overrides=args.overrides)
+    if args.json:
+        print_json(config.as_dict())
+    else:
+        sys.stdout.write(dump_toml(config))
+    return 0
+

@@ -1,0 +1,123 @@
+"""Where a batch's scans run: in this process, a local process pool, or dask.distributed.
+
+Every executor takes picklable tasks and a module-level function, and yields
+``(task, result)`` pairs in completion order; the coordinating process (the only one that
+writes the manifest) consumes them as they come. A worker that dies (killed, out of
+memory) fails the tasks it held; the others go on.
+"""
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import sys
+from typing import Callable, Iterable, Iterator
+
+from vibroelasto.errors import ConfigError
+
+DASK_EXTRA = "pip install 'vibroelasto[dask]'"
+
+
+def default_workers() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+               else (os.cpu_count() or 1))
+
+
+def _die_with_parent() -> None:
+    """Worker initializer: on Linux, receive SIGKILL when the coordinating process dies,
+    so no orphan keeps writing into a batch folder after ``kill -9`` of the batch."""
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):  # not glibc: workers may then outlive the parent
+            pass
+
+
+def run_serial(fn: Callable, tasks: Iterable) -> Iterator:
+    for task in tasks:
+        yield task, fn(task)
+
+
+def run_processes(fn: Callable, tasks: Iterable, *, workers: int) -> Iterator:
+    """A ``ProcessPoolExecutor`` (spawned workers: no state inherited from the parent)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    tasks = list(tasks)
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                             initializer=_die_with_parent) as pool:
+        futures = {pool.submit(fn, t): t for t in tasks}
+        for fut in as_completed(futures):
+            task = futures[fut]
+            try:
+                result = fut.result()
+            except BrokenProcessPool:
+                result = {"status": "failed",
+                          "error": "a worker process died (killed, or out of memory) while "
+                                   "this scan was queued or running"}
+            yield task, result
+
+
+def dask_client(*, scheduler: str = "", workers: int = 0):
+    """A dask.distributed ``Client``: to ``scheduler``, or a LocalCluster on 127.0.0.1 with
+    ``workers`` single-threaded worker processes."""
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError as exc:
+        raise ImportError(f"the dask executor needs dask.distributed ({exc}); install it with "
+                          f"{DASK_EXTRA}") from None
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError) as exc:
+            raise ConfigError(f"--scheduler {scheduler}: cannot connect to the Dask scheduler "
+                              f"({exc}); start one with `dask scheduler` and workers with "
+                              f"`dask worker {scheduler}`, or leave --scheduler out to run a "
+                              "local cluster") from None
+    cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
+                           processes=True, host="127.0.0.1", dashboard_address=None,
+                           silence_logs=40)
+    client = Client(cluster)
+    client._vibroelasto_cluster = cluster  # closed with the client below
+    return client
+
+
+def run_dask(fn: Callable, tasks: Iterable, *, scheduler: str = "", workers: int = 0) \
+        -> Iterator:
+    """One dask task per scan; each worker opens its own files (paths must be visible
+    to the workers, for example on a shared file system)."""
+    from dask.distributed import as_completed
+
+    tasks = list(tasks)
+    client = dask_client(scheduler=scheduler, workers=workers)
+    try:
+        futures = client.map(fn, tasks, pure=False)
+        by_key = {f.key: t for f, t in zip(futures, tasks)}
+        for fut in as_completed(futures):
+            task = by_key[fut.key]
+            try:
+                result = fut.result()
+            except Exception as exc:  # KilledWorker, lost connection: this scan failed
+                result = {"status": "failed",
+                          "error": f"dask: {type(exc).__name__}: {exc}"}
+            yield task, result
+    finally:
+        cluster = getattr(client, "_vibroelasto_cluster", None)
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def run_tasks(fn: Callable, tasks: Iterable, *, executor: str, workers: int = 0,
+              scheduler: str = "") -> Iterator:
+    """Dispatch to the named executor (``serial``, ``processes``, ``dask``)."""
+    if executor == "serial":
+        return run_serial(fn, tasks)
+    if executor == "processes":
+        return run_processes(fn, tasks, workers=workers or default_workers())
+    if executor == "dask":
+        return run_dask(fn, tasks, scheduler=scheduler, workers=workers)
+    raise ConfigError(f"executor={executor!r} must be serial, processes or dask")

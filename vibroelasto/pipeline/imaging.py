@@ -1,0 +1,193 @@
+"""The image stage: PNG images, ``summary.json`` and ``report.html`` of one scan folder.
+
+Reads ``rf.h5`` (a B-mode frame, the probe record, the truth), ``displacement.h5`` (strain,
+tracking quality) and ``results.h5`` (the elastogram, coherence, transfer functions); the
+numerics come from the stage packages (``tracking.axial_strain``) and
+:mod:`vibroelasto.pipeline.metrics`; the drawing from :mod:`vibroelasto.io.images`.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from vibroelasto.io import images
+from vibroelasto.io.atomic import write_text_atomic
+from vibroelasto.pipeline.manifest import json_safe
+
+DEFINITIONS = {
+    "cnr": "CNR = sqrt(2 (m_t - m_b)^2 / (s_t^2 + s_b^2)), with m and s the mean and standard "
+           "deviation of the relative stiffness in the target region t (the region whose true "
+           "modulus differs most from the background's) and the background b (the largest "
+           "region).",
+    "snr_e": "SNRe = |mean(strain)| / std(strain) over the background region of the strain "
+             "image (a region of uniform true modulus).",
+    "error": "Relative stiffness error of region r = median(a E_est) / E_true - 1 over the "
+             "region's elements, with E_est scaled by the one factor a = exp(median(log E_true "
+             "- log E_est)) over all elements (the estimate is relative: its scale is "
+             "arbitrary). Elements whose extent crosses a boundary are left out.",
+    "lost": "Lost tracking windows: the fraction of estimates (frames 1.., all lines and "
+            "windows) the tracker flagged as outliers (low correlation or broken continuity).",
+}
+
+
+def strain_frame(displacement_m: np.ndarray, requested: int) -> int:
+    """``requested``, or (-1) the frame of largest total compression: the largest
+    |median over lines of (deepest - shallowest window displacement)|."""
+    n = displacement_m.shape[0]
+    if requested >= 0:
+        return min(requested, n - 1)
+    total = np.median(displacement_m[:, :, -1] - displacement_m[:, :, 0], axis=1)
+    return int(np.argmax(np.abs(total)))
+
+
+def _report_lines(requested, n_lines: int) -> list[int]:
+    if requested:
+        return sorted({min(int(i), n_lines - 1) for i in requested})
+    return sorted({int(round(f * (n_lines - 1))) for f in (0.25, 0.5, 0.75)})
+
+
+def _finite_stats(a) -> dict:
+    v = np.asarray(a, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return {"median": None, "p5": None, "p95": None}
+    p5, med, p95 = np.percentile(v, [5, 50, 95])
+    return {"median": float(med), "p5": float(p5), "p95": float(p95)}
+
+
+def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_path=None,
+                displacement_path=None, results_path=None) -> dict:
+    """Write the images, ``summary.json`` and ``report.html`` of the scan folder ``out``.
+
+    The products read default to ``out/rf.h5``, ``out/displacement.h5``,
+    ``out/results.h5``. Returns the summary (the key figures and the products written).
+    """
+    from vibroelasto.io.displacement import read_displacement
+    from vibroelasto.io.native import read_native
+    from vibroelasto.io.results import read_results
+    from vibroelasto.tracking import axial_strain
+
+    out = Path(out)
+    md = {k: str(v) for k, v in provenance.items()}
+    rf_path = out / "rf.h5" if rf_path is None else Path(rf_path)
+    displacement_path = out / "displacement.h5" if displacement_path is None \
+        else Path(displacement_path)
+    results_path = out / "results.h5" if results_path is None else Path(results_path)
+    with read_native(rf_path) as scan:
+        bf = min(p.bmode_frame, scan.n_frames - 1)
+        frame = scan.frames(bf, bf + 1)[0]
+        rf_depth_m, lateral_m = scan.depth_m, scan.lateral_positions_m
+        probe_record = scan.probe_displacement_m
+        truth = scan.truth
+        truth_probe = None if truth is None else np.asarray(truth.probe_displacement_m)
+        truth_img = None if truth is None else (np.asarray(truth.relative_modulus),
+                                                np.asarray(truth.relative_modulus_depth_m))
+        scan_info = {"n_frames": scan.n_frames, "n_lines": scan.n_lines,
+                     "n_samples": scan.n_samples, "frame_rate_hz": scan.frame_rate_hz,
+                     "duration_s": scan.n_frames / scan.frame_rate_hz,
+                     "sampling_frequency_hz": scan.sampling_frequency_hz,
+                     "center_frequency_hz": scan.center_frequency_hz,
+                     "depth_range_m": [float(rf_depth_m[0]), float(rf_depth_m[-1])]}
+    disp = read_displacement(displacement_path)
+    res = read_results(results_path)
+
+    sf = strain_frame(disp.displacement_m, p.strain_frame)
+    strain = np.asarray(axial_strain(disp.displacement_m[sf:sf + 1], disp.depth_m,
+                                     n_windows=p.strain_windows))[0].T  # (n_windows, n_lines)
+    written = {}
+    written["bmode.png"] = images.write_bmode(
+        out / "bmode.png", frame, depth_m=rf_depth_m, lateral_m=lateral_m,
+        dynamic_range_db=p.dynamic_range_db, title=f"B-mode, frame {bf}", dpi=p.dpi,
+        metadata=md)
+    written["strain.png"] = images.write_strain(
+        out / "strain.png", strain, depth_m=disp.depth_m, lateral_m=disp.lateral_m,
+        title=f"axial strain, frame {sf} against frame 0 (t = {disp.time_s[sf]:.3f} s)",
+        dpi=p.dpi, metadata=md)
+    method = str(getattr(res, "method", ""))
+    written["elastogram.png"] = images.write_stiffness(
+        out / "elastogram.png", res.relative_stiffness, depth_m=res.element_depth_m,
+        lateral_m=res.lateral_m, title=f"relative stiffness ({method})", dpi=p.dpi,
+        metadata=md)
+    written["coherence.png"] = images.write_coherence(
+        out / "coherence.png", res.coherence, depth_m=res.element_depth_m,
+        lateral_m=res.lateral_m, dpi=p.dpi, metadata=md)
+
+    lines = _report_lines(p.report_lines, len(res.lateral_m))
+    tf_png = _transfer_plot(out, res, lines, p, md)
+    if tf_png is not None:
+        written["transfer_functions.png"] = tf_png
+    written["probe_motion.png"] = _probe_plot(out, disp, probe_record, truth_probe, p, md)
+
+    from vibroelasto.tracking import outlier_fraction
+
+    figures = {
+        "scan": scan_info,
+        "method": method,
+        "relative_stiffness": _finite_stats(res.relative_stiffness),
+        "coherence": _finite_stats(res.coherence),
+        "tracking": {"lost_window_fraction": outlier_fraction(disp.outlier),
+                     "median_correlation": float(np.median(disp.correlation[1:]))},
+        "strain_frame": sf,
+        "truth": None,
+    }
+    if truth_img is not None:
+        from vibroelasto.pipeline.metrics import elastogram_quality
+
+        figures["truth"] = elastogram_quality(res.relative_stiffness, res.element_depth_m,
+                                              strain, disp.depth_m, *truth_img)
+    summary = json_safe({"provenance": provenance, "figures": figures,
+                         "products": sorted(written) + ["report.html", "summary.json"]})
+    from vibroelasto.pipeline.report import write_scan_report
+
+    write_scan_report(out / "report.html", summary=summary, images=written, lines=lines,
+                      config=config, input_path=input_path, provenance=provenance)
+    write_text_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _transfer_plot(out, res, lines, p, md):
+    freq = getattr(res, "frequency_hz", None)
+    mag = getattr(res, "transfer_magnitude", None)
+    coh = getattr(res, "coherence_spectrum", None)
+    if freq is None or mag is None:
+        return None
+    freq = np.asarray(freq)
+    mag = np.asarray(mag)
+    n_el = mag.shape[1]
+    picks = sorted({int(round(f * (n_el - 1))) for f in (0.1, 0.5, 0.9)})
+    depth_mm = np.asarray(res.element_depth_m) * 1e3
+    band = getattr(res, "band_hz", None)
+    band = None if band is None or np.size(band) != 2 else tuple(float(b) for b in band)
+    panels = []
+    for line in lines:
+        panels.append({"x": freq, "logy": True, "band": band,
+                       "ylabel": f"|H| line {line}",
+                       "curves": [(f"element at {depth_mm[e]:.1f} mm", mag[line, e])
+                                  for e in picks]})
+        if coh is not None:
+            panels.append({"x": freq, "ylim": (0, 1.05), "ylabel": "coherence",
+                           "curves": [(f"element at {depth_mm[e]:.1f} mm",
+                                       np.asarray(coh)[line, e]) for e in picks]})
+    panels[-1]["xlabel"] = "frequency (Hz)"
+    return images.write_curves(out / "transfer_functions.png", panels,
+                               title="transfer functions and coherence of chosen lines",
+                               dpi=p.dpi, metadata=md, figsize=(6.4, 2.0 * len(panels)))
+
+
+def _probe_plot(out, disp, probe_record, truth_probe, p, md):
+    t = np.asarray(disp.time_s)
+    curves = []
+    if probe_record is not None:
+        curves.append(("recorded probe displacement", np.asarray(probe_record) * 1e3))
+    if truth_probe is not None:
+        curves.append(("true probe displacement (simulation)", truth_probe * 1e3))
+    deep = np.median(disp.displacement_m[:, :, -1], axis=1) * 1e3
+    curves.append(("deepest window relative to the probe, sign reversed "
+                   "(= probe motion if the far end is fixed)", -deep))
+    return images.write_curves(
+        out / "probe_motion.png",
+        [{"x": t, "curves": curves, "ylabel": "axial displacement (mm)",
+          "xlabel": "time (s)"}],
+        title="probe motion (+ = into the tissue)", dpi=p.dpi, metadata=md)

@@ -1,0 +1,144 @@
+"""The per-scan report page and the batch index page (content; HTML helpers in io.report)."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from vibroelasto.io.report import esc, figure, table, write_page
+from vibroelasto.pipeline.provenance import html_meta
+
+CAPTIONS = {
+    "elastogram.png": "Relative stiffness (elastogram), logarithmic colour scale; depth and "
+                      "lateral position in mm.",
+    "bmode.png": "B-mode: log-compressed envelope of the RF (Hilbert transform), in dB below "
+                 "the brightest echo.",
+    "strain.png": "Axial strain (least-squares slope of the accumulated displacement over K "
+                  "windows) at the frame of largest compression.",
+    "coherence.png": "Coherence of each element's transfer function over the identification "
+                     "band (1 = a linear, noise-free relation).",
+    "transfer_functions.png": "Transfer-function magnitude and coherence of chosen lines, for "
+                              "elements near the top, middle and bottom; shaded: the band used.",
+    "probe_motion.png": "Probe-motion trace: the probe record or truth when the file has one, "
+                        "and the deepest window's motion relative to the probe.",
+}
+
+
+def _fmt(v, spec=".3g"):
+    if v is None:
+        return "n/a"
+    if isinstance(v, float):
+        return format(v, spec)
+    return str(v)
+
+
+def _key_figures(fig: dict) -> str:
+    s = fig.get("scan", {})
+    rs, coh, tr = fig.get("relative_stiffness", {}), fig.get("coherence", {}), \
+        fig.get("tracking", {})
+    rows = [
+        ("RF", f"{s.get('n_frames')} frames x {s.get('n_lines')} lines x "
+               f"{s.get('n_samples')} samples at {_fmt(s.get('frame_rate_hz'))} frames/s "
+               f"({_fmt(s.get('duration_s'))} s)"),
+        ("identification method", fig.get("method") or "n/a"),
+        ("relative stiffness, median [5th, 95th percentile]",
+         f"{_fmt(rs.get('median'))} [{_fmt(rs.get('p5'))}, {_fmt(rs.get('p95'))}]"),
+        ("coherence, median [5th, 95th percentile]",
+         f"{_fmt(coh.get('median'))} [{_fmt(coh.get('p5'))}, {_fmt(coh.get('p95'))}]"),
+        ("lost tracking windows", _fmt(tr.get("lost_window_fraction"), ".2%")
+         if tr.get("lost_window_fraction") is not None else "n/a"),
+        ("median peak correlation", _fmt(tr.get("median_correlation"), ".4f")),
+    ]
+    return table(("quantity", "value"), rows, left_columns=2)
+
+
+def _truth_section(truth: dict) -> str:
+    from vibroelasto.pipeline.imaging import DEFINITIONS
+
+    rows = []
+    for r in truth["regions"]:
+        lo, hi = r["depth_range_m"]
+        role = ("background" if r["region"] == truth.get("background_region") else
+                "target" if r["region"] == truth.get("target_region") else "")
+        rows.append((r["region"], role, f"{lo * 1e3:.1f}-{hi * 1e3:.1f}",
+                     _fmt(r["true_relative_modulus"]), _fmt(r["estimated"]),
+                     _fmt(r["relative_error"], "+.1%") if r["relative_error"] is not None
+                     else "n/a", r["n_pixels"]))
+    parts = [table(("region", "role", "depth (mm)", "true relative modulus",
+                    "estimated (scaled)", "error", "elements"), rows, left_columns=2),
+             f'<p class="def">{esc(DEFINITIONS["error"])}</p>',
+             f"<p>CNR = {_fmt(truth.get('cnr'))}</p>",
+             f'<p class="def">{esc(DEFINITIONS["cnr"])}</p>',
+             f"<p>SNRe = {_fmt(truth.get('snr_e'))}</p>",
+             f'<p class="def">{esc(DEFINITIONS["snr_e"])}</p>']
+    return "\n".join(parts)
+
+
+def write_scan_report(path, *, summary: dict, images: dict, lines, config, input_path,
+                      provenance: dict) -> Path:
+    """One self-contained HTML page for a scan (images embedded)."""
+    from vibroelasto.pipeline.imaging import DEFINITIONS
+
+    fig = summary["figures"]
+    sections = [(None, f"<p>Input: <code>{esc(input_path)}</code><br>Written by "
+                       f"{esc(provenance.get('created_by', ''))} "
+                       f"({esc(provenance.get('code_version', ''))}) at "
+                       f"{esc(provenance.get('created_utc', ''))} UTC</p>"),
+                ("Key figures", _key_figures(fig)
+                 + f'<p class="def">{esc(DEFINITIONS["lost"])}</p>')]
+    main = [n for n in ("elastogram.png", "bmode.png", "strain.png", "coherence.png")
+            if n in images]
+    sections.append(("Images", '<div class="figs">' + "".join(
+        figure(images[n], CAPTIONS[n]) for n in main) + "</div>"))
+    if "transfer_functions.png" in images:
+        sections.append((f"Transfer functions and coherence (lines {', '.join(map(str, lines))})",
+                         figure(images["transfer_functions.png"],
+                                CAPTIONS["transfer_functions.png"])))
+    sections.append(("Probe motion", figure(images["probe_motion.png"],
+                                            CAPTIONS["probe_motion.png"])))
+    if fig.get("truth"):
+        sections.append(("Against the ground truth", _truth_section(fig["truth"])))
+    if config is not None:
+        from vibroelasto.pipeline.config import STAGE_SECTIONS
+        from vibroelasto.pipeline.toml_out import dump_toml
+
+        sections.append(("Configuration", "<pre>" + esc(dump_toml(
+            config, comments=False, sections=STAGE_SECTIONS)) + "</pre>"))
+    prov_rows = [(k, provenance[k]) for k in ("input_sha256", "config_sha256", "code_version",
+                                              "versions_json") if k in provenance]
+    sections.append(("Provenance", table(("item", "value"), prov_rows, left_columns=2)))
+    return write_page(path, f"vibroelasto report: {Path(str(input_path)).name}", sections,
+                      head_extra=html_meta(provenance))
+
+
+def write_batch_index(path, entries) -> Path:
+    """The batch index: one row per scan with its status, thumbnail and report link.
+
+    ``entries``: dicts with ``scan``, ``input``, ``status`` (``ok``, ``failed``, ``pending``),
+    ``error``, ``folder`` (the scan folder), ``figures``.
+    """
+    folder = Path(path).parent
+    rows = []
+    n_ok = sum(e["status"] == "ok" for e in entries)
+    n_failed = sum(e["status"] == "failed" for e in entries)
+    for e in entries:
+        rel = Path(os.path.relpath(e["folder"], folder)).as_posix() if e.get("folder") else ""
+        thumb = (f'<a href="{esc(rel)}/report.html"><img src="{esc(rel)}/elastogram.png" '
+                 f'width="200" alt="elastogram of {esc(e["scan"])}"></a>'
+                 if e["status"] == "ok" else "")
+        figs = e.get("figures") or {}
+        rs = (figs.get("relative_stiffness") or {}).get("median")
+        lost = (figs.get("tracking") or {}).get("lost_window_fraction")
+        detail = (f"median relative stiffness {_fmt(rs)}, lost windows "
+                  f"{_fmt(lost, '.2%') if lost is not None else 'n/a'}"
+                  if e["status"] == "ok" else esc(e.get("error") or ""))
+        link = (f'<a href="{esc(rel)}/report.html">{esc(e["scan"])}</a>'
+                if e["status"] == "ok" else esc(e["scan"]))
+        rows.append(f'<tr><td class="l">{link}<br><small>{esc(e["input"])}</small></td>'
+                    f'<td class="l {esc(e["status"])}">{esc(e["status"])}</td>'
+                    f"<td>{thumb}</td><td class=\"l\">{detail}</td></tr>")
+    body = (f"<p>{len(entries)} scans: {n_ok} ok, {n_failed} failed, "
+            f"{len(entries) - n_ok - n_failed} not run. The manifest is "
+            "<code>manifest.jsonl</code>.</p><table><tr><th class=\"l\">scan</th>"
+            "<th class=\"l\">status</th><th>elastogram</th><th class=\"l\">figures or error"
+            "</th></tr>" + "".join(rows) + "</table>")
+    return write_page(path, "vibroelasto batch", [(None, body)])

@@ -1,0 +1,180 @@
+"""Run the five stages on one scan, skipping those whose products are current.
+
+A stage is skipped when every product it writes exists and records, in its provenance,
+the same input hash, the same configuration hash (its own section and the upstream ones)
+and the same code version; otherwise it runs and rewrites its products atomically. A
+folder holds one scan; temporary files a killed run left in it are removed first.
+
+Products in the scan folder:
+
+=============  ==========================================================
+ingest         ``rf.h5`` (native RF, with the input's truth and probe record)
+track          ``displacement.h5`` (tissue motion relative to the probe)
+compensate     ``compensated.h5`` (motion relative to the chosen reference)
+identify       ``results.h5`` (relative stiffness, coherence, ...)
+image          ``elastogram.png``, ``bmode.png``, ``strain.png``, ``coherence.png``,
+               ``report.html``, ``summary.json``
+=============  ==========================================================
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from vibroelasto.errors import ConfigError
+from vibroelasto.io.atomic import TMP_PREFIX
+from vibroelasto.pipeline.config import PendingSection, PipelineConfig, default_config
+from vibroelasto.pipeline.hashing import file_sha256
+from vibroelasto.pipeline.provenance import StageKey, read_provenance
+
+STAGES = ("ingest", "track", "compensate", "identify", "image")
+PRODUCTS = {
+    "ingest": ("rf.h5",),
+    "track": ("displacement.h5",),
+    "compensate": ("compensated.h5",),
+    "identify": ("results.h5",),
+    "image": ("elastogram.png", "bmode.png", "strain.png", "coherence.png", "report.html",
+              "summary.json"),
+}
+ALL_PRODUCTS = tuple(p for s in STAGES for p in PRODUCTS[s])
+
+
+def params(config: PipelineConfig, section: str):
+    """The section's parameter object (a stage package that could not be imported raises)."""
+    obj = config.section(section)
+    return obj.require() if isinstance(obj, PendingSection) else obj
+
+
+def _bar(progress, total, desc, unit):
+    from vibroelasto.io.progress import progress_bar
+
+    return progress_bar(total=total, desc=desc, unit=unit, enabled=progress)
+
+
+# -- the stages: each reads the previous product and writes its own, atomically ---------------
+def stage_ingest(ctx, key: StageKey) -> None:
+    from vibroelasto.io.native import write_native
+    from vibroelasto.io.readers import read_rf
+
+    p = params(ctx.config, "ingest")
+    with read_rf(ctx.input, format=p.format or None, **p.reader) as scan:
+        with _bar(ctx.progress, scan.n_frames, "ingest", "frame") as bar:
+            write_native(ctx.out / "rf.h5", scan, dtype=None if p.dtype == "auto" else p.dtype,
+                         chunk_frames=p.chunk_frames, provenance=key.attrs(),
+                         progress=bar.update)
+
+
+def stage_track(ctx, key: StageKey) -> None:
+    from vibroelasto.io.displacement import write_displacement
+    from vibroelasto.io.native import read_native
+    from vibroelasto.tracking import track_scan
+
+    with read_native(ctx.out / "rf.h5") as scan:
+        disp = track_scan(scan, params(ctx.config, "track"), progress=ctx.progress)
+    write_displacement(ctx.out / "displacement.h5", disp, provenance=key.attrs())
+
+
+def stage_compensate(ctx, key: StageKey) -> None:
+    from vibroelasto.identification import compensate
+    from vibroelasto.io.displacement import read_displacement, write_displacement
+
+    disp = read_displacement(ctx.out / "displacement.h5")
+    comp = compensate(disp, params(ctx.config, "compensate"))
+    write_displacement(ctx.out / "compensated.h5", comp, provenance=key.attrs())
+
+
+def stage_identify(ctx, key: StageKey) -> None:
+    from vibroelasto.identification import identify
+    from vibroelasto.io.displacement import read_displacement
+    from vibroelasto.io.results import write_results
+
+    disp = read_displacement(ctx.out / "compensated.h5")
+    result = identify(disp, params(ctx.config, "identify"))
+    write_results(ctx.out / "results.h5", result, provenance=key.attrs())
+
+
+def stage_image(ctx, key: StageKey) -> None:
+    from vibroelasto.pipeline.imaging import render_scan
+
+    render_scan(ctx.out, params(ctx.config, "image"), provenance=key.attrs(),
+                config=ctx.config, input_path=ctx.input)
+
+
+STAGE_FUNCTIONS = {"ingest": stage_ingest, "track": stage_track,
+                   "compensate": stage_compensate, "identify": stage_identify,
+                   "image": stage_image}
+
+
+class _Context:
+    def __init__(self, input_path, out, config, progress):
+        self.input, self.out, self.config, self.progress = input_path, out, config, progress
+
+
+def remove_stale_temporaries(folder) -> list[Path]:
+    """Delete temporary files a killed writer left in ``folder`` (nothing half-written
+    stays); only safe while no other process writes there."""
+    removed = []
+    for p in Path(folder).glob(TMP_PREFIX + "*"):
+        try:
+            p.unlink()
+            removed.append(p)
+        except FileNotFoundError:
+            pass
+    return removed
+
+
+def stage_is_current(out, stage: str, key: StageKey) -> bool:
+    return all(key.matches(read_provenance(Path(out) / p)) for p in PRODUCTS[stage])
+
+
+def run_scan(input_path, out_dir, config: PipelineConfig | None = None, *,
+             force: bool = False, progress: bool | None = None,
+             input_sha256: str | None = None) -> dict:
+    """The whole pipeline on one input; returns what ran and the key figures.
+
+    Parameters
+    ----------
+    input_path : path-like
+        Any supported RF file.
+    out_dir : path-like
+        The scan's folder (created); holds every product.
+    config : PipelineConfig, optional
+        Default: every section at its defaults.
+    force : bool
+        Run every stage even when its products are current.
+    progress : bool, optional
+        Progress bars (default: when stderr is a terminal).
+    input_sha256 : str, optional
+        The input's hash when the caller has it already.
+
+    Returns
+    -------
+    dict with ``input``, ``out``, ``input_sha256``, ``config_sha256`` (of the last stage),
+    ``code_version``, ``stages`` (``{name: {"ran": bool, "elapsed_s": float}}``),
+    ``outputs`` (product paths) and ``figures`` (from ``summary.json``).
+    """
+    config = default_config() if config is None else config
+    input_path = Path(input_path)
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(out)
+    sha = input_sha256 or file_sha256(input_path)
+    ctx = _Context(input_path, out, config, progress)
+    stages = {}
+    key = None
+    for name in STAGES:
+        key = StageKey.for_stage(config, name, input_sha256=sha, source=input_path)
+        if not force and stage_is_current(out, name, key):
+            stages[name] = {"ran": False, "elapsed_s": 0.0}
+            continue
+        t0 = time.perf_counter()
+        STAGE_FUNCTIONS[name](ctx, key)
+        stages[name] = {"ran": True, "elapsed_s": round(time.perf_counter() - t0, 4)}
+    summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    return {"input": str(input_path), "out": str(out), "input_sha256": sha,
+            "config_sha256": key.config_sha256, "code_version": key.code_version,
+            "stages": stages, "outputs": {p: str(out / p) for p in ALL_PRODUCTS},
+            "figures": summary.get("figures", {})}
