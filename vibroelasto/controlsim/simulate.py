@@ -75,7 +75,7 @@ def _controller_arrays(absorber, params, n, tune_frequency_hz, instantaneous_fre
 
 def probe_motion(force_on_probe_n, dt_s, *, absorber: str = "none",
                  params: SystemParams | None = None, tune_frequency_hz=None,
-                 instantaneous_frequency_hz=None, max_step_s: float = DEFAULT_MAX_STEP_S,
+                 instantaneous_frequency_hz=None, tuning_params: SystemParams | None = None, max_step_s: float = DEFAULT_MAX_STEP_S,
                  branch: int = 1, pi_method: str = "exact",
                  check_stability: bool = True) -> ProbeMotion:
     """Probe displacement driven by a force record on the probe.
@@ -96,6 +96,9 @@ def probe_motion(force_on_probe_n, dt_s, *, absorber: str = "none",
         Frequency the DR/PI controller is tuned to, in Hz.
     instantaneous_frequency_hz : array_like, (n,), optional
         Retune the controller to this frequency at every sample (overrides tune_frequency_hz).
+    tuning_params : SystemParams, optional
+        The parameters the controller is designed with (default ``params``): a mismatch between
+        the model and the device, e.g. a hand other than the nominal one.
     max_step_s : float
         Largest integration sub-step in s; each sample is split into ``ceil(dt/max_step)``
         equal RK4 sub-steps.
@@ -119,9 +122,12 @@ def probe_motion(force_on_probe_n, dt_s, *, absorber: str = "none",
         raise ConfigError(f"force_on_probe_n must be 1-D (n,), not of shape {force.shape}")
     check_all_finite("force_on_probe_n", force)
     n = force.size
-    gain, delay, kp, ki = _controller_arrays(absorber, params, n, tune_frequency_hz,
+    design = params if tuning_params is None else tuning_params
+    if not isinstance(design, SystemParams):
+        raise TypeError(f"tuning_params must be a SystemParams, not {type(design).__name__}")
+    gain, delay, kp, ki = _controller_arrays(absorber, design, n, tune_frequency_hz,
                                              instantaneous_frequency_hz, branch, pi_method)
-    if check_stability and absorber in ("dr", "pi") and n:
+    if check_stability and absorber in ("dr", "pi") and n and tuning_params is None:
         from .stability import check_in_range
 
         f = (np.asarray(instantaneous_frequency_hz, float) if instantaneous_frequency_hz

@@ -1,0 +1,143 @@
+"""Absorption figures: steady-state frequency response (no time stepping), residual amplitude
+and absorption percentages of time-domain runs, and absorption against excitation amplitude
+with Coulomb friction (thesis Fig 4.13).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from vibroelasto.errors import ConfigError
+
+from .excitation import Excitation, scenario, tone
+from .models import dr_controller, pi_controller, polynomials, responses
+from .params import SystemParams
+from .simulate import ABSORBERS, probe_motion
+from .tuning import tune_dr, tune_pi
+
+
+@dataclass(frozen=True)
+class FrequencyResponse:
+    """Steady-state probe response to a unit sine force, per frequency."""
+
+    frequency_hz: np.ndarray
+    probe_m_per_n: np.ndarray         # complex xp/fe
+    absorber_m_per_n: np.ndarray      # complex xa/fe
+    control_per_n: np.ndarray         # complex ec/fe (V/N with actuator, N/N without)
+    absorption_vs_none_pct: np.ndarray
+    absorption_vs_passive_pct: np.ndarray
+
+
+def frequency_response(params: SystemParams, frequency_hz, *, absorber: str = "dr",
+                       tune_frequency_hz: float | None = None, branch: int = 1,
+                       pi_method: str = "exact") -> FrequencyResponse:
+    """Steady-state response at each excitation frequency (Hz).
+
+    ``tune_frequency_hz=None`` retunes the controller to every excitation frequency (where the
+    linear model absorbs 100 %); a number keeps one tuning for the whole sweep, which shows the
+    absorber's bandwidth. Passive: coil open. Stability is not checked here (see
+    :func:`~vibroelasto.controlsim.stability.operational_range`).
+    """
+    if absorber not in ABSORBERS:
+        raise ConfigError(f"{absorber=} must be one of {', '.join(ABSORBERS)}")
+    f = np.atleast_1d(np.asarray(frequency_hz, float))
+    s = 2j * np.pi * f
+    polys = polynomials(params)
+    none = responses(polys, s, absorber=False)["xp"]
+    passive = responses(polynomials(params.without_actuator()), s, 0.0)["xp"]
+    if absorber == "none":
+        r = responses(polys, s, absorber=False)
+    elif absorber == "passive":
+        r = responses(polynomials(params.without_actuator()), s, 0.0)
+    else:
+        ft = f if tune_frequency_hz is None else np.full(f.shape, float(tune_frequency_hz))
+        if absorber == "dr":
+            t = tune_dr(params, ft, branch=branch)
+            h = dr_controller(polys, s, t.gain, t.delay_s)
+        else:
+            t = tune_pi(params, ft, method=pi_method)
+            h = pi_controller(polys, s, t.kp, t.ki)
+        r = responses(polys, s, h)
+    xp = r["xp"]
+    return FrequencyResponse(
+        frequency_hz=f, probe_m_per_n=xp, absorber_m_per_n=r["xa"], control_per_n=r["ec"],
+        absorption_vs_none_pct=100 * (1 - np.abs(xp) / np.abs(none)),
+        absorption_vs_passive_pct=100 * (1 - np.abs(xp) / np.abs(passive)))
+
+
+def amplitude_at(x: np.ndarray, dt_s: float, time_s: float, frequency_hz: float) -> float:
+    """Peak |x| over the period ending at ``time_s`` (clamped to the record)."""
+    n = x.size
+    i1 = min(n, int(round(time_s / dt_s)) + 1)
+    i0 = max(0, i1 - max(2, int(math.ceil(1.0 / (frequency_hz * dt_s)))))
+    return float(np.max(np.abs(x[i0:i1])))
+
+
+def coulomb_equivalent_damping(friction_n: float, frequency_hz: float, amplitude_m: float) -> float:
+    """c_eq = 4 Ff / (pi w X), N s/m (thesis eq 4.1): the viscous damping that dissipates the
+    same energy per cycle as Coulomb friction Ff at relative amplitude X."""
+    return 4 * friction_n / (math.pi * 2 * math.pi * frequency_hz * amplitude_m)
+
+
+@dataclass(frozen=True)
+class AmplitudeSweep:
+    amplitude_n: np.ndarray
+    probe_without_m: np.ndarray      # steady-state probe amplitude, passive absorber (no control)
+    probe_with_m: np.ndarray         # with the active absorber
+    absorption_pct: np.ndarray
+
+
+def absorption_vs_amplitude(params: SystemParams, amplitudes_n, *, frequency_hz: float = 10.0,
+                            controller: str = "pi", friction_n: float = 0.05,
+                            duration_s: float = 4.0, dt_s: float = 2e-4) -> AmplitudeSweep:
+    """Thesis Fig 4.13: a tone of each amplitude; the only absorber dissipation is Coulomb
+    friction ``friction_n`` (ba = 0); the controller is tuned with the equivalent viscous damping
+    of eq 4.1 at the relative amplitude ``X = Fe / (ma w^2)`` the tuned absorber would have.
+    "Without absorption" is the same device with the controller off (passive, coil open)."""
+    amps = np.asarray(amplitudes_n, float)
+    plant = replace(params, absorber=replace(params.absorber, damping_n_s_per_m=0.0,
+                                             coulomb_friction_n=float(friction_n)))
+    w = 2 * math.pi * frequency_hz
+    without, with_ = [], []
+    for a in amps:
+        ex = tone(frequency_hz, amplitude_n=a, duration_s=duration_s, dt_s=dt_s)
+        x_rel = a / (plant.absorber.mass_kg * w * w)
+        c_eq = coulomb_equivalent_damping(friction_n, frequency_hz, x_rel)
+        design = replace(plant, absorber=replace(plant.absorber, damping_n_s_per_m=c_eq,
+                                                 coulomb_friction_n=0.0))
+        on = probe_motion(ex.force_n, dt_s, absorber=controller, params=plant,
+                          tuning_params=design, tune_frequency_hz=frequency_hz,
+                          check_stability=False)
+        off = probe_motion(ex.force_n, dt_s, absorber="passive", params=plant)
+        with_.append(amplitude_at(on.probe_displacement_m, dt_s, duration_s, frequency_hz))
+        without.append(amplitude_at(off.probe_displacement_m, dt_s, duration_s, frequency_hz))
+    without, with_ = np.array(without), np.array(with_)
+    return AmplitudeSweep(amplitude_n=amps, probe_without_m=without, probe_with_m=with_,
+                          absorption_pct=100 * (1 - with_ / without))
+
+
+@dataclass(frozen=True)
+class ScenarioResult:
+    name: str
+    read_time_s: float
+    excitation: Excitation
+    motions: dict                    # absorber -> ProbeMotion
+    amplitude_m: dict                # absorber -> probe amplitude at read_time_s
+
+
+def run_scenario(name: str, params: SystemParams, *, absorbers=("passive", "dr", "pi"),
+                 dt_s: float = 1e-4) -> ScenarioResult:
+    """A Fig 4.10 scenario with each absorber; DR and PI follow the instantaneous frequency."""
+    ex, t_read = scenario(name, dt_s=dt_s)
+    motions, amps = {}, {}
+    for ab in absorbers:
+        m = probe_motion(ex.force_n, dt_s, absorber=ab, params=params,
+                         instantaneous_frequency_hz=ex.frequency_hz if ab in ("dr", "pi") else None)
+        motions[ab] = m
+        amps[ab] = amplitude_at(m.probe_displacement_m, dt_s, t_read,
+                                float(ex.frequency_hz[min(ex.frequency_hz.size - 1,
+                                                          int(t_read / dt_s))]))
+    return ScenarioResult(name=name, read_time_s=t_read, excitation=ex, motions=motions,
+                          amplitude_m=amps)
