@@ -1,0 +1,102 @@
+"""``vibroelasto simulate``: a synthetic scan with ground truth."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "simulate", help="simulate a scan of a phantom with a vibrating hand-held probe",
+        description="Simulate tissue motion, the hand-held probe's vibration (controlsim) and "
+                    "RF speckle, and write a native rf.h5 with the full /truth group. Defaults: "
+                    "4 cm deep, 128 lines 0.3 mm apart, 5 MHz pulse (60 %% bandwidth) sampled at "
+                    "40 MHz, 100 frames/s, 0.5 N exciter force. See docs/simulation.md.")
+    p.add_argument("--phantom", default="three-layer",
+                   help="homogeneous, three-layer, inclusion, or a TOML phantom file "
+                        "(default three-layer)")
+    p.add_argument("--absorber", default="none", choices=("none", "passive", "dr", "pi"),
+                   help="vibration absorber in the probe (default none)")
+    p.add_argument("--excitation", default="sweep", choices=("noise", "sweep", "tone", "multitone"),
+                   help="exciter force: band-limited noise (0-30 Hz), 5-25 Hz sweep over 10 s, "
+                        "tone, or 5-25 Hz multi-tone (default sweep)")
+    p.add_argument("--frequency", type=float, default=10.0, metavar="HZ",
+                   help="tone frequency, Hz (default 10)")
+    p.add_argument("--band", type=float, default=30.0, metavar="HZ",
+                   help="noise band edge, Hz (default 30)")
+    p.add_argument("--force", type=float, default=0.5, metavar="N",
+                   help="exciter force amplitude, N (default 0.5)")
+    p.add_argument("--duration", type=float, default=10.0, metavar="S",
+                   help="scan length, s (default 10)")
+    p.add_argument("--frame-rate", type=float, default=100.0, metavar="HZ",
+                   help="frames per second (default 100)")
+    p.add_argument("--lines", type=int, default=128, metavar="N", help="A-lines (default 128)")
+    p.add_argument("--snr", type=float, default=40.0, metavar="DB",
+                   help="electronic noise: signal RMS over noise RMS, dB (default 40)")
+    p.add_argument("--tune", type=float, default=None, metavar="HZ",
+                   help="tune an active absorber to this frequency (default: the tone, the "
+                        "sweep's instantaneous frequency, or 10 Hz)")
+    p.add_argument("--dtype", default="int16", choices=("int16", "float32"))
+    p.add_argument("--probe-record", action="store_true",
+                   help="also write the probe motion as /probe_displacement_m (an external "
+                        "tracker record)")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed (default 0)")
+    p.add_argument("--out", type=Path, required=True, help="output rf.h5")
+    p.add_argument("--json", action="store_true", help="machine-readable summary on stdout")
+    p.set_defaults(handler=_simulate)
+
+
+def config_from_args(args):
+    from vibroelasto.data.excitation import Excitation
+    from vibroelasto.data.phantom import NAMED_PHANTOMS, named_phantom
+    from vibroelasto.data.phantom_toml import load_phantom
+    from vibroelasto.data.rf import RFParams
+    from vibroelasto.data.scan import ScanConfig
+
+    phantom = (named_phantom(args.phantom) if args.phantom in NAMED_PHANTOMS
+               else load_phantom(args.phantom))
+    exc = Excitation(kind=args.excitation, amplitude_n=args.force, frequency_hz=args.frequency,
+                     band_high_hz=args.band)
+    return ScanConfig(phantom=phantom, absorber=args.absorber, excitation=exc,
+                      duration_s=args.duration, frame_rate_hz=args.frame_rate,
+                      n_lines=args.lines, seed=args.seed, absorber_tune_hz=args.tune,
+                      rf=RFParams(snr_db=args.snr, dtype=args.dtype),
+                      write_probe_record=args.probe_record)
+
+
+def _simulate(args) -> int:
+    import numpy as np
+
+    from vibroelasto.cli import print_json
+    from vibroelasto.data.scan import simulate_scan
+    from vibroelasto.io.native import read_native
+
+    config = config_from_args(args)
+    t0 = time.perf_counter()
+    path = simulate_scan(config, args.out)
+    elapsed = time.perf_counter() - t0
+    with read_native(path) as scan:
+        t = scan.truth
+        probe = t.probe_displacement_m
+        skin = t.node_displacement_m.read(0, scan.n_frames)[:, :, 0]
+        summary = {
+            "file": str(path), "phantom": config.phantom.name, "absorber": args.absorber,
+            "excitation": args.excitation, "n_frames": scan.n_frames, "n_lines": scan.n_lines,
+            "n_samples": scan.n_samples, "dtype": str(scan.rf.dtype), **scan.metadata(),
+            "probe_rms_m": float(np.sqrt(np.mean(probe ** 2))),
+            "probe_peak_m": float(np.max(np.abs(probe))),
+            "skin_rms_m": float(np.sqrt(np.mean(skin ** 2))),
+            "relative_modulus_range": [float(t.relative_modulus.min()),
+                                       float(t.relative_modulus.max())],
+            "seconds": elapsed,
+        }
+    if args.json:
+        print_json(summary)
+    else:
+        print(f"{path}: {summary['n_frames']} frames x {summary['n_lines']} lines x "
+              f"{summary['n_samples']} samples of the {summary['phantom']} phantom, absorber "
+              f"{args.absorber}, {args.excitation} excitation ({elapsed:.1f} s)")
+        print(f"  probe motion RMS {summary['probe_rms_m'] * 1e3:.3g} mm (peak "
+              f"{summary['probe_peak_m'] * 1e3:.3g} mm); skin RMS "
+              f"{summary['skin_rms_m'] * 1e3:.3g} mm")
+    return 0
