@@ -20,7 +20,7 @@ DEFINITIONS = {
     "cnr": "CNR = sqrt(2 (m_t - m_b)^2 / (s_t^2 + s_b^2)), with m and s the mean and standard "
            "deviation of the relative stiffness in the target region t (the region whose true "
            "modulus differs most from the background's) and the background b (the largest "
-           "region).",
+           "region of the modulus that covers most of the image).",
     "snr_e": "SNRe = |mean(strain)| / std(strain) over the background region of the strain "
              "image (a region of uniform true modulus).",
     "error": "Relative stiffness error of region r = median(a E_est) / E_true - 1 over the "

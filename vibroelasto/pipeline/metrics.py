@@ -4,7 +4,9 @@ Pure functions on arrays (no other package provides them yet; EQUATIONS.md secti
 
 * ``SNRe = |mean(strain)| / std(strain)`` over a uniform region;
 * ``CNR = sqrt(2 (m_t - m_b)^2 / (s_t^2 + s_b^2))`` for target t and background b (means m,
-  standard deviations s of the elastogram in each region);
+  standard deviations s of the elastogram in each region); the background is the largest
+  region of the modulus that covers most of the image, the target the region whose modulus
+  differs most from it;
 * the error of the relative stiffness in region r is ``median(a * E_r_est) / E_r - 1``, where
   the estimate is relative (its scale is arbitrary), so it is first scaled by the single
   factor ``a = exp(median(log E_true - log E_est))`` over all elements not on a boundary.
@@ -37,17 +39,23 @@ class Regions:
 
     @property
     def background(self) -> int:
-        """The largest region."""
-        return int(np.argmax(self.sizes))
+        """The largest region of the modulus that covers the most pixels in all."""
+        totals = {}
+        for v, n in zip(self.values, self.sizes):
+            totals[v] = totals.get(v, 0) + n
+        common = max(totals, key=totals.get)
+        return int(max(np.nonzero(self.values == common)[0], key=lambda r: self.sizes[r]))
 
     @property
     def target(self) -> int | None:
-        """The region whose modulus differs most (in log) from the background's; None
-        when every region has the background's modulus."""
+        """The largest of the regions whose modulus differs most (in log) from the
+        background's; None when every region has the background's modulus."""
         b = self.background
         contrast = np.abs(np.log(self.values / self.values[b]))
-        t = int(np.argmax(contrast))
-        return None if contrast[t] < 1e-6 else t
+        if contrast.max() < 1e-6:
+            return None
+        best = np.nonzero(contrast >= contrast.max() - 1e-9)[0]
+        return int(max(best, key=lambda r: self.sizes[r]))
 
 
 def _edges(centres: np.ndarray) -> np.ndarray:
@@ -59,12 +67,10 @@ def _edges(centres: np.ndarray) -> np.ndarray:
 
 
 def _sample(truth, truth_depth_m, depth_m):
-    """Truth rows at ``depth_m`` by nearest depth (truth is (n_depths, n_lines))."""
+    """Truth rows at ``depth_m``; row i of the truth holds for [d_i, d_{i+1})."""
     td = np.asarray(truth_depth_m, dtype=float)
-    idx = np.clip(np.searchsorted(td, depth_m), 0, td.size - 1)
-    prev = np.clip(idx - 1, 0, td.size - 1)
-    nearer_prev = np.abs(td[prev] - depth_m) < np.abs(td[idx] - depth_m)
-    return truth[np.where(nearer_prev, prev, idx)]
+    idx = np.clip(np.searchsorted(td, depth_m, side="right") - 1, 0, td.size - 1)
+    return truth[idx]
 
 
 def find_regions(relative_modulus, modulus_depth_m, depth_m, *, rtol: float = 1e-6) -> Regions:
@@ -88,7 +94,8 @@ def find_regions(relative_modulus, modulus_depth_m, depth_m, *, rtol: float = 1e
     if np.any(np.diff(td) <= 0) or np.any(np.diff(d) < 0):
         raise ValueError("modulus_depth_m and depth_m must increase")
     e = _edges(d)
-    centre, top, bottom = (_sample(truth, td, x) for x in (d, e[:-1], e[1:]))
+    inset = 0.01 * np.diff(e)   # the edges themselves belong to the neighbours
+    centre, top, bottom = (_sample(truth, td, x) for x in (d, e[:-1] + inset, e[1:] - inset))
     key = np.round(np.log(np.maximum(centre, 1e-300)) / rtol)
     inside = (np.abs(top - centre) <= rtol * np.abs(centre)) & \
              (np.abs(bottom - centre) <= rtol * np.abs(centre)) & \

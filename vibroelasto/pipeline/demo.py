@@ -1,0 +1,50 @@
+"""``vibroelasto demo``: simulate the three-layer phantom, scanned by the hand-held probe with
+its PI absorber, and run the whole pipeline on it.
+
+The scan is kept modest so that the demo runs in well under a minute on a laptop: 64 lines,
+4 cm deep at 40 MHz (2078 samples), 3 s at 200 frames/s (600 frames), the default 5-25 Hz
+swept-sine excitation compressed into those 3 s.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+DEMO_SCAN = "simulated_scan.h5"
+DEMO = {"phantom": "three-layer", "duration_s": 3.0, "frame_rate_hz": 200.0, "n_lines": 64}
+
+
+def demo_scan_config(*, absorber: str = "pi", seed: int = 1, **changes):
+    """The demo's :class:`vibroelasto.data.ScanConfig` (``changes`` override its fields)."""
+    from vibroelasto.data import Excitation, ScanConfig, named_phantom
+
+    kw = dict(DEMO)
+    kw.update(changes)
+    phantom = kw.pop("phantom")
+    duration = kw["duration_s"]
+    return ScanConfig(phantom=named_phantom(phantom) if isinstance(phantom, str) else phantom,
+                      absorber=absorber, seed=seed,
+                      excitation=kw.pop("excitation", Excitation(sweep_s=duration)), **kw)
+
+
+def run_demo(out, config=None, *, absorber: str = "pi", seed: int = 1,
+             progress: bool | None = None) -> dict:
+    """Simulate the demo scan into ``out/simulated_scan.h5`` and run the pipeline into
+    ``out``. Returns timings, the run summary and where the elastogram is."""
+    from vibroelasto.data import simulate_scan
+    from vibroelasto.pipeline.runner import run_scan
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    sc = demo_scan_config(absorber=absorber, seed=seed)
+    t0 = time.perf_counter()
+    scan_file = simulate_scan(sc, out / DEMO_SCAN, progress=progress)
+    t1 = time.perf_counter()
+    run = run_scan(scan_file, out, config, progress=progress)
+    t2 = time.perf_counter()
+    desc = (f"{sc.phantom.name} phantom, absorber {absorber}, {sc.n_lines} lines, "
+            f"{sc.duration_s:g} s at {sc.frame_rate_hz:g} frames/s")
+    return {"scan_file": str(scan_file), "scan_description": desc,
+            "simulate_s": round(t1 - t0, 3), "pipeline_s": round(t2 - t1, 3),
+            "elastogram": str(out / "elastogram.png"), "report": str(out / "report.html"),
+            "run": run}
