@@ -1,0 +1,77 @@
+"""Independent simulation of the tissue chain for the identification tests.
+
+Exact zero-order-hold discretisation (``scipy.linalg.expm`` of the augmented matrix) of
+``M a + B v + K x = u`` for an n-mass chain whose element n ties mass n to a fixed
+boundary (EQUATIONS.md section 2). Nothing here imports vibroelasto.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy import linalg, signal
+
+
+def chain_matrices(mass, damping, stiffness):
+    """M, B, K of the chain: element i joins mass i and i+1, the last one the boundary."""
+    m = np.asarray(mass, float)
+    n = len(m)
+
+    def tri(c):
+        c = np.asarray(c, float)
+        A = np.zeros((n, n))
+        for i in range(n):
+            A[i, i] += c[i]
+            if i + 1 < n:
+                A[i, i + 1] -= c[i]
+                A[i + 1, i] -= c[i]
+                A[i + 1, i + 1] += c[i]
+        return A
+
+    return np.diag(m), tri(damping), tri(stiffness)
+
+
+def simulate_chain(mass, damping, stiffness, force_n, dt_s, *, every: int = 1):
+    """Node displacements for a force on mass 0 held constant over each step of ``dt_s``.
+
+    Returns every ``every``-th state, shape (len(force_n) // every, n). Integrate at a
+    step finer than the frame interval with a force generated at that rate (see
+    :func:`band_noise`), so that the hold's steps carry no content that would alias
+    into the frame rate.
+    """
+    M, B, K = chain_matrices(mass, damping, stiffness)
+    n = M.shape[0]
+    Minv = np.linalg.inv(M)
+    A = np.block([[np.zeros((n, n)), np.eye(n)], [-Minv @ K, -Minv @ B]])
+    Bu = np.zeros((2 * n, 1))
+    Bu[n:, 0] = Minv[:, 0]
+    aug = np.zeros((2 * n + 1, 2 * n + 1))
+    aug[:2 * n, :2 * n] = A
+    aug[:2 * n, 2 * n:] = Bu
+    E = linalg.expm(aug * dt_s)                 # exact zero-order-hold discretisation
+    Ad, Bd = E[:2 * n, :2 * n], E[:2 * n, 2 * n]
+    f = np.asarray(force_n, float)
+    s = np.zeros(2 * n)
+    out = np.empty((len(f) // every, n))
+    for j in range(out.shape[0] * every):
+        if j % every == 0:
+            out[j // every] = s[:n]
+        s = Ad @ s + Bd * f[j]
+    return out
+
+
+def band_noise(n, dt_s, band_hz, rng):
+    """Gaussian white noise low-passed (8th-order Butterworth, zero phase) to band_hz."""
+    sos = signal.butter(8, band_hz, fs=1.0 / dt_s, output="sos")
+    w = rng.standard_normal(n + 2000)
+    return signal.sosfiltfilt(sos, w)[1000:-1000]
+
+
+def thesis_chain():
+    """Six masses, k/m = 3e5 1/s^2 and k/b = 500 1/s (thesis 5.1.4), varied per element.
+
+    Absolute scale: a 1 cm^2 column of fat (E = 20 kPa, rho = 1000 kg/m^3, dl = 8 mm):
+    k = E A / dl = 250 N/m, m = rho A dl = 8e-4 kg.
+    """
+    k = 250.0 * np.array([1.0, 2.0, 1.0, 1.5, 0.8, 1.0])
+    m = 250.0 / 3e5 * np.array([1.0, 1.2, 0.9, 1.1, 1.0, 1.0])
+    b = k / 500.0 * np.array([1.0, 0.8, 1.2, 1.0, 1.1, 1.0])
+    return m, b, k

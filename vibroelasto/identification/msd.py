@@ -1,0 +1,340 @@
+"""Mass-spring-damper identification from a moving reference (thesis 5.1.3).
+
+One chain per line: nodes 0..n-1 down the line (node 0 nearest the probe), element e
+joining nodes e and e+1. The probe (the reference every displacement is measured from)
+accelerates by an unknown ``c_j`` at every observation j. For each interior node
+i = 1..n-2 (EQUATIONS.md section 4, 0-based):
+
+    m_i (a_ir + c_j) + b_{i-1}(v_i - v_{i-1}) + b_i (v_i - v_{i+1})
+                     + k_{i-1}(x_i - x_{i-1}) + k_i (x_i - x_{i+1}) = 0,
+
+identified relative to ``k_0 = 1`` (the thesis's ``k_1 = 1``). Unknowns: masses of the
+interior nodes, dampings of every observed element, stiffnesses of elements 1..n-2, and
+``c_j``. Solvers (all eliminate ``c_j`` per observation analytically, see ``_normal``):
+
+- :func:`solve_thesis`: the thesis iteration (5.1.3.1): guess the masses, put them into
+  the columns that multiply ``c_j``, solve the linear system by least squares or
+  instrumental variables, take the new masses, repeat until ``delta_m`` (and
+  ``delta_b``, ``delta_k``) fall below ``tol``.
+- :func:`solve_vp` (ours): divide each equation by its mass,
+  ``a_ir + c_j + q_i F_i(b, k) = 0`` with ``q_i = 1 / m_i``, so that ``c_j`` enters every
+  equation with coefficient 1, its elimination is a fixed centering across rows, and the
+  noisiest signal (acceleration) appears only as the dependent variable. A linear
+  re-parameterisation (4 free ratios per row) gives the start; Levenberg-Marquardt /
+  Gauss-Newton on the bilinear problem in ``(q, b, k)`` finishes.
+- With the probe acceleration known (external record, rigid boundary) the thesis form
+  is linear: :func:`solve_known` solves it directly.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vibroelasto.identification._normal import (fold_known, gram, projected_residual,
+                                                solve_normal)
+
+
+@dataclass(frozen=True)
+class ChainFit:
+    """One line's identified chain, relative to ``k_0 = 1``.
+
+    Attributes
+    ----------
+    mass : (n_nodes - 2,) masses of the interior nodes 1..n-2, in s^2 (kg per N/m of k_0)
+    damping : (n_nodes - 1,) element dampings, in s (N s/m per N/m of k_0)
+    stiffness : (n_nodes - 1,) element stiffnesses, k_0 = 1
+    probe_acceleration : (n_obs,) estimated (or given) probe acceleration, m/s^2
+    history : dict of 1-D arrays ``delta_m``, ``delta_b``, ``delta_k``, ``cost`` per iteration
+    converged : bool
+    n_iterations : int
+    relative_se : dict ``mass``, ``damping``, ``stiffness`` of relative standard errors
+        (NaN where not computed)
+    """
+    mass: np.ndarray
+    damping: np.ndarray
+    stiffness: np.ndarray
+    probe_acceleration: np.ndarray
+    history: dict
+    converged: bool
+    n_iterations: int
+    relative_se: dict = field(default_factory=dict)
+
+
+class Layout:
+    """Parameter indices of an n-node chain: [masses | dampings | stiffnesses 1..n-2]."""
+
+    def __init__(self, n_nodes: int):
+        n = int(n_nodes)
+        self.n = n
+        self.nr = n - 2
+        self.n_params = self.nr + (n - 1) + (n - 2)
+        i = np.arange(1, n - 1)
+        self.im = i - 1
+        ib = lambda e: self.nr + e                                  # noqa: E731
+        ik = lambda e: np.where(e == 0, -1, self.nr + (n - 1) + e - 1)  # noqa: E731
+        # force slots of row i: b_{i-1}, b_i, k_{i-1}, k_i (k_0 known: index -1)
+        self.force_idx = np.stack([ib(i - 1), ib(i), ik(i - 1), ik(i)], axis=1)
+
+    def force_vals(self, x, v):
+        """(n_obs, n_rows, 4): v_i - v_{i-1}, v_i - v_{i+1}, x_i - x_{i-1}, x_i - x_{i+1}."""
+        return np.stack([v[:, 1:-1] - v[:, :-2], v[:, 1:-1] - v[:, 2:],
+                         x[:, 1:-1] - x[:, :-2], x[:, 1:-1] - x[:, 2:]], axis=2)
+
+    def split(self, theta):
+        """(mass-slot values, dampings, stiffnesses with k_0 = 1)."""
+        nr, n = self.nr, self.n
+        return (theta[:nr], theta[nr:nr + n - 1],
+                np.concatenate([[1.0], theta[nr + n - 1:]]))
+
+
+def _delta(new, old):
+    den = np.linalg.norm(old)
+    return float(np.linalg.norm(new - old) / den) if den > 0 else float("inf")
+
+
+def _thesis_system(lay, x, v, a, weights=None):
+    vals = np.concatenate([a[:, 1:-1, None], lay.force_vals(x, v)], axis=2)
+    idx = np.concatenate([lay.im[:, None], lay.force_idx], axis=1)
+    return fold_known(vals, np.broadcast_to(idx, idx.shape).copy(),
+                      np.zeros(vals.shape[:2]))
+
+
+def solve_known(x, v, a, probe_acceleration, *, weights=None) -> ChainFit:
+    """Linear least squares of the thesis form when the probe acceleration is known."""
+    lay = Layout(x.shape[1])
+    acs = np.asarray(probe_acceleration, dtype=float)
+    vals, idx, off = _thesis_system(lay, x, v, a + acs[:, None])
+    theta = solve_normal(gram(vals, idx, off, lay.n_params, weights=weights))
+    m, b, k = lay.split(theta)
+    hist = {key: np.zeros(0) for key in ("delta_m", "delta_b", "delta_k", "cost")}
+    return ChainFit(m, b, k, acs.copy(), hist, True, 1,
+                    {key: np.full(n, np.nan) for key, n in
+                     (("mass", lay.nr), ("damping", lay.n - 1), ("stiffness", lay.n - 1))})
+
+
+def solve_thesis(x, v, a, *, solver: str = "ls", tol: float = 4.5e-3, max_iter: int = 50,
+                 mass_guess=None, iv_delay: int = 10, weights=None,
+                 probe_basis=None) -> ChainFit:
+    """The thesis iteration (5.1.3.1) with least squares or instrumental variables.
+
+    Parameters
+    ----------
+    x, v, a : (n_obs, n_nodes)
+        Relative displacement, velocity, acceleration of one line.
+    solver : "ls" or "iv"
+        Instrumental variables use the regressors delayed by ``iv_delay`` observations
+        as instruments (correlated with the true regressors, not with the noise once the
+        delay exceeds the noise's correlation length).
+    tol : float
+        Stop when ``delta_m``, ``delta_b`` and ``delta_k`` (thesis eq. 5.12) are all below it.
+    mass_guess : (n_nodes - 2,) or None
+        Start; uniform by default. Only its direction matters (``c_j`` absorbs the scale).
+    probe_basis : (n_obs, n_basis) or None
+        Orthonormal basis the probe acceleration is restricted to (see
+        :func:`probe_basis`); None leaves it free at every observation (the thesis).
+    """
+    lay = Layout(x.shape[1])
+    vals, idx, off = _thesis_system(lay, x, v, a)
+    if solver == "iv":
+        d = int(iv_delay)
+        zvals, vals, off = vals[:-d], vals[d:], off[d:]
+        zoff = np.zeros_like(off)
+        w = None if weights is None else weights[d:]
+        basis = None if probe_basis is None else _orth(probe_basis[d:])
+    else:
+        zvals = zoff = None
+        w = weights
+        basis = probe_basis
+    m = np.ones(lay.nr) if mass_guess is None else np.asarray(mass_guess, dtype=float)
+    b = k = None
+    hist = {key: [] for key in ("delta_m", "delta_b", "delta_k", "cost")}
+    converged = False
+    for it in range(1, max_iter + 1):
+        G = gram(vals, idx, off, lay.n_params, col=m, weights=w, zvals=zvals, zoffset=zoff,
+                 basis=basis)
+        theta = solve_normal(G)
+        m_new, b_new, k_new = lay.split(theta)
+        r, _ = projected_residual(vals, idx, off, theta, col=m, basis=basis)
+        hist["cost"].append(float(np.sum(r * r)))
+        dm = _delta(m_new, m)
+        db = _delta(b_new, b) if b is not None else float("inf")
+        dk = _delta(k_new[1:], k[1:]) if k is not None and lay.n > 2 else float("inf")
+        hist["delta_m"].append(dm)
+        hist["delta_b"].append(db)
+        hist["delta_k"].append(dk)
+        m, b, k = m_new, b_new, k_new
+        if max(dm, db, dk if lay.n > 2 else 0.0) < tol:
+            converged = True
+            break
+    # the probe acceleration from the last solve, on every observation
+    vals_all, idx_all, off_all = _thesis_system(lay, x, v, a)
+    theta = np.concatenate([m, b, k[1:]])
+    _, c = projected_residual(vals_all, idx_all, off_all, theta, col=m, basis=probe_basis)
+    return ChainFit(m, b, k, c, {key: np.asarray(val) for key, val in hist.items()},
+                    converged, it, {key: np.full(n, np.nan) for key, n in
+                                    (("mass", lay.nr), ("damping", lay.n - 1),
+                                     ("stiffness", lay.n - 1))})
+
+
+def _ratio_start(lay, x, v, a, weights, col, basis=None):
+    """Linear re-parameterisation: per row, 4 free ratios q_i [b_{i-1}, b_i, k_{i-1}, k_i]."""
+    fv = lay.force_vals(x, v)
+    idx = np.arange(4 * lay.nr).reshape(lay.nr, 4)
+    beta = solve_normal(gram(fv, idx, a[:, 1:-1], 4 * lay.nr, col=col, weights=weights,
+                             basis=basis))
+    beta = beta.reshape(lay.nr, 4)
+    q = np.empty(lay.nr)
+    k = np.empty(lay.n - 1)
+    k[0] = 1.0
+    for r in range(lay.nr):                      # row r is node i = r + 1
+        q[r] = beta[r, 2] / k[r]                 # q_i k_{i-1}
+        k[r + 1] = beta[r, 3] / q[r]             # q_i k_i
+    b = np.zeros(lay.n - 1)
+    cnt = np.zeros(lay.n - 1)
+    for r in range(lay.nr):
+        b[r] += beta[r, 0] / q[r]
+        b[r + 1] += beta[r, 1] / q[r]
+        cnt[r] += 1
+        cnt[r + 1] += 1
+    b /= cnt
+    ok = np.all(np.isfinite(q)) and np.all(q > 0) and np.all(k > 0) and np.all(b > 0)
+    return (q, b, k) if ok else None
+
+
+def _ratio_residual(lay, fv, a, q, b, k, known_acs=None):
+    theta_f = np.concatenate([b, k[1:]])
+    fidx = lay.force_idx - lay.nr                         # force parameters only
+    F = np.einsum("jis,is->ji", fv, np.where(fidx >= 0, theta_f[np.maximum(fidx, 0)], 1.0))
+    e = a[:, 1:-1] + q[None, :] * F
+    if known_acs is not None:
+        e = e + known_acs[:, None]
+    return e, F
+
+
+def solve_vp(x, v, a, *, tol: float = 1e-6, max_iter: int = 30, weights=None,
+             probe_acceleration=None, probe_basis=None) -> ChainFit:
+    """Our solver: ratio form, linear start, Levenberg-Marquardt on ``(q, b, k)``.
+
+    ``probe_acceleration`` given (n_obs,) makes it a known-reference fit (no elimination);
+    ``probe_basis`` restricts the unknown probe acceleration to its span.
+    """
+    lay = Layout(x.shape[1])
+    fv = lay.force_vals(x, v)
+    col = None if probe_acceleration is not None else np.ones(lay.nr)
+    acs = None if probe_acceleration is None else np.asarray(probe_acceleration, float)
+    aa = a if acs is None else a + acs[:, None]
+    basis = probe_basis if acs is None else None
+    start = _ratio_start(lay, x, v, aa, weights, col, basis)
+    if start is None:                                     # fall back on the thesis's LS
+        t = (solve_known(x, v, a, acs) if acs is not None
+             else solve_thesis(x, v, a, max_iter=3, probe_basis=basis))
+        start = (1.0 / np.abs(t.mass), np.abs(t.damping), np.abs(t.stiffness))
+    q, b, k = start
+    jidx = np.concatenate([lay.im[:, None], lay.force_idx], axis=1)
+    w = weights
+
+    def cost_of(q, b, k):
+        e, F = _ratio_residual(lay, fv, a, q, b, k, acs)
+        r = e if col is None else e + _common(e, basis)[:, None]
+        rw = r if w is None else r * np.sqrt(w)[:, None]
+        return float(np.sum(rw * rw)), e, F
+
+    cost, e, F = cost_of(q, b, k)
+    hist = {key: [] for key in ("delta_m", "delta_b", "delta_k", "cost")}
+    lam = 1e-6
+    converged = False
+    it = 0
+    G = None
+    for it in range(1, max_iter + 1):
+        vals = np.concatenate([F[:, :, None], fv * q[None, :, None]], axis=2)
+        vals, idx, off = fold_known(vals, jidx.copy(), e)
+        # the k_0 slot is known: its value must not be added to the offset again
+        off = e
+        G = gram(vals, idx, off, lay.n_params, col=col, weights=w, basis=basis)
+        accepted = False
+        for _ in range(12):
+            step = solve_normal(G, damping=lam)
+            qn = q + step[:lay.nr]
+            bn = b + step[lay.nr:lay.nr + lay.n - 1]
+            kn = np.concatenate([[1.0], k[1:] + step[lay.nr + lay.n - 1:]])
+            if np.all(qn > 0):
+                cn, en, Fn = cost_of(qn, bn, kn)
+                if cn <= cost:
+                    accepted = True
+                    break
+            lam *= 10.0
+        if not accepted:
+            hist["delta_m"].append(0.0)
+            hist["delta_b"].append(0.0)
+            hist["delta_k"].append(0.0)
+            hist["cost"].append(cost)
+            converged = True          # no descent direction left: a (local) minimum
+            break
+        lam = max(lam / 10.0, 1e-12)
+        dm = _delta(1.0 / qn, 1.0 / q)
+        db = _delta(bn, b)
+        dk = _delta(kn[1:], k[1:]) if lay.n > 2 else 0.0
+        q, b, k, cost, e, F = qn, bn, kn, cn, en, Fn
+        hist["delta_m"].append(dm)
+        hist["delta_b"].append(db)
+        hist["delta_k"].append(dk)
+        hist["cost"].append(cost)
+        if max(dm, db, dk) < tol:
+            converged = True
+            break
+    c = _common(e, basis) if acs is None else acs.copy()
+    rse = _relative_se(lay, G, cost, e.size - lay.n_params - (0 if acs is not None else len(e)),
+                       q, b, k)
+    return ChainFit(1.0 / q, b, k, c, {key: np.asarray(val) for key, val in hist.items()},
+                    converged, it, rse)
+
+
+def _common(e, basis):
+    """The probe acceleration that best cancels the ratio-form residual rows."""
+    c = -e.mean(axis=1)
+    return c if basis is None else basis @ (basis.T @ c)
+
+
+def _orth(B):
+    return np.linalg.qr(B)[0]
+
+
+def probe_basis(n_obs: int, dt_s: float, band_hz) -> np.ndarray:
+    """Orthonormal Fourier basis of the probe acceleration within ``band_hz = (lo, hi)``.
+
+    Restricting the unknown probe acceleration to the band where the probe actually
+    moves (a tone from the vibrator, the absorber's residual) removes the near
+    degeneracy between it and the excitation force (see docs/identification.md).
+    """
+    lo, hi = (float(band_hz[0]), float(band_hz[1]))
+    t = np.arange(n_obs) * dt_s
+    T = n_obs * dt_s
+    freqs = np.arange(np.ceil(lo * T), np.floor(hi * T) + 1) / T
+    freqs = freqs[freqs > 0]
+    if freqs.size == 0:
+        raise ValueError(f"probe band {band_hz} Hz holds no frequency resolvable in "
+                         f"{T:g} s; widen it to at least 1/T = {1 / T:g} Hz")
+    cols = [np.cos(2 * np.pi * f * t) for f in freqs] + [np.sin(2 * np.pi * f * t) for f in freqs]
+    if lo <= 0:
+        cols.append(np.ones(n_obs))
+    return _orth(np.stack(cols, axis=1))
+
+
+def _relative_se(lay, G, cost, dof, q, b, k):
+    """Relative standard errors from ``s^2 (J' P J)^-1``; m = 1/q has rse(m) = rse(q)."""
+    nan = {key: np.full(n, np.nan) for key, n in
+           (("mass", lay.nr), ("damping", lay.n - 1), ("stiffness", lay.n - 1))}
+    if G is None or dof <= 0:
+        return nan
+    try:
+        cov = np.linalg.inv(G[:-1, :-1]) * (cost / dof)
+    except np.linalg.LinAlgError:
+        return nan
+    se = np.sqrt(np.abs(np.diag(cov)))
+    theta = np.concatenate([q, b, k[1:]])
+    rse = se / np.abs(theta)
+    m_, b_, k_ = lay.split(rse)
+    k_ = k_.copy()
+    k_[0] = 0.0
+    return {"mass": m_, "damping": b_, "stiffness": k_}
