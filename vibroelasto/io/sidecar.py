@@ -180,7 +180,8 @@ def _check_keys(fmt: str, options: dict, source: str) -> None:
         if key not in allowed:
             other = sorted(f for f, opts in FORMAT_OPTIONS.items() if key in opts)
             hint = (f"; {key!r} applies to {', '.join(other)} files" if other else "")
-            raise ConfigError(f"unknown reader option {key!r} ({source}) for a {fmt} file; "
+            where = f" in {source}" if source.startswith("sidecar") else ""
+            raise ConfigError(f"unknown reader option {key!r}{where} for a {fmt} file; "
                               f"known: {', '.join(sorted(allowed))}{hint}")
 
 
@@ -190,7 +191,7 @@ def resolve_options(fmt: str, path, options: dict) -> ReaderOptions:
     if fmt not in FORMAT_OPTIONS:
         raise ConfigError(f"no reader options for format {fmt!r}")
     options = dict(options)
-    _check_keys(fmt, options, "reader option")
+    _check_keys(fmt, options, "the call")
     side = options.pop("sidecar", None)
     side_data, side_path = {}, None
     if side is not None:
@@ -204,6 +205,7 @@ def resolve_options(fmt: str, path, options: dict) -> ReaderOptions:
         side_data.pop("sidecar", None)
     merged = {**side_data, **options}
     source = {k: ("reader option" if k in options else f"sidecar {side_path}") for k in merged}
+    # (``source`` names where a bad value came from, for the messages)
     kw = {"sidecar": side_path}
     kw["values"] = {k: _number(k, merged[k], source[k]) for k in METADATA_FIELDS if k in merged}
     if "rf_variable" in merged:
