@@ -255,6 +255,9 @@ class RFRenderer:
         disp = np.ascontiguousarray(node_displacement_m, dtype=np.float64)
         probe = np.ascontiguousarray(probe_displacement_m, dtype=np.float64)
         n_frames = disp.shape[0]
+        if disp.shape[1:] != (self.n_lines, self.n_nodes) or probe.shape != (n_frames,):
+            raise ValueError(f"node displacement {disp.shape} and probe {probe.shape} must be "
+                             f"(F, n_lines={self.n_lines}, n_nodes={self.n_nodes}) and (F,)")
         out = np.empty((n_frames, self.sc.depth_m.shape[0], self.n_samples), np.float32)
         p = self.params
         use_elev = p.out_of_plane_fraction > 0
