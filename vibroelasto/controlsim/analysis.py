@@ -84,9 +84,10 @@ def coulomb_equivalent_damping(friction_n: float, frequency_hz: float, amplitude
 @dataclass(frozen=True)
 class AmplitudeSweep:
     amplitude_n: np.ndarray
-    probe_without_m: np.ndarray      # steady-state probe amplitude, passive absorber (no control)
+    probe_none_m: np.ndarray         # steady-state probe amplitude without any absorber
+    probe_without_m: np.ndarray      # the same device with the controller off (passive, coil open)
     probe_with_m: np.ndarray         # with the active absorber
-    absorption_pct: np.ndarray
+    absorption_pct: np.ndarray       # against no absorber: 100 (1 - with / none)
 
 
 def absorption_vs_amplitude(params: SystemParams, amplitudes_n, *, frequency_hz: float = 10.0,
@@ -95,12 +96,13 @@ def absorption_vs_amplitude(params: SystemParams, amplitudes_n, *, frequency_hz:
     """Thesis Fig 4.13: a tone of each amplitude; the only absorber dissipation is Coulomb
     friction ``friction_n`` (ba = 0); the controller is tuned with the equivalent viscous damping
     of eq 4.1 at the relative amplitude ``X = Fe / (ma w^2)`` the tuned absorber would have.
-    "Without absorption" is the same device with the controller off (passive, coil open)."""
+    Reported against no absorber and against the same device with the controller off (passive,
+    coil open; at small forces friction locks its absorber to the housing)."""
     amps = np.asarray(amplitudes_n, float)
     plant = replace(params, absorber=replace(params.absorber, damping_n_s_per_m=0.0,
                                              coulomb_friction_n=float(friction_n)))
     w = 2 * math.pi * frequency_hz
-    without, with_ = [], []
+    without, with_, none = [], [], []
     for a in amps:
         ex = tone(frequency_hz, amplitude_n=a, duration_s=duration_s, dt_s=dt_s)
         x_rel = a / (plant.absorber.mass_kg * w * w)
@@ -111,11 +113,13 @@ def absorption_vs_amplitude(params: SystemParams, amplitudes_n, *, frequency_hz:
                           tuning_params=design, tune_frequency_hz=frequency_hz,
                           check_stability=False)
         off = probe_motion(ex.force_n, dt_s, absorber="passive", params=plant)
+        bare = probe_motion(ex.force_n, dt_s, absorber="none", params=plant)
+        none.append(amplitude_at(bare.probe_displacement_m, dt_s, duration_s, frequency_hz))
         with_.append(amplitude_at(on.probe_displacement_m, dt_s, duration_s, frequency_hz))
         without.append(amplitude_at(off.probe_displacement_m, dt_s, duration_s, frequency_hz))
-    without, with_ = np.array(without), np.array(with_)
-    return AmplitudeSweep(amplitude_n=amps, probe_without_m=without, probe_with_m=with_,
-                          absorption_pct=100 * (1 - with_ / without))
+    without, with_, none = np.array(without), np.array(with_), np.array(none)
+    return AmplitudeSweep(amplitude_n=amps, probe_none_m=none, probe_without_m=without,
+                          probe_with_m=with_, absorption_pct=100 * (1 - with_ / none))
 
 
 @dataclass(frozen=True)

@@ -178,7 +178,7 @@ def _chart(args) -> int:
             f"{args.controller.upper()}, {args.frequency_hz:g} Hz tone, Coulomb friction "
             f"{args.friction_n:g} N"))
         obj = {"png": str(args.out), "kind": "amplitude", "amplitude_n": sw.amplitude_n,
-               "probe_without_m": sw.probe_without_m, "probe_with_m": sw.probe_with_m,
+               "probe_none_m": sw.probe_none_m, "probe_without_m": sw.probe_without_m, "probe_with_m": sw.probe_with_m,
                "absorption_pct": sw.absorption_pct}
     _emit(args, obj, [f"wrote {args.out}"])
     return 0

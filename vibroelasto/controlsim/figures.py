@@ -47,12 +47,15 @@ def dr_chart(params: SystemParams, path, *, from_hz: float = 0.5, to_hz: float =
         ax_f.axhspan(lo, hi, color="C2", alpha=0.12)
         ax_f.text(0.98, hi, f"operational {lo:.2f}-{hi:.2f} Hz", ha="right", va="bottom",
                   transform=ax_f.get_yaxis_transform(), fontsize=8, color="C2")
-    tau_ref = curves["absorber"][2][0]
-    tmax = float(np.nanmax(tau_ref[f >= max(from_hz, 2.0)])) if np.any(np.isfinite(tau_ref)) else 0.5
-    ax_g.set_xlim(0, min(1.0, 1.1 * tmax))
-    gvals = curves["absorber"][1][1]
-    ax_g.set_ylim(0, float(np.nanpercentile(gvals[f > 2], 90)) * 1.5)
-    ax_f.set_ylim(0, min(to_hz, 3 * (rng.max_hz or to_hz)))
+    # Show the region around the operational range: delays down to half its lowest frequency.
+    f_lo = 0.5 * (rng.min_hz or 5.0)
+    tau2, g1 = curves["absorber"][2][0], curves["absorber"][1][1]
+    sel = f >= f_lo
+    tmax = float(np.nanmax(tau2[sel])) if np.any(np.isfinite(tau2[sel])) else 0.5
+    ax_g.set_xlim(0, 1.05 * tmax)
+    gsel = g1[sel & (f <= 1.5 * (rng.max_hz or to_hz))]
+    ax_g.set_ylim(0, 1.3 * float(np.nanmax(gsel)) if np.any(np.isfinite(gsel)) else 1.0)
+    ax_f.set_ylim(0, min(to_hz, 2.5 * (rng.max_hz or to_hz)))
     ax_g.set_ylabel(f"gain g ({gain_unit})")
     ax_f.set_ylabel("frequency (Hz)")
     ax_f.set_xlabel("delay τ (s)")
@@ -133,14 +136,16 @@ def absorption_amplitude(sweep, path, *, title: str = "") -> None:
     """Thesis Fig 4.13: probe amplitude with/without absorption, and absorption (%)."""
     plt = _plt()
     fig, (ax_a, ax_p) = plt.subplots(1, 2, figsize=(10, 4))
-    ax_a.plot(sweep.amplitude_n, 1e3 * sweep.probe_without_m, "C3o-", label="without absorption")
+    ax_a.plot(sweep.amplitude_n, 1e3 * sweep.probe_none_m, "C3o-", label="no absorber")
+    ax_a.plot(sweep.amplitude_n, 1e3 * sweep.probe_without_m, "C1^--",
+              label="absorber, controller off")
     ax_a.plot(sweep.amplitude_n, 1e3 * sweep.probe_with_m, "C0s-", label="with absorption")
     ax_a.set_xlabel("force amplitude Fe (N)")
     ax_a.set_ylabel("probe amplitude (mm)")
     ax_a.legend(fontsize=8)
     ax_p.plot(sweep.amplitude_n, sweep.absorption_pct, "C2o-")
     ax_p.set_xlabel("force amplitude Fe (N)")
-    ax_p.set_ylabel("absorption (%)")
+    ax_p.set_ylabel("absorption against no absorber (%)")
     for ax in (ax_a, ax_p):
         ax.grid(alpha=0.3)
     fig.suptitle(title or "Absorption against excitation amplitude (Coulomb friction)")

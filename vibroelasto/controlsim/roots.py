@@ -71,10 +71,25 @@ def count_rhp_roots(d0, d1, tau: float = 0.0, *, shift: float = 0.0, known_roots
     rmax = max([abs(r.imag) for r in np.concatenate([r0, known])] + [0.0])
     w_end = max(w_end, 1.2 * rmax + 1.0)
     w = _grid(np.concatenate([r0, r1, known, np.roots(np.polyadd(d0s, d1s))]), w_end, tau)
-    jw = 1j * w
-    q = np.polyval(d0s, jw) + np.exp(-tau * jw) * np.polyval(d1s, jw)
-    kv = np.prod(jw[:, None] - known[None, :], axis=1) if known.size else np.ones_like(jw)
-    phase = np.unwrap(np.angle(q / kv))
+    def ratio(wv):  # Q / known factor on the line
+        jv = 1j * wv
+        qv = np.polyval(d0s, jv) + np.exp(-tau * jv) * np.polyval(d1s, jv)
+        return qv / np.prod(jv[:, None] - known[None, :], axis=1) if known.size else qv
+
+    vals = ratio(w)
+    # Adaptive refinement: a root close to the line swings the phase by nearly pi between two
+    # samples, which unwrapping cannot tell from -pi; subdivide every step that turns > 0.5 rad.
+    for _ in range(8):
+        dphi = np.angle(vals[1:] / vals[:-1])
+        bad = np.flatnonzero(np.abs(dphi) > 0.5)
+        if bad.size == 0:
+            break
+        new = (w[bad, None] + (w[bad + 1] - w[bad])[:, None] * np.linspace(0, 1, 18)[None, 1:-1]).ravel()
+        w = np.concatenate([w, new])
+        order = np.argsort(w, kind="stable")
+        w = w[order]
+        vals = np.concatenate([vals, ratio(new)])[order]
+    phase = np.unwrap(np.angle(vals))
     measured = phase[-1] - phase[0]
     jwe = 1j * w_end
     tail_d0 = np.sum(np.pi / 2 - np.angle(jwe - r0))

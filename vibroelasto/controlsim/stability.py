@@ -194,7 +194,7 @@ def dr_dominant_root(params: SystemParams, frequency_hz: float, *, branch: int =
     if roots.size == 0:
         raise ConfigError(f"no extra DR root found right of -300 1/s at {frequency_hz} Hz")
     r = roots[0]
-    eps = 1e-3 * max(1.0, abs(r.real))
+    eps = max(1e-3, 0.02 * abs(r.real))
     pair = 2 if absorber_only else 0
     n_r = 1 if abs(r.imag) < 1e-9 * max(1, abs(r)) else 2
     right = count_rhp_roots(d0, d1, delay, shift=r.real + eps)

@@ -50,7 +50,7 @@ class PITuning:
 def _freqs(frequency_hz, name="frequency_hz") -> np.ndarray:
     f = np.asarray(frequency_hz, dtype=float)
     if not np.all(np.isfinite(f)) or np.any(f <= 0):
-        bad = f[~(np.isfinite(f) & (f > 0))].ravel()[0]
+        bad = float(f[~(np.isfinite(f) & (f > 0))].ravel()[0])
         raise ConfigError(f"{name}={bad!r} must be a finite frequency > 0 Hz")
     return f
 
