@@ -69,6 +69,11 @@ def read_native(path) -> RFScan:
     try:
         fmt = f.attrs.get("format")
         fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+        if fmt is None:
+            raise SchemaError(f"is an HDF5 file without the root attribute format="
+                              f"{FORMAT_NAME!r}, so not a native RF file (nor a UFF file with "
+                              "a uff.beamformed_data group); a MATLAB v7.3 file must be "
+                              "named .mat", path=path)
         if fmt != FORMAT_NAME:
             raise SchemaError(f"root attribute format={fmt!r}, expected {FORMAT_NAME!r}",
                               path=path)

@@ -50,9 +50,9 @@ def _hdf5_kind(path: Path) -> str:
         fmt = fmt.decode(errors="replace") if isinstance(fmt, bytes) else fmt
         if fmt == "vibroelasto.rf":
             return "native"
-        from vibroelasto.io.uff import find_uff_groups
+        from vibroelasto.io.uff import looks_like_uff
 
-        if find_uff_groups(f):
+        if looks_like_uff(f):
             return "uff"
     suffix = path.suffix.lower()
     return "mat" if suffix == ".mat" else "uff" if suffix == ".uff" else "native"

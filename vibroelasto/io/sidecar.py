@@ -29,7 +29,7 @@ DEFAULTS = {
 FORMAT_OPTIONS = {
     "native": frozenset(),
     "uff": frozenset({"group", "channel", "wave", "upsample"}),
-    "ultrasonix": frozenset(),
+    "ultrasonix": frozenset({"scale"}),
     "mat": frozenset({"rf_variable", "axis_order", "variables", "scale"}),
     "npz": frozenset({"rf_variable", "axis_order", "variables", "scale"}),
 }

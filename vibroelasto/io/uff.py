@@ -78,6 +78,20 @@ def find_uff_groups(f) -> list[str]:
     return found
 
 
+def looks_like_uff(f) -> bool:
+    """Whether an open HDF5 file is a UFF file: a beamformed_data group, or any object
+    at the root whose ``class`` attribute starts with ``uff.``."""
+    if find_uff_groups(f):
+        return True
+    for name in f:
+        if isinstance(f.get(name, getlink=True), h5py.ExternalLink):
+            continue
+        obj = f.get(name)
+        if obj is not None and uff_class(obj).startswith("uff."):
+            return True
+    return False
+
+
 def _scalar(group, name, path):
     ds = safe_item(group, name, path=path)
     if ds is None:
