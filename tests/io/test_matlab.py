@@ -15,10 +15,12 @@ def _mat_meta(meta):
     return {k: float(v) for k, v in meta.items()}
 
 
-def test_v5_savemat_defaults(tmp_path, ramp, meta):
+@pytest.mark.parametrize("compress", [False, True])
+def test_v5_savemat_defaults(tmp_path, ramp, meta, compress):
     # MATLAB users keep one A-line per column: rf is [n_samples x n_lines x n_frames]
     path = tmp_path / "scan.mat"
-    scipy.io.savemat(path, {"rf": np.transpose(ramp, (2, 1, 0)), **_mat_meta(meta)})
+    scipy.io.savemat(path, {"rf": np.transpose(ramp, (2, 1, 0)), **_mat_meta(meta)},
+                     do_compression=compress)
     assert detect_format(path) == "mat"
     with read_rf(path) as s:
         assert s.shape == ramp.shape

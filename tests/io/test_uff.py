@@ -187,3 +187,36 @@ def test_several_groups_need_a_choice(tmp_path, rf, meta):
         read_rf(path)
     with read_rf(path, group="b_data2") as s:
         np.testing.assert_array_equal(s.frames(), rf)
+
+
+def test_several_waves_pick_one(tmp_path, ramp):
+    n_f, n_x, n_z = ramp.shape
+    x, z = _grid(n_x, n_z)
+    pix = np.zeros((n_x * n_z, 1, 2, n_f))           # [pixel x channel x wave x frame]
+    for k in range(n_f):
+        pix[:, 0, 0, k] = ramp[k].reshape(-1)
+        pix[:, 0, 1, k] = -ramp[k].reshape(-1)       # wave 1 is the negative (construction)
+    path = tmp_path / "waves.uff"
+    _matlab_uff(path, pix, x, z, fs=40e6, f0=5e6, c=1540.0, frame_rate=50.0)
+    with read_rf(path) as s:
+        np.testing.assert_array_equal(s.frames(), ramp)
+        assert "wave=0" in s.defaults_used
+    with read_rf(path, wave=1) as s:
+        np.testing.assert_array_equal(s.frames(), -ramp)
+        assert "wave=0" not in s.defaults_used
+    with pytest.raises(SchemaError, match="option wave=2 but the data has 2 wave"):
+        read_rf(path, wave=2)
+
+
+def test_external_link_in_uff_is_refused(tmp_path, rf, meta):
+    path = write_uff_fixture(tmp_path / "b.uff", rf, meta)
+    other = tmp_path / "other.h5"
+    with h5py.File(other, "w") as f:
+        f["x"] = np.zeros((1, 8), np.float32)
+    with h5py.File(path, "a") as f:
+        del f["b_data/scan/x_axis"]
+        f["b_data/scan/x_axis"] = h5py.ExternalLink(str(other), "/x")
+    from vibroelasto.errors import InputError
+
+    with pytest.raises(InputError, match="external link"):
+        read_rf(path)

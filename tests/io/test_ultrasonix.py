@@ -102,3 +102,9 @@ def test_txf_above_nyquist_is_caught(tmp_path, ramp):
         read_rf(path)
     with read_rf(path, center_frequency_hz=6e6) as s:
         assert s.center_frequency_hz == 6e6
+
+
+def test_scale_for_a_header_in_khz(tmp_path, ramp):
+    path = _pack(tmp_path / "scan.rf", ramp, txf=5000)          # txf stored in kHz
+    with read_rf(path, scale={"center_frequency_hz": 1e3}) as s:
+        assert s.center_frequency_hz == 5e6
