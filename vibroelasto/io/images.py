@@ -90,7 +90,7 @@ def _image(path, image, *, depth_m, lateral_m, title, label, cmap, dpi, metadata
     ax.set_ylim(_edges(depth_mm)[-1], _edges(depth_mm)[0])   # depth grows downwards
     ax.set_xlabel("lateral position (mm)")
     ax.set_ylabel("depth (mm)")
-    ax.set_title(title)
+    ax.set_title(title, fontsize=10)
     ax.set_aspect("equal" if _aspect_ok(depth_mm, lat_mm) else "auto")
     bar = fig.colorbar(mesh, ax=ax, label=label)
     if norm is not None:  # log scale: plain numbers (0.5, 1, 2), not powers of ten
@@ -134,7 +134,7 @@ def write_strain(path, strain, *, depth_m, lateral_m, title: str = "axial strain
                  dpi: int = 100, metadata=None, note=None) -> Path:
     """Axial strain image ``(n_depths, n_lines)`` (dimensionless; shown in percent)."""
     pct = np.asarray(strain, dtype=float) * 100.0
-    lo, hi = _limits(pct)
+    lo, hi = _limits(pct, 5.0, 95.0)   # edge windows of a slope estimate can be extreme
     return _image(path, pct, depth_m=depth_m, lateral_m=lateral_m, title=title,
                   label="axial strain (%), + = extension", cmap="gray", vmin=lo, vmax=hi,
                   dpi=dpi, metadata=metadata, note=note)

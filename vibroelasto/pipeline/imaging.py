@@ -103,7 +103,7 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
         metadata=md)
     written["strain.png"] = images.write_strain(
         out / "strain.png", strain, depth_m=disp.depth_m, lateral_m=disp.lateral_m,
-        title=f"axial strain, frame {sf} against frame 0 (t = {disp.time_s[sf]:.3f} s)",
+        title=f"axial strain at t = {disp.time_s[sf]:.2f} s (frame {sf} vs 0)",
         dpi=p.dpi, metadata=md)
     method = str(getattr(res, "method", ""))
     written["elastogram.png"] = images.write_stiffness(
@@ -150,7 +150,7 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
 def _transfer_plot(out, res, lines, p, md):
     freq = getattr(res, "frequency_hz", None)
     mag = getattr(res, "transfer_magnitude", None)
-    coh = getattr(res, "coherence_spectrum", None)
+    coh = getattr(res, "coherence_spectra", None)
     if freq is None or mag is None:
         return None
     freq = np.asarray(freq)
@@ -158,10 +158,12 @@ def _transfer_plot(out, res, lines, p, md):
     n_el = mag.shape[1]
     picks = sorted({int(round(f * (n_el - 1))) for f in (0.1, 0.5, 0.9)})
     depth_mm = np.asarray(res.element_depth_m) * 1e3
-    band = getattr(res, "band_hz", None)
-    band = None if band is None or np.size(band) != 2 else tuple(float(b) for b in band)
+    bands = getattr(res, "band_hz", None)   # (n_lines, 2) band used on each line, or None
     panels = []
     for line in lines:
+        band = None
+        if bands is not None and np.ndim(bands) == 2 and np.all(np.isfinite(bands[line])):
+            band = (float(bands[line][0]), float(bands[line][1]))
         panels.append({"x": freq, "logy": True, "band": band,
                        "ylabel": f"|H| line {line}",
                        "curves": [(f"element at {depth_mm[e]:.1f} mm", mag[line, e])

@@ -18,29 +18,36 @@ _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
 def _docs(cls) -> dict:
-    """``{parameter: description}`` from the numpydoc ``Parameters`` section of ``cls``."""
-    doc = (cls.__doc__ or "").expandtabs()
-    lines = doc.splitlines()
-    out, name, body, in_params = {}, None, [], False
+    """``{parameter: description}`` from the numpydoc ``Parameters`` section of ``cls``.
+
+    Grouped entries (``lo, hi : float``) give every name the same description; an entry
+    with no description is described by its type (``mode : "a" or "b"``).
+    """
+    lines = (cls.__doc__ or "").expandtabs().splitlines()
+    out, names, head, body, in_params = {}, [], "", [], False
+
+    def flush():
+        text = " ".join(body) or (f"one of {head}" if head else "")
+        for n in names:
+            out[n] = text
+
     for line in lines:
         stripped = line.strip()
         if stripped == "Parameters":
             in_params = True
             continue
-        if not in_params or set(stripped) == {"-"}:
+        if not in_params or (stripped and set(stripped) == {"-"}):
             continue
-        if stripped and not line.startswith(" " * 8) and stripped in ("Attributes", "Notes",
-                                                                       "Examples", "Returns"):
+        if stripped in ("Attributes", "Notes", "Examples", "Returns", "See Also"):
             break
-        m = re.match(r"^\s{0,4}(\w+)\s*:", line)
-        if m:
-            if name:
-                out[name] = " ".join(body)
-            name, body = m.group(1), []
-        elif name and stripped:
+        m = re.match(r"^\s{0,4}(\w+(?:\s*,\s*\w+)*)\s*:\s*(.*)$", line)
+        if m and not line.startswith(" " * 6):
+            flush()
+            names = [n.strip() for n in m.group(1).split(",")]
+            head, body = m.group(2).strip(), []
+        elif names and stripped:
             body.append(stripped)
-    if name:
-        out[name] = " ".join(body)
+    flush()
     return out
 
 

@@ -1,0 +1,57 @@
+"""The run, image and config commands."""
+import json
+import shutil
+import tomllib
+
+from vibroelasto.cli import main
+from vibroelasto.pipeline.config import default_config, load_config
+
+
+def test_run_json_reports_stages_and_figures(tmp_path, run_dir, capsys):
+    out, run = run_dir
+    work = tmp_path / "w"
+    shutil.copytree(out, work)
+    assert main(["run", run["input"], "--out", str(work), "--set", "image.dpi=60",
+                 "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert set(s["stages"]) == {"ingest", "track", "compensate", "identify", "image"}
+    assert not any(v["ran"] for v in s["stages"].values())    # all current: skipped
+    assert s["figures"]["truth"]["cnr"] is not None
+
+
+def test_run_text_names_the_elastogram(tmp_path, run_dir, capsys):
+    out, run = run_dir
+    work = tmp_path / "w"
+    shutil.copytree(out, work)
+    assert main(["run", run["input"], "--out", str(work), "--set", "image.dpi=60"]) == 0
+    text = capsys.readouterr().out
+    assert str(work / "elastogram.png") in text and "skipped, up to date" in text
+
+
+def test_run_missing_input_exits_1(tmp_path, capsys):
+    assert main(["run", str(tmp_path / "none.h5"), "--out", str(tmp_path / "o")]) == 1
+    assert "no such file" in capsys.readouterr().err
+
+
+def test_image_command_redraws(tmp_path, run_dir, capsys):
+    out, _ = run_dir
+    dest = tmp_path / "img"
+    assert main(["image", str(out / "results.h5"), "--out", str(dest), "--set",
+                 "image.dynamic_range_db=30"]) == 0
+    for name in ("elastogram.png", "bmode.png", "strain.png", "coherence.png", "report.html"):
+        assert (dest / name).is_file()
+
+
+def test_config_dump_defaults_is_valid_toml(tmp_path, capsys):
+    assert main(["config", "--dump-defaults"]) == 0
+    text = capsys.readouterr().out
+    p = tmp_path / "d.toml"
+    p.write_text(text)
+    assert set(tomllib.loads(text)) == {"ingest", "track", "compensate", "identify", "image",
+                                        "batch"}
+    assert load_config(p).as_dict() == default_config().as_dict()
+
+
+def test_config_unknown_key_exits_2(capsys):
+    assert main(["config", "--set", "identify.no_such_key=1"]) == 2
+    assert "unknown key 'identify.no_such_key'" in capsys.readouterr().err

@@ -1,0 +1,111 @@
+"""One scan through the five stages: products, provenance, skipping, determinism, images."""
+import json
+import shutil
+
+import h5py
+import numpy as np
+import pytest
+from PIL import Image
+
+from vibroelasto.pipeline.config import load_config
+from vibroelasto.pipeline.hashing import code_version, config_sha256, file_sha256
+from vibroelasto.pipeline.provenance import read_provenance
+from vibroelasto.pipeline.runner import ALL_PRODUCTS, PRODUCTS, STAGES, run_scan
+
+from .conftest import assert_same_products, temporaries
+
+
+def test_every_product_exists_with_provenance(run_dir, scan_file, small_config):
+    out, run = run_dir
+    assert all(s["ran"] for s in run["stages"].values())
+    sha = file_sha256(scan_file)
+    for stage in STAGES:
+        for name in PRODUCTS[stage]:
+            prov = read_provenance(out / name)
+            assert prov is not None, name
+            assert prov["pipeline_stage"] == stage
+            assert prov["input_sha256"] == sha
+            assert prov["config_sha256"] == config_sha256(small_config, stage)
+            assert prov["code_version"] == code_version()
+            assert json.loads(prov["config_json"])       # the configuration itself
+            assert "numpy" in json.loads(prov["versions_json"])
+            assert prov["created_by"].startswith("vibroelasto ")
+    assert temporaries(out) == []
+
+
+def test_second_run_skips_every_stage(run_dir, small_config):
+    out, _ = run_dir
+    mtimes = {p: (out / p).stat().st_mtime_ns for p in ALL_PRODUCTS}
+    again = run_scan(run_dir[1]["input"], out, small_config, progress=False)
+    assert not any(s["ran"] for s in again["stages"].values())
+    assert {p: (out / p).stat().st_mtime_ns for p in ALL_PRODUCTS} == mtimes
+
+
+@pytest.mark.parametrize("override, first_rerun", [
+    ("image.dynamic_range_db=40.0", "image"),
+    ("track.window_m=0.002", "track"),
+])
+def test_changed_config_reruns_that_stage_and_downstream(tmp_path, run_dir, override,
+                                                          first_rerun):
+    out, run = run_dir
+    work = tmp_path / "copy"
+    shutil.copytree(out, work)
+    cfg = load_config(overrides=["image.dpi=60", override])
+    again = run_scan(run["input"], work, cfg, progress=False)
+    k = STAGES.index(first_rerun)
+    assert [again["stages"][s]["ran"] for s in STAGES] == [False] * k + [True] * (5 - k)
+    # and once more with the same change: all skipped
+    third = run_scan(run["input"], work, cfg, progress=False)
+    assert not any(s["ran"] for s in third["stages"].values())
+
+
+def test_damaged_product_is_rebuilt(tmp_path, run_dir, small_config):
+    out, run = run_dir
+    work = tmp_path / "copy"
+    shutil.copytree(out, work)
+    (work / "results.h5").write_bytes(b"not hdf5")
+    again = run_scan(run["input"], work, small_config, progress=False)
+    assert [again["stages"][s]["ran"] for s in STAGES] == [False, False, False, True, True]
+    assert_same_products(out, work)
+
+
+def test_same_input_and_config_give_identical_products(tmp_path, run_dir, small_config):
+    out, run = run_dir
+    again = run_scan(run["input"], tmp_path / "second", small_config, progress=False)
+    assert all(s["ran"] for s in again["stages"].values())
+    assert_same_products(out, tmp_path / "second")
+    assert json.loads((out / "summary.json").read_text())["figures"] == \
+        json.loads((tmp_path / "second" / "summary.json").read_text())["figures"]
+
+
+def test_images_have_the_expected_size(run_dir):
+    out, _ = run_dir
+    # figures are 6.4 x 4.8 in at dpi 60 (small_config): 384 x 288 pixels
+    for name in ("elastogram.png", "bmode.png", "strain.png", "coherence.png"):
+        with Image.open(out / name) as im:
+            assert im.size == (384, 288), name
+            assert im.format == "PNG"
+            # not a blank image: the colours vary
+            assert np.asarray(im.convert("L")).std() > 10
+
+
+def test_report_is_self_contained_and_states_definitions(run_dir):
+    out, _ = run_dir
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") >= 6    # 4 images, transfer functions, probe
+    assert "src=\"elastogram.png\"" not in html          # embedded, not linked
+    for text in ("CNR = sqrt(2 (m_t - m_b)^2 / (s_t^2 + s_b^2))",
+                 "SNRe = |mean(strain)| / std(strain)", "Relative stiffness error of region",
+                 "Lost tracking windows"):
+        assert text in html
+    fig = json.loads((out / "summary.json").read_text())["figures"]
+    # the three-layer phantom has three regions, the middle one 3x stiffer (data.named_phantom)
+    regions = fig["truth"]["regions"]
+    assert [r["true_relative_modulus"] for r in regions] == pytest.approx([1, 3, 1])
+
+
+def test_results_h5_opens_and_has_image_orientation(run_dir, scan_file):
+    out, _ = run_dir
+    with h5py.File(out / "results.h5") as f, h5py.File(scan_file) as rf:
+        n_lines = rf["rf"].shape[1]
+        assert f["relative_stiffness"].shape[1] == n_lines
