@@ -19,6 +19,7 @@ from vibroelasto.errors import ConfigError, InputError
 COMMAND_MODULES = (
     "vibroelasto.io.commands",
     "vibroelasto.tracking.commands",
+    "vibroelasto.identification.commands",
     "vibroelasto.controlsim.commands",
     "vibroelasto.data.commands",
     "vibroelasto.pipeline.commands",

@@ -1,0 +1,312 @@
+"""The identification stage: parameters, result, and the array- and container-level entry points.
+
+Nodes and elements: every ``node_stride``-th tracking window (from the first) is a node
+of the chain; element e joins nodes e and e+1 and sits at the mid-depth between them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vibroelasto._validate import check_all_finite, check_positive, check_range
+from vibroelasto.errors import ConfigError, InputError, SchemaError
+from vibroelasto.identification import msd as _msd
+from vibroelasto.identification import tf as _tf
+from vibroelasto.identification.derivatives import ESTIMATORS, make_estimator
+from vibroelasto.identification.viscosity import fit_frequency_response
+
+METHODS = ("tf", "msd-ls", "msd-iv", "msd-vp")
+PROBES = ("unknown", "external", "rigid-boundary")
+NORMALISATION = ("relative to the stiffness of element 0 (nearest the probe; the thesis's "
+                 "k_1 = 1): stiffness k_e/k_0, damping b_e/k_0 in s, mass m_e/k_0 in s^2")
+
+
+@dataclass(frozen=True)
+class IdentificationParams:
+    """How to identify the tissue chain of every line.
+
+    Parameters
+    ----------
+    method : "tf", "msd-ls", "msd-iv" or "msd-vp"
+        Transfer functions (5.2); the thesis iteration (5.1.3.1) with least squares or
+        instrumental variables; our ratio-form Levenberg-Marquardt solver.
+    node_stride : int
+        Every ``node_stride``-th tracking window is a chain node (1: every window).
+    reference_node : int
+        TF: the node motion is taken relative to (0: nearest the probe).
+    band_hz : (lo, hi) or None
+        TF: the low band averaged for stiffness; None picks the bins up to
+        ``max_band_hz`` whose median coherence is at least ``min_coherence``.
+    max_band_hz, min_coherence, segment_s : float
+        TF band rule and Welch segment length (seconds; at most half the record).
+    fit_viscosity : bool
+        TF: also fit the chain's frequency response (damping, mass) where coherent.
+    derivative : "kalman", "consistent" or "thesis"
+        MSD: derivative estimator; ``cutoff_hz`` its bandwidth (Hz).
+    probe : "unknown", "external" or "rigid-boundary"
+        MSD: the probe acceleration is unknown (estimated per frame), taken from the
+        file's probe record, or from the deepest node taken as fixed in space.
+    probe_band_hz : (lo, hi) or None
+        MSD, unknown probe: restrict the probe acceleration to this band (where the
+        probe is known to move); None leaves it free at every frame, as the thesis.
+    tol, max_iter : float, int
+        MSD stopping rule on delta_m, delta_b, delta_k (thesis eq. 5.12); None: 4.5e-3
+        for the thesis iteration (the thesis's tolerance), 1e-6 for msd-vp.
+    iv_delay_s : float
+        msd-iv: delay of the instruments, in seconds.
+    """
+    method: str = "tf"
+    node_stride: int = 1
+    reference_node: int = 0
+    band_hz: tuple | None = None
+    max_band_hz: float = 5.0
+    min_coherence: float = 0.9
+    segment_s: float = 2.0
+    fit_viscosity: bool = False
+    derivative: str = "kalman"
+    cutoff_hz: float = 20.0
+    probe: str = "unknown"
+    probe_band_hz: tuple | None = None
+    tol: float | None = None
+    max_iter: int = 50
+    iv_delay_s: float = 0.02
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ConfigError(f"method={self.method!r} must be one of {', '.join(METHODS)}")
+        if self.derivative not in ESTIMATORS:
+            raise ConfigError(f"derivative={self.derivative!r} must be one of "
+                              f"{', '.join(ESTIMATORS)}")
+        if self.probe not in PROBES:
+            raise ConfigError(f"probe={self.probe!r} must be one of {', '.join(PROBES)}")
+        if int(self.node_stride) < 1:
+            raise ConfigError(f"node_stride={self.node_stride} must be >= 1")
+        check_range("min_coherence", self.min_coherence, 0.0, 1.0)
+        for name in ("max_band_hz", "segment_s", "cutoff_hz", "iv_delay_s"):
+            check_positive(name, getattr(self, name))
+        for name in ("band_hz", "probe_band_hz"):
+            b = getattr(self, name)
+            if b is not None and not (len(b) == 2 and 0 <= float(b[0]) < float(b[1])):
+                raise ConfigError(f"{name}={b!r} must be (lo, hi) with 0 <= lo < hi, in Hz")
+
+
+@dataclass(frozen=True)
+class IdentificationResult:
+    """Identified chain of every line (see docs/FORMATS.md, results.h5).
+
+    ``relative_stiffness`` and ``coherence`` are images ``(n_elements, n_lines)``;
+    ``mass``, ``damping``, ``stiffness`` are ``(n_lines, n_elements)`` relative to k_0
+    (column e of mass: node e, the upper node of element e; NaN where not identified).
+    """
+    method: str
+    relative_stiffness: np.ndarray
+    coherence: np.ndarray
+    element_depth_m: np.ndarray
+    lateral_m: np.ndarray
+    node_depth_m: np.ndarray
+    mass: np.ndarray | None = None
+    damping: np.ndarray | None = None
+    stiffness: np.ndarray | None = None
+    probe_acceleration: np.ndarray | None = None
+    history: dict | None = None
+    converged: np.ndarray | None = None
+    n_iterations: np.ndarray | None = None
+    relative_se: dict | None = None
+    frequency_hz: np.ndarray | None = None
+    transfer_magnitude: np.ndarray | None = None
+    coherence_spectra: np.ndarray | None = None
+    band_hz: np.ndarray | None = None
+    normalisation: str = NORMALISATION
+    parameters: dict = field(default_factory=dict)
+
+    @property
+    def n_elements(self) -> int:
+        return self.relative_stiffness.shape[0]
+
+    @property
+    def n_lines(self) -> int:
+        return self.relative_stiffness.shape[1]
+
+
+def _check_input(x, frame_rate_hz, params):
+    if x.ndim != 3:
+        raise SchemaError(f"displacement_m has shape {x.shape}, expected (n_frames, n_lines, "
+                          "n_windows)")
+    check_all_finite("displacement_m", x)
+    fs = check_positive("frame_rate_hz", frame_rate_hz)
+    n_frames, _, n_nodes = x.shape
+    if n_nodes < 3:
+        raise InputError(f"each line has {n_nodes} node(s), i.e. {max(n_nodes - 1, 0)} "
+                         "element(s); relative stiffness needs at least 2 elements (3 tracking "
+                         "windows after node_stride): track with more, smaller windows or a "
+                         "smaller node_stride")
+    if params.method == "tf":
+        lo = params.band_hz[1] if params.band_hz is not None else 0.0
+        if lo > fs / 2:
+            raise InputError(f"band_hz upper edge {lo:g} Hz is above the Nyquist frequency "
+                             f"{fs / 2:g} Hz of frame_rate_hz={fs:g}: record at least "
+                             f"{2 * lo:g} frames/s or lower the band")
+        nper = _tf.welch_segment(n_frames, fs, params.segment_s)
+        if n_frames < 16:
+            raise InputError(f"{n_frames} frames are too few for transfer functions: need at "
+                             "least 16 (two Welch segments of 8)")
+        if params.band_hz is not None:
+            f = np.fft.rfftfreq(nper, 1 / fs)
+            if not np.any((f >= params.band_hz[0]) & (f <= params.band_hz[1]) & (f > 0)):
+                raise InputError(f"band_hz={tuple(params.band_hz)} holds no frequency bin: "
+                                 f"the Welch segments of {nper} frames resolve "
+                                 f"{fs / nper:g} Hz; widen the band or record longer")
+    else:
+        if params.probe_band_hz is not None and params.probe_band_hz[1] > fs / 2:
+            raise InputError(f"probe_band_hz upper edge {params.probe_band_hz[1]:g} Hz is above "
+                             f"the Nyquist frequency {fs / 2:g} Hz of frame_rate_hz={fs:g}")
+        if params.cutoff_hz >= fs / 2:
+            raise InputError(f"cutoff_hz={params.cutoff_hz:g} of the derivative estimator is "
+                             f"above the Nyquist frequency {fs / 2:g} Hz: frame rate too low")
+    return fs
+
+
+def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=None,
+                   params: IdentificationParams = IdentificationParams(),
+                   probe_displacement_m=None) -> IdentificationResult:
+    """Identify every line of ``displacement_m`` (n_frames, n_lines, n_windows).
+
+    Parameters
+    ----------
+    displacement_m : array
+        Tissue motion relative to the probe, metres, + away from the probe.
+    frame_rate_hz : float
+    depth_m : (n_windows,) window depths, metres.
+    lateral_m : (n_lines,) or None
+    probe_displacement_m : (n_frames,) or None
+        External probe record (``probe="external"``).
+    """
+    x_all = np.asarray(displacement_m, dtype=float)
+    depth_all = np.asarray(depth_m, dtype=float)
+    stride = int(params.node_stride)
+    x = x_all[:, :, ::stride]
+    node_depth = depth_all[::stride]
+    fs = _check_input(x, frame_rate_hz, params)
+    n_frames, n_lines, n_nodes = x.shape
+    lateral = (np.arange(n_lines, dtype=float) if lateral_m is None
+               else np.asarray(lateral_m, dtype=float))
+    el_depth = 0.5 * (node_depth[:-1] + node_depth[1:])
+    if not 0 <= params.reference_node < n_nodes:
+        raise ConfigError(f"reference_node={params.reference_node} is outside the {n_nodes} "
+                          "nodes of each line")
+    tfs = _tf.transfer_functions(x, fs, reference_node=params.reference_node,
+                                 segment_s=params.segment_s)
+    band = _tf.select_band(tfs, band_hz=params.band_hz, max_band_hz=params.max_band_hz,
+                           min_coherence=params.min_coherence)
+    k_img, coh_img = _tf.relative_stiffness(tfs, band)
+    f = tfs.frequency_hz
+    band_edges = np.array([[f[b].min(), f[b].max()] if b.any() else [np.nan, np.nan]
+                           for b in band])
+    common = dict(coherence=coh_img, element_depth_m=el_depth, lateral_m=lateral,
+                  node_depth_m=node_depth, band_hz=band_edges,
+                  parameters=_param_attrs(params))
+    if params.method == "tf":
+        extra = {}
+        if params.fit_viscosity:
+            fit = fit_frequency_response(tfs, min_coherence=params.min_coherence)
+            extra = dict(mass=fit.mass, damping=fit.damping, stiffness=fit.stiffness,
+                         relative_se=fit.relative_se)
+        return IdentificationResult(
+            method="tf", relative_stiffness=k_img, frequency_hz=f,
+            transfer_magnitude=np.abs(tfs.element_transfer).astype(np.float32),
+            coherence_spectra=tfs.element_coherence.astype(np.float32), **common, **extra)
+    return _identify_msd(x, fs, params, probe_displacement_m, common)
+
+
+def _identify_msd(x, fs, params, probe_displacement_m, common):
+    n_frames, n_lines, n_nodes = x.shape
+    dt = 1.0 / fs
+    est = make_estimator(params.derivative, params.cutoff_hz)
+    kin = est(x, dt)
+    tr = kin.trim
+    sl = slice(tr, n_frames - tr)
+    acs = None
+    if params.probe == "external":
+        if probe_displacement_m is None:
+            raise SchemaError("probe='external' needs a probe displacement record, and the "
+                              "displacement file has no /probe_displacement_m: use "
+                              "probe='unknown' or 'rigid-boundary'")
+        rec = np.asarray(probe_displacement_m, dtype=float)
+        check_all_finite("probe_displacement_m", rec)
+        acs = est(rec[:, None], dt).a[sl, 0]                    # filtered like the tissue
+    elif params.probe == "rigid-boundary":
+        acs_lines = -kin.a[sl, :, -1]                            # a_cs = -a_{boundary, r}
+    n_used = n_frames - 2 * tr
+    lay = _msd.Layout(n_nodes)
+    known = params.probe != "unknown"
+    if not known and n_nodes < 4:
+        raise InputError(f"each line has {n_nodes} nodes; with the probe acceleration unknown "
+                         "the MSD methods need at least 4 (2 interior equations per frame): "
+                         "use more windows, probe='external', or method='tf'")
+    basis = None
+    if not known and params.probe_band_hz is not None:
+        basis = _msd.probe_basis(n_used, dt, params.probe_band_hz)
+    n_c = 0 if known else (n_used if basis is None else basis.shape[1])
+    delay = int(round(params.iv_delay_s * fs)) if params.method == "msd-iv" else 0
+    n_eq = (n_used - delay) * lay.nr
+    n_unknown = lay.n_params + n_c
+    if n_eq < n_unknown + 1:
+        raise InputError(f"too few frames: {n_frames} frames ({n_used - delay} after the "
+                         f"derivative filter's {tr} edge frames each side) give {n_eq} equations "
+                         f"for {n_unknown} unknowns ({lay.n_params} chain parameters + {n_c} "
+                         f"probe accelerations); record more frames")
+    tol = params.tol if params.tol is not None else (1e-6 if params.method == "msd-vp"
+                                                     else 4.5e-3)
+    n_el = n_nodes - 1
+    mass = np.full((n_lines, n_el), np.nan)
+    damping = np.empty((n_lines, n_el))
+    stiffness = np.empty((n_lines, n_el))
+    probe_acc = np.full((n_lines, n_frames), np.nan)
+    rse = {key: np.full((n_lines, n_el), np.nan) for key in ("mass", "damping", "stiffness")}
+    hist = {key: np.full((n_lines, params.max_iter), np.nan)
+            for key in ("delta_m", "delta_b", "delta_k", "cost")}
+    converged = np.zeros(n_lines, dtype=bool)
+    n_it = np.zeros(n_lines, dtype=int)
+    for line in range(n_lines):
+        X, V, A = kin.x[sl, line], kin.v[sl, line], kin.a[sl, line]
+        a_known = None if not known else (acs if acs is not None else acs_lines[:, line])
+        if params.method == "msd-vp":
+            fit = _msd.solve_vp(X, V, A, tol=tol, max_iter=params.max_iter,
+                                probe_acceleration=a_known, probe_basis=basis)
+        elif known:
+            fit = _msd.solve_known(X, V, A, a_known)
+        else:
+            fit = _msd.solve_thesis(X, V, A, solver=params.method[4:], tol=tol,
+                                    max_iter=params.max_iter, iv_delay=max(delay, 1),
+                                    probe_basis=basis)
+        mass[line, 1:n_nodes - 1] = fit.mass
+        damping[line] = fit.damping
+        stiffness[line] = fit.stiffness
+        probe_acc[line, sl] = fit.probe_acceleration
+        rse["mass"][line, 1:n_nodes - 1] = fit.relative_se["mass"]
+        rse["damping"][line] = fit.relative_se["damping"]
+        rse["stiffness"][line] = fit.relative_se["stiffness"]
+        for key in hist:
+            h = fit.history[key][:params.max_iter]
+            hist[key][line, :len(h)] = h
+        converged[line] = fit.converged
+        n_it[line] = fit.n_iterations
+    return IdentificationResult(
+        method=params.method, relative_stiffness=stiffness.T.copy(), mass=mass,
+        damping=damping, stiffness=stiffness, probe_acceleration=probe_acc, history=hist,
+        converged=converged, n_iterations=n_it, relative_se=rse, **common)
+
+
+def _param_attrs(params) -> dict:
+    out = {}
+    for k, v in params.__dict__.items():
+        out[k] = "none" if v is None else (list(v) if isinstance(v, tuple) else v)
+    return out
+
+
+def identify(disp, params: IdentificationParams = IdentificationParams()) -> IdentificationResult:
+    """The :class:`~vibroelasto.tracking.Displacements` twin of :func:`identify_array`."""
+    return identify_array(disp.displacement_m, frame_rate_hz=disp.frame_rate_hz,
+                          depth_m=disp.depth_m, lateral_m=disp.lateral_m, params=params,
+                          probe_displacement_m=disp.probe_displacement_m)

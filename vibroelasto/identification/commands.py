@@ -1,0 +1,87 @@
+"""``vibroelasto identify``: displacement.h5 -> results.h5."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from vibroelasto.identification.api import METHODS, PROBES, IdentificationParams, identify
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "identify", help="relative stiffness (and MSD parameters) from displacement.h5",
+        description="Identify the tissue chain of every line from a displacement product: "
+                    "transfer-function elasticity (tf) or mass-spring-damper identification "
+                    "from a moving reference (msd-ls, msd-iv: the thesis iteration; msd-vp: "
+                    "ratio-form Levenberg-Marquardt). Writes results.h5 atomically.")
+    p.add_argument("displacement", type=Path, help="displacement.h5 from `vibroelasto track`")
+    p.add_argument("--method", choices=METHODS, default="tf")
+    p.add_argument("--out", type=Path, required=True, help="results.h5 to write")
+    p.add_argument("--node-stride", type=int, default=1,
+                   help="every N-th tracking window is a chain node (default 1)")
+    p.add_argument("--band", type=float, nargs=2, metavar=("LO_HZ", "HI_HZ"),
+                   help="tf: low band for stiffness (default: coherent bins up to 5 Hz)")
+    p.add_argument("--max-band", type=float, default=5.0, metavar="HZ")
+    p.add_argument("--min-coherence", type=float, default=0.9)
+    p.add_argument("--viscosity", action="store_true",
+                   help="tf: also fit damping and mass to the transfer functions")
+    p.add_argument("--derivative", choices=("kalman", "consistent", "thesis"), default="kalman")
+    p.add_argument("--cutoff", type=float, default=20.0, metavar="HZ",
+                   help="msd: derivative estimator bandwidth (default 20 Hz)")
+    p.add_argument("--probe", choices=PROBES, default="unknown",
+                   help="msd: probe acceleration unknown, from the file's record, or from the "
+                        "deepest node taken as fixed")
+    p.add_argument("--probe-band", type=float, nargs=2, metavar=("LO_HZ", "HI_HZ"),
+                   help="msd: band the unknown probe motion lies in (default: free per frame)")
+    p.add_argument("--tol", type=float, default=None)
+    p.add_argument("--max-iter", type=int, default=50)
+    p.add_argument("--json", action="store_true", help="machine-readable summary on stdout")
+    p.set_defaults(handler=_identify)
+
+
+def _identify(args) -> int:
+    from vibroelasto.cli import print_json
+    from vibroelasto.io.displacement import read_displacement
+    from vibroelasto.io.native import provenance_attrs
+    from vibroelasto.io.results import write_results
+
+    params = IdentificationParams(
+        method=args.method, node_stride=args.node_stride,
+        band_hz=tuple(args.band) if args.band else None, max_band_hz=args.max_band,
+        min_coherence=args.min_coherence, fit_viscosity=args.viscosity,
+        derivative=args.derivative, cutoff_hz=args.cutoff, probe=args.probe,
+        probe_band_hz=tuple(args.probe_band) if args.probe_band else None, tol=args.tol,
+        max_iter=args.max_iter)
+    disp = read_displacement(args.displacement)
+    res = identify(disp, params)
+    write_results(args.out, res, provenance=provenance_attrs(args.displacement))
+    k = res.relative_stiffness
+    summary = {"input": str(args.displacement), "output": str(args.out), "method": res.method,
+               "n_elements": res.n_elements, "n_lines": res.n_lines,
+               "relative_stiffness_median": _nanmed(k),
+               "relative_stiffness_range": [_nanq(k, 5), _nanq(k, 95)],
+               "coherence_median": _nanmed(res.coherence)}
+    if res.converged is not None:
+        summary["lines_converged"] = int(res.converged.sum())
+        summary["iterations_median"] = float(np.median(res.n_iterations))
+    if args.json:
+        print_json(summary)
+    else:
+        print(f"{args.out}: {res.method}, {res.n_elements} elements x {res.n_lines} lines; "
+              f"relative stiffness median {summary['relative_stiffness_median']:.3g}, "
+              f"coherence median {summary['coherence_median']:.3g}")
+        if res.converged is not None and not res.converged.all():
+            print(f"  {int((~res.converged).sum())} of {res.n_lines} lines did not converge "
+                  f"within {args.max_iter} iterations (history in /history)")
+    return 0
+
+
+def _nanmed(a):
+    a = np.asarray(a, float)
+    return float(np.nanmedian(a)) if np.isfinite(a).any() else float("nan")
+
+
+def _nanq(a, q):
+    a = np.asarray(a, float)
+    return float(np.nanpercentile(a, q)) if np.isfinite(a).any() else float("nan")

@@ -1,0 +1,92 @@
+"""Motion compensation: displacement relative to the reference the user chooses.
+
+Tracking measures every window relative to the probe, which moves. Three references:
+
+- ``"reference-node"``: relative to one node (window) of the same line, by default the
+  one nearest the probe, where the image is best: ``y_i = x_i - x_r``. The probe's
+  motion cancels exactly (thesis 5.2.1.2).
+- ``"rigid-boundary"``: a node that does not move in space (bone, the tank floor of a
+  phantom): ``x_i - x_b`` is then the absolute motion ``x_i^abs`` (since both carry the
+  same ``-x_cs``).
+- ``"external"``: an external record of the probe displacement ``x_cs``
+  (positive into the tissue, the same axis): ``x_i^abs = x_ir + x_cs``.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from vibroelasto._validate import check_all_finite
+from vibroelasto.errors import ConfigError, SchemaError
+
+MODES = ("reference-node", "rigid-boundary", "external")
+
+
+@dataclass(frozen=True)
+class CompensationParams:
+    """Which reference the motion is written relative to.
+
+    Parameters
+    ----------
+    mode : "reference-node", "rigid-boundary" or "external"
+    node : int
+        The reference node (``reference-node``, default 0: nearest the probe) or the
+        boundary node (``rigid-boundary``, default -1: the deepest), an index into the
+        windows.
+    probe_displacement_m : (n_frames,) array or None
+        For ``external``: the probe record; None takes the one the displacement file
+        carries.
+    """
+    mode: str = "reference-node"
+    node: int | None = None
+    probe_displacement_m: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ConfigError(f"mode={self.mode!r} must be one of {', '.join(MODES)}")
+
+    @property
+    def node_index(self) -> int:
+        if self.node is not None:
+            return int(self.node)
+        return 0 if self.mode == "reference-node" else -1
+
+
+def compensate_array(displacement_m, params: CompensationParams = CompensationParams(), *,
+                     probe_displacement_m=None) -> np.ndarray:
+    """Array-level compensation of ``(n_frames, n_lines, n_nodes)`` relative motion."""
+    x = np.asarray(displacement_m, dtype=float)
+    if x.ndim != 3:
+        raise ValueError(f"displacement_m has shape {x.shape}, expected (n_frames, n_lines, "
+                         "n_nodes)")
+    check_all_finite("displacement_m", x)
+    if params.mode == "external":
+        rec = params.probe_displacement_m if params.probe_displacement_m is not None \
+            else probe_displacement_m
+        if rec is None:
+            raise SchemaError("mode='external' needs a probe displacement record: the "
+                              "displacement file has no /probe_displacement_m and none was "
+                              "given; use mode='reference-node' instead")
+        rec = np.asarray(rec, dtype=float)
+        if rec.shape != (x.shape[0],):
+            raise ValueError(f"probe_displacement_m has shape {rec.shape}, expected "
+                             f"({x.shape[0]},), one value per frame")
+        check_all_finite("probe_displacement_m", rec)
+        return x + rec[:, None, None]                        # x_abs = x_r + x_cs
+    i = params.node_index
+    if not -x.shape[2] <= i < x.shape[2]:
+        raise ValueError(f"node={i} is outside the {x.shape[2]} nodes of each line")
+    return x - x[:, :, i:i + 1]                              # x_i - x_ref
+
+
+def compensate(disp, params: CompensationParams = CompensationParams()):
+    """The :class:`~vibroelasto.tracking.Displacements` twin of :func:`compensate_array`.
+
+    Returns a copy whose ``displacement_m`` (float32) is relative to the chosen
+    reference; every other field is kept.
+    """
+    out = compensate_array(disp.displacement_m, params,
+                           probe_displacement_m=disp.probe_displacement_m)
+    return dataclasses.replace(disp, displacement_m=out.astype(np.float32))

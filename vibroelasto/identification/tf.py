@@ -1,0 +1,108 @@
+"""Transfer-function elasticity (thesis 5.2; EQUATIONS.md section 5).
+
+Motion is taken relative to a reference node ``r`` (default 0, nearest the probe, where
+the image is best): ``y_i = x_i - x_r``; the probe's motion cancels exactly, whatever it
+is. Element e joins nodes e and e+1; its compression is ``d_e = y_e - y_{e+1}`` (the
+reference cancels again). At low frequency the same force passes through every element,
+so ``d_e ~ f / k_e``; the transfer function from the total compression
+``s = sum_e d_e`` to ``d_e`` tends to ``(1/k_e) / sum_l (1/k_l)``. Relative stiffness is
+``k_e / k_0 = |H_0| / |H_e|`` with ``|H|`` averaged over the low band, element 0 (nearest
+the probe) being the unit, as the MSD methods' ``k_1 = 1``.
+
+Cross-spectra by Welch's method (:func:`scipy.signal.csd`), ``H = S_sd / S_ss`` and
+coherence ``C = |S_sd|^2 / (S_ss S_dd)``; per line, so that the result is an image.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal
+
+
+@dataclass(frozen=True)
+class TransferFunctions:
+    """Spectral estimates of one scan (lines x elements x frequencies)."""
+    frequency_hz: np.ndarray          # (n_freq,)
+    element_transfer: np.ndarray      # (n_lines, n_elements, n_freq) complex, s -> d_e
+    element_coherence: np.ndarray     # (n_lines, n_elements, n_freq)
+    node_transfer: np.ndarray         # (n_lines, n_nodes, n_freq) complex, s -> y_i
+    node_coherence: np.ndarray        # (n_lines, n_nodes, n_freq)
+
+
+def welch_segment(n_frames: int, frame_rate_hz: float, segment_s: float) -> int:
+    """Welch segment length in frames: ``segment_s`` long, at most half the record."""
+    return int(max(8, min(round(segment_s * frame_rate_hz), n_frames // 2)))
+
+
+def transfer_functions(displacement_m, frame_rate_hz: float, *, reference_node: int = 0,
+                       segment_s: float = 2.0) -> TransferFunctions:
+    """Welch transfer functions and coherences from the total compression of each line.
+
+    Parameters
+    ----------
+    displacement_m : (n_frames, n_lines, n_nodes)
+        Node displacement relative to the probe (or to anything: it cancels), metres.
+    """
+    x = np.asarray(displacement_m, dtype=float)
+    y = x - x[:, :, reference_node:reference_node + 1]          # y_i = x_i - x_r
+    d = y[:, :, :-1] - y[:, :, 1:]                              # d_e = y_e - y_{e+1}
+    s = d.sum(axis=2)                                            # total compression
+    nper = welch_segment(x.shape[0], frame_rate_hz, segment_s)
+    kw = dict(fs=frame_rate_hz, nperseg=nper, axis=0, detrend="constant")
+    f, pss = signal.welch(s, **kw)                               # (n_freq, n_lines)
+    _, psd = signal.csd(s[:, :, None], d, **kw)                  # S_sd (n_freq, L, E)
+    _, pdd = signal.welch(d, **kw)
+    _, psy = signal.csd(s[:, :, None], y, **kw)
+    _, pyy = signal.welch(y, **kw)
+    tiny = np.finfo(float).tiny
+    pss_ = np.maximum(pss, tiny)[:, :, None]
+    H = psd / pss_
+    C = np.abs(psd) ** 2 / np.maximum(pss_ * pdd, tiny)
+    Hy = psy / pss_
+    Cy = np.abs(psy) ** 2 / np.maximum(pss_ * pyy, tiny)
+    Cy[:, :, reference_node] = 0.0                               # y_r = 0: no information
+    tr = lambda a: np.moveaxis(a, 0, -1)                         # noqa: E731
+    return TransferFunctions(f, tr(H), tr(np.clip(C, 0, 1)), tr(Hy), tr(np.clip(Cy, 0, 1)))
+
+
+def select_band(tf: TransferFunctions, *, band_hz=None, max_band_hz: float = 5.0,
+                min_coherence: float = 0.9) -> np.ndarray:
+    """Bins used per line, (n_lines, n_freq) bool.
+
+    A given ``band_hz = (lo, hi)`` takes every bin in it; otherwise the bins above 0 and
+    up to ``max_band_hz`` where the median coherence over the line's elements is at
+    least ``min_coherence``.
+    """
+    f = tf.frequency_hz
+    if band_hz is not None:
+        inband = (f >= band_hz[0]) & (f <= band_hz[1]) & (f > 0)
+        return np.broadcast_to(inband, tf.element_coherence.shape[::2]).copy()
+    med = np.median(tf.element_coherence, axis=1)               # (n_lines, n_freq)
+    return (f[None, :] > 0) & (f[None, :] <= max_band_hz) & (med >= min_coherence)
+
+
+def relative_stiffness(tf: TransferFunctions, band: np.ndarray):
+    """``k_e / k_0`` and the mean in-band coherence per element, each (n_elements, n_lines).
+
+    ``|H_e(f)|`` is extrapolated to f = 0 by a least-squares fit of ``h0 + h2 f^2`` over
+    the band (inertia and damping enter the magnitude at order f^2), which removes the
+    first-order bias of averaging over a band of finite width; with fewer than 3 bins
+    the plain mean is used.
+    """
+    w = band[:, None, :].astype(float)                           # (L, 1, F)
+    nb = w.sum(axis=2)                                           # (L, 1)
+    H = np.abs(tf.element_transfer)
+    u = (tf.frequency_hz ** 2)[None, None, :]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s0, s1, s2 = nb, (w * u).sum(axis=2), (w * u * u).sum(axis=2)
+        t0, t1 = (w * H).sum(axis=2), (w * H * u).sum(axis=2)
+        det = s0 * s2 - s1 * s1
+        h0 = (s2 * t0 - s1 * t1) / det                           # [1, f^2] normal equations
+        mag = np.where(nb >= 3, h0, t0 / nb)
+        coh = (tf.element_coherence * w).sum(axis=2) / nb
+        k = mag[:, :1] / mag                                      # |H_0| / |H_e|
+    none = nb[:, 0] == 0
+    k[none] = np.nan
+    coh[none] = 0.0
+    return k.T, coh.T
