@@ -29,7 +29,7 @@ def test_stored_archive_is_memory_mapped(tmp_path, ramp, meta):
     path = tmp_path / "scan.npz"
     np.savez(path, rf=np.asfortranarray(ramp), **meta)     # Fortran order too
     with read_rf(path) as s:
-        assert isinstance(s.rf._data.data, np.memmap)
+        assert isinstance(s.rf._data.data.array(), np.memmap)
         block = s.frames()
         np.testing.assert_array_equal(block, ramp)
         block[0, 0, 0] = 7                                   # a copy, writable
@@ -98,3 +98,18 @@ def test_truncated_archive(tmp_path, rf, meta):
     path.write_bytes(raw[: len(raw) // 2])
     with pytest.raises(CorruptFileError, match="npz"):
         read_rf(path)
+
+
+def test_damaged_compressed_member(tmp_path, rf, meta):
+    import zipfile
+
+    path = write_npz_fixture(tmp_path / "s.npz", rf, meta, compressed=True)
+    with zipfile.ZipFile(path) as zf:
+        info = zf.getinfo("rf.npy")
+    raw = bytearray(path.read_bytes())
+    at = info.header_offset + 30 + len(info.filename) + info.compress_size // 2
+    raw[at] ^= 0xFF
+    path.write_bytes(bytes(raw))
+    with read_rf(path) as s:                     # the header is intact: opens
+        with pytest.raises(CorruptFileError, match="array 'rf' cannot be read"):
+            s.frames(0, 1)

@@ -220,3 +220,9 @@ def test_external_link_in_uff_is_refused(tmp_path, rf, meta):
 
     with pytest.raises(InputError, match="external link"):
         read_rf(path)
+
+
+def test_upsample_is_for_iq_only(tmp_path, rf, meta):
+    path = write_uff_fixture(tmp_path / "b.uff", rf, meta)
+    with pytest.raises(ConfigError, match="upsample=2 applies to IQ data"):
+        read_rf(path, upsample=2)

@@ -73,7 +73,7 @@ def _assemble(path, opts, rf_data, order, lookup, array_lookup, fmt_close=None) 
     probe = array_lookup(variable_name(opts, "probe_displacement_m"))
     meta, used = metadata_from_variables(opts, lookup, where=path, lateral_m=lateral)
     view = AxisView(rf_data, _perm(order))
-    return RFScan(rf=FrameSource(view, close=fmt_close), lateral_m=lateral,
+    return RFScan(rf=FrameSource(view, close=fmt_close, where=path), lateral_m=lateral,
                   probe_displacement_m=probe, source=str(path), format="mat",
                   defaults_used=used, **meta)
 

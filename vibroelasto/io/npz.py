@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import struct
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +41,9 @@ class _Member:
             self.header_size = fp.tell()
         self._array = None
 
+    def __getitem__(self, index):
+        return self.array()[index]
+
     def array(self):
         """The member as an array: memory-mapped when stored, else read into memory."""
         if self.dtype.hasobject:
@@ -50,8 +54,12 @@ class _Member:
             if self.info.compress_type == zipfile.ZIP_STORED and not self.info.flag_bits & 1:
                 self._array = self._memmap()
             else:
-                with self.zf.open(self.info) as fp:
-                    self._array = np.lib.format.read_array(fp, allow_pickle=False)
+                try:
+                    with self.zf.open(self.info) as fp:
+                        self._array = np.lib.format.read_array(fp, allow_pickle=False)
+                except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError) as exc:
+                    raise CorruptFileError(f"array {self.name!r} cannot be read ({exc}); the "
+                                           "archive is damaged", path=self.path) from None
         return self._array
 
     def _memmap(self):
@@ -128,14 +136,15 @@ def read_npz(path, opts: ReaderOptions = ReaderOptions()) -> RFScan:
         if len(m.shape) != 3:
             raise SchemaError(f"array {rf_name!r} has shape {m.shape}, expected 3 axes "
                               f"({', '.join('n_' + a for a in order)})", path=path)
-        rf = m.array()
+        if m.dtype.hasobject:
+            m.array()   # raises: object arrays are never unpickled
         lateral = _vector(members, variable_name(opts, "lateral_m"), path)
         probe = _vector(members, variable_name(opts, "probe_displacement_m"), path)
         meta, used = metadata_from_variables(opts, lambda n: _scalar(members, n, path),
                                              where=path, lateral_m=lateral)
         order = list(order)
-        view = AxisView(rf, tuple(order.index(a) for a in ("frames", "lines", "samples")))
-        return RFScan(rf=FrameSource(view, close=zf.close), lateral_m=lateral,
+        view = AxisView(m, tuple(order.index(a) for a in ("frames", "lines", "samples")))
+        return RFScan(rf=FrameSource(view, close=zf.close, where=path), lateral_m=lateral,
                       probe_displacement_m=probe, source=str(path), format="npz",
                       defaults_used=used, **meta)
     except BaseException:

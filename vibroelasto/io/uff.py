@@ -25,7 +25,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from vibroelasto.errors import SchemaError, UnsupportedFormatError
+from vibroelasto.errors import ConfigError, SchemaError, UnsupportedFormatError
 from vibroelasto.io.container import FrameSource, RFScan
 from vibroelasto.io.native import open_hdf5
 from vibroelasto.io.readers import safe_item
@@ -304,6 +304,9 @@ def _read(f, path, opts):
     if f0 is None and iq and f_mod > 0:
         f0 = f_mod
     upsample = 1
+    if opts.upsample is not None and not iq:
+        raise ConfigError(f"option upsample={opts.upsample} applies to IQ data; {g.name}/data "
+                          "is real RF")
     if iq:
         # the modulated band [f_mod - fs/2, f_mod + fs/2] must lie below U fs / 2
         upsample = opts.upsample or (math.floor(2.0 * f_mod / fs + 1.0) + 1 if f_mod > 0
@@ -322,5 +325,6 @@ def _read(f, path, opts):
     frames = _Frames(parts, wave=wave, channel=channel, n_x=x.size, n_z=z.size,
                      upsample=upsample, f_mod_hz=f_mod, tau0_s=2.0 * float(z[0]) / c,
                      fs_hz=fs)
-    return RFScan(rf=FrameSource(frames, close=f.close), lateral_m=x, source=str(path),
+    return RFScan(rf=FrameSource(frames, close=f.close, where=path), lateral_m=x,
+                  source=str(path),
                   format="uff", defaults_used=tuple(used) + more, **meta)
