@@ -226,21 +226,26 @@ def read_uff(path, opts: ReaderOptions = ReaderOptions()) -> RFScan:
         raise
 
 
-def _read(f, path, opts):
+def _select_group(f, path, opts):
+    """The beamformed_data group to read: the option ``group``, or the only one."""
     groups = find_uff_groups(f)
     if opts.group is not None:
         g = safe_item(f, opts.group, path=path)
         if not isinstance(g, h5py.Group) or uff_class(g) != BEAMFORMED_CLASS:
             raise SchemaError(f"group {opts.group!r} is not a {BEAMFORMED_CLASS}; the file "
                               f"holds {groups or 'none'}", path=path)
-    elif len(groups) == 1:
-        g = f[groups[0]]
-    elif not groups:
+        return g
+    if len(groups) == 1:
+        return f[groups[0]]
+    if not groups:
         raise SchemaError(f"no group with attribute class={BEAMFORMED_CLASS!r}; this reader "
                           "takes beamformed data (not channel_data)", path=path)
-    else:
-        raise SchemaError(f"the file holds several beamformed_data groups {groups}; choose "
-                          "one with the reader option group=NAME", path=path)
+    raise SchemaError(f"the file holds several beamformed_data groups {groups}; choose "
+                      "one with the reader option group=NAME", path=path)
+
+
+def _read(f, path, opts):
+    g = _select_group(f, path, opts)
     scan = safe_item(g, "scan", path=path)
     if not isinstance(scan, h5py.Group):
         raise SchemaError(f"{g.name}/scan is missing", path=path)
