@@ -18,8 +18,8 @@ def rf():
 
 @pytest.fixture
 def ramp():
-    """RF whose every value tells its position: frame*1e4 + line*1e3... as int16-safe
-    ``value = 1000*frame + 100*line + sample % 100`` (origin: construction)."""
+    """(3, 5, 64) int16 RF whose values tell their position (origin: construction):
+    ``value = 1000 * frame + 100 * line + sample % 100``."""
     f, l, s = np.meshgrid(np.arange(3), np.arange(5), np.arange(64), indexing="ij")
     return (1000 * f + 100 * l + s % 100).astype(np.int16)
 

@@ -119,6 +119,8 @@ def summary(scan) -> dict:
         **scan.metadata(),
         "duration_s": scan.n_frames / scan.frame_rate_hz,
         "depth_range_m": [float(scan.depth_m[0]), float(scan.depth_m[-1])],
+        "lateral_range_m": [float(scan.lateral_positions_m[0]),
+                            float(scan.lateral_positions_m[-1])],
         "has_probe_displacement": scan.probe_displacement_m is not None,
         "has_truth": scan.truth is not None,
         "defaults_used": list(scan.defaults_used),
@@ -154,6 +156,7 @@ def _info(args) -> int:
             scan.frames(scan.n_frames - 1, scan.n_frames)
         s = summary(scan)
     s["verified"] = bool(args.verify)
+    s["checked_frames"] = "all" if args.verify else "first and last"
     if args.json:
         print_json(s)
     else:
@@ -163,10 +166,9 @@ def _info(args) -> int:
 
 def _convert(args) -> int:
     from vibroelasto.cli import print_json
+    from vibroelasto.errors import ConfigError, InputError
     from vibroelasto.io.native import provenance_attrs, write_native
     from vibroelasto.io.progress import progress_bar
-
-    from vibroelasto.errors import ConfigError, InputError
 
     if args.output.exists() and args.input.exists() and args.output.samefile(args.input):
         raise ConfigError(f"output {args.output} is the input; choose another output path")
