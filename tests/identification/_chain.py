@@ -75,3 +75,27 @@ def thesis_chain():
     m = 250.0 / 3e5 * np.array([1.0, 1.2, 0.9, 1.1, 1.0, 1.0])
     b = k / 500.0 * np.array([1.0, 0.8, 1.2, 1.0, 1.1, 1.0])
     return m, b, k
+
+
+def thesis_motion(n_frames=2000, *, frame_rate_hz=500.0, probe_amplitude_m=1e-3,
+                  probe_frequency_hz=15.0, noise_m=0.3e-6, seed=1, substeps=10):
+    """Thesis 5.1.4 set-up: six masses, white-noise force to 15 Hz, sinusoidal probe.
+
+    Node 0 moves 1 mm RMS; tracking noise ``noise_m`` RMS (white, Gaussian) is added to
+    every node's motion relative to the probe. Returns (relative (n_frames, 6), probe
+    displacement (n_frames,), truth dict relative to k_0, dt).
+    """
+    dt = 1.0 / frame_rate_hz
+    rng = np.random.default_rng(seed)
+    m, b, k = thesis_chain()
+    warm = 500
+    f = band_noise((n_frames + warm) * substeps, dt / substeps, 15.0, rng)
+    x = simulate_chain(m, b, k, f, dt / substeps, every=substeps)[warm:]
+    x *= 1e-3 / x[:, 0].std()
+    t = np.arange(n_frames) * dt
+    probe = probe_amplitude_m * np.sin(2 * np.pi * probe_frequency_hz * t)
+    rel = x - probe[:, None] + noise_m * rng.standard_normal(x.shape)
+    n = len(m)
+    truth = {"mass": m[1:n - 1] / k[0], "damping": b[:n - 1] / k[0],
+             "stiffness": k[:n - 1] / k[0]}
+    return rel, probe, truth, dt

@@ -78,6 +78,7 @@ def compensate_array(displacement_m, params: CompensationParams = CompensationPa
     i = params.node_index
     if not -x.shape[2] <= i < x.shape[2]:
         raise ValueError(f"node={i} is outside the {x.shape[2]} nodes of each line")
+    i %= x.shape[2]
     return x - x[:, :, i:i + 1]                              # x_i - x_ref
 
 

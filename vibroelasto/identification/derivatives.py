@@ -144,13 +144,13 @@ class KalmanSmoother(DerivativeEstimator):
 
     State ``[x, v, a]``; jerk is white with spectral density ``q``; x is measured with
     variance ``r``. Only ``q / r`` shapes the estimate; it is set from ``cutoff_hz``,
-    the -3 dB frequency of the equivalent steady-state smoother
-    ``|H(w)|^2 = 1 / (1 + (w / w_c)^6)``: ``q = r dt w_c^6``.
+    where the equivalent steady-state (Wiener) smoother of x,
+    ``H(w) = 1 / (1 + (w / w_c)^6)``, has gain one half: ``q = r dt w_c^6``.
 
     Parameters
     ----------
     cutoff_hz : float
-        Bandwidth of the smoother, in Hz.
+        Bandwidth of the smoother (gain 1/2), in Hz.
     vectorised : bool
         True (default) computes the gains once and runs the mean recursions on every
         series together; False runs filterpy series by series (the reference).

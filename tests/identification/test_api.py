@@ -1,0 +1,136 @@
+"""The identify stage, compensation, results.h5 and the ``identify`` command."""
+import h5py
+import numpy as np
+import pytest
+
+from tests.identification._chain import thesis_motion
+from vibroelasto import cli
+from vibroelasto.errors import ConfigError, InputError, PhysicalRangeError, SchemaError
+from vibroelasto.identification import (CompensationParams, IdentificationParams, compensate,
+                                        compensate_array, identify, identify_array)
+from vibroelasto.io.displacement import write_displacement
+from vibroelasto.io.results import read_results, write_results
+from vibroelasto.tracking import Displacements, TrackingParams
+
+FS = 500.0
+
+
+@pytest.fixture(scope="module")
+def motion():
+    rel, probe, truth, dt = thesis_motion(probe_amplitude_m=1e-3)
+    return rel, probe, truth
+
+
+def _disp(rel, probe=None, lines=2):
+    x = np.repeat(rel[:, None, :], lines, axis=1).astype(np.float32)
+    n = x.shape[0]
+    return Displacements(displacement_m=x, correlation=np.ones_like(x),
+                         outlier=np.zeros(x.shape, bool), depth_m=np.arange(x.shape[2]) * 8e-3,
+                         time_s=np.arange(n) / FS, lateral_m=np.arange(lines) * 3e-4,
+                         frame_rate_hz=FS, params=TrackingParams(), probe_displacement_m=probe)
+
+
+def test_identify_msd_vp_external_probe_on_displacements(motion):
+    rel, probe, truth = motion
+    res = identify(_disp(rel, probe), IdentificationParams(method="msd-vp", probe="external"))
+    assert res.mass.shape == res.damping.shape == res.stiffness.shape == (2, 5)
+    assert np.isnan(res.mass[:, 0]).all()                      # node 0's mass: not identified
+    # float32 storage of 1 mm motion rounds at 6e-11 m, far below the 0.3 um noise
+    np.testing.assert_allclose(res.stiffness[0], truth["stiffness"], rtol=0.02)
+    np.testing.assert_allclose(res.damping[0], truth["damping"], rtol=0.10)
+    np.testing.assert_allclose(res.mass[0, 1:], truth["mass"], rtol=0.25)
+    np.testing.assert_array_equal(res.relative_stiffness, res.stiffness.T)
+    assert res.converged.all()
+    # the probe acceleration returned is the record's, filtered like the tissue: the
+    # 20 Hz smoother's gain at 15 Hz is 1 / (1 + (15/20)^6) (KalmanSmoother docstring)
+    w = 2 * np.pi * 15.0
+    mid = res.probe_acceleration[0, 500:1500]
+    assert np.abs(mid).max() == pytest.approx(1e-3 * w * w / (1 + 0.75 ** 6), rel=0.03)
+
+
+def test_identify_msd_ls_with_band_limited_probe(motion):
+    rel, _, truth = motion
+    res = identify_array(rel[:, None, :], frame_rate_hz=FS, depth_m=np.arange(6) * 8e-3,
+                         params=IdentificationParams(method="msd-ls", probe_band_hz=(14, 16)))
+    np.testing.assert_allclose(res.stiffness[0], truth["stiffness"], rtol=0.02)
+    assert res.history["delta_m"].shape == (1, 50)
+    assert res.converged[0]
+
+
+def test_compensation_modes(motion):
+    rel, probe, _ = motion
+    d = _disp(rel, probe)
+    ref = compensate(d, CompensationParams(mode="reference-node"))
+    assert np.all(ref.displacement_m[:, :, 0] == 0)
+    # construction: relative = absolute - probe, so + probe gives the absolute motion back,
+    # and a node fixed in space (absolute 0) gives it too
+    absolute = compensate_array(rel[:, None, :], CompensationParams(mode="external"),
+                                probe_displacement_m=probe)
+    np.testing.assert_allclose(absolute[:, 0, :] - probe[:, None] * 0, rel + probe[:, None])
+    fixed = np.concatenate([rel, -probe[:, None]], axis=1)[:, None, :]
+    np.testing.assert_allclose(compensate_array(fixed, CompensationParams("rigid-boundary")),
+                               fixed + probe[:, None, None], atol=1e-15)
+    with pytest.raises(SchemaError, match="probe displacement record"):
+        compensate(_disp(rel), CompensationParams(mode="external"))
+    with pytest.raises(ConfigError, match="mode="):
+        CompensationParams(mode="bone")
+
+
+def test_bad_input_errors(motion):
+    rel, _, _ = motion
+    depth = np.arange(6) * 8e-3
+    run = lambda x, **kw: identify_array(x, frame_rate_hz=kw.pop("fs", FS),  # noqa: E731
+                                         depth_m=kw.pop("depth", depth),
+                                         params=IdentificationParams(**kw))
+    bad = rel[:, None, :].copy()
+    bad[10, 0, 3] = np.nan
+    with pytest.raises(PhysicalRangeError, match="displacement_m holds 1 non-finite"):
+        run(bad)
+    with pytest.raises(InputError, match="1 element"):
+        run(rel[:, None, :2], depth=depth[:2])
+    with pytest.raises(InputError, match="too few frames"):
+        run(rel[:8, None, :], method="msd-vp")
+    with pytest.raises(InputError, match="frame rate too low"):
+        run(rel[:, None, :], method="msd-ls", fs=30.0)
+    with pytest.raises(InputError, match="Nyquist"):
+        run(rel[:, None, :], method="msd-ls", probe_band_hz=(10, 300))
+    with pytest.raises(InputError, match="at least 4"):
+        run(rel[:, None, :3], depth=depth[:3], method="msd-vp")
+    with pytest.raises(ConfigError, match="method="):
+        IdentificationParams(method="fem")
+
+
+def test_results_round_trip(tmp_path, motion):
+    rel, _, _ = motion
+    res = identify_array(rel[:, None, :], frame_rate_hz=FS, depth_m=np.arange(6) * 8e-3,
+                         params=IdentificationParams(method="msd-ls", max_iter=3))
+    path = write_results(tmp_path / "r.h5", res)
+    back = read_results(path)
+    for name in ("relative_stiffness", "coherence", "mass", "damping", "stiffness",
+                 "probe_acceleration", "converged", "n_iterations"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(res, name))
+    np.testing.assert_array_equal(back.history["delta_m"], res.history["delta_m"])
+    assert not back.converged[0]                               # 3 iterations: reported
+    with h5py.File(path) as f:
+        assert f["relative_stiffness"].fletcher32 and f["mass"].chunks
+        assert "k_1 = 1" in f.attrs["normalisation"]
+        assert f.attrs["created_by"].startswith("vibroelasto")
+    assert [p.name for p in tmp_path.iterdir()] == ["r.h5"]    # no temporary left
+
+
+def test_identify_command(tmp_path, motion, capsys):
+    rel, probe, truth = motion
+    write_displacement(tmp_path / "d.h5", _disp(rel, probe))
+    out = tmp_path / "r.h5"
+    assert cli.main(["identify", str(tmp_path / "d.h5"), "--method", "msd-vp", "--probe",
+                     "external", "--out", str(out), "--json"]) == 0
+    assert '"lines_converged": 2' in capsys.readouterr().out
+    np.testing.assert_allclose(read_results(out).stiffness[1], truth["stiffness"], rtol=0.02)
+    assert cli.main(["identify", str(tmp_path / "d.h5"), "--out", str(tmp_path / "t.h5")]) == 0
+    assert read_results(tmp_path / "t.h5").transfer_magnitude is not None
+    bad = rel.copy()
+    bad[5, 2] = np.nan
+    write_displacement(tmp_path / "bad.h5", _disp(bad))
+    assert cli.main(["identify", str(tmp_path / "bad.h5"), "--out", str(tmp_path / "x.h5")]) == 1
+    assert "non-finite" in capsys.readouterr().err
+    assert not (tmp_path / "x.h5").exists()

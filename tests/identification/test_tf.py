@@ -1,0 +1,91 @@
+"""Transfer-function elasticity of a three-layer chain, simulated independently.
+
+12 masses of a 1 cm^2 column (k = 250 N/m per element in the soft layers, 750 N/m in the
+stiff middle layer, k/m = 3e5, k/b = 500), white-noise force to 15 Hz, 200 frames/s,
+4000 frames (20 s), 0.3 um RMS tracking noise.
+"""
+import numpy as np
+import pytest
+
+from tests.identification._chain import band_noise, simulate_chain
+from vibroelasto.errors import InputError
+from vibroelasto.identification import IdentificationParams, identify_array
+from vibroelasto.identification.tf import transfer_functions
+
+FS, N, SUB, NODES = 200.0, 4000, 10, 12
+E_REL = np.r_[np.ones(4), 3 * np.ones(4), np.ones(4)]
+
+
+@pytest.fixture(scope="module")
+def layered():
+    rng = np.random.default_rng(3)
+    k = 250.0 * E_REL
+    m = np.full(NODES, 250.0 / 3e5)
+    b = k / 500.0
+    dt = 1 / FS
+    f = band_noise((N + 500) * SUB, dt / SUB, 15.0, rng)
+    x = simulate_chain(m, b, k, f, dt / SUB, every=SUB)[500:]
+    scale = 1e-3 / x[:, 0].std()
+    x *= scale
+    t = np.arange(N) * dt
+    # a hand-held probe of 0.5 kg on the hand's 200 N/m, 5 N s/m, pushed back by the
+    # reaction to the vibrator's force (same force, opposite sign), simulated the same way
+    probe_mass = simulate_chain([0.5], [5.0], [200.0], -f * scale, dt / SUB, every=SUB)[500:, 0]
+    probes = {"stationary": 0 * t, "1 mm at 1 Hz": 1e-3 * np.sin(2 * np.pi * t),
+              "reaction-driven": probe_mass}
+    noise = {name: 0.3e-6 * rng.standard_normal(x.shape) for name in probes}
+    rel = {name: (x - p[:, None] + noise[name])[:, None, :] for name, p in probes.items()}
+    return rel, k[:NODES - 1] / k[0], probe_mass
+
+
+def _tf(rel, **kw):
+    return identify_array(rel, frame_rate_hz=FS, depth_m=np.arange(NODES) * 8e-3,
+                          params=IdentificationParams(method="tf", **kw))
+
+
+def test_three_layer_stiffness_with_any_probe_motion(layered):
+    rel, truth, probe_mass = layered
+    assert np.abs(probe_mass).max() > 1e-4               # the reaction moves the probe
+    answers = {}
+    for name, r in rel.items():
+        res = _tf(r)
+        k = res.relative_stiffness[:, 0]
+        np.testing.assert_allclose(k, truth, rtol=0.05, err_msg=name)   # issue: 5 %
+        assert res.coherence.min() > 0.99
+        answers[name] = k
+    # same answer within noise: the probe cancels exactly in relative motion; what is left
+    # is the independent tracking noise of each run (~0.5 % here)
+    ref = answers["stationary"]
+    for name, k in answers.items():
+        np.testing.assert_allclose(k, ref, rtol=0.02, err_msg=name)
+
+
+def test_transfer_functions_are_reported(layered):
+    rel, _, _ = layered
+    res = _tf(rel["stationary"])
+    n_el = NODES - 1
+    assert res.relative_stiffness.shape == (n_el, 1)
+    assert res.transfer_magnitude.shape == (1, n_el, res.frequency_hz.size)
+    assert res.band_hz[0, 1] <= 5.0
+    # construction: the reference signal is the sum of the element compressions, so by
+    # linearity of the cross-spectrum sum_e H_e = 1 at every bin
+    tfs = transfer_functions(rel["stationary"], FS)
+    np.testing.assert_allclose(tfs.element_transfer.sum(axis=1)[:, 1:], 1.0, atol=1e-9)
+
+
+def test_viscosity_fit_reports_what_the_data_cannot_support(layered):
+    rel, _, _ = layered
+    res = _tf(rel["stationary"], fit_viscosity=True)
+    # with 0.3 um noise and the reference node's motion unknown per frequency, damping and
+    # mass are not identifiable to 10 %: the fit says so (NaN + its relative errors)
+    assert res.relative_se["damping"].shape == (1, NODES - 1)
+    unsupported = ~np.isfinite(res.damping)
+    assert np.all(res.relative_se["damping"][unsupported] > 0.1)
+
+
+def test_band_errors(layered):
+    rel, _, _ = layered
+    with pytest.raises(InputError, match="Nyquist"):
+        _tf(rel["stationary"], band_hz=(1.0, 150.0))
+    with pytest.raises(InputError, match="holds no frequency bin"):
+        _tf(rel["stationary"][:200], band_hz=(0.05, 0.2))
