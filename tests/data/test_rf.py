@@ -63,6 +63,14 @@ def test_snr_as_configured():
     # 2 x 32 x 2078 noise samples: the std is known to 0.3 %, i.e. 0.03 dB
     assert snr_db == pytest.approx(20.0, abs=0.1)
     assert abs(noise.mean()) < 0.01 * noise.std()
+    # Gaussian: kurtosis 3 (its estimate from 133k samples scatters by about 0.013) and
+    # P(|n| > 3 sigma) = 0.0027 (binomial scatter about 0.00014)
+    z = (noise / noise.std()).ravel()
+    assert np.mean(z ** 4) == pytest.approx(3.0, abs=0.06)
+    assert np.mean(np.abs(z) > 3) == pytest.approx(0.0027, abs=0.0006)
+    # white: neighbouring samples and the same sample of consecutive frames uncorrelated
+    assert abs(np.corrcoef(noise[0, :, :-1].ravel(), noise[0, :, 1:].ravel())[0, 1]) < 0.015
+    assert abs(np.corrcoef(noise[0].ravel(), noise[1].ravel())[0, 1]) < 0.015
 
 
 def test_fully_developed_speckle_is_rayleigh():

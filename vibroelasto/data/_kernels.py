@@ -14,8 +14,9 @@ def render_columns(z_rest, amp, y_elev, col_line, disp, probe, y_probe, elev_k, 
     col_line : (C,) the line whose chain moves column c
     disp : (F, L, n_nodes) absolute node displacement (m); probe, y_probe : (F,) axial and
     elevational probe displacement (m); elev_k = 4 ln2 / fwhm_e^2
-    table : (table_os + 1, n_taps) polyphase pulse: table[i, j] = pulse at
-        (j - half_taps - i / table_os) RF samples
+    table : (table_os, n_taps) polyphase pulse: table[i, j] = pulse at
+        (j - half_taps - i / table_os) RF samples; the echo delay is rounded to the
+        nearest 1 / table_os sample
     out : (F, C, n_samples) float32, overwritten
     """
     n_frames, n_cols, n_samples = out.shape
@@ -27,8 +28,7 @@ def render_columns(z_rest, amp, y_elev, col_line, disp, probe, y_probe, elev_k, 
         c = job % n_cols
         line = col_line[c]
         buf = out[f, c]
-        for n in range(n_samples):
-            buf[n] = 0.0
+        acc = np.zeros(n_samples)
         p = probe[f]
         yp = y_probe[f]
         for s in range(n_scat):
@@ -49,11 +49,10 @@ def render_columns(z_rest, amp, y_elev, col_line, disp, probe, y_probe, elev_k, 
             depth = z + u0 * (1.0 - w) + u1 * w - p       # seen from the moving probe
             tau = (depth - start_depth) / dz               # in RF samples
             base = int(np.floor(tau))
-            ph = (tau - base) * table_os                    # polyphase index of the delay
-            iph = int(ph)
-            wph = ph - iph
-            a1 = a * (1.0 - wph)
-            a2 = a * wph
+            iph = int((tau - base) * table_os + 0.5)        # nearest polyphase delay
+            if iph == table_os:
+                iph = 0
+                base += 1
             lo = base - half_taps                           # sample of tap 0
             j0 = 0
             j1 = n_taps
@@ -62,9 +61,10 @@ def render_columns(z_rest, amp, y_elev, col_line, disp, probe, y_probe, elev_k, 
             if lo + n_taps > n_samples:
                 j1 = n_samples - lo
             t1 = table[iph]
-            t2 = table[iph + 1]
             for j in range(j0, j1):
-                buf[lo + j] += a1 * t1[j] + a2 * t2[j]
+                acc[lo + j] += a * t1[j]
+        for n in range(n_samples):
+            buf[n] = acc[n]
 
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
@@ -89,14 +89,75 @@ def _xorshift64star(x):
     return x, x * _STAR
 
 
+def _ziggurat_tables():
+    """Tables of Marsaglia & Tsang's ziggurat for the standard normal (128 layers)."""
+    m1 = 2147483648.0
+    dn = tn = 3.442619855899
+    vn = 9.91256303526217e-3
+    kn = np.zeros(128)
+    wn = np.zeros(128)
+    fn = np.zeros(128)
+    q = vn / np.exp(-0.5 * dn * dn)
+    kn[0] = (dn / q) * m1
+    kn[1] = 0.0
+    wn[0] = q / m1
+    wn[127] = dn / m1
+    fn[0] = 1.0
+    fn[127] = np.exp(-0.5 * dn * dn)
+    for i in range(126, 0, -1):
+        dn = np.sqrt(-2.0 * np.log(vn / dn + np.exp(-0.5 * dn * dn)))
+        kn[i + 1] = (dn / tn) * m1
+        tn = dn
+        fn[i] = np.exp(-0.5 * dn * dn)
+        wn[i] = dn / m1
+    return kn, wn, fn
+
+
+_KN, _WN, _FN = _ziggurat_tables()
+_ZIG_R = 3.442619855899
+
+
+@numba.njit(inline="always")
+def _uniform(state):
+    state, r = _xorshift64star(state)
+    return state, ((r >> np.uint64(11)) + np.uint64(1)) * (1.0 / 9007199254740992.0)
+
+
+@numba.njit(inline="always")
+def _normal(state, kn, wn, fn):
+    """One standard normal (ziggurat of Marsaglia & Tsang 2000) from a xorshift64* stream.
+
+    The layer index and the signed 32-bit value come from disjoint bits of one draw.
+    """
+    while True:
+        state, r = _xorshift64star(state)
+        hz = np.int64(np.int32(np.uint32(r >> np.uint64(32))))
+        iz = np.int64((r >> np.uint64(8)) & np.uint64(127))
+        if abs(hz) < kn[iz]:
+            return state, hz * wn[iz]
+        x = hz * wn[iz]
+        if iz == 0:                         # the tail beyond R
+            while True:
+                state, u1 = _uniform(state)
+                state, u2 = _uniform(state)
+                xt = -np.log(u1) / _ZIG_R
+                yt = -np.log(u2)
+                if yt + yt >= xt * xt:
+                    break
+            return state, (_ZIG_R + xt) if hz > 0 else -(_ZIG_R + xt)
+        state, u = _uniform(state)
+        if fn[iz] + u * (fn[iz - 1] - fn[iz]) < np.exp(-0.5 * x * x):
+            return state, x
+
+
 @numba.njit(parallel=True, cache=True)
 def mix_lines(cols, weights, noise_seed, first_frame, use_noise, noise_sigma, gain, scale,
-              to_int, out):
+              to_int, out, kn=_KN, wn=_WN, fn=_FN):
     """Lateral beam profile, electronic noise, TGC and output scaling.
 
     out[f, l] = scale * gain * (sum_d weights[d] cols[f, l + d] + noise_sigma * n[f, l])
 
-    The noise ``n`` is standard Gaussian (Box-Muller on a xorshift64* stream), its stream
+    The noise ``n`` is standard Gaussian (ziggurat on a xorshift64* stream), its stream
     keyed by ``(noise_seed, first_frame + f, l)`` so that a sample does not depend on
     how frames are chunked or on the thread that makes it.
     """
@@ -116,15 +177,9 @@ def mix_lines(cols, weights, noise_seed, first_frame, use_noise, noise_sigma, ga
             state = _splitmix64(noise_seed ^ _splitmix64(key))
             if state == np.uint64(0):
                 state = _GOLDEN
-            for n in range(0, n_samples, 2):
-                state, r1 = _xorshift64star(state)
-                state, r2 = _xorshift64star(state)
-                u1 = ((r1 >> np.uint64(11)) + np.uint64(1)) * (1.0 / 9007199254740992.0)
-                u2 = (r2 >> np.uint64(11)) * (1.0 / 9007199254740992.0)
-                rad = np.sqrt(-2.0 * np.log(u1)) * noise_sigma
-                acc[n] += rad * np.cos(2.0 * np.pi * u2)
-                if n + 1 < n_samples:
-                    acc[n + 1] += rad * np.sin(2.0 * np.pi * u2)
+            for n in range(n_samples):
+                state, g = _normal(state, kn, wn, fn)
+                acc[n] += noise_sigma * g
         o = out[f, l]
         for n in range(n_samples):
             v = scale * gain[n] * acc[n]

@@ -31,9 +31,10 @@ import numpy as np
 
 from vibroelasto._validate import check_nonnegative, check_positive, check_range
 
-#: Pulse table oversampling (phases per RF sample) for the linear fractional delay;
-#: the interpolation error is below 2e-5 of the pulse peak at f0/fs = 1/8.
-TABLE_OVERSAMPLE = 256
+#: Pulse table oversampling (phases per RF sample): each echo's delay is rounded to the
+#: nearest 1/1024 sample (error uniform in +-0.0005 sample, independent between
+#: scatterers, i.e. phase noise about -70 dB at f0/fs = 1/8).
+TABLE_OVERSAMPLE = 1024
 #: Envelope level at which the pulse is cut, relative to its peak.
 PULSE_CUTOFF = 1e-3
 #: Lateral beam weight below which a neighbouring column is left out.
@@ -147,17 +148,17 @@ def pulse(t_s, params: RFParams) -> np.ndarray:
 
 
 def pulse_table(params: RFParams):
-    """Polyphase pulse table ``(TABLE_OVERSAMPLE + 1, n_taps)`` and ``half_taps``.
+    """Polyphase pulse table ``(TABLE_OVERSAMPLE, n_taps)`` and ``half_taps``.
 
     ``table[i, j]`` is the pulse at ``j - half_taps - i / TABLE_OVERSAMPLE`` RF samples: an
     echo delayed by ``tau = base + i / TABLE_OVERSAMPLE`` samples adds ``table[i]`` at
-    samples ``base - half_taps ...``, linearly interpolated between neighbouring phases.
+    samples ``base - half_taps ...``.
     """
     s_samples = params.pulse_sigma_s * params.sampling_frequency_hz
     half = s_samples * np.sqrt(-2 * np.log(PULSE_CUTOFF))
     half_taps = int(np.ceil(half))
     j = np.arange(2 * half_taps + 2)
-    i = np.arange(TABLE_OVERSAMPLE + 1)[:, None]
+    i = np.arange(TABLE_OVERSAMPLE)[:, None]
     x = j[None, :] - half_taps - i / TABLE_OVERSAMPLE
     return np.ascontiguousarray(pulse(x / params.sampling_frequency_hz, params)), half_taps
 
