@@ -23,7 +23,7 @@ def _figure(figsize=FIGSIZE_IN):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=figsize, layout="constrained")
+    fig = Figure(figsize=figsize)   # fixed layout: constrained layout doubles the time
     FigureCanvasAgg(fig)
     return fig
 
@@ -82,17 +82,21 @@ def _image(path, image, *, depth_m, lateral_m, title, label, cmap, dpi, metadata
         raise ValueError(f"image has shape {img.shape}, expected (n_depths={depth_mm.size}, "
                          f"n_lines={lat_mm.size})")
     fig = _figure()
-    ax = fig.add_subplot()
+    ax = fig.add_axes((0.12, 0.1, 0.66, 0.8))
+    cax = fig.add_axes((0.82, 0.1, 0.03, 0.8))
     masked = np.ma.masked_invalid(img)
-    kw = dict(cmap=cmap, shading="flat")
-    kw.update(dict(norm=norm) if norm is not None else dict(vmin=vmin, vmax=vmax))
-    mesh = ax.pcolormesh(_edges(lat_mm), _edges(depth_mm), masked, rasterized=True, **kw)
-    ax.set_ylim(_edges(depth_mm)[-1], _edges(depth_mm)[0])   # depth grows downwards
+    kw = dict(norm=norm) if norm is not None else dict(vmin=vmin, vmax=vmax)
+    ye, xe = _edges(depth_mm), _edges(lat_mm)
+    if _uniform(depth_mm) and _uniform(lat_mm):   # imshow: far faster on 2000-row B-modes
+        mesh = ax.imshow(masked, cmap=cmap, extent=(xe[0], xe[-1], ye[-1], ye[0]),
+                         interpolation="nearest", aspect="auto", **kw)
+    else:
+        mesh = ax.pcolormesh(xe, ye, masked, cmap=cmap, shading="flat", rasterized=True, **kw)
+        ax.set_ylim(ye[-1], ye[0])   # depth grows downwards
     ax.set_xlabel("lateral position (mm)")
     ax.set_ylabel("depth (mm)")
     ax.set_title(title, fontsize=10)
-    ax.set_aspect("equal" if _aspect_ok(depth_mm, lat_mm) else "auto")
-    bar = fig.colorbar(mesh, ax=ax, label=label)
+    bar = fig.colorbar(mesh, cax=cax, label=label)
     if norm is not None:  # log scale: plain numbers (0.5, 1, 2), not powers of ten
         from matplotlib.ticker import FuncFormatter
 
@@ -101,13 +105,15 @@ def _image(path, image, *, depth_m, lateral_m, title, label, cmap, dpi, metadata
         bar.ax.yaxis.set_minor_formatter(fmt)
     if note:
         fig.text(0.01, 0.01, note, fontsize=7, color="0.3")
+    if masked.count() == 0:
+        ax.text(0.5, 0.5, "no finite values", transform=ax.transAxes, ha="center",
+                va="center", color="0.3")
     return _save(fig, path, dpi=dpi, metadata=metadata)
 
 
-def _aspect_ok(depth_mm, lat_mm) -> bool:
-    h = np.ptp(depth_mm) or 1.0
-    w = np.ptp(lat_mm) or 1.0
-    return 0.3 < h / w < 3.0
+def _uniform(centres) -> bool:
+    d = np.diff(np.asarray(centres, dtype=float))
+    return d.size == 0 or bool(np.allclose(d, d[0], rtol=1e-3, atol=0))
 
 
 def _limits(values, lo_pct=2.0, hi_pct=98.0, *, positive=False):
@@ -171,8 +177,8 @@ def write_curves(path, panels, *, title: str = "", dpi: int = 100, metadata=None
     """Line plots, one panel per entry of ``panels``.
 
     ``panels``: list of dicts with ``x`` (array), ``curves`` (list of ``(label, y)``),
-    ``xlabel``, ``ylabel`` and optional ``logy`` (bool), ``ylim``, ``band`` (an ``(lo, hi)``
-    span of x to shade).
+    ``xlabel``, ``ylabel`` and optional ``logy`` (bool), ``xlim``, ``ylim``, ``band`` (an
+    ``(lo, hi)`` span of x to shade), ``legend`` (bool, default True).
     """
     fig = _figure(figsize)
     axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
@@ -188,9 +194,14 @@ def write_curves(path, panels, *, title: str = "", dpi: int = 100, metadata=None
             ax.axvspan(*p["band"], color="0.85", zorder=0, label="band used")
         ax.set_ylabel(p.get("ylabel", ""))
         ax.grid(True, linewidth=0.3)
-        if len(p["curves"]) > 1 or p.get("band") is not None:
-            ax.legend(fontsize=7, loc="best")
+        if p.get("xlim") is not None:
+            ax.set_xlim(*p["xlim"])
+        if p.get("legend", True) and (len(p["curves"]) > 1 or p.get("band") is not None):
+            ax.legend(fontsize=7, loc="best", framealpha=0.7)
     axes[-1].set_xlabel(panels[-1].get("xlabel", ""))
     if title:
-        axes[0].set_title(title)
+        axes[0].set_title(title, fontsize=10)
+    h = fig.get_figheight()
+    fig.subplots_adjust(left=0.13, right=0.97, top=1 - 0.45 / h, bottom=0.5 / h,
+                        hspace=0.25 if len(panels) > 1 else 0)
     return _save(fig, path, dpi=dpi, metadata=metadata)

@@ -4,8 +4,7 @@
 * configuration: SHA-256 of the canonical JSON (sorted keys, no spaces) of a stage's own
   section and every section upstream of it, so a change reruns that stage and the ones
   after it, never the ones before;
-* code: the package version plus a digest of the package's source files, so that an
-  edited checkout does not reuse products of other code.
+* code: the package version.
 """
 from __future__ import annotations
 
@@ -14,7 +13,6 @@ import hashlib
 import json
 import math
 import platform
-from pathlib import Path
 
 import vibroelasto
 from vibroelasto.pipeline.config import STAGE_SECTIONS, PipelineConfig
@@ -63,16 +61,13 @@ def config_sha256(config: PipelineConfig, stage: str) -> str:
     return hashlib.sha256(canonical_json(stage_config(config, stage)).encode()).hexdigest()
 
 
-@functools.lru_cache(maxsize=1)
 def code_version() -> str:
-    """``"<version>+src.<12 hex>"``: the release and a digest of the package's .py files."""
-    root = Path(vibroelasto.__file__).resolve().parent
-    h = hashlib.sha256()
-    for p in sorted(root.rglob("*.py")):
-        h.update(p.relative_to(root).as_posix().encode())
-        h.update(b"\0")
-        h.update(p.read_bytes())
-    return f"{vibroelasto.__version__}+src.{h.hexdigest()[:12]}"
+    """The package version (``vibroelasto.__version__``) that products are reused across.
+
+    A development checkout whose code changed without a version bump reuses products of
+    the old code: run with ``--force`` (or delete the outputs) after editing the stages.
+    """
+    return str(vibroelasto.__version__)
 
 
 @functools.lru_cache(maxsize=1)

@@ -159,17 +159,19 @@ def _transfer_plot(out, res, lines, p, md):
     picks = sorted({int(round(f * (n_el - 1))) for f in (0.1, 0.5, 0.9)})
     depth_mm = np.asarray(res.element_depth_m) * 1e3
     bands = getattr(res, "band_hz", None)   # (n_lines, 2) band used on each line, or None
+    xlim = (0.0, float(min(freq.max(), 50.0)))   # the excitation band; beyond it, noise
     panels = []
     for line in lines:
         band = None
         if bands is not None and np.ndim(bands) == 2 and np.all(np.isfinite(bands[line])):
             band = (float(bands[line][0]), float(bands[line][1]))
-        panels.append({"x": freq, "logy": True, "band": band,
-                       "ylabel": f"|H| line {line}",
+        panels.append({"x": freq, "logy": True, "band": band, "xlim": xlim,
+                       "legend": line == lines[0], "ylabel": f"|H| line {line}",
                        "curves": [(f"element at {depth_mm[e]:.1f} mm", mag[line, e])
                                   for e in picks]})
         if coh is not None:
-            panels.append({"x": freq, "ylim": (0, 1.05), "ylabel": "coherence",
+            panels.append({"x": freq, "ylim": (0, 1.05), "ylabel": "coherence", "xlim": xlim,
+                           "legend": False,
                            "curves": [(f"element at {depth_mm[e]:.1f} mm",
                                        np.asarray(coh)[line, e]) for e in picks]})
     panels[-1]["xlabel"] = "frequency (Hz)"
