@@ -74,12 +74,19 @@ def gram(vals, idx, offset, n_params, *, col=None, weights=None, zvals=None, zof
 
 
 def _project_rows(vals, aug_idx, col, p):
-    """``W[j] = sum_i col_i Phi_ij`` scattered into parameter space: (n_obs, p+1)."""
-    n_obs = vals.shape[0]
-    W = np.zeros((n_obs, p + 1))
-    for s in range(vals.shape[2]):
-        np.add.at(W, (slice(None), aug_idx[:, s]), vals[:, :, s] * col[None, :])
-    return W
+    """``W[j] = sum_i col_i Phi_ij`` scattered into parameter space: (n_obs, p+1).
+
+    The scatter is a sparse 0/1 matrix ``S`` (row (i, s) -> column ``aug_idx[i, s]``), so
+    ``W = (vals * col) S``, one sparse-dense product.
+    """
+    from scipy import sparse
+
+    n_obs, n_rows, n_slots = vals.shape
+    S = sparse.csr_matrix((np.ones(n_rows * n_slots), (np.arange(n_rows * n_slots),
+                                                       aug_idx.reshape(-1))),
+                          shape=(n_rows * n_slots, p + 1))
+    M = (vals * col[None, :, None]).reshape(n_obs, n_rows * n_slots)
+    return np.asarray((S.T @ M.T).T)
 
 
 def solve_normal(G, *, damping: float = 0.0):

@@ -1,0 +1,114 @@
+"""Identification: accuracy of the thesis iteration vs our solver, and speed on an image.
+
+Part A, thesis 5.1.4 set-up (6 masses, k/m = 3e5, k/b = 500, white noise to 15 Hz,
+probe 15 Hz sine), 500 frames/s, 2000 frames, 0.3 um RMS tracking noise, several seeds:
+max relative error of stiffness, damping, mass and iterations of each estimator/solver.
+Part B, speed: 128 lines x 60 elements (61 nodes) x 2000 frames by TF and by MSD.
+
+Run: .venv/bin/python benchmarks/identify.py [--quick]
+"""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tests.identification._chain import band_noise, simulate_chain, thesis_motion  # noqa: E402
+from vibroelasto.identification import (IdentificationParams, KalmanSmoother,  # noqa: E402
+                                        ThesisFilter, identify_array)
+from vibroelasto.identification.msd import (probe_basis, solve_known, solve_thesis,  # noqa: E402
+                                            solve_vp)
+
+
+def _err(fit, truth):
+    return [float(np.max(np.abs(getattr(fit, k) / truth[k] - 1)))
+            for k in ("stiffness", "damping", "mass")]
+
+
+def part_a(seeds, amplitudes=(1e-3, 0.2e-3)):
+    print("A. thesis 5.1.4 set-up, 0.3 um noise, 500 frames/s, 2000 frames; "
+          f"median over {len(seeds)} seeds of max |error| (k, b, m), iterations to "
+          "delta_m < 4.5e-3, total iterations, time per line")
+    for amp in amplitudes:
+        print(f"  probe 15 Hz, {amp * 1e3:g} mm (thesis: {21 if amp == 1e-3 else 4} iterations)")
+        rows = {}
+        for seed in seeds:
+            rel, probe, truth, dt = thesis_motion(probe_amplitude_m=amp, seed=seed)
+            for est_name, est in (("thesis filter", ThesisFilter(15.0)),
+                                  ("kalman 20 Hz", KalmanSmoother(20.0))):
+                kin = est(rel, dt)
+                sl = slice(kin.trim, -kin.trim)
+                X, V, A = kin.x[sl], kin.v[sl], kin.a[sl]
+                B = probe_basis(len(X), dt, (14.0, 16.0))
+                acs = est(probe[:, None], dt).a[sl, 0]
+                cases = {
+                    "msd-ls free probe (thesis)": lambda: solve_thesis(X, V, A, solver="ls"),
+                    "msd-ls probe band 14-16 Hz": lambda: solve_thesis(X, V, A, solver="ls",
+                                                                      probe_basis=B),
+                    "msd-iv probe band 14-16 Hz": lambda: solve_thesis(X, V, A, solver="iv",
+                                                                      probe_basis=B),
+                    "msd-vp free probe": lambda: solve_vp(X, V, A),
+                    "msd-vp probe band 14-16 Hz": lambda: solve_vp(X, V, A, probe_basis=B),
+                    "known probe (linear)": lambda: solve_known(X, V, A, acs),
+                }
+                for name, fn in cases.items():
+                    t0 = time.perf_counter()
+                    fit = fn()
+                    el = time.perf_counter() - t0
+                    h = np.asarray(fit.history["delta_m"])
+                    to_tol = int(np.argmax(h < 4.5e-3)) + 1 if (h < 4.5e-3).any() else -1
+                    rows.setdefault((est_name, name), []).append(
+                        _err(fit, truth) + [to_tol, fit.n_iterations, el])
+        for (est_name, name), vals in rows.items():
+            v = np.median(np.array(vals), axis=0)
+            print(f"    {est_name:14s} {name:28s} k {v[0]:7.2%}  b {v[1]:8.1%}  m {v[2]:8.1%}"
+                  f"  it(dm<4.5e-3) {v[3]:4.0f}  it {v[4]:3.0f}  {v[5] * 1e3:6.1f} ms")
+
+
+def image_motion(n_lines=128, n_nodes=61, n_frames=2000, fs=500.0, seed=0):
+    """Distinct chains for 8 lines, tiled to n_lines with independent tracking noise."""
+    rng = np.random.default_rng(seed)
+    dt = 1 / fs
+    base = []
+    for j in range(8):
+        k = 250.0 * np.where((np.arange(n_nodes) // 20) == 1, 3.0, 1.0) * rng.uniform(0.9, 1.1,
+                                                                                    n_nodes)
+        m = 250.0 / 3e5 * np.ones(n_nodes)
+        f = band_noise(n_frames + 300, dt, 15.0, rng)
+        x = simulate_chain(m, k / 500, k, f, dt)[300:]
+        base.append(x * 1e-3 / x[:, 0].std())
+    x = np.stack([base[i % 8] for i in range(n_lines)], axis=1)
+    t = np.arange(n_frames) * dt
+    probe = 1e-3 * np.sin(2 * np.pi * 15 * t)
+    return (x - probe[:, None, None] + 0.3e-6 * rng.standard_normal(x.shape)).astype(np.float32)
+
+
+def part_b(n_lines):
+    print(f"B. speed: {n_lines} lines x 60 elements x 2000 frames (500 frames/s)")
+    x = image_motion(n_lines=n_lines)
+    depth = np.arange(61) * 0.6e-3
+    base = None
+    for label, params in (("tf", IdentificationParams(method="tf")),
+                          ("msd-vp probe band", IdentificationParams(method="msd-vp",
+                                                                     probe_band_hz=(14, 16))),
+                          ("msd-ls probe band", IdentificationParams(method="msd-ls",
+                                                                     probe_band_hz=(14, 16)))):
+        t0 = time.perf_counter()
+        res = identify_array(x, frame_rate_hz=500.0, depth_m=depth, params=params)
+        el = time.perf_counter() - t0
+        base = base or el
+        extra = ""
+        if res.n_iterations is not None:
+            extra = (f", median iterations {np.median(res.n_iterations):.0f}, converged "
+                     f"{int(res.converged.sum())}/{n_lines}")
+        print(f"  {label:18s} {el:7.2f} s  ({el / base:5.1f} x tf){extra}")
+
+
+if __name__ == "__main__":
+    quick = "--quick" in sys.argv
+    part_a(seeds=range(2) if quick else range(5))
+    part_b(n_lines=16 if quick else 128)
