@@ -113,7 +113,7 @@ def _ziggurat_tables():
     return kn, wn, fn
 
 
-_KN, _WN, _FN = _ziggurat_tables()
+ZIGGURAT = _ziggurat_tables()
 _ZIG_R = 3.442619855899
 
 
@@ -152,11 +152,12 @@ def _normal(state, kn, wn, fn):
 
 @numba.njit(parallel=True, cache=True)
 def mix_lines(cols, weights, noise_seed, first_frame, use_noise, noise_sigma, gain, scale,
-              to_int, out, kn=_KN, wn=_WN, fn=_FN):
+              to_int, out, kn, wn, fn):
     """Lateral beam profile, electronic noise, TGC and output scaling.
 
     out[f, l] = scale * gain * (sum_d weights[d] cols[f, l + d] + noise_sigma * n[f, l])
 
+    ``kn, wn, fn`` are the ziggurat tables (:data:`ZIGGURAT`).
     The noise ``n`` is standard Gaussian (ziggurat on a xorshift64* stream), its stream
     keyed by ``(noise_seed, first_frame + f, l)`` so that a sample does not depend on
     how frames are chunked or on the thread that makes it.

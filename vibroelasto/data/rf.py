@@ -277,7 +277,7 @@ class RFRenderer:
         a frame depends on ``(noise_seed, frame index, line)`` only. The noise level and
         the int16 scale are fixed by the first call.
         """
-        from vibroelasto.data._kernels import mix_lines
+        from vibroelasto.data._kernels import ZIGGURAT, mix_lines
 
         cols = self.columns(node_displacement_m, probe_displacement_m)
         n_frames = cols.shape[0]
@@ -287,7 +287,7 @@ class RFRenderer:
         if self.noise_sigma is None:
             clean = np.empty((1, self.n_lines, self.n_samples), np.float32)
             mix_lines(cols[:1], self.weights, seed, 0, False, 0.0, np.ones_like(self.gain),
-                      1.0, False, clean)
+                      1.0, False, clean, *ZIGGURAT)
             rms = float(np.sqrt(np.mean(clean.astype(np.float64) ** 2)))
             self.noise_sigma = rms / 10 ** (p.snr_db / 20) if use_noise else 0.0
             if p.dtype == "int16":
@@ -298,5 +298,5 @@ class RFRenderer:
         out = np.empty((n_frames, self.n_lines, self.n_samples),
                        np.int16 if p.dtype == "int16" else np.float32)
         mix_lines(cols, self.weights, seed, int(first_frame), use_noise, float(self.noise_sigma),
-                  self.gain, float(self.scale), p.dtype == "int16", out)
+                  self.gain, float(self.scale), p.dtype == "int16", out, *ZIGGURAT)
         return out

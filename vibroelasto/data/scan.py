@@ -58,7 +58,8 @@ class ScanConfig:
         None: Tables 3.1-3.4 (``thesis-ch3``).
     absorber_tune_hz : float or None
         Tuning of an active absorber; default: the tone's frequency, the sweep's
-        instantaneous frequency, or 10 Hz for noise, multi-tone and arrays.
+        instantaneous frequency (clipped to the absorber's stable range), or 10 Hz for
+        noise, multi-tone and arrays.
     probe_displacement_m : (n_frames,) array or None
         A user-given probe motion at the frame instants (metres, + into the tissue).
     max_step_s : float
@@ -188,10 +189,32 @@ def probe_motion_for(config: ScanConfig, total_force: ForceSignal):
     tune, inst = (None, None)
     if config.absorber in ("dr", "pi"):
         tune, inst = _tuning(config, total_force)
+        if inst is not None:
+            inst = _clip_to_stable_range(config, inst)
     motion = probe_motion(force_on_probe, total_force.time_s[1] - total_force.time_s[0],
                           absorber=config.absorber, params=config.absorber_params,
                           tune_frequency_hz=tune, instantaneous_frequency_hz=inst)
     return motion.probe_displacement_m, motion.absorber_displacement_m
+
+
+def _clip_to_stable_range(config: ScanConfig, inst_hz: np.ndarray) -> np.ndarray:
+    """A sweep retunes the absorber continuously; where it leaves the combined system's
+    stable range (DR: about 7.7-23.9 Hz with Tables 3.1-3.4) the absorber stays tuned to
+    the nearest stable frequency instead (0.1 % inside the edge)."""
+    from vibroelasto.controlsim import named_parameters, operational_range
+
+    params = named_parameters("thesis-ch3") if config.absorber_params is None \
+        else config.absorber_params
+    lo_f, hi_f = float(inst_hz.min()), float(inst_hz.max())
+    ranges = operational_range(params, config.absorber, from_hz=min(0.5, lo_f * 0.5),
+                               to_hz=max(100.0, hi_f * 1.2)).stable_intervals_hz
+    if not ranges:
+        raise ConfigError(f"the {config.absorber.upper()} absorber has no stable tuning range "
+                          "with these parameters; use --absorber none or passive")
+    mid = float(np.median(inst_hz))
+    lo, hi = min(ranges, key=lambda r: 0.0 if r[0] <= mid <= r[1] else
+                 min(abs(mid - r[0]), abs(mid - r[1])))
+    return np.clip(inst_hz, lo * 1.001, hi * 0.999)
 
 
 class _Simulation:
