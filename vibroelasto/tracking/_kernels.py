@@ -50,7 +50,26 @@ def sinc_table(half: int = SINC_HALF, phases: int = SINC_PHASES,
     return np.ascontiguousarray(w.T, dtype=np.float64)
 
 
-@nb.njit(cache=True, fastmath=True, inline="always")
+COUNTS = ("estimates", "recovered", "expanded", "edge", "zero_variance", "outliers")
+
+
+@nb.njit(cache=True, fastmath=True)
+def _prepare(line, s, w, a0):
+    """Zero-mean copy of ``line[s:s+w]`` into ``a0``; returns (energy, raw sum of squares)."""
+    sm = 0.0
+    raw = 0.0
+    for i in range(w):
+        v = np.float64(line[s + i])
+        sm += v
+        raw += v * v
+    mean = np.float32(sm / w)
+    for i in range(w):
+        a0[i] = line[s + i] - mean
+    # Ea = sum (a - mean)^2 = sum a^2 - (sum a)^2 / W
+    return raw - sm * sm / w, raw
+
+
+@nb.njit(cache=True, fastmath=True)
 def _dot(a0, line, p, w):
     acc = np.float32(0.0)
     for i in range(w):
@@ -58,24 +77,55 @@ def _dot(a0, line, p, w):
     return acc
 
 
-@nb.njit(cache=True, inline="always")
-def _ncc(a0, ea, line, cs, cs2, p, w):
-    # rho(L) = sum (a - mean a) b / sqrt(Ea Eb), Eb = sum b^2 - (sum b)^2 / W (cumulative sums)
-    sb = cs[p + w] - cs[p]
-    eb = (cs2[p + w] - cs2[p]) - sb * sb / w
-    raw = cs2[p + w] - cs2[p]
-    if eb <= 1e-10 * raw or raw <= 0.0:
-        return 0.0
-    return _dot(a0, line, p, w) / math.sqrt(ea * eb)
+@nb.njit(cache=True, fastmath=True)
+def _window_sums(line, p0, w):
+    sb = 0.0
+    sb2 = 0.0
+    for i in range(w):
+        v = np.float64(line[p0 + i])
+        sb += v
+        sb2 += v * v
+    return sb, sb2
 
 
 @nb.njit(cache=True)
-def _scan(a0, ea, line, cs, cs2, s, w, lo, hi, buf):
+def _rho(num, ea, sb, sb2, w):
+    eb = sb2 - sb * sb / w
+    if eb > 1e-10 * sb2 and sb2 > 0.0:
+        return num / math.sqrt(ea * eb)
+    return 0.0
+
+
+@nb.njit(cache=True)
+def _scan(a0, ea, line, s, w, lo, hi, buf):
+    """buf[k] = rho(lo + k) for lags lo..hi (inclusive), zero-mean NCC
+
+    rho(L) = sum (a - mean a) b / sqrt(Ea Eb), Eb = sum b^2 - (sum b)^2 / W,
+    with the post-frame window sums slid one sample per lag."""
+    nl = hi - lo + 1
+    p0 = s + lo
+    sb, sb2 = _window_sums(line, p0, w)
+    for k in range(nl):
+        buf[k] = _rho(np.float64(_dot(a0, line, p0 + k, w)), ea, sb, sb2, w)
+        if k + 1 < nl:
+            vin = np.float64(line[p0 + k + w])
+            vout = np.float64(line[p0 + k])
+            sb += vin - vout
+            sb2 += vin * vin - vout * vout
+
+
+@nb.njit(cache=True)
+def _rho_at(a0, ea, line, s, w, lag):
+    sb, sb2 = _window_sums(line, s + lag, w)
+    return _rho(np.float64(_dot(a0, line, s + lag, w)), ea, sb, sb2, w)
+
+
+@nb.njit(cache=True)
+def _peak(buf, blo, lo, hi):
     best = -2.0
     bi = lo
     for lag in range(lo, hi + 1):
-        r = _ncc(a0, ea, line, cs, cs2, s + lag, w)
-        buf[lag - lo] = r
+        r = buf[lag - blo]
         if r > best:
             best = r
             bi = lag
@@ -83,48 +133,55 @@ def _scan(a0, ea, line, cs, cs2, s, w, lo, hi, buf):
 
 
 @nb.njit(cache=True)
-def _full(a0, ea, line, cs, cs2, s, w, centre, half, max_half, lmin, lmax, buf):
-    """Search centre +- half; widen (doubling) while the peak sits on the range edge.
-
-    Returns (peak lag, peak rho, flags, first lag held in ``buf``, last lag in ``buf``).
-    """
+def _search(a0, ea, line, s, w, c, half, max_half, lmin, lmax, buf, widen_rho):
+    """Peak over c +- half, widened (doubling, up to max_half) while the peak sits on the
+    range edge or its correlation is below ``widen_rho`` (the motion may be larger than
+    the range). Returns (peak lag, peak rho, flags, first and last lag held in buf)."""
     flag = 0
     while True:
-        lo = max(centre - half, lmin)
-        hi = min(centre + half, lmax)
-        bi, best = _scan(a0, ea, line, cs, cs2, s, w, lo, hi, buf)
+        lo = max(c - half, lmin)
+        hi = min(c + half, lmax)
+        _scan(a0, ea, line, s, w, lo, hi, buf)
+        bi, best = _peak(buf, lo, lo, hi)
         at_edge = (bi == lo and lo > lmin) or (bi == hi and hi < lmax)
-        if not at_edge:
+        covers = lo == lmin and hi == lmax
+        if not at_edge and (best >= widen_rho or covers):
             return bi, best, flag, lo, hi
-        if half >= max_half:
-            return bi, best, flag | FLAG_EDGE, lo, hi
+        if half >= max_half or covers:
+            return bi, best, flag | (FLAG_EDGE if at_edge else 0), lo, hi
         half = min(2 * half, max_half)
         flag |= FLAG_EXPANDED
 
 
-@nb.njit(cache=True, inline="always")
-def _rho_at(a0, ea, line, cs, cs2, s, w, lag, buf, blo, bhi):
-    if blo <= lag <= bhi:
-        return buf[lag - blo]
-    return _ncc(a0, ea, line, cs, cs2, s + lag, w)
+@nb.njit(cache=True)
+def _interp(table, vals, k):
+    acc = 0.0
+    for m in range(table.shape[1]):
+        acc += table[k, m] * vals[m]
+    return acc
 
 
 @nb.njit(cache=True)
-def _refine(a0, ea, line, cs, cs2, s, w, bi, r0, lmin, lmax, estimator, table, vals,
-            buf, blo, bhi):
-    """Fractional offset of the peak from integer lag ``bi``; (offset, flag)."""
+def _refine(a0, ea, line, s, w, buf, blo, bhi, bi, r0, lmin, lmax, estimator, table,
+            vals):
+    """Fractional offset of the peak from integer lag ``bi``; (offset, peak rho, flag).
+
+    ``buf`` holds rho for lags blo..bhi; others are computed as needed. The peak rho is
+    the estimator's value at its maximum (at most 1), or ``r0`` without refinement."""
     if estimator == NONE:
-        return 0.0, 0
+        return 0.0, r0, 0
     if bi - 1 < lmin or bi + 1 > lmax:
-        return 0.0, FLAG_EDGE
-    rm = _rho_at(a0, ea, line, cs, cs2, s, w, bi - 1, buf, blo, bhi)
-    rp = _rho_at(a0, ea, line, cs, cs2, s, w, bi + 1, buf, blo, bhi)
+        return 0.0, r0, FLAG_EDGE
+    rm = buf[bi - 1 - blo] if bi - 1 >= blo else _rho_at(a0, ea, line, s, w, bi - 1)
+    rp = buf[bi + 1 - blo] if bi + 1 <= bhi else _rho_at(a0, ea, line, s, w, bi + 1)
     den = rm - 2.0 * r0 + rp
     # parabolic: d = (rho- - rho+) / (2 (rho- - 2 rho0 + rho+))
     d = 0.5 * (rm - rp) / den if den < 0.0 else 0.0
     d = min(max(d, -0.5), 0.5)
+    # value at the vertex of the parabola: rho0 - (rho- - rho+) d / 4
+    peak = min(r0 - 0.25 * (rm - rp) * d, 1.0)
     if estimator == PARABOLIC:
-        return d, 0
+        return d, peak, 0
     half = (table.shape[1] - 1) // 2
     if estimator == COSINE or bi - half < lmin or bi + half > lmax:
         # cosine fit: w0 = arccos((rho- + rho+) / (2 rho0)),
@@ -133,11 +190,13 @@ def _refine(a0, ea, line, cs, cs2, s, w, bi, r0, lmin, lmax, estimator, table, v
         if -1.0 < c < 1.0:
             w0 = math.acos(c)
             d = -math.atan((rm - rp) / (2.0 * r0 * math.sin(w0))) / w0
-        return min(max(d, -0.5), 0.5), 0
+        return min(max(d, -0.5), 0.5), peak, 0
     # band-limited interpolation: rho(t) = sum_m T(t, m) rho(bi + m), maximised on a
     # 1/PHASES grid from the parabolic guess, then a parabola through the finest points.
     for m in range(-half, half + 1):
-        vals[m + half] = _rho_at(a0, ea, line, cs, cs2, s, w, bi + m, buf, blo, bhi)
+        lag = bi + m
+        vals[m + half] = buf[lag - blo] if blo <= lag <= bhi else _rho_at(a0, ea, line, s,
+                                                                           w, lag)
     nph = (table.shape[0] - 1) // 2
     k = int(round((d + 1.0) * nph))
     k = min(max(k, 1), 2 * nph - 1)
@@ -159,113 +218,167 @@ def _refine(a0, ea, line, cs, cs2, s, w, bi, r0, lmin, lmax, estimator, table, v
             break
     den = fl - 2.0 * fk + fr
     frac = 0.5 * (fl - fr) / den if den < 0.0 else 0.0
-    return -1.0 + (k + frac) / nph, 0
+    peak = fk - 0.25 * (fl - fr) * frac
+    return -1.0 + (k + frac) / nph, min(max(peak, r0), 1.0), 0
 
 
-@nb.njit(cache=True, inline="always")
-def _interp(table, vals, k):
-    acc = 0.0
-    for m in range(table.shape[1]):
-        acc += table[k, m] * vals[m]
-    return acc
+@nb.njit(cache=True)
+def _median_neighbours(x, j, n_win):
+    """Median of the (up to four) entries j-2, j-1, j+1, j+2 of ``x``."""
+    k = 0
+    total = 0.0
+    lo = np.inf
+    hi = -np.inf
+    for jj in (j - 2, j - 1, j + 1, j + 2):
+        if 0 <= jj < n_win:
+            v = x[jj]
+            total += v
+            lo = min(lo, v)
+            hi = max(hi, v)
+            k += 1
+    if k == 4:
+        return 0.5 * (total - lo - hi)
+    if k == 3:
+        return total - lo - hi
+    return total / k
+
+
+@nb.njit(cache=True)
+def _replace(x, bad, fallback):
+    """Flagged entries of ``x`` by linear interpolation (in window index) between the
+    nearest unflagged ones; the nearest one beyond the last; ``fallback`` if none."""
+    n = x.size
+    prev = -1
+    for j in range(n + 1):
+        if j < n and bad[j]:
+            continue
+        for jj in range(prev + 1, j):
+            if prev < 0 and j >= n:
+                x[jj] = fallback[jj]
+            elif prev < 0:
+                x[jj] = x[j]
+            elif j >= n:
+                x[jj] = x[prev]
+            else:
+                t = (jj - prev) / (j - prev)
+                x[jj] = (1 - t) * x[prev] + t * x[j]
+        prev = j
 
 
 @nb.njit(cache=True, parallel=True)
-def track_pair(pre, post, starts, prior, w, half, max_half, guided_half, recover_rho,
-               estimator, table, shift, rho, flags):
+def track_pair(pre, post, base, total, prior, accumulate, w, half, max_half, guided_half,
+               recover_rho, estimator, table, min_rho, jump, replace, dz, disp_out,
+               rho_out, outlier_out, replaced_out, counts):
     """Track every window of every line from ``pre`` to ``post`` (float32 (lines, samples)).
 
-    starts : (lines, windows) int64, window start in ``pre``.
-    prior : (lines, windows) float64, the predicted lag of each window (previous estimate);
-        the full search is centred on it.
+    base : (windows,) int64 window starts in frame 0.
+    total : (lines, windows) float64, displacement from frame 0 in samples (updated).
+    prior : (lines, windows) float64, the last estimate of each window, on which the full
+        search is centred (updated): the frame-to-frame increment when ``accumulate``
+        (windows then start at base + rint(total) in ``pre``), else the total.
     guided_half : lags either side of the window above's estimate; 0 = full search only.
-    Outputs: shift (lag + fraction, float64), rho (peak NCC, float32), flags (uint8).
+    Outputs (lines, windows): disp_out (total x dz, float32 metres), rho_out (peak NCC),
+    outlier_out, replaced_out (bool); counts (lines, 6) int64 accumulates COUNTS.
     """
     n_lines, n = pre.shape
-    n_win = starts.shape[1]
+    n_win = base.size
     for li in nb.prange(n_lines):
         line = post[li]
-        cs = np.empty(n + 1, np.float64)
-        cs2 = np.empty(n + 1, np.float64)
-        cs[0] = 0.0
-        cs2[0] = 0.0
-        for i in range(n):
-            v = np.float64(line[i])
-            cs[i + 1] = cs[i] + v
-            cs2[i + 1] = cs2[i] + v * v
+        pline = pre[li]
         a0 = np.empty(w, np.float32)
         buf = np.empty(2 * max_half + 2, np.float64)
         vals = np.empty(table.shape[1], np.float64)
+        shift = np.empty(n_win)
+        rho = np.empty(n_win)
+        flags = np.zeros(n_win, np.uint8)
+        bad = np.zeros(n_win, np.bool_)
         above_ok = False
         above = 0.0
         for j in range(n_win):
-            s = starts[li, j]
-            mean = 0.0
-            raw = 0.0
-            for i in range(w):
-                v = np.float64(pre[li, s + i])
-                mean += v
-                raw += v * v
-            mean /= w
-            ea = 0.0
-            for i in range(w):
-                v = np.float64(pre[li, s + i]) - mean
-                a0[i] = np.float32(v)
-                ea += v * v
+            if accumulate:
+                pos = base[j] + int(round(total[li, j]))
+                s = min(max(pos, 0), n - w)
+                if s != pos:
+                    flags[j] = FLAG_EDGE      # the window's tissue has left the line
+            else:
+                s = base[j]
+            ea, raw = _prepare(pline, s, w, a0)
             lmin = -s
             lmax = n - w - s
             if ea <= 1e-10 * raw or raw <= 0.0:
-                shift[li, j] = prior[li, j]
-                rho[li, j] = 0.0
-                flags[li, j] = FLAG_ZERO_VARIANCE
+                shift[j] = prior[li, j]
+                rho[j] = 0.0
+                flags[j] |= FLAG_ZERO_VARIANCE
                 above_ok = False
                 continue
             flag = 0
             if guided_half > 0 and above_ok:
-                c = int(round(above))
-                blo = max(c - guided_half, lmin)
-                bhi = min(c + guided_half, lmax)
-                bi, best = _scan(a0, ea, line, cs, cs2, s, w, blo, bhi, buf)
-                at_edge = (bi == blo and blo > lmin) or (bi == bhi and bhi < lmax)
-                if best < recover_rho or at_edge:
+                c = min(max(int(round(above)), lmin), lmax)
+                bi, best, f2, blo, bhi = _search(a0, ea, line, s, w, c, guided_half,
+                                                 guided_half, lmin, lmax, buf, -1.0)
+                if best < recover_rho or f2 != 0:
                     # recovery: a full search centred on the temporal prior
-                    c2 = min(max(int(round(prior[li, j])), lmin), lmax)
-                    bi2, best2, f2, lo2, hi2 = _full(a0, ea, line, cs, cs2, s, w, c2, half,
-                                                     max_half, lmin, lmax, buf)
+                    c = min(max(int(round(prior[li, j])), lmin), lmax)
+                    bi2, best2, f2, blo2, bhi2 = _search(a0, ea, line, s, w, c, half,
+                                                         max_half, lmin, lmax, buf, min_rho)
                     flag |= FLAG_RECOVERED | f2
-                    blo, bhi = lo2, hi2
-                    if best2 >= best or not (lo2 <= bi <= hi2):
-                        bi, best = bi2, best2
+                    bi, best, blo, bhi = bi2, best2, blo2, bhi2
             else:
                 c = min(max(int(round(prior[li, j])), lmin), lmax)
-                bi, best, f2, blo, bhi = _full(a0, ea, line, cs, cs2, s, w, c, half, max_half,
-                                               lmin, lmax, buf)
-                flag |= f2
+                bi, best, flag, blo, bhi = _search(a0, ea, line, s, w, c, half, max_half,
+                                                   lmin, lmax, buf, min_rho)
             if best <= 0.0:
                 # every candidate is constant (or anti-correlated): no usable match
-                shift[li, j] = prior[li, j]
-                rho[li, j] = 0.0
-                flags[li, j] = flag | FLAG_ZERO_VARIANCE
+                shift[j] = prior[li, j]
+                rho[j] = 0.0
+                flags[j] |= flag | FLAG_ZERO_VARIANCE
                 above_ok = False
                 continue
-            frac, f3 = _refine(a0, ea, line, cs, cs2, s, w, bi, best, lmin, lmax,
-                               estimator, table, vals, buf, blo, bhi)
-            shift[li, j] = bi + frac
-            rho[li, j] = best
-            flags[li, j] = flag | f3
+            frac, best, f3 = _refine(a0, ea, line, s, w, buf, blo, bhi, bi,
+                               best, lmin, lmax, estimator, table, vals)
+            shift[j] = bi + frac
+            rho[j] = best
+            flags[j] |= flag | f3
             above = bi + frac
             above_ok = best >= recover_rho
+        # quality: no variance, peak on the edge, low correlation, or a break of
+        # continuity (further than ``jump`` from the median of two neighbours each side)
+        any_bad = False
+        for j in range(n_win):
+            b = (flags[j] & (FLAG_ZERO_VARIANCE | FLAG_EDGE)) != 0 or rho[j] < min_rho
+            if not b and n_win > 1:
+                b = abs(shift[j] - _median_neighbours(shift, j, n_win)) > jump
+            bad[j] = b
+            any_bad = any_bad or b
+        if replace and any_bad:
+            _replace(shift, bad, prior[li])
+        for j in range(n_win):
+            if accumulate:
+                total[li, j] += shift[j]
+            else:
+                total[li, j] = shift[j]
+            prior[li, j] = shift[j]
+            disp_out[li, j] = np.float32(total[li, j] * dz)
+            rho_out[li, j] = np.float32(rho[j])
+            outlier_out[li, j] = bad[j]
+            replaced_out[li, j] = replace and bad[j]
+            f = flags[j]
+            counts[li, 0] += 1
+            counts[li, 1] += (f & FLAG_RECOVERED) != 0
+            counts[li, 2] += (f & FLAG_EXPANDED) != 0
+            counts[li, 3] += (f & FLAG_EDGE) != 0
+            counts[li, 4] += (f & FLAG_ZERO_VARIANCE) != 0
+            counts[li, 5] += bad[j]
 
 
 def warm_up() -> None:
-    """Call each kernel once on tiny arrays (compiles, or loads the on-disk cache)."""
-    from vibroelasto.tracking.quality import flag_outliers
-
+    """Call the kernel once on tiny arrays (compiles, or loads the on-disk cache)."""
     pre = np.zeros((1, 32), np.float32)
     pre[0, ::3] = 1.0
-    starts = np.zeros((1, 1), np.int64)
-    prior = np.zeros((1, 1))
-    shift, rho = np.empty((1, 1)), np.empty((1, 1), np.float32)
-    flags, out = np.empty((1, 1), np.uint8), np.empty((1, 1), np.bool_)
-    track_pair(pre, pre, starts, prior, 8, 2, 4, 1, 0.5, SINC, sinc_table(), shift, rho, flags)
-    flag_outliers(shift, rho, flags, 0.5, 1.0, out)
+    base = np.zeros(1, np.int64)
+    z = np.zeros((1, 1))
+    f32 = np.empty((1, 1), np.float32)
+    b = np.empty((1, 1), np.bool_)
+    track_pair(pre, pre, base, z.copy(), z.copy(), True, 8, 2, 4, 1, 0.5, SINC, sinc_table(),
+               0.5, 1.0, False, 1.0, f32, f32.copy(), b, b.copy(),
+               np.zeros((1, len(COUNTS)), np.int64))

@@ -4,9 +4,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from vibroelasto.tracking._kernels import ESTIMATORS
+from vibroelasto.tracking._kernels import ESTIMATORS, SINC_HALF
 
 MODES = ("accumulate", "reference")
+#: Samples left free at each end of a line (the band-limited estimator's half-width + 1).
+EDGE_SAMPLES = SINC_HALF + 1
 
 
 @dataclass(frozen=True)
@@ -129,7 +131,11 @@ def sample_grid(params: TrackingParams, n_samples: int, *, fs_hz: float,
                          f"({n_samples} samples = {n_samples * dz * 1e3:.3g} mm); use a "
                          "shorter window")
     step = max(1, int(round(w * (1.0 - params.overlap))))
-    n_win = (n_samples - w) // step + 1
+    # the first window starts EDGE_SAMPLES into the line (and the last ends as far from
+    # its end), so that a window at rest still has the neighbouring lags the sub-sample
+    # estimators need
+    margin = EDGE_SAMPLES if n_samples - w >= 2 * EDGE_SAMPLES else 0
+    n_win = (n_samples - w - 2 * margin) // step + 1
     half = int(round(params.search_m / dz))
     if half < 1:
         raise ValueError(f"search_m={params.search_m!r} is less than half a sample "
@@ -137,6 +143,6 @@ def sample_grid(params: TrackingParams, n_samples: int, *, fs_hz: float,
     max_half = max(half, int(round(params.max_search_m / dz)))
     guided_half = max(1, int(round(params.guided_m / dz))) if params.guided else 0
     return SampleGrid(window=w, step=step, n_windows=n_win,
-                      starts=np.arange(n_win, dtype=np.int64) * step, half=half,
+                      starts=margin + np.arange(n_win, dtype=np.int64) * step, half=half,
                       max_half=max_half, guided_half=guided_half,
                       jump=params.jump_m / dz, axial_step_m=dz)

@@ -9,7 +9,6 @@ import numpy as np
 
 from vibroelasto.tracking import _kernels as K
 from vibroelasto.tracking.params import SampleGrid, TrackingParams, sample_grid
-from vibroelasto.tracking.quality import flag_outliers, replace_outliers
 from vibroelasto.tracking.result import Displacements
 
 _TABLE = K.sinc_table()
@@ -30,91 +29,68 @@ class FrameTracker:
         self.params = params
         self.grid: SampleGrid = sample_grid(params, n_samples, fs_hz=fs_hz,
                                             c_m_per_s=c_m_per_s)
-        g = self.grid
-        shape = (n_lines, g.n_windows)
+        shape = (n_lines, self.grid.n_windows)
+        self.shape = shape
         self.n_lines, self.n_samples = n_lines, n_samples
         self.total = np.zeros(shape)          # samples, from frame 0
-        self.prior = np.zeros(shape)          # predicted lag of the next search
-        self.shift = np.empty(shape)
-        self.rho = np.empty(shape, np.float32)
-        self.flags = np.empty(shape, np.uint8)
-        self.outlier = np.empty(shape, np.bool_)
+        self.prior = np.zeros(shape)          # last estimate: centre of the next search
         self.estimator = K.ESTIMATORS[params.subsample]
+        self._counts = np.zeros((n_lines, len(K.COUNTS)), np.int64)
         self.prev = None
         self.ref = None
-        self.counts = {"estimates": 0, "recovered": 0, "expanded": 0, "edge": 0,
-                       "zero_variance": 0, "outliers": 0}
+
+    @property
+    def counts(self) -> dict:
+        """Totals so far: estimates, recovered (guided search redone in full), expanded
+        (search range widened), edge, zero_variance, outliers."""
+        return dict(zip(K.COUNTS, (int(v) for v in self._counts.sum(axis=0))))
 
     def start(self, frame0: np.ndarray) -> None:
         self.prev = np.ascontiguousarray(frame0, dtype=np.float32)
         self.ref = self.prev
 
-    def step(self, frame: np.ndarray):
-        """Track one more frame; returns (displacement_m, correlation, outlier, replaced)
-        of that frame, each (n_lines, n_windows)."""
+    def step(self, frame: np.ndarray, disp_out=None, rho_out=None, outlier_out=None,
+             replaced_out=None):
+        """Track one more frame into the given (n_lines, n_windows) arrays (new ones when
+        omitted): displacement_m from frame 0 (float32), correlation, outlier, replaced."""
         p, g = self.params, self.grid
         post = np.ascontiguousarray(frame, dtype=np.float32)
-        if p.mode == "accumulate":
-            pos = g.starts[None, :] + np.rint(self.total).astype(np.int64)
-            starts = np.clip(pos, 0, self.n_samples - g.window)
-            pre = self.prev
-        else:
-            starts = np.broadcast_to(g.starts, self.total.shape).copy()
-            pre = self.ref
-        K.track_pair(pre, post, starts, self.prior, g.window, g.half, g.max_half,
-                     g.guided_half, float(p.recovery_correlation), self.estimator, _TABLE,
-                     self.shift, self.rho, self.flags)
-        if p.mode == "accumulate":
-            # a window whose tissue has left the line cannot follow it: flag it
-            self.flags[pos != starts] |= K.FLAG_EDGE
-        flag_outliers(self.shift, self.rho, self.flags, float(p.min_correlation), g.jump,
-                      self.outlier)
-        replaced = None
-        if p.replace_outliers and self.outlier.any():
-            replace_outliers(self.shift, self.outlier, self.prior)
-            replaced = self.outlier.copy()
-        if p.mode == "accumulate":
-            self.total += self.shift
-            self.prev = post
-        else:
-            self.total[...] = self.shift
-        self.prior[...] = self.shift
-        self._count()
-        disp = (self.total * g.axial_step_m).astype(np.float32)
-        return disp, self.rho.copy(), self.outlier.copy(), replaced
-
-    def _count(self):
-        f, c = self.flags, self.counts
-        c["estimates"] += f.size
-        c["recovered"] += int(np.count_nonzero(f & K.FLAG_RECOVERED))
-        c["expanded"] += int(np.count_nonzero(f & K.FLAG_EXPANDED))
-        c["edge"] += int(np.count_nonzero(f & K.FLAG_EDGE))
-        c["zero_variance"] += int(np.count_nonzero(f & K.FLAG_ZERO_VARIANCE))
-        c["outliers"] += int(np.count_nonzero(self.outlier))
+        disp_out = np.empty(self.shape, np.float32) if disp_out is None else disp_out
+        rho_out = np.empty(self.shape, np.float32) if rho_out is None else rho_out
+        outlier_out = np.empty(self.shape, np.bool_) if outlier_out is None else outlier_out
+        replaced_out = np.empty(self.shape, np.bool_) if replaced_out is None else replaced_out
+        accumulate = p.mode == "accumulate"
+        K.track_pair(self.prev if accumulate else self.ref, post, g.starts, self.total,
+                     self.prior, accumulate, g.window, g.half, g.max_half, g.guided_half,
+                     float(p.recovery_correlation), self.estimator, _TABLE,
+                     float(p.min_correlation), float(g.jump), bool(p.replace_outliers),
+                     float(g.axial_step_m), disp_out, rho_out, outlier_out, replaced_out,
+                     self._counts)
+        self.prev = post
+        return disp_out, rho_out, outlier_out, replaced_out
 
 
 def iter_track(blocks: Iterable[tuple[int, np.ndarray]], tracker: FrameTracker
                ) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]]:
     """Track blocks ``(first_frame, frames)`` in order; yield per block
     ``(first_frame, displacement_m, correlation, outlier, replaced)``, each
-    ``(len(block), n_lines, n_windows)`` (``replaced`` None when nothing was)."""
-    shape = (tracker.n_lines, tracker.grid.n_windows)
+    ``(len(block), n_lines, n_windows)`` (``replaced`` None unless
+    ``params.replace_outliers``)."""
+    shape = tracker.shape
+    replace = tracker.params.replace_outliers
     for first, block in blocks:
         n = len(block)
         disp = np.empty((n,) + shape, np.float32)
         corr = np.empty((n,) + shape, np.float32)
         out = np.empty((n,) + shape, np.bool_)
-        rep = None
+        rep = np.zeros((n,) + shape, np.bool_)
         for i in range(n):
             if first + i == 0:
                 tracker.start(block[0])
                 disp[0], corr[0], out[0] = 0.0, 1.0, False
                 continue
-            disp[i], corr[i], out[i], r = tracker.step(block[i])
-            if r is not None:
-                rep = np.zeros((n,) + shape, np.bool_) if rep is None else rep
-                rep[i] = r
-        yield first, disp, corr, out, rep
+            tracker.step(block[i], disp[i], corr[i], out[i], rep[i])
+        yield first, disp, corr, out, (rep if replace else None)
 
 
 def _check_rf(shape):
@@ -188,14 +164,19 @@ def _depth(grid: SampleGrid, start_depth_m: float) -> np.ndarray:
 
 def prefetch(chunks: Iterator):
     """Iterate ``chunks`` with the next item read in a background thread."""
+    def read(it):
+        # the block is converted to float32 here, in the reader thread
+        item = next(it, None)
+        return None if item is None else (item[0], np.asarray(item[1], np.float32))
+
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
         it = iter(chunks)
-        nxt = pool.submit(next, it, None)
+        nxt = pool.submit(read, it)
         while True:
             item = nxt.result()
             if item is None:
                 return
-            nxt = pool.submit(next, it, None)
+            nxt = pool.submit(read, it)
             yield item
 
 

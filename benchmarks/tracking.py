@@ -1,0 +1,281 @@
+"""Tracking speed, memory and accuracy figures, with ratios to baselines measured in the
+same process.
+
+    .venv/bin/python benchmarks/tracking.py [--quick] [--skip-e2e] [--figure PNG]
+
+Speed: frame pairs per second for frames of 128 lines x 2048 samples (float32), 64-sample
+windows at 50 % overlap, full search +-16 samples and guided search +-3, beside a plain
+vectorized numpy implementation (one einsum over a strided view, cumulative-sum energies)
+and OpenCV matchTemplate run per window. Warm-up (numba compilation) is excluded.
+End to end: the ``vibroelasto track`` command on a 1000-frame 128 x 2048 int16 file, its
+own tracking time (start-up excluded) and the peak resident memory of its process.
+Accuracy: the bias of each sub-sample estimator over fractional shifts 0..1 sample, and
+the jitter against the Walker-Trahey bound.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from tests.tracking.speckle import (BANDWIDTH, C_M_S, F0_HZ, FS_HZ,  # noqa: E402
+                                    WarpedSpeckle, shifted_pair)
+from vibroelasto.tracking import TrackingParams, track  # noqa: E402
+from vibroelasto.tracking import _kernels as K  # noqa: E402
+from vibroelasto.tracking.track import FrameTracker  # noqa: E402
+
+DZ = C_M_S / (2 * FS_HZ)
+W, STEP, N_LINES, N_SAMPLES = 64, 32, 128, 2048
+
+
+def numpy_pair(pre, post, half):
+    """Plain vectorized NCC full search: one einsum over a strided view, cumulative-sum
+    energies, parabolic refinement. Returns the shift of every window (samples)."""
+    n = pre.shape[1]
+    starts = np.arange(half, n - W - half + 1, STEP)
+    a = np.lib.stride_tricks.sliding_window_view(pre, W, axis=1)[:, starts]
+    a = a - a.mean(axis=-1, keepdims=True)
+    ea = np.einsum("lwi,lwi->lw", a, a)
+    seg = np.lib.stride_tricks.sliding_window_view(post, W + 2 * half, axis=1)[:, starts - half]
+    b = np.lib.stride_tricks.sliding_window_view(seg, W, axis=2)        # (l, w, lags, W)
+    num = np.einsum("lwi,lwki->lwk", a, b, optimize=False)
+    cs = np.concatenate([np.zeros((post.shape[0], 1)), np.cumsum(post, axis=1)], axis=1)
+    cs2 = np.concatenate([np.zeros((post.shape[0], 1)), np.cumsum(post.astype(np.float64) ** 2,
+                                                                 axis=1)], axis=1)
+    p = starts[:, None] - half + np.arange(2 * half + 1)[None, :]
+    sb = cs[:, p + W] - cs[:, p]
+    eb = cs2[:, p + W] - cs2[:, p] - sb * sb / W
+    rho = num / np.sqrt(np.maximum(ea[..., None] * eb, 1e-30))
+    k = np.clip(np.argmax(rho, axis=-1), 1, 2 * half - 1)
+    r0 = np.take_along_axis(rho, k[..., None], -1)[..., 0]
+    rm = np.take_along_axis(rho, k[..., None] - 1, -1)[..., 0]
+    rp = np.take_along_axis(rho, k[..., None] + 1, -1)[..., 0]
+    return k - half + 0.5 * (rm - rp) / np.minimum(rm - 2 * r0 + rp, -1e-12)
+
+
+def opencv_pair(pre, post, half):
+    """OpenCV matchTemplate (TM_CCOEFF_NORMED) per window, integer peak + parabola."""
+    import cv2
+
+    n = pre.shape[1]
+    out = []
+    for li in range(pre.shape[0]):
+        for s in range(half, n - W - half + 1, STEP):
+            r = cv2.matchTemplate(post[li:li + 1, s - half:s + W + half],
+                                  pre[li:li + 1, s:s + W], cv2.TM_CCOEFF_NORMED)[0]
+            k = min(max(int(np.argmax(r)), 1), 2 * half - 1)
+            den = r[k - 1] - 2 * r[k] + r[k + 1]
+            out.append(k - half + (0.5 * (r[k - 1] - r[k + 1]) / den if den < 0 else 0.0))
+    return np.array(out)
+
+
+def moving_frames(n_frames, rng, *, n_lines=N_LINES, n_samples=N_SAMPLES, snr_db=30):
+    """Frames of a medium vibrated by the probe: 1 mm at 15 Hz, 500 frames/s; tissue
+    motion relative to the probe grows linearly with depth (-probe displacement at the
+    bottom)."""
+    ws = WarpedSpeckle(n_lines, n_samples, rng)
+    z = np.clip(ws.fine_z, 0, n_samples) / n_samples
+    frames = np.empty((n_frames, n_lines, n_samples), np.float32)
+    for k in range(n_frames):
+        probe = 1e-3 * np.sin(2 * np.pi * 15 * k / 500)
+        frames[k] = ws.frame(-probe / DZ * z[None, :], rng, snr_db=snr_db)
+    return frames
+
+
+def rate(fn, frames, min_s=1.0):
+    """Frame pairs per second of ``fn(pre, post)`` over consecutive pairs; the frames
+    are one period of the motion (the pair (last, first) is consecutive too)."""
+    fn(frames[0], frames[1])        # warm-up
+    n, t0 = 0, time.perf_counter()
+    while True:
+        for i in range(1, len(frames) + 1):
+            fn(frames[i - 1], frames[i % len(frames)])
+            n += 1
+            el = time.perf_counter() - t0
+            if el >= min_s:
+                return n / el
+
+
+def tracker_fn(guided):
+    p = TrackingParams(window_m=W * DZ, overlap=0.5, search_m=16 * DZ, guided=guided,
+                       guided_m=3 * DZ)
+    st = {"t": None}
+
+    def fn(pre, post):
+        if st["t"] is None:
+            st["t"] = FrameTracker(p, pre.shape[0], pre.shape[1], fs_hz=FS_HZ, c_m_per_s=C_M_S)
+            st["t"].start(pre)
+        st["t"].step(post)
+    return fn, p
+
+
+PERIOD = 100      # frames: 3 periods of 15 Hz at 500 frames/s, so frame 100 = frame 0
+
+
+def speed(args, frames):
+    res = {}
+    res["numpy"] = rate(lambda a, b: numpy_pair(a, b, 16), frames, 1.0)
+    res["opencv"] = rate(lambda a, b: opencv_pair(a, b, 16), frames, 1.0)
+    for name, guided in (("full", False), ("guided", True)):
+        fn, _ = tracker_fn(guided)
+        res[name] = rate(fn, frames, 1.0 if args.quick else 3.0)
+    print("speed, 128 lines x 2048 samples float32, 64-sample windows, 50 % overlap "
+          "(frame pairs/s, in memory):")
+    print(f"  numpy einsum full +-16   {res['numpy']:8.1f}")
+    print(f"  OpenCV per window +-16   {res['opencv']:8.1f}")
+    for name, lab in (("full", "full search +-16"), ("guided", "guided +-3")):
+        print(f"  vibroelasto {lab:13s}{res[name]:8.1f}   x{res[name] / res['numpy']:.1f} numpy, "
+              f"x{res[name] / res['opencv']:.1f} OpenCV")
+    return res
+
+
+def end_to_end(args, res, base):
+    """The track command on a 1000-frame int16 file: its tracking rate and peak RSS."""
+    from vibroelasto.io.native import NativeRFWriter
+
+    n_frames = 200 if args.quick else 1000
+    period = PERIOD
+    meta = dict(sampling_frequency_hz=FS_HZ, center_frequency_hz=F0_HZ,
+                speed_of_sound_m_s=C_M_S, frame_rate_hz=500.0, line_pitch_m=3e-4,
+                start_depth_m=0.0)
+    scale = 8000 / np.abs(base).max()
+    with tempfile.TemporaryDirectory(dir=args.tmp) as tmp:
+        rf = Path(tmp) / "scan.h5"
+        with NativeRFWriter(rf, n_frames=n_frames, n_lines=N_LINES, n_samples=N_SAMPLES,
+                            dtype="int16", metadata=meta) as w:
+            for i in range(0, n_frames, period):
+                w.write_frames(i, base[:min(period, n_frames - i)] * scale)
+        for flags in ([], ["--no-guided"]):
+            cmd = [sys.executable, "-c", "import sys; from vibroelasto.cli import main; "
+                   "sys.exit(main())", "track", str(rf), "--out", str(Path(tmp) / "d.h5"),
+                   "--window-mm", str(W * DZ * 1e3), "--overlap", "0.5", "--search-mm",
+                   str(16 * DZ * 1e3), "--guided-mm", str(3 * DZ * 1e3), "--json",
+                   "--no-progress", *flags]
+            out, rss_mb = _run_rss(cmd)
+            s = json.loads(out)
+            name = "e2e_full" if flags else "e2e_guided"
+            res[name] = s["frame_pairs_per_s"]
+            res[name + "_rss_mb"] = rss_mb
+            print(f"end to end ({'full' if flags else 'guided'}), vibroelasto track on "
+                  f"{n_frames} x {N_LINES} x {N_SAMPLES} int16: {s['frame_pairs_per_s']:.0f} "
+                  f"frame pairs/s (x{s['frame_pairs_per_s'] / res['numpy']:.1f} numpy), "
+                  f"tracking {s['tracking_s']:.2f} s, peak RSS {rss_mb:.0f} MB, outliers "
+                  f"{100 * s['outlier_fraction']:.3f} %")
+
+
+def _run_rss(cmd):
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    out, err = proc.communicate()
+    if proc.returncode:
+        raise RuntimeError(err.decode())
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return out.decode(), ru.ru_maxrss / 1024.0
+
+
+def bias(args, figure):
+    """Mean error of each estimator at fractional shifts 0..1 sample (noise-free speckle)."""
+    rng = np.random.default_rng(2)
+    shifts = np.linspace(0, 1, 21)
+    n_lines = 32 if args.quick else 128
+    curves = {}
+    for est in ("parabolic", "cosine", "sinc"):
+        p = TrackingParams(window_m=W * DZ, search_m=16 * DZ, guided=False, subsample=est)
+        curves[est] = []
+        for d in shifts:
+            a, b = shifted_pair((n_lines, N_SAMPLES), d, np.random.default_rng(rng.integers(1 << 30)))
+            r = track(np.stack([a, b]).astype(np.float32), fs_hz=FS_HZ, c_m_per_s=C_M_S, params=p)
+            curves[est].append(float((r.displacement_m[1, :, 2:-2] / DZ - d).mean()))
+    print(f"bias (mean error, samples) over {len(shifts)} shifts, 5 MHz, 60 % bandwidth, 40 MHz:")
+    for est, c in curves.items():
+        print(f"  {est:9s} max |bias| {np.max(np.abs(c)):.5f}")
+    if figure:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        from vibroelasto.io.atomic import atomic_path
+
+        fig, ax = plt.subplots(figsize=(6, 3.6), dpi=120)
+        for est, c in curves.items():
+            ax.plot(shifts, c, marker="o", ms=3, label=est)
+        ax.axhspan(-0.005, 0.005, color="0.9", label="target |bias| < 0.005")
+        ax.set_xlabel("imposed shift (samples)")
+        ax.set_ylabel("mean error (samples)")
+        ax.set_title("Sub-sample estimator bias, 64-sample windows, speckle")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        with atomic_path(figure) as tmp:
+            fig.savefig(tmp, format="png")
+        plt.close(fig)
+        print(f"  figure: {figure}")
+    return curves
+
+
+def walker_trahey_samples(rho, snr):
+    """Walker-Trahey jitter bound, in samples, for a 64-sample window."""
+    t = W / FS_HZ
+    var = 3 / (2 * F0_HZ ** 3 * np.pi ** 2 * t * (BANDWIDTH ** 3 + 12 * BANDWIDTH)) * (
+        (1 / rho ** 2) * (1 + 1 / snr ** 2) ** 2 - 1)
+    return np.sqrt(var) * FS_HZ
+
+
+def jitter(args):
+    n_lines = 64 if args.quick else 256
+    print("jitter (RMS error) vs the Walker-Trahey bound, 64-sample windows:")
+    for snr_db in (30, 10):
+        rng = np.random.default_rng(3)
+        d = rng.uniform(0, 1, n_lines)
+        a, b = shifted_pair((n_lines, N_SAMPLES), d, rng, snr_db=snr_db)
+        p = TrackingParams(window_m=W * DZ, search_m=16 * DZ, guided=False)
+        r = track(np.stack([a, b]).astype(np.float32), fs_hz=FS_HZ, c_m_per_s=C_M_S, params=p)
+        err = r.displacement_m[1, :, 2:-2] / DZ - d[:, None]
+        rho = float(r.correlation[1, :, 2:-2].mean())
+        snr = 10 ** (snr_db / 20)
+        # the bound holds for jitter, not false peaks: those (further than half an RF
+        # period, fs / (2 f0) = 4 samples) are counted apart
+        false = np.abs(err) > FS_HZ / (2 * F0_HZ)
+        rms = float(np.sqrt((err[~false] ** 2).mean()))
+        for lab, rr in (("measured rho", rho), ("rho = 1", 1.0)):
+            bound = walker_trahey_samples(rr, snr)
+            print(f"  {snr_db} dB: RMS {rms:.4f} samples, bound ({lab} {rr:.4f}) "
+                  f"{bound:.4f}, ratio {rms / bound:.2f}; false peaks "
+                  f"{100 * false.mean():.2f} %")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer frames, for a smoke run")
+    ap.add_argument("--skip-e2e", action="store_true", help="no 1000-frame file run")
+    ap.add_argument("--only", choices=("speed", "e2e", "bias", "jitter"))
+    ap.add_argument("--figure", type=Path, help="write the bias curves to this PNG")
+    ap.add_argument("--tmp", default=None, help="folder for the temporary RF file")
+    args = ap.parse_args()
+    K.warm_up()
+    res = {}
+    if args.only in (None, "speed", "e2e"):
+        frames = moving_frames(PERIOD, np.random.default_rng(0))
+        res = speed(args, frames)
+        if not args.skip_e2e and args.only in (None, "e2e"):
+            end_to_end(args, res, frames)
+        del frames
+    if args.only in (None, "bias"):
+        bias(args, args.figure)
+    if args.only in (None, "jitter"):
+        jitter(args)
+
+
+if __name__ == "__main__":
+    main()
