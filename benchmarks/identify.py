@@ -49,8 +49,8 @@ def part_a(seeds, amplitudes=(1e-3, 0.2e-3)):
                     "msd-ls free probe (thesis)": lambda: solve_thesis(X, V, A, solver="ls"),
                     "msd-ls probe band 14-16 Hz": lambda: solve_thesis(X, V, A, solver="ls",
                                                                       probe_basis=B),
-                    "msd-iv probe band 14-16 Hz": lambda: solve_thesis(X, V, A, solver="iv",
-                                                                      probe_basis=B),
+                    "msd-iv probe band 14-16 Hz": lambda: solve_thesis(
+                        X, V, A, solver="iv", iv_delay=5, probe_basis=B),
                     "msd-vp free probe": lambda: solve_vp(X, V, A),
                     "msd-vp probe band 14-16 Hz": lambda: solve_vp(X, V, A, probe_basis=B),
                     "known probe (linear)": lambda: solve_known(X, V, A, acs),

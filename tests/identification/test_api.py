@@ -3,7 +3,7 @@ import h5py
 import numpy as np
 import pytest
 
-from tests.identification._chain import thesis_motion
+from tests.identification._chain import thesis_chain, thesis_motion
 from vibroelasto import cli
 from vibroelasto.errors import ConfigError, InputError, PhysicalRangeError, SchemaError
 from vibroelasto.identification import (CompensationParams, IdentificationParams, compensate,
@@ -55,6 +55,19 @@ def test_identify_msd_ls_with_band_limited_probe(motion):
     np.testing.assert_allclose(res.stiffness[0], truth["stiffness"], rtol=0.02)
     assert res.history["delta_m"].shape == (1, 50)
     assert res.converged[0]
+
+
+def test_rigid_boundary_gives_the_probe_motion():
+    # construction: a seventh node fixed in space (the chain's boundary) moves by -probe
+    # relative to the probe; with it the deepest element and mass 5 are identifiable too
+    rel, probe, _, _ = thesis_motion(probe_amplitude_m=1e-3)
+    m, b, k = thesis_chain()
+    x = np.concatenate([rel, -probe[:, None]], axis=1)[:, None, :]
+    res = identify_array(x, frame_rate_hz=FS, depth_m=np.arange(7) * 8e-3,
+                         params=IdentificationParams(method="msd-vp", probe="rigid-boundary"))
+    np.testing.assert_allclose(res.stiffness[0], k / k[0], rtol=0.02)
+    np.testing.assert_allclose(res.damping[0], b / k[0], rtol=0.10)
+    np.testing.assert_allclose(res.mass[0, 1:], m[1:] / k[0], rtol=0.25)
 
 
 def test_compensation_modes(motion):

@@ -78,13 +78,14 @@ def test_thesis_iteration_needs_fewer_steps_with_less_probe_motion(thesis_1mm, t
     assert steps[1] <= 6                             # thesis: 4
 
 
-def test_iv_solver_at_small_probe_motion(thesis_02mm):
-    rel, _, truth, dt = thesis_02mm
-    X, V, A, _ = _kin(rel, dt, KalmanSmoother(cutoff_hz=30.0))
-    fit = solve_thesis(X, V, A, solver="iv", iv_delay=10,
-                       probe_basis=probe_basis(len(X), dt, (14.0, 16.0)))
-    e = _err(fit, truth)
-    assert e["stiffness"] < 0.02 and e["damping"] < 0.10 and e["mass"] < 0.25, e
+def test_iv_solver(thesis_1mm, thesis_02mm):
+    for rel, _, truth, dt in (thesis_1mm, thesis_02mm):
+        X, V, A, _ = _kin(rel, dt)
+        fit = solve_thesis(X, V, A, solver="iv", iv_delay=5,
+                           probe_basis=probe_basis(len(X), dt, (14.0, 16.0)))
+        e = _err(fit, truth)
+        assert fit.converged
+        assert e["stiffness"] < 0.02 and e["damping"] < 0.10 and e["mass"] < 0.25, e
 
 
 def test_free_probe_acceleration_is_exact_without_noise():

@@ -52,7 +52,7 @@ class IdentificationParams:
         probe is known to move); None leaves it free at every frame, as the thesis.
     tol, max_iter : float, int
         MSD stopping rule on delta_m, delta_b, delta_k (thesis eq. 5.12); None: 4.5e-3
-        for the thesis iteration (the thesis's tolerance), 1e-6 for msd-vp.
+        for the thesis iteration (the thesis's tolerance), 1e-5 for msd-vp.
     iv_delay_s : float
         msd-iv: delay of the instruments, in seconds.
     """
@@ -70,7 +70,7 @@ class IdentificationParams:
     probe_band_hz: tuple | None = None
     tol: float | None = None
     max_iter: int = 50
-    iv_delay_s: float = 0.02
+    iv_delay_s: float = 0.01
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -256,7 +256,7 @@ def _identify_msd(x, fs, params, probe_displacement_m, common):
                          f"derivative filter's {tr} edge frames each side) give {n_eq} equations "
                          f"for {n_unknown} unknowns ({lay.n_params} chain parameters + {n_c} "
                          f"probe accelerations); record more frames")
-    tol = params.tol if params.tol is not None else (1e-6 if params.method == "msd-vp"
+    tol = params.tol if params.tol is not None else (1e-5 if params.method == "msd-vp"
                                                      else 4.5e-3)
     n_el = n_nodes - 1
     mass = np.full((n_lines, n_el), np.nan)

@@ -114,7 +114,7 @@ def solve_known(x, v, a, probe_acceleration, *, weights=None) -> ChainFit:
 
 
 def solve_thesis(x, v, a, *, solver: str = "ls", tol: float = 4.5e-3, max_iter: int = 50,
-                 mass_guess=None, iv_delay: int = 10, weights=None,
+                 mass_guess=None, iv_delay: int = 5, weights=None,
                  probe_basis=None) -> ChainFit:
     """The thesis iteration (5.1.3.1) with least squares or instrumental variables.
 
