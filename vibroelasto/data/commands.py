@@ -33,6 +33,12 @@ def register(sub) -> None:
     p.add_argument("--lines", type=int, default=128, metavar="N", help="A-lines (default 128)")
     p.add_argument("--snr", type=float, default=40.0, metavar="DB",
                    help="electronic noise: signal RMS over noise RMS, dB (default 40)")
+    p.add_argument("--attenuation", type=float, default=0.0, metavar="DB_PER_CM_MHZ",
+                   help="attenuation, dB/(cm MHz) (default 0; soft tissue about 0.5)")
+    p.add_argument("--tgc", action="store_true", help="compensate the attenuation with depth gain")
+    p.add_argument("--out-of-plane", type=float, default=0.0, metavar="FRACTION",
+                   help="elevational probe motion over axial probe motion (default 0): "
+                        "decorrelates speckle as the probe vibrates")
     p.add_argument("--tune", type=float, default=None, metavar="HZ",
                    help="tune an active absorber to this frequency (default: the tone, the "
                         "sweep's instantaneous frequency, or 10 Hz)")
@@ -60,7 +66,9 @@ def config_from_args(args):
     return ScanConfig(phantom=phantom, absorber=args.absorber, excitation=exc,
                       duration_s=args.duration, frame_rate_hz=args.frame_rate,
                       n_lines=args.lines, seed=args.seed, absorber_tune_hz=args.tune,
-                      rf=RFParams(snr_db=args.snr, dtype=args.dtype),
+                      rf=RFParams(snr_db=args.snr, dtype=args.dtype,
+                                  attenuation_db_per_cm_mhz=args.attenuation, tgc=args.tgc,
+                                  out_of_plane_fraction=args.out_of_plane),
                       write_probe_record=args.probe_record)
 
 
