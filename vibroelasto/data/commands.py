@@ -18,12 +18,14 @@ def register(sub) -> None:
     p.add_argument("--absorber", default="none", choices=("none", "passive", "dr", "pi"),
                    help="vibration absorber in the probe (default none)")
     p.add_argument("--excitation", default="sweep", choices=("noise", "sweep", "tone", "multitone"),
-                   help="exciter force: band-limited noise (0-30 Hz), 5-25 Hz sweep over 10 s, "
+                   help="exciter force: band-limited noise (5-30 Hz), 5-25 Hz sweep over 10 s, "
                         "tone, or 5-25 Hz multi-tone (default sweep)")
     p.add_argument("--frequency", type=float, default=10.0, metavar="HZ",
                    help="tone frequency, Hz (default 10)")
     p.add_argument("--band", type=float, default=30.0, metavar="HZ",
-                   help="noise band edge, Hz (default 30)")
+                   help="noise band's upper edge, Hz (default 30)")
+    p.add_argument("--band-low", type=float, default=5.0, metavar="HZ",
+                   help="noise band's lower edge, Hz (default 5)")
     p.add_argument("--force", type=float, default=0.5, metavar="N",
                    help="exciter force amplitude, N (default 0.5)")
     p.add_argument("--duration", type=float, default=10.0, metavar="S",
@@ -62,7 +64,7 @@ def config_from_args(args):
     phantom = (named_phantom(args.phantom) if args.phantom in NAMED_PHANTOMS
                else load_phantom(args.phantom))
     exc = Excitation(kind=args.excitation, amplitude_n=args.force, frequency_hz=args.frequency,
-                     band_high_hz=args.band)
+                     band_high_hz=args.band, band_low_hz=args.band_low)
     return ScanConfig(phantom=phantom, absorber=args.absorber, excitation=exc,
                       duration_s=args.duration, frame_rate_hz=args.frame_rate,
                       n_lines=args.lines, seed=args.seed, absorber_tune_hz=args.tune,

@@ -22,7 +22,9 @@ class Excitation:
     Parameters
     ----------
     kind : str
-        ``noise`` (band-limited white noise, band ``[band_low_hz, band_high_hz]``),
+        ``noise`` (band-limited white noise, band ``[band_low_hz, band_high_hz]``, default
+        5-30 Hz: below 5 Hz the probe on the hand, resonant at 1.9 Hz, would swing by
+        millimetres),
         ``sweep`` (linear swept sine ``sweep_start_hz`` to ``sweep_stop_hz`` over
         ``sweep_s``, repeated), ``tone`` (``frequency_hz``), ``multitone``
         (``frequencies_hz`` with random phases), ``array`` (``samples_n`` at
@@ -33,7 +35,7 @@ class Excitation:
     """
     kind: str = "sweep"
     amplitude_n: float = 0.5
-    band_low_hz: float = 0.0
+    band_low_hz: float = 5.0
     band_high_hz: float = 30.0
     sweep_start_hz: float = 5.0
     sweep_stop_hz: float = 25.0

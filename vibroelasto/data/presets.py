@@ -86,7 +86,8 @@ def thesis_preset(name: str, *, duration_s: float = 10.0, sample_rate_hz: float 
     fs = check_positive("sample_rate_hz", sample_rate_hz)
     n = int(round(check_positive("duration_s", duration_s) * fs))
     dt = 1.0 / fs
-    exc = Excitation(kind="noise", band_high_hz=15.0, amplitude_n=1.0, ramp_s=0.0)
+    exc = Excitation(kind="noise", band_low_hz=0.0, band_high_hz=15.0, amplitude_n=1.0,
+                     ramp_s=0.0)
     force = make_force(exc, n, dt, rng=np.random.default_rng(seed)).force_n
     resp = simulate_chain(PRESET_MASS_KG, PRESET_DAMPING_N_S_PER_M, PRESET_STIFFNESS_N_PER_M,
                           force, dt).node_displacement_m[:, 0, :]
