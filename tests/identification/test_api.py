@@ -74,12 +74,14 @@ def test_compensation_modes(motion):
     rel, probe, _ = motion
     d = _disp(rel, probe)
     ref = compensate(d, CompensationParams(mode="reference-node"))
-    assert np.all(ref.displacement_m[:, :, 0] == 0)
+    assert np.all(ref.displacement_m[:, :, 0] == 0) and ref.probe_displacement_m is None
+    ext = compensate(d, CompensationParams(mode="external"))
+    assert np.all(ext.probe_displacement_m == 0)              # the new reference is fixed
     # construction: relative = absolute - probe, so + probe gives the absolute motion back,
     # and a node fixed in space (absolute 0) gives it too
     absolute = compensate_array(rel[:, None, :], CompensationParams(mode="external"),
                                 probe_displacement_m=probe)
-    np.testing.assert_allclose(absolute[:, 0, :] - probe[:, None] * 0, rel + probe[:, None])
+    np.testing.assert_allclose(absolute[:, 0, :], rel + probe[:, None])
     fixed = np.concatenate([rel, -probe[:, None]], axis=1)[:, None, :]
     np.testing.assert_allclose(compensate_array(fixed, CompensationParams("rigid-boundary")),
                                fixed + probe[:, None, None], atol=1e-15)

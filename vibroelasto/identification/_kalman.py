@@ -31,8 +31,8 @@ def _gains(n, F, Q, H, R, P0):
     return K, C
 
 
-def _prior(z, dt=None):
-    """Diffuse prior: start at the first sample with a large covariance."""
+def _prior():
+    """Diffuse prior (unit measurement variance): start at the first sample."""
     return np.diag([1e2, 1e6, 1e10])
 
 
@@ -42,7 +42,7 @@ def rts_vectorised(z, F, Q, H, R):
     n, m = z.shape
     scale = float(np.max(np.abs(z))) or 1.0
     zs = z / scale                                   # the model is linear: work in O(1) units
-    P0 = _prior(zs) * 1.0
+    P0 = _prior()
     K, C = _gains(n, F, Q, H, R, P0)
     d = F.shape[0]
     xf = np.empty((n, d, m))
@@ -79,7 +79,7 @@ def rts_filterpy(z, F, Q, H, R):
         kf = KalmanFilter(dim_x=3, dim_z=1)
         kf.F, kf.Q, kf.H, kf.R = F, Q, H, R
         kf.x = np.array([[z[0, j] / scale], [0.0], [0.0]])
-        kf.P = _prior(None)
+        kf.P = _prior()
         # filterpy predicts before each update; the first update uses x0, P0 as the prior,
         # as _gains does, so give it one step "backwards" via an identity first predict.
         mu, cov, _, _ = kf.batch_filter(z[:, j] / scale, Fs=[np.eye(3)] + [F] * (n - 1),

@@ -196,7 +196,8 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
         raise ConfigError(f"reference_node={params.reference_node} is outside the {n_nodes} "
                           "nodes of each line")
     tfs = _tf.transfer_functions(x, fs, reference_node=params.reference_node,
-                                 segment_s=params.segment_s)
+                                 segment_s=params.segment_s,
+                                 nodes=params.method == "tf" and params.fit_viscosity)
     band = _tf.select_band(tfs, band_hz=params.band_hz, max_band_hz=params.max_band_hz,
                            min_coherence=params.min_coherence)
     k_img, coh_img = _tf.relative_stiffness(tfs, band)

@@ -86,8 +86,13 @@ def compensate(disp, params: CompensationParams = CompensationParams()):
     """The :class:`~vibroelasto.tracking.Displacements` twin of :func:`compensate_array`.
 
     Returns a copy whose ``displacement_m`` (float32) is relative to the chosen
-    reference; every other field is kept.
+    reference. ``probe_displacement_m`` then describes the new reference: zeros for
+    ``rigid-boundary`` and ``external`` (the reference is fixed in space), None for
+    ``reference-node`` (the node's own motion is unknown and differs per line). Every
+    other field is kept.
     """
     out = compensate_array(disp.displacement_m, params,
                            probe_displacement_m=disp.probe_displacement_m)
-    return dataclasses.replace(disp, displacement_m=out.astype(np.float32))
+    probe = None if params.mode == "reference-node" else np.zeros(disp.displacement_m.shape[0])
+    return dataclasses.replace(disp, displacement_m=out.astype(np.float32),
+                               probe_displacement_m=probe)

@@ -93,11 +93,11 @@ def _delta(new, old):
     return float(np.linalg.norm(new - old) / den) if den > 0 else float("inf")
 
 
-def _thesis_system(lay, x, v, a, weights=None):
+def _thesis_system(lay, x, v, a):
+    """Slots of the thesis form: [m_i: a_ir] + the four force slots; k_0's term folded."""
     vals = np.concatenate([a[:, 1:-1, None], lay.force_vals(x, v)], axis=2)
     idx = np.concatenate([lay.im[:, None], lay.force_idx], axis=1)
-    return fold_known(vals, np.broadcast_to(idx, idx.shape).copy(),
-                      np.zeros(vals.shape[:2]))
+    return fold_known(vals, idx, np.zeros(vals.shape[:2]))
 
 
 def solve_known(x, v, a, probe_acceleration, *, weights=None) -> ChainFit:

@@ -26,8 +26,8 @@ class TransferFunctions:
     frequency_hz: np.ndarray          # (n_freq,)
     element_transfer: np.ndarray      # (n_lines, n_elements, n_freq) complex, s -> d_e
     element_coherence: np.ndarray     # (n_lines, n_elements, n_freq)
-    node_transfer: np.ndarray         # (n_lines, n_nodes, n_freq) complex, s -> y_i
-    node_coherence: np.ndarray        # (n_lines, n_nodes, n_freq)
+    node_transfer: np.ndarray | None  # (n_lines, n_nodes, n_freq) complex, s -> y_i
+    node_coherence: np.ndarray | None  # (n_lines, n_nodes, n_freq); both None unless asked
 
 
 def welch_segment(n_frames: int, frame_rate_hz: float, segment_s: float) -> int:
@@ -36,13 +36,15 @@ def welch_segment(n_frames: int, frame_rate_hz: float, segment_s: float) -> int:
 
 
 def transfer_functions(displacement_m, frame_rate_hz: float, *, reference_node: int = 0,
-                       segment_s: float = 2.0) -> TransferFunctions:
+                       segment_s: float = 2.0, nodes: bool = False) -> TransferFunctions:
     """Welch transfer functions and coherences from the total compression of each line.
 
     Parameters
     ----------
     displacement_m : (n_frames, n_lines, n_nodes)
         Node displacement relative to the probe (or to anything: it cancels), metres.
+    nodes : bool
+        Also the node transfer functions ``s -> y_i`` (for the frequency-response fit).
     """
     x = np.asarray(displacement_m, dtype=float)
     y = x - x[:, :, reference_node:reference_node + 1]          # y_i = x_i - x_r
@@ -53,17 +55,20 @@ def transfer_functions(displacement_m, frame_rate_hz: float, *, reference_node: 
     f, pss = signal.welch(s, **kw)                               # (n_freq, n_lines)
     _, psd = signal.csd(s[:, :, None], d, **kw)                  # S_sd (n_freq, L, E)
     _, pdd = signal.welch(d, **kw)
-    _, psy = signal.csd(s[:, :, None], y, **kw)
-    _, pyy = signal.welch(y, **kw)
     tiny = np.finfo(float).tiny
     pss_ = np.maximum(pss, tiny)[:, :, None]
     H = psd / pss_
     C = np.abs(psd) ** 2 / np.maximum(pss_ * pdd, tiny)
-    Hy = psy / pss_
-    Cy = np.abs(psy) ** 2 / np.maximum(pss_ * pyy, tiny)
-    Cy[:, :, reference_node] = 0.0                               # y_r = 0: no information
     tr = lambda a: np.moveaxis(a, 0, -1)                         # noqa: E731
-    return TransferFunctions(f, tr(H), tr(np.clip(C, 0, 1)), tr(Hy), tr(np.clip(Cy, 0, 1)))
+    Hy = Cy = None
+    if nodes:
+        _, psy = signal.csd(s[:, :, None], y, **kw)
+        _, pyy = signal.welch(y, **kw)
+        Hy = tr(psy / pss_)
+        Cy = np.abs(psy) ** 2 / np.maximum(pss_ * pyy, tiny)
+        Cy[:, :, reference_node] = 0.0                           # y_r = 0: no information
+        Cy = tr(np.clip(Cy, 0, 1))
+    return TransferFunctions(f, tr(H), tr(np.clip(C, 0, 1)), Hy, Cy)
 
 
 def select_band(tf: TransferFunctions, *, band_hz=None, max_band_hz: float = 5.0,
