@@ -5,6 +5,7 @@ import pytest
 from tests.tracking.conftest import DZ_M
 from tests.tracking.speckle import BANDWIDTH, C_M_S, F0_HZ, FS_HZ, shifted_pair
 from vibroelasto.tracking import TrackingParams, track
+from vibroelasto.tracking.params import EDGE_SAMPLES
 
 W = 64                       # samples per window in these tests
 N = 1024
@@ -23,7 +24,7 @@ def test_integer_lag_and_correlation_match_a_direct_numpy_ncc():
     g = TrackingParams(window_m=W * DZ_M)
     for li in range(3):
         for j in (3, 10, 20):
-            s = 5 + j * 32                       # EDGE_SAMPLES + j * step
+            s = EDGE_SAMPLES + j * 32
             x = a[li, s:s + W] - a[li, s:s + W].mean()
             rho = []
             for lag in range(-16, 17):
@@ -97,11 +98,12 @@ def test_zero_variance_windows_are_flagged_with_correlation_zero_never_nan():
     r = _track_pair(a, b)
     for arr in (r.displacement_m, r.correlation):
         assert np.isfinite(arr).all()
-    const = [j for j in range(r.n_windows) if 300 <= 5 + 32 * j and 5 + 32 * j + W <= 500]
+    st = EDGE_SAMPLES + 32 * np.arange(r.n_windows)
+    const = [j for j in range(r.n_windows) if 300 <= st[j] and st[j] + W <= 500]
     assert const and np.all(r.correlation[1, 0, const] == 0)
     assert np.all(r.outlier[1, 0, const])
     assert np.all(r.correlation[1, 1] == 0) and np.all(r.outlier[1, 1])
-    ok = [j for j in range(r.n_windows) if 5 + 32 * j + W + 16 < 300]
+    ok = [j for j in range(r.n_windows) if st[j] + W + 16 < 300]
     assert np.allclose(r.displacement_m[1, 0, ok] / DZ_M, 0.4, atol=0.05)
 
 

@@ -12,6 +12,7 @@ from vibroelasto.errors import CorruptFileError, SchemaError
 from vibroelasto.io.displacement import read_displacement, write_displacement
 from vibroelasto.io.native import NativeRFWriter
 from vibroelasto.tracking import TrackingParams, track
+from vibroelasto.tracking.params import EDGE_SAMPLES
 
 META = dict(sampling_frequency_hz=FS_HZ, center_frequency_hz=5e6, speed_of_sound_m_s=C_M_S,
             frame_rate_hz=500.0, line_pitch_m=3e-4, start_depth_m=0.002)
@@ -67,7 +68,7 @@ def test_track_command_writes_the_product(tmp_path, rf_file, capsys):
     assert s["n_frames"] == 30 and s["window_samples"] == 64 and s["step_samples"] == 32
     d = read_displacement(out)
     assert d.displacement_m.shape == (30, 12, 46)
-    assert d.depth_m[0] == pytest.approx(0.002 + (5 + 31.5) * DZ_M)   # start_depth_m + centre
+    assert d.depth_m[0] == pytest.approx(0.002 + (EDGE_SAMPLES + 31.5) * DZ_M)
     assert d.probe_displacement_m == pytest.approx(np.linspace(0, 1e-3, 30))
     assert d.source == str(rf_file)
     assert 0 <= s["outlier_fraction"] < 0.05

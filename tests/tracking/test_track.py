@@ -6,6 +6,7 @@ from tests.tracking.conftest import DZ_M
 from tests.tracking.speckle import C_M_S, FS_HZ, shifted_pair
 from vibroelasto.io.container import RFScan
 from vibroelasto.tracking import TrackingParams, outlier_fraction, track, track_scan
+from vibroelasto.tracking.params import EDGE_SAMPLES
 
 W = 64
 QUARTER_WAVELENGTH = FS_HZ / (2 * 5e6)   # lambda / 4 = c / (4 f0) = fs / (2 f0) samples
@@ -44,8 +45,8 @@ def test_frame_zero_is_zero_and_correlation_one(vibrating):
     assert not d.outlier[0].any()
     assert d.displacement_m.dtype == np.float32 and d.displacement_m.shape == (5, 12, 46)
     assert d.time_s == pytest.approx(np.arange(5) / 500.0)
-    # window centres: start_depth + (start + (W - 1) / 2) c / (2 fs), first start 5
-    assert d.depth_m[0] == pytest.approx((5 + 31.5) * DZ_M)
+    # window centres: start_depth + (start + (W - 1) / 2) c / (2 fs)
+    assert d.depth_m[0] == pytest.approx((EDGE_SAMPLES + 31.5) * DZ_M)
     assert np.diff(d.depth_m) == pytest.approx(np.full(45, 32 * DZ_M))
 
 
@@ -89,7 +90,7 @@ def test_guided_search_recovers_after_a_decorrelated_patch():
     b[:, 300:500] = rng.standard_normal((6, 200))
     d = track(np.stack([a, b]).astype(np.float32), fs_hz=FS_HZ, c_m_per_s=C_M_S,
               params=TrackingParams(window_m=W * DZ_M))
-    starts = 5 + 32 * np.arange(d.n_windows)
+    starts = EDGE_SAMPLES + 32 * np.arange(d.n_windows)
     below = starts > 500 + 16
     assert np.allclose(d.displacement_m[1][:, below & (starts + W < 1000)] / DZ_M, 2.6,
                        atol=0.05)

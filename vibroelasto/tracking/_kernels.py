@@ -25,29 +25,34 @@ FLAG_EDGE = 8            # the peak sits on the largest search range or the end 
 
 # Band-limited ("sinc") interpolation of the correlation: half-width in lags, grid
 # resolution, and the band (cycles per sample) over which the kernel is exact.
-SINC_HALF = 4
+SINC_HALF = 3
 SINC_PHASES = 128
 SINC_BAND = 0.25
 
 
 def sinc_table(half: int = SINC_HALF, phases: int = SINC_PHASES,
                band: float = SINC_BAND) -> np.ndarray:
-    """Interpolation weights ``T[k, m]``: rho(t_k) = sum_m T[k, m] rho(m - half).
+    """Interpolation weights ``T[q, k, m]``: the q-th derivative of rho at ``t_k`` is
+    ``sum_m T[q, k, m] rho(m - half)``, q = 0, 1, 2.
 
     ``t_k = -1 + k / phases`` spans one sample either side of the integer peak. Each row
     is the least-squares fractional-delay filter (a truncated sinc, optimally windowed)
-    that delays every frequency in [0, band] cycles/sample by ``t_k``: the correlation
-    of echoes sampled at more than twice their highest frequency (band 0.25 = 10 MHz at
-    40 MHz sampling) is reproduced between its samples.
+    that reproduces ``exp(2 pi i f t_k)`` (and its t-derivatives) for every frequency in
+    [0, band] cycles/sample: the correlation of echoes sampled at more than twice their
+    highest frequency (band 0.25 = 10 MHz at 40 MHz sampling) is reproduced, with its
+    slope and curvature, between its samples.
     """
     m = np.arange(-half, half + 1)
     f = np.linspace(0.0, band, 200)
     e = np.exp(2j * np.pi * f[:, None] * m[None, :])
     a = np.vstack([e.real, e.imag])
     t = -1.0 + np.arange(2 * phases + 1) / phases
-    y = np.exp(2j * np.pi * f[:, None] * t[None, :])
-    w, *_ = np.linalg.lstsq(a, np.vstack([y.real, y.imag]), rcond=None)
-    return np.ascontiguousarray(w.T, dtype=np.float64)
+    out = []
+    for q in range(3):
+        y = (2j * np.pi * f[:, None]) ** q * np.exp(2j * np.pi * f[:, None] * t[None, :])
+        w, *_ = np.linalg.lstsq(a, np.vstack([y.real, y.imag]), rcond=None)
+        out.append(w.T)
+    return np.ascontiguousarray(np.stack(out), dtype=np.float64)
 
 
 COUNTS = ("estimates", "recovered", "expanded", "edge", "zero_variance", "outliers")
@@ -154,10 +159,10 @@ def _search(a0, ea, line, s, w, c, half, max_half, lmin, lmax, buf, widen_rho):
 
 
 @nb.njit(cache=True)
-def _interp(table, vals, k):
+def _interp(table, q, vals, k):
     acc = 0.0
-    for m in range(table.shape[1]):
-        acc += table[k, m] * vals[m]
+    for m in range(table.shape[2]):
+        acc += table[q, k, m] * vals[m]
     return acc
 
 
@@ -182,7 +187,7 @@ def _refine(a0, ea, line, s, w, buf, blo, bhi, bi, r0, lmin, lmax, estimator, ta
     peak = min(r0 - 0.25 * (rm - rp) * d, 1.0)
     if estimator == PARABOLIC:
         return d, peak, 0
-    half = (table.shape[1] - 1) // 2
+    half = (table.shape[2] - 1) // 2
     if estimator == COSINE or bi - half < lmin or bi + half > lmax:
         # cosine fit: w0 = arccos((rho- + rho+) / (2 rho0)),
         #             d = -arctan((rho- - rho+) / (2 rho0 sin w0)) / w0
@@ -191,35 +196,29 @@ def _refine(a0, ea, line, s, w, buf, blo, bhi, bi, r0, lmin, lmax, estimator, ta
             w0 = math.acos(c)
             d = -math.atan((rm - rp) / (2.0 * r0 * math.sin(w0))) / w0
         return min(max(d, -0.5), 0.5), peak, 0
-    # band-limited interpolation: rho(t) = sum_m T(t, m) rho(bi + m), maximised on a
-    # 1/PHASES grid from the parabolic guess, then a parabola through the finest points.
+    # band-limited interpolation: rho(t) = sum_m T(t, m) rho(bi + m); its maximum by two
+    # Newton steps t <- t - rho'(t) / rho''(t) from the parabolic guess, each taken from
+    # the nearest row of the table (1/PHASES apart), so the step is tiny and exact to
+    # second order
     for m in range(-half, half + 1):
         lag = bi + m
         vals[m + half] = buf[lag - blo] if blo <= lag <= bhi else _rho_at(a0, ea, line, s,
                                                                            w, lag)
-    nph = (table.shape[0] - 1) // 2
-    k = int(round((d + 1.0) * nph))
-    k = min(max(k, 1), 2 * nph - 1)
-    fk = _interp(table, vals, k)
-    fl = _interp(table, vals, k - 1)
-    fr = _interp(table, vals, k + 1)
-    for _ in range(2 * nph):
-        if fl > fk and k > 1:
-            k -= 1
-            fr = fk
-            fk = fl
-            fl = _interp(table, vals, k - 1)
-        elif fr > fk and k < 2 * nph - 1:
-            k += 1
-            fl = fk
-            fk = fr
-            fr = _interp(table, vals, k + 1)
-        else:
+    nph = (table.shape[1] - 1) // 2
+    t = d
+    f0 = r0
+    for _ in range(2):
+        k = min(max(int(round((t + 1.0) * nph)), 0), 2 * nph)
+        tk = -1.0 + k / nph
+        f0 = _interp(table, 0, vals, k)
+        f1 = _interp(table, 1, vals, k)
+        f2 = _interp(table, 2, vals, k)
+        if f2 >= 0.0:
             break
-    den = fl - 2.0 * fk + fr
-    frac = 0.5 * (fl - fr) / den if den < 0.0 else 0.0
-    peak = fk - 0.25 * (fl - fr) * frac
-    return -1.0 + (k + frac) / nph, min(max(peak, r0), 1.0), 0
+        delta = min(max(-f1 / f2, -0.5), 0.5)
+        t = min(max(tk + delta, -1.0), 1.0)
+        f0 = f0 + f1 * delta + 0.5 * f2 * delta * delta
+    return t, min(max(f0, r0), 1.0), 0
 
 
 @nb.njit(cache=True)
@@ -287,7 +286,7 @@ def track_pair(pre, post, base, total, prior, accumulate, w, half, max_half, gui
         pline = pre[li]
         a0 = np.empty(w, np.float32)
         buf = np.empty(2 * max_half + 2, np.float64)
-        vals = np.empty(table.shape[1], np.float64)
+        vals = np.empty(table.shape[2], np.float64)
         shift = np.empty(n_win)
         rho = np.empty(n_win)
         flags = np.zeros(n_win, np.uint8)
