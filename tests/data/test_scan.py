@@ -136,3 +136,5 @@ def test_simulate_command(tmp_path, capsys):
     assert main(["simulate", "--phantom", str(toml), "--out", str(tmp_path / "t.h5")]) == 2
     assert "unknown key 'stiffness'" in capsys.readouterr().err
     assert not (tmp_path / "t.h5").exists()
+    assert main(["simulate", "--duration", "-1", "--out", str(tmp_path / "t.h5")]) == 2
+    assert "duration_s=-1.0 must be > 0" in capsys.readouterr().err
