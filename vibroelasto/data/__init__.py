@@ -15,14 +15,15 @@ from .excitation import EXCITATION_KINDS, Excitation, ForceSignal, make_force
 from .phantom import (NAMED_PHANTOMS, ChainParameters, Inclusion, Layer, Phantom, named_phantom,
                       phantom_chains)
 from .phantom_toml import load_phantom, phantom_from_dict
+from .presets import THESIS_PRESETS, ChainMotion, thesis_preset
 from .rf import RFParams, RFRenderer, Scatterers, make_scatterers, pulse
 from .scan import ScanConfig, ScanMotion, simulate_motion, simulate_scan
 
 __all__ = [
-    "EXCITATION_KINDS", "NAMED_PHANTOMS", "ChainParameters", "ChainResponse", "ChainStepper",
+    "EXCITATION_KINDS", "NAMED_PHANTOMS", "THESIS_PRESETS", "ChainMotion", "ChainParameters", "ChainResponse", "ChainStepper",
     "Excitation", "ForceSignal", "Inclusion", "Layer", "Phantom", "RFParams", "RFRenderer",
     "ScanConfig", "ScanMotion", "Scatterers", "chain_matrices", "discretize",
     "displacement_at_depth", "load_phantom", "make_force", "make_scatterers", "named_phantom",
     "phantom_chains", "phantom_from_dict", "pulse", "simulate_chain", "simulate_motion",
-    "simulate_scan",
+    "simulate_scan", "thesis_preset",
 ]
