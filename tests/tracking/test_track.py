@@ -111,8 +111,9 @@ def test_outliers_replaced_only_on_request_and_still_flagged():
     assert np.array_equal(rep.replaced, rep.outlier)
     good = ~raw.outlier
     assert np.array_equal(rep.displacement_m[good], raw.displacement_m[good])
-    # replaced values are interpolated from unflagged neighbours: the imposed 1.5 samples
-    assert np.allclose(rep.displacement_m[1][raw.outlier[1]] / DZ_M, 1.5, atol=0.1)
+    # replaced values are interpolated from unflagged neighbours: the imposed 1.5 samples,
+    # within 0.2 sample (a neighbour that overlaps the patch partly is itself off by ~0.15)
+    assert np.allclose(rep.displacement_m[1][raw.outlier[1]] / DZ_M, 1.5, atol=0.2)
     assert 0 < outlier_fraction(raw.outlier) < 0.2
 
 

@@ -55,6 +55,10 @@ def sinc_table(half: int = SINC_HALF, phases: int = SINC_PHASES,
     return np.ascontiguousarray(np.stack(out), dtype=np.float64)
 
 
+# Integer peaks within this of the best are refined too (a peak half a sample from the
+# nearest lag loses up to 1 - cos(pi f0 / fs) of its height, 0.076 at f0 = fs / 8).
+RIVAL = 0.1
+
 COUNTS = ("estimates", "recovered", "expanded", "edge", "zero_variance", "outliers")
 
 
@@ -333,8 +337,21 @@ def track_pair(pre, post, base, total, prior, accumulate, w, half, max_half, gui
                 flags[j] |= flag | FLAG_ZERO_VARIANCE
                 above_ok = False
                 continue
-            frac, best, f3 = _refine(a0, ea, line, s, w, buf, blo, bhi, bi,
-                               best, lmin, lmax, estimator, table, vals)
+            frac, peak, f3 = _refine(a0, ea, line, s, w, buf, blo, bhi, bi,
+                                     best, lmin, lmax, estimator, table, vals)
+            if estimator != NONE:
+                # a peak straddling two lags can lose the integer argmax to a side lobe
+                # one RF period away: refine every local maximum within RIVAL of the
+                # best integer value and keep the highest interpolated peak
+                for lag in range(blo + 1, bhi):
+                    r = buf[lag - blo]
+                    if (lag != bi and r > best - RIVAL and r >= buf[lag - blo - 1]
+                            and r >= buf[lag - blo + 1]):
+                        fr2, pk2, f4 = _refine(a0, ea, line, s, w, buf, blo, bhi, lag, r,
+                                               lmin, lmax, estimator, table, vals)
+                        if pk2 > peak:
+                            bi, frac, peak, f3 = lag, fr2, pk2, f4
+            best = peak
             shift[j] = bi + frac
             rho[j] = best
             flags[j] |= flag | f3
