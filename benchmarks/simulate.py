@@ -42,9 +42,9 @@ def main(argv=None) -> int:
         warm_s = time.perf_counter() - t0
         rss0 = _rss_mb()
 
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = simulate_scan(config, Path(tmp) / "scan.h5", progress=False)
-        sim_s = time.perf_counter() - t0
+        sim_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
         rss1 = _rss_mb()
         size_mb = out.stat().st_size / 1e6
 
@@ -62,7 +62,8 @@ def main(argv=None) -> int:
 
     print(f"scan: {args.frames} frames x {args.lines} lines x {n_samples} samples (int16), "
           f"three-layer phantom, 5-25 Hz sweep, PI absorber; file {size_mb:.0f} MB")
-    print(f"simulate_scan: {sim_s:.1f} s (target < 30 s); numba warm-up {warm_s:.1f} s")
+    print(f"simulate_scan: {sim_s:.1f} s wall (target < 30 s), {cpu_s:.1f} s CPU over all "
+          f"threads (wall is noisy when other jobs share the cores); numba warm-up {warm_s:.1f} s")
     print(f"baseline (same frames written with no physics): {base_s:.1f} s; "
           f"ratio {sim_s / base_s:.1f}")
     print(f"peak memory (max RSS of the process): {rss1:.0f} MB (target < 1024 MB); "

@@ -122,3 +122,37 @@ def test_bad_rf_params():
         RFParams(center_frequency_hz=25e6, sampling_frequency_hz=40e6)
     with pytest.raises(ValueError, match="amplitudes"):
         RFParams(amplitudes="uniform")
+
+
+def test_out_of_plane_motion_decorrelates_as_the_elevational_beam():
+    # amplitudes weighted by g(y - y_p), g Gaussian of FWHM F: the RF of two frames with
+    # y_p = 0 and D correlates as int g(y) g(y - D) dy / int g^2 = exp(-2 ln 2 D^2 / F^2)
+    # (scatterers uniform in elevation over +-1.5 F, where g has fallen to 0.002)
+    fwhm = 1.5e-3
+    shift = fwhm / 2
+    axial = 1e-9                                  # negligible axial motion (5e-5 sample)
+    p = RFParams(snr_db=None, dtype="float32", out_of_plane_fraction=shift / axial,
+                 elevation_fwhm_m=fwhm)
+    r = _renderer(p, n_lines=32)
+    disp, probe = _still(2, n_lines=32)
+    probe[1] = axial
+    rf = r.frames(disp, probe).astype(float)
+    rho = np.mean([np.corrcoef(rf[0, i, 100:-100], rf[1, i, 100:-100])[0, 1] for i in range(32)])
+    # 32 lines x ~170 cells: the sample correlation scatters by about 0.01
+    assert rho == pytest.approx(np.exp(-2 * np.log(2) * (shift / fwhm) ** 2), abs=0.03)
+
+
+def test_attenuation_and_tgc():
+    # two-way amplitude 10^(-2 alpha f0 z / 20): 0.5 dB/(cm MHz) x 5 MHz x 2 x 3 cm = 15 dB
+    p = RFParams(snr_db=None, dtype="float32", attenuation_db_per_cm_mhz=0.5)
+    rf = _renderer(p, n_lines=64).frames(*_still(1, n_lines=64))[0].astype(float)
+    dz = p.axial_step_m
+    shallow = rf[:, int(0.004 / dz):int(0.006 / dz)].std()     # around 5 mm
+    deep = rf[:, int(0.034 / dz):int(0.036 / dz)].std()        # around 35 mm
+    # 64 lines x ~9 cells per 2 mm band: the RMS ratio scatters by about 0.3 dB
+    assert 20 * np.log10(shallow / deep) == pytest.approx(15.0, abs=1.0)
+    p = RFParams(snr_db=None, dtype="float32", attenuation_db_per_cm_mhz=0.5, tgc=True)
+    rf = _renderer(p, n_lines=64).frames(*_still(1, n_lines=64))[0].astype(float)
+    shallow = rf[:, int(0.004 / dz):int(0.006 / dz)].std()
+    deep = rf[:, int(0.034 / dz):int(0.036 / dz)].std()
+    assert 20 * np.log10(shallow / deep) == pytest.approx(0.0, abs=1.0)
