@@ -102,3 +102,14 @@ def test_file_hash_streams_in_chunks(tmp_path):
     p.write_bytes(data)
     # oracle: hashlib over the whole content at once
     assert file_sha256(p, chunk_bytes=1000) == hashlib.sha256(data).hexdigest()
+
+
+def test_pipeline_defaults_apply_and_are_overridable():
+    from vibroelasto.identification import IdentificationParams
+    from vibroelasto.pipeline.config import PIPELINE_DEFAULTS
+
+    d = default_config()
+    for key, value in PIPELINE_DEFAULTS["identify"].items():
+        assert getattr(d.identify, key) == value
+        assert getattr(IdentificationParams(), key) != value   # a real difference
+    assert load_config(overrides=["identify.node_stride=1"]).identify.node_stride == 1

@@ -100,9 +100,12 @@ def _image(path, image, *, depth_m, lateral_m, title, label, cmap, dpi, metadata
     if norm is not None:  # log scale: plain numbers (0.5, 1, 2), not powers of ten
         from matplotlib.ticker import FuncFormatter
 
-        fmt = FuncFormatter(lambda v, _: f"{v:.3g}")
-        bar.ax.yaxis.set_major_formatter(fmt)
-        bar.ax.yaxis.set_minor_formatter(fmt)
+        def minor(v, _):   # label 2 and 5 of each decade only, so labels never overlap
+            lead = int(f"{v:.0e}"[0]) if v > 0 else 0
+            return f"{v:.3g}" if lead in (2, 5) else ""
+
+        bar.ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
+        bar.ax.yaxis.set_minor_formatter(FuncFormatter(minor))
     if note:
         fig.text(0.01, 0.01, note, fontsize=7, color="0.3")
     if masked.count() == 0:
@@ -157,7 +160,7 @@ def write_stiffness(path, relative_stiffness, *, depth_m, lateral_m,
 
     img = np.asarray(relative_stiffness, dtype=float)
     img = np.where(np.isfinite(img) & (img > 0), img, np.nan)
-    lo, hi = _limits(img, 1.0, 99.0, positive=True)
+    lo, hi = _limits(img, 5.0, 95.0, positive=True)
     return _image(path, img, depth_m=depth_m, lateral_m=lateral_m, title=title,
                   label="relative stiffness (log scale)", cmap="viridis",
                   norm=LogNorm(vmin=lo, vmax=hi), dpi=dpi, metadata=metadata, note=note)

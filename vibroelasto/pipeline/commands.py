@@ -216,10 +216,12 @@ def _image(args) -> int:
     out = args.out or folder
     config = _load(args)
     out.mkdir(parents=True, exist_ok=True)
-    prov = dict(read_provenance(args.results) or {})
     from vibroelasto.io.native import provenance_attrs
+    from vibroelasto.pipeline.provenance import PROVENANCE_KEYS
 
-    prov.update(provenance_attrs(args.results, pipeline_stage="image"))
+    recorded = read_provenance(args.results) or {}
+    prov = {k: str(recorded[k]) for k in PROVENANCE_KEYS if k in recorded}
+    prov.update(provenance_attrs(recorded.get("source", args.results), pipeline_stage="image"))
     summary = render_scan(out, params(config, "image"), provenance=prov, config=config,
                           input_path=prov.get("source", args.results),
                           rf_path=folder / "rf.h5", displacement_path=folder / "displacement.h5",

@@ -280,14 +280,28 @@ def build_section(cls, values: dict, *, prefix: str, where: str = "", base=None)
         raise ConfigError(f"[{prefix}]{where}: {exc}") from None
 
 
+#: Where the pipeline's defaults differ from the stage package's own (``Params()``), and why:
+#: the default excitation is a 5-25 Hz sweep (``vibroelasto simulate``, the thesis's 5 Hz
+#: and up), so the transfer functions are coherent from about 5 Hz: the band rule may look up
+#: to 10 Hz, still well below the first mode of a 4 cm column (about 20 Hz for 10 kPa);
+#: and chain elements of 4 tracking windows (3 mm with the default 1.5 mm, 50 % overlap
+#: windows) average the tracking jitter that makes single-window elements noisy.
+PIPELINE_DEFAULTS = {"identify": {"max_band_hz": 10.0, "node_stride": 4}}
+
+
 def default_config() -> PipelineConfig:
-    """Every section at its defaults."""
+    """Every section at its defaults (the stage packages' own, except
+    :data:`PIPELINE_DEFAULTS`)."""
     sections = {}
     for name in SECTIONS:
         try:
-            sections[name] = section_class(name)()
+            obj = section_class(name)()
         except ConfigError:
             sections[name] = PendingSection(name)
+            continue
+        fields = {f.name for f in dataclasses.fields(obj)}
+        changes = {k: v for k, v in PIPELINE_DEFAULTS.get(name, {}).items() if k in fields}
+        sections[name] = dataclasses.replace(obj, **changes) if changes else obj
     return PipelineConfig(**sections)
 
 

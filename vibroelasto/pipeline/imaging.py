@@ -18,7 +18,8 @@ from vibroelasto.pipeline.manifest import json_safe
 
 DEFINITIONS = {
     "cnr": "CNR = sqrt(2 (m_t - m_b)^2 / (s_t^2 + s_b^2)), with m and s the mean and standard "
-           "deviation of the relative stiffness in the target region t (the region whose true "
+           "deviation of log10(relative stiffness) (the elastogram's logarithmic colour "
+           "scale; positive values only) in the target region t (the region whose true "
            "modulus differs most from the background's) and the background b (the largest "
            "region of the modulus that covers most of the image).",
     "snr_e": "SNRe = |mean(strain)| / std(strain) over the background region of the strain "

@@ -67,8 +67,10 @@ def json_safe(obj):
         return {str(k): json_safe(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [json_safe(v) for v in obj]
-    if hasattr(obj, "item") and callable(obj.item) and getattr(obj, "ndim", 1) == 0:
-        obj = obj.item()
+    if hasattr(obj, "tolist") and callable(obj.tolist):   # numpy scalars and arrays
+        return json_safe(obj.tolist())
+    if isinstance(obj, bytes):
+        return obj.decode("utf-8", errors="replace")
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     return obj

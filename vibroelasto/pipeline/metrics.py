@@ -4,7 +4,8 @@ Pure functions on arrays (no other package provides them yet; EQUATIONS.md secti
 
 * ``SNRe = |mean(strain)| / std(strain)`` over a uniform region;
 * ``CNR = sqrt(2 (m_t - m_b)^2 / (s_t^2 + s_b^2))`` for target t and background b (means m,
-  standard deviations s of the elastogram in each region); the background is the largest
+  standard deviations s of log10 of the relative stiffness, the elastogram's logarithmic
+  colour scale, over the positive values in each region); the background is the largest
   region of the modulus that covers most of the image, the target the region whose modulus
   differs most from it;
 * the error of the relative stiffness in region r is ``median(a * E_r_est) / E_r - 1``, where
@@ -170,7 +171,8 @@ def snr_e(strain) -> float:
 
 def elastogram_quality(relative_stiffness, element_depth_m, strain, strain_depth_m,
                        relative_modulus, modulus_depth_m) -> dict:
-    """Per-region error and CNR of the elastogram, SNRe of the strain image's background.
+    """Per-region error and CNR (of log10 relative stiffness) of the elastogram, SNRe of
+    the strain image's background.
 
     ``strain`` may be None (no SNRe then). Returns plain floats and lists (JSON-ready).
     """
@@ -184,7 +186,9 @@ def elastogram_quality(relative_stiffness, element_depth_m, strain, strain_depth
     out["background_region"] = b
     if t is not None:
         out["target_region"] = t
-        out["cnr"] = cnr(est[reg.labels == t], est[reg.labels == b])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            log_est = np.where(est > 0, np.log10(est), np.nan)   # the elastogram's scale
+        out["cnr"] = cnr(log_est[reg.labels == t], log_est[reg.labels == b])
     if strain is not None:
         sreg = find_regions(relative_modulus, modulus_depth_m, strain_depth_m)
         if sreg.values.size:

@@ -25,6 +25,8 @@ from vibroelasto.pipeline.hashing import (canonical_json, code_version, config_s
                                           library_versions, stage_config)
 
 KEYS = ("input_sha256", "config_sha256", "code_version")
+PROVENANCE_KEYS = ("created_by", "created_utc", "source", "pipeline_stage", *KEYS,
+                   "config_json", "versions_json")
 META_NAME = "vibroelasto-provenance"
 
 

@@ -2,7 +2,8 @@
 
 A stage is skipped when every product it writes exists and records, in its provenance,
 the same input hash, the same configuration hash (its own section and the upstream ones)
-and the same code version; otherwise it runs and rewrites its products atomically. A
+and the same code version, and no stage before it ran; otherwise it runs and rewrites its
+products atomically (so the products of a scan always come from one chain of runs). A
 folder holds one scan; temporary files a killed run left in it are removed first.
 
 Products in the scan folder:
@@ -22,7 +23,7 @@ import json
 import time
 from pathlib import Path
 
-from vibroelasto.errors import ConfigError
+from vibroelasto.errors import ConfigError, InputError
 from vibroelasto.io.atomic import TMP_PREFIX
 from vibroelasto.pipeline.config import PendingSection, PipelineConfig, default_config
 from vibroelasto.pipeline.hashing import file_sha256
@@ -160,14 +161,21 @@ def run_scan(input_path, out_dir, config: PipelineConfig | None = None, *,
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out} exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
+    if not input_path.is_file():
+        raise InputError("no such file" if not input_path.exists() else "is not a file",
+                         path=input_path)
     remove_stale_temporaries(out)
-    sha = input_sha256 or file_sha256(input_path)
+    try:
+        sha = input_sha256 or file_sha256(input_path)
+    except OSError as exc:
+        raise InputError(f"cannot be read ({exc.strerror})", path=input_path) from None
     ctx = _Context(input_path, out, config, progress)
     stages = {}
     key = None
     for name in STAGES:
         key = StageKey.for_stage(config, name, input_sha256=sha, source=input_path)
-        if not force and stage_is_current(out, name, key):
+        upstream_ran = any(s["ran"] for s in stages.values())
+        if not force and not upstream_ran and stage_is_current(out, name, key):
             stages[name] = {"ran": False, "elapsed_s": 0.0}
             continue
         t0 = time.perf_counter()
