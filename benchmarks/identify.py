@@ -5,15 +5,26 @@ probe 15 Hz sine), 500 frames/s, 2000 frames, 0.3 um RMS tracking noise, several
 max relative error of stiffness, damping, mass and iterations of each estimator/solver.
 Part B, speed: 128 lines x 60 elements (61 nodes) x 2000 frames by TF and by MSD.
 
-Run: .venv/bin/python benchmarks/identify.py [--quick]
+Run: .venv/bin/python benchmarks/identify.py [--quick] [--speed-only]
+
+BLAS runs single-threaded here (set before NumPy loads): the per-line systems are small
+(179 x 179 for 61 nodes), and a multi-threaded BLAS on a shared 2-core machine spends
+more time spinning than computing (a 179 x 179 solve measured 0.3 ms single-threaded and
+up to 200 ms multi-threaded under load). Lines are independent: parallelise across
+processes (the pipeline's batch executors) rather than inside BLAS.
 """
 from __future__ import annotations
 
-import sys
-import time
-from pathlib import Path
+import os
 
-import numpy as np
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -110,5 +121,6 @@ def part_b(n_lines):
 
 if __name__ == "__main__":
     quick = "--quick" in sys.argv
-    part_a(seeds=range(2) if quick else range(5))
+    if "--speed-only" not in sys.argv:
+        part_a(seeds=range(2) if quick else range(5))
     part_b(n_lines=16 if quick else 128)
