@@ -137,10 +137,15 @@ def test_identify_command(tmp_path, motion, capsys):
     rel, probe, truth = motion
     write_displacement(tmp_path / "d.h5", _disp(rel, probe))
     out = tmp_path / "r.h5"
-    assert cli.main(["identify", str(tmp_path / "d.h5"), "--method", "msd-vp", "--probe",
-                     "external", "--out", str(out), "--json"]) == 0
+    # --probe auto (default) uses the file's probe record
+    assert cli.main(["identify", str(tmp_path / "d.h5"), "--method", "msd-vp", "--out",
+                     str(out), "--json"]) == 0
     assert '"lines_converged": 2' in capsys.readouterr().out
-    np.testing.assert_allclose(read_results(out).stiffness[1], truth["stiffness"], rtol=0.02)
+    back = read_results(out)
+    assert back.parameters["probe_used"] == "external"
+    np.testing.assert_allclose(back.stiffness[1], truth["stiffness"], rtol=0.02)
+    np.testing.assert_allclose(back.damping[1], truth["damping"], rtol=0.10)
+    np.testing.assert_allclose(back.mass[1, 1:], truth["mass"], rtol=0.25)
     assert cli.main(["identify", str(tmp_path / "d.h5"), "--out", str(tmp_path / "t.h5")]) == 0
     assert read_results(tmp_path / "t.h5").transfer_magnitude is not None
     bad = rel.copy()

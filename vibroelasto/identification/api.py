@@ -17,7 +17,7 @@ from vibroelasto.identification.derivatives import ESTIMATORS, make_estimator
 from vibroelasto.identification.viscosity import fit_frequency_response
 
 METHODS = ("tf", "msd-ls", "msd-iv", "msd-vp")
-PROBES = ("unknown", "external", "rigid-boundary")
+PROBES = ("auto", "unknown", "external", "rigid-boundary")
 NORMALISATION = ("relative to the stiffness of element 0 (nearest the probe; the thesis's "
                  "k_1 = 1): stiffness k_e/k_0, damping b_e/k_0 in s, mass m_e/k_0 in s^2")
 
@@ -44,9 +44,10 @@ class IdentificationParams:
         TF: also fit the chain's frequency response (damping, mass) where coherent.
     derivative : "kalman", "consistent" or "thesis"
         MSD: derivative estimator; ``cutoff_hz`` its bandwidth (Hz).
-    probe : "unknown", "external" or "rigid-boundary"
+    probe : "auto", "unknown", "external" or "rigid-boundary"
         MSD: the probe acceleration is unknown (estimated per frame), taken from the
-        file's probe record, or from the deepest node taken as fixed in space.
+        file's probe record, or from the deepest node taken as fixed in space; "auto"
+        (default) is "external" when a probe record is present, else "unknown".
     probe_band_hz : (lo, hi) or None
         MSD, unknown probe: restrict the probe acceleration to this band (where the
         probe is known to move); None leaves it free at every frame, as the thesis.
@@ -66,7 +67,7 @@ class IdentificationParams:
     fit_viscosity: bool = False
     derivative: str = "kalman"
     cutoff_hz: float = 20.0
-    probe: str = "unknown"
+    probe: str = "auto"
     probe_band_hz: tuple | None = None
     tol: float | None = None
     max_iter: int = 50
@@ -228,7 +229,10 @@ def _identify_msd(x, fs, params, probe_displacement_m, common):
     tr = kin.trim
     sl = slice(tr, n_frames - tr)
     acs = None
-    if params.probe == "external":
+    probe_mode = params.probe
+    if probe_mode == "auto":
+        probe_mode = "unknown" if probe_displacement_m is None else "external"
+    if probe_mode == "external":
         if probe_displacement_m is None:
             raise SchemaError("probe='external' needs a probe displacement record, and the "
                               "displacement file has no /probe_displacement_m: use "
@@ -236,11 +240,12 @@ def _identify_msd(x, fs, params, probe_displacement_m, common):
         rec = np.asarray(probe_displacement_m, dtype=float)
         check_all_finite("probe_displacement_m", rec)
         acs = est(rec[:, None], dt).a[sl, 0]                    # filtered like the tissue
-    elif params.probe == "rigid-boundary":
+    elif probe_mode == "rigid-boundary":
         acs_lines = -kin.a[sl, :, -1]                            # a_cs = -a_{boundary, r}
     n_used = n_frames - 2 * tr
     lay = _msd.Layout(n_nodes)
-    known = params.probe != "unknown"
+    known = probe_mode != "unknown"
+    common = dict(common, parameters=dict(common["parameters"], probe_used=probe_mode))
     if not known and n_nodes < 4:
         raise InputError(f"each line has {n_nodes} nodes; with the probe acceleration unknown "
                          "the MSD methods need at least 4 (2 interior equations per frame): "

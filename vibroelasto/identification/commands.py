@@ -29,9 +29,10 @@ def register(sub) -> None:
     p.add_argument("--derivative", choices=("kalman", "consistent", "thesis"), default="kalman")
     p.add_argument("--cutoff", type=float, default=20.0, metavar="HZ",
                    help="msd: derivative estimator bandwidth (default 20 Hz)")
-    p.add_argument("--probe", choices=PROBES, default="unknown",
+    p.add_argument("--probe", choices=PROBES, default="auto",
                    help="msd: probe acceleration unknown, from the file's record, or from the "
-                        "deepest node taken as fixed")
+                        "deepest node taken as fixed; auto (default): the record if the file "
+                        "has one, else unknown")
     p.add_argument("--probe-band", type=float, nargs=2, metavar=("LO_HZ", "HI_HZ"),
                    help="msd: band the unknown probe motion lies in (default: free per frame)")
     p.add_argument("--tol", type=float, default=None)
