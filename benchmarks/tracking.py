@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -162,8 +160,8 @@ def end_to_end(args, res, base):
                    "--window-mm", str(W * DZ * 1e3), "--overlap", "0.5", "--search-mm",
                    str(16 * DZ * 1e3), "--guided-mm", str(3 * DZ * 1e3), "--json",
                    "--no-progress", *flags]
-            out, rss_mb = _run_rss(cmd)
-            s = json.loads(out)
+            s = json.loads(_run(cmd))
+            rss_mb = s["peak_rss_mb"]            # measured by the command itself
             name = "e2e_full" if flags else "e2e_guided"
             res[name] = s["frame_pairs_per_s"]
             res[name + "_rss_mb"] = rss_mb
@@ -174,13 +172,11 @@ def end_to_end(args, res, base):
                   f"{100 * s['outlier_fraction']:.3f} %")
 
 
-def _run_rss(cmd):
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    out, err = proc.communicate()
+def _run(cmd):
+    proc = subprocess.run(cmd, capture_output=True)
     if proc.returncode:
-        raise RuntimeError(err.decode())
-    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return out.decode(), ru.ru_maxrss / 1024.0
+        raise RuntimeError(proc.stderr.decode())
+    return proc.stdout.decode()
 
 
 def bias(args, figure):

@@ -105,22 +105,28 @@ def _rho(num, ea, sb, sb2, w):
     return 0.0
 
 
-@nb.njit(cache=True)
-def _scan(a0, ea, line, s, w, lo, hi, buf):
+@nb.njit(cache=True, fastmath=True)
+def _scan(a0, ea, line, s, w, lo, hi, buf, eb):
     """buf[k] = rho(lo + k) for lags lo..hi (inclusive), zero-mean NCC
 
     rho(L) = sum (a - mean a) b / sqrt(Ea Eb), Eb = sum b^2 - (sum b)^2 / W,
-    with the post-frame window sums slid one sample per lag."""
+    with the post-frame window sums slid one sample per lag (``eb`` is scratch)."""
     nl = hi - lo + 1
     p0 = s + lo
+    for k in range(nl):
+        buf[k] = _dot(a0, line, p0 + k, w)
     sb, sb2 = _window_sums(line, p0, w)
     for k in range(nl):
-        buf[k] = _rho(np.float64(_dot(a0, line, p0 + k, w)), ea, sb, sb2, w)
+        e = sb2 - sb * sb / w
+        # a window without variance gets a huge (finite) energy: rho = 0
+        eb[k] = e if (e > 1e-10 * sb2 and sb2 > 0.0) else 1e300
         if k + 1 < nl:
             vin = np.float64(line[p0 + k + w])
             vout = np.float64(line[p0 + k])
             sb += vin - vout
             sb2 += vin * vin - vout * vout
+    for k in range(nl):
+        buf[k] = buf[k] / math.sqrt(ea * eb[k])
 
 
 @nb.njit(cache=True)
@@ -142,7 +148,7 @@ def _peak(buf, blo, lo, hi):
 
 
 @nb.njit(cache=True)
-def _search(a0, ea, line, s, w, c, half, max_half, lmin, lmax, buf, widen_rho):
+def _search(a0, ea, line, s, w, c, half, max_half, lmin, lmax, buf, widen_rho, eb):
     """Peak over c +- half, widened (doubling, up to max_half) while the peak sits on the
     range edge or its correlation is below ``widen_rho`` (the motion may be larger than
     the range). Returns (peak lag, peak rho, flags, first and last lag held in buf)."""
@@ -150,7 +156,7 @@ def _search(a0, ea, line, s, w, c, half, max_half, lmin, lmax, buf, widen_rho):
     while True:
         lo = max(c - half, lmin)
         hi = min(c + half, lmax)
-        _scan(a0, ea, line, s, w, lo, hi, buf)
+        _scan(a0, ea, line, s, w, lo, hi, buf, eb)
         bi, best = _peak(buf, lo, lo, hi)
         at_edge = (bi == lo and lo > lmin) or (bi == hi and hi < lmax)
         covers = lo == lmin and hi == lmax
@@ -290,6 +296,7 @@ def track_pair(pre, post, base, total, prior, accumulate, w, half, max_half, gui
         pline = pre[li]
         a0 = np.empty(w, np.float32)
         buf = np.empty(2 * max_half + 2, np.float64)
+        eb = np.empty(2 * max_half + 2, np.float64)
         vals = np.empty(table.shape[2], np.float64)
         shift = np.empty(n_win)
         rho = np.empty(n_win)
@@ -318,18 +325,19 @@ def track_pair(pre, post, base, total, prior, accumulate, w, half, max_half, gui
             if guided_half > 0 and above_ok:
                 c = min(max(int(round(above)), lmin), lmax)
                 bi, best, f2, blo, bhi = _search(a0, ea, line, s, w, c, guided_half,
-                                                 guided_half, lmin, lmax, buf, -1.0)
+                                                 guided_half, lmin, lmax, buf, -1.0, eb)
                 if best < recover_rho or f2 != 0:
                     # recovery: a full search centred on the temporal prior
                     c = min(max(int(round(prior[li, j])), lmin), lmax)
                     bi2, best2, f2, blo2, bhi2 = _search(a0, ea, line, s, w, c, half,
-                                                         max_half, lmin, lmax, buf, min_rho)
+                                                         max_half, lmin, lmax, buf, min_rho,
+                                                         eb)
                     flag |= FLAG_RECOVERED | f2
                     bi, best, blo, bhi = bi2, best2, blo2, bhi2
             else:
                 c = min(max(int(round(prior[li, j])), lmin), lmax)
                 bi, best, flag, blo, bhi = _search(a0, ea, line, s, w, c, half, max_half,
-                                                   lmin, lmax, buf, min_rho)
+                                                   lmin, lmax, buf, min_rho, eb)
             if best <= 0.0:
                 # every candidate is constant (or anti-correlated): no usable match
                 shift[j] = prior[li, j]

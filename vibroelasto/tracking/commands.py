@@ -1,6 +1,8 @@
 """``vibroelasto track``: RF file -> displacement.h5."""
 from __future__ import annotations
 
+import resource
+import sys
 import time
 from pathlib import Path
 
@@ -66,6 +68,12 @@ def params_from_args(args):
         raise ConfigError(str(exc)) from None
 
 
+def _peak_rss_mb() -> float:
+    """Peak resident memory of this process so far, MB (ru_maxrss: kB on Linux)."""
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return rss / (1024.0 * 1024.0) if sys.platform == "darwin" else rss / 1024.0
+
+
 def _track(args) -> int:
     from vibroelasto.cli import print_json
     from vibroelasto.io.displacement import DisplacementWriter
@@ -107,6 +115,7 @@ def _track(args) -> int:
             "recovered_fraction": c["recovered"] / n_est,
             "zero_variance_windows": c["zero_variance"],
             "tracking_s": elapsed, "frame_pairs_per_s": n_pairs / elapsed if elapsed else None,
+            "peak_rss_mb": _peak_rss_mb(),
         }
     if args.json:
         print_json(summary)

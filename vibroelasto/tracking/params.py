@@ -71,7 +71,7 @@ class TrackingParams:
     min_correlation: float = 0.5
     jump_m: float = 50e-6
     replace_outliers: bool = False
-    chunk_frames: int = 32
+    chunk_frames: int = 16
 
     def __post_init__(self):
         for name in ("window_m", "search_m", "max_search_m", "guided_m", "jump_m"):

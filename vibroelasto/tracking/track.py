@@ -5,6 +5,7 @@ from __future__ import annotations
 import concurrent.futures
 from typing import Iterable, Iterator
 
+import numba
 import numpy as np
 
 from vibroelasto.tracking import _kernels as K
@@ -12,6 +13,7 @@ from vibroelasto.tracking.params import SampleGrid, TrackingParams, sample_grid
 from vibroelasto.tracking.result import Displacements
 
 _TABLE = K.sinc_table()
+LINES_PER_CHUNK = 4
 
 
 class FrameTracker:
@@ -53,21 +55,31 @@ class FrameTracker:
              replaced_out=None):
         """Track one more frame into the given (n_lines, n_windows) arrays (new ones when
         omitted): displacement_m from frame 0 (float32), correlation, outlier, replaced."""
-        p, g = self.params, self.grid
+        p = self.params
         post = np.ascontiguousarray(frame, dtype=np.float32)
         disp_out = np.empty(self.shape, np.float32) if disp_out is None else disp_out
         rho_out = np.empty(self.shape, np.float32) if rho_out is None else rho_out
         outlier_out = np.empty(self.shape, np.bool_) if outlier_out is None else outlier_out
         replaced_out = np.empty(self.shape, np.bool_) if replaced_out is None else replaced_out
         accumulate = p.mode == "accumulate"
+        # lines handed out to the threads in small chunks (dynamic): a thread that the
+        # system delays does not hold up the frame
+        old = numba.set_parallel_chunksize(LINES_PER_CHUNK)
+        try:
+            self._track_pair(post, accumulate, disp_out, rho_out, outlier_out, replaced_out)
+        finally:
+            numba.set_parallel_chunksize(old)
+        self.prev = post
+        return disp_out, rho_out, outlier_out, replaced_out
+
+    def _track_pair(self, post, accumulate, disp_out, rho_out, outlier_out, replaced_out):
+        p, g = self.params, self.grid
         K.track_pair(self.prev if accumulate else self.ref, post, g.starts, self.total,
                      self.prior, accumulate, g.window, g.half, g.max_half, g.guided_half,
                      float(p.recovery_correlation), self.estimator, _TABLE,
                      float(p.min_correlation), float(g.jump), bool(p.replace_outliers),
                      float(g.axial_step_m), disp_out, rho_out, outlier_out, replaced_out,
                      self._counts)
-        self.prev = post
-        return disp_out, rho_out, outlier_out, replaced_out
 
 
 def iter_track(blocks: Iterable[tuple[int, np.ndarray]], tracker: FrameTracker
