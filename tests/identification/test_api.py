@@ -148,6 +148,10 @@ def test_identify_command(tmp_path, motion, capsys):
     np.testing.assert_allclose(back.mass[1, 1:], truth["mass"], rtol=0.25)
     assert cli.main(["identify", str(tmp_path / "d.h5"), "--out", str(tmp_path / "t.h5")]) == 0
     assert read_results(tmp_path / "t.h5").transfer_magnitude is not None
+    write_displacement(tmp_path / "n.h5", _disp(rel))        # no probe record
+    assert cli.main(["identify", str(tmp_path / "n.h5"), "--method", "msd-ls", "--out",
+                     str(tmp_path / "n_r.h5")]) == 0
+    assert "nearly degenerate" in capsys.readouterr().out
     bad = rel.copy()
     bad[5, 2] = np.nan
     write_displacement(tmp_path / "bad.h5", _disp(bad))

@@ -63,9 +63,17 @@ def _identify(args) -> int:
                "relative_stiffness_median": _nanmed(k),
                "relative_stiffness_range": [_nanq(k, 5), _nanq(k, 95)],
                "coherence_median": _nanmed(res.coherence)}
+    notes = []
     if res.converged is not None:
         summary["lines_converged"] = int(res.converged.sum())
         summary["iterations_median"] = float(np.median(res.n_iterations))
+        summary["probe_used"] = res.parameters.get("probe_used")
+        if summary["probe_used"] == "unknown" and params.probe_band_hz is None:
+            notes.append("the probe acceleration was left free at every frame, which is "
+                         "nearly degenerate with the force (docs/identification.md): damping "
+                         "and mass are unreliable at tracker noise; give --probe-band, a probe "
+                         "record, or use --method tf for stiffness")
+    summary["notes"] = notes
     if args.json:
         print_json(summary)
     else:
@@ -75,6 +83,8 @@ def _identify(args) -> int:
         if res.converged is not None and not res.converged.all():
             print(f"  {int((~res.converged).sum())} of {res.n_lines} lines did not converge "
                   f"within {args.max_iter} iterations (history in /history)")
+        for note in notes:
+            print(f"  note: {note}")
     return 0
 
 
