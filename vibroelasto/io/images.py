@@ -140,10 +140,16 @@ def write_bmode(path, rf_frame, *, depth_m, lateral_m, dynamic_range_db: float =
 
 
 def write_strain(path, strain, *, depth_m, lateral_m, title: str = "axial strain",
-                 dpi: int = 100, metadata=None, note=None) -> Path:
-    """Axial strain image ``(n_depths, n_lines)`` (dimensionless; shown in percent)."""
+                 dpi: int = 100, metadata=None, note=None, edge_rows: int = 0) -> Path:
+    """Axial strain image ``(n_depths, n_lines)`` (dimensionless; shown in percent).
+
+    The colour range is the 5th-95th percentile of the rows ``edge_rows`` away from the top
+    and bottom (the ends of a line, where a slope estimate has fewer windows).
+    """
     pct = np.asarray(strain, dtype=float) * 100.0
-    lo, hi = _limits(pct, 5.0, 95.0)   # edge windows of a slope estimate can be extreme
+    inner = pct[edge_rows:pct.shape[0] - edge_rows] if pct.shape[0] > 2 * edge_rows + 2 \
+        else pct
+    lo, hi = _limits(inner, 5.0, 95.0)
     return _image(path, pct, depth_m=depth_m, lateral_m=lateral_m, title=title,
                   label="axial strain (%), + = extension", cmap="gray", vmin=lo, vmax=hi,
                   dpi=dpi, metadata=metadata, note=note)

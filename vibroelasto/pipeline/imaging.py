@@ -105,7 +105,7 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
     written["strain.png"] = images.write_strain(
         out / "strain.png", strain, depth_m=disp.depth_m, lateral_m=disp.lateral_m,
         title=f"axial strain at t = {disp.time_s[sf]:.2f} s (frame {sf} vs 0)",
-        dpi=p.dpi, metadata=md)
+        dpi=p.dpi, metadata=md, edge_rows=p.strain_windows)
     method = str(getattr(res, "method", ""))
     written["elastogram.png"] = images.write_stiffness(
         out / "elastogram.png", res.relative_stiffness, depth_m=res.element_depth_m,
