@@ -121,3 +121,20 @@ def test_missing_pattern_is_a_usage_error(tmp_path, capsys):
     rc = main(["batch", str(tmp_path / "nothing*.h5"), "--out", str(tmp_path / "o")])
     assert rc == 2
     assert "matches no file" in capsys.readouterr().err
+
+
+def test_dask_missing_names_the_extra(monkeypatch):
+    import builtins
+
+    from vibroelasto.pipeline.executors import dask_client
+
+    real_import = builtins.__import__
+
+    def no_dask(name, *args, **kwargs):
+        if name.startswith("dask"):
+            raise ImportError(f"No module named {name!r}")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_dask)
+    with pytest.raises(ImportError, match=r"pip install 'vibroelasto\[dask\]'"):
+        dask_client()

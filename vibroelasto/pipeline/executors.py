@@ -89,10 +89,10 @@ def run_dask(fn: Callable, tasks: Iterable, *, scheduler: str = "", workers: int
         -> Iterator:
     """One dask task per scan; each worker opens its own files (paths must be visible
     to the workers, for example on a shared file system)."""
+    tasks = list(tasks)
+    client = dask_client(scheduler=scheduler, workers=workers)   # ImportError names the extra
     from dask.distributed import as_completed
 
-    tasks = list(tasks)
-    client = dask_client(scheduler=scheduler, workers=workers)
     try:
         futures = client.map(fn, tasks, pure=False)
         by_key = {f.key: t for f, t in zip(futures, tasks)}

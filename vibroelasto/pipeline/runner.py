@@ -161,6 +161,9 @@ def run_scan(input_path, out_dir, config: PipelineConfig | None = None, *,
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out} exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
+    if input_path.resolve() == (out / "rf.h5").resolve():
+        raise ConfigError(f"the input {input_path} is the rf.h5 this run would write; give "
+                          "another --out folder")
     if not input_path.is_file():
         raise InputError("no such file" if not input_path.exists() else "is not a file",
                          path=input_path)
