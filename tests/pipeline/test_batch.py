@@ -111,9 +111,9 @@ def test_dask_local_cluster(tmp_path, scan_file, scan_file_b):
     recs = Manifest(out).records()
     assert sorted(r["scan"] for r in recs) == ["a", "b"]
     assert all(r["status"] == "ok" for r in recs)
-    # a rerun skips both scans: no new records
-    assert main(["batch", str(inputs), "--out", str(out), "--executor", "dask", "--workers",
-                 "1", "--set", "image.dpi=60", "--no-progress"]) == 0
+    # the products are those of any other executor: a serial rerun skips both scans
+    assert main(["batch", str(inputs), "--out", str(out), "--executor", "serial",
+                 "--set", "image.dpi=60", "--no-progress"]) == 0
     assert len(Manifest(out).records()) == 2
 
 
