@@ -59,10 +59,15 @@ def sinc_table(half: int = SINC_HALF, phases: int = SINC_PHASES,
 # nearest lag loses up to 1 - cos(pi f0 / fs) of its height, 0.076 at f0 = fs / 8).
 RIVAL = 0.1
 
+# Floating-point licence for every kernel: reassociation (so the dot products vectorize)
+# and contraction to FMA, but no assumption that values are finite. Helpers are inlined
+# into the kernel at Numba IR level (no calls, no reference counting per window).
+FASTMATH = {"reassoc", "contract", "nsz", "arcp"}
+
 COUNTS = ("estimates", "recovered", "expanded", "edge", "zero_variance", "outliers")
 
 
-@nb.njit(cache=True, fastmath=True)
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
 def _prepare(line, s, w, a0):
     """Zero-mean copy of ``line[s:s+w]`` into ``a0``; returns (energy, raw sum of squares)."""
     sm = 0.0
@@ -78,7 +83,7 @@ def _prepare(line, s, w, a0):
     return raw - sm * sm / w, raw
 
 
-@nb.njit(cache=True, fastmath=True)
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
 def _dot(a0, line, p, w):
     acc = np.float32(0.0)
     for i in range(w):
@@ -86,7 +91,7 @@ def _dot(a0, line, p, w):
     return acc
 
 
-@nb.njit(cache=True, fastmath=True)
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
 def _window_sums(line, p0, w):
     sb = 0.0
     sb2 = 0.0
@@ -97,7 +102,7 @@ def _window_sums(line, p0, w):
     return sb, sb2
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
 def _rho(num, ea, sb, sb2, w):
     eb = sb2 - sb * sb / w
     if eb > 1e-10 * sb2 and sb2 > 0.0:
@@ -105,7 +110,7 @@ def _rho(num, ea, sb, sb2, w):
     return 0.0
 
 
-@nb.njit(cache=True, fastmath=True)
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
 def _scan(a0, ea, line, s, w, lo, hi, buf, eb):
     """buf[k] = rho(lo + k) for lags lo..hi (inclusive), zero-mean NCC
 
@@ -119,7 +124,7 @@ def _scan(a0, ea, line, s, w, lo, hi, buf, eb):
     for k in range(nl):
         e = sb2 - sb * sb / w
         # a window without variance gets a huge (finite) energy: rho = 0
-        eb[k] = e if (e > 1e-10 * sb2 and sb2 > 0.0) else 1e300
+        eb[k] = e if (e > 1e-10 * sb2 and sb2 > 0.0) else 1e200
         if k + 1 < nl:
             vin = np.float64(line[p0 + k + w])
             vout = np.float64(line[p0 + k])
@@ -129,13 +134,13 @@ def _scan(a0, ea, line, s, w, lo, hi, buf, eb):
         buf[k] = buf[k] / math.sqrt(ea * eb[k])
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
 def _rho_at(a0, ea, line, s, w, lag):
     sb, sb2 = _window_sums(line, s + lag, w)
     return _rho(np.float64(_dot(a0, line, s + lag, w)), ea, sb, sb2, w)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
 def _peak(buf, blo, lo, hi):
     best = -2.0
     bi = lo
@@ -147,7 +152,7 @@ def _peak(buf, blo, lo, hi):
     return bi, best
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
 def _search(a0, ea, line, s, w, c, half, max_half, lmin, lmax, buf, widen_rho, eb):
     """Peak over c +- half, widened (doubling, up to max_half) while the peak sits on the
     range edge or its correlation is below ``widen_rho`` (the motion may be larger than
@@ -168,7 +173,7 @@ def _search(a0, ea, line, s, w, c, half, max_half, lmin, lmax, buf, widen_rho, e
         flag |= FLAG_EXPANDED
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
 def _interp(table, q, vals, k):
     acc = 0.0
     for m in range(table.shape[2]):
@@ -176,7 +181,7 @@ def _interp(table, q, vals, k):
     return acc
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
 def _refine(a0, ea, line, s, w, buf, blo, bhi, bi, r0, lmin, lmax, estimator, table,
             vals):
     """Fractional offset of the peak from integer lag ``bi``; (offset, peak rho, flag).
@@ -231,7 +236,7 @@ def _refine(a0, ea, line, s, w, buf, blo, bhi, bi, r0, lmin, lmax, estimator, ta
     return t, min(max(f0, r0), 1.0), 0
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
 def _median_neighbours(x, j, n_win):
     """Median of the (up to four) entries j-2, j-1, j+1, j+2 of ``x``."""
     k = 0
@@ -252,7 +257,7 @@ def _median_neighbours(x, j, n_win):
     return total / k
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
 def _replace(x, bad, fallback):
     """Flagged entries of ``x`` by linear interpolation (in window index) between the
     nearest unflagged ones; the nearest one beyond the last; ``fallback`` if none."""
@@ -274,7 +279,7 @@ def _replace(x, bad, fallback):
         prev = j
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, parallel=True, fastmath=FASTMATH)
 def track_pair(pre, post, base, total, prior, accumulate, w, half, max_half, guided_half,
                recover_rho, estimator, table, min_rho, jump, replace, dz, disp_out,
                rho_out, outlier_out, replaced_out, counts):
@@ -322,22 +327,25 @@ def track_pair(pre, post, base, total, prior, accumulate, w, half, max_half, gui
                 above_ok = False
                 continue
             flag = 0
-            if guided_half > 0 and above_ok:
-                c = min(max(int(round(above)), lmin), lmax)
-                bi, best, f2, blo, bhi = _search(a0, ea, line, s, w, c, guided_half,
-                                                 guided_half, lmin, lmax, buf, -1.0, eb)
-                if best < recover_rho or f2 != 0:
-                    # recovery: a full search centred on the temporal prior
+            # guided: window above's estimate +- guided_half, no widening; otherwise (and
+            # as recovery when the guided peak is weak or on its edge) the full search
+            # centred on the temporal prior, widened while needed
+            guided_now = guided_half > 0 and above_ok
+            for attempt in range(2):
+                if guided_now:
+                    c = min(max(int(round(above)), lmin), lmax)
+                    h0, h1, widen = guided_half, guided_half, -1.0
+                else:
                     c = min(max(int(round(prior[li, j])), lmin), lmax)
-                    bi2, best2, f2, blo2, bhi2 = _search(a0, ea, line, s, w, c, half,
-                                                         max_half, lmin, lmax, buf, min_rho,
-                                                         eb)
-                    flag |= FLAG_RECOVERED | f2
-                    bi, best, blo, bhi = bi2, best2, blo2, bhi2
-            else:
-                c = min(max(int(round(prior[li, j])), lmin), lmax)
-                bi, best, flag, blo, bhi = _search(a0, ea, line, s, w, c, half, max_half,
-                                                   lmin, lmax, buf, min_rho, eb)
+                    h0, h1, widen = half, max_half, min_rho
+                bi, best, f2, blo, bhi = _search(a0, ea, line, s, w, c, h0, h1, lmin, lmax,
+                                                 buf, widen, eb)
+                if guided_now and (best < recover_rho or f2 != 0):
+                    guided_now = False
+                    flag |= FLAG_RECOVERED
+                    continue
+                flag |= f2
+                break
             if best <= 0.0:
                 # every candidate is constant (or anti-correlated): no usable match
                 shift[j] = prior[li, j]
@@ -345,20 +353,28 @@ def track_pair(pre, post, base, total, prior, accumulate, w, half, max_half, gui
                 flags[j] |= flag | FLAG_ZERO_VARIANCE
                 above_ok = False
                 continue
-            frac, peak, f3 = _refine(a0, ea, line, s, w, buf, blo, bhi, bi,
-                                     best, lmin, lmax, estimator, table, vals)
-            if estimator != NONE:
-                # a peak straddling two lags can lose the integer argmax to a side lobe
-                # one RF period away: refine every local maximum within RIVAL of the
-                # best integer value and keep the highest interpolated peak
-                for lag in range(blo + 1, bhi):
+            # refine the integer peak; a peak straddling two lags can lose the integer
+            # argmax to a side lobe one RF period away, so every other local maximum
+            # within RIVAL of the best integer value is refined too, and the highest
+            # interpolated peak wins
+            top = best
+            cand = bi
+            frac, peak, f3 = 0.0, -2.0, 0
+            for lag in range(blo - 1, bhi):
+                if lag >= blo:
+                    if estimator == NONE:
+                        break
                     r = buf[lag - blo]
-                    if (lag != bi and r > best - RIVAL and r >= buf[lag - blo - 1]
-                            and r >= buf[lag - blo + 1]):
-                        fr2, pk2, f4 = _refine(a0, ea, line, s, w, buf, blo, bhi, lag, r,
-                                               lmin, lmax, estimator, table, vals)
-                        if pk2 > peak:
-                            bi, frac, peak, f3 = lag, fr2, pk2, f4
+                    if not (lag != cand and lag > blo and r > top - RIVAL
+                            and r >= buf[lag - blo - 1] and r >= buf[lag - blo + 1]):
+                        continue
+                else:
+                    lag = cand          # first pass: the integer peak itself
+                    r = top
+                fr2, pk2, f4 = _refine(a0, ea, line, s, w, buf, blo, bhi, lag, r, lmin,
+                                       lmax, estimator, table, vals)
+                if pk2 > peak:
+                    bi, frac, peak, f3 = lag, fr2, pk2, f4
             best = peak
             shift[j] = bi + frac
             rho[j] = best

@@ -69,7 +69,15 @@ def params_from_args(args):
 
 
 def _peak_rss_mb() -> float:
-    """Peak resident memory of this process so far, MB (ru_maxrss: kB on Linux)."""
+    """Peak resident memory of this process so far, MB: VmHWM on Linux (which, unlike
+    ru_maxrss, does not carry the parent's memory over a fork and exec)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return rss / (1024.0 * 1024.0) if sys.platform == "darwin" else rss / 1024.0
 
