@@ -106,9 +106,9 @@ def _figures_lines(fig: dict) -> list[str]:
     tr, coh = fig.get("tracking", {}), fig.get("coherence", {})
     out = [f"  scan: {s.get('n_frames')} frames x {s.get('n_lines')} lines x "
            f"{s.get('n_samples')} samples, {s.get('duration_s', 0):.3g} s",
-           f"  relative stiffness ({fig.get('method')}): median {_g(rs.get('median'))}, "
-           f"5-95 % {_g(rs.get('p5'))}-{_g(rs.get('p95'))}; coherence median "
-           f"{_g(coh.get('median'))}",
+           f"  relative stiffness ({fig.get('method')}): median {_g(rs.get('median'))} "
+           f"(5th to 95th percentile: {_g(rs.get('p5'))} to {_g(rs.get('p95'))}); "
+           f"coherence median {_g(coh.get('median'))}",
            f"  tracking: lost windows {_pct(tr.get('lost_window_fraction'))}, median "
            f"correlation {_g(tr.get('median_correlation'), '.4f')}"]
     t = fig.get("truth")
