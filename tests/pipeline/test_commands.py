@@ -55,3 +55,13 @@ def test_config_dump_defaults_is_valid_toml(tmp_path, capsys):
 def test_config_unknown_key_exits_2(capsys):
     assert main(["config", "--set", "identify.no_such_key=1"]) == 2
     assert "unknown key 'identify.no_such_key'" in capsys.readouterr().err
+
+
+def test_demo_small(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--lines", "6", "--duration", "1.5",
+                 "--set", "image.dpi=40"]) == 0
+    text = capsys.readouterr().out
+    assert f"elastogram: {out / 'elastogram.png'}" in text
+    assert "three-layer phantom, absorber pi, 6 lines, 1.5 s" in text
+    assert (out / "report.html").is_file() and (out / "simulated_scan.h5").is_file()

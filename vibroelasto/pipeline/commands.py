@@ -74,6 +74,11 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, default=Path("demo_output"), metavar="DIR")
     p.add_argument("--absorber", choices=("none", "passive", "dr", "pi"), default="pi")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--lines", type=int, default=None, metavar="N",
+                   help="A-lines of the simulated scan (default 64)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="length of the simulated scan in seconds (default 3; the 5-25 Hz "
+                        "sweep spans it)")
     _config_args(p)
     p.set_defaults(handler=_demo)
 
@@ -186,8 +191,10 @@ def _demo(args) -> int:
     from vibroelasto.pipeline.demo import run_demo
 
     config = _load(args)
+    changes = {k: v for k, v in (("n_lines", args.lines), ("duration_s", args.duration))
+               if v is not None}
     out = run_demo(args.out, config, absorber=args.absorber, seed=args.seed,
-                   progress=args.progress)
+                   progress=args.progress, **changes)
     if args.json:
         print_json(out)
         return 0

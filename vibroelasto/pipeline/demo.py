@@ -28,15 +28,16 @@ def demo_scan_config(*, absorber: str = "pi", seed: int = 1, **changes):
 
 
 def run_demo(out, config=None, *, absorber: str = "pi", seed: int = 1,
-             progress: bool | None = None) -> dict:
+             progress: bool | None = None, **changes) -> dict:
     """Simulate the demo scan into ``out/simulated_scan.h5`` and run the pipeline into
-    ``out``. Returns timings, the run summary and where the elastogram is."""
+    ``out``; ``changes`` override :data:`DEMO` (``n_lines``, ``duration_s``, ...).
+    Returns timings, the run summary and where the elastogram is."""
     from vibroelasto.data import simulate_scan
     from vibroelasto.pipeline.runner import run_scan
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    sc = demo_scan_config(absorber=absorber, seed=seed)
+    sc = demo_scan_config(absorber=absorber, seed=seed, **changes)
     t0 = time.perf_counter()
     scan_file = simulate_scan(sc, out / DEMO_SCAN, progress=progress)
     t1 = time.perf_counter()
