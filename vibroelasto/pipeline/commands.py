@@ -116,6 +116,8 @@ def _figures_lines(fig: dict) -> list[str]:
            f"coherence median {_g(coh.get('median'))}",
            f"  tracking: lost windows {_pct(tr.get('lost_window_fraction'))}, median "
            f"correlation {_g(tr.get('median_correlation'), '.4f')}"]
+    for d in s.get("defaults_used") or []:
+        out.append(f"  default used (not in the input file): {d}")
     t = fig.get("truth")
     if t:
         errs = ", ".join(f"{r['true_relative_modulus']:g}x at "

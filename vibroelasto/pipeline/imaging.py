@@ -91,6 +91,14 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
                      "sampling_frequency_hz": scan.sampling_frequency_hz,
                      "center_frequency_hz": scan.center_frequency_hz,
                      "depth_range_m": [float(rf_depth_m[0]), float(rf_depth_m[-1])]}
+    from vibroelasto.pipeline.provenance import read_provenance
+
+    rf_attrs = read_provenance(rf_path) or {}
+    scan_info["input_format"] = str(rf_attrs.get("input_format", "native"))
+    try:
+        scan_info["defaults_used"] = json.loads(rf_attrs.get("reader_defaults_used", "[]"))
+    except (TypeError, ValueError):
+        scan_info["defaults_used"] = []
     disp = read_displacement(displacement_path)
     res = read_results(results_path)
 

@@ -39,6 +39,9 @@ def _key_figures(fig: dict) -> str:
         ("RF", f"{s.get('n_frames')} frames x {s.get('n_lines')} lines x "
                f"{s.get('n_samples')} samples at {_fmt(s.get('frame_rate_hz'))} frames/s "
                f"({_fmt(s.get('duration_s'))} s)"),
+        ("input format", s.get("input_format", "n/a")),
+        ("metadata the input lacked (documented defaults used)",
+         ", ".join(s.get("defaults_used") or []) or "none"),
         ("identification method", fig.get("method") or "n/a"),
         ("relative stiffness, median [5th, 95th percentile]",
          f"{_fmt(rs.get('median'))} [{_fmt(rs.get('p5'))}, {_fmt(rs.get('p95'))}]"),

@@ -61,9 +61,10 @@ def stage_ingest(ctx, key: StageKey) -> None:
     p = params(ctx.config, "ingest")
     with read_rf(ctx.input, format=p.format or None, **p.reader) as scan:
         with _bar(ctx.progress, scan.n_frames, "ingest", "frame") as bar:
+            prov = {**key.attrs(), "input_format": scan.format,
+                    "reader_defaults_used": json.dumps(list(scan.defaults_used))}
             write_native(ctx.out / "rf.h5", scan, dtype=None if p.dtype == "auto" else p.dtype,
-                         chunk_frames=p.chunk_frames, provenance=key.attrs(),
-                         progress=bar.update)
+                         chunk_frames=p.chunk_frames, provenance=prov, progress=bar.update)
 
 
 def stage_track(ctx, key: StageKey) -> None:
