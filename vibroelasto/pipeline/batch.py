@@ -9,8 +9,8 @@
 3. runs the others on the chosen executor, one task per scan; each task opens its own
    files and returns a record, ``ok`` or ``failed`` with its error (one bad file never
    stops the batch);
-4. appends each record to ``manifest.jsonl`` as it arrives (flush + fsync), then writes
-   ``index.html`` linking every scan's report.
+4. appends each record to ``manifest.jsonl`` as it arrives (flush + fsync), and writes
+   ``index.html`` linking every scan's report (every 10 s while it runs, and at the end).
 
 A batch killed at any point (even SIGKILL) leaves finished scans complete and recorded,
 and no half-written product under its final name; rerunning the same command finishes the
@@ -36,6 +36,7 @@ from vibroelasto.pipeline.runner import ALL_PRODUCTS
 #: Suffixes a folder's files must have to join a batch (explicit files always join).
 INPUT_SUFFIXES = (".h5", ".hdf5", ".hdf", ".uff", ".rf", ".mat", ".npz")
 INDEX_NAME = "index.html"
+INDEX_EVERY_S = 10.0   # the index is rewritten at most this often while a batch runs
 
 
 def _now() -> str:
@@ -205,6 +206,15 @@ def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None 
     status = {t.input: (last.get(t.input) or {}) for t in tasks}
     n_ok = n_failed = n_skipped = 0
     failed = []
+
+    def write_index():
+        entries = [{"scan": t.scan, "input": t.input, "folder": t.folder,
+                    "status": status[t.input].get("status", "pending"),
+                    "error": status[t.input].get("error"),
+                    "figures": status[t.input].get("figures")} for t in tasks]
+        return write_batch_index(out / INDEX_NAME, entries)
+
+    last_index = time.monotonic()
     with progress_bar(total=len(tasks), desc="batch", unit="scan", enabled=progress) as bar:
         for task, rec in run_tasks(process_scan, tasks, executor=executor, workers=workers,
                                    scheduler=scheduler):
@@ -221,11 +231,10 @@ def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None 
                     failed.append((task.input, rec.get("error")))
             status[task.input] = rec
             bar.update(1)
-    entries = [{"scan": t.scan, "input": t.input, "folder": t.folder,
-                "status": status[t.input].get("status", "pending"),
-                "error": status[t.input].get("error"),
-                "figures": status[t.input].get("figures")} for t in tasks]
-    index = write_batch_index(out / INDEX_NAME, entries)
+            if time.monotonic() - last_index > INDEX_EVERY_S:   # a live index, throttled
+                write_index()
+                last_index = time.monotonic()
+    index = write_index()
     return BatchSummary(n_scans=len(tasks), n_ok=n_ok, n_failed=n_failed, n_skipped=n_skipped,
                         elapsed_s=round(time.perf_counter() - t0, 3), out=str(out),
                         manifest=str(manifest.path), index=str(index), failed=tuple(failed))
