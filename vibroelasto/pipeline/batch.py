@@ -197,6 +197,9 @@ def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None 
     executor = b.executor if executor is None else executor
     workers = b.workers if workers is None else workers
     scheduler = b.scheduler if scheduler is None else scheduler
+    from vibroelasto.pipeline.runner import remove_stale_temporaries
+
+    remove_stale_temporaries(out)   # an index.html a killed batch was writing
     paths = expand_inputs(inputs, exclude=[out])
     manifest = Manifest(out)
     last = manifest.last_by_input()
