@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -91,18 +92,23 @@ def moving_frames(n_frames, rng, *, n_lines=N_LINES, n_samples=N_SAMPLES, snr_db
     return frames
 
 
-def rate(fn, frames, min_s=1.0):
-    """Frame pairs per second of ``fn(pre, post)`` over consecutive pairs; the frames
-    are one period of the motion (the pair (last, first) is consecutive too)."""
+def rate(fn, frames, min_s=1.0, group=10):
+    """Frame pairs per second of ``fn(pre, post)`` over consecutive pairs (the frames are
+    one period of the motion, so the pair (last, first) is consecutive too), timed in
+    groups of ``group`` pairs for at least ``min_s`` seconds.
+
+    Returns (best, median) over the groups: on a machine shared with other work the
+    best group is the rate at a quiet moment, the median the typical one."""
     fn(frames[0], frames[1])        # warm-up
-    n, t0 = 0, time.perf_counter()
+    rates, t_start, i = [], time.perf_counter(), 0
     while True:
-        for i in range(1, len(frames) + 1):
-            fn(frames[i - 1], frames[i % len(frames)])
-            n += 1
-            el = time.perf_counter() - t0
-            if el >= min_s:
-                return n / el
+        t0 = time.perf_counter()
+        for _ in range(group):
+            i += 1
+            fn(frames[(i - 1) % len(frames)], frames[i % len(frames)])
+        rates.append(group / (time.perf_counter() - t0))
+        if time.perf_counter() - t_start >= min_s and len(rates) >= 3:
+            return max(rates), float(np.median(rates))
 
 
 def tracker_fn(guided):
@@ -122,19 +128,31 @@ PERIOD = 100      # frames: 3 periods of 15 Hz at 500 frames/s, so frame 100 = f
 
 
 def speed(args, frames):
+    import numba
+
     res = {}
-    res["numpy"] = rate(lambda a, b: numpy_pair(a, b, 16), frames, 1.0)
-    res["opencv"] = rate(lambda a, b: opencv_pair(a, b, 16), frames, 1.0)
+    short = 1.0 if args.quick else 3.0
+    res["numpy"] = rate(lambda a, b: numpy_pair(a, b, 16), frames, short, group=3)
+    res["opencv"] = rate(lambda a, b: opencv_pair(a, b, 16), frames, short, group=1)
     for name, guided in (("full", False), ("guided", True)):
         fn, _ = tracker_fn(guided)
-        res[name] = rate(fn, frames, 1.0 if args.quick else 3.0)
-    print("speed, 128 lines x 2048 samples float32, 64-sample windows, 50 % overlap "
-          "(frame pairs/s, in memory):")
-    print(f"  numpy einsum full +-16   {res['numpy']:8.1f}")
-    print(f"  OpenCV per window +-16   {res['opencv']:8.1f}")
+        res[name] = rate(fn, frames, short)
+        threads = numba.get_num_threads()
+        numba.set_num_threads(1)         # one thread: the per-core rate
+        fn, _ = tracker_fn(guided)
+        res[name + "_1thread"] = rate(fn, frames, short)
+        numba.set_num_threads(threads)
+    print("speed, 128 lines x 2048 samples float32, 64-sample windows, 50 % overlap, frame "
+          "pairs/s in memory, best (median) over groups of pairs:")
+    print(f"  numpy einsum full +-16   {res['numpy'][0]:8.1f} ({res['numpy'][1]:.1f})")
+    print(f"  OpenCV per window +-16   {res['opencv'][0]:8.1f} ({res['opencv'][1]:.1f})")
     for name, lab in (("full", "full search +-16"), ("guided", "guided +-3")):
-        print(f"  vibroelasto {lab:13s}{res[name]:8.1f}   x{res[name] / res['numpy']:.1f} numpy, "
-              f"x{res[name] / res['opencv']:.1f} OpenCV")
+        b, m = res[name]
+        print(f"  vibroelasto {lab:13s}{b:8.1f} ({m:.1f})   best x{b / res['numpy'][0]:.1f} "
+              f"numpy, x{b / res['opencv'][0]:.1f} OpenCV; median x{m / res['numpy'][1]:.1f} "
+              f"numpy; 1 thread {res[name + '_1thread'][0]:.1f} ({res[name + '_1thread'][1]:.1f})")
+    print(f"  (numba threads: {numba.get_num_threads()}, load average "
+          f"{os.getloadavg()[0]:.2f} at the end)")
     return res
 
 
@@ -160,14 +178,16 @@ def end_to_end(args, res, base):
                    "--window-mm", str(W * DZ * 1e3), "--overlap", "0.5", "--search-mm",
                    str(16 * DZ * 1e3), "--guided-mm", str(3 * DZ * 1e3), "--json",
                    "--no-progress", *flags]
-            s = json.loads(_run(cmd))
-            rss_mb = s["peak_rss_mb"]            # measured by the command itself
+            runs = [json.loads(_run(cmd)) for _ in range(2)]     # best of two runs
+            s = max(runs, key=lambda r: r["frame_pairs_per_s"])
+            rss_mb = max(r["peak_rss_mb"] for r in runs)        # measured by the command
             name = "e2e_full" if flags else "e2e_guided"
             res[name] = s["frame_pairs_per_s"]
             res[name + "_rss_mb"] = rss_mb
             print(f"end to end ({'full' if flags else 'guided'}), vibroelasto track on "
                   f"{n_frames} x {N_LINES} x {N_SAMPLES} int16: {s['frame_pairs_per_s']:.0f} "
-                  f"frame pairs/s (x{s['frame_pairs_per_s'] / res['numpy']:.1f} numpy), "
+                  f"frame pairs/s best of 2 (x{s['frame_pairs_per_s'] / res['numpy'][0]:.1f} "
+                  f"numpy best), "
                   f"tracking {s['tracking_s']:.2f} s, peak RSS {rss_mb:.0f} MB, outliers "
                   f"{100 * s['outlier_fraction']:.3f} %")
 
