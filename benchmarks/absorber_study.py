@@ -29,12 +29,16 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=4.0, help="seconds")
     ap.add_argument("--fps", type=float, default=200.0, help="frames per second")
     ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--excitation", choices=("sweep", "tone"), default="sweep",
+                    help="5-25 Hz sweep over the scan (default) or a single tone")
+    ap.add_argument("--tone-hz", type=float, default=10.0,
+                    help="tone frequency (Hz); the active absorbers are tuned to it")
     ap.add_argument("--keep", type=Path, help="keep the scan folders here")
     args = ap.parse_args()
 
     import h5py
 
-    from vibroelasto.data import simulate_scan
+    from vibroelasto.data import Excitation, simulate_scan
     from vibroelasto.pipeline.demo import demo_scan_config
     from vibroelasto.pipeline.runner import run_scan
 
@@ -46,6 +50,8 @@ def main() -> None:
         for absorber in ABSORBERS:
             changes = dict(n_lines=args.lines, duration_s=args.duration,
                            frame_rate_hz=args.fps)
+            if args.excitation == "tone":
+                changes["excitation"] = Excitation(kind="tone", frequency_hz=args.tone_hz)
             if absorber == "clamped":
                 changes["probe_displacement_m"] = np.zeros(n_frames)
             sc = demo_scan_config(absorber="none" if absorber == "clamped" else absorber,
@@ -73,8 +79,9 @@ def main() -> None:
         if args.keep is None:
             shutil.rmtree(tmp, ignore_errors=True)
 
+    exc = "5-25 Hz sweep" if args.excitation == "sweep" else f"{args.tone_hz:g} Hz tone"
     print(f"\nthree-layer phantom, {args.lines} lines, {args.duration:g} s at {args.fps:g} "
-          f"frames/s, 5-25 Hz sweep, seed {args.seed}; default pipeline (identify: "
+          f"frames/s, {exc}, seed {args.seed}; default pipeline (identify: "
           "transfer functions)")
     head = (f"{'absorber':<9s} {'probe RMS':>10s} {'err top':>8s} {'err mid':>8s} "
             f"{'err bottom':>10s} {'CNR':>6s} {'lost windows':>13s}")
