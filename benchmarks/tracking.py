@@ -111,17 +111,35 @@ def rate(fn, frames, min_s=1.0, group=10):
             return max(rates), float(np.median(rates))
 
 
-def tracker_fn(guided):
+def tracker_fn(guided, frames, block=16):
+    """A callable tracking the next ``block`` frames of the (periodic) sequence, the way
+    the streaming tracker does (one kernel call per block of frames)."""
     p = TrackingParams(window_m=W * DZ, overlap=0.5, search_m=16 * DZ, guided=guided,
                        guided_m=3 * DZ)
-    st = {"t": None}
+    t = FrameTracker(p, frames.shape[1], frames.shape[2], fs_hz=FS_HZ, c_m_per_s=C_M_S)
+    t.start(frames[0])
+    out = t.new_outputs(block)
+    idx = {"i": 1}
 
-    def fn(pre, post):
-        if st["t"] is None:
-            st["t"] = FrameTracker(p, pre.shape[0], pre.shape[1], fs_hz=FS_HZ, c_m_per_s=C_M_S)
-            st["t"].start(pre)
-        st["t"].step(post)
-    return fn, p
+    def fn():
+        i = idx["i"]
+        sel = np.arange(i, i + block) % len(frames)
+        t.step_block(frames[sel], *out)
+        idx["i"] = i + block
+    return fn
+
+
+def rate_blocks(fn, block, min_s):
+    """(best, median) frame pairs per second over calls of ``fn`` (``block`` pairs each);
+    the frame gather (a copy) is included."""
+    fn()
+    rates, t_start = [], time.perf_counter()
+    while True:
+        t0 = time.perf_counter()
+        fn()
+        rates.append(block / (time.perf_counter() - t0))
+        if time.perf_counter() - t_start >= min_s and len(rates) >= 3:
+            return max(rates), float(np.median(rates))
 
 
 PERIOD = 100      # frames: 3 periods of 15 Hz at 500 frames/s, so frame 100 = frame 0
@@ -135,12 +153,10 @@ def speed(args, frames):
     res["numpy"] = rate(lambda a, b: numpy_pair(a, b, 16), frames, short, group=3)
     res["opencv"] = rate(lambda a, b: opencv_pair(a, b, 16), frames, short, group=1)
     for name, guided in (("full", False), ("guided", True)):
-        fn, _ = tracker_fn(guided)
-        res[name] = rate(fn, frames, short)
+        res[name] = rate_blocks(tracker_fn(guided, frames), 16, short)
         threads = numba.get_num_threads()
         numba.set_num_threads(1)         # one thread: the per-core rate
-        fn, _ = tracker_fn(guided)
-        res[name + "_1thread"] = rate(fn, frames, short)
+        res[name + "_1thread"] = rate_blocks(tracker_fn(guided, frames), 16, short)
         numba.set_num_threads(threads)
     print("speed, 128 lines x 2048 samples float32, 64-sample windows, 50 % overlap, frame "
           "pairs/s in memory, best (median) over groups of pairs:")

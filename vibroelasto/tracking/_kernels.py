@@ -280,25 +280,29 @@ def _replace(x, bad, fallback):
 
 
 @nb.njit(cache=True, parallel=True, fastmath=FASTMATH)
-def track_pair(pre, post, base, total, prior, accumulate, w, half, max_half, guided_half,
-               recover_rho, estimator, table, min_rho, jump, replace, dz, disp_out,
-               rho_out, outlier_out, replaced_out, counts):
-    """Track every window of every line from ``pre`` to ``post`` (float32 (lines, samples)).
+def track_block(prev, block, ref, base, total, prior, accumulate, w, half, max_half,
+                guided_half, recover_rho, estimator, table, min_rho, jump, replace, dz,
+                disp_out, rho_out, outlier_out, replaced_out, counts):
+    """Track every window of every line through a block of frames.
 
+    prev : (lines, samples) float32, the frame before ``block[0]``.
+    block : (frames, lines, samples) float32, tracked in order: frame k from ``block[k-1]``
+        (``prev`` for k = 0) when ``accumulate``, else from ``ref`` (frame 0).
     base : (windows,) int64 window starts in frame 0.
     total : (lines, windows) float64, displacement from frame 0 in samples (updated).
     prior : (lines, windows) float64, the last estimate of each window, on which the full
         search is centred (updated): the frame-to-frame increment when ``accumulate``
-        (windows then start at base + rint(total) in ``pre``), else the total.
+        (windows then start at base + rint(total) in the previous frame), else the total.
     guided_half : lags either side of the window above's estimate; 0 = full search only.
-    Outputs (lines, windows): disp_out (total x dz, float32 metres), rho_out (peak NCC),
-    outlier_out, replaced_out (bool); counts (lines, 6) int64 accumulates COUNTS.
+    Outputs (frames, lines, windows): disp_out (total x dz, float32 metres), rho_out (peak
+    NCC), outlier_out, replaced_out (bool); counts (lines, 6) int64 accumulates COUNTS.
+    Lines are independent, so each thread tracks whole lines through the block (one
+    fork and join per block, not per frame).
     """
-    n_lines, n = pre.shape
+    n_frames = block.shape[0]
+    n_lines, n = prev.shape
     n_win = base.size
     for li in nb.prange(n_lines):
-        line = post[li]
-        pline = pre[li]
         a0 = np.empty(w, np.float32)
         buf = np.empty(2 * max_half + 2, np.float64)
         eb = np.empty(2 * max_half + 2, np.float64)
@@ -307,108 +311,117 @@ def track_pair(pre, post, base, total, prior, accumulate, w, half, max_half, gui
         rho = np.empty(n_win)
         flags = np.zeros(n_win, np.uint8)
         bad = np.zeros(n_win, np.bool_)
-        above_ok = False
-        above = 0.0
-        for j in range(n_win):
-            if accumulate:
-                pos = base[j] + int(round(total[li, j]))
-                s = min(max(pos, 0), n - w)
-                if s != pos:
-                    flags[j] = FLAG_EDGE      # the window's tissue has left the line
+        for k in range(n_frames):
+            line = block[k, li]
+            if not accumulate:
+                pline = ref[li]
+            elif k == 0:
+                pline = prev[li]
             else:
-                s = base[j]
-            ea, raw = _prepare(pline, s, w, a0)
-            lmin = -s
-            lmax = n - w - s
-            if ea <= 1e-10 * raw or raw <= 0.0:
-                shift[j] = prior[li, j]
-                rho[j] = 0.0
-                flags[j] |= FLAG_ZERO_VARIANCE
-                above_ok = False
-                continue
-            flag = 0
-            # guided: window above's estimate +- guided_half, no widening; otherwise (and
-            # as recovery when the guided peak is weak or on its edge) the full search
-            # centred on the temporal prior, widened while needed
-            guided_now = guided_half > 0 and above_ok
-            for attempt in range(2):
-                if guided_now:
-                    c = min(max(int(round(above)), lmin), lmax)
-                    h0, h1, widen = guided_half, guided_half, -1.0
+                pline = block[k - 1, li]
+            flags[:] = 0
+            above_ok = False
+            above = 0.0
+            for j in range(n_win):
+                if accumulate:
+                    pos = base[j] + int(round(total[li, j]))
+                    s = min(max(pos, 0), n - w)
+                    if s != pos:
+                        flags[j] = FLAG_EDGE      # the window's tissue has left the line
                 else:
-                    c = min(max(int(round(prior[li, j])), lmin), lmax)
-                    h0, h1, widen = half, max_half, min_rho
-                bi, best, f2, blo, bhi = _search(a0, ea, line, s, w, c, h0, h1, lmin, lmax,
-                                                 buf, widen, eb)
-                if guided_now and (best < recover_rho or f2 != 0):
-                    guided_now = False
-                    flag |= FLAG_RECOVERED
+                    s = base[j]
+                ea, raw = _prepare(pline, s, w, a0)
+                lmin = -s
+                lmax = n - w - s
+                if ea <= 1e-10 * raw or raw <= 0.0:
+                    shift[j] = prior[li, j]
+                    rho[j] = 0.0
+                    flags[j] |= FLAG_ZERO_VARIANCE
+                    above_ok = False
                     continue
-                flag |= f2
-                break
-            if best <= 0.0:
-                # every candidate is constant (or anti-correlated): no usable match
-                shift[j] = prior[li, j]
-                rho[j] = 0.0
-                flags[j] |= flag | FLAG_ZERO_VARIANCE
-                above_ok = False
-                continue
-            # refine the integer peak; a peak straddling two lags can lose the integer
-            # argmax to a side lobe one RF period away, so every other local maximum
-            # within RIVAL of the best integer value is refined too, and the highest
-            # interpolated peak wins
-            top = best
-            cand = bi
-            frac, peak, f3 = 0.0, -2.0, 0
-            for lag in range(blo - 1, bhi):
-                if lag >= blo:
-                    if estimator == NONE:
-                        break
-                    r = buf[lag - blo]
-                    if not (lag != cand and lag > blo and r > top - RIVAL
-                            and r >= buf[lag - blo - 1] and r >= buf[lag - blo + 1]):
+                flag = 0
+                # guided: window above's estimate +- guided_half, no widening; otherwise (and
+                # as recovery when the guided peak is weak or on its edge) the full search
+                # centred on the temporal prior, widened while needed
+                guided_now = guided_half > 0 and above_ok
+                for attempt in range(2):
+                    if guided_now:
+                        c = min(max(int(round(above)), lmin), lmax)
+                        h0, h1, widen = guided_half, guided_half, -1.0
+                    else:
+                        c = min(max(int(round(prior[li, j])), lmin), lmax)
+                        h0, h1, widen = half, max_half, min_rho
+                    bi, best, f2, blo, bhi = _search(a0, ea, line, s, w, c, h0, h1, lmin, lmax,
+                                                     buf, widen, eb)
+                    if guided_now and (best < recover_rho or f2 != 0):
+                        guided_now = False
+                        flag |= FLAG_RECOVERED
                         continue
+                    flag |= f2
+                    break
+                if best <= 0.0:
+                    # every candidate is constant (or anti-correlated): no usable match
+                    shift[j] = prior[li, j]
+                    rho[j] = 0.0
+                    flags[j] |= flag | FLAG_ZERO_VARIANCE
+                    above_ok = False
+                    continue
+                # refine the integer peak; a peak straddling two lags can lose the integer
+                # argmax to a side lobe one RF period away, so every other local maximum
+                # within RIVAL of the best integer value is refined too, and the highest
+                # interpolated peak wins
+                top = best
+                cand = bi
+                frac, peak, f3 = 0.0, -2.0, 0
+                for lag in range(blo - 1, bhi):
+                    if lag >= blo:
+                        if estimator == NONE:
+                            break
+                        r = buf[lag - blo]
+                        if not (lag != cand and lag > blo and r > top - RIVAL
+                                and r >= buf[lag - blo - 1] and r >= buf[lag - blo + 1]):
+                            continue
+                    else:
+                        lag = cand          # first pass: the integer peak itself
+                        r = top
+                    fr2, pk2, f4 = _refine(a0, ea, line, s, w, buf, blo, bhi, lag, r, lmin,
+                                           lmax, estimator, table, vals)
+                    if pk2 > peak:
+                        bi, frac, peak, f3 = lag, fr2, pk2, f4
+                best = peak
+                shift[j] = bi + frac
+                rho[j] = best
+                flags[j] |= flag | f3
+                above = bi + frac
+                above_ok = best >= recover_rho
+            # quality: no variance, peak on the edge, low correlation, or a break of
+            # continuity (further than ``jump`` from the median of two neighbours each side)
+            any_bad = False
+            for j in range(n_win):
+                b = (flags[j] & (FLAG_ZERO_VARIANCE | FLAG_EDGE)) != 0 or rho[j] < min_rho
+                if not b and n_win > 1:
+                    b = abs(shift[j] - _median_neighbours(shift, j, n_win)) > jump
+                bad[j] = b
+                any_bad = any_bad or b
+            if replace and any_bad:
+                _replace(shift, bad, prior[li])
+            for j in range(n_win):
+                if accumulate:
+                    total[li, j] += shift[j]
                 else:
-                    lag = cand          # first pass: the integer peak itself
-                    r = top
-                fr2, pk2, f4 = _refine(a0, ea, line, s, w, buf, blo, bhi, lag, r, lmin,
-                                       lmax, estimator, table, vals)
-                if pk2 > peak:
-                    bi, frac, peak, f3 = lag, fr2, pk2, f4
-            best = peak
-            shift[j] = bi + frac
-            rho[j] = best
-            flags[j] |= flag | f3
-            above = bi + frac
-            above_ok = best >= recover_rho
-        # quality: no variance, peak on the edge, low correlation, or a break of
-        # continuity (further than ``jump`` from the median of two neighbours each side)
-        any_bad = False
-        for j in range(n_win):
-            b = (flags[j] & (FLAG_ZERO_VARIANCE | FLAG_EDGE)) != 0 or rho[j] < min_rho
-            if not b and n_win > 1:
-                b = abs(shift[j] - _median_neighbours(shift, j, n_win)) > jump
-            bad[j] = b
-            any_bad = any_bad or b
-        if replace and any_bad:
-            _replace(shift, bad, prior[li])
-        for j in range(n_win):
-            if accumulate:
-                total[li, j] += shift[j]
-            else:
-                total[li, j] = shift[j]
-            prior[li, j] = shift[j]
-            disp_out[li, j] = np.float32(total[li, j] * dz)
-            rho_out[li, j] = np.float32(rho[j])
-            outlier_out[li, j] = bad[j]
-            replaced_out[li, j] = replace and bad[j]
-            f = flags[j]
-            counts[li, 0] += 1
-            counts[li, 1] += (f & FLAG_RECOVERED) != 0
-            counts[li, 2] += (f & FLAG_EXPANDED) != 0
-            counts[li, 3] += (f & FLAG_EDGE) != 0
-            counts[li, 4] += (f & FLAG_ZERO_VARIANCE) != 0
-            counts[li, 5] += bad[j]
+                    total[li, j] = shift[j]
+                prior[li, j] = shift[j]
+                disp_out[k, li, j] = np.float32(total[li, j] * dz)
+                rho_out[k, li, j] = np.float32(rho[j])
+                outlier_out[k, li, j] = bad[j]
+                replaced_out[k, li, j] = replace and bad[j]
+                f = flags[j]
+                counts[li, 0] += 1
+                counts[li, 1] += (f & FLAG_RECOVERED) != 0
+                counts[li, 2] += (f & FLAG_EXPANDED) != 0
+                counts[li, 3] += (f & FLAG_EDGE) != 0
+                counts[li, 4] += (f & FLAG_ZERO_VARIANCE) != 0
+                counts[li, 5] += bad[j]
 
 
 def warm_up() -> None:
@@ -417,8 +430,8 @@ def warm_up() -> None:
     pre[0, ::3] = 1.0
     base = np.zeros(1, np.int64)
     z = np.zeros((1, 1))
-    f32 = np.empty((1, 1), np.float32)
-    b = np.empty((1, 1), np.bool_)
-    track_pair(pre, pre, base, z.copy(), z.copy(), True, 8, 2, 4, 1, 0.5, SINC, sinc_table(),
-               0.5, 1.0, False, 1.0, f32, f32.copy(), b, b.copy(),
-               np.zeros((1, len(COUNTS)), np.int64))
+    f32 = np.empty((1, 1, 1), np.float32)
+    b = np.empty((1, 1, 1), np.bool_)
+    track_block(pre, pre[None], pre, base, z.copy(), z.copy(), True, 8, 2, 4, 1, 0.5, SINC,
+                sinc_table(), 0.5, 1.0, False, 1.0, f32, f32.copy(), b, b.copy(),
+                np.zeros((1, len(COUNTS)), np.int64))

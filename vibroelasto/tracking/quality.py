@@ -1,6 +1,6 @@
 """Quality of the estimates.
 
-The outlier rules run inside the tracking kernel (``_kernels.track_pair``), line by line:
+The outlier rules run inside the tracking kernel (``_kernels.track_block``), line by line:
 an estimate is flagged when its window has no variance, its peak sits on the edge of the
 largest search range or the end of the line (or its tissue has left the line), its peak
 correlation is below ``TrackingParams.min_correlation``, or it lies further than

@@ -51,35 +51,40 @@ class FrameTracker:
         self.prev = np.ascontiguousarray(frame0, dtype=np.float32)
         self.ref = self.prev
 
-    def step(self, frame: np.ndarray, disp_out=None, rho_out=None, outlier_out=None,
-             replaced_out=None):
-        """Track one more frame into the given (n_lines, n_windows) arrays (new ones when
-        omitted): displacement_m from frame 0 (float32), correlation, outlier, replaced."""
-        p = self.params
-        post = np.ascontiguousarray(frame, dtype=np.float32)
-        disp_out = np.empty(self.shape, np.float32) if disp_out is None else disp_out
-        rho_out = np.empty(self.shape, np.float32) if rho_out is None else rho_out
-        outlier_out = np.empty(self.shape, np.bool_) if outlier_out is None else outlier_out
-        replaced_out = np.empty(self.shape, np.bool_) if replaced_out is None else replaced_out
-        accumulate = p.mode == "accumulate"
+    def step(self, frame: np.ndarray):
+        """Track one more frame; returns its (displacement_m from frame 0 (float32),
+        correlation, outlier, replaced), each (n_lines, n_windows)."""
+        out = self.new_outputs(1)
+        self.step_block(np.asarray(frame)[None], *out)
+        return tuple(o[0] for o in out)
+
+    def new_outputs(self, n_frames: int):
+        """Empty (displacement_m, correlation, outlier, replaced) for ``n_frames``."""
+        shape = (n_frames,) + self.shape
+        return (np.empty(shape, np.float32), np.empty(shape, np.float32),
+                np.empty(shape, np.bool_), np.empty(shape, np.bool_))
+
+    def step_block(self, block: np.ndarray, disp_out, rho_out, outlier_out,
+                   replaced_out) -> None:
+        """Track the frames of ``block`` (n, n_lines, n_samples), the next ones in order,
+        into the given (n, n_lines, n_windows) arrays."""
+        p, g = self.params, self.grid
+        block = np.ascontiguousarray(block, dtype=np.float32)
+        if len(block) == 0:
+            return
         # lines handed out to the threads in small chunks (dynamic): a thread that the
-        # system delays does not hold up the frame
+        # system delays does not hold up the block
         old = numba.set_parallel_chunksize(LINES_PER_CHUNK)
         try:
-            self._track_pair(post, accumulate, disp_out, rho_out, outlier_out, replaced_out)
+            K.track_block(self.prev, block, self.ref, g.starts, self.total, self.prior,
+                          p.mode == "accumulate", g.window, g.half, g.max_half,
+                          g.guided_half, float(p.recovery_correlation), self.estimator,
+                          _TABLE, float(p.min_correlation), float(g.jump),
+                          bool(p.replace_outliers), float(g.axial_step_m), disp_out,
+                          rho_out, outlier_out, replaced_out, self._counts)
         finally:
             numba.set_parallel_chunksize(old)
-        self.prev = post
-        return disp_out, rho_out, outlier_out, replaced_out
-
-    def _track_pair(self, post, accumulate, disp_out, rho_out, outlier_out, replaced_out):
-        p, g = self.params, self.grid
-        K.track_pair(self.prev if accumulate else self.ref, post, g.starts, self.total,
-                     self.prior, accumulate, g.window, g.half, g.max_half, g.guided_half,
-                     float(p.recovery_correlation), self.estimator, _TABLE,
-                     float(p.min_correlation), float(g.jump), bool(p.replace_outliers),
-                     float(g.axial_step_m), disp_out, rho_out, outlier_out, replaced_out,
-                     self._counts)
+        self.prev = block[-1]
 
 
 def iter_track(blocks: Iterable[tuple[int, np.ndarray]], tracker: FrameTracker
@@ -88,20 +93,16 @@ def iter_track(blocks: Iterable[tuple[int, np.ndarray]], tracker: FrameTracker
     ``(first_frame, displacement_m, correlation, outlier, replaced)``, each
     ``(len(block), n_lines, n_windows)`` (``replaced`` None unless
     ``params.replace_outliers``)."""
-    shape = tracker.shape
     replace = tracker.params.replace_outliers
     for first, block in blocks:
-        n = len(block)
-        disp = np.empty((n,) + shape, np.float32)
-        corr = np.empty((n,) + shape, np.float32)
-        out = np.empty((n,) + shape, np.bool_)
-        rep = np.zeros((n,) + shape, np.bool_)
-        for i in range(n):
-            if first + i == 0:
-                tracker.start(block[0])
-                disp[0], corr[0], out[0] = 0.0, 1.0, False
-                continue
-            tracker.step(block[i], disp[i], corr[i], out[i], rep[i])
+        block = np.ascontiguousarray(block, dtype=np.float32)
+        disp, corr, out, rep = tracker.new_outputs(len(block))
+        if first == 0:
+            tracker.start(block[0])
+            disp[0], corr[0], out[0], rep[0] = 0.0, 1.0, False, False
+            tracker.step_block(block[1:], disp[1:], corr[1:], out[1:], rep[1:])
+        else:
+            tracker.step_block(block, disp, corr, out, rep)
         yield first, disp, corr, out, (rep if replace else None)
 
 
