@@ -279,7 +279,7 @@ def _replace(x, bad, fallback):
         prev = j
 
 
-@nb.njit(cache=True, parallel=True, fastmath=FASTMATH)
+@nb.njit(cache=True, parallel=True, nogil=True, fastmath=FASTMATH)
 def track_block(prev, block, ref, base, total, prior, accumulate, w, half, max_half,
                 guided_half, recover_rho, estimator, table, min_rho, jump, replace, dz,
                 disp_out, rho_out, outlier_out, replaced_out, counts):
