@@ -150,20 +150,6 @@ def section_class(name: str):
 
 
 @dataclass(frozen=True)
-class PendingSection:
-    """A section whose stage package cannot be imported: its keys kept unchecked.
-
-    Running the stage raises a :class:`ConfigError` naming the missing class.
-    """
-    name: str
-    values: dict = field(default_factory=dict)
-
-    def require(self):
-        cls = section_class(self.name)
-        return build_section(cls, self.values, prefix=self.name)
-
-
-@dataclass(frozen=True)
 class PipelineConfig:
     """The whole configuration: one frozen parameter object per section."""
     ingest: object
@@ -187,8 +173,6 @@ class PipelineConfig:
 
 
 def _plain(obj):
-    if isinstance(obj, PendingSection):
-        return _plain(obj.values)
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)
                 if f.init}
@@ -294,11 +278,7 @@ def default_config() -> PipelineConfig:
     :data:`PIPELINE_DEFAULTS`)."""
     sections = {}
     for name in SECTIONS:
-        try:
-            obj = section_class(name)()
-        except ConfigError:
-            sections[name] = PendingSection(name)
-            continue
+        obj = section_class(name)()
         fields = {f.name for f in dataclasses.fields(obj)}
         changes = {k: v for k, v in PIPELINE_DEFAULTS.get(name, {}).items() if k in fields}
         sections[name] = dataclasses.replace(obj, **changes) if changes else obj
@@ -366,10 +346,6 @@ def load_config(path=None, *, overrides=(), base: PipelineConfig | None = None) 
             if not isinstance(values, dict):
                 raise ConfigError(f"{name}{where} must be a table [{name}], not a value")
             current = config.section(name)
-            if isinstance(current, PendingSection):
-                config = config.replace(**{name: PendingSection(
-                    name, {**current.values, **values})})
-                continue
             config = config.replace(**{name: build_section(
                 type(current), values, prefix=name, where=where, base=current)})
     if path is not None:

@@ -25,7 +25,7 @@ from pathlib import Path
 
 from vibroelasto.errors import ConfigError, InputError
 from vibroelasto.io.atomic import TMP_PREFIX
-from vibroelasto.pipeline.config import PendingSection, PipelineConfig, default_config
+from vibroelasto.pipeline.config import PipelineConfig, default_config
 from vibroelasto.pipeline.hashing import file_sha256
 from vibroelasto.pipeline.provenance import StageKey, read_provenance
 
@@ -42,9 +42,8 @@ ALL_PRODUCTS = tuple(p for s in STAGES for p in PRODUCTS[s])
 
 
 def params(config: PipelineConfig, section: str):
-    """The section's parameter object (a stage package that could not be imported raises)."""
-    obj = config.section(section)
-    return obj.require() if isinstance(obj, PendingSection) else obj
+    """The section's frozen parameter object."""
+    return config.section(section)
 
 
 def _bar(progress, total, desc, unit):

@@ -12,7 +12,7 @@ import math
 import re
 import textwrap
 
-from vibroelasto.pipeline.config import SECTIONS, PendingSection, PipelineConfig
+from vibroelasto.pipeline.config import SECTIONS, PipelineConfig
 
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
@@ -82,18 +82,15 @@ def _value(v) -> str:
 
 
 def _table(lines: list, name: str, obj, docs: dict, comments: bool) -> None:
-    if isinstance(obj, PendingSection):
-        values, nested = obj.values, {}
-    else:
-        values, nested = {}, {}
-        for f in dataclasses.fields(obj):
-            if not f.init:
-                continue
-            v = getattr(obj, f.name)
-            if dataclasses.is_dataclass(v) and not isinstance(v, type):
-                nested[f.name] = v
-            else:
-                values[f.name] = v
+    values, nested = {}, {}
+    for f in dataclasses.fields(obj):
+        if not f.init:
+            continue
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v) and not isinstance(v, type):
+            nested[f.name] = v
+        else:
+            values[f.name] = v
     lines.append(f"[{name}]")
     for k, v in values.items():
         if comments and docs.get(k):
@@ -114,6 +111,6 @@ def dump_toml(config: PipelineConfig, *, comments: bool = True, sections=None) -
              "# Precedence: defaults < this file < command-line --set SECTION.KEY=VALUE.", ""]
     for name in (SECTIONS if sections is None else sections):
         obj = config.section(name)
-        docs = {} if isinstance(obj, PendingSection) else _docs(type(obj))
+        docs = _docs(type(obj))
         _table(lines, name, obj, docs, comments)
     return "\n".join(lines)
