@@ -99,6 +99,7 @@ class ScanTask:
     config: PipelineConfig
     previous: dict | None = None
     progress: bool = False
+    force: bool = False
 
 
 def _outputs_rel(task: ScanTask) -> dict:
@@ -133,10 +134,10 @@ def process_scan(task: ScanTask) -> dict:
     try:
         sha = file_sha256(task.input)
         record["input_sha256"] = sha
-        if _done(task, sha):
+        if not task.force and _done(task, sha):
             return {**task.previous, "status": "skipped"}
         run = run_scan(task.input, task.folder, task.config, progress=task.progress,
-                       input_sha256=sha)
+                       input_sha256=sha, force=task.force)
         record.update(status="ok", outputs=_outputs_rel(task), figures=run["figures"],
                       stages=run["stages"])
     except FileNotFoundError as exc:
@@ -179,10 +180,11 @@ class BatchSummary:
 
 def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None = None,
               executor: str | None = None, workers: int | None = None,
-              scheduler: str | None = None) -> BatchSummary:
+              scheduler: str | None = None, force: bool = False) -> BatchSummary:
     """Run the pipeline over ``inputs`` into ``out_dir``; see the module docstring.
 
-    ``executor``, ``workers``, ``scheduler`` default to the configuration's ``[batch]``.
+    ``executor``, ``workers``, ``scheduler`` default to the configuration's ``[batch]``;
+    ``force`` reruns every scan and stage even when done.
     """
     from vibroelasto.io.progress import progress_bar
     from vibroelasto.pipeline.executors import run_tasks
@@ -204,7 +206,8 @@ def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None 
     manifest = Manifest(out)
     last = manifest.last_by_input()
     tasks = [ScanTask(input=str(p), scan=name, folder=str(out / name),
-                      batch_folder=str(out), config=config, previous=last.get(str(p)))
+                      batch_folder=str(out), config=config, previous=last.get(str(p)),
+                      force=force)
              for p, name in zip(paths, scan_names(paths))]
     status = {t.input: (last.get(t.input) or {}) for t in tasks}
     n_ok = n_failed = n_skipped = 0

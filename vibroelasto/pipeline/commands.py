@@ -63,6 +63,8 @@ def register(sub) -> None:
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (implies "
                         "--executor dask); without it dask starts a local cluster")
+    p.add_argument("--force", action="store_true",
+                   help="rerun every scan and stage, even those already done")
     _config_args(p)
     p.set_defaults(handler=_batch)
 
@@ -175,7 +177,8 @@ def _batch(args) -> int:
             raise ConfigError(f"--scheduler needs --executor dask, not {args.executor}")
         extra["batch.executor"] = "dask"
     config = _load(args, extra)
-    summary = run_batch(args.inputs, args.out, config, progress=args.progress)
+    summary = run_batch(args.inputs, args.out, config, progress=args.progress,
+                        force=args.force)
     if args.json:
         print_json(summary.as_dict())
     else:
