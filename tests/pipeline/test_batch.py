@@ -30,7 +30,8 @@ def _folder_with(tmp_path, scan_file, scan_file_b, *, bad=True):
     return d
 
 
-def test_bad_files_are_reported_and_the_rest_finish(tmp_path, scan_file, scan_file_b, capsys):
+def test_bad_files_are_reported_and_the_rest_finish(tmp_path, scan_file, scan_file_b, capsys,
+                                                    run_dir):
     inputs = _folder_with(tmp_path, scan_file, scan_file_b)
     out = tmp_path / "out"
     rc = main(["batch", str(inputs), "--out", str(out), "--executor", "processes",
@@ -51,6 +52,8 @@ def test_bad_files_are_reported_and_the_rest_finish(tmp_path, scan_file, scan_fi
     # nothing half-written anywhere, and no folder left for the failed scans' products
     assert temporaries(out) == []
     assert not (out / "random").exists() and not (out / "truncated").exists()
+    # a worker process gives the products run_scan gives in this process (same input, config)
+    assert_same_products(out / "a", run_dir[0])
     index = (out / "index.html").read_text()
     assert 'href="a/report.html"' in index and 'src="b/elastogram.png"' in index
     assert "failed" in index
@@ -100,7 +103,7 @@ def test_sigkill_midway_then_rerun_finishes_without_recomputing(tmp_path, scan_f
         assert_same_products(out / p.stem, clean / p.stem)
 
 
-def test_dask_local_cluster(tmp_path, scan_file, scan_file_b):
+def test_dask_local_cluster(tmp_path, scan_file, scan_file_b, run_dir):
     pytest.importorskip("dask.distributed",
                         reason="dask is not installed: pip install 'vibroelasto[dask]'")
     inputs = _folder_with(tmp_path, scan_file, scan_file_b, bad=False)
@@ -111,6 +114,7 @@ def test_dask_local_cluster(tmp_path, scan_file, scan_file_b):
     recs = Manifest(out).records()
     assert sorted(r["scan"] for r in recs) == ["a", "b"]
     assert all(r["status"] == "ok" for r in recs)
+    assert_same_products(out / "a", run_dir[0])   # as in this process
     # the products are those of any other executor: a serial rerun skips both scans
     assert main(["batch", str(inputs), "--out", str(out), "--executor", "serial",
                  "--set", "image.dpi=60", "--no-progress"]) == 0
