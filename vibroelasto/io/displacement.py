@@ -44,7 +44,8 @@ class DisplacementWriter:
         self.params = params
         self.probe = None if probe_displacement_m is None else np.asarray(
             probe_displacement_m, float)
-        self.provenance = provenance_attrs() if provenance is None else provenance
+        # the provenance attributes every product carries, completed by the caller's
+        self.provenance = {**provenance_attrs(), **(provenance or {})}
         self.chunk_frames = max(1, min(int(chunk_frames), self.shape[0]))
         self._written = np.zeros(self.shape[0], bool)
         self._ctx = self.file = None
@@ -124,7 +125,7 @@ class DisplacementWriter:
 
 def write_displacement(path, disp, *, provenance: dict | None = None) -> Path:
     """Write a :class:`~vibroelasto.tracking.Displacements` as ``displacement.h5``."""
-    prov = provenance_attrs(disp.source or None) if provenance is None else provenance
+    prov = {**provenance_attrs(disp.source or None), **(provenance or {})}
     with DisplacementWriter(path, n_frames=disp.n_frames, depth_m=disp.depth_m,
                             time_s=disp.time_s, lateral_m=disp.lateral_m,
                             frame_rate_hz=disp.frame_rate_hz, params=disp.params,
