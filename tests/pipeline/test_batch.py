@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
+from PIL import Image
 
 from vibroelasto.cli import main
 from vibroelasto.pipeline.manifest import Manifest
@@ -101,6 +102,15 @@ def test_sigkill_midway_then_rerun_finishes_without_recomputing(tmp_path, scan_f
     assert res.returncode == 0, res.stderr
     for p in inputs:
         assert_same_products(out / p.stem, clean / p.stem)
+        for name in ALL_PRODUCTS:                    # every output opens
+            path = out / p.stem / name
+            if name.endswith(".png"):
+                with Image.open(path) as im:
+                    im.verify()
+            elif name.endswith(".json"):
+                assert json.loads(path.read_text())["figures"]
+            elif name.endswith(".html"):
+                assert path.read_text().rstrip().endswith("</html>")
 
 
 def test_dask_local_cluster(tmp_path, scan_file, scan_file_b, run_dir):
