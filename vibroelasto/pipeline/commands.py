@@ -118,6 +118,10 @@ def _figures_lines(fig: dict) -> list[str]:
            f"coherence median {_g(coh.get('median'))}",
            f"  tracking: lost windows {_pct(tr.get('lost_window_fraction'))}, median "
            f"correlation {_g(tr.get('median_correlation'), '.4f')}"]
+    conv = fig.get("convergence")
+    if conv:
+        out.append(f"  MSD: {conv['converged_lines']} of {conv['n_lines']} lines converged "
+                   f"(median {_g(conv['median_iterations'])} iterations)")
     for d in s.get("defaults_used") or []:
         out.append(f"  default used (not in the input file): {d}")
     t = fig.get("truth")

@@ -51,6 +51,11 @@ def _key_figures(fig: dict) -> str:
          if tr.get("lost_window_fraction") is not None else "n/a"),
         ("median peak correlation", _fmt(tr.get("median_correlation"), ".4f")),
     ]
+    conv = fig.get("convergence")
+    if conv:
+        rows.append(("MSD lines converged (median iterations)",
+                     f"{conv['converged_lines']} of {conv['n_lines']} "
+                     f"({_fmt(conv['median_iterations'])})"))
     return table(("quantity", "value"), rows, left_columns=2)
 
 
