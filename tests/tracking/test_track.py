@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from tests.tracking.conftest import DZ_M
+from tests.tracking.conftest import DZ_M, vibrating_scan
 from tests.tracking.speckle import C_M_S, FS_HZ, shifted_pair
 from vibroelasto.io.container import RFScan
 from vibroelasto.tracking import TrackingParams, outlier_fraction, track, track_scan
@@ -26,7 +26,7 @@ def _errors(scan, disp):
 def test_vibrating_probe_quarter_wavelength_errors_below_0_1_percent(vibrating, guided):
     # issue 5: probe vibrating 1 mm at 15 Hz, 500 frames/s (about 50 samples); windows
     # whose error exceeds a quarter wavelength stay below 0.1 % with guided search.
-    # The same figure is asserted for the full search on this scan (20 dB SNR).
+    # The same figure holds for the full search on this scan (20 dB SNR).
     p = TrackingParams(window_m=W * DZ_M, guided=guided)
     d = track(vibrating.rf, fs_hz=FS_HZ, c_m_per_s=C_M_S, params=p,
               frame_rate_hz=vibrating.frame_rate_hz)
@@ -34,8 +34,22 @@ def test_vibrating_probe_quarter_wavelength_errors_below_0_1_percent(vibrating, 
     assert inside.sum() >= 40                              # nearly every window counts
     assert np.abs(d.displacement_m).max() > 45 * DZ_M      # the motion is large
     bad = np.abs(err) > QUARTER_WAVELENGTH
-    assert bad.mean() < 1e-3 if guided else bad.mean() < 5e-3
+    assert bad.mean() < 1e-3
     assert np.isfinite(d.displacement_m).all()
+
+
+def test_replacing_outliers_stops_false_increments_accumulating():
+    # at 10 dB SNR a false peak in one frame-to-frame increment stays in every later
+    # frame of its window unless the flagged increment is replaced from its neighbours
+    scan = vibrating_scan(n_frames=60, snr_db=10.0, seed=3)
+    kw = dict(fs_hz=FS_HZ, c_m_per_s=C_M_S, frame_rate_hz=scan.frame_rate_hz)
+    raw = track(scan.rf, params=TrackingParams(window_m=W * DZ_M), **kw)
+    rep = track(scan.rf, params=TrackingParams(window_m=W * DZ_M, replace_outliers=True),
+                **kw)
+    bad_raw = (np.abs(_errors(scan, raw)[0]) > QUARTER_WAVELENGTH).mean()
+    bad_rep = (np.abs(_errors(scan, rep)[0]) > QUARTER_WAVELENGTH).mean()
+    assert bad_rep < 2e-3 < bad_raw
+    assert rep.replaced.any() and np.array_equal(rep.replaced, rep.outlier)
 
 
 def test_frame_zero_is_zero_and_correlation_one(vibrating):
