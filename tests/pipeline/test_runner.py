@@ -109,3 +109,29 @@ def test_results_h5_opens_and_has_image_orientation(run_dir, scan_file):
     with h5py.File(out / "results.h5") as f, h5py.File(scan_file) as rf:
         n_lines = rf["rf"].shape[1]
         assert f["relative_stiffness"].shape[1] == n_lines
+
+
+def test_a_second_process_on_the_same_folder_is_refused(tmp_path, run_dir, small_config):
+    import subprocess
+    import sys
+
+    from vibroelasto.errors import ConfigError
+    from vibroelasto.pipeline.runner import folder_lock
+
+    out, run = run_dir
+    work = tmp_path / "copy"
+    shutil.copytree(out, work)
+    # another process holds the folder (flock locks are per open file, so a child process)
+    holder = subprocess.Popen([sys.executable, "-c", (
+        "import sys, time; from vibroelasto.pipeline.runner import folder_lock\n"
+        f"with folder_lock({str(work)!r}):\n"
+        "    print('held', flush=True); time.sleep(30)")], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(ConfigError, match="another process is writing into this folder"):
+            run_scan(run["input"], work, small_config, progress=False)
+    finally:
+        holder.kill()
+        holder.communicate()     # reap it and close its pipe
+    with folder_lock(work):     # free again once the holder died
+        pass

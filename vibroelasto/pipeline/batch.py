@@ -155,7 +155,12 @@ def process_scan(task: ScanTask) -> dict:
 
 
 def _remove_if_empty(folder: Path) -> None:
+    """Remove a failed scan's folder if nothing but its lock file was written there."""
+    from vibroelasto.pipeline.runner import LOCK_NAME
+
     try:
+        if [p.name for p in folder.iterdir()] == [LOCK_NAME]:
+            (folder / LOCK_NAME).unlink()
         folder.rmdir()  # only succeeds when nothing was written there
     except OSError:
         pass
@@ -186,9 +191,7 @@ def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None 
     ``executor``, ``workers``, ``scheduler`` default to the configuration's ``[batch]``;
     ``force`` reruns every scan and stage even when done.
     """
-    from vibroelasto.io.progress import progress_bar
-    from vibroelasto.pipeline.executors import run_tasks
-    from vibroelasto.pipeline.report import write_batch_index
+    from vibroelasto.pipeline.runner import folder_lock
 
     t0 = time.perf_counter()
     out = Path(out_dir)
@@ -199,6 +202,16 @@ def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None 
     executor = b.executor if executor is None else executor
     workers = b.workers if workers is None else workers
     scheduler = b.scheduler if scheduler is None else scheduler
+    with folder_lock(out, what="a batch"):
+        return _run_batch_locked(inputs, out, config, progress=progress, executor=executor,
+                                 workers=workers, scheduler=scheduler, force=force, t0=t0)
+
+
+def _run_batch_locked(inputs, out, config, *, progress, executor, workers, scheduler, force,
+                      t0) -> BatchSummary:
+    from vibroelasto.io.progress import progress_bar
+    from vibroelasto.pipeline.executors import run_tasks
+    from vibroelasto.pipeline.report import write_batch_index
     from vibroelasto.pipeline.runner import remove_stale_temporaries
 
     remove_stale_temporaries(out)   # an index.html a killed batch was writing

@@ -85,6 +85,29 @@ def dask_client(*, scheduler: str = "", workers: int = 0):
     return client
 
 
+def _worker_version() -> str:
+    import vibroelasto
+
+    return vibroelasto.__version__
+
+
+def check_worker_versions(client) -> None:
+    """Refuse a cluster whose workers run another vibroelasto version than this process
+    (their products would carry another code version and never match)."""
+    import vibroelasto
+
+    versions = client.run(_worker_version)
+    if not versions:
+        raise ConfigError("the Dask cluster has no workers; start some with "
+                          "`dask worker SCHEDULER_ADDRESS`")
+    other = {w: v for w, v in versions.items() if v != vibroelasto.__version__}
+    if other:
+        listed = ", ".join(f"{w} has {v}" for w, v in sorted(other.items()))
+        raise ConfigError(f"Dask workers run another vibroelasto than this process "
+                          f"({vibroelasto.__version__}): {listed}; install the same version "
+                          "on every worker")
+
+
 def run_dask(fn: Callable, tasks: Iterable, *, scheduler: str = "", workers: int = 0) \
         -> Iterator:
     """One dask task per scan; each worker opens its own files (paths must be visible
@@ -94,6 +117,7 @@ def run_dask(fn: Callable, tasks: Iterable, *, scheduler: str = "", workers: int
     from dask.distributed import as_completed
 
     try:
+        check_worker_versions(client)
         futures = client.map(fn, tasks, pure=False)
         by_key = {f.key: t for f, t in zip(futures, tasks)}
         for fut in as_completed(futures):

@@ -19,6 +19,7 @@ image          ``elastogram.png``, ``bmode.png``, ``strain.png``, ``coherence.pn
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -125,6 +126,32 @@ def remove_stale_temporaries(folder) -> list[Path]:
     return removed
 
 
+LOCK_NAME = ".vibroelasto-lock"
+
+
+@contextlib.contextmanager
+def folder_lock(folder, *, what: str = "a pipeline run"):
+    """Hold an exclusive lock on ``folder`` (released when the process ends, even killed);
+    a second process that asks for it gets a :class:`ConfigError` at once."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock (runs into one folder must not overlap)
+        yield
+        return
+    folder = Path(folder)
+    fh = open(folder / LOCK_NAME, "a+")
+    try:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ConfigError(f"{folder}: another process is writing into this folder "
+                              f"({what}); wait for it to finish or choose another --out") \
+                from None
+        yield
+    finally:
+        fh.close()
+
+
 def stage_is_current(out, stage: str, key: StageKey) -> bool:
     return all(key.matches(read_provenance(Path(out) / p)) for p in PRODUCTS[stage])
 
@@ -167,7 +194,13 @@ def run_scan(input_path, out_dir, config: PipelineConfig | None = None, *,
     if not input_path.is_file():
         raise InputError("no such file" if not input_path.exists() else "is not a file",
                          path=input_path)
-    remove_stale_temporaries(out)
+    with folder_lock(out):
+        return _run_locked(input_path, out, config, force=force, progress=progress,
+                           input_sha256=input_sha256)
+
+
+def _run_locked(input_path, out, config, *, force, progress, input_sha256) -> dict:
+    remove_stale_temporaries(out)   # safe: this process holds the folder's lock
     try:
         sha = input_sha256 or file_sha256(input_path)
     except OSError as exc:
