@@ -66,10 +66,12 @@ def _batch_cmd(inputs, out):
 
 
 def test_sigkill_midway_then_rerun_finishes_without_recomputing(tmp_path, scan_file,
-                                                                scan_file_b):
+                                                                run_dir):
+    # three inputs with the content of scan_file, so that run_dir (a clean, uninterrupted
+    # run of that content with the same configuration) is the reference for each
     inputs = [tmp_path / f"s{i}.h5" for i in range(3)]
-    for i, p in enumerate(inputs):
-        shutil.copy(scan_file if i != 1 else scan_file_b, p)
+    for p in inputs:
+        shutil.copy(scan_file, p)
     out = tmp_path / "killed"
     proc = subprocess.Popen(_batch_cmd(inputs, out), start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -97,11 +99,8 @@ def test_sigkill_midway_then_rerun_finishes_without_recomputing(tmp_path, scan_f
     assert {p: (first / p).stat().st_mtime_ns for p in ALL_PRODUCTS} == mtimes
     assert temporaries(out) == []
 
-    clean = tmp_path / "clean"
-    res = subprocess.run(_batch_cmd(inputs, clean), capture_output=True, text=True, timeout=300)
-    assert res.returncode == 0, res.stderr
     for p in inputs:
-        assert_same_products(out / p.stem, clean / p.stem)
+        assert_same_products(out / p.stem, run_dir[0])
         for name in ALL_PRODUCTS:                    # every output opens
             path = out / p.stem / name
             if name.endswith(".png"):
