@@ -70,33 +70,38 @@ COUNTS = ("estimates", "recovered", "expanded", "edge", "zero_variance", "outlie
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
 def _prepare(line, s, w, a0):
     """Zero-mean copy of ``line[s:s+w]`` into ``a0``; returns (energy, raw sum of squares)."""
+    # a slice, so that the loop indices are provably non-negative: no wraparound
+    # select per element, and the loops vectorize (contiguous loads, not gathers)
+    seg = line[s:s + w]
     sm = 0.0
     raw = 0.0
     for i in range(w):
-        v = np.float64(line[s + i])
+        v = np.float64(seg[i])
         sm += v
         raw += v * v
     mean = np.float32(sm / w)
     for i in range(w):
-        a0[i] = line[s + i] - mean
+        a0[i] = seg[i] - mean
     # Ea = sum (a - mean)^2 = sum a^2 - (sum a)^2 / W
     return raw - sm * sm / w, raw
 
 
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
 def _dot(a0, line, p, w):
+    seg = line[p:p + w]
     acc = np.float32(0.0)
     for i in range(w):
-        acc += a0[i] * line[p + i]
+        acc += a0[i] * seg[i]
     return acc
 
 
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
 def _window_sums(line, p0, w):
+    seg = line[p0:p0 + w]
     sb = 0.0
     sb2 = 0.0
     for i in range(w):
-        v = np.float64(line[p0 + i])
+        v = np.float64(seg[i])
         sb += v
         sb2 += v * v
     return sb, sb2
