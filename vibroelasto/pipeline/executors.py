@@ -23,9 +23,19 @@ def default_workers() -> int:
                else (os.cpu_count() or 1))
 
 
+def _init_worker(threads: int = 0) -> None:
+    """Worker initializer: share the cores among the workers (``threads`` Numba threads
+    each, 0: Numba's default), and die with the coordinating process."""
+    if threads:
+        import numba
+
+        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+    _die_with_parent()
+
+
 def _die_with_parent() -> None:
-    """Worker initializer: on Linux, receive SIGKILL when the coordinating process dies,
-    so no orphan keeps writing into a batch folder after ``kill -9`` of the batch."""
+    """On Linux, receive SIGKILL when the coordinating process dies, so no orphan keeps
+    writing into a batch folder after ``kill -9`` of the batch."""
     if sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL(None, use_errno=True)
@@ -47,8 +57,9 @@ def run_processes(fn: Callable, tasks: Iterable, *, workers: int) -> Iterator:
 
     tasks = list(tasks)
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                             initializer=_die_with_parent) as pool:
+    threads = max(1, default_workers() // workers)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(threads,)) as pool:
         futures = {pool.submit(fn, t): t for t in tasks}
         for fut in as_completed(futures):
             task = futures[fut]
