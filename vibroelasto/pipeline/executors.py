@@ -23,13 +23,17 @@ def default_workers() -> int:
                else (os.cpu_count() or 1))
 
 
+def _set_numba_threads(threads: int) -> None:
+    import numba
+
+    numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+
+
 def _init_worker(threads: int = 0) -> None:
     """Worker initializer: share the cores among the workers (``threads`` Numba threads
     each, 0: Numba's default), and die with the coordinating process."""
     if threads:
-        import numba
-
-        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+        _set_numba_threads(threads)
     _die_with_parent()
 
 
@@ -129,6 +133,10 @@ def run_dask(fn: Callable, tasks: Iterable, *, scheduler: str = "", workers: int
 
     try:
         check_worker_versions(client)
+        cluster = getattr(client, "_vibroelasto_cluster", None)
+        if cluster is not None:   # our local cluster: share the cores among its workers
+            n = len(client.scheduler_info().get("workers", {})) or 1
+            client.run(_set_numba_threads, max(1, default_workers() // n))
         futures = client.map(fn, tasks, pure=False)
         by_key = {f.key: t for f, t in zip(futures, tasks)}
         for fut in as_completed(futures):
