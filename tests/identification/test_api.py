@@ -1,4 +1,6 @@
 """The identify stage, compensation, results.h5 and the ``identify`` command."""
+import json
+
 import h5py
 import numpy as np
 import pytest
@@ -149,9 +151,20 @@ def test_identify_command(tmp_path, motion, capsys):
     assert cli.main(["identify", str(tmp_path / "d.h5"), "--out", str(tmp_path / "t.h5")]) == 0
     assert read_results(tmp_path / "t.h5").transfer_magnitude is not None
     write_displacement(tmp_path / "n.h5", _disp(rel))        # no probe record
-    assert cli.main(["identify", str(tmp_path / "n.h5"), "--method", "msd-ls", "--out",
-                     str(tmp_path / "n_r.h5")]) == 0
+    assert cli.main(["identify", str(tmp_path / "n.h5"), "--method", "msd-ls", "--probe",
+                     "unknown", "--out", str(tmp_path / "n_r.h5")]) == 0
     assert "nearly degenerate" in capsys.readouterr().out
+    # the default (--probe auto) finds the 15 Hz tone's band instead and says so
+    assert cli.main(["identify", str(tmp_path / "n.h5"), "--method", "msd-vp", "--out",
+                     str(tmp_path / "n_a.h5")]) == 0
+    assert "band(s) found in the data" in capsys.readouterr().out
+    auto = read_results(tmp_path / "n_a.h5")
+    assert auto.parameters["probe_band_source"] == "detected"
+    lo, hi = json.loads(auto.parameters["probe_band_detected_hz"])[0]
+    assert lo < 15.0 < hi                                      # construction: 15 Hz probe tone
+    np.testing.assert_allclose(auto.stiffness[0], truth["stiffness"], rtol=0.02)
+    np.testing.assert_allclose(auto.damping[0], truth["damping"], rtol=0.10)
+    np.testing.assert_allclose(auto.mass[0, 1:], truth["mass"], rtol=0.25)
     bad = rel.copy()
     bad[5, 2] = np.nan
     write_displacement(tmp_path / "bad.h5", _disp(bad))

@@ -14,6 +14,7 @@ from vibroelasto.errors import ConfigError, InputError, SchemaError
 from vibroelasto.identification import msd as _msd
 from vibroelasto.identification import tf as _tf
 from vibroelasto.identification.derivatives import ESTIMATORS, make_estimator
+from vibroelasto.identification.probe_band import detect_probe_band
 from vibroelasto.identification.viscosity import fit_frequency_response
 
 METHODS = ("tf", "msd-ls", "msd-iv", "msd-vp")
@@ -47,10 +48,16 @@ class IdentificationParams:
     probe : "auto", "unknown", "external" or "rigid-boundary"
         MSD: the probe acceleration is unknown (estimated per frame), taken from the
         file's probe record, or from the deepest node taken as fixed in space; "auto"
-        (default) is "external" when a probe record is present, else "unknown".
+        (default) is "external" when a probe record is present, else "unknown" with the
+        probe's band(s) found from the common-mode spectrum of the nodes' motion
+        (:func:`~vibroelasto.identification.probe_band.detect_probe_band`) when the
+        evidence is strong, free at every frame otherwise; the decision and its evidence
+        are in ``parameters`` (``probe_band_source``, ``probe_band_detected_hz``,
+        ``probe_band_reason``, ``probe_band_evidence``).
     probe_band_hz : (lo, hi) or None
         MSD, unknown probe: restrict the probe acceleration to this band (where the
-        probe is known to move); None leaves it free at every frame, as the thesis.
+        probe is known to move); None leaves it free at every frame, as the thesis
+        (or, with ``probe="auto"``, restricts it to the detected band(s)).
     tol, max_iter : float, int
         MSD stopping rule on delta_m, delta_b, delta_k (thesis eq. 5.12); None: 4.5e-3
         for the thesis iteration (the thesis's tolerance), 1e-5 for msd-vp.
@@ -230,8 +237,18 @@ def _identify_msd(x, fs, params, probe_displacement_m, common):
     sl = slice(tr, n_frames - tr)
     acs = None
     probe_mode = params.probe
+    bands = None if params.probe_band_hz is None else (tuple(params.probe_band_hz),)
+    band_info = {"probe_band_source": "given" if bands else "none"}
     if probe_mode == "auto":
         probe_mode = "unknown" if probe_displacement_m is None else "external"
+        if probe_mode == "unknown" and bands is None and n_nodes >= 4:
+            dec = detect_probe_band(x, fs, max_hz=fs / 2)
+            band_info = {"probe_band_source": "detected" if dec.claimed else "none",
+                         "probe_band_detected_hz": [list(b) for b in dec.bands_hz],
+                         "probe_band_reason": dec.reason,
+                         "probe_band_evidence": dec.evidence}
+            if dec.claimed:
+                bands = dec.bands_hz
     if probe_mode == "external":
         if probe_displacement_m is None:
             raise SchemaError("probe='external' needs a probe displacement record, and the "
@@ -245,14 +262,17 @@ def _identify_msd(x, fs, params, probe_displacement_m, common):
     n_used = n_frames - 2 * tr
     lay = _msd.Layout(n_nodes)
     known = probe_mode != "unknown"
-    common = dict(common, parameters=dict(common["parameters"], probe_used=probe_mode))
+    if probe_mode != "unknown":
+        band_info = {"probe_band_source": "none"}
+    common = dict(common, parameters=dict(common["parameters"], probe_used=probe_mode,
+                                          **band_info))
     if not known and n_nodes < 4:
         raise InputError(f"each line has {n_nodes} nodes; with the probe acceleration unknown "
                          "the MSD methods need at least 4 (2 interior equations per frame): "
                          "use more windows, probe='external', or method='tf'")
     basis = None
-    if not known and params.probe_band_hz is not None:
-        basis = _msd.probe_basis(n_used, dt, params.probe_band_hz)
+    if not known and bands is not None:
+        basis = _msd.probe_basis(n_used, dt, bands)
     n_c = 0 if known else (n_used if basis is None else basis.shape[1])
     delay = int(round(params.iv_delay_s * fs)) if params.method == "msd-iv" else 0
     n_eq = (n_used - delay) * lay.nr

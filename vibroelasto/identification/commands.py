@@ -32,9 +32,11 @@ def register(sub) -> None:
     p.add_argument("--probe", choices=PROBES, default="auto",
                    help="msd: probe acceleration unknown, from the file's record, or from the "
                         "deepest node taken as fixed; auto (default): the record if the file "
-                        "has one, else unknown")
+                        "has one, else unknown, restricted to the probe's band(s) when they "
+                        "are found in the data (common-mode spectrum)")
     p.add_argument("--probe-band", type=float, nargs=2, metavar=("LO_HZ", "HI_HZ"),
-                   help="msd: band the unknown probe motion lies in (default: free per frame)")
+                   help="msd: band the unknown probe motion lies in (default with --probe auto: "
+                        "detected from the data, else free per frame)")
     p.add_argument("--tol", type=float, default=None)
     p.add_argument("--max-iter", type=int, default=50)
     p.add_argument("--json", action="store_true", help="machine-readable summary on stdout")
@@ -68,7 +70,16 @@ def _identify(args) -> int:
         summary["lines_converged"] = int(res.converged.sum())
         summary["iterations_median"] = float(np.median(res.n_iterations))
         summary["probe_used"] = res.parameters.get("probe_used")
-        if summary["probe_used"] == "unknown" and params.probe_band_hz is None:
+        src = res.parameters.get("probe_band_source")
+        summary["probe_band_source"] = src
+        if src == "detected":
+            summary["probe_band_hz"] = res.parameters.get("probe_band_detected_hz")
+            notes.append(f"probe acceleration restricted to the band(s) found in the data: "
+                         f"{res.parameters.get('probe_band_reason')} (evidence in results.h5 "
+                         "attribute param_probe_band_evidence)")
+        elif res.parameters.get("probe_band_reason"):
+            notes.append(f"no probe band claimed: {res.parameters['probe_band_reason']}")
+        if summary["probe_used"] == "unknown" and src == "none":
             notes.append("the probe acceleration was left free at every frame, which is "
                          "nearly degenerate with the force (docs/identification.md): damping "
                          "and mass are unreliable at tracker noise; give --probe-band, a probe "

@@ -301,22 +301,28 @@ def _orth(B):
 
 
 def probe_basis(n_obs: int, dt_s: float, band_hz) -> np.ndarray:
-    """Orthonormal Fourier basis of the probe acceleration within ``band_hz = (lo, hi)``.
+    """Orthonormal Fourier basis of the probe acceleration within ``band_hz = (lo, hi)``
+    (or a sequence of such bands: the union of their frequencies).
 
     Restricting the unknown probe acceleration to the band where the probe actually
     moves (a tone from the vibrator, the absorber's residual) removes the near
     degeneracy between it and the excitation force (see docs/identification.md).
     """
-    lo, hi = (float(band_hz[0]), float(band_hz[1]))
+    bands = ([band_hz] if np.ndim(band_hz) == 1 else list(band_hz))
     t = np.arange(n_obs) * dt_s
     T = n_obs * dt_s
-    freqs = np.arange(np.ceil(lo * T), np.floor(hi * T) + 1) / T
-    freqs = freqs[freqs > 0]
+    idx = set()
+    dc = False
+    for band in bands:
+        lo, hi = (float(band[0]), float(band[1]))
+        idx.update(range(int(np.ceil(lo * T)), int(np.floor(hi * T)) + 1))
+        dc = dc or lo <= 0
+    freqs = np.array(sorted(i for i in idx if i > 0), dtype=float) / T
     if freqs.size == 0:
         raise ValueError(f"probe band {band_hz} Hz holds no frequency resolvable in "
                          f"{T:g} s; widen it to at least 1/T = {1 / T:g} Hz")
     cols = [np.cos(2 * np.pi * f * t) for f in freqs] + [np.sin(2 * np.pi * f * t) for f in freqs]
-    if lo <= 0:
+    if dc:
         cols.append(np.ones(n_obs))
     return _orth(np.stack(cols, axis=1))
 

@@ -1,0 +1,204 @@
+"""Finding the band(s) an unknown probe moves in, from the tracked motion alone.
+
+Tracking measures motion relative to the probe, ``y_i = x_i - x_cs``: the probe's own
+motion is a component **common to every node, with equal amplitude and phase**. The
+tissue's motion, driven through the chain by the force, is not: its amplitude falls with
+depth. And the compression ``d = y_0 - y_{n-1}`` holds no probe motion at all.
+
+Per frequency, the cross-spectral matrix of the nodes' relative motion is conditioned on
+``d`` (Welch estimates, pooled over every line: the probe is the same for all of them):
+
+    S_c = S_yy - S_yd S_dd^-1 S_dy.
+
+With a single force driving the tissue, the tissue's part is coherent with ``d`` and
+removed; what is left is the probe's motion that is *not* coherent with the force,
+``P 1 1^T``, plus the tracking noise, ``s2 I``. Hence, with ``n`` nodes,
+
+    P(f)  = (1' S_c 1 - tr S_c) / (n (n - 1))     (common power, noise-free estimate)
+    s2(f) = (tr S_c - 1' S_c 1 / n) / (n - 1)     (per-node incoherent power)
+    share(f) = (1' S_c 1 / n) / tr S_c            (1: pure common mode; 1/n: white noise)
+
+A bin is the probe's when ``share >= min_share`` and ``P`` is at least ``min_snr_db``
+above the median of ``s2`` over all bins (the noise floor). Adjacent bins merge into a
+band, widened by the spectral window's half-width each side (leakage). A band is claimed
+only if there are at most ``max_bands`` of them, each at most ``max_width_hz`` wide:
+common motion over a wide band is not a vibrator's tone, and restricting the probe to it
+would not remove the near degeneracy anyway.
+
+What this cannot see: probe motion *coherent with the force* (a probe pushed back by the
+vibrator's reaction) is removed with the tissue by the conditioning and looks like tissue;
+only the model can tell it apart. :func:`band_residual_check` tests the claim afterwards
+on the banded fit's residual (ratio form: an unmodelled probe acceleration is common to
+every row, the acceleration noise is not).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import signal
+
+
+@dataclass(frozen=True)
+class ProbeBandDecision:
+    """The outcome of :func:`detect_probe_band`.
+
+    Attributes
+    ----------
+    bands_hz : tuple of (lo, hi)
+        Claimed bands (empty: none claimed).
+    reason : str
+        One sentence: why these bands, or why none.
+    evidence : dict
+        Per claimed (or strongest rejected) peak: centre (Hz), common power (m^2 per bin),
+        SNR over the noise floor (dB), common share; plus the spectral resolution and the
+        counts used. JSON-serialisable.
+    """
+    bands_hz: tuple
+    reason: str
+    evidence: dict = field(default_factory=dict)
+
+    @property
+    def claimed(self) -> bool:
+        return len(self.bands_hz) > 0
+
+
+def common_mode_spectrum(y, fs_hz, *, segment_s=None):
+    """Conditioned common-mode spectrum of relative motion ``y (n_frames, n_lines, n_nodes)``.
+
+    Returns ``(f_hz, P, s2, share, nperseg)``: the common power and per-node incoherent
+    power (m^2/Hz, summed over lines) and the common share, per Welch bin.
+    """
+    y = np.asarray(y, dtype=float)
+    n_frames, n_lines, n = y.shape
+    T = n_frames / fs_hz
+    seg_s = min(4.0, T / 4.0) if segment_s is None else float(segment_s)
+    nper = max(16, min(n_frames // 2, int(round(seg_s * fs_hz))))
+    y = y - y.mean(axis=0)
+    d = y[:, :, 0] - y[:, :, -1]
+    kw = dict(fs=fs_hz, nperseg=nper, noverlap=nper // 2, window="blackmanharris", detrend=False,
+              axis=0)
+    f, Sdd = signal.csd(d, d, **kw)                              # (n_f, n_lines)
+    Syy = np.empty((f.size, n_lines, n, n), dtype=complex)
+    Syd = np.empty((f.size, n_lines, n), dtype=complex)
+    for i in range(n):
+        _, Syd[:, :, i] = signal.csd(y[:, :, i], d, **kw)
+        for j in range(i, n):
+            _, s = signal.csd(y[:, :, i], y[:, :, j], **kw)
+            Syy[:, :, i, j] = s
+            Syy[:, :, j, i] = np.conj(s)
+    Sdd = np.real(Sdd)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cond = Syy - np.einsum("fli,flj->flij", Syd, np.conj(Syd)) / Sdd[:, :, None, None]
+    cond = np.where(np.isfinite(cond), cond, 0.0).sum(axis=1)     # pooled over lines
+    tr = np.real(np.einsum("fii->f", cond))
+    tot = np.real(cond.sum(axis=(1, 2)))
+    P = (tot - tr) / (n * (n - 1))
+    s2 = (tr - tot / n) / (n - 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = np.where(tr > 0, tot / n / tr, 0.0)
+    return f, P, s2, share, nper
+
+
+def detect_probe_band(y, fs_hz, *, min_share=0.98, min_snr_db=20.0, min_prominence_db=20.0,
+                      edge_db=50.0, max_bands=3, max_width_hz=4.0, max_hz=None,
+                      segment_s=None) -> ProbeBandDecision:
+    """Decide the band(s) of the unknown probe's motion (see the module docstring).
+
+    Parameters
+    ----------
+    y : (n_frames, n_lines, n_nodes)
+        Tissue motion relative to the probe, metres (at least 3 nodes).
+    fs_hz : float
+        Frame rate.
+    min_share : float
+        Smallest common share (equal amplitude and phase across nodes) of a probe bin.
+    min_snr_db : float
+        Smallest common power over the noise floor, dB.
+    min_prominence_db : float
+        Smallest common power over its local median (within ``3 Hz`` or 8 bins each
+        side), dB: a tone stands out of whatever broadband common motion is left.
+    edge_db : float
+        A band holds the bins of a peak within ``edge_db`` of its maximum (the spectral
+        window's leakage below that is not probe motion), plus one bin each side.
+    max_bands, max_width_hz : int, float
+        Claim only narrowband motion: at most this many bands, each at most
+        ``max(max_width_hz, 8 resolution)`` wide (after widening for leakage).
+    max_hz : float or None
+        Ignore bins above this (the derivative estimator's passband).
+    """
+    n_frames = np.shape(y)[0]
+    if n_frames < 64 or np.shape(y)[2] < 3:
+        return ProbeBandDecision((), f"{n_frames} frames of {np.shape(y)[2]} nodes are too few "
+                                     "to estimate the common-mode spectrum (need 64 frames, "
+                                     "3 nodes)", {})
+    f, P, s2, share, nper = common_mode_spectrum(y, fs_hz, segment_s=segment_s)
+    df = fs_hz / nper
+    use = f > 0
+    if max_hz is not None:
+        use &= f <= max_hz
+    floor = float(np.median(s2[f > 0])) if np.any(f > 0) else 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        snr_db = 10 * np.log10(np.maximum(P, 0) / floor) if floor > 0 else np.full_like(P, np.inf)
+    half = max(8, int(np.ceil(3.0 / df)))
+    Pp = np.maximum(P, floor * 1e-3 if floor > 0 else 1e-300)
+    local = np.array([np.median(Pp[max(i - half, 1):i + half + 1]) for i in range(f.size)])
+    prom_db = 10 * np.log10(Pp / local)
+    hit = use & (share >= min_share) & (snr_db >= min_snr_db) & (prom_db >= min_prominence_db)
+    ev = {"resolution_hz": float(df), "segment_frames": int(nper),
+          "noise_floor_m2_per_hz": floor, "min_share": float(min_share),
+          "min_snr_db": float(min_snr_db),
+          "min_prominence_db": float(min_prominence_db), "n_probe_bins": int(hit.sum())}
+    # peaks = runs of adjacent hit bins
+    runs = []
+    idx = np.flatnonzero(hit)
+    if idx.size:
+        start = prev = idx[0]
+        for i in idx[1:]:
+            if i != prev + 1:
+                runs.append((start, prev))
+                start = i
+            prev = i
+        runs.append((start, prev))
+    peaks = []
+    for a, b in runs:
+        sel = slice(a, b + 1)
+        k = a + int(np.argmax(P[sel]))
+        core = np.flatnonzero(P[sel] >= P[k] * 10 ** (-edge_db / 10)) + a
+        lo = max(f[core[0]] - df, 0.0)
+        hi = f[core[-1]] + df
+        peaks.append({"band_hz": [float(lo), float(hi)], "centre_hz": float(f[k]),
+                      "common_power_m2_per_hz": float(P[k]), "snr_db": float(snr_db[k]),
+                      "prominence_db": float(prom_db[k]), "share": float(share[k])})
+    # merge bands that overlap after widening
+    merged = []
+    for p in peaks:
+        if merged and p["band_hz"][0] <= merged[-1]["band_hz"][1]:
+            m = merged[-1]
+            m["band_hz"][1] = p["band_hz"][1]
+            if p["snr_db"] > m["snr_db"]:
+                m.update({key: p[key] for key in ("centre_hz", "common_power_m2_per_hz",
+                                                  "snr_db", "prominence_db", "share")})
+        else:
+            merged.append(dict(p, band_hz=list(p["band_hz"])))
+    ev["peaks"] = merged
+    if not merged:
+        best = int(np.argmax(np.where(use, snr_db, -np.inf))) if np.any(use) else 0
+        ev["strongest_bin"] = {"f_hz": float(f[best]), "snr_db": float(snr_db[best]),
+                               "prominence_db": float(prom_db[best]),
+                               "share": float(share[best])}
+        return ProbeBandDecision((), "no narrowband common-mode (equal-amplitude, in-phase) "
+                                     f"motion at least {min_snr_db:g} dB above the noise floor "
+                                     f"with share >= {min_share:g}", ev)
+    width_limit = max(float(max_width_hz), 8 * df)
+    ev["max_width_hz"] = width_limit
+    wide = [m for m in merged if m["band_hz"][1] - m["band_hz"][0] > width_limit]
+    if len(merged) > max_bands or wide:
+        return ProbeBandDecision((), f"common-mode motion in {len(merged)} band(s), "
+                                     f"{len(wide)} wider than {width_limit:g} Hz: broadband "
+                                     "probe motion, not a vibrator's tone; no band claimed", ev)
+    bands = tuple((m["band_hz"][0], m["band_hz"][1]) for m in merged)
+    txt = ", ".join(f"{lo:.3g}-{hi:.3g} Hz ({m['snr_db']:.0f} dB, share {m['share']:.3f})"
+                    for (lo, hi), m in zip(bands, merged))
+    return ProbeBandDecision(bands, f"probe band(s) found from the common-mode spectrum: {txt}",
+                             ev)
