@@ -96,6 +96,64 @@ def _dot(a0, line, p, w):
 
 
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
+def _xcorr(a0, line, p0, nl, w, buf):
+    """buf[k] = sum_i a0[i] line[p0 + k + i] for k < nl (float32 products and sums).
+
+    Lags in blocks of 8 (then 4, then 1): one pass over the window loads each a0[i]
+    once for the 8 lags of a block and keeps 8 vector accumulators, so the loads of a0
+    and the horizontal sums are shared (a block may run past ``nl`` while it stays on
+    the line; the extra lags are dropped)."""
+    n = line.size
+    k = 0
+    while k < nl:
+        left = nl - k
+        if left > 4 and p0 + k + 7 + w <= n:
+            seg = line[p0 + k:p0 + k + w + 7]
+            c0 = c1 = c2 = c3 = c4 = c5 = c6 = c7 = np.float32(0.0)
+            for i in range(w):
+                a = a0[i]
+                c0 += a * seg[i]
+                c1 += a * seg[i + 1]
+                c2 += a * seg[i + 2]
+                c3 += a * seg[i + 3]
+                c4 += a * seg[i + 4]
+                c5 += a * seg[i + 5]
+                c6 += a * seg[i + 6]
+                c7 += a * seg[i + 7]
+            buf[k] = c0
+            buf[k + 1] = c1
+            buf[k + 2] = c2
+            buf[k + 3] = c3
+            buf[k + 4] = c4
+            if left > 5:
+                buf[k + 5] = c5
+            if left > 6:
+                buf[k + 6] = c6
+            if left > 7:
+                buf[k + 7] = c7
+            k += 8
+        elif left > 1 and p0 + k + 3 + w <= n:
+            seg = line[p0 + k:p0 + k + w + 3]
+            c0 = c1 = c2 = c3 = np.float32(0.0)
+            for i in range(w):
+                a = a0[i]
+                c0 += a * seg[i]
+                c1 += a * seg[i + 1]
+                c2 += a * seg[i + 2]
+                c3 += a * seg[i + 3]
+            buf[k] = c0
+            buf[k + 1] = c1
+            if left > 2:
+                buf[k + 2] = c2
+            if left > 3:
+                buf[k + 3] = c3
+            k += 4
+        else:
+            buf[k] = _dot(a0, line, p0 + k, w)
+            k += 1
+
+
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
 def _window_sums(line, p0, w):
     seg = line[p0:p0 + w]
     sb = 0.0
@@ -123,8 +181,7 @@ def _scan(a0, ea, line, s, w, lo, hi, buf, eb):
     with the post-frame window sums slid one sample per lag (``eb`` is scratch)."""
     nl = hi - lo + 1
     p0 = s + lo
-    for k in range(nl):
-        buf[k] = _dot(a0, line, p0 + k, w)
+    _xcorr(a0, line, p0, nl, w, buf)
     sb, sb2 = _window_sums(line, p0, w)
     for k in range(nl):
         e = sb2 - sb * sb / w
