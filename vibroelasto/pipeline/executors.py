@@ -33,7 +33,10 @@ def _init_worker(threads: int = 0) -> None:
     """Worker initializer: share the cores among the workers (``threads`` Numba threads
     each, 0: Numba's default), and die with the coordinating process."""
     if threads:
-        _set_numba_threads(threads)
+        if "numba" not in sys.modules:   # before the first import: applies to every thread
+            os.environ["NUMBA_NUM_THREADS"] = str(int(threads))
+        else:
+            _set_numba_threads(threads)
     _die_with_parent()
 
 
@@ -92,9 +95,11 @@ def dask_client(*, scheduler: str = "", workers: int = 0):
                               f"({exc}); start one with `dask scheduler` and workers with "
                               f"`dask worker {scheduler}`, or leave --scheduler out to run a "
                               "local cluster") from None
-    cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
-                           processes=True, host="127.0.0.1", dashboard_address=None,
-                           silence_logs=40)
+    n = workers or default_workers()
+    threads = max(1, default_workers() // n)   # share the cores among the workers' kernels
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                           host="127.0.0.1", dashboard_address=None, silence_logs=40,
+                           env={"NUMBA_NUM_THREADS": str(threads)})
     client = Client(cluster)
     client._vibroelasto_cluster = cluster  # closed with the client below
     return client
@@ -133,10 +138,6 @@ def run_dask(fn: Callable, tasks: Iterable, *, scheduler: str = "", workers: int
 
     try:
         check_worker_versions(client)
-        cluster = getattr(client, "_vibroelasto_cluster", None)
-        if cluster is not None:   # our local cluster: share the cores among its workers
-            n = len(client.scheduler_info().get("workers", {})) or 1
-            client.run(_set_numba_threads, max(1, default_workers() // n))
         futures = client.map(fn, tasks, pure=False)
         by_key = {f.key: t for f, t in zip(futures, tasks)}
         for fut in as_completed(futures):
