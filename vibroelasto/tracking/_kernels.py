@@ -178,22 +178,37 @@ def _scan(a0, ea, line, s, w, lo, hi, buf, eb):
     """buf[k] = rho(lo + k) for lags lo..hi (inclusive), zero-mean NCC
 
     rho(L) = sum (a - mean a) b / sqrt(Ea Eb), Eb = sum b^2 - (sum b)^2 / W,
-    with the post-frame window sums slid one sample per lag (``eb`` is scratch)."""
+    with the post-frame window sums slid one sample per lag (``eb`` is scratch of at
+    least 2 nl). The slide is split so that only the running sums are serial: the
+    per-lag increments and the normalisation are loops without dependences (they
+    vectorize), and the two running sums are independent one-add chains."""
     nl = hi - lo + 1
     p0 = s + lo
     _xcorr(a0, line, p0, nl, w, buf)
-    sb, sb2 = _window_sums(line, p0, w)
+    seg = line[p0:p0 + nl - 1 + w]
+    sb, sb2 = _window_sums(seg, 0, w)
+    # increments of sum b and sum b^2 from lag k to k + 1 (exact products of float32)
+    for k in range(nl - 1):
+        vin = np.float64(seg[k + w])
+        vout = np.float64(seg[k])
+        eb[k] = vin - vout
+        eb[nl + k] = vin * vin - vout * vout
+    for k in range(nl - 1):
+        d1 = eb[k]
+        d2 = eb[nl + k]
+        eb[k] = sb
+        eb[nl + k] = sb2
+        sb += d1
+        sb2 += d2
+    eb[nl - 1] = sb
+    eb[2 * nl - 1] = sb2
     for k in range(nl):
-        e = sb2 - sb * sb / w
+        s1 = eb[k]
+        s2 = eb[nl + k]
+        e = s2 - s1 * s1 / w
         # a window without variance gets a huge (finite) energy: rho = 0
-        eb[k] = e if (e > 1e-10 * sb2 and sb2 > 0.0) else 1e200
-        if k + 1 < nl:
-            vin = np.float64(line[p0 + k + w])
-            vout = np.float64(line[p0 + k])
-            sb += vin - vout
-            sb2 += vin * vin - vout * vout
-    for k in range(nl):
-        buf[k] = buf[k] / math.sqrt(ea * eb[k])
+        ok = (e > 1e-10 * s2) & (s2 > 0.0)
+        buf[k] = buf[k] / math.sqrt(ea * (e if ok else 1e200))
 
 
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
@@ -367,7 +382,7 @@ def track_block(prev, block, ref, base, total, prior, accumulate, w, half, max_h
     for li in nb.prange(n_lines):
         a0 = np.empty(w, np.float32)
         buf = np.empty(2 * max_half + 2, np.float64)
-        eb = np.empty(2 * max_half + 2, np.float64)
+        eb = np.empty(4 * max_half + 4, np.float64)
         vals = np.empty(table.shape[2], np.float64)
         shift = np.empty(n_win)
         rho = np.empty(n_win)
