@@ -135,3 +135,13 @@ def test_a_second_process_on_the_same_folder_is_refused(tmp_path, run_dir, small
         holder.communicate()     # reap it and close its pipe
     with folder_lock(work):     # free again once the holder died
         pass
+
+
+def test_a_deleted_optional_image_is_redrawn(tmp_path, run_dir, small_config):
+    out, run = run_dir
+    work = tmp_path / "copy"
+    shutil.copytree(out, work)
+    (work / "transfer_functions.png").unlink()        # listed in summary.json's products
+    again = run_scan(run["input"], work, small_config, progress=False)
+    assert [again["stages"][s]["ran"] for s in STAGES] == [False] * 4 + [True]
+    assert (work / "transfer_functions.png").is_file()

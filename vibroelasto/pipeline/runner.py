@@ -14,7 +14,8 @@ track          ``displacement.h5`` (tissue motion relative to the probe)
 compensate     ``compensated.h5`` (motion relative to the chosen reference)
 identify       ``results.h5`` (relative stiffness, coherence, ...)
 image          ``elastogram.png``, ``bmode.png``, ``strain.png``, ``coherence.png``,
-               ``report.html``, ``summary.json``
+               ``probe_motion.png``, ``report.html``, ``summary.json`` (and
+               ``transfer_functions.png`` for the transfer-function method)
 =============  ==========================================================
 """
 from __future__ import annotations
@@ -36,8 +37,8 @@ PRODUCTS = {
     "track": ("displacement.h5",),
     "compensate": ("compensated.h5",),
     "identify": ("results.h5",),
-    "image": ("elastogram.png", "bmode.png", "strain.png", "coherence.png", "report.html",
-              "summary.json"),
+    "image": ("elastogram.png", "bmode.png", "strain.png", "coherence.png", "probe_motion.png",
+              "report.html", "summary.json"),
 }
 ALL_PRODUCTS = tuple(p for s in STAGES for p in PRODUCTS[s])
 
@@ -153,7 +154,17 @@ def folder_lock(folder, *, what: str = "a pipeline run"):
 
 
 def stage_is_current(out, stage: str, key: StageKey) -> bool:
-    return all(key.matches(read_provenance(Path(out) / p)) for p in PRODUCTS[stage])
+    """Every product of ``stage`` in ``out`` exists and records ``key`` (for the image
+    stage also the optional ones its ``summary.json`` lists, such as the transfer plot)."""
+    out = Path(out)
+    names = list(PRODUCTS[stage])
+    if stage == "image" and (out / "summary.json").is_file():
+        try:
+            names += json.loads((out / "summary.json").read_text(encoding="utf-8")).get(
+                "products", [])
+        except (OSError, ValueError):
+            return False
+    return all(key.matches(read_provenance(out / p)) for p in dict.fromkeys(names))
 
 
 def run_scan(input_path, out_dir, config: PipelineConfig | None = None, *,
