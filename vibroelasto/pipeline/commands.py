@@ -31,6 +31,23 @@ def _load(args, extra=None):
     return load_config(args.config, overrides=overrides)
 
 
+def _os_errors_as_input_errors(handler):
+    """A file-system failure (permission denied, disk full) becomes one line, exit 1."""
+    import functools
+
+    @functools.wraps(handler)
+    def wrapped(args):
+        try:
+            return handler(args)
+        except OSError as exc:
+            from vibroelasto.errors import InputError
+
+            where = exc.filename or ""
+            raise InputError(f"{where}{': ' if where else ''}{exc.strerror or exc}") from None
+
+    return wrapped
+
+
 def register(sub) -> None:
     p = sub.add_parser("run", help="the whole pipeline on one scan",
                        description="Ingest, track, compensate, identify and image one RF file "
@@ -44,7 +61,7 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, required=True, metavar="DIR")
     p.add_argument("--force", action="store_true", help="rerun every stage")
     _config_args(p)
-    p.set_defaults(handler=_run)
+    p.set_defaults(handler=_os_errors_as_input_errors(_run))
 
     p = sub.add_parser("batch", help="the pipeline over many scans (resumable)",
                        description="Run the pipeline over files, folders and glob patterns, "
@@ -66,7 +83,7 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true",
                    help="rerun every scan and stage, even those already done")
     _config_args(p)
-    p.set_defaults(handler=_batch)
+    p.set_defaults(handler=_os_errors_as_input_errors(_batch))
 
     p = sub.add_parser("demo", help="simulate the three-layer phantom and run the pipeline",
                        description="Simulate the default three-layer phantom (a stiff layer "
@@ -82,7 +99,7 @@ def register(sub) -> None:
                    help="length of the simulated scan in seconds (default 3; the 5-25 Hz "
                         "sweep spans it)")
     _config_args(p)
-    p.set_defaults(handler=_demo)
+    p.set_defaults(handler=_os_errors_as_input_errors(_demo))
 
     p = sub.add_parser("image", help="images and report from results.h5",
                        description="Draw the elastogram, coherence, B-mode and strain images "
@@ -93,7 +110,7 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="where the images go (default: the folder of results.h5)")
     _config_args(p)
-    p.set_defaults(handler=_image)
+    p.set_defaults(handler=_os_errors_as_input_errors(_image))
 
     p = sub.add_parser("config", help="print the default or the effective configuration",
                        description="Print the pipeline configuration as TOML: the defaults "
@@ -105,7 +122,7 @@ def register(sub) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    metavar="SECTION.KEY=VALUE")
     p.add_argument("--json", action="store_true", help="as JSON instead of TOML")
-    p.set_defaults(handler=_config)
+    p.set_defaults(handler=_os_errors_as_input_errors(_config))
 
 
 def _figures_lines(fig: dict) -> list[str]:
