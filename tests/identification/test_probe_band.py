@@ -93,12 +93,21 @@ def reaction():
             "reaction + tone": (x - (probe + tone)[:, None] + noise)[:, None, :]}, truth
 
 
-def test_broadband_reaction_driven_probe_claims_no_band(reaction):
-    cases, _ = reaction
-    dec = detect_probe_band(cases["reaction"], 500.0)
-    # the reaction-driven probe is coherent with the force: the conditioning removes it
-    # with the tissue, nothing common and narrowband is left
-    assert not dec.claimed, dec.reason
+def test_reaction_driven_probe_band_holds_its_resonance_and_beats_free(reaction):
+    cases, truth = reaction
+    y = cases["reaction"]
+    dec = detect_probe_band(y, 500.0)
+    free = _errors(_identify(y, 500.0, method="msd-vp", probe="unknown"), truth)
+    assert dec.claimed, dec.reason
+    # the probe on the hand's spring (resonance sqrt(200 / 0.5) / 2 pi = 3.2 Hz) moves
+    # mostly near that resonance; its motion there is only partly coherent with the
+    # force at 1 Hz resolution, so the band is claimed: it must contain the
+    # resonance and the fit must be no worse than free
+    assert any(lo < 3.2 < hi for lo, hi in dec.bands_hz), dec.reason
+    band = _errors(_identify(y, 500.0, method="msd-vp"), truth)
+    for key in band:
+        assert band[key] <= free[key], (band, free)
+    assert band["stiffness"] < 0.02 and band["damping"] < 0.10 and band["mass"] < 0.25
 
 
 def test_tone_on_a_reaction_driven_probe_is_no_worse_than_free(reaction):

@@ -238,6 +238,7 @@ def _identify_msd(x, fs, params, probe_displacement_m, common):
     acs = None
     probe_mode = params.probe
     bands = None if params.probe_band_hz is None else (tuple(params.probe_band_hz),)
+    tones = ()
     band_info = {"probe_band_source": "given" if bands else "none"}
     if probe_mode == "auto":
         probe_mode = "unknown" if probe_displacement_m is None else "external"
@@ -248,7 +249,7 @@ def _identify_msd(x, fs, params, probe_displacement_m, common):
                          "probe_band_reason": dec.reason,
                          "probe_band_evidence": dec.evidence}
             if dec.claimed:
-                bands = dec.bands_hz
+                bands, tones = dec.bands_hz, dec.tones_hz
     if probe_mode == "external":
         if probe_displacement_m is None:
             raise SchemaError("probe='external' needs a probe displacement record, and the "
@@ -272,7 +273,7 @@ def _identify_msd(x, fs, params, probe_displacement_m, common):
                          "use more windows, probe='external', or method='tf'")
     basis = None
     if not known and bands is not None:
-        basis = _msd.probe_basis(n_used, dt, bands)
+        basis = _msd.probe_basis(n_used, dt, bands, tones_hz=tones)
     n_c = 0 if known else (n_used if basis is None else basis.shape[1])
     delay = int(round(params.iv_delay_s * fs)) if params.method == "msd-iv" else 0
     n_eq = (n_used - delay) * lay.nr

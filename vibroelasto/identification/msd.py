@@ -300,9 +300,15 @@ def _orth(B):
     return np.linalg.qr(B)[0]
 
 
-def probe_basis(n_obs: int, dt_s: float, band_hz) -> np.ndarray:
+def probe_basis(n_obs: int, dt_s: float, band_hz, *, tones_hz=()) -> np.ndarray:
     """Orthonormal Fourier basis of the probe acceleration within ``band_hz = (lo, hi)``
     (or a sequence of such bands: the union of their frequencies).
+
+    ``tones_hz`` adds, for each tone frequency, the four Slepian (DPSS, ``NW = 2``)
+    sequences modulated by its cosine and sine: a tone *between* the record's Fourier
+    frequencies ``k / T`` (12.3 Hz in 4 s) is then in the span, where the Fourier basis
+    alone would leak part of it (-35 dB 5 Hz away for a rectangular window) outside the
+    band, and a 1 mm tone's leak is far above the tracking noise.
 
     Restricting the unknown probe acceleration to the band where the probe actually
     moves (a tone from the vibrator, the absorber's residual) removes the near
@@ -324,7 +330,18 @@ def probe_basis(n_obs: int, dt_s: float, band_hz) -> np.ndarray:
     cols = [np.cos(2 * np.pi * f * t) for f in freqs] + [np.sin(2 * np.pi * f * t) for f in freqs]
     if dc:
         cols.append(np.ones(n_obs))
-    return _orth(np.stack(cols, axis=1))
+    if len(tones_hz):
+        from scipy.signal.windows import dpss
+
+        tapers = dpss(n_obs, 2.0, Kmax=4)
+        for f0 in tones_hz:
+            cols += [w * np.cos(2 * np.pi * f0 * t) for w in tapers]
+            cols += [w * np.sin(2 * np.pi * f0 * t) for w in tapers]
+    B = np.stack(cols, axis=1)
+    if not len(tones_hz):
+        return _orth(B)
+    u, sv, _ = np.linalg.svd(B, full_matrices=False)            # union of the spans
+    return u[:, sv > sv[0] * 1e-8]
 
 
 def _relative_se(lay, G, cost, dof, q, b, k):

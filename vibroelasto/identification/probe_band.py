@@ -47,6 +47,9 @@ class ProbeBandDecision:
     ----------
     bands_hz : tuple of (lo, hi)
         Claimed bands (empty: none claimed).
+    tones_hz : tuple of float
+        The strongest frequency of each band, refined on the 8x zero-padded periodogram
+        of the deepest node's relative motion (which the probe dominates there).
     reason : str
         One sentence: why these bands, or why none.
     evidence : dict
@@ -57,6 +60,7 @@ class ProbeBandDecision:
     bands_hz: tuple
     reason: str
     evidence: dict = field(default_factory=dict)
+    tones_hz: tuple = ()
 
     @property
     def claimed(self) -> bool:
@@ -78,21 +82,20 @@ def common_mode_spectrum(y, fs_hz, *, segment_s=None):
     d = y[:, :, 0] - y[:, :, -1]
     kw = dict(fs=fs_hz, nperseg=nper, noverlap=nper // 2, window="blackmanharris", detrend=False,
               axis=0)
-    f, Sdd = signal.csd(d, d, **kw)                              # (n_f, n_lines)
-    Syy = np.empty((f.size, n_lines, n, n), dtype=complex)
-    Syd = np.empty((f.size, n_lines, n), dtype=complex)
-    for i in range(n):
-        _, Syd[:, :, i] = signal.csd(y[:, :, i], d, **kw)
-        for j in range(i, n):
-            _, s = signal.csd(y[:, :, i], y[:, :, j], **kw)
-            Syy[:, :, i, j] = s
-            Syy[:, :, j, i] = np.conj(s)
-    Sdd = np.real(Sdd)
+    # only the trace and the sum of the conditioned matrix are needed:
+    #   tr S_c   = sum_i S_ii - sum_i |S_id|^2 / S_dd
+    #   1' S_c 1 = S_uu - |S_ud|^2 / S_dd,  u = sum_i y_i
+    u = y.sum(axis=2)
+    f, Sdd = signal.welch(d, **kw)                               # (n_f, n_lines)
+    _, Sii = signal.welch(y, **kw)                               # (n_f, n_lines, n)
+    _, Sid = signal.csd(y, d[:, :, None], **kw)
+    _, Suu = signal.welch(u, **kw)
+    _, Sud = signal.csd(u, d, **kw)
     with np.errstate(invalid="ignore", divide="ignore"):
-        cond = Syy - np.einsum("fli,flj->flij", Syd, np.conj(Syd)) / Sdd[:, :, None, None]
-    cond = np.where(np.isfinite(cond), cond, 0.0).sum(axis=1)     # pooled over lines
-    tr = np.real(np.einsum("fii->f", cond))
-    tot = np.real(cond.sum(axis=(1, 2)))
+        tr_l = Sii.sum(axis=2) - (np.abs(Sid) ** 2).sum(axis=2) / Sdd
+        tot_l = Suu - np.abs(Sud) ** 2 / Sdd
+    tr = np.where(np.isfinite(tr_l), tr_l, 0.0).sum(axis=1)     # pooled over lines
+    tot = np.where(np.isfinite(tot_l), tot_l, 0.0).sum(axis=1)
     P = (tot - tr) / (n * (n - 1))
     s2 = (tr - tot / n) / (n - 1)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -101,7 +104,7 @@ def common_mode_spectrum(y, fs_hz, *, segment_s=None):
 
 
 def detect_probe_band(y, fs_hz, *, min_share=0.98, min_snr_db=20.0, min_prominence_db=20.0,
-                      edge_db=50.0, max_bands=3, max_width_hz=4.0, max_hz=None,
+                      edge_db=20.0, max_bands=3, max_width_hz=4.0, max_hz=None,
                       segment_s=None) -> ProbeBandDecision:
     """Decide the band(s) of the unknown probe's motion (see the module docstring).
 
@@ -116,11 +119,13 @@ def detect_probe_band(y, fs_hz, *, min_share=0.98, min_snr_db=20.0, min_prominen
     min_snr_db : float
         Smallest common power over the noise floor, dB.
     min_prominence_db : float
-        Smallest common power over its local median (within ``3 Hz`` or 8 bins each
-        side), dB: a tone stands out of whatever broadband common motion is left.
+        Smallest common power over its local median (the ``3 Hz`` or 8 bins each side
+        beyond the window's main lobe of +-4 bins), dB: a tone stands out of whatever
+        broadband common motion is left.
     edge_db : float
-        A band holds the bins of a peak within ``edge_db`` of its maximum (the spectral
-        window's leakage below that is not probe motion), plus one bin each side.
+        A band holds the adjacent common-mode bins (share and SNR as above) within
+        ``edge_db`` of its peak, plus one bin each side; the peak's tone itself is held
+        whole by the Slepian sequences at its refined frequency (see ``tones_hz``).
     max_bands, max_width_hz : int, float
         Claim only narrowband motion: at most this many bands, each at most
         ``max(max_width_hz, 8 resolution)`` wide (after widening for leakage).
@@ -142,9 +147,26 @@ def detect_probe_band(y, fs_hz, *, min_share=0.98, min_snr_db=20.0, min_prominen
         snr_db = 10 * np.log10(np.maximum(P, 0) / floor) if floor > 0 else np.full_like(P, np.inf)
     half = max(8, int(np.ceil(3.0 / df)))
     Pp = np.maximum(P, floor * 1e-3 if floor > 0 else 1e-300)
-    local = np.array([np.median(Pp[max(i - half, 1):i + half + 1]) for i in range(f.size)])
-    prom_db = 10 * np.log10(Pp / local)
-    hit = use & (share >= min_share) & (snr_db >= min_snr_db) & (prom_db >= min_prominence_db)
+    ring = 4                          # Blackman-Harris main lobe: +-4 bins, left out
+    base = use & (share >= min_share) & (snr_db >= min_snr_db)
+    hit = np.zeros(f.size, dtype=bool)
+    for _ in range(max_bands + 2):
+        # a strong peak (with its main lobe) must not raise a weaker neighbour's local
+        # median: the bins already claimed are left out of it, and the test repeated
+        masked = hit.copy()
+        for j in np.flatnonzero(hit):
+            masked[max(j - ring, 0):j + ring + 1] = True
+        local = np.empty(f.size)
+        for i in range(f.size):
+            nb = np.r_[max(i - ring - half, 1):max(i - ring, 1), i + ring + 1:
+                       min(i + ring + half + 1, f.size)]
+            nb = nb[~masked[nb]]
+            local[i] = np.median(Pp[nb]) if nb.size else Pp[i]
+        prom_db = 10 * np.log10(Pp / local)
+        new = base & (prom_db >= min_prominence_db)
+        if np.array_equal(new | hit, hit):
+            break
+        hit |= new
     ev = {"resolution_hz": float(df), "segment_frames": int(nper),
           "noise_floor_m2_per_hz": floor, "min_share": float(min_share),
           "min_snr_db": float(min_snr_db),
@@ -164,9 +186,15 @@ def detect_probe_band(y, fs_hz, *, min_share=0.98, min_snr_db=20.0, min_prominen
     for a, b in runs:
         sel = slice(a, b + 1)
         k = a + int(np.argmax(P[sel]))
-        core = np.flatnonzero(P[sel] >= P[k] * 10 ** (-edge_db / 10)) + a
-        lo = max(f[core[0]] - df, 0.0)
-        hi = f[core[-1]] + df
+        # grow over the adjacent bins that are common mode too and within edge_db
+        keep = base & (P >= P[k] * 10 ** (-edge_db / 10))
+        c0, c1 = k, k
+        while c0 - 1 >= 0 and keep[c0 - 1]:
+            c0 -= 1
+        while c1 + 1 < f.size and keep[c1 + 1]:
+            c1 += 1
+        lo = max(f[c0] - df, 0.0)
+        hi = f[c1] + df
         peaks.append({"band_hz": [float(lo), float(hi)], "centre_hz": float(f[k]),
                       "common_power_m2_per_hz": float(P[k]), "snr_db": float(snr_db[k]),
                       "prominence_db": float(prom_db[k]), "share": float(share[k])})
@@ -198,7 +226,24 @@ def detect_probe_band(y, fs_hz, *, min_share=0.98, min_snr_db=20.0, min_prominen
                                      f"{len(wide)} wider than {width_limit:g} Hz: broadband "
                                      "probe motion, not a vibrator's tone; no band claimed", ev)
     bands = tuple((m["band_hz"][0], m["band_hz"][1]) for m in merged)
+    tones = _refine_tones(np.asarray(y, float), fs_hz, bands)
+    for m, f0 in zip(merged, tones):
+        m["tone_hz"] = f0
     txt = ", ".join(f"{lo:.3g}-{hi:.3g} Hz ({m['snr_db']:.0f} dB, share {m['share']:.3f})"
                     for (lo, hi), m in zip(bands, merged))
     return ProbeBandDecision(bands, f"probe band(s) found from the common-mode spectrum: {txt}",
-                             ev)
+                             ev, tones)
+
+
+def _refine_tones(y, fs_hz, bands):
+    """Peak of the deepest node's 8x zero-padded Hann periodogram within each band."""
+    deep = y[:, :, -1] - y[:, :, -1].mean(axis=0)
+    n = deep.shape[0]
+    nfft = 8 * n
+    spec = (np.abs(np.fft.rfft(deep * np.hanning(n)[:, None], nfft, axis=0)) ** 2).sum(axis=1)
+    f = np.fft.rfftfreq(nfft, 1.0 / fs_hz)
+    out = []
+    for lo, hi in bands:
+        sel = (f >= lo) & (f <= hi)
+        out.append(float(f[sel][np.argmax(spec[sel])]) if sel.any() else 0.5 * (lo + hi))
+    return tuple(out)
