@@ -251,11 +251,26 @@ def _search(a0, ea, line, s, w, c, half, max_half, lmin, lmax, buf, widen_rho, e
 
 
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
-def _interp(table, q, vals, k):
-    acc = 0.0
-    for m in range(table.shape[2]):
-        acc += table[q, k, m] * vals[m]
-    return acc
+def _interp3(table, vals, k):
+    """rho, rho' and rho'' at row ``k`` of the table: one pass over the taps (a fixed
+    count for the default table, so the loop unrolls)."""
+    t0 = table[0, k]
+    t1 = table[1, k]
+    t2 = table[2, k]
+    f0 = f1 = f2 = 0.0
+    if t0.size == 2 * SINC_HALF + 1:
+        for m in range(2 * SINC_HALF + 1):
+            v = vals[m]
+            f0 += t0[m] * v
+            f1 += t1[m] * v
+            f2 += t2[m] * v
+    else:
+        for m in range(t0.size):
+            v = vals[m]
+            f0 += t0[m] * v
+            f1 += t1[m] * v
+            f2 += t2[m] * v
+    return f0, f1, f2
 
 
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
@@ -302,9 +317,7 @@ def _refine(a0, ea, line, s, w, buf, blo, bhi, bi, r0, lmin, lmax, estimator, ta
     for _ in range(2):
         k = min(max(int(round((t + 1.0) * nph)), 0), 2 * nph)
         tk = -1.0 + k / nph
-        f0 = _interp(table, 0, vals, k)
-        f1 = _interp(table, 1, vals, k)
-        f2 = _interp(table, 2, vals, k)
+        f0, f1, f2 = _interp3(table, vals, k)
         if f2 >= 0.0:
             break
         delta = min(max(-f1 / f2, -0.5), 0.5)
@@ -482,6 +495,7 @@ def track_block(prev, block, ref, base, total, prior, accumulate, w, half, max_h
                 any_bad = any_bad or b
             if replace and any_bad:
                 _replace(shift, bad, prior[li])
+            n_rec = n_exp = n_edge = n_zero = n_bad = 0
             for j in range(n_win):
                 if accumulate:
                     total[li, j] += shift[j]
@@ -493,12 +507,18 @@ def track_block(prev, block, ref, base, total, prior, accumulate, w, half, max_h
                 outlier_out[k, li, j] = bad[j]
                 replaced_out[k, li, j] = replace and bad[j]
                 f = flags[j]
-                counts[li, 0] += 1
-                counts[li, 1] += (f & FLAG_RECOVERED) != 0
-                counts[li, 2] += (f & FLAG_EXPANDED) != 0
-                counts[li, 3] += (f & FLAG_EDGE) != 0
-                counts[li, 4] += (f & FLAG_ZERO_VARIANCE) != 0
-                counts[li, 5] += bad[j]
+                n_rec += (f & FLAG_RECOVERED) != 0
+                n_exp += (f & FLAG_EXPANDED) != 0
+                n_edge += (f & FLAG_EDGE) != 0
+                n_zero += (f & FLAG_ZERO_VARIANCE) != 0
+                n_bad += bad[j]
+            # counted in registers, added once per line and frame
+            counts[li, 0] += n_win
+            counts[li, 1] += n_rec
+            counts[li, 2] += n_exp
+            counts[li, 3] += n_edge
+            counts[li, 4] += n_zero
+            counts[li, 5] += n_bad
 
 
 def warm_up() -> None:
