@@ -67,7 +67,7 @@ def test_stationary_probe_claims_no_band_and_reports_unsupported_parameters():
     assert not dec.claimed and "no narrowband" in dec.reason
     # what is left after conditioning on the compression is tissue motion whose amplitude
     # falls with depth: its common share stays below the 0.98 threshold
-    assert dec.evidence["strongest_bin"]["share"] < 0.98
+    assert dec.evidence["max_share_above_snr"] < 0.98
     res = _identify(y, fs, method="msd-vp")
     assert res.parameters["probe_band_source"] == "none"
     # free probe (degenerate): the fit's own standard errors say damping is unsupported

@@ -82,8 +82,19 @@ def _identify(args) -> int:
         if summary["probe_used"] == "unknown" and src == "none":
             notes.append("the probe acceleration was left free at every frame, which is "
                          "nearly degenerate with the force (docs/identification.md): damping "
-                         "and mass are unreliable at tracker noise; give --probe-band, a probe "
-                         "record, or use --method tf for stiffness")
+                         "and mass (and often stiffness) are unreliable at tracker noise, as "
+                         "with a stationary probe or one moving only with the force; give "
+                         "--probe-band, a probe record, or use --method tf for stiffness")
+        rse = res.relative_se or {}
+        worst = [np.nanmax(np.where(np.isfinite(rse[key]), rse[key], -np.inf), axis=1)
+                 for key in ("damping", "mass") if key in rse]
+        if worst and np.isfinite(np.max(worst)):
+            bad = np.max(worst, axis=0) > 0.1
+            summary["lines_mass_damping_unsupported"] = int(bad.sum())
+            if bad.any():
+                notes.append(f"on {int(bad.sum())} of {res.n_lines} lines the fit's relative "
+                             "standard error of damping or mass exceeds 0.1 "
+                             "(/relative_se): the data cannot support them there")
     summary["notes"] = notes
     if args.json:
         print_json(summary)

@@ -215,9 +215,13 @@ def detect_probe_band(y, fs_hz, *, min_share=0.98, min_snr_db=20.0, min_prominen
         ev["strongest_bin"] = {"f_hz": float(f[best]), "snr_db": float(snr_db[best]),
                                "prominence_db": float(prom_db[best]),
                                "share": float(share[best])}
+        strong = use & (snr_db >= min_snr_db)
+        ev["max_share_above_snr"] = float(share[strong].max()) if strong.any() else 0.0
         return ProbeBandDecision((), "no narrowband common-mode (equal-amplitude, in-phase) "
-                                     f"motion at least {min_snr_db:g} dB above the noise floor "
-                                     f"with share >= {min_share:g}", ev)
+                                     f"motion: no bin at least {min_snr_db:g} dB above the noise "
+                                     f"floor and {min_prominence_db:g} dB above its neighbours "
+                                     f"has a common share >= {min_share:g} (largest share "
+                                     f"{ev['max_share_above_snr']:.3f})", ev)
     width_limit = max(float(max_width_hz), 8 * df)
     ev["max_width_hz"] = width_limit
     wide = [m for m in merged if m["band_hz"][1] - m["band_hz"][0] > width_limit]
