@@ -202,13 +202,19 @@ def _scan(a0, ea, line, s, w, lo, hi, buf, eb):
         sb2 += d2
     eb[nl - 1] = sb
     eb[2 * nl - 1] = sb2
+    # rho = (num / Ea) / sqrt(Eb / Ea): both ratios are formed in float64 and are of
+    # order one, so the square root and the division (the costly part) run in float32,
+    # 8 lags per instruction; num is a float32 sum, so no precision is lost
+    inv = 1.0 / ea
     for k in range(nl):
         s1 = eb[k]
         s2 = eb[nl + k]
         e = s2 - s1 * s1 / w
         # a window without variance gets a huge (finite) energy: rho = 0
         ok = (e > 1e-10 * s2) & (s2 > 0.0)
-        buf[k] = buf[k] / math.sqrt(ea * (e if ok else 1e200))
+        q = np.float32((e if ok else 1e200) * inv)    # inf when huge: rho = 0
+        q = max(q, np.float32(1e-30))                 # never 0 / 0
+        buf[k] = np.float32(buf[k] * inv) / np.sqrt(q)
 
 
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
