@@ -4,6 +4,7 @@ Part A, thesis 5.1.4 set-up (6 masses, k/m = 3e5, k/b = 500, white noise to 15 H
 probe 15 Hz sine), 500 frames/s, 2000 frames, 0.3 um RMS tracking noise, several seeds:
 max relative error of stiffness, damping, mass and iterations of each estimator/solver.
 Part B, speed: 128 lines x 60 elements (61 nodes) x 2000 frames by TF and by MSD.
+Part C, the default run with no probe record (probe band detected) on the thesis presets.
 
 Run: .venv/bin/python benchmarks/identify.py [--quick] [--speed-only]
 
@@ -80,6 +81,43 @@ def part_a(seeds, amplitudes=(1e-3, 0.2e-3)):
                   f"  it(dm<4.5e-3) {v[3]:4.0f}  it {v[4]:3.0f}  {v[5] * 1e3:6.1f} ms")
 
 
+def part_c(seeds):
+    """Default runs (probe="auto", no probe record) on the thesis presets + 0.3 um noise."""
+    from vibroelasto.data import thesis_preset
+    from vibroelasto.identification.probe_band import detect_probe_band
+
+    print("C. default run without a probe record (probe auto: band detected from the "
+          f"common-mode spectrum), thesis presets, 1 kHz, 10 s, 0.3 um noise; median over "
+          f"{len(seeds)} seeds of max |error| (k, b, m); bands found")
+    for name, amp in (("5.1.4-1mm", None), ("5.1.4-0.2mm", None), ("5.2.2", None),
+                      ("5.1.4-1mm", 0.0)):
+        label = name if amp is None else f"{name}, stationary probe"
+        rows = {}
+        bands = []
+        for seed in seeds:
+            cm = thesis_preset(name, seed=seed, probe_amplitude_m=amp)
+            rng = np.random.default_rng(100 + seed)
+            y = cm.relative_displacement_m + 0.3e-6 * rng.standard_normal(
+                cm.relative_displacement_m.shape)
+            y = y[:, None, :]
+            m, b, k = cm.mass_kg, cm.damping_n_s_per_m, cm.stiffness_n_per_m
+            truth = {"stiffness": k[:5] / k[0], "damping": b[:5] / k[0], "mass": m[1:5] / k[0]}
+            bands.append(detect_probe_band(y, 1 / cm.dt_s).bands_hz)
+            for method in ("msd-vp", "msd-ls", "msd-iv"):
+                res = identify_array(y, frame_rate_hz=1 / cm.dt_s, depth_m=np.arange(6) * 1e-3,
+                                     params=IdentificationParams(method=method))
+                e = [float(np.max(np.abs(res.stiffness[0] / truth["stiffness"] - 1))),
+                     float(np.max(np.abs(res.damping[0] / truth["damping"] - 1))),
+                     float(np.max(np.abs(res.mass[0, 1:] / truth["mass"] - 1)))]
+                rows.setdefault(method, []).append(e)
+        print(f"  {label}: bands {sorted(set(bands))}")
+        for method, vals in rows.items():
+            v = np.median(np.array(vals), axis=0)
+            worst = np.max(np.array(vals), axis=0)
+            print(f"    {method}  k {v[0]:7.2%}  b {v[1]:8.1%}  m {v[2]:8.1%}   (worst seed: "
+                  f"k {worst[0]:.2%} b {worst[1]:.1%} m {worst[2]:.1%})")
+
+
 def image_motion(n_lines=128, n_nodes=61, n_frames=2000, fs=500.0, seed=0):
     """Distinct chains for 8 lines, tiled to n_lines with independent tracking noise."""
     rng = np.random.default_rng(seed)
@@ -107,7 +145,8 @@ def part_b(n_lines):
                           ("msd-vp probe band", IdentificationParams(method="msd-vp",
                                                                      probe_band_hz=(14, 16))),
                           ("msd-ls probe band", IdentificationParams(method="msd-ls",
-                                                                     probe_band_hz=(14, 16)))):
+                                                                     probe_band_hz=(14, 16))),
+                          ("msd-vp auto band", IdentificationParams(method="msd-vp"))):
         t0 = time.perf_counter()
         res = identify_array(x, frame_rate_hz=500.0, depth_m=depth, params=params)
         el = time.perf_counter() - t0
@@ -123,4 +162,5 @@ if __name__ == "__main__":
     quick = "--quick" in sys.argv
     if "--speed-only" not in sys.argv:
         part_a(seeds=range(2) if quick else range(5))
+        part_c(seeds=range(2) if quick else range(5))
     part_b(n_lines=16 if quick else 128)

@@ -61,17 +61,22 @@ def test_default_run_meets_the_targets_without_a_probe_record(name, method):
     assert res.converged.all()
 
 
-def test_stationary_probe_claims_no_band_and_reports_unsupported_parameters():
-    y, fs, _ = _preset("5.1.4-1mm", seed=3, probe_amplitude_m=0.0)
+def test_stationary_probe_claims_no_band_and_is_taken_as_stationary():
+    y, fs, truth = _preset("5.1.4-1mm", seed=3, probe_amplitude_m=0.0)
     dec = detect_probe_band(y, fs)
     assert not dec.claimed and "no narrowband" in dec.reason
     # what is left after conditioning on the compression is tissue motion whose amplitude
     # falls with depth: its common share stays below the 0.98 threshold
-    assert dec.evidence["max_share_above_snr"] < 0.98
+    assert dec.evidence["max_share_above_snr"] < 0.98 and dec.evidence["peaks"] == []
     res = _identify(y, fs, method="msd-vp")
+    assert res.parameters["probe_used"] == "stationary"
     assert res.parameters["probe_band_source"] == "none"
-    # free probe (degenerate): the fit's own standard errors say damping is unsupported
-    assert np.nanmax(res.relative_se["damping"]) > 0.1
+    e = _errors(res, truth)
+    assert e["stiffness"] < 0.02 and e["damping"] < 0.10 and e["mass"] < 0.25, e
+    # the free model (the thesis's) on the same data: degenerate, and its own standard
+    # errors say damping is unsupported
+    free = _identify(y, fs, method="msd-vp", probe="unknown")
+    assert np.nanmax(free.relative_se["damping"]) > 0.1
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,7 @@ from vibroelasto.identification.probe_band import detect_probe_band
 from vibroelasto.identification.viscosity import fit_frequency_response
 
 METHODS = ("tf", "msd-ls", "msd-iv", "msd-vp")
-PROBES = ("auto", "unknown", "external", "rigid-boundary")
+PROBES = ("auto", "unknown", "external", "rigid-boundary", "stationary")
 NORMALISATION = ("relative to the stiffness of element 0 (nearest the probe; the thesis's "
                  "k_1 = 1): stiffness k_e/k_0, damping b_e/k_0 in s, mass m_e/k_0 in s^2")
 
@@ -45,13 +45,15 @@ class IdentificationParams:
         TF: also fit the chain's frequency response (damping, mass) where coherent.
     derivative : "kalman", "consistent" or "thesis"
         MSD: derivative estimator; ``cutoff_hz`` its bandwidth (Hz).
-    probe : "auto", "unknown", "external" or "rigid-boundary"
+    probe : "auto", "unknown", "external", "rigid-boundary" or "stationary"
         MSD: the probe acceleration is unknown (estimated per frame), taken from the
-        file's probe record, or from the deepest node taken as fixed in space; "auto"
+        file's probe record, from the deepest node taken as fixed in space, or zero
+        ("stationary"); "auto"
         (default) is "external" when a probe record is present, else "unknown" with the
         probe's band(s) found from the common-mode spectrum of the nodes' motion
         (:func:`~vibroelasto.identification.probe_band.detect_probe_band`) when the
-        evidence is strong, free at every frame otherwise; the decision and its evidence
+        evidence is strong, "stationary" when the spectrum shows no common-mode motion
+        above the noise at all, free at every frame otherwise; the decision and evidence
         are in ``parameters`` (``probe_band_source``, ``probe_band_detected_hz``,
         ``probe_band_reason``, ``probe_band_evidence``).
     probe_band_hz : (lo, hi) or None
@@ -250,6 +252,11 @@ def _identify_msd(x, fs, params, probe_displacement_m, common):
                          "probe_band_evidence": dec.evidence}
             if dec.claimed:
                 bands, tones = dec.bands_hz, dec.tones_hz
+            elif "peaks" in dec.evidence and not dec.evidence["peaks"]:
+                # no common-mode motion beyond the noise anywhere: the probe is taken as
+                # stationary (its motion coherent with the force, if any, is invisible
+                # to the spectrum and is then read as tissue; see docs/identification.md)
+                probe_mode = "stationary"
     if probe_mode == "external":
         if probe_displacement_m is None:
             raise SchemaError("probe='external' needs a probe displacement record, and the "
@@ -258,12 +265,14 @@ def _identify_msd(x, fs, params, probe_displacement_m, common):
         rec = np.asarray(probe_displacement_m, dtype=float)
         check_all_finite("probe_displacement_m", rec)
         acs = est(rec[:, None], dt).a[sl, 0]                    # filtered like the tissue
+    elif probe_mode == "stationary":
+        acs = np.zeros(n_frames - 2 * tr)
     elif probe_mode == "rigid-boundary":
         acs_lines = -kin.a[sl, :, -1]                            # a_cs = -a_{boundary, r}
     n_used = n_frames - 2 * tr
     lay = _msd.Layout(n_nodes)
     known = probe_mode != "unknown"
-    if probe_mode != "unknown":
+    if probe_mode not in ("unknown", "stationary") or params.probe == "stationary":
         band_info = {"probe_band_source": "none"}
     common = dict(common, parameters=dict(common["parameters"], probe_used=probe_mode,
                                           **band_info))

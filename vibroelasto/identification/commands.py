@@ -30,10 +30,11 @@ def register(sub) -> None:
     p.add_argument("--cutoff", type=float, default=20.0, metavar="HZ",
                    help="msd: derivative estimator bandwidth (default 20 Hz)")
     p.add_argument("--probe", choices=PROBES, default="auto",
-                   help="msd: probe acceleration unknown, from the file's record, or from the "
-                        "deepest node taken as fixed; auto (default): the record if the file "
-                        "has one, else unknown, restricted to the probe's band(s) when they "
-                        "are found in the data (common-mode spectrum)")
+                   help="msd: probe acceleration unknown, from the file's record, from the "
+                        "deepest node taken as fixed, or zero (stationary); auto (default): "
+                        "the record if the file has one, else unknown restricted to the "
+                        "probe's band(s) when they are found in the data (common-mode "
+                        "spectrum), stationary when no probe motion is seen there, else free")
     p.add_argument("--probe-band", type=float, nargs=2, metavar=("LO_HZ", "HI_HZ"),
                    help="msd: band the unknown probe motion lies in (default with --probe auto: "
                         "detected from the data, else free per frame)")
@@ -79,6 +80,11 @@ def _identify(args) -> int:
                          "attribute param_probe_band_evidence)")
         elif res.parameters.get("probe_band_reason"):
             notes.append(f"no probe band claimed: {res.parameters['probe_band_reason']}")
+        if summary["probe_used"] == "stationary" and params.probe == "auto":
+            notes.append("no probe motion above the noise in the common-mode spectrum: the "
+                         "probe was taken as stationary (probe motion coherent with the force "
+                         "cannot be seen there and would bias damping and mass; give a probe "
+                         "record or --probe-band if the probe is known to move)")
         if summary["probe_used"] == "unknown" and src == "none":
             notes.append("the probe acceleration was left free at every frame, which is "
                          "nearly degenerate with the force (docs/identification.md): damping "
