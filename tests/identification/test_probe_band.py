@@ -125,3 +125,16 @@ def test_tone_on_a_reaction_driven_probe_is_no_worse_than_free(reaction):
     for key in eb:
         assert eb[key] <= ef[key], (eb, ef)
     assert eb["stiffness"] < 0.02                               # issue target for k
+
+
+def test_tone_between_fourier_frequencies_is_held_by_the_slepian_sequences():
+    # a 1 mm tone at 12.3 Hz in a 4 s record falls between the Fourier frequencies k / T;
+    # without the Slepian sequences at the refined tone the damping error reached 180 %
+    from tests.identification._chain import thesis_motion
+    rel, _, truth, dt = thesis_motion(probe_amplitude_m=1e-3, probe_frequency_hz=12.3, seed=1)
+    y = rel[:, None, :]
+    dec = detect_probe_band(y, 1 / dt)
+    assert len(dec.tones_hz) == 1 and abs(dec.tones_hz[0] - 12.3) < 0.1   # 8x padded bins
+    res = _identify(y, 1 / dt, method="msd-vp")
+    e = _errors(res, truth)
+    assert e["stiffness"] < 0.02 and e["damping"] < 0.10 and e["mass"] < 0.25, e
