@@ -202,19 +202,33 @@ def _scan(a0, ea, line, s, w, lo, hi, buf, eb):
         sb2 += d2
     eb[nl - 1] = sb
     eb[2 * nl - 1] = sb2
-    # rho = (num / Ea) / sqrt(Eb / Ea): both ratios are formed in float64 and are of
-    # order one, so the square root and the division (the costly part) run in float32,
-    # 8 lags per instruction; num is a float32 sum, so no precision is lost
+    # rho = (num / Ea) / sqrt(Eb / Ea): both ratios are formed in float64; where Eb / Ea
+    # is within 1e+-30 (every real echo pair) the square root and the division (the
+    # costly part) run in float32, 8 lags per instruction (num is a float32 sum, so no
+    # precision is lost); a window without variance gets rho = 0; the rare ratio
+    # beyond float32's comfortable range is done in float64 in a second pass
     inv = 1.0 / ea
+    n_far = False
     for k in range(nl):
-        s1 = eb[k]
-        s2 = eb[nl + k]
-        e = s2 - s1 * s1 / w
-        # a window without variance gets a huge (finite) energy: rho = 0
-        ok = (e > 1e-10 * s2) & (s2 > 0.0)
-        q = np.float32((e if ok else 1e200) * inv)    # inf when huge: rho = 0
-        q = max(q, np.float32(1e-30))                 # never 0 / 0
-        buf[k] = np.float32(buf[k] * inv) / np.sqrt(q)
+        e, ok = _energy(eb[k], eb[nl + k], w)
+        q = e * inv
+        near = ok & (q > 1e-30) & (q < 1e30)
+        n_far |= ok & ((q <= 1e-30) | (q >= 1e30))
+        r = np.float32(buf[k] * inv) / np.sqrt(np.float32(q if near else 1.0))
+        buf[k] = r if near else (0.0 if not ok else buf[k])
+    if n_far:
+        for k in range(nl):
+            e, ok = _energy(eb[k], eb[nl + k], w)
+            q = e * inv
+            if ok and (q <= 1e-30 or q >= 1e30):
+                buf[k] = buf[k] / math.sqrt(ea * e)
+
+
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
+def _energy(s1, s2, w):
+    """Eb = sum b^2 - (sum b)^2 / W from the sums, and whether the window has variance."""
+    e = s2 - s1 * s1 / w
+    return e, (e > 1e-10 * s2) & (s2 > 0.0)
 
 
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
