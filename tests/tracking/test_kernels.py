@@ -73,3 +73,27 @@ def test_scan_ratio_beyond_float32_range_stays_exact():
     np.testing.assert_allclose(buf[:7], _numpy_ncc(pre, post, 200, range(-3, 4)), rtol=0,
                                atol=1e-5)
     assert buf[3] == pytest.approx(1.0, abs=1e-5)
+
+
+def test_lines_handed_out_dynamically_give_the_same_result_on_any_thread_count(vibrating):
+    # lines are independent and taken from a shared counter by whichever thread is free:
+    # the product must not depend on the thread count (construction: same input)
+    import numba
+
+    from tests.tracking.conftest import DZ_M
+    from tests.tracking.speckle import C_M_S, FS_HZ
+    from vibroelasto.tracking import TrackingParams, track
+
+    p = TrackingParams(window_m=W * DZ_M, chunk_frames=7)
+    rf = vibrating.rf[:30]
+    old = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = track(rf, fs_hz=FS_HZ, c_m_per_s=C_M_S, params=p)
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        many = track(rf, fs_hz=FS_HZ, c_m_per_s=C_M_S, params=p)
+    finally:
+        numba.set_num_threads(old)
+    assert np.array_equal(one.displacement_m, many.displacement_m)
+    assert np.array_equal(one.correlation, many.correlation)
+    assert np.array_equal(one.outlier, many.outlier)
