@@ -15,15 +15,17 @@ import sys
 from vibroelasto import __version__
 from vibroelasto.errors import ConfigError, InputError
 
-# Modules whose ``register(subparsers)`` adds subcommands, in the order --help lists them.
-COMMAND_MODULES = (
-    "vibroelasto.io.commands",
-    "vibroelasto.tracking.commands",
-    "vibroelasto.identification.commands",
-    "vibroelasto.controlsim.commands",
-    "vibroelasto.data.commands",
-    "vibroelasto.pipeline.commands",
-)
+# Modules whose ``register(subparsers)`` adds subcommands, in the order --help lists them,
+# with the subcommands each one adds: a command imports only its own module, so that
+# `vibroelasto info` does not pay for Numba and SciPy start-up it never uses.
+COMMAND_MODULES = {
+    "vibroelasto.io.commands": ("info", "convert"),
+    "vibroelasto.tracking.commands": ("track",),
+    "vibroelasto.identification.commands": ("identify",),
+    "vibroelasto.controlsim.commands": ("controlsim",),
+    "vibroelasto.data.commands": ("simulate",),
+    "vibroelasto.pipeline.commands": ("run", "batch", "demo", "image", "config"),
+}
 
 EXIT_OK, EXIT_INPUT, EXIT_USAGE = 0, 1, 2
 
@@ -35,12 +37,17 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="vibroelasto", description=__doc__.splitlines()[0])
+def build_parser(argv=None) -> argparse.ArgumentParser:
+    """The parser; with ``argv`` naming a known command, only that command's module is
+    imported (``--help`` and unknown commands import them all)."""
+    parser = _Parser(prog="vibroelasto", description="Ultrasound vibro-elastography: RF "
+                     "frames in; tracked motion, mechanical parameters and elastograms out.")
     parser.add_argument("--version", action="version", version=f"vibroelasto {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for name in COMMAND_MODULES:
+    first = next((a for a in (argv or ()) if not a.startswith("-")), None)
+    modules = [m for m, names in COMMAND_MODULES.items() if first in names] or COMMAND_MODULES
+    for name in modules:
         importlib.import_module(name).register(sub)
     return parser
 
@@ -62,7 +69,8 @@ def _json_default(o):
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     try:
         return int(args.handler(args) or EXIT_OK)
