@@ -95,8 +95,8 @@ def main() -> None:
         print(f"{r['absorber']:<9s} {r['probe_rms_um']:7.1f} um {f[0]:>8s} {f[1]:>8s} "
               f"{f[2]:>10s} {cnr:>6s} {lost:>13s}")
     print("\nerror: median of the scaled estimate over the layer / true value - 1 (one scale "
-          "factor for the whole image); CNR = sqrt(2 (m_t - m_b)^2 / (s_t^2 + s_b^2)), stiff "
-          "layer against the largest soft layer; lost windows: estimates flagged as outliers.")
+          "factor for the whole image); CNR = sqrt(2 (m_t - m_b)^2 / (s_t^2 + s_b^2)) of log10 "
+          "relative stiffness, stiff layer against the largest soft layer; lost windows: estimates flagged as outliers.")
 
 
 if __name__ == "__main__":
