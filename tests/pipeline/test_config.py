@@ -105,11 +105,14 @@ def test_file_hash_streams_in_chunks(tmp_path):
 
 
 def test_pipeline_defaults_apply_and_are_overridable():
-    from vibroelasto.identification import IdentificationParams
-    from vibroelasto.pipeline.config import PIPELINE_DEFAULTS
+    from vibroelasto.pipeline.config import PIPELINE_DEFAULTS, section_class
 
     d = default_config()
-    for key, value in PIPELINE_DEFAULTS["identify"].items():
-        assert getattr(d.identify, key) == value
-        assert getattr(IdentificationParams(), key) != value   # a real difference
+    for section, values in PIPELINE_DEFAULTS.items():
+        package_default = section_class(section)()
+        for key, value in values.items():
+            assert getattr(d.section(section), key) == value
+            assert getattr(package_default, key) != value   # a real difference
     assert load_config(overrides=["identify.node_stride=1"]).identify.node_stride == 1
+    assert load_config(overrides=["track.replace_outliers=false"]).track.replace_outliers \
+        is False

@@ -100,9 +100,12 @@ def _image(path, image, *, depth_m, lateral_m, title, label, cmap, dpi, metadata
     if norm is not None:  # log scale: plain numbers (0.5, 1, 2), not powers of ten
         from matplotlib.ticker import FuncFormatter
 
-        def minor(v, _):   # label 2 and 5 of each decade only, so labels never overlap
+        decades = np.log10(norm.vmax / norm.vmin)
+        shown = range(1, 10) if decades < 1 else (2, 3, 5) if decades < 2 else (2, 5)
+
+        def minor(v, _):   # label fewer minor ticks the more decades, so none overlap
             lead = int(f"{v:.0e}"[0]) if v > 0 else 0
-            return f"{v:.3g}" if lead in (2, 5) else ""
+            return f"{v:.3g}" if lead in shown else ""
 
         bar.ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
         bar.ax.yaxis.set_minor_formatter(FuncFormatter(minor))

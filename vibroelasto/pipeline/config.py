@@ -265,12 +265,18 @@ def build_section(cls, values: dict, *, prefix: str, where: str = "", base=None)
 
 
 #: Where the pipeline's defaults differ from the stage package's own (``Params()``), and why:
-#: the default excitation is a 5-25 Hz sweep (``vibroelasto simulate``, the thesis's 5 Hz
-#: and up), so the transfer functions are coherent from about 5 Hz: the band rule may look up
-#: to 10 Hz, still well below the first mode of a 4 cm column (about 20 Hz for 10 kPa);
-#: and chain elements of 4 tracking windows (3 mm with the default 1.5 mm, 50 % overlap
-#: windows) average the tracking jitter that makes single-window elements noisy.
-PIPELINE_DEFAULTS = {"identify": {"max_band_hz": 10.0, "node_stride": 4}}
+#: * track.replace_outliers: a window the tracker flags (lost near the moving probe face,
+#:   a false peak) is replaced from its neighbours on the line instead of entering the
+#:   element compressions, whose sum is the transfer functions' reference signal: one lost
+#:   window otherwise spoils the coherence of its whole line. The estimates stay flagged in
+#:   displacement.h5 (/outlier, /replaced) and are counted as lost windows in the report.
+#: * identify.max_band_hz: the default excitation is a 5-25 Hz sweep (``vibroelasto
+#:   simulate``), so the transfer functions are coherent from about 5 Hz: the band rule may
+#:   look up to 10 Hz, still below the first mode of a 4 cm column (about 20 Hz for 10 kPa);
+#: * identify.node_stride: chain elements of 4 tracking windows (3 mm with the default
+#:   1.5 mm, 50 % overlap windows) average the jitter that makes one-window elements noisy.
+PIPELINE_DEFAULTS = {"track": {"replace_outliers": True},
+                     "identify": {"max_band_hz": 10.0, "node_stride": 4}}
 
 
 def default_config() -> PipelineConfig:
