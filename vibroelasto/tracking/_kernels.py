@@ -12,9 +12,6 @@ import math
 
 import numba as nb
 import numpy as np
-from numba import types
-from numba.core import cgutils
-from numba.extending import intrinsic
 
 # Sub-sample estimators (the kernel's integer codes).
 NONE, PARABOLIC, COSINE, SINC = 0, 1, 2, 3
@@ -68,23 +65,6 @@ RIVAL = 0.1
 FASTMATH = {"reassoc", "contract", "nsz", "arcp"}
 
 COUNTS = ("estimates", "recovered", "expanded", "edge", "zero_variance", "outliers")
-
-
-@intrinsic
-def _fetch_add(typingctx, counter, inc):
-    """Atomically ``counter[0] += inc``; returns the value before (a work queue)."""
-    if not (isinstance(counter, types.Array) and counter.dtype == types.int64
-            and isinstance(inc, types.Integer)):
-        return None
-    sig = types.int64(counter, types.int64)
-
-    def codegen(context, builder, signature, args):
-        aryty = signature.args[0]
-        ary = context.make_array(aryty)(context, builder, args[0])
-        ptr = cgutils.get_item_pointer(context, builder, aryty, ary,
-                                       [context.get_constant(types.intp, 0)])
-        return builder.atomic_rmw("add", ptr, args[1], "monotonic")
-    return sig, codegen
 
 
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
@@ -412,7 +392,7 @@ def _replace(x, bad, fallback):
 @nb.njit(cache=True, parallel=True, nogil=True, fastmath=FASTMATH)
 def track_block(prev, block, ref, base, total, prior, accumulate, w, half, max_half,
                 guided_half, recover_rho, estimator, table, min_rho, jump, replace, dz,
-                disp_out, rho_out, outlier_out, replaced_out, counts, n_threads):
+                disp_out, rho_out, outlier_out, replaced_out, counts):
     """Track every window of every line through a block of frames.
 
     prev : (lines, samples) float32, the frame before ``block[0]``.
@@ -426,21 +406,13 @@ def track_block(prev, block, ref, base, total, prior, accumulate, w, half, max_h
     guided_half : lags either side of the window above's estimate; 0 = full search only.
     Outputs (frames, lines, windows): disp_out (total x dz, float32 metres), rho_out (peak
     NCC), outlier_out, replaced_out (bool); counts (lines, 6) int64 accumulates COUNTS.
-    n_threads : the number of Numba threads (``numba.get_num_threads()``; read outside
-        the kernel, so that it caches).
     Lines are independent, so each thread tracks whole lines through the block (one
     fork and join per block, not per frame).
     """
     n_frames = block.shape[0]
     n_lines, n = prev.shape
     n_win = base.size
-    # Numba's parallel loops are split statically (equal shares, whatever the chunk
-    # size): on a machine shared with other work, a thread that is descheduled holds up
-    # the join. So each worker (one per thread) takes the next untracked line from an
-    # atomic counter until none is left: lines are handed out dynamically.
-    n_workers = max(1, min(n_threads, n_lines))
-    next_line = np.zeros(1, np.int64)
-    for wk in nb.prange(n_workers):
+    for li in nb.prange(n_lines):
         a0 = np.empty(w, np.float32)
         buf = np.empty(2 * max_half + 2, np.float64)
         eb = np.empty(4 * max_half + 4, np.float64)
@@ -449,128 +421,124 @@ def track_block(prev, block, ref, base, total, prior, accumulate, w, half, max_h
         rho = np.empty(n_win)
         flags = np.zeros(n_win, np.uint8)
         bad = np.zeros(n_win, np.bool_)
-        while True:
-            li = _fetch_add(next_line, np.int64(1))
-            if li >= n_lines:
-                break
-            for k in range(n_frames):
-                line = block[k, li]
-                if not accumulate:
-                    pline = ref[li]
-                elif k == 0:
-                    pline = prev[li]
+        for k in range(n_frames):
+            line = block[k, li]
+            if not accumulate:
+                pline = ref[li]
+            elif k == 0:
+                pline = prev[li]
+            else:
+                pline = block[k - 1, li]
+            flags[:] = 0
+            above_ok = False
+            above = 0.0
+            for j in range(n_win):
+                if accumulate:
+                    pos = base[j] + int(round(total[li, j]))
+                    s = min(max(pos, 0), n - w)
+                    if s != pos:
+                        flags[j] = FLAG_EDGE      # the window's tissue has left the line
                 else:
-                    pline = block[k - 1, li]
-                flags[:] = 0
-                above_ok = False
-                above = 0.0
-                for j in range(n_win):
-                    if accumulate:
-                        pos = base[j] + int(round(total[li, j]))
-                        s = min(max(pos, 0), n - w)
-                        if s != pos:
-                            flags[j] = FLAG_EDGE      # the window's tissue has left the line
+                    s = base[j]
+                ea, raw = _prepare(pline, s, w, a0)
+                lmin = -s
+                lmax = n - w - s
+                if ea <= 1e-10 * raw or raw <= 0.0:
+                    shift[j] = prior[li, j]
+                    rho[j] = 0.0
+                    flags[j] |= FLAG_ZERO_VARIANCE
+                    above_ok = False
+                    continue
+                flag = 0
+                # guided: window above's estimate +- guided_half, no widening; otherwise (and
+                # as recovery when the guided peak is weak or on its edge) the full search
+                # centred on the temporal prior, widened while needed
+                guided_now = guided_half > 0 and above_ok
+                for attempt in range(2):
+                    if guided_now:
+                        c = min(max(int(round(above)), lmin), lmax)
+                        h0, h1, widen = guided_half, guided_half, -1.0
                     else:
-                        s = base[j]
-                    ea, raw = _prepare(pline, s, w, a0)
-                    lmin = -s
-                    lmax = n - w - s
-                    if ea <= 1e-10 * raw or raw <= 0.0:
-                        shift[j] = prior[li, j]
-                        rho[j] = 0.0
-                        flags[j] |= FLAG_ZERO_VARIANCE
-                        above_ok = False
+                        c = min(max(int(round(prior[li, j])), lmin), lmax)
+                        h0, h1, widen = half, max_half, min_rho
+                    bi, best, f2, blo, bhi = _search(a0, ea, line, s, w, c, h0, h1, lmin, lmax,
+                                                     buf, widen, eb)
+                    if guided_now and (best < recover_rho or f2 != 0):
+                        guided_now = False
+                        flag |= FLAG_RECOVERED
                         continue
-                    flag = 0
-                    # guided: window above's estimate +- guided_half, no widening; otherwise (and
-                    # as recovery when the guided peak is weak or on its edge) the full search
-                    # centred on the temporal prior, widened while needed
-                    guided_now = guided_half > 0 and above_ok
-                    for attempt in range(2):
-                        if guided_now:
-                            c = min(max(int(round(above)), lmin), lmax)
-                            h0, h1, widen = guided_half, guided_half, -1.0
-                        else:
-                            c = min(max(int(round(prior[li, j])), lmin), lmax)
-                            h0, h1, widen = half, max_half, min_rho
-                        bi, best, f2, blo, bhi = _search(a0, ea, line, s, w, c, h0, h1, lmin, lmax,
-                                                         buf, widen, eb)
-                        if guided_now and (best < recover_rho or f2 != 0):
-                            guided_now = False
-                            flag |= FLAG_RECOVERED
+                    flag |= f2
+                    break
+                if best <= 0.0:
+                    # every candidate is constant (or anti-correlated): no usable match
+                    shift[j] = prior[li, j]
+                    rho[j] = 0.0
+                    flags[j] |= flag | FLAG_ZERO_VARIANCE
+                    above_ok = False
+                    continue
+                # refine the integer peak; a peak straddling two lags can lose the integer
+                # argmax to a side lobe one RF period away, so every other local maximum
+                # within RIVAL of the best integer value is refined too, and the highest
+                # interpolated peak wins
+                top = best
+                cand = bi
+                frac, peak, f3 = 0.0, -2.0, 0
+                for lag in range(blo - 1, bhi):
+                    if lag >= blo:
+                        if estimator == NONE:
+                            break
+                        r = buf[lag - blo]
+                        if not (lag != cand and lag > blo and r > top - RIVAL
+                                and r >= buf[lag - blo - 1] and r >= buf[lag - blo + 1]):
                             continue
-                        flag |= f2
-                        break
-                    if best <= 0.0:
-                        # every candidate is constant (or anti-correlated): no usable match
-                        shift[j] = prior[li, j]
-                        rho[j] = 0.0
-                        flags[j] |= flag | FLAG_ZERO_VARIANCE
-                        above_ok = False
-                        continue
-                    # refine the integer peak; a peak straddling two lags can lose the integer
-                    # argmax to a side lobe one RF period away, so every other local maximum
-                    # within RIVAL of the best integer value is refined too, and the highest
-                    # interpolated peak wins
-                    top = best
-                    cand = bi
-                    frac, peak, f3 = 0.0, -2.0, 0
-                    for lag in range(blo - 1, bhi):
-                        if lag >= blo:
-                            if estimator == NONE:
-                                break
-                            r = buf[lag - blo]
-                            if not (lag != cand and lag > blo and r > top - RIVAL
-                                    and r >= buf[lag - blo - 1] and r >= buf[lag - blo + 1]):
-                                continue
-                        else:
-                            lag = cand          # first pass: the integer peak itself
-                            r = top
-                        fr2, pk2, f4 = _refine(a0, ea, line, s, w, buf, blo, bhi, lag, r, lmin,
-                                               lmax, estimator, table, vals)
-                        if pk2 > peak:
-                            bi, frac, peak, f3 = lag, fr2, pk2, f4
-                    best = peak
-                    shift[j] = bi + frac
-                    rho[j] = best
-                    flags[j] |= flag | f3
-                    above = bi + frac
-                    above_ok = best >= recover_rho
-                # quality: no variance, peak on the edge, low correlation, or a break of
-                # continuity (further than ``jump`` from the median of two neighbours each side)
-                any_bad = False
-                for j in range(n_win):
-                    b = (flags[j] & (FLAG_ZERO_VARIANCE | FLAG_EDGE)) != 0 or rho[j] < min_rho
-                    if not b and n_win > 1:
-                        b = abs(shift[j] - _median_neighbours(shift, j, n_win)) > jump
-                    bad[j] = b
-                    any_bad = any_bad or b
-                if replace and any_bad:
-                    _replace(shift, bad, prior[li])
-                n_rec = n_exp = n_edge = n_zero = n_bad = 0
-                for j in range(n_win):
-                    if accumulate:
-                        total[li, j] += shift[j]
                     else:
-                        total[li, j] = shift[j]
-                    prior[li, j] = shift[j]
-                    disp_out[k, li, j] = np.float32(total[li, j] * dz)
-                    rho_out[k, li, j] = np.float32(rho[j])
-                    outlier_out[k, li, j] = bad[j]
-                    replaced_out[k, li, j] = replace and bad[j]
-                    f = flags[j]
-                    n_rec += (f & FLAG_RECOVERED) != 0
-                    n_exp += (f & FLAG_EXPANDED) != 0
-                    n_edge += (f & FLAG_EDGE) != 0
-                    n_zero += (f & FLAG_ZERO_VARIANCE) != 0
-                    n_bad += bad[j]
-                # counted in registers, added once per line and frame
-                counts[li, 0] += n_win
-                counts[li, 1] += n_rec
-                counts[li, 2] += n_exp
-                counts[li, 3] += n_edge
-                counts[li, 4] += n_zero
-                counts[li, 5] += n_bad
+                        lag = cand          # first pass: the integer peak itself
+                        r = top
+                    fr2, pk2, f4 = _refine(a0, ea, line, s, w, buf, blo, bhi, lag, r, lmin,
+                                           lmax, estimator, table, vals)
+                    if pk2 > peak:
+                        bi, frac, peak, f3 = lag, fr2, pk2, f4
+                best = peak
+                shift[j] = bi + frac
+                rho[j] = best
+                flags[j] |= flag | f3
+                above = bi + frac
+                above_ok = best >= recover_rho
+            # quality: no variance, peak on the edge, low correlation, or a break of
+            # continuity (further than ``jump`` from the median of two neighbours each side)
+            any_bad = False
+            for j in range(n_win):
+                b = (flags[j] & (FLAG_ZERO_VARIANCE | FLAG_EDGE)) != 0 or rho[j] < min_rho
+                if not b and n_win > 1:
+                    b = abs(shift[j] - _median_neighbours(shift, j, n_win)) > jump
+                bad[j] = b
+                any_bad = any_bad or b
+            if replace and any_bad:
+                _replace(shift, bad, prior[li])
+            n_rec = n_exp = n_edge = n_zero = n_bad = 0
+            for j in range(n_win):
+                if accumulate:
+                    total[li, j] += shift[j]
+                else:
+                    total[li, j] = shift[j]
+                prior[li, j] = shift[j]
+                disp_out[k, li, j] = np.float32(total[li, j] * dz)
+                rho_out[k, li, j] = np.float32(rho[j])
+                outlier_out[k, li, j] = bad[j]
+                replaced_out[k, li, j] = replace and bad[j]
+                f = flags[j]
+                n_rec += (f & FLAG_RECOVERED) != 0
+                n_exp += (f & FLAG_EXPANDED) != 0
+                n_edge += (f & FLAG_EDGE) != 0
+                n_zero += (f & FLAG_ZERO_VARIANCE) != 0
+                n_bad += bad[j]
+            # counted in registers, added once per line and frame
+            counts[li, 0] += n_win
+            counts[li, 1] += n_rec
+            counts[li, 2] += n_exp
+            counts[li, 3] += n_edge
+            counts[li, 4] += n_zero
+            counts[li, 5] += n_bad
 
 
 def warm_up() -> None:
@@ -583,4 +551,4 @@ def warm_up() -> None:
     b = np.empty((1, 1, 1), np.bool_)
     track_block(pre, pre[None], pre, base, z.copy(), z.copy(), True, 8, 2, 4, 1, 0.5, SINC,
                 sinc_table(), 0.5, 1.0, False, 1.0, f32, f32.copy(), b, b.copy(),
-                np.zeros((1, len(COUNTS)), np.int64), 1)
+                np.zeros((1, len(COUNTS)), np.int64))

@@ -13,6 +13,7 @@ from vibroelasto.tracking.params import SampleGrid, TrackingParams, sample_grid
 from vibroelasto.tracking.result import Displacements
 
 _TABLE = K.sinc_table()
+LINES_PER_CHUNK = 4
 
 
 class FrameTracker:
@@ -71,16 +72,18 @@ class FrameTracker:
         block = np.ascontiguousarray(block, dtype=np.float32)
         if len(block) == 0:
             return
-        # the kernel hands lines out to its threads dynamically (one worker per thread,
-        # a shared line counter): a thread that the system delays does not hold up the
-        # block
-        K.track_block(self.prev, block, self.ref, g.starts, self.total, self.prior,
-                      p.mode == "accumulate", g.window, g.half, g.max_half,
-                      g.guided_half, float(p.recovery_correlation), self.estimator,
-                      _TABLE, float(p.min_correlation), float(g.jump),
-                      bool(p.replace_outliers), float(g.axial_step_m), disp_out,
-                      rho_out, outlier_out, replaced_out, self._counts,
-                      numba.get_num_threads())
+        # lines handed out to the threads in small chunks (dynamic): a thread that the
+        # system delays does not hold up the block
+        old = numba.set_parallel_chunksize(LINES_PER_CHUNK)
+        try:
+            K.track_block(self.prev, block, self.ref, g.starts, self.total, self.prior,
+                          p.mode == "accumulate", g.window, g.half, g.max_half,
+                          g.guided_half, float(p.recovery_correlation), self.estimator,
+                          _TABLE, float(p.min_correlation), float(g.jump),
+                          bool(p.replace_outliers), float(g.axial_step_m), disp_out,
+                          rho_out, outlier_out, replaced_out, self._counts)
+        finally:
+            numba.set_parallel_chunksize(old)
         self.prev = block[-1]
 
 
