@@ -72,8 +72,9 @@ class FrameTracker:
         block = np.ascontiguousarray(block, dtype=np.float32)
         if len(block) == 0:
             return
-        # lines handed out to the threads in small chunks (dynamic): a thread that the
-        # system delays does not hold up the block
+        # lines in chunks of LINES_PER_CHUNK; note that Numba still splits the chunks
+        # between the threads statically (equal shares), so this is not a dynamic
+        # schedule
         old = numba.set_parallel_chunksize(LINES_PER_CHUNK)
         try:
             K.track_block(self.prev, block, self.ref, g.starts, self.total, self.prior,
