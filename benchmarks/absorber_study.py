@@ -7,8 +7,9 @@ with the same excitation, scatterers and noise (same seed) for each absorber: ``
 ``passive``, ``dr``, ``pi``, and a clamped probe (no probe motion) as the reference the
 thesis compares with. Each scan goes through the default pipeline; the table gives, per
 absorber, the RMS probe displacement (truth), the relative-stiffness error of each layer,
-the CNR of the stiff layer against the soft background and the fraction of lost tracking
-windows. Definitions: see the report of any scan (docs/pipeline.md).
+the CNR of the stiff layer against the soft background, and the fraction of lost tracking
+windows (tracked once more without the pipeline's outlier replacement, so that the
+tracker's own losses are counted). Definitions: see the report of any scan (docs/pipeline.md).
 """
 from __future__ import annotations
 
@@ -39,6 +40,7 @@ def main() -> None:
     import h5py
 
     from vibroelasto.data import Excitation, simulate_scan
+    from vibroelasto.pipeline.config import load_config
     from vibroelasto.pipeline.demo import demo_scan_config
     from vibroelasto.pipeline.runner import run_scan
 
@@ -62,6 +64,9 @@ def main() -> None:
             scan = simulate_scan(sc, folder / "scan.h5", progress=False)
             t1 = time.perf_counter()
             run = run_scan(scan, folder, progress=False)
+            # the raw tracker's lost windows: the same scan tracked without replacement
+            raw = run_scan(scan, folder / "raw", load_config(
+                overrides={"track.replace_outliers": False}), progress=False)
             t2 = time.perf_counter()
             with h5py.File(scan) as f:
                 probe = f["truth/probe_displacement_m"][...]
@@ -71,7 +76,8 @@ def main() -> None:
                          "probe_rms_um": float(np.std(probe) * 1e6),
                          "errors": [r["relative_error"] for r in truth.get("regions", [])],
                          "cnr": truth.get("cnr"),
-                         "lost": fig["tracking"]["lost_window_fraction"],
+                         "lost": raw["figures"]["tracking"]["lost_window_fraction"],
+                         "flagged": fig["tracking"]["lost_window_fraction"],
                          "sim_s": t1 - t0, "run_s": t2 - t1})
             print(f"{absorber}: simulated in {t1 - t0:.1f} s, pipeline {t2 - t1:.1f} s",
                   flush=True)
@@ -84,7 +90,7 @@ def main() -> None:
           f"frames/s, {exc}, seed {args.seed}; default pipeline (identify: "
           "transfer functions)")
     head = (f"{'absorber':<9s} {'probe RMS':>10s} {'err top':>8s} {'err mid':>8s} "
-            f"{'err bottom':>10s} {'CNR':>6s} {'lost windows':>13s}")
+            f"{'err bottom':>10s} {'CNR':>6s} {'lost windows':>13s} {'flagged':>8s}")
     print(head)
     print("-" * len(head))
     for r in rows:
@@ -92,11 +98,15 @@ def main() -> None:
         f = [("n/a" if x is None else f"{x:+.1%}") for x in e]
         cnr = "n/a" if r["cnr"] is None else f"{r['cnr']:.2f}"
         lost = "n/a" if r["lost"] is None else f"{r['lost']:.3%}"
+        flagged = "n/a" if r["flagged"] is None else f"{r['flagged']:.2%}"
         print(f"{r['absorber']:<9s} {r['probe_rms_um']:7.1f} um {f[0]:>8s} {f[1]:>8s} "
-              f"{f[2]:>10s} {cnr:>6s} {lost:>13s}")
+              f"{f[2]:>10s} {cnr:>6s} {lost:>13s} {flagged:>8s}")
     print("\nerror: median of the scaled estimate over the layer / true value - 1 (one scale "
           "factor for the whole image); CNR = sqrt(2 (m_t - m_b)^2 / (s_t^2 + s_b^2)) of log10 "
-          "relative stiffness, stiff layer against the largest soft layer; lost windows: estimates flagged as outliers.")
+          "relative stiffness, stiff layer against the largest soft layer; lost windows: "
+          "estimates the tracker flags as outliers (tracked without replacement); flagged: the "
+          "same in the default pipeline, which replaces flagged estimates from their "
+          "neighbours and so flags more of those that follow.")
 
 
 if __name__ == "__main__":
