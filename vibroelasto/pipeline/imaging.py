@@ -29,7 +29,9 @@ DEFINITIONS = {
              "- log E_est)) over all elements (the estimate is relative: its scale is "
              "arbitrary). Elements whose extent crosses a boundary are left out.",
     "lost": "Lost tracking windows: the fraction of estimates (frames 1.., all lines and "
-            "windows) the tracker flagged as outliers (low correlation or broken continuity).",
+            "windows) the tracker flagged as outliers (low correlation or broken continuity); "
+            "with track.replace_outliers on (the pipeline's default) they were replaced from "
+            "their neighbours on the line, still flagged.",
 }
 
 
