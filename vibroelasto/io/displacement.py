@@ -12,12 +12,11 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 from vibroelasto.errors import SchemaError
-from vibroelasto.io.atomic import atomic_path
-from vibroelasto.io.native import open_hdf5, provenance_attrs
+from vibroelasto.io.native import (FrameBlockWriter, check_product_format, open_hdf5,
+                                   provenance_attrs)
 
 FORMAT_NAME = "vibroelasto.displacement"
 FORMAT_VERSION = 1
@@ -25,7 +24,7 @@ FIELDS = ("displacement_m", "correlation", "outlier")
 AXES = ("depth_m", "time_s", "lateral_m")
 
 
-class DisplacementWriter:
+class DisplacementWriter(FrameBlockWriter):
     """Write ``displacement.h5`` block by block of frames; the file appears at ``path``
     only when the ``with`` block ends without error and every frame was written."""
 
@@ -47,39 +46,29 @@ class DisplacementWriter:
         # the provenance attributes every product carries, completed by the caller's
         self.provenance = {**provenance_attrs(), **(provenance or {})}
         self.chunk_frames = max(1, min(int(chunk_frames), self.shape[0]))
-        self._written = np.zeros(self.shape[0], bool)
-        self._ctx = self.file = None
 
-    def __enter__(self):
-        self._ctx = atomic_path(self.path)
-        tmp = self._ctx.__enter__()
-        try:
-            f = self.file = h5py.File(tmp, "w")
-            f.attrs["format"] = FORMAT_NAME
-            f.attrs["format_version"] = FORMAT_VERSION
-            f.attrs["frame_rate_hz"] = self.frame_rate_hz
-            for k, v in self.provenance.items():
+    def _create(self, f) -> None:
+        f.attrs["format"] = FORMAT_NAME
+        f.attrs["format_version"] = FORMAT_VERSION
+        f.attrs["frame_rate_hz"] = self.frame_rate_hz
+        for k, v in self.provenance.items():
+            f.attrs[k] = v
+        if self.params is not None:
+            for k, v in self.params.attrs().items():
                 f.attrs[k] = v
-            if self.params is not None:
-                for k, v in self.params.attrs().items():
-                    f.attrs[k] = v
-            chunks = (self.chunk_frames,) + self.shape[1:]
-            self.ds = {name: f.create_dataset(name, shape=self.shape, dtype=dt, chunks=chunks,
-                                              fletcher32=True)
-                       for name, dt in (("displacement_m", "float32"),
-                                        ("correlation", "float32"), ("outlier", "bool"))}
-            self.ds["displacement_m"].attrs["units"] = "m"
-            self.ds["displacement_m"].attrs["axes"] = "frame, line, window"
-            for name in AXES:
-                f.create_dataset(name, data=getattr(self, name), fletcher32=True,
-                                 chunks=True).attrs["units"] = name.rsplit("_", 1)[1]
-            if self.probe is not None:
-                f.create_dataset("probe_displacement_m", data=self.probe, fletcher32=True,
-                                 chunks=True)
-        except BaseException as exc:
-            self._abort(exc)
-            raise
-        return self
+        chunks = (self.chunk_frames,) + self.shape[1:]
+        self.ds = {name: f.create_dataset(name, shape=self.shape, dtype=dt, chunks=chunks,
+                                          fletcher32=True)
+                   for name, dt in (("displacement_m", "float32"),
+                                    ("correlation", "float32"), ("outlier", "bool"))}
+        self.ds["displacement_m"].attrs["units"] = "m"
+        self.ds["displacement_m"].attrs["axes"] = "frame, line, window"
+        for name in AXES:
+            f.create_dataset(name, data=getattr(self, name), fletcher32=True,
+                             chunks=True).attrs["units"] = name.rsplit("_", 1)[1]
+        if self.probe is not None:
+            f.create_dataset("probe_displacement_m", data=self.probe, fletcher32=True,
+                             chunks=True)
 
     def write_block(self, first: int, displacement_m, correlation, outlier,
                     replaced=None) -> None:
@@ -97,30 +86,7 @@ class DisplacementWriter:
                 self.file.create_dataset("replaced", shape=self.shape, dtype="bool",
                                          chunks=self.ds["outlier"].chunks, fletcher32=True)
             self.file["replaced"][sl] = np.asarray(replaced, bool)
-        self._written[sl] = True
-
-    def _abort(self, exc) -> None:
-        if self.file is not None:
-            self.file.close()
-            self.file = None
-        ctx, self._ctx = self._ctx, None
-        if ctx is not None:
-            ctx.__exit__(type(exc), exc, exc.__traceback__)
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is None and not self._written.all():
-            exc = ValueError(f"{int((~self._written).sum())} of {self.shape[0]} frames were "
-                             f"never written to {self.path}; the file was not created")
-            self._abort(exc)
-            raise exc
-        if exc_type is not None:
-            self._abort(exc)
-            return False
-        self.file.close()
-        self.file = None
-        ctx, self._ctx = self._ctx, None
-        ctx.__exit__(None, None, None)
-        return False
+        self._mark_written(first, n)
 
 
 def write_displacement(path, disp, *, provenance: dict | None = None) -> Path:
@@ -159,15 +125,7 @@ def read_displacement(path):
 
     path = Path(path)
     with open_hdf5(path, kind="a displacement product") as f:
-        fmt = f.attrs.get("format")
-        fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
-        if fmt != FORMAT_NAME:
-            raise SchemaError(f"root attribute format={fmt!r}, expected {FORMAT_NAME!r}",
-                              path=path)
-        version = int(np.asarray(f.attrs.get("format_version", -1)).item())
-        if version != FORMAT_VERSION:
-            raise SchemaError(f"format_version={version} is not supported (this vibroelasto "
-                              f"reads version {FORMAT_VERSION})", path=path)
+        check_product_format(f, FORMAT_NAME, FORMAT_VERSION, path)
         missing = [n for n in FIELDS + AXES if n not in f]
         if missing or "frame_rate_hz" not in f.attrs:
             raise SchemaError(f"lacks {', '.join(missing or ['attribute frame_rate_hz'])}",

@@ -62,6 +62,70 @@ def _attr(f, name, path):
         raise SchemaError(f"root attribute {name}={value!r} is not a number", path=path) from None
 
 
+def check_product_format(f, name: str, version: int, path, *, fix: str = "") -> None:
+    """Raise a :class:`SchemaError` unless ``f`` is a ``name`` file of format ``version``."""
+    fmt = f.attrs.get("format")
+    fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+    if fmt != name:
+        raise SchemaError(f"root attribute format={fmt!r}, expected {name!r}", path=path)
+    got = int(np.asarray(f.attrs.get("format_version", -1)).item())
+    if got != version:
+        raise SchemaError(f"format_version={got} is not supported (this vibroelasto reads "
+                          f"version {version}){'; ' + fix if fix else ''}", path=path)
+
+
+class FrameBlockWriter:
+    """Base of the streaming HDF5 product writers: a context manager that writes into a
+    temporary file and moves it onto ``path`` only when the block ends without an error
+    and every frame was marked written. Subclasses set ``path`` and ``shape`` (frames
+    first) and implement ``_create(f)``, which lays out the new file."""
+
+    path: Path
+    shape: tuple
+
+    def __enter__(self):
+        self._written = np.zeros(self.shape[0], dtype=bool)
+        self._ctx = atomic_path(self.path)
+        tmp = self._ctx.__enter__()
+        self.file = None
+        try:
+            self.file = h5py.File(tmp, "w")
+            self._create(self.file)
+        except BaseException as exc:
+            self._abort(exc)
+            raise
+        return self
+
+    def _create(self, f) -> None:
+        raise NotImplementedError
+
+    def _mark_written(self, first: int, n: int) -> None:
+        self._written[first:first + n] = True
+
+    def _abort(self, exc) -> None:
+        if self.file is not None:
+            self.file.close()
+            self.file = None
+        ctx, self._ctx = self._ctx, None
+        if ctx is not None:
+            ctx.__exit__(type(exc), exc, exc.__traceback__)
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None and not self._written.all():
+            exc = ValueError(f"{int((~self._written).sum())} of {self.shape[0]} frames were "
+                             f"never written to {self.path}; the file was not created")
+            self._abort(exc)
+            raise exc
+        if exc_type is not None:
+            self._abort(exc)
+            return False
+        self.file.close()
+        self.file = None
+        ctx, self._ctx = self._ctx, None
+        ctx.__exit__(None, None, None)
+        return False
+
+
 def read_native(path) -> RFScan:
     """Open a native ``rf.h5``; the frames stay in the file and are read on demand."""
     path = Path(path)
@@ -74,14 +138,8 @@ def read_native(path) -> RFScan:
                               f"{FORMAT_NAME!r}, so not a native RF file (nor a UFF file with "
                               "a uff.beamformed_data group); a MATLAB v7.3 file must be "
                               "named .mat", path=path)
-        if fmt != FORMAT_NAME:
-            raise SchemaError(f"root attribute format={fmt!r}, expected {FORMAT_NAME!r}",
-                              path=path)
-        version = int(np.asarray(f.attrs.get("format_version", -1)).item())
-        if version != FORMAT_VERSION:
-            raise SchemaError(f"format_version={version} is not supported (this vibroelasto "
-                              f"reads version {FORMAT_VERSION}); convert it with the version "
-                              "that wrote it", path=path)
+        check_product_format(f, FORMAT_NAME, FORMAT_VERSION, path,
+                             fix="convert it with the version that wrote it")
         from vibroelasto.io.readers import safe_item
 
         ds = safe_item(f, "rf", path=path)
@@ -130,7 +188,7 @@ def _read_truth(f, path) -> Truth:
                  relative_modulus_depth_m=small["depth_m"], extra=extra)
 
 
-class NativeRFWriter:
+class NativeRFWriter(FrameBlockWriter):
     """Stream frames into a new native RF file, atomically.
 
     Use as a context manager; the file appears at ``path`` only when the block ends
@@ -159,28 +217,16 @@ class NativeRFWriter:
         self.metadata = {n: float(metadata[n]) for n in METADATA_FIELDS}
         self.provenance = provenance_attrs() if provenance is None else provenance
         self.n_truth_nodes = n_truth_nodes
-        self._written = np.zeros(self.shape[0], dtype=bool)
-        self._ctx = None
-        self.file = None
 
-    def __enter__(self):
-        self._ctx = atomic_path(self.path)
-        tmp = self._ctx.__enter__()
-        try:
-            self.file = h5py.File(tmp, "w")
-            f = self.file
-            f.attrs["format"] = FORMAT_NAME
-            f.attrs["format_version"] = FORMAT_VERSION
-            for k, v in self.metadata.items():
-                f.attrs[k] = v
-            for k, v in self.provenance.items():
-                f.attrs[k] = v
-            self.rf = f.create_dataset("rf", shape=self.shape, dtype=self.dtype,
-                                       chunks=(1,) + self.shape[1:], fletcher32=True)
-        except BaseException as exc:
-            self._abort(exc)
-            raise
-        return self
+    def _create(self, f) -> None:
+        f.attrs["format"] = FORMAT_NAME
+        f.attrs["format_version"] = FORMAT_VERSION
+        for k, v in self.metadata.items():
+            f.attrs[k] = v
+        for k, v in self.provenance.items():
+            f.attrs[k] = v
+        self.rf = f.create_dataset("rf", shape=self.shape, dtype=self.dtype,
+                                   chunks=(1,) + self.shape[1:], fletcher32=True)
 
     def write_frames(self, first: int, block) -> None:
         """Write frames ``first : first + len(block)``."""
@@ -193,7 +239,7 @@ class NativeRFWriter:
             if block.dtype.kind == "f":
                 block = np.clip(np.rint(block), info.min, info.max)
         self.rf[first:first + len(block)] = block.astype(self.dtype, copy=False)
-        self._written[first:first + len(block)] = True
+        self._mark_written(first, len(block))
 
     def write_array(self, name: str, data, *, chunk_frames: bool = False) -> None:
         """Write a whole dataset (``probe_displacement_m``, ``lateral_m``, ``truth/...``)."""
@@ -207,30 +253,6 @@ class NativeRFWriter:
         return self.file.create_dataset(
             "truth/node_displacement_m", shape=(self.shape[0], self.shape[1], int(n_nodes)),
             dtype=dtype, chunks=(1, self.shape[1], int(n_nodes)), fletcher32=True)
-
-    def _abort(self, exc) -> None:
-        if self.file is not None:
-            self.file.close()
-            self.file = None
-        ctx, self._ctx = self._ctx, None
-        if ctx is not None:
-            ctx.__exit__(type(exc), exc, exc.__traceback__)
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is None and not self._written.all():
-            missing = int((~self._written).sum())
-            exc = ValueError(f"{missing} of {self.shape[0]} frames were never written to "
-                             f"{self.path}; the file was not created")
-            self._abort(exc)
-            raise exc
-        if exc_type is not None:
-            self._abort(exc)
-            return False
-        self.file.close()
-        self.file = None
-        ctx, self._ctx = self._ctx, None
-        ctx.__exit__(None, None, None)
-        return False
 
 
 def write_native(path, scan: RFScan, *, dtype=None, chunk_frames: int = 32,

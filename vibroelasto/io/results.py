@@ -20,7 +20,7 @@ import numpy as np
 
 from vibroelasto.errors import SchemaError
 from vibroelasto.io.atomic import atomic_path
-from vibroelasto.io.native import open_hdf5, provenance_attrs
+from vibroelasto.io.native import check_product_format, open_hdf5, provenance_attrs
 
 FORMAT_NAME = "vibroelasto.results"
 FORMAT_VERSION = 1
@@ -80,15 +80,7 @@ def read_results(path):
 
     path = Path(path)
     with open_hdf5(path, kind="a results product") as f:
-        fmt = f.attrs.get("format")
-        fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
-        if fmt != FORMAT_NAME:
-            raise SchemaError(f"root attribute format={fmt!r}, expected {FORMAT_NAME!r}",
-                              path=path)
-        version = int(np.asarray(f.attrs.get("format_version", -1)).item())
-        if version != FORMAT_VERSION:
-            raise SchemaError(f"format_version={version} is not supported (this vibroelasto "
-                              f"reads version {FORMAT_VERSION})", path=path)
+        check_product_format(f, FORMAT_NAME, FORMAT_VERSION, path)
         missing = [n for n in REQUIRED if n not in f]
         if missing:
             raise SchemaError(f"lacks {', '.join('/' + n for n in missing)}", path=path)
