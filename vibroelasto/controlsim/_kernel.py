@@ -33,8 +33,10 @@ def _friction(rel_v, ff, fm):
 
 
 @njit(cache=True)
-def _deriv(x, fe, ec, kp_, ki_, pars, mode, has_act, has_lp, has_hp, dx):
-    """Fill dx with the state derivative; return (absorber acceleration, ec, friction)."""
+def _deriv(x, fe, ec, kp_, ki_, pars, mode, has_act, has_lp, has_hp, fixed, dx):
+    """Fill dx with the state derivative; return (absorber acceleration, ec, friction).
+
+    ``fixed``: the primary is held fixed (xp = vp = 0) and ``fe`` acts on the absorber mass."""
     xp, vp, xa, va, cur, y, q = x[0], x[1], x[2], x[3], x[4], x[5], x[6]
     dx[0] = vp
     dx[2] = 0.0
@@ -49,6 +51,8 @@ def _deriv(x, fe, ec, kp_, ki_, pars, mode, has_act, has_lp, has_hp, dx):
     rel_v = va - vp
     fric = _friction(rel_v, pars[FF], pars[FM])
     spring = pars[KA] * rel_x + pars[BA] * rel_v + fric  # force of the housing on the absorber, sign -
+    if fixed:
+        spring -= fe  # the external force acts on the absorber mass instead of the probe
     integ = q if has_hp else va
     if mode == MODE_PI:
         if has_lp:
@@ -70,7 +74,11 @@ def _deriv(x, fe, ec, kp_, ki_, pars, mode, has_act, has_lp, has_hp, dx):
     else:
         f_act = ec
     aa = (f_act - spring) / pars[MA]
-    dx[1] = (fe - pars[KP] * xp - pars[BP] * vp + spring - f_act) / pars[MP]
+    if fixed:
+        dx[0] = 0.0
+        dx[1] = 0.0
+    else:
+        dx[1] = (fe - pars[KP] * xp - pars[BP] * vp + spring - f_act) / pars[MP]
     dx[2] = va
     dx[3] = aa
     if has_lp:
@@ -95,10 +103,12 @@ def _delayed(hist, pos, i_now):
 
 @njit(cache=True)
 def run(force, m_sub, h, pars, mode, has_act, has_lp, has_hp, gain, delay, kp_arr, ki_arr,
-        out):
-    """Integrate from rest; out[k] = (xp, xa, ec, current, friction, actuator force) at sample k."""
+        out, x0, fixed):
+    """Integrate from the state x0 (rest but for the absorber's initial displacement/velocity;
+    the DR history before t = 0 is 0); out[k] = (xp, xa, ec, current, friction, actuator
+    force) at sample k. ``fixed``: the primary held fixed, the force on the absorber."""
     n = force.shape[0]
-    x = np.zeros(7)
+    x = x0.copy()
     xs = np.zeros(7)
     k1 = np.zeros(7)
     k2 = np.zeros(7)
@@ -122,7 +132,7 @@ def run(force, m_sub, h, pars, mode, has_act, has_lp, has_hp, gain, delay, kp_ar
                 elif i > 0:
                     # The unfiltered acceleration at this instant needs ec first: read stored values.
                     ec0 = g * _delayed(hist, i - tau_steps, i - 1)
-            aa, ec_used, fric = _deriv(x, fe, ec0, kpk, kik, pars, mode, has_act, has_lp, has_hp, k1)
+            aa, ec_used, fric = _deriv(x, fe, ec0, kpk, kik, pars, mode, has_act, has_lp, has_hp, fixed, k1)
             if mode == MODE_DR and not has_lp:
                 hist[i] = aa
             if j == 0:
@@ -135,14 +145,14 @@ def run(force, m_sub, h, pars, mode, has_act, has_lp, has_hp, gain, delay, kp_ar
             ech = g * _delayed(hist, i + 0.5 - tau_steps, i) if mode == MODE_DR else 0.0
             for c in range(7):
                 xs[c] = x[c] + 0.5 * h * k1[c]
-            _deriv(xs, fe, ech, kpk, kik, pars, mode, has_act, has_lp, has_hp, k2)
+            _deriv(xs, fe, ech, kpk, kik, pars, mode, has_act, has_lp, has_hp, fixed, k2)
             for c in range(7):
                 xs[c] = x[c] + 0.5 * h * k2[c]
-            _deriv(xs, fe, ech, kpk, kik, pars, mode, has_act, has_lp, has_hp, k3)
+            _deriv(xs, fe, ech, kpk, kik, pars, mode, has_act, has_lp, has_hp, fixed, k3)
             ec1 = g * _delayed(hist, i + 1.0 - tau_steps, i) if mode == MODE_DR else 0.0
             for c in range(7):
                 xs[c] = x[c] + h * k3[c]
-            _deriv(xs, fe, ec1, kpk, kik, pars, mode, has_act, has_lp, has_hp, k4)
+            _deriv(xs, fe, ec1, kpk, kik, pars, mode, has_act, has_lp, has_hp, fixed, k4)
             for c in range(7):
                 x[c] += h / 6.0 * (k1[c] + 2.0 * k2[c] + 2.0 * k3[c] + k4[c])
             i += 1

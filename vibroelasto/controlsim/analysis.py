@@ -145,3 +145,41 @@ def run_scenario(name: str, params: SystemParams, *, absorbers=("passive", "dr",
                                                           int(t_read / dt_s))]))
     return ScenarioResult(name=name, read_time_s=t_read, excitation=ex, motions=motions,
                           amplitude_m=amps)
+
+
+def transient_decay_rate(x, dt_s: float, frequency_hz: float, *, start_s: float, stop_s: float,
+                         steady_from_s: float, oscillating: bool = True) -> float:
+    """Decay rate (1/s, negative when decaying) of the transient left after removing the steady
+    sinusoid at ``frequency_hz``.
+
+    The steady sinusoid is fitted by least squares to ``x[t >= steady_from_s]`` (where the
+    transient has died out) and subtracted everywhere; its basis is cos, sin, t cos, t sin at
+    ``frequency_hz``, so that a slow drift of the tuned pair's amplitude or phase (the RK4
+    step's numerical damping of a marginal pair, about 5e-5 1/s for a DR run at 1e-4 s) is
+    followed to first order. On
+    ``[start_s, stop_s]`` the log of the residual's envelope is fitted by a straight line: for
+    an oscillating transient (a complex dominant root) through the local maxima of its
+    magnitude, which for a damped sinusoid ``e^{sigma t} cos(wd t + phi)`` lie exactly on
+    ``e^{sigma t}`` times a constant; for a real root (``oscillating=False``) through every
+    sample of ``log|r|``. The slope estimates the real part of the dominant root.
+    """
+    x = np.asarray(x, float)
+    t = np.arange(x.size) * dt_s
+    w = 2 * np.pi * frequency_hz
+    c, sn = np.cos(w * t), np.sin(w * t)
+    basis = np.stack([c, sn, t * c, t * sn], axis=1)
+    late = t >= steady_from_s
+    if late.sum() < 4:
+        raise ConfigError(f"{steady_from_s=} leaves fewer than 4 samples to fit the steady state")
+    coef, *_ = np.linalg.lstsq(basis[late], x[late], rcond=None)
+    r = np.abs(x - basis @ coef)
+    sel = np.flatnonzero((t >= start_s) & (t <= stop_s))
+    if oscillating:
+        rs = r[sel]
+        pk = np.flatnonzero((rs[1:-1] > rs[:-2]) & (rs[1:-1] >= rs[2:])) + 1
+        tt, yy = t[sel][pk], rs[pk]
+    else:
+        tt, yy = t[sel], r[sel]
+    if tt.size < 3:
+        raise ConfigError("the fit window holds fewer than 3 envelope points")
+    return float(np.polyfit(tt, np.log(yy), 1)[0])

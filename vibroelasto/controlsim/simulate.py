@@ -2,8 +2,13 @@
 simulator calls (:func:`probe_motion`).
 
 Sign convention: the force on the probe and every displacement share one axis, positive into
-the tissue (away from the probe face, deeper). The simulation starts from rest. The force is
-constant between its samples; outputs are the states at the sample instants ``k dt``.
+the tissue (away from the probe face, deeper). The simulation starts from rest (optionally with
+an initial absorber displacement). The force is constant between its samples; outputs are the
+states at the sample instants ``k dt``.
+
+``primary="fixed"`` holds the probe still (xp = 0): the absorber alone, its mass-spring-damper
+"trio" with the actuator and controller (thesis 4.1.2.1 and 4.1.3.1, Figs 4.2, 4.4, 4.5); the
+force then acts on the absorber mass.
 """
 from __future__ import annotations
 
@@ -20,6 +25,7 @@ from .params import SystemParams, named_parameters
 from .tuning import tune_dr, tune_pi
 
 ABSORBERS = ("none", "passive", "dr", "pi")
+PRIMARY = ("free", "fixed")
 _MODES = {"none": _kernel.MODE_NONE, "passive": _kernel.MODE_PASSIVE, "dr": _kernel.MODE_DR,
           "pi": _kernel.MODE_PI}
 
@@ -45,6 +51,7 @@ class ProbeMotion:
     force_n: np.ndarray                   # the force on the probe that was applied
     absorber: str
     step_s: float                         # RK4 sub-step used
+    primary: str = "free"                 # "fixed": the probe held still, force on the absorber
 
 
 def _controller_arrays(absorber, params, n, tune_frequency_hz, instantaneous_frequency_hz,
@@ -77,7 +84,10 @@ def probe_motion(force_on_probe_n, dt_s, *, absorber: str = "none",
                  params: SystemParams | None = None, tune_frequency_hz=None,
                  instantaneous_frequency_hz=None, tuning_params: SystemParams | None = None, max_step_s: float = DEFAULT_MAX_STEP_S,
                  branch: int = 1, pi_method: str = "exact",
-                 check_stability: bool = True) -> ProbeMotion:
+                 check_stability: bool = True, primary: str = "free",
+                 initial_absorber_displacement_m: float = 0.0,
+                 initial_absorber_velocity_m_per_s: float = 0.0,
+                 dr_gain_factor: float = 1.0) -> ProbeMotion:
     """Probe displacement driven by a force record on the probe.
 
     Parameters
@@ -104,7 +114,18 @@ def probe_motion(force_on_probe_n, dt_s, *, absorber: str = "none",
         equal RK4 sub-steps.
     check_stability : bool
         For "dr"/"pi", raise if a tuning frequency lies outside the combined system's
-        operational range (computed once per parameter set and cached).
+        operational range (computed once per parameter set and cached); with
+        ``primary="fixed"``, if the absorber alone has a right-half-plane root at a tuning
+        frequency (the nominal tuning, before ``dr_gain_factor``).
+    primary : {"free", "fixed"}
+        ``"fixed"``: the probe is held still (xp = 0) and ``force_on_probe_n`` acts on the
+        absorber mass: the absorber alone, as in thesis Figs 4.2, 4.4 and 4.5. Not with
+        ``absorber="none"``.
+    initial_absorber_displacement_m, initial_absorber_velocity_m_per_s : float
+        Absorber state at t = 0 (m, m/s), e.g. for a free-vibration run; the filters, the
+        integrator and the DR history start at 0 (the controller is switched on at t = 0).
+    dr_gain_factor : float
+        Multiplies the tuned DR gain (thesis Fig 4.2c: 1.05, a gain 5 % too high).
 
     Returns
     -------
@@ -112,6 +133,20 @@ def probe_motion(force_on_probe_n, dt_s, *, absorber: str = "none",
     """
     if absorber not in ABSORBERS:
         raise ConfigError(f"{absorber=} must be one of {', '.join(ABSORBERS)}")
+    if primary not in PRIMARY:
+        raise ConfigError(f"{primary=} must be one of {', '.join(PRIMARY)}")
+    if primary == "fixed" and absorber == "none":
+        raise ConfigError("primary='fixed' needs an absorber (passive, dr or pi): with the probe "
+                          "held still and no absorber nothing moves")
+    x0 = np.zeros(7)
+    x0[2] = float(initial_absorber_displacement_m)
+    x0[3] = float(initial_absorber_velocity_m_per_s)
+    check_all_finite("initial absorber state", x0)
+    if absorber == "none" and (x0[2] or x0[3]):
+        raise ConfigError("an initial absorber displacement/velocity needs an absorber")
+    g_fac = float(dr_gain_factor)
+    if not math.isfinite(g_fac):
+        raise ConfigError(f"{dr_gain_factor=} must be finite")
     params = named_parameters("thesis-ch3") if params is None else params
     if not isinstance(params, SystemParams):
         raise TypeError(f"params must be a SystemParams, not {type(params).__name__}")
@@ -127,7 +162,11 @@ def probe_motion(force_on_probe_n, dt_s, *, absorber: str = "none",
         raise TypeError(f"tuning_params must be a SystemParams, not {type(design).__name__}")
     gain, delay, kp, ki = _controller_arrays(absorber, design, n, tune_frequency_hz,
                                              instantaneous_frequency_hz, branch, pi_method)
-    if check_stability and absorber in ("dr", "pi") and n and tuning_params is None:
+    gain = gain * g_fac
+    if check_stability and absorber in ("dr", "pi") and n and primary == "fixed":
+        _check_absorber_alone(params, absorber, instantaneous_frequency_hz, tune_frequency_hz,
+                              branch, pi_method)
+    elif check_stability and absorber in ("dr", "pi") and n and tuning_params is None:
         from .stability import check_in_range
 
         f = (np.asarray(instantaneous_frequency_hz, float) if instantaneous_frequency_hz
@@ -138,7 +177,8 @@ def probe_motion(force_on_probe_n, dt_s, *, absorber: str = "none",
     h = dt / m_sub
     pars, flags = _pack(params, absorber)
     out = np.zeros((n, 6))
-    _kernel.run(force, m_sub, h, pars, _MODES[absorber], *flags, gain, delay, kp, ki, out)
+    _kernel.run(force, m_sub, h, pars, _MODES[absorber], *flags, gain, delay, kp, ki, out, x0,
+                primary == "fixed")
     t = np.arange(n) * dt
     has_act = flags[0]
     ec = out[:, 2] if (has_act and absorber in ("dr", "pi")) else np.zeros(n)
@@ -146,7 +186,22 @@ def probe_motion(force_on_probe_n, dt_s, *, absorber: str = "none",
                        absorber_displacement_m=out[:, 1], control_voltage_v=ec,
                        current_a=out[:, 3] if has_act else np.zeros(n),
                        control_force_n=out[:, 5], friction_force_n=out[:, 4], force_n=force,
-                       absorber=absorber, step_s=h)
+                       absorber=absorber, step_s=h, primary=primary)
+
+
+def _check_absorber_alone(params, absorber, inst_f, tune_f, branch, pi_method):
+    from .stability import rhp_count
+
+    f = np.unique(np.asarray(inst_f, float)) if inst_f is not None else [float(tune_f)]
+    for fi in f:
+        c = rhp_count(params, absorber, float(fi), absorber_only=True, branch=branch,
+                      pi_method=pi_method)
+        if c != 0:
+            raise ConfigError(
+                f"the {absorber.upper()} absorber alone tuned to {fi:g} Hz has {c:g} "
+                "right-half-plane root(s) (unstable); tune inside its range "
+                "(operational_range(..., absorber_only=True)) or pass check_stability=False "
+                "to simulate the instability")
 
 
 def _pack(params: SystemParams, absorber: str):
