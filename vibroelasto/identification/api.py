@@ -19,8 +19,15 @@ from vibroelasto.identification.viscosity import fit_frequency_response
 
 METHODS = ("tf", "msd-ls", "msd-iv", "msd-vp")
 PROBES = ("auto", "unknown", "external", "rigid-boundary", "stationary")
+REFERENCES = ("region", "element")
 NORMALISATION = ("relative to the stiffness of element 0 (nearest the probe; the thesis's "
                  "k_1 = 1): stiffness k_e/k_0, damping b_e/k_0 in s, mass m_e/k_0 in s^2")
+NORMALISATION_REGION = (
+    "relative to the reference stiffness k_ref of each line, the stiffness whose compliance "
+    "is the median of the compliances of its reference region: the n_reference shallowest "
+    "elements whose two nodes were flagged by the tracker in at most max_reference_outlier "
+    "of the frames (param_reference_elements lists them per line): stiffness k_e/k_ref, "
+    "damping b_e/k_ref in s, mass m_e/k_ref in s^2")
 
 
 @dataclass(frozen=True)
@@ -36,6 +43,18 @@ class IdentificationParams:
         Every ``node_stride``-th tracking window is a chain node (1: every window).
     reference_node : int
         TF: the node motion is taken relative to (0: nearest the probe).
+    reference : "region" or "element"
+        TF: the unit of relative stiffness on each line. "region" (default): the median
+        compliance of the line's reference region, its ``n_reference`` shallowest elements
+        whose two nodes the tracker flagged in at most ``max_reference_outlier`` of the
+        frames (all elements count as reliable when no flags are given), so that one
+        badly tracked element cannot rescale its line; "element": element 0 alone, the
+        thesis's ``k_1 = 1``.
+    n_reference : int
+        TF, ``reference="region"``: elements in the reference region.
+    max_reference_outlier : float
+        TF, ``reference="region"``: largest fraction of flagged frames (after frame 0) at
+        either node of a reference element, in [0, 1].
     band_hz : (lo, hi) or None
         TF: the low band averaged for stiffness; None picks the bins up to
         ``max_band_hz`` whose median coherence is at least ``min_coherence``.
@@ -69,6 +88,9 @@ class IdentificationParams:
     method: str = "tf"
     node_stride: int = 1
     reference_node: int = 0
+    reference: str = "region"
+    n_reference: int = 3
+    max_reference_outlier: float = 0.05
     band_hz: tuple | None = None
     max_band_hz: float = 5.0
     min_coherence: float = 0.9
@@ -90,6 +112,12 @@ class IdentificationParams:
                               f"{', '.join(ESTIMATORS)}")
         if self.probe not in PROBES:
             raise ConfigError(f"probe={self.probe!r} must be one of {', '.join(PROBES)}")
+        if self.reference not in REFERENCES:
+            raise ConfigError(f"reference={self.reference!r} must be one of "
+                              f"{', '.join(REFERENCES)}")
+        if int(self.n_reference) < 1:
+            raise ConfigError(f"n_reference={self.n_reference} must be >= 1")
+        check_range("max_reference_outlier", self.max_reference_outlier, 0.0, 1.0)
         if int(self.node_stride) < 1:
             raise ConfigError(f"node_stride={self.node_stride} must be >= 1")
         check_range("min_coherence", self.min_coherence, 0.0, 1.0)
@@ -179,7 +207,7 @@ def _check_input(x, frame_rate_hz, params):
 
 def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=None,
                    params: IdentificationParams = IdentificationParams(),
-                   probe_displacement_m=None) -> IdentificationResult:
+                   probe_displacement_m=None, outlier=None) -> IdentificationResult:
     """Identify every line of ``displacement_m`` (n_frames, n_lines, n_windows).
 
     Parameters
@@ -191,6 +219,9 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
     lateral_m : (n_lines,) or None
     probe_displacement_m : (n_frames,) or None
         External probe record (``probe="external"``).
+    outlier : (n_frames, n_lines, n_windows) bool or None
+        The tracker's flags (``Displacements.outlier``), which choose the TF reference
+        region (``reference="region"``); None: every node counts as reliable.
     """
     x_all = np.asarray(displacement_m, dtype=float)
     depth_all = np.asarray(depth_m, dtype=float)
@@ -205,12 +236,26 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
     if not 0 <= params.reference_node < n_nodes:
         raise ConfigError(f"reference_node={params.reference_node} is outside the {n_nodes} "
                           "nodes of each line")
+    reliable = None
+    if outlier is not None:
+        flags = np.asarray(outlier, dtype=bool)
+        if flags.shape != x_all.shape:
+            raise SchemaError(f"outlier has shape {flags.shape}, expected the shape "
+                              f"{x_all.shape} of displacement_m")
+        frac = flags[1:, :, ::stride].mean(axis=0) if flags.shape[0] > 1 else \
+            np.zeros(x.shape[1:])                                  # (n_lines, n_nodes)
+        good = frac <= params.max_reference_outlier
+        reliable = good[:, :-1] & good[:, 1:]                       # both nodes of e
     tfs = _tf.transfer_functions(x, fs, reference_node=params.reference_node,
                                  segment_s=params.segment_s,
                                  nodes=params.method == "tf" and params.fit_viscosity)
     band = _tf.select_band(tfs, band_hz=params.band_hz, max_band_hz=params.max_band_hz,
                            min_coherence=params.min_coherence)
-    k_img, coh_img = _tf.relative_stiffness(tfs, band)
+    ref_mask = None
+    if params.reference == "region":
+        ref_mask = _tf.reference_elements(n_lines, n_nodes - 1, reliable=reliable,
+                                          n_reference=params.n_reference)
+    k_img, coh_img = _tf.relative_stiffness(tfs, band, reference=ref_mask)
     f = tfs.frequency_hz
     band_edges = np.array([[f[b].min(), f[b].max()] if b.any() else [np.nan, np.nan]
                            for b in band])
@@ -219,10 +264,20 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
                   parameters=_param_attrs(params))
     if params.method == "tf":
         extra = {}
+        if ref_mask is not None:
+            extra["normalisation"] = NORMALISATION_REGION
+            common["parameters"] = dict(
+                common["parameters"],
+                reference_elements=[np.nonzero(m)[0].tolist() for m in ref_mask],
+                reference_unreliable_lines=int(0 if reliable is None
+                                               else (~reliable.any(axis=1)).sum()))
         if params.fit_viscosity:
             fit = fit_frequency_response(tfs, min_coherence=params.min_coherence)
-            extra = dict(mass=fit.mass, damping=fit.damping, stiffness=fit.stiffness,
-                         relative_se=fit.relative_se)
+            scale = 1.0
+            if ref_mask is not None:                  # k_0 / k_ref = k_e/k_ref at e = 0
+                scale = np.where(np.isfinite(k_img[0]), k_img[0], np.nan)[:, None]
+            extra.update(mass=fit.mass * scale, damping=fit.damping * scale,
+                         stiffness=fit.stiffness * scale, relative_se=fit.relative_se)
         return IdentificationResult(
             method="tf", relative_stiffness=k_img, frequency_hz=f,
             transfer_magnitude=np.abs(tfs.element_transfer).astype(np.float32),
@@ -345,4 +400,5 @@ def identify(disp, params: IdentificationParams = IdentificationParams()) -> Ide
     """The :class:`~vibroelasto.tracking.Displacements` twin of :func:`identify_array`."""
     return identify_array(disp.displacement_m, frame_rate_hz=disp.frame_rate_hz,
                           depth_m=disp.depth_m, lateral_m=disp.lateral_m, params=params,
-                          probe_displacement_m=disp.probe_displacement_m)
+                          probe_displacement_m=disp.probe_displacement_m,
+                          outlier=disp.outlier)

@@ -24,6 +24,15 @@ def register(sub) -> None:
                    help="tf: low band for stiffness (default: coherent bins up to 5 Hz)")
     p.add_argument("--max-band", type=float, default=5.0, metavar="HZ")
     p.add_argument("--min-coherence", type=float, default=0.9)
+    p.add_argument("--reference", choices=("region", "element"), default="region",
+                   help="tf: unit of relative stiffness per line: region (default) = median "
+                        "compliance of the shallowest N well-tracked elements; element = "
+                        "element 0 alone (the thesis's k_1 = 1)")
+    p.add_argument("--n-reference", type=int, default=3, metavar="N",
+                   help="tf, --reference region: elements in the reference region (default 3)")
+    p.add_argument("--max-reference-outlier", type=float, default=0.05, metavar="FRACTION",
+                   help="tf, --reference region: largest fraction of frames flagged by the "
+                        "tracker at a node of a reference element (default 0.05)")
     p.add_argument("--viscosity", action="store_true",
                    help="tf: also fit damping and mass to the transfer functions")
     p.add_argument("--derivative", choices=("kalman", "consistent", "thesis"), default="kalman")
@@ -54,6 +63,8 @@ def _identify(args) -> int:
         method=args.method, node_stride=args.node_stride,
         band_hz=tuple(args.band) if args.band else None, max_band_hz=args.max_band,
         min_coherence=args.min_coherence, fit_viscosity=args.viscosity,
+        reference=args.reference, n_reference=args.n_reference,
+        max_reference_outlier=args.max_reference_outlier,
         derivative=args.derivative, cutoff_hz=args.cutoff, probe=args.probe,
         probe_band_hz=tuple(args.probe_band) if args.probe_band else None, tol=args.tol,
         max_iter=args.max_iter)

@@ -7,7 +7,9 @@ reference cancels again). At low frequency the same force passes through every e
 so ``d_e ~ f / k_e``; the transfer function from the total compression
 ``s = sum_e d_e`` to ``d_e`` tends to ``(1/k_e) / sum_l (1/k_l)``. Relative stiffness is
 ``k_e / k_0 = |H_0| / |H_e|`` with ``|H|`` averaged over the low band, element 0 (nearest
-the probe) being the unit, as the MSD methods' ``k_1 = 1``.
+the probe) being the unit, as the MSD methods' ``k_1 = 1`` (``reference="element"``); or
+(``reference="region"``, the default of the stage) relative to the median compliance of a
+reference region, the shallowest well-tracked elements of the line.
 
 Cross-spectra by Welch's method (:func:`scipy.signal.csd`), ``H = S_sd / S_ss`` and
 coherence ``C = |S_sd|^2 / (S_ss S_dd)``; per line, so that the result is an image.
@@ -87,13 +89,38 @@ def select_band(tf: TransferFunctions, *, band_hz=None, max_band_hz: float = 5.0
     return (f[None, :] > 0) & (f[None, :] <= max_band_hz) & (med >= min_coherence)
 
 
-def relative_stiffness(tf: TransferFunctions, band: np.ndarray):
-    """``k_e / k_0`` and the mean in-band coherence per element, each (n_elements, n_lines).
+def reference_elements(n_lines: int, n_elements: int, *, reliable=None,
+                       n_reference: int = 3) -> np.ndarray:
+    """The reference region of every line, (n_lines, n_elements) bool.
+
+    Per line, the ``n_reference`` shallowest elements that are ``reliable`` (both nodes
+    well tracked); fewer where the line has fewer reliable elements; the ``n_reference``
+    shallowest elements whatever their quality where it has none. ``reliable=None``: all
+    elements are.
+    """
+    n_ref = int(min(max(n_reference, 1), n_elements))
+    ok = (np.ones((n_lines, n_elements), dtype=bool) if reliable is None
+          else np.asarray(reliable, dtype=bool))
+    rank = np.cumsum(ok, axis=1)                                  # 1-based among reliable
+    mask = ok & (rank <= n_ref)
+    none = ~mask.any(axis=1)
+    mask[none, :n_ref] = True
+    return mask
+
+
+def relative_stiffness(tf: TransferFunctions, band: np.ndarray, *, reference=None):
+    """``k_e / k_ref`` and the mean in-band coherence per element, each (n_elements, n_lines).
 
     ``|H_e(f)|`` is extrapolated to f = 0 by a least-squares fit of ``h0 + h2 f^2`` over
     the band (inertia and damping enter the magnitude at order f^2), which removes the
     first-order bias of averaging over a band of finite width; with fewer than 3 bins
     the plain mean is used.
+
+    ``reference`` : (n_lines, n_elements) bool or None
+        The reference region of each line (:func:`reference_elements`): ``k_ref`` is the
+        stiffness whose compliance is the median of the region's compliances ``|H_e|``
+        (so that one badly tracked element cannot rescale its line). None: element 0
+        alone, the thesis's ``k_e / k_0 = |H_0| / |H_e|``.
     """
     w = band[:, None, :].astype(float)                           # (L, 1, F)
     nb = w.sum(axis=2)                                           # (L, 1)
@@ -106,7 +133,14 @@ def relative_stiffness(tf: TransferFunctions, band: np.ndarray):
         h0 = (s2 * t0 - s1 * t1) / det                           # [1, f^2] normal equations
         mag = np.where(nb >= 3, h0, t0 / nb)
         coh = (tf.element_coherence * w).sum(axis=2) / nb
-        k = mag[:, :1] / mag                                      # |H_0| / |H_e|
+        if reference is None:
+            ref = mag[:, :1]                                      # |H_0|
+        else:
+            m = np.where(np.asarray(reference, dtype=bool) & (mag > 0), mag, np.nan)
+            ref = np.full((mag.shape[0], 1), np.nan)
+            has = np.isfinite(m).any(axis=1)
+            ref[has, 0] = np.nanmedian(m[has], axis=1)            # median compliance
+        k = ref / mag                                             # |H_ref| / |H_e|
     none = nb[:, 0] == 0
     k[none] = np.nan
     coh[none] = 0.0

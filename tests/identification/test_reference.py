@@ -1,0 +1,95 @@
+"""The reference of relative stiffness: one element (thesis) or a robust region.
+
+The three-layer chain of test_tf.py (12 masses, k = 250 N/m in the soft layers, 750 N/m
+in the stiff one, white-noise force to 15 Hz, 200 frames/s, 20 s, 0.3 um tracking noise),
+seen on 4 lines with independent noise. On line 2 the shallowest node's motion carries a
+step error of 0.3 mm from mid-record on (a tracking window that slips by about one
+wavelength of a 5 MHz pulse, as a window at the probe face does when its tissue leaves the
+RF line), the failure that gave the demo its stripe.
+"""
+import numpy as np
+import pytest
+
+from tests.identification._chain import band_noise, simulate_chain
+from vibroelasto.errors import ConfigError
+from vibroelasto.identification import IdentificationParams, identify_array
+
+FS, N, SUB, NODES, LINES, BAD = 200.0, 4000, 10, 12, 4, 2
+E_REL = np.r_[np.ones(4), 3 * np.ones(4), np.ones(4)]
+STEP_M = 0.3e-3
+
+
+@pytest.fixture(scope="module")
+def lines():
+    rng = np.random.default_rng(11)
+    k = 250.0 * E_REL
+    m = np.full(NODES, 250.0 / 3e5)
+    b = k / 500.0
+    dt = 1 / FS
+    f = band_noise((N + 500) * SUB, dt / SUB, 15.0, rng)
+    x = simulate_chain(m, b, k, f, dt / SUB, every=SUB)[500:]
+    x *= 1e-3 / x[:, 0].std()
+    rel = x[:, None, :] + 0.3e-6 * rng.standard_normal((N, LINES, NODES))
+    rel[N // 2:, BAD, 0] += STEP_M                          # the slipped window
+    outlier = np.zeros(rel.shape, dtype=bool)
+    # the tracker's flags on the slipped window: 10 % of the frames after the step
+    outlier[N // 2:N // 2 + N // 10, BAD, 0] = True
+    # construction: element e of the chain has stiffness k_e; elements 0-3 are all 250 N/m,
+    # so k_e / k_0 and k_e / (median of elements 0-2 or 1-3) are the same truth
+    return rel, outlier, k[:NODES - 1] / k[0]
+
+
+def _id(rel, outlier=None, **kw):
+    return identify_array(rel, frame_rate_hz=FS, depth_m=np.arange(NODES) * 8e-3,
+                          params=IdentificationParams(method="tf", **kw), outlier=outlier)
+
+
+def test_region_reference_survives_a_bad_shallowest_node(lines):
+    rel, _, truth = lines
+    thesis = _id(rel, reference="element").relative_stiffness
+    robust = _id(rel).relative_stiffness                     # default: region of 3
+    good = [i for i in range(LINES) if i != BAD]
+    # the lines with a clean node 0: both references give the truth (issue: 5 %)
+    for k in (thesis, robust):
+        np.testing.assert_allclose(k[:, good], truth[:, None].repeat(len(good), 1), rtol=0.05)
+    # the corrupted line, elements 1 onwards (element 0 itself is the corrupted one):
+    # the region's median ignores the bad element, the thesis's unit is that element
+    np.testing.assert_allclose(robust[1:, BAD], truth[1:], rtol=0.05)
+    err_thesis = np.abs(thesis[1:, BAD] / truth[1:] - 1)
+    assert err_thesis.min() > 0.05                           # the whole line rescaled
+
+
+def test_tracker_flags_move_the_region_below_the_flagged_node(lines):
+    rel, outlier, truth = lines
+    res = _id(rel, outlier)
+    refs = res.parameters["reference_elements"]
+    # construction: node 0 of line BAD is flagged in 10 % > 5 % of its frames, so its
+    # element 0 is not reliable; every other line's shallowest three are
+    assert refs[BAD] == [1, 2, 3]
+    assert all(refs[i] == [0, 1, 2] for i in range(LINES) if i != BAD)
+    np.testing.assert_allclose(res.relative_stiffness[1:, BAD], truth[1:], rtol=0.05)
+    assert "median of the compliances of its reference region" in res.normalisation
+    # a threshold above the flagged fraction keeps element 0 in the region (and the
+    # median still protects the line)
+    loose = _id(rel, outlier, max_reference_outlier=0.2)
+    assert loose.parameters["reference_elements"][BAD] == [0, 1, 2]
+    np.testing.assert_allclose(loose.relative_stiffness[1:, BAD], truth[1:], rtol=0.05)
+    thesis = _id(rel, outlier, reference="element")
+    assert "element 0" in thesis.normalisation
+    assert "reference_elements" not in thesis.parameters
+
+
+def test_every_element_flagged_falls_back_to_the_shallowest(lines):
+    rel, _, _ = lines
+    res = _id(rel, np.ones(rel.shape, dtype=bool), n_reference=2)
+    assert res.parameters["reference_elements"] == [[0, 1]] * LINES
+    assert res.parameters["reference_unreliable_lines"] == LINES
+
+
+def test_reference_options_are_checked():
+    with pytest.raises(ConfigError, match="reference='node' must be one of region, element"):
+        IdentificationParams(reference="node")
+    with pytest.raises(ConfigError, match="n_reference=0 must be >= 1"):
+        IdentificationParams(n_reference=0)
+    with pytest.raises(ValueError, match="max_reference_outlier"):
+        IdentificationParams(max_reference_outlier=1.5)
