@@ -197,8 +197,9 @@ def _check_absorber_alone(params, absorber, inst_f, tune_f, branch, pi_method):
         c = rhp_count(params, absorber, float(fi), absorber_only=True, branch=branch,
                       pi_method=pi_method)
         if c != 0:
+            what = "infinitely many" if math.isinf(c) else f"{c:g}"
             raise ConfigError(
-                f"the {absorber.upper()} absorber alone tuned to {fi:g} Hz has {c:g} "
+                f"the {absorber.upper()} absorber alone tuned to {fi:g} Hz has {what} "
                 "right-half-plane root(s) (unstable); tune inside its range "
                 "(operational_range(..., absorber_only=True)) or pass check_stability=False "
                 "to simulate the instability")
