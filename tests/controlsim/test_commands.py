@@ -67,3 +67,37 @@ def test_chart_writes_png(capsys, tmp_path):
                        "--from-hz", "1", "--to-hz", "30", "--out", str(png), "--json"])
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert d["stable_intervals_hz"][0][1] == pytest.approx(11.75, abs=0.006)
+
+
+def test_simulate_absorber_only_free_retuning_json_and_png(capsys, tmp_path):
+    # Tables 3.1-3.4, probe fixed, DR and PI retuned 15 -> 12 Hz at 0.5 s, from 1 mm. The
+    # summary carries the analysed dominant roots of the final tuning (same functions).
+    from vibroelasto.controlsim import dr_dominant_root, pi_dominant_root
+
+    png = tmp_path / "alone.png"
+    d = _json(capsys, ["controlsim", "simulate", "--absorber-only", "--excitation", "free",
+                       "--frequency-hz", "15", "--to-frequency-hz", "12", "--change-at-s", "0.5",
+                       "--duration-s", "1", "--absorber", "dr", "--absorber", "pi",
+                       "--out", str(png), "--json"])
+    p = named_parameters("thesis-ch3")
+    assert d["primary"] == "fixed" and d["initial_absorber_m"] == 1e-3
+    assert d["dominant_root"]["dr"]["root_1_per_s"][0] == pytest.approx(
+        dr_dominant_root(p, 12.0).real_1_per_s, rel=1e-9)
+    assert d["dominant_root"]["pi"]["settling_time_s"] == pytest.approx(
+        pi_dominant_root(p, 12.0).settling_time_s, rel=1e-9)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_simulate_thesis_fig_4_2_needs_absorber_only_and_writes_png(capsys, tmp_path):
+    err = _json(capsys, ["controlsim", "simulate", "--excitation", "fig4.2"], code=2)
+    assert "add --absorber-only" in err
+    png = tmp_path / "f42.png"
+    d = _json(capsys, ["controlsim", "simulate", "--absorber-only", "--excitation", "fig4.2",
+                       "--out", str(png), "--json"])
+    amp = d["absorber_peak_last_tenth_m"]
+    # Passive trio decays (e^{-zeta wn t}: 1 mm -> ~0.02 mm by 0.45 s); the tuned DR keeps
+    # oscillating; the 5 % gain and the 6.5 Hz tuning grow beyond the tuned one.
+    assert amp["(a) no control force (passive)"] < 0.05e-3
+    tuned = amp["(b) DR tuned to 10 Hz"]
+    assert amp["(c) DR gain x 1.05"] > 1.1 * tuned and amp["(d) DR tuned to 6.5 Hz"] > 1.5 * tuned
+    assert png.stat().st_size > 1000

@@ -67,8 +67,13 @@ def register(sub) -> None:
                    help="repeatable (default: all four)")
     s.add_argument("--excitation", default="tone",
                    choices=("tone", "frequency-step", "amplitude-step", "sweep", "amplitude-ramp",
-                            "noise", "fig4.10a", "fig4.10b", "fig4.10c", "fig4.10d"),
-                   help="fig4.10a-d are the thesis's scenarios (use --params thesis-ch4)")
+                            "noise", "free", "fig4.2", "fig4.4", "fig4.5", "fig4.10a", "fig4.10b", "fig4.10c", "fig4.10d"),
+                   help="fig4.10a-d are the thesis's scenarios (use --params thesis-ch4); "
+                        "fig4.2/fig4.4/fig4.5 the absorber-alone runs (need --absorber-only; "
+                        "ideal actuator, no filters, as the thesis); "
+                        "free: no force (free vibration from --initial-absorber-mm), the "
+                        "controller tuned to --frequency-hz and retuned to --to-frequency-hz "
+                        "at --change-at-s")
     s.add_argument("--frequency-hz", type=float, default=10.0, metavar="F",
                    help="tone frequency, first frequency of a step/sweep (default 10)")
     s.add_argument("--to-frequency-hz", type=float, metavar="F2",
@@ -81,6 +86,16 @@ def register(sub) -> None:
     s.add_argument("--dt-s", type=float, default=1e-4, help="sample interval (s)")
     s.add_argument("--seed", type=int, default=0, help="noise seed")
     s.add_argument("--out", type=Path, metavar="FILE.png", help="write the time responses")
+    s.add_argument("--absorber-only", action="store_true",
+                   help="hold the probe fixed: the absorber alone (thesis Figs 4.2, 4.4, 4.5); "
+                        "the force acts on the absorber mass; default absorbers passive, dr, pi")
+    s.add_argument("--initial-absorber-mm", type=float, default=None, metavar="X0",
+                   help="initial absorber displacement in mm (default 1 with --excitation "
+                        "free, else 0)")
+    s.add_argument("--dr-gain-factor", type=float, default=1.0,
+                   help="multiply the tuned DR gain (Fig 4.2c: 1.05)")
+    s.add_argument("--no-range-check", action="store_true",
+                   help="simulate even an unstable tuning (Fig 4.2d: DR at 6.5 Hz)")
     s.set_defaults(handler=_simulate)
 
 
@@ -194,6 +209,10 @@ def _excitation(args):
     if e.startswith("fig4.10"):
         exc, t_read = ex.scenario(e, dt_s=dt)
         return exc, t_read
+    if e == "free":
+        exc = ex.frequency_step(f1, f2, step_time_s=args.change_at_s if args.to_frequency_hz
+                                else d, amplitude_n=0.0, duration_s=d, dt_s=dt)
+        return exc, exc.time_s[-1]
     make = {
         "tone": lambda: ex.tone(f1, amplitude_n=a1, duration_s=d, dt_s=dt),
         "frequency-step": lambda: ex.frequency_step(f1, f2, step_time_s=args.change_at_s,
@@ -216,7 +235,11 @@ def _simulate(args) -> int:
     from .simulate import probe_motion
 
     params = _params(args)
+    if args.excitation in ("fig4.2", "fig4.4", "fig4.5"):
+        return _absorber_alone_figure(args, params)
     exc, t_read = _excitation(args)
+    if args.absorber_only:
+        return _simulate_absorber_only(args, params, exc, t_read)
     absorbers = args.absorber or ["none", "passive", "dr", "pi"]
     if exc.frequency_hz is None and any(a in ("dr", "pi") for a in absorbers):
         raise ConfigError("--excitation noise has no frequency to tune DR/PI to; "
@@ -246,4 +269,94 @@ def _simulate(args) -> int:
     lines = [f"probe amplitude at {t_read:.3g} s:"] + [
         f"  {ab:8s} {1e3 * a:.5g} mm" for ab, a in amp.items()]
     _emit(args, obj, lines)
+    return 0
+
+
+def _simulate_absorber_only(args, params, exc, t_read) -> int:
+    from .analysis import amplitude_at
+    from .simulate import probe_motion
+    from .stability import dr_dominant_root, pi_dominant_root
+
+    absorbers = args.absorber or ["passive", "dr", "pi"]
+    if "none" in absorbers:
+        raise ConfigError("--absorber-only needs an absorber: passive, dr or pi, not none")
+    if exc.frequency_hz is None and any(a in ("dr", "pi") for a in absorbers):
+        raise ConfigError("--excitation noise has no frequency to tune DR/PI to; "
+                          "use --absorber passive")
+    x0_mm = args.initial_absorber_mm
+    if x0_mm is None:
+        x0_mm = 1.0 if args.excitation == "free" else 0.0
+    f_end = float(exc.frequency_hz[-1]) if exc.frequency_hz is not None else 1.0
+    motions, amp, analysed, notes = {}, {}, {}, {}
+    for ab in absorbers:
+        m = probe_motion(exc.force_n, exc.dt_s, absorber=ab, params=params, primary="fixed",
+                         instantaneous_frequency_hz=exc.frequency_hz if ab in ("dr", "pi")
+                         else None, branch=args.branch, pi_method=args.pi_method,
+                         initial_absorber_displacement_m=1e-3 * x0_mm,
+                         dr_gain_factor=args.dr_gain_factor,
+                         check_stability=not args.no_range_check)
+        f_start = float(exc.frequency_hz[0]) if exc.frequency_hz is not None else f_end
+        label = (ab if ab == "passive" else f"{ab} tuned to {f_end:g} Hz" if f_start == f_end
+                 else f"{ab} retuned {f_start:g} -> {f_end:g} Hz")
+        motions[label] = m
+        amp[ab] = amplitude_at(m.absorber_displacement_m, exc.dt_s, t_read, f_end)
+        if ab == "pi" or (ab == "dr" and args.dr_gain_factor == 1.0):
+            try:
+                r = (dr_dominant_root(params, f_end, branch=args.branch) if ab == "dr" else
+                     pi_dominant_root(params, f_end, method=args.pi_method))
+            except ConfigError:  # no extra root: an ideal, unfiltered PI tunes at once
+                analysed[ab] = {"frequency_hz": f_end, "root_1_per_s": None,
+                                "settling_time_s": 0.0, "confirmed": True}
+                notes[label] = "no extra root (ideal actuator, no filters): tunes at once"
+                continue
+            if r.root.real >= 0:
+                notes[label] = f"unstable: rightmost root {r.root.real:.3g}{r.root.imag:+.3g}j 1/s"
+                continue
+            analysed[ab] = {"frequency_hz": f_end, "root_1_per_s": [r.root.real, r.root.imag],
+                            "settling_time_s": r.settling_time_s, "confirmed": r.confirmed}
+            notes[label] = (f"analysed extra root {r.root.real:.3g}{r.root.imag:+.3g}j 1/s, "
+                            f"settling 4/|Re| = {r.settling_time_s:.3g} s")
+    obj = {"excitation": args.excitation, "primary": "fixed", "read_time_s": float(t_read),
+           "initial_absorber_m": 1e-3 * x0_mm, "dr_gain_factor": args.dr_gain_factor,
+           "absorber_amplitude_m": amp, "dominant_root": analysed}
+    if args.out is not None:
+        from .figures import absorber_alone_response
+
+        marks = ([args.change_at_s] if args.to_frequency_hz is not None and
+                 args.excitation in ("free", "frequency-step") else [])
+        absorber_alone_response(motions, args.out, notes=notes, marks_s=marks, title=(
+            f"Absorber alone (probe fixed), {args.params}, excitation {args.excitation}"))
+        obj["png"] = str(args.out)
+    lines = [f"absorber amplitude at {t_read:.3g} s (probe held fixed):"] + [
+        f"  {ab:8s} {1e3 * a:.5g} mm" for ab, a in amp.items()] + [
+        f"  {ab}: dominant extra root {v['root_1_per_s'][0]:.4g} 1/s, settling "
+        f"{v['settling_time_s']:.4g} s" if v["root_1_per_s"] else f"  {ab}: no extra root"
+        for ab, v in analysed.items()]
+    _emit(args, obj, lines)
+    return 0
+
+
+def _absorber_alone_figure(args, params) -> int:
+    from .absorber_alone import absorber_alone_runs
+
+    if not args.absorber_only:
+        raise ConfigError(f"--excitation {args.excitation} is an absorber-alone run: add "
+                          "--absorber-only")
+    x0 = 1e-3 * (1.0 if args.initial_absorber_mm is None else args.initial_absorber_mm)
+    runs = absorber_alone_runs(args.excitation, params, dt_s=args.dt_s,
+                               initial_displacement_m=x0)
+    amp = {k: float(np.max(np.abs(m.absorber_displacement_m[-max(2, m.time_s.size // 10):])))
+           for k, m in runs.motions.items()}
+    obj = {"excitation": args.excitation, "primary": "fixed", "initial_absorber_m": x0,
+           "absorber_peak_last_tenth_m": amp, "analysed": runs.notes}
+    if args.out is not None:
+        from .figures import absorber_alone_response
+
+        absorber_alone_response(runs.motions, args.out, notes=runs.notes, marks_s=runs.marks_s,
+                                title=f"Thesis {args.excitation.replace('fig', 'Fig ')}: absorber "
+                                      "alone, probe fixed (ideal actuator, no filters)")
+        obj["png"] = str(args.out)
+    _emit(args, obj, [f"{k}: peak |xa| over the last tenth {1e3 * a:.4g} mm"
+                      + (f"  [{runs.notes[k]}]" if k in runs.notes else "")
+                      for k, a in amp.items()])
     return 0

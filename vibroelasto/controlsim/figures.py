@@ -151,3 +151,26 @@ def absorption_amplitude(sweep, path, *, title: str = "") -> None:
     fig.suptitle(title or "Absorption against excitation amplitude (Coulomb friction)")
     fig.tight_layout()
     _save(fig, path)
+
+
+def absorber_alone_response(motions: dict, path, *, title: str = "", notes: dict | None = None,
+                            marks_s=()) -> None:
+    """The absorber alone (probe held fixed), thesis Figs 4.2, 4.4, 4.5: absorber displacement
+    in mm against time, one panel per entry of ``motions`` (label -> ProbeMotion). ``notes``
+    (label -> text) is written in the panel; ``marks_s`` are times drawn as dashed lines
+    (e.g. a retuning instant)."""
+    plt = _plt()
+    n = len(motions)
+    fig, axes = plt.subplots(n, 1, figsize=(8, 1.9 * n + 0.8), sharex=True, squeeze=False)
+    for ax, (name, m) in zip(axes[:, 0], motions.items()):
+        ax.plot(m.time_s, 1e3 * m.absorber_displacement_m, "C1-", lw=0.8, label="absorber xa")
+        for t in marks_s:
+            ax.axvline(t, color="k", ls="--", lw=0.7)
+        ax.set_ylabel("xa (mm)")
+        note = f"    [{notes[name]}]" if notes and name in notes else ""
+        ax.set_title(name + note, fontsize=9, loc="left")
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.suptitle(title or "Absorber alone, probe held fixed", fontsize=10)
+    fig.tight_layout()
+    _save(fig, path)

@@ -211,6 +211,9 @@ def pi_dominant_root(params: SystemParams, frequency_hz: float, *, method: str =
     roots = np.roots(pi_characteristic(polys, t.kp, t.ki, combined=not absorber_only))
     if absorber_only:
         roots = _drop_pair(roots, 2 * np.pi * frequency_hz)
+    if roots.size == 0:
+        raise ConfigError(f"the PI absorber tuned to {frequency_hz:g} Hz has no root besides "
+                          "the tuned pair (ideal actuator, no filters): it tunes at once")
     r = roots[np.argmax(roots.real)]
     return DominantRoot(root=complex(r), settling_time_s=4.0 / abs(r.real), confirmed=True)
 
