@@ -11,6 +11,10 @@ Pure functions on arrays (no other package provides them yet; EQUATIONS.md secti
 * the error of the relative stiffness in region r is ``median(a * E_r_est) / E_r - 1``, where
   the estimate is relative (its scale is arbitrary), so it is first scaled by the single
   factor ``a = exp(median(log E_true - log E_est))`` over all elements not on a boundary.
+  One factor serves any per-line reference of the estimate (element 0, or the TF reference
+  region of docs/identification.md) whose tissue has the same true modulus on every line,
+  the assumption of both; it is not re-derived per line, so a scale error of one line
+  (a stripe) counts as error.
 
 Regions are the connected areas of equal true relative modulus on the estimate's grid;
 an element whose axial extent crosses a boundary belongs to none (label -1).
