@@ -7,12 +7,18 @@ step error of 0.3 mm from mid-record on (a tracking window that slips by about o
 wavelength of a 5 MHz pulse, as a window at the probe face does when its tissue leaves the
 RF line), the failure that gave the demo its stripe.
 """
+import json
+
+import h5py
 import numpy as np
 import pytest
 
 from tests.identification._chain import band_noise, simulate_chain
+from vibroelasto import cli
 from vibroelasto.errors import ConfigError
 from vibroelasto.identification import IdentificationParams, identify_array
+from vibroelasto.io.displacement import write_displacement
+from vibroelasto.tracking import Displacements, TrackingParams
 
 FS, N, SUB, NODES, LINES, BAD = 200.0, 4000, 10, 12, 4, 2
 E_REL = np.r_[np.ones(4), 3 * np.ones(4), np.ones(4)]
@@ -93,3 +99,29 @@ def test_reference_options_are_checked():
         IdentificationParams(n_reference=0)
     with pytest.raises(ValueError, match="max_reference_outlier"):
         IdentificationParams(max_reference_outlier=1.5)
+
+
+def test_identify_command_records_the_reference(tmp_path, lines):
+    rel, outlier, truth = lines
+    x = rel.astype(np.float32)
+    disp = Displacements(displacement_m=x, correlation=np.ones_like(x), outlier=outlier,
+                         depth_m=np.arange(NODES) * 8e-3, time_s=np.arange(N) / FS,
+                         lateral_m=np.arange(LINES) * 3e-4, frame_rate_hz=FS,
+                         params=TrackingParams())
+    write_displacement(tmp_path / "d.h5", disp)
+    for ref in ("region", "element"):
+        out = tmp_path / f"{ref}.h5"
+        assert cli.main(["identify", str(tmp_path / "d.h5"), "--reference", ref,
+                         "--out", str(out)]) == 0
+        with h5py.File(out) as f:
+            assert f.attrs["param_reference"] == ref
+            k = f["relative_stiffness"][...]
+            if ref == "region":
+                assert "reference region" in f.attrs["normalisation"]
+                assert json.loads(f.attrs["param_reference_elements"])[BAD] == [1, 2, 3]
+            else:
+                assert "element 0" in f.attrs["normalisation"]
+                assert "param_reference_elements" not in f.attrs
+        # the file's flags reach the stage: region within 5 % on the bad line, element not
+        err = np.abs(k[1:, BAD] / truth[1:] - 1)
+        assert (err.max() < 0.05) if ref == "region" else (err.min() > 0.05)
