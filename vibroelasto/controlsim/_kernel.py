@@ -103,12 +103,14 @@ def _delayed(hist, pos, i_now):
 
 @njit(cache=True)
 def run(force, m_sub, h, pars, mode, has_act, has_lp, has_hp, gain, delay, kp_arr, ki_arr,
-        out, x0, fixed):
+        out, x0=None, fixed=False):
     """Integrate from the state x0 (rest but for the absorber's initial displacement/velocity;
     the DR history before t = 0 is 0); out[k] = (xp, xa, ec, current, friction, actuator
     force) at sample k. ``fixed``: the primary held fixed, the force on the absorber."""
     n = force.shape[0]
-    x = x0.copy()
+    x = np.zeros(7)
+    if x0 is not None:
+        x[:] = x0
     xs = np.zeros(7)
     k1 = np.zeros(7)
     k2 = np.zeros(7)
