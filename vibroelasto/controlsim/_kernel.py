@@ -33,7 +33,7 @@ def _friction(rel_v, ff, fm):
 
 
 @njit(cache=True)
-def _deriv(x, fe, ec, kp_, ki_, pars, mode, has_act, has_lp, has_hp, fixed, dx):
+def _deriv(x, fe, ec, kp_, ki_, pars, mode, has_act, has_lp, has_hp, dx, fixed=False):
     """Fill dx with the state derivative; return (absorber acceleration, ec, friction).
 
     ``fixed``: the primary is held fixed (xp = vp = 0) and ``fe`` acts on the absorber mass."""
@@ -134,7 +134,7 @@ def run(force, m_sub, h, pars, mode, has_act, has_lp, has_hp, gain, delay, kp_ar
                 elif i > 0:
                     # The unfiltered acceleration at this instant needs ec first: read stored values.
                     ec0 = g * _delayed(hist, i - tau_steps, i - 1)
-            aa, ec_used, fric = _deriv(x, fe, ec0, kpk, kik, pars, mode, has_act, has_lp, has_hp, fixed, k1)
+            aa, ec_used, fric = _deriv(x, fe, ec0, kpk, kik, pars, mode, has_act, has_lp, has_hp, k1, fixed)
             if mode == MODE_DR and not has_lp:
                 hist[i] = aa
             if j == 0:
@@ -147,14 +147,14 @@ def run(force, m_sub, h, pars, mode, has_act, has_lp, has_hp, gain, delay, kp_ar
             ech = g * _delayed(hist, i + 0.5 - tau_steps, i) if mode == MODE_DR else 0.0
             for c in range(7):
                 xs[c] = x[c] + 0.5 * h * k1[c]
-            _deriv(xs, fe, ech, kpk, kik, pars, mode, has_act, has_lp, has_hp, fixed, k2)
+            _deriv(xs, fe, ech, kpk, kik, pars, mode, has_act, has_lp, has_hp, k2, fixed)
             for c in range(7):
                 xs[c] = x[c] + 0.5 * h * k2[c]
-            _deriv(xs, fe, ech, kpk, kik, pars, mode, has_act, has_lp, has_hp, fixed, k3)
+            _deriv(xs, fe, ech, kpk, kik, pars, mode, has_act, has_lp, has_hp, k3, fixed)
             ec1 = g * _delayed(hist, i + 1.0 - tau_steps, i) if mode == MODE_DR else 0.0
             for c in range(7):
                 xs[c] = x[c] + h * k3[c]
-            _deriv(xs, fe, ec1, kpk, kik, pars, mode, has_act, has_lp, has_hp, fixed, k4)
+            _deriv(xs, fe, ec1, kpk, kik, pars, mode, has_act, has_lp, has_hp, k4, fixed)
             for c in range(7):
                 x[c] += h / 6.0 * (k1[c] + 2.0 * k2[c] + 2.0 * k3[c] + k4[c])
             i += 1
