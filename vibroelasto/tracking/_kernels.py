@@ -347,24 +347,27 @@ def _refine(a0, ea, line, s, w, buf, blo, bhi, bi, r0, lmin, lmax, estimator, ta
 
 
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
-def _median_neighbours(x, j, n_win):
-    """Median of the (up to four) entries j-2, j-1, j+1, j+2 of ``x``."""
+def _median_neighbours(x, hard, j, n_win):
+    """Median of the entries j-2, j-1, j+1, j+2 of ``x`` that are not ``hard``-flagged
+    (up to four); (median, how many entered it)."""
     k = 0
     total = 0.0
     lo = np.inf
     hi = -np.inf
     for jj in (j - 2, j - 1, j + 1, j + 2):
-        if 0 <= jj < n_win:
+        if 0 <= jj < n_win and not hard[jj]:
             v = x[jj]
             total += v
             lo = min(lo, v)
             hi = max(hi, v)
             k += 1
     if k == 4:
-        return 0.5 * (total - lo - hi)
+        return 0.5 * (total - lo - hi), k
     if k == 3:
-        return total - lo - hi
-    return total / k
+        return total - lo - hi, k
+    if k == 0:
+        return 0.0, k
+    return total / k, k
 
 
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
@@ -421,6 +424,8 @@ def track_block(prev, block, ref, base, total, prior, accumulate, w, half, max_h
         rho = np.empty(n_win)
         flags = np.zeros(n_win, np.uint8)
         bad = np.zeros(n_win, np.bool_)
+        jumped = np.zeros(n_win, np.bool_)
+        hard = np.zeros(n_win, np.bool_)
         for k in range(n_frames):
             line = block[k, li]
             if not accumulate:
@@ -504,15 +509,32 @@ def track_block(prev, block, ref, base, total, prior, accumulate, w, half, max_h
                 flags[j] |= flag | f3
                 above = bi + frac
                 above_ok = best >= recover_rho
-            # quality: no variance, peak on the edge, low correlation, or a break of
-            # continuity (further than ``jump`` from the median of two neighbours each side)
+            # quality: no variance, peak on the edge, low correlation (each a failure of
+            # the window itself), or a break of continuity: further than ``jump`` from the
+            # median of the up to two neighbours each side that did not fail themselves. A
+            # failed neighbour is no reference: with it in the median, two failed windows
+            # side by side flagged the good ones next to them as well. So the continuity
+            # test runs twice: against the neighbours that passed the window's own tests,
+            # then a window it flagged is cleared if it agrees with the neighbours that
+            # passed every test (this only clears flags, so it cannot spread them).
             any_bad = False
             for j in range(n_win):
-                b = (flags[j] & (FLAG_ZERO_VARIANCE | FLAG_EDGE)) != 0 or rho[j] < min_rho
+                hard[j] = (flags[j] & (FLAG_ZERO_VARIANCE | FLAG_EDGE)) != 0 or rho[j] < min_rho
+            for j in range(n_win):
+                b = hard[j]
                 if not b and n_win > 1:
-                    b = abs(shift[j] - _median_neighbours(shift, j, n_win)) > jump
+                    med, n_ref = _median_neighbours(shift, hard, j, n_win)
+                    b = n_ref > 0 and abs(shift[j] - med) > jump
                 bad[j] = b
+            for j in range(n_win):
+                b = bad[j]
+                if b and not hard[j]:
+                    med, n_ref = _median_neighbours(shift, bad, j, n_win)
+                    b = n_ref == 0 or abs(shift[j] - med) > jump
+                jumped[j] = b
                 any_bad = any_bad or b
+            for j in range(n_win):
+                bad[j] = jumped[j]
             if replace and any_bad:
                 _replace(shift, bad, prior[li])
             n_rec = n_exp = n_edge = n_zero = n_bad = 0
