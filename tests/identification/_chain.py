@@ -65,6 +65,23 @@ def band_noise(n, dt_s, band_hz, rng):
     return signal.sosfiltfilt(sos, w)[1000:-1000]
 
 
+def three_layer_motion(rng, *, frame_rate_hz=200.0, n_frames=4000, substeps=10, n_nodes=12,
+                       skin_rms_m=1e-3):
+    """A 12-node chain whose middle third is 3x stiffer, driven by white noise to 15 Hz,
+    k/m = 3e5 1/s^2, k/b = 500 1/s, integrated at ``substeps`` per frame and scaled so that
+    the skin moves ``skin_rms_m`` RMS. Returns (absolute node motion (n_frames, n_nodes),
+    stiffness (n_nodes,), force (n_frames * substeps + warm-up), force-to-motion scale)."""
+    e_rel = np.r_[np.ones(4), 3 * np.ones(4), np.ones(4)][:n_nodes]
+    k = 250.0 * e_rel
+    m = np.full(n_nodes, 250.0 / 3e5)
+    b = k / 500.0
+    dt = 1 / frame_rate_hz
+    f = band_noise((n_frames + 500) * substeps, dt / substeps, 15.0, rng)
+    x = simulate_chain(m, b, k, f, dt / substeps, every=substeps)[500:]
+    scale = skin_rms_m / x[:, 0].std()
+    return x * scale, k, f, scale
+
+
 def thesis_chain():
     """Six masses, k/m = 3e5 1/s^2 and k/b = 500 1/s (thesis 5.1.4), varied per element.
 

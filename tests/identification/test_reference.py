@@ -13,7 +13,7 @@ import h5py
 import numpy as np
 import pytest
 
-from tests.identification._chain import band_noise, simulate_chain
+from tests.identification._chain import three_layer_motion
 from vibroelasto import cli
 from vibroelasto.errors import ConfigError
 from vibroelasto.identification import IdentificationParams, identify_array
@@ -21,20 +21,13 @@ from vibroelasto.io.displacement import write_displacement
 from vibroelasto.tracking import Displacements, TrackingParams
 
 FS, N, SUB, NODES, LINES, BAD = 200.0, 4000, 10, 12, 4, 2
-E_REL = np.r_[np.ones(4), 3 * np.ones(4), np.ones(4)]
 STEP_M = 0.3e-3
 
 
 @pytest.fixture(scope="module")
 def lines():
     rng = np.random.default_rng(11)
-    k = 250.0 * E_REL
-    m = np.full(NODES, 250.0 / 3e5)
-    b = k / 500.0
-    dt = 1 / FS
-    f = band_noise((N + 500) * SUB, dt / SUB, 15.0, rng)
-    x = simulate_chain(m, b, k, f, dt / SUB, every=SUB)[500:]
-    x *= 1e-3 / x[:, 0].std()
+    x, k, _, _ = three_layer_motion(rng, frame_rate_hz=FS, n_frames=N, substeps=SUB)
     rel = x[:, None, :] + 0.3e-6 * rng.standard_normal((N, LINES, NODES))
     rel[N // 2:, BAD, 0] += STEP_M                          # the slipped window
     outlier = np.zeros(rel.shape, dtype=bool)

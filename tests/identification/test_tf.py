@@ -7,26 +7,19 @@ stiff middle layer, k/m = 3e5, k/b = 500), white-noise force to 15 Hz, 200 frame
 import numpy as np
 import pytest
 
-from tests.identification._chain import band_noise, simulate_chain
+from tests.identification._chain import simulate_chain, three_layer_motion
 from vibroelasto.errors import InputError
 from vibroelasto.identification import IdentificationParams, identify_array
 from vibroelasto.identification.tf import transfer_functions
 
 FS, N, SUB, NODES = 200.0, 4000, 10, 12
-E_REL = np.r_[np.ones(4), 3 * np.ones(4), np.ones(4)]
 
 
 @pytest.fixture(scope="module")
 def layered():
     rng = np.random.default_rng(3)
-    k = 250.0 * E_REL
-    m = np.full(NODES, 250.0 / 3e5)
-    b = k / 500.0
+    x, k, f, scale = three_layer_motion(rng, frame_rate_hz=FS, n_frames=N, substeps=SUB)
     dt = 1 / FS
-    f = band_noise((N + 500) * SUB, dt / SUB, 15.0, rng)
-    x = simulate_chain(m, b, k, f, dt / SUB, every=SUB)[500:]
-    scale = 1e-3 / x[:, 0].std()
-    x *= scale
     t = np.arange(N) * dt
     # a hand-held probe of 0.5 kg on the hand's 200 N/m, 5 N s/m, pushed back by the
     # reaction to the vibrator's force (same force, opposite sign), simulated the same way
