@@ -162,11 +162,20 @@ def test_cli_exit_1_and_nothing_left(tmp_path, case, capsys):
     assert listing(path.parent) == before         # nothing added beside the input
 
 
-def test_nan_in_a_middle_frame(tmp_path, capsys):
+def test_nan_in_a_middle_frame(tmp_path, capsys, monkeypatch):
+    from vibroelasto.io import commands
+
     x = RF.astype(np.float32)
     x[2, 1, 5] = np.inf
     path = _native(tmp_path / "scan.h5", x)
-    assert cli.main(["info", str(path)]) == 0          # spot check sees frames 0 and 3
+    assert cli.main(["info", str(path)]) == 1          # a small file: every frame is read
+    _, err = capsys.readouterr()
+    _one_line_error(err, "info")
+    assert "(2, 1, 5)" in err
+    # a file above the full-check size gets the spot check of frames 0 and 3 only,
+    # and --verify still reads every frame
+    monkeypatch.setattr(commands, "FULL_CHECK_BYTES", 0)
+    assert cli.main(["info", str(path)]) == 0
     capsys.readouterr()
     assert cli.main(["info", "--verify", str(path)]) == 1
     _, err = capsys.readouterr()

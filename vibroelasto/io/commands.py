@@ -7,11 +7,19 @@ from pathlib import Path
 from vibroelasto.io.readers import read_rf
 
 
+#: ``info`` reads every frame of a file whose samples take at most this many bytes (a few
+#: tenths of a second); a bigger file gets a spot check of its first and last frames, so
+#: that opening a multi-GB scan stays instant (``--verify`` reads everything).
+FULL_CHECK_BYTES = 256 << 20
+
+
 def register(sub) -> None:
     p = sub.add_parser("info", help="what an RF file holds, validated",
                        description="Open an RF file of any supported format, validate it and "
-                                   "print its shape and acquisition metadata. The first and "
-                                   "last frames are read and checked; --verify reads all.")
+                                   "print its shape and acquisition metadata. Every frame is "
+                                   "read and checked when the samples take at most "
+                                   f"{FULL_CHECK_BYTES >> 20} MiB; beyond that only the first "
+                                   "and last frames, unless --verify is given.")
     p.add_argument("file", type=Path)
     p.add_argument("--json", action="store_true", help="machine-readable summary on stdout")
     p.add_argument("--verify", action="store_true",
@@ -148,15 +156,17 @@ def _info(args) -> int:
     from vibroelasto.cli import print_json
 
     with open_input(args.file, args) as scan:
-        if args.verify:
+        n_bytes = scan.n_frames * scan.n_lines * scan.n_samples * scan.rf.dtype.itemsize
+        check_all = args.verify or n_bytes <= FULL_CHECK_BYTES
+        if check_all:
             for _ in scan.iter_chunks(16):
                 pass
         else:  # a cheap spot check: the first and the last frame
             scan.frames(0, 1)
             scan.frames(scan.n_frames - 1, scan.n_frames)
         s = summary(scan)
-    s["verified"] = bool(args.verify)
-    s["checked_frames"] = "all" if args.verify else "first and last"
+    s["verified"] = bool(check_all)
+    s["checked_frames"] = "all" if check_all else "first and last"
     if args.json:
         print_json(s)
     else:
