@@ -7,7 +7,6 @@ unknown table or key is an error naming the key and the file.
 """
 from __future__ import annotations
 
-import sys
 from dataclasses import fields
 from pathlib import Path
 
@@ -16,10 +15,6 @@ from vibroelasto.errors import ConfigError, InputError
 from .params import (AbsorberParams, ActuatorParams, FilterParams, PrimaryParams, SystemParams,
                      named_parameters)
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 _TABLES = {"absorber": AbsorberParams, "primary": PrimaryParams, "actuator": ActuatorParams,
            "filters": FilterParams}
@@ -72,16 +67,11 @@ def load_parameters(path) -> SystemParams:
         The file cannot be parsed, holds an unknown table or key (named with the file), or a
         value breaks its rule (a mass <= 0, ...).
     """
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read the parameter file ({exc.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML ({exc})") from None
-    return parameters_from_dict(data, source=str(p))
+    from vibroelasto.io.toml import read_toml
+
+    data = read_toml(path, what="parameter file", see="docs/FORMATS.md, 'controlsim parameter "
+                     "files (TOML)'")
+    return parameters_from_dict(data, source=str(Path(path)))
 
 
 def parameters_to_toml(params: SystemParams) -> str:

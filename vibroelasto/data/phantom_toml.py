@@ -23,16 +23,11 @@ Unknown keys are rejected, naming the key and the table.
 """
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 from vibroelasto.data.phantom import Inclusion, Layer, Phantom
-from vibroelasto.errors import ConfigError, CorruptFileError
+from vibroelasto.errors import ConfigError
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - python 3.10
-    import tomli as tomllib
 
 _TOP_KEYS = {"name", "depth_m", "youngs_modulus_pa", "viscosity_pa_s", "density_kg_m3",
              "layer", "inclusion"}
@@ -95,16 +90,9 @@ def phantom_from_dict(d: dict, *, path="phantom") -> Phantom:
 
 def load_phantom(path) -> Phantom:
     """Read a TOML phantom file."""
+    from vibroelasto.io.toml import read_toml
+
     path = Path(path)
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such phantom file; give a TOML file or one of "
-                          "homogeneous, three-layer, inclusion") from None
-    except UnicodeDecodeError:
-        raise CorruptFileError("is not a UTF-8 TOML phantom file", path=path) from None
-    try:
-        d = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    d = read_toml(path, what="phantom file", missing="give a TOML file or one of "
+                  "homogeneous, three-layer, inclusion", see="docs/FORMATS.md, 'Phantom file'")
     return phantom_from_dict(d, path=path)

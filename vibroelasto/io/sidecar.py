@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from vibroelasto.errors import ConfigError, InputError, SchemaError
 from vibroelasto.io.container import METADATA_FIELDS
+from vibroelasto.io.toml import read_toml
 
 #: Documented defaults for metadata a file may lack (reported in ``RFScan.defaults_used``).
 DEFAULTS = {
@@ -90,18 +90,7 @@ def check_inside_folder(path, *, folder=None, what: str = "file") -> Path:
 
 
 def _load_toml(path: Path) -> dict:
-    if sys.version_info >= (3, 11):
-        import tomllib
-    else:  # pragma: no cover - Python 3.10
-        import tomli as tomllib
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc}); see docs/FORMATS.md, "
-                          "'TOML sidecar'") from None
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot be read ({exc.strerror})") from None
+    return read_toml(path, what="sidecar", see="docs/FORMATS.md, 'TOML sidecar'")
 
 
 def sidecar_path(path) -> Path:

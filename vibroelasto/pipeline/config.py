@@ -18,9 +18,8 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import importlib
-import tomllib
+from vibroelasto.io.toml import TOMLDecodeError, parse_toml, read_toml
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from vibroelasto.errors import ConfigError
 
@@ -298,8 +297,8 @@ def parse_override(text: str) -> tuple[str, object]:
                           "track.window_m=0.002")
     key, raw = (s.strip() for s in text.split("=", 1))
     try:
-        value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
+        value = parse_toml(f"v = {raw}")["v"]
+    except TOMLDecodeError:
         value = raw  # a bare word is a string: identify.method=tf
     return key, value
 
@@ -320,19 +319,6 @@ def _nest(dotted: dict) -> dict:
     return out
 
 
-def read_toml(path) -> dict:
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the configuration file ({exc.strerror})") \
-            from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-
-
 def load_config(path=None, *, overrides=(), base: PipelineConfig | None = None) \
         -> PipelineConfig:
     """Defaults (or ``base``) < TOML file ``path`` < ``overrides`` (``"sec.key=value"``
@@ -340,7 +326,8 @@ def load_config(path=None, *, overrides=(), base: PipelineConfig | None = None) 
     config = default_config() if base is None else base
     layers = []
     if path is not None:
-        layers.append((read_toml(path), f" in {path}"))
+        layers.append((read_toml(path, what="configuration file", see="docs/pipeline.md"),
+                       f" in {path}"))
     if overrides:
         items = overrides.items() if isinstance(overrides, dict) else \
             (parse_override(o) for o in overrides)

@@ -73,12 +73,7 @@ def _prepare(line, s, w, a0):
     # a slice, so that the loop indices are provably non-negative: no wraparound
     # select per element, and the loops vectorize (contiguous loads, not gathers)
     seg = line[s:s + w]
-    sm = 0.0
-    raw = 0.0
-    for i in range(w):
-        v = np.float64(seg[i])
-        sm += v
-        raw += v * v
+    sm, raw = _window_sums(line, s, w)
     mean = np.float32(sm / w)
     for i in range(w):
         a0[i] = seg[i] - mean
