@@ -32,15 +32,16 @@ SINC_BAND = 0.25
 
 def sinc_table(half: int = SINC_HALF, phases: int = SINC_PHASES,
                band: float = SINC_BAND) -> np.ndarray:
-    """Interpolation weights ``T[q, k, m]``: the q-th derivative of rho at ``t_k`` is
-    ``sum_m T[q, k, m] rho(m - half)``, q = 0, 1, 2.
+    """Interpolation weights ``T[k, m, q]``: the q-th derivative of rho at ``t_k`` is
+    ``sum_m T[k, m, q] rho(m - half)``, q = 0, 1, 2, 3.
 
-    ``t_k = -1 + k / phases`` spans one sample either side of the integer peak. Each row
-    is the least-squares fractional-delay filter (a truncated sinc, optimally windowed)
-    that reproduces ``exp(2 pi i f t_k)`` (and its t-derivatives) for every frequency in
-    [0, band] cycles/sample: the correlation of echoes sampled at more than twice their
-    highest frequency (band 0.25 = 10 MHz at 40 MHz sampling) is reproduced, with its
-    slope and curvature, between its samples.
+    ``t_k = -1 + k / phases`` spans one sample either side of the integer peak. Each
+    column is the least-squares fractional-delay filter (a truncated sinc, optimally
+    windowed) that reproduces ``exp(2 pi i f t_k)`` (and its t-derivatives) for every
+    frequency in [0, band] cycles/sample: the correlation of echoes sampled at more than
+    twice their highest frequency (band 0.25 = 10 MHz at 40 MHz sampling) is reproduced,
+    with its slope, curvature and third derivative, between its samples. The four
+    derivatives of one row are contiguous: one Taylor step reads one row.
     """
     m = np.arange(-half, half + 1)
     f = np.linspace(0.0, band, 200)
@@ -48,11 +49,11 @@ def sinc_table(half: int = SINC_HALF, phases: int = SINC_PHASES,
     a = np.vstack([e.real, e.imag])
     t = -1.0 + np.arange(2 * phases + 1) / phases
     out = []
-    for q in range(3):
+    for q in range(4):
         y = (2j * np.pi * f[:, None]) ** q * np.exp(2j * np.pi * f[:, None] * t[None, :])
         w, *_ = np.linalg.lstsq(a, np.vstack([y.real, y.imag]), rcond=None)
         out.append(w.T)
-    return np.ascontiguousarray(np.stack(out), dtype=np.float64)
+    return np.ascontiguousarray(np.stack(out, axis=-1), dtype=np.float64)
 
 
 # Integer peaks within this of the best are refined too (a peak half a sample from the
@@ -266,26 +267,81 @@ def _search(a0, ea, line, s, w, c, half, max_half, lmin, lmax, buf, widen_rho, e
 
 
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
-def _interp3(table, vals, k):
-    """rho, rho' and rho'' at row ``k`` of the table: one pass over the taps (a fixed
-    count for the default table, so the loop unrolls)."""
-    t0 = table[0, k]
-    t1 = table[1, k]
-    t2 = table[2, k]
-    f0 = f1 = f2 = 0.0
-    if t0.size == 2 * SINC_HALF + 1:
-        for m in range(2 * SINC_HALF + 1):
-            v = vals[m]
-            f0 += t0[m] * v
-            f1 += t1[m] * v
-            f2 += t2[m] * v
-    else:
-        for m in range(t0.size):
-            v = vals[m]
-            f0 += t0[m] * v
-            f1 += t1[m] * v
-            f2 += t2[m] * v
-    return f0, f1, f2
+def _interp4(table, vals, k):
+    """rho and its first three derivatives at row ``k`` of the table: one pass over the
+    taps (a fixed count for the default table, so the loop unrolls); the four sums are
+    independent, so they run side by side."""
+    f0 = f1 = f2 = f3 = 0.0
+    n = table.shape[1]
+    if n == 2 * SINC_HALF + 1:
+        n = 2 * SINC_HALF + 1
+    for m in range(n):
+        v = vals[m]
+        f0 += table[k, m, 0] * v
+        f1 += table[k, m, 1] * v
+        f2 += table[k, m, 2] * v
+        f3 += table[k, m, 3] * v
+    return f0, f1, f2, f3
+
+
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
+def _parabolic(rm, r0, rp):
+    """Vertex of the parabola through (-1, rm), (0, r0), (1, rp): (offset, value)."""
+    den = rm - 2.0 * r0 + rp
+    # d = (rho- - rho+) / (2 (rho- - 2 rho0 + rho+))
+    d = 0.5 * (rm - rp) / den if den < 0.0 else 0.0
+    d = min(max(d, -0.5), 0.5)
+    # value at the vertex: rho0 - (rho- - rho+) d / 4
+    return d, min(r0 - 0.25 * (rm - rp) * d, 1.0)
+
+
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
+def _taps(a0, ea, line, s, w, buf, blo, bhi, bi, half, vals):
+    """vals[m + half] = rho(bi + m), m = -half..half: from ``buf`` (lags blo..bhi) where
+    it holds them, computed otherwise."""
+    for m in range(-half, half + 1):
+        lag = bi + m
+        vals[m + half] = buf[lag - blo] if blo <= lag <= bhi else _rho_at(a0, ea, line, s,
+                                                                           w, lag)
+
+
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
+def _sinc_peak(table, vals, r0):
+    """Band-limited interpolation of rho from its samples ``vals`` about the integer peak
+    (value ``r0``): (offset of the maximum, value there).
+
+    rho(t) = sum_m T(t, m) rho(bi + m). Its maximum is where the third-order Taylor
+    expansion of rho about the table row t_k nearest the parabolic guess has zero slope,
+    rho'(t_k + e) = f1 + f2 e + f3 e^2 / 2 = 0, at the root nearest 0: one row, read
+    once (the guess is within a few hundredths of a sample and the rows 1/PHASES apart,
+    so the fourth-order term left out moves the peak by well under 1e-4 sample)."""
+    half = (table.shape[1] - 1) // 2
+    d, _ = _parabolic(vals[half - 1], r0, vals[half + 1])
+    nph = (table.shape[0] - 1) // 2
+    k = min(max(int(round((d + 1.0) * nph)), 0), 2 * nph)
+    f0, f1, f2, f3 = _interp4(table, vals, k)
+    if f2 >= 0.0:
+        return d, min(max(f0, r0), 1.0)
+    disc = f2 * f2 - 2.0 * f1 * f3
+    # the stable form of the root nearest zero (f2 < 0, so the denominator is the larger
+    # of the two in magnitude); Newton's step where the quadratic has no real root
+    e = -2.0 * f1 / (f2 - math.sqrt(disc)) if disc >= 0.0 else -f1 / f2
+    e = min(max(e, -0.5), 0.5)
+    t = min(max(-1.0 + k / nph + e, -1.0), 1.0)
+    f0 = f0 + e * (f1 + e * (0.5 * f2 + e * f3 / 6.0))
+    return t, min(max(f0, r0), 1.0)
+
+
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
+def _has_rival(buf, blo, bhi, cand, top):
+    """Whether a local maximum of rho other than ``cand`` lies within RIVAL of ``top``
+    (strictly inside blo..bhi)."""
+    for lag in range(blo + 1, bhi):
+        r = buf[lag - blo]
+        if (lag != cand and r > top - RIVAL and r >= buf[lag - blo - 1]
+                and r >= buf[lag - blo + 1]):
+            return True
+    return False
 
 
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
@@ -301,15 +357,10 @@ def _refine(a0, ea, line, s, w, buf, blo, bhi, bi, r0, lmin, lmax, estimator, ta
         return 0.0, r0, FLAG_EDGE
     rm = buf[bi - 1 - blo] if bi - 1 >= blo else _rho_at(a0, ea, line, s, w, bi - 1)
     rp = buf[bi + 1 - blo] if bi + 1 <= bhi else _rho_at(a0, ea, line, s, w, bi + 1)
-    den = rm - 2.0 * r0 + rp
-    # parabolic: d = (rho- - rho+) / (2 (rho- - 2 rho0 + rho+))
-    d = 0.5 * (rm - rp) / den if den < 0.0 else 0.0
-    d = min(max(d, -0.5), 0.5)
-    # value at the vertex of the parabola: rho0 - (rho- - rho+) d / 4
-    peak = min(r0 - 0.25 * (rm - rp) * d, 1.0)
+    d, peak = _parabolic(rm, r0, rp)
     if estimator == PARABOLIC:
         return d, peak, 0
-    half = (table.shape[2] - 1) // 2
+    half = (table.shape[1] - 1) // 2
     if estimator == COSINE or bi - half < lmin or bi + half > lmax:
         # cosine fit: w0 = arccos((rho- + rho+) / (2 rho0)),
         #             d = -arctan((rho- - rho+) / (2 rho0 sin w0)) / w0
@@ -318,27 +369,9 @@ def _refine(a0, ea, line, s, w, buf, blo, bhi, bi, r0, lmin, lmax, estimator, ta
             w0 = math.acos(c)
             d = -math.atan((rm - rp) / (2.0 * r0 * math.sin(w0))) / w0
         return min(max(d, -0.5), 0.5), peak, 0
-    # band-limited interpolation: rho(t) = sum_m T(t, m) rho(bi + m); its maximum by two
-    # Newton steps t <- t - rho'(t) / rho''(t) from the parabolic guess, each taken from
-    # the nearest row of the table (1/PHASES apart), so the step is tiny and exact to
-    # second order
-    for m in range(-half, half + 1):
-        lag = bi + m
-        vals[m + half] = buf[lag - blo] if blo <= lag <= bhi else _rho_at(a0, ea, line, s,
-                                                                           w, lag)
-    nph = (table.shape[1] - 1) // 2
-    t = d
-    f0 = r0
-    for _ in range(2):
-        k = min(max(int(round((t + 1.0) * nph)), 0), 2 * nph)
-        tk = -1.0 + k / nph
-        f0, f1, f2 = _interp3(table, vals, k)
-        if f2 >= 0.0:
-            break
-        delta = min(max(-f1 / f2, -0.5), 0.5)
-        t = min(max(tk + delta, -1.0), 1.0)
-        f0 = f0 + f1 * delta + 0.5 * f2 * delta * delta
-    return t, min(max(f0, r0), 1.0), 0
+    _taps(a0, ea, line, s, w, buf, blo, bhi, bi, half, vals)
+    t, peak = _sinc_peak(table, vals, r0)
+    return t, peak, 0
 
 
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
@@ -410,11 +443,14 @@ def track_block(prev, block, ref, base, total, prior, accumulate, w, half, max_h
     n_frames = block.shape[0]
     n_lines, n = prev.shape
     n_win = base.size
+    tab_half = (table.shape[1] - 1) // 2
     for li in nb.prange(n_lines):
         a0 = np.empty(w, np.float32)
         buf = np.empty(2 * max_half + 2, np.float64)
         eb = np.empty(4 * max_half + 4, np.float64)
-        vals = np.empty(table.shape[2], np.float64)
+        vals = np.empty(table.shape[1], np.float64)
+        taps = np.empty((n_win, table.shape[1]), np.float64)
+        pend = np.zeros(n_win, np.bool_)
         shift = np.empty(n_win)
         rho = np.empty(n_win)
         flags = np.zeros(n_win, np.uint8)
@@ -430,6 +466,7 @@ def track_block(prev, block, ref, base, total, prior, accumulate, w, half, max_h
             else:
                 pline = block[k - 1, li]
             flags[:] = 0
+            pend[:] = False
             above_ok = False
             above = 0.0
             for j in range(n_win):
@@ -482,6 +519,18 @@ def track_block(prev, block, ref, base, total, prior, accumulate, w, half, max_h
                 # interpolated peak wins
                 top = best
                 cand = bi
+                if (estimator == SINC and bi - tab_half >= lmin and bi + tab_half <= lmax
+                        and not _has_rival(buf, blo, bhi, cand, top)):
+                    # the usual case, refined after the line's search (below); the
+                    # window below is guided by the integer peak
+                    _taps(a0, ea, line, s, w, buf, blo, bhi, bi, tab_half, taps[j])
+                    pend[j] = True
+                    shift[j] = bi
+                    rho[j] = best
+                    flags[j] |= flag
+                    above = bi
+                    above_ok = best >= recover_rho
+                    continue
                 frac, peak, f3 = 0.0, -2.0, 0
                 for lag in range(blo - 1, bhi):
                     if lag >= blo:
@@ -504,6 +553,13 @@ def track_block(prev, block, ref, base, total, prior, accumulate, w, half, max_h
                 flags[j] |= flag | f3
                 above = bi + frac
                 above_ok = best >= recover_rho
+            # the deferred band-limited refinements: independent of each other, so their
+            # dependency chains (a division, a table row, a square root) overlap
+            for j in range(n_win):
+                if pend[j]:
+                    frac, peak = _sinc_peak(table, taps[j], rho[j])
+                    shift[j] += frac
+                    rho[j] = peak
             # quality: no variance, peak on the edge, low correlation (each a failure of
             # the window itself), or a break of continuity: further than ``jump`` from the
             # median of the up to two neighbours each side that did not fail themselves. A
