@@ -144,3 +144,20 @@ def test_track_scan_streams_and_matches_track(vibrating):
     assert streamed.lateral_m == pytest.approx(scan.lateral_positions_m)
     assert streamed.probe_displacement_m.shape == (40,)
     assert streamed.frame_rate_hz == 500.0
+
+
+@pytest.mark.parametrize("mode", ["accumulate", "reference"])
+def test_int16_frames_track_exactly_as_their_float32_copy(vibrating, mode):
+    # int16 blocks go to the kernel as they are and are converted line by line there;
+    # int16 -> float32 is exact, so the result must be identical to tracking the float32
+    # copy (which the kernel reads as it is), block boundaries included
+    rf16 = np.clip(np.rint(vibrating.rf[:30] * (8000 / np.abs(vibrating.rf[:30]).max())),
+                   -32768, 32767).astype(np.int16)
+    p = TrackingParams(window_m=W * DZ_M, chunk_frames=7, mode=mode)
+    kw = dict(fs_hz=FS_HZ, c_m_per_s=C_M_S, params=p, frame_rate_hz=500.0)
+    a = track(rf16, **kw)
+    b = track(rf16.astype(np.float32), **kw)
+    assert np.array_equal(a.displacement_m, b.displacement_m)
+    assert np.array_equal(a.correlation, b.correlation)
+    assert np.array_equal(a.outlier, b.outlier)
+    assert np.abs(a.displacement_m).max() > 10 * DZ_M       # the frames do move

@@ -421,14 +421,17 @@ def _replace(x, bad, fallback):
 
 
 @nb.njit(cache=True, parallel=True, nogil=True, fastmath=FASTMATH)
-def track_block(prev, block, ref, base, total, prior, accumulate, w, half, max_half,
+def track_block(prev, block, block16, ref, base, total, prior, accumulate, w, half, max_half,
                 guided_half, recover_rho, estimator, table, min_rho, jump, replace, dz,
                 disp_out, rho_out, outlier_out, replaced_out, counts):
     """Track every window of every line through a block of frames.
 
-    prev : (lines, samples) float32, the frame before ``block[0]``.
-    block : (frames, lines, samples) float32, tracked in order: frame k from ``block[k-1]``
-        (``prev`` for k = 0) when ``accumulate``, else from ``ref`` (frame 0).
+    prev : (lines, samples) float32, the frame before the block's first.
+    block, block16 : (frames, lines, samples) float32 and int16: the block, in whichever
+        of the two has frames (the other is empty; int16 samples are converted line by
+        line here, so the block is never converted whole). Tracked in order: frame k from
+        frame k - 1 (``prev`` for k = 0) when ``accumulate``, else from ``ref`` (frame 0).
+    ref : (lines, samples) float32, frame 0.
     base : (windows,) int64 window starts in frame 0.
     total : (lines, windows) float64, displacement from frame 0 in samples (updated).
     prior : (lines, windows) float64, the last estimate of each window, on which the full
@@ -440,12 +443,19 @@ def track_block(prev, block, ref, base, total, prior, accumulate, w, half, max_h
     Lines are independent, so each thread tracks whole lines through the block (one
     fork and join per block, not per frame).
     """
-    n_frames = block.shape[0]
+    use16 = block16.shape[0] > 0
+    n_frames = block16.shape[0] if use16 else block.shape[0]
     n_lines, n = prev.shape
     n_win = base.size
     tab_half = (table.shape[1] - 1) // 2
     for li in nb.prange(n_lines):
         a0 = np.empty(w, np.float32)
+        # the line's pre and post frames, in float32 (swapped from frame to frame)
+        pline = np.empty(n, np.float32)
+        line = np.empty(n, np.float32)
+        src = prev[li] if accumulate else ref[li]
+        for i in range(n):
+            pline[i] = src[i]
         buf = np.empty(2 * max_half + 2, np.float64)
         eb = np.empty(4 * max_half + 4, np.float64)
         vals = np.empty(table.shape[1], np.float64)
@@ -458,13 +468,16 @@ def track_block(prev, block, ref, base, total, prior, accumulate, w, half, max_h
         jumped = np.zeros(n_win, np.bool_)
         hard = np.zeros(n_win, np.bool_)
         for k in range(n_frames):
-            line = block[k, li]
-            if not accumulate:
-                pline = ref[li]
-            elif k == 0:
-                pline = prev[li]
+            if k > 0 and accumulate:
+                pline, line = line, pline
+            if use16:
+                r16 = block16[k, li]
+                for i in range(n):
+                    line[i] = np.float32(r16[i])
             else:
-                pline = block[k - 1, li]
+                r32 = block[k, li]
+                for i in range(n):
+                    line[i] = r32[i]
             flags[:] = 0
             pend[:] = False
             above_ok = False
@@ -622,6 +635,6 @@ def warm_up() -> None:
     z = np.zeros((1, 1))
     f32 = np.empty((1, 1, 1), np.float32)
     b = np.empty((1, 1, 1), np.bool_)
-    track_block(pre, pre[None], pre, base, z.copy(), z.copy(), True, 8, 2, 4, 1, 0.5, SINC,
-                sinc_table(), 0.5, 1.0, False, 1.0, f32, f32.copy(), b, b.copy(),
-                np.zeros((1, len(COUNTS)), np.int64))
+    track_block(pre, pre[None], np.empty((0, 1, 32), np.int16), pre, base, z.copy(),
+                z.copy(), True, 8, 2, 4, 1, 0.5, SINC, sinc_table(), 0.5, 1.0, False, 1.0,
+                f32, f32.copy(), b, b.copy(), np.zeros((1, len(COUNTS)), np.int64))

@@ -67,17 +67,18 @@ class FrameTracker:
     def step_block(self, block: np.ndarray, disp_out, rho_out, outlier_out,
                    replaced_out) -> None:
         """Track the frames of ``block`` (n, n_lines, n_samples), the next ones in order,
-        into the given (n, n_lines, n_windows) arrays."""
+        into the given (n, n_lines, n_windows) arrays. int16 blocks are converted line by
+        line inside the kernel; other types are converted to float32 first."""
         p, g = self.params, self.grid
-        block = np.ascontiguousarray(block, dtype=np.float32)
-        if len(block) == 0:
+        block16, block = _kernel_blocks(block, self.shape[0], self.n_samples)
+        if len(block) == 0 and len(block16) == 0:
             return
         # lines in chunks of LINES_PER_CHUNK; note that Numba still splits the chunks
         # between the threads statically (equal shares), so this is not a dynamic
         # schedule
         old = numba.set_parallel_chunksize(LINES_PER_CHUNK)
         try:
-            K.track_block(self.prev, block, self.ref, g.starts, self.total, self.prior,
+            K.track_block(self.prev, block, block16, self.ref, g.starts, self.total, self.prior,
                           p.mode == "accumulate", g.window, g.half, g.max_half,
                           g.guided_half, float(p.recovery_correlation), self.estimator,
                           _TABLE, float(p.min_correlation), float(g.jump),
@@ -85,7 +86,19 @@ class FrameTracker:
                           rho_out, outlier_out, replaced_out, self._counts)
         finally:
             numba.set_parallel_chunksize(old)
-        self.prev = block[-1]
+        last = block16[-1] if len(block16) else block[-1]
+        self.prev = np.array(last, np.float32)
+
+
+def _kernel_blocks(block, n_lines, n_samples):
+    """(int16 block, float32 block) for the kernel: the block in the one that fits it
+    (native-order int16 as it is, anything else converted to float32), the other empty."""
+    block = np.asarray(block)
+    if block.dtype == np.int16:
+        return (np.ascontiguousarray(block),
+                np.empty((0, n_lines, n_samples), np.float32))
+    return (np.empty((0, n_lines, n_samples), np.int16),
+            np.ascontiguousarray(block, dtype=np.float32))
 
 
 def iter_track(blocks: Iterable[tuple[int, np.ndarray]], tracker: FrameTracker
@@ -96,7 +109,7 @@ def iter_track(blocks: Iterable[tuple[int, np.ndarray]], tracker: FrameTracker
     ``params.replace_outliers``)."""
     replace = tracker.params.replace_outliers
     for first, block in blocks:
-        block = np.ascontiguousarray(block, dtype=np.float32)
+        block = np.asarray(block)
         disp, corr, out, rep = tracker.new_outputs(len(block))
         if first == 0:
             tracker.start(block[0])
@@ -179,9 +192,12 @@ def _depth(grid: SampleGrid, start_depth_m: float) -> np.ndarray:
 def prefetch(chunks: Iterator):
     """Iterate ``chunks`` with the next item read in a background thread."""
     def read(it):
-        # the block is converted to float32 here, in the reader thread
+        # a block that is neither int16 nor float32 is converted to float32 here, in the
+        # reader thread (the kernel converts int16 line by line itself)
         item = next(it, None)
-        return None if item is None else (item[0], np.asarray(item[1], np.float32))
+        if item is None or item[1].dtype in (np.int16, np.float32):
+            return item
+        return item[0], np.asarray(item[1], np.float32)
 
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
         it = iter(chunks)
