@@ -1,0 +1,213 @@
+"""Whole frames of a frame-chunked HDF5 dataset, read chunk by chunk with the checksum ours.
+
+A native ``rf.h5`` stores ``/rf`` one frame per chunk, each chunk followed by its Fletcher-32
+checksum (the HDF5 ``fletcher32`` filter, no compression). Reading through h5py's slicing
+runs that through HDF5's filter pipeline, which verifies the checksum and copies each chunk
+twice more; :class:`FrameChunks` instead reads each chunk's stored bytes straight into the
+block it returns (``H5Dread_chunk``) and verifies the checksum itself with
+:func:`fletcher32`, which computes exactly what HDF5's ``H5_checksum_fletcher32`` does. A
+damaged chunk is an ``OSError`` naming the frame, as h5py's own read would raise one
+(:class:`~vibroelasto.io.container.FrameSource` turns it into a ``CorruptFileError``).
+
+Any other layout (other chunk shapes, compression, shuffle, a non-native byte order) is read
+through h5py's slicing unchanged.
+"""
+from __future__ import annotations
+
+import sys
+
+import h5py
+import numpy as np
+from numba import njit
+
+#: Bytes of the checksum HDF5's fletcher32 filter appends to every chunk.
+CHECKSUM_BYTES = 4
+#: Words summed between two reductions in HDF5's H5_checksum_fletcher32.
+_BLOCK_WORDS = 360
+#: Weight of word i of a full block in that block's share of sum2: 360 - i.
+_WEIGHTS = (_BLOCK_WORDS - np.arange(_BLOCK_WORDS)).astype(np.uint32)
+#: Shift that turns a native uint16 into HDF5's big-endian word (0 on a big-endian host).
+_SWAP = 8 if sys.byteorder == "little" else 0
+_M32 = 0xFFFFFFFF
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _word(x):
+    # HDF5 takes each 16-bit word big-endian: (data[0] << 8) | data[1]; with _SWAP = 0
+    # (a big-endian host) this is (x & 0xff) | x = x.
+    x = np.uint32(x)
+    return np.uint32(((x & np.uint32(0xFF)) << np.uint32(_SWAP)) | (x >> np.uint32(_SWAP)))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _fold(s):
+    return (s & 0xFFFF) + (s >> 16)
+
+
+@njit(cache=True, nogil=True)
+def _fletcher32(data):
+    # HDF5 H5checksum.c, H5_checksum_fletcher32, per block of L <= 360 words w_0..w_{L-1}:
+    #     for each word: sum1 += w_i; sum2 += sum1          (uint32, wrapping)
+    #     then sum1, sum2 = fold(sum1), fold(sum2)          fold(s) = (s & 0xffff) + (s >> 16)
+    # Unrolled, a block adds  sum1 += sum_i w_i  and  sum2 += L * sum1_before + sum_i (L - i) w_i,
+    # modulo 2^32 (wrap-around addition is associative, so this is the same uint32 result);
+    # the two sums over i have no serial chain, so the inner loop vectorizes.
+    n = data.shape[0]
+    n_words = n // 2
+    words = data[:2 * n_words].view(np.uint16)
+    sum1 = 0   # int64 holding a uint32 value
+    sum2 = 0
+    n_full = n_words // _BLOCK_WORDS
+    for blk in range(n_full):                 # full blocks: a fixed trip count vectorizes
+        pos = blk * _BLOCK_WORDS
+        a = np.uint32(0)
+        b = np.uint32(0)
+        for i in range(_BLOCK_WORDS):
+            w = _word(words[pos + i])
+            a = np.uint32(a + w)
+            b = np.uint32(b + _WEIGHTS[i] * w)
+        sum2 = (sum2 + _BLOCK_WORDS * sum1 + np.int64(b)) & _M32
+        sum1 = _fold((sum1 + np.int64(a)) & _M32)
+        sum2 = _fold(sum2)
+    pos = n_full * _BLOCK_WORDS
+    length = n_words - pos
+    if length:                                # a short last block: weights length - i
+        skip = _BLOCK_WORDS - length
+        a = np.uint32(0)
+        b = np.uint32(0)
+        for i in range(length):
+            w = _word(words[pos + i])
+            a = np.uint32(a + w)
+            b = np.uint32(b + _WEIGHTS[skip + i] * w)
+        sum2 = (sum2 + length * sum1 + np.int64(b)) & _M32
+        sum1 = _fold((sum1 + np.int64(a)) & _M32)
+        sum2 = _fold(sum2)
+    if n % 2:
+        # an odd trailing byte is the high byte of a last word: sum1 += data[n-1] << 8
+        sum1 = (sum1 + (np.int64(data[n - 1]) << 8)) & _M32
+        sum2 = (sum2 + sum1) & _M32
+        sum1 = _fold(sum1)
+        sum2 = _fold(sum2)
+    sum1 = _fold(sum1)
+    sum2 = _fold(sum2)
+    return (sum2 << 16) | sum1
+
+
+@njit(cache=True, nogil=True)
+def _stored_checksum_matches(buf, start, n_bytes):
+    """Does the checksum of ``buf[start:start+n_bytes]`` match the 4 bytes after it?
+
+    HDF5's H5Zfletcher32.c reads the stored value little-endian (UINT32DECODE) and also
+    accepts the value with the bytes swapped within each 16-bit half (written by HDF5
+    before 1.6.3)."""
+    computed = _fletcher32(buf[start:start + n_bytes])
+    t = start + n_bytes
+    stored = (np.int64(buf[t]) | (np.int64(buf[t + 1]) << 8) | (np.int64(buf[t + 2]) << 16)
+              | (np.int64(buf[t + 3]) << 24))
+    reversed_ = ((computed & 0x00FF00FF) << 8) | ((computed >> 8) & 0x00FF00FF)
+    return stored == computed or stored == reversed_
+
+
+def fletcher32(buf) -> int:
+    """HDF5's Fletcher-32 checksum of a byte buffer (``H5_checksum_fletcher32``), exactly.
+
+    Parameters
+    ----------
+    buf : (n,) uint8 array (or anything that views as contiguous bytes)
+
+    Returns
+    -------
+    int
+        The 32-bit checksum ``(sum2 << 16) | sum1``; HDF5's fletcher32 filter stores it
+        little-endian as the last 4 bytes of a chunk.
+    """
+    data = np.ascontiguousarray(buf).reshape(-1).view(np.uint8)
+    return int(_fletcher32(data))
+
+
+def fast_path_reason(ds: h5py.Dataset) -> str | None:
+    """Why ``ds`` cannot be read chunk by chunk (``None`` where it can)."""
+    if ds.chunks is None or ds.ndim < 1:
+        return "not chunked"
+    if tuple(ds.chunks) != (1,) + tuple(ds.shape[1:]):
+        return f"chunks {ds.chunks} are not one frame {(1,) + tuple(ds.shape[1:])}"
+    dt = ds.dtype
+    if dt.kind not in "iuf" or not dt.isnative:
+        return f"dtype {dt.str} is not a native-byte-order number"
+    plist = ds.id.get_create_plist()
+    filters = [plist.get_filter(i)[0] for i in range(plist.get_nfilters())]
+    if filters not in ([], [h5py.h5z.FILTER_FLETCHER32]):
+        return f"filters {filters} other than fletcher32"
+    if int(np.prod(ds.shape[1:], dtype=np.int64)) == 0:
+        return "empty frames"
+    return None
+
+
+class FrameChunks:
+    """Frames of an HDF5 dataset, for :class:`~vibroelasto.io.container.FrameSource`.
+
+    Reading ``[a:b]`` of a dataset chunked one frame per chunk, uncompressed, with or
+    without the fletcher32 filter, reads the chunks' stored bytes in order into one buffer
+    and checks every chunk's checksum before the next chunk overwrites it; any other
+    dataset (or key) is read through h5py's slicing.
+
+    Parameters
+    ----------
+    ds : h5py.Dataset
+        ``(n_frames, ...)``; it stays open and owned by the caller.
+    """
+
+    def __init__(self, ds: h5py.Dataset):
+        self._ds = ds
+        self.shape = tuple(int(n) for n in ds.shape)
+        self.dtype = np.dtype(ds.dtype)
+        #: ``None`` when frames are read chunk by chunk, else why they are not.
+        self.plain_reason = fast_path_reason(ds)
+        self._checksum = ds.fletcher32
+        self._frame_bytes = int(np.prod(self.shape[1:], dtype=np.int64)) * self.dtype.itemsize
+
+    @property
+    def fast(self) -> bool:
+        return self.plain_reason is None
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, key):
+        if self.fast and isinstance(key, slice) and key.step in (None, 1):
+            start, stop, _ = key.indices(self.shape[0])
+            return self._read(start, max(start, stop))
+        return self._ds[key]
+
+    def _read(self, start: int, stop: int) -> np.ndarray:
+        n, frame = stop - start, self._frame_bytes
+        trailer = CHECKSUM_BYTES if self._checksum else 0
+        buf = np.empty(n * frame + trailer, dtype=np.uint8)
+        dsid, rest = self._ds.id, (0,) * (len(self.shape) - 1)
+        for k in range(n):
+            i, at = start + k, k * frame
+            try:
+                # chunk i lands on its frame's place; its checksum on frame i+1's first bytes
+                mask, got = dsid.read_direct_chunk((i,) + rest, out=buf[at:at + frame + trailer])
+            except (RuntimeError, ValueError):
+                self._read_missing(i, buf[at:at + frame], trailer)
+                continue
+            if trailer and not mask & 1:    # bit 0 set: the checksum was skipped for it
+                if got.nbytes != frame + trailer:
+                    raise OSError(f"frame {i}: its chunk holds {got.nbytes} bytes, expected "
+                                  f"{frame + trailer} (one frame and its checksum)")
+                if not _stored_checksum_matches(buf, at, frame):
+                    raise OSError(f"frame {i}: data error detected by the Fletcher-32 "
+                                  "checksum of its chunk")
+            elif got.nbytes != frame:
+                raise OSError(f"frame {i}: its chunk holds {got.nbytes} bytes, expected {frame}")
+        return buf[:n * frame].view(self.dtype).reshape((n,) + self.shape[1:])
+
+    def _read_missing(self, i: int, dest: np.ndarray, trailer: int) -> None:
+        """Frame ``i`` whose chunk could not be read directly: a chunk never written
+        (h5py gives the fill value), else a damaged one."""
+        info = self._ds.id.get_chunk_info_by_coord((i,) + (0,) * (len(self.shape) - 1))
+        if info.byte_offset is not None:
+            raise OSError(f"frame {i}: its chunk of {info.size} bytes cannot be read "
+                          f"(expected {self._frame_bytes + trailer})")
+        dest.view(self.dtype).reshape((1,) + self.shape[1:])[...] = self._ds[i:i + 1]
