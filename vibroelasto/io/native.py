@@ -16,6 +16,7 @@ import numpy as np
 from vibroelasto import __version__
 from vibroelasto.errors import CorruptFileError, SchemaError
 from vibroelasto.io.atomic import atomic_path
+from vibroelasto.io.chunks import FrameChunks
 from vibroelasto.io.container import METADATA_FIELDS, FrameSource, RFScan, Truth
 
 FORMAT_NAME = "vibroelasto.rf"
@@ -155,7 +156,8 @@ def read_native(path) -> RFScan:
         probe = _optional_array(f, "probe_displacement_m")
         lateral = _optional_array(f, "lateral_m")
         truth = _read_truth(f, path) if "truth" in f else None
-        return RFScan(rf=FrameSource(ds, close=f.close, where=path), probe_displacement_m=probe,
+        return RFScan(rf=FrameSource(FrameChunks(ds), close=f.close, where=path),
+                      probe_displacement_m=probe,
                       truth=truth, lateral_m=lateral, source=str(path), format="native",
                       **meta)
     except BaseException:
@@ -180,7 +182,8 @@ def _read_truth(f, path) -> Truth:
     extra = {n: np.asarray(g[n][...]) for n in g if n not in TRUTH_ARRAYS
              and isinstance(g[n], h5py.Dataset)}
     return Truth(node_depth_m=small["node_depth_m"],
-                 node_displacement_m=FrameSource(g["node_displacement_m"], where=path),
+                 node_displacement_m=FrameSource(FrameChunks(g["node_displacement_m"]),
+                                                 where=path),
                  probe_displacement_m=small["probe_displacement_m"],
                  mass_kg=small["mass_kg"], damping_n_s_per_m=small["damping_n_s_per_m"],
                  stiffness_n_per_m=small["stiffness_n_per_m"],
