@@ -8,6 +8,7 @@ import pytest
 from vibroelasto import __version__
 from vibroelasto.errors import CorruptFileError, SchemaError
 from vibroelasto.io import NativeRFWriter, RFScan, read_native, read_rf, write_native
+from vibroelasto.io.chunks import FrameChunks
 from vibroelasto.io.container import FrameSource
 from vibroelasto.io.native import provenance_attrs
 
@@ -107,6 +108,9 @@ def test_open_reads_no_frames(tmp_path, rf, meta, monkeypatch):
         return real_getitem(self, key, *a, **k)
 
     monkeypatch.setattr(h5py.Dataset, "__getitem__", spy)
+    real_chunks = FrameChunks.__getitem__   # /rf frames are read chunk by chunk through it
+    monkeypatch.setattr(FrameChunks, "__getitem__", lambda self, key: reads.append(key)
+                        or real_chunks(self, key))
     with read_rf(path) as s:
         assert reads == []                # opening and the metadata read nothing
         assert s.shape == rf.shape
