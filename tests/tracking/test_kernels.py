@@ -41,10 +41,14 @@ def test_scan_matches_a_direct_numpy_ncc(s, lo, hi):
     K._scan(a0, ea, post, s, W, lo, hi, buf, np.empty(4 * 64))
     nl = hi - lo + 1
     # float32 products summed in float32: |error| <= W eps32 sum|x y| / sqrt(Ex Ey)
-    # <= 64 x 6e-8 ~ 4e-6 (Cauchy-Schwarz), plus the float32 normalisation (~1e-7)
+    # <= 64 x 6e-8 ~ 4e-6 (Cauchy-Schwarz); the normalisation is float64
     np.testing.assert_allclose(buf[:nl], _numpy_ncc(pre, post, s, range(lo, hi + 1)),
                                rtol=0, atol=1e-5)
-    assert np.isnan(buf[nl:]).all()              # nothing written past the range
+    # the normalisation runs over whole blocks of LAG_BLOCK lags: the lags padding the
+    # last block are empty (0), and nothing is written past them
+    nb = -(-nl // K.LAG_BLOCK) * K.LAG_BLOCK
+    assert np.all(buf[nl:nb] == 0.0)
+    assert np.isnan(buf[nb:]).all()
 
 
 def test_scan_gives_zero_for_constant_post_windows():

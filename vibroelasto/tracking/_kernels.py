@@ -65,6 +65,9 @@ RIVAL = 0.1
 # into the kernel at Numba IR level (no calls, no reference counting per window).
 FASTMATH = {"reassoc", "contract", "nsz", "arcp"}
 
+# The normalisation runs over the lags in whole blocks of this many (one vector).
+LAG_BLOCK = 8
+
 COUNTS = ("estimates", "recovered", "expanded", "edge", "zero_variance", "outliers")
 
 
@@ -175,49 +178,46 @@ def _scan(a0, ea, line, s, w, lo, hi, buf, eb):
 
     rho(L) = sum (a - mean a) b / sqrt(Ea Eb), Eb = sum b^2 - (sum b)^2 / W,
     with the post-frame window sums slid one sample per lag (``eb`` is scratch of at
-    least 2 nl). The slide is split so that only the running sums are serial: the
-    per-lag increments and the normalisation are loops without dependences (they
-    vectorize), and the two running sums are independent one-add chains."""
+    least 2 nl + 2 LAG_BLOCK, ``buf`` of nl + LAG_BLOCK). The slide is split so that only
+    the running sums are serial: the per-lag increments are a loop without dependences,
+    and the two running sums are independent one-add chains. The normalisation runs
+    over whole blocks of LAG_BLOCK lags (the lags past hi padded with empty windows), so
+    it is vector code without a scalar remainder."""
     nl = hi - lo + 1
+    nb = (nl + LAG_BLOCK - 1) // LAG_BLOCK * LAG_BLOCK
     p0 = s + lo
     _xcorr(a0, line, p0, nl, w, buf)
     seg = line[p0:p0 + nl - 1 + w]
+    # sum b and sum b^2 per lag, in two slices (indices provably non-negative)
+    s1v = eb[:nb]
+    s2v = eb[nb:2 * nb]
     sb, sb2 = _window_sums(seg, 0, w)
     # increments of sum b and sum b^2 from lag k to k + 1 (exact products of float32)
     for k in range(nl - 1):
         vin = np.float64(seg[k + w])
         vout = np.float64(seg[k])
-        eb[k] = vin - vout
-        eb[nl + k] = vin * vin - vout * vout
+        s1v[k] = vin - vout
+        s2v[k] = vin * vin - vout * vout
     for k in range(nl - 1):
-        d1 = eb[k]
-        d2 = eb[nl + k]
-        eb[k] = sb
-        eb[nl + k] = sb2
+        d1 = s1v[k]
+        d2 = s2v[k]
+        s1v[k] = sb
+        s2v[k] = sb2
         sb += d1
         sb2 += d2
-    eb[nl - 1] = sb
-    eb[2 * nl - 1] = sb2
-    # rho = (num / Ea) / sqrt(Eb / Ea): both ratios are formed in float64; where Eb / Ea
-    # is within 1e+-30 (every real echo pair) the square root and the division (the
-    # costly part) run in float32, 8 lags per instruction (num is a float32 sum, so no
-    # precision is lost); a window without variance gets rho = 0; the rare ratio
-    # beyond float32's comfortable range is done in float64 in a second pass
-    inv = 1.0 / ea
-    n_far = False
-    for k in range(nl):
-        e, ok = _energy(eb[k], eb[nl + k], w)
-        q = e * inv
-        near = ok & (q > 1e-30) & (q < 1e30)
-        n_far |= ok & ((q <= 1e-30) | (q >= 1e30))
-        r = np.float32(buf[k] * inv) / np.sqrt(np.float32(q if near else 1.0))
-        buf[k] = r if near else (0.0 if not ok else buf[k])
-    if n_far:
-        for k in range(nl):
-            e, ok = _energy(eb[k], eb[nl + k], w)
-            q = e * inv
-            if ok and (q <= 1e-30 or q >= 1e30):
-                buf[k] = buf[k] / math.sqrt(ea * e)
+    s1v[nl - 1] = sb
+    s2v[nl - 1] = sb2
+    for k in range(nl, nb):
+        s1v[k] = 0.0
+        s2v[k] = 0.0
+        buf[k] = 0.0
+    # rho = num / sqrt(Ea Eb) in float64, whose range holds the product for any float32
+    # samples; a window without variance gets rho = 0 (a select, not a branch: the loop
+    # runs over whole blocks of lags and vectorizes)
+    for k in range(nb):
+        e, ok = _energy(s1v[k], s2v[k], w)
+        r = buf[k] / math.sqrt(max(ea * e, 1e-300))
+        buf[k] = r if ok else 0.0
 
 
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
@@ -272,15 +272,20 @@ def _interp4(table, vals, k):
     taps (a fixed count for the default table, so the loop unrolls); the four sums are
     independent, so they run side by side."""
     f0 = f1 = f2 = f3 = 0.0
-    n = table.shape[1]
-    if n == 2 * SINC_HALF + 1:
-        n = 2 * SINC_HALF + 1
-    for m in range(n):
-        v = vals[m]
-        f0 += table[k, m, 0] * v
-        f1 += table[k, m, 1] * v
-        f2 += table[k, m, 2] * v
-        f3 += table[k, m, 3] * v
+    if table.shape[1] == 2 * SINC_HALF + 1:
+        for m in range(2 * SINC_HALF + 1):
+            v = vals[m]
+            f0 += table[k, m, 0] * v
+            f1 += table[k, m, 1] * v
+            f2 += table[k, m, 2] * v
+            f3 += table[k, m, 3] * v
+    else:
+        for m in range(table.shape[1]):
+            v = vals[m]
+            f0 += table[k, m, 0] * v
+            f1 += table[k, m, 1] * v
+            f2 += table[k, m, 2] * v
+            f3 += table[k, m, 3] * v
     return f0, f1, f2, f3
 
 
@@ -456,8 +461,8 @@ def track_block(prev, block, block16, ref, base, total, prior, accumulate, w, ha
         src = prev[li] if accumulate else ref[li]
         for i in range(n):
             pline[i] = src[i]
-        buf = np.empty(2 * max_half + 2, np.float64)
-        eb = np.empty(4 * max_half + 4, np.float64)
+        buf = np.empty(2 * max_half + 2 + LAG_BLOCK, np.float64)
+        eb = np.empty(2 * (2 * max_half + 2 + LAG_BLOCK), np.float64)
         vals = np.empty(table.shape[1], np.float64)
         taps = np.empty((n_win, table.shape[1]), np.float64)
         pend = np.zeros(n_win, np.bool_)
