@@ -12,7 +12,7 @@ import pytest
 from vibroelasto import cli
 from vibroelasto.errors import CorruptFileError
 from vibroelasto.io import NativeRFWriter, read_rf
-from vibroelasto.io.chunks import FrameChunks, fletcher32
+from vibroelasto.io.chunks import ChunkWriter, FrameChunks, fletcher32
 from vibroelasto.io.fixtures import EXAMPLE_METADATA, example_rf
 
 RNG_SEED = 20240611
@@ -225,3 +225,38 @@ def test_a_chunk_never_written_reads_as_the_fill_value(tmp_path, fletcher):
         np.testing.assert_array_equal(got, ds[0:4])           # oracle: h5py
         assert (got[2] == -7).all()                            # the fill value, by construction
         np.testing.assert_array_equal(got[[0, 1, 3]], rf[[0, 1, 3]])
+
+
+@pytest.mark.parametrize("dtype", ["float32", "int16", "bool"])
+@pytest.mark.parametrize("fletcher", [True, False])
+def test_chunk_writer_bytes_read_back_through_hdf5s_filter(tmp_path, dtype, fletcher):
+    # chunks written as their bytes with our checksum are read back by h5py through
+    # HDF5's own filter pipeline, which verifies that checksum (a wrong one fails the read)
+    rng = np.random.default_rng(RNG_SEED + 7)
+    data = (rng.random((12, 5, 7)) > 0.5 if dtype == "bool"
+            else _random((12, 5, 7), dtype, rng))
+    path = tmp_path / "w.h5"
+    with h5py.File(path, "w") as f:
+        ds = f.create_dataset("x", shape=data.shape, dtype=dtype, chunks=(4, 5, 7),
+                              fletcher32=fletcher)
+        w = ChunkWriter(ds)
+        assert w.write(0, data[:8])                 # two whole chunks
+        assert not w.write(8, data[8:11])           # not a whole chunk: nothing written
+        assert not w.write(6, data[6:10])           # not on a chunk boundary
+        ds[8:12] = data[8:12]                       # the caller's fallback
+    with h5py.File(path) as f:
+        np.testing.assert_array_equal(f["x"][...], data)
+    if fletcher:
+        with h5py.File(path) as f:
+            for i in (0, 4, 8):
+                _, raw = f["x"].id.read_direct_chunk((i, 0, 0))
+                assert fletcher32(np.frombuffer(raw[:-4], np.uint8)) == int.from_bytes(
+                    raw[-4:], "little")
+
+
+def test_chunk_writer_leaves_compressed_datasets_to_h5py(tmp_path):
+    with h5py.File(tmp_path / "g.h5", "w") as f:
+        ds = f.create_dataset("x", shape=(8, 4), dtype="float32", chunks=(4, 4),
+                              compression="gzip")
+        assert not ChunkWriter(ds).write(0, np.ones((4, 4), np.float32))
+        assert not (f["x"][...] != 0).any()          # nothing was written

@@ -211,3 +211,61 @@ class FrameChunks:
             raise OSError(f"frame {i}: its chunk of {info.size} bytes cannot be read "
                           f"(expected {self._frame_bytes + trailer})")
         dest.view(self.dtype).reshape((1,) + self.shape[1:])[...] = self._ds[i:i + 1]
+
+
+class ChunkWriter:
+    """Write whole chunks of a dataset chunked along its first axis as their stored bytes
+    (``H5Dwrite_chunk``), the Fletcher-32 checksum computed here, skipping HDF5's filter
+    pipeline and its copies.
+
+    Only a dataset chunked ``(c,) + shape[1:]``, uncompressed, with or without the
+    fletcher32 filter, of a native-byte-order number or bool qualifies; :meth:`write`
+    writes a block of a whole number of chunks (``k c`` frames starting at a multiple of
+    ``c``) and returns False (writing nothing) for any other block or dataset, which the
+    caller then writes through h5py's slicing.
+
+    Parameters
+    ----------
+    ds : h5py.Dataset
+        Open for writing; it stays owned by the caller.
+    """
+
+    def __init__(self, ds: h5py.Dataset):
+        self._ds = ds
+        self.dtype = np.dtype(ds.dtype)
+        self._rest = (0,) * (ds.ndim - 1)
+        self._c = None
+        dt = self.dtype
+        if (ds.chunks is not None and ds.ndim >= 1
+                and tuple(ds.chunks[1:]) == tuple(ds.shape[1:])
+                and dt.kind in "iufb" and dt.isnative):
+            plist = ds.id.get_create_plist()
+            filters = [plist.get_filter(i)[0] for i in range(plist.get_nfilters())]
+            if filters in ([], [h5py.h5z.FILTER_FLETCHER32]):
+                self._c = int(ds.chunks[0])
+                self._checksum = bool(filters)
+
+    def write(self, first: int, block) -> bool:
+        """Write ``block`` (frames ``first : first + len(block)``) chunk by chunk; False
+        if it is not a whole number of chunks of a qualifying dataset (nothing written)."""
+        c = self._c
+        block = np.asarray(block)
+        n = len(block)
+        if (c is None or first % c or n == 0 or n % c
+                or block.shape[1:] != self._ds.shape[1:] or first + n > self._ds.shape[0]):
+            return False
+        for k in range(0, n, c):
+            self._write_chunk(first + k, block[k:k + c])
+        return True
+
+    def _write_chunk(self, first: int, block: np.ndarray) -> None:
+        raw = np.ascontiguousarray(block, dtype=self.dtype).reshape(-1).view(np.uint8)
+        if self._checksum:
+            buf = np.empty(raw.size + CHECKSUM_BYTES, np.uint8)
+            buf[:raw.size] = raw
+            # stored little-endian, as HDF5's fletcher32 filter does (UINT32ENCODE)
+            buf[raw.size:] = np.frombuffer(np.uint32(_fletcher32(raw)).astype("<u4").tobytes(),
+                                           np.uint8)
+        else:
+            buf = raw
+        self._ds.id.write_direct_chunk((first,) + self._rest, buf, 0)

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from vibroelasto.errors import SchemaError
+from vibroelasto.io.chunks import ChunkWriter
 from vibroelasto.io.native import (FrameBlockWriter, check_product_format, open_hdf5,
                                    provenance_attrs)
 
@@ -57,6 +58,7 @@ class DisplacementWriter(FrameBlockWriter):
             for k, v in self.params.attrs().items():
                 f.attrs[k] = v
         chunks = (self.chunk_frames,) + self.shape[1:]
+        self._writers = {}
         self.ds = {name: f.create_dataset(name, shape=self.shape, dtype=dt, chunks=chunks,
                                           fletcher32=True)
                    for name, dt in (("displacement_m", "float32"),
@@ -77,16 +79,25 @@ class DisplacementWriter(FrameBlockWriter):
         if first < 0 or first + n > self.shape[0]:
             raise ValueError(f"block of {n} frames at frame {first} does not fit "
                              f"{self.shape[0]} frames")
-        sl = slice(first, first + n)
-        self.ds["displacement_m"][sl] = np.asarray(displacement_m, np.float32)
-        self.ds["correlation"][sl] = np.asarray(correlation, np.float32)
-        self.ds["outlier"][sl] = np.asarray(outlier, bool)
+        self._write("displacement_m", first, np.asarray(displacement_m, np.float32))
+        self._write("correlation", first, np.asarray(correlation, np.float32))
+        self._write("outlier", first, np.asarray(outlier, bool))
         if replaced is not None:
-            if "replaced" not in self.file:
-                self.file.create_dataset("replaced", shape=self.shape, dtype="bool",
-                                         chunks=self.ds["outlier"].chunks, fletcher32=True)
-            self.file["replaced"][sl] = np.asarray(replaced, bool)
+            if "replaced" not in self.ds:
+                self.ds["replaced"] = self.file.create_dataset(
+                    "replaced", shape=self.shape, dtype="bool",
+                    chunks=self.ds["outlier"].chunks, fletcher32=True)
+            self._write("replaced", first, np.asarray(replaced, bool))
         self._mark_written(first, n)
+
+    def _write(self, name: str, first: int, block: np.ndarray) -> None:
+        # a block that is one whole chunk goes in as the chunk's bytes, checksum ours;
+        # others through h5py's slicing
+        writer = self._writers.get(name)
+        if writer is None:
+            writer = self._writers[name] = ChunkWriter(self.ds[name])
+        if not writer.write(first, block):
+            self.ds[name][first:first + len(block)] = block
 
 
 def write_displacement(path, disp, *, provenance: dict | None = None) -> Path:
