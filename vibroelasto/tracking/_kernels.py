@@ -12,6 +12,34 @@ import math
 
 import numba as nb
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+@intrinsic
+def _prefetch(typingctx, arr, idx):
+    """Hint the CPU to bring ``arr[idx]`` into the caches (LLVM's prefetch, read, high
+    locality); no effect on results."""
+    if not isinstance(arr, types.Array) or arr.ndim != 1 or not isinstance(idx, types.Integer):
+        return None
+
+    def codegen(context, builder, sig, args):
+        aryty = sig.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer2(
+            context, builder, data=ary.data, shape=cgutils.unpack_tuple(builder, ary.shape),
+            strides=cgutils.unpack_tuple(builder, ary.strides), layout=aryty.layout,
+            inds=[args[1]], wraparound=False, boundscheck=False)
+        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        fn = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
+            "llvm.prefetch.p0i8")
+        builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])
+        return context.get_dummy_value()
+
+    return types.none(arr, idx), codegen
+
 
 # Sub-sample estimators (the kernel's integer codes).
 NONE, PARABOLIC, COSINE, SINC = 0, 1, 2, 3
@@ -453,6 +481,8 @@ def track_block(prev, block, block16, ref, base, total, prior, accumulate, w, ha
     n_lines, n = prev.shape
     n_win = base.size
     tab_half = (table.shape[1] - 1) // 2
+    pf_share = (n + n_win - 1) // n_win              # samples prefetched per window
+    pf_stride = 32 if use16 else 16                  # samples per 64-byte cache line
     for li in nb.prange(n_lines):
         a0 = np.empty(w, np.float32)
         # the line's pre and post frames, in float32 (swapped from frame to frame)
@@ -466,6 +496,8 @@ def track_block(prev, block, block16, ref, base, total, prior, accumulate, w, ha
         vals = np.empty(table.shape[1], np.float64)
         taps = np.empty((n_win, table.shape[1]), np.float64)
         pend = np.zeros(n_win, np.bool_)
+        no16 = np.empty(0, np.int16)
+        no32 = np.empty(0, np.float32)
         shift = np.empty(n_win)
         rho = np.empty(n_win)
         flags = np.zeros(n_win, np.uint8)
@@ -483,11 +515,23 @@ def track_block(prev, block, block16, ref, base, total, prior, accumulate, w, ha
                 r32 = block[k, li]
                 for i in range(n):
                     line[i] = r32[i]
+            # the line of the next frame is brought into the cache while this one is
+            # tracked, a share of it per window (its copy above then finds it there)
+            kn = min(k + 1, n_frames - 1)
+            nx16 = block16[kn, li] if use16 else no16
+            nx32 = no32 if use16 else block[kn, li]
+            pf = k + 1 < n_frames
             flags[:] = 0
             pend[:] = False
             above_ok = False
             above = 0.0
             for j in range(n_win):
+                if pf:
+                    for q in range(j * pf_share, min((j + 1) * pf_share, n), pf_stride):
+                        if use16:
+                            _prefetch(nx16, q)
+                        else:
+                            _prefetch(nx32, q)
                 if accumulate:
                     pos = base[j] + int(round(total[li, j]))
                     s = min(max(pos, 0), n - w)
