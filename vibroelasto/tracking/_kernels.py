@@ -41,6 +41,21 @@ def _prefetch(typingctx, arr, idx):
     return types.none(arr, idx), codegen
 
 
+@intrinsic
+def _fetch_add(typingctx, arr, val):
+    """Atomically add ``val`` to ``arr[0]`` (int64) and return the value before."""
+    if not (isinstance(arr, types.Array) and arr.dtype == types.int64 and arr.ndim == 1
+            and isinstance(val, types.Integer)):
+        return None
+
+    def codegen(context, builder, sig, args):
+        ary = context.make_array(sig.args[0])(context, builder, args[0])
+        v = context.cast(builder, args[1], sig.args[1], types.int64)
+        return builder.atomic_rmw("add", ary.data, v, "seq_cst")
+
+    return types.int64(arr, val), codegen
+
+
 # Sub-sample estimators (the kernel's integer codes).
 NONE, PARABOLIC, COSINE, SINC = 0, 1, 2, 3
 ESTIMATORS = {"none": NONE, "parabolic": PARABOLIC, "cosine": COSINE, "sinc": SINC}
@@ -456,7 +471,7 @@ def _replace(x, bad, fallback):
 @nb.njit(cache=True, parallel=True, nogil=True, fastmath=FASTMATH)
 def track_block(prev, block, block16, ref, base, total, prior, accumulate, w, half, max_half,
                 guided_half, recover_rho, estimator, table, min_rho, jump, replace, dz,
-                disp_out, rho_out, outlier_out, replaced_out, counts):
+                disp_out, rho_out, outlier_out, replaced_out, counts, n_threads):
     """Track every window of every line through a block of frames.
 
     prev : (lines, samples) float32, the frame before the block's first.
@@ -473,8 +488,11 @@ def track_block(prev, block, block16, ref, base, total, prior, accumulate, w, ha
     guided_half : lags either side of the window above's estimate; 0 = full search only.
     Outputs (frames, lines, windows): disp_out (total x dz, float32 metres), rho_out (peak
     NCC), outlier_out, replaced_out (bool); counts (lines, 6) int64 accumulates COUNTS.
+    n_threads : the number of Numba threads (``numba.get_num_threads()``; read outside,
+        since reading it here would keep the kernel out of the on-disk cache).
     Lines are independent, so each thread tracks whole lines through the block (one
-    fork and join per block, not per frame).
+    fork and join per block, not per frame), taking the next untracked line when it has
+    finished one.
     """
     use16 = block16.shape[0] > 0
     n_frames = block16.shape[0] if use16 else block.shape[0]
@@ -483,14 +501,16 @@ def track_block(prev, block, block16, ref, base, total, prior, accumulate, w, ha
     tab_half = (table.shape[1] - 1) // 2
     pf_share = (n + n_win - 1) // n_win              # samples prefetched per window
     pf_stride = 32 if use16 else 16                  # samples per 64-byte cache line
-    for li in nb.prange(n_lines):
+    # lines are handed out one at a time from a shared counter, so a thread slowed
+    # by other work (the reader thread, another process) takes fewer of them: a
+    # dynamic schedule inside the static one-iteration-per-thread parallel loop
+    n_workers = max(1, min(n_threads, n_lines))
+    next_line = np.zeros(1, np.int64)
+    for _worker in nb.prange(n_workers):
         a0 = np.empty(w, np.float32)
         # the line's pre and post frames, in float32 (swapped from frame to frame)
         pline = np.empty(n, np.float32)
         line = np.empty(n, np.float32)
-        src = prev[li] if accumulate else ref[li]
-        for i in range(n):
-            pline[i] = src[i]
         buf = np.empty(2 * max_half + 2 + LAG_BLOCK, np.float64)
         eb = np.empty(2 * (2 * max_half + 2 + LAG_BLOCK), np.float64)
         vals = np.empty(table.shape[1], np.float64)
@@ -504,176 +524,183 @@ def track_block(prev, block, block16, ref, base, total, prior, accumulate, w, ha
         bad = np.zeros(n_win, np.bool_)
         jumped = np.zeros(n_win, np.bool_)
         hard = np.zeros(n_win, np.bool_)
-        for k in range(n_frames):
-            if k > 0 and accumulate:
-                pline, line = line, pline
-            if use16:
-                r16 = block16[k, li]
-                for i in range(n):
-                    line[i] = np.float32(r16[i])
-            else:
-                r32 = block[k, li]
-                for i in range(n):
-                    line[i] = r32[i]
-            # the line of the next frame is brought into the cache while this one is
-            # tracked, a share of it per window (its copy above then finds it there)
-            kn = min(k + 1, n_frames - 1)
-            nx16 = block16[kn, li] if use16 else no16
-            nx32 = no32 if use16 else block[kn, li]
-            pf = k + 1 < n_frames
-            flags[:] = 0
-            pend[:] = False
-            above_ok = False
-            above = 0.0
-            for j in range(n_win):
-                if pf:
-                    for q in range(j * pf_share, min((j + 1) * pf_share, n), pf_stride):
-                        if use16:
-                            _prefetch(nx16, q)
-                        else:
-                            _prefetch(nx32, q)
-                if accumulate:
-                    pos = base[j] + int(round(total[li, j]))
-                    s = min(max(pos, 0), n - w)
-                    if s != pos:
-                        flags[j] = FLAG_EDGE      # the window's tissue has left the line
+        while True:
+            li = _fetch_add(next_line, 1)
+            if li >= n_lines:
+                break
+            src = prev[li] if accumulate else ref[li]
+            for i in range(n):
+                pline[i] = src[i]
+            for k in range(n_frames):
+                if k > 0 and accumulate:
+                    pline, line = line, pline
+                if use16:
+                    r16 = block16[k, li]
+                    for i in range(n):
+                        line[i] = np.float32(r16[i])
                 else:
-                    s = base[j]
-                ea, raw = _prepare(pline, s, w, a0)
-                lmin = -s
-                lmax = n - w - s
-                if ea <= 1e-10 * raw or raw <= 0.0:
-                    shift[j] = prior[li, j]
-                    rho[j] = 0.0
-                    flags[j] |= FLAG_ZERO_VARIANCE
-                    above_ok = False
-                    continue
-                flag = 0
-                # guided: window above's estimate +- guided_half, no widening; otherwise (and
-                # as recovery when the guided peak is weak or on its edge) the full search
-                # centred on the temporal prior, widened while needed
-                guided_now = guided_half > 0 and above_ok
-                for attempt in range(2):
-                    if guided_now:
-                        c = min(max(int(round(above)), lmin), lmax)
-                        h0, h1, widen = guided_half, guided_half, -1.0
+                    r32 = block[k, li]
+                    for i in range(n):
+                        line[i] = r32[i]
+                # the line of the next frame is brought into the cache while this one is
+                # tracked, a share of it per window (its copy above then finds it there)
+                kn = min(k + 1, n_frames - 1)
+                nx16 = block16[kn, li] if use16 else no16
+                nx32 = no32 if use16 else block[kn, li]
+                pf = k + 1 < n_frames
+                flags[:] = 0
+                pend[:] = False
+                above_ok = False
+                above = 0.0
+                for j in range(n_win):
+                    if pf:
+                        for q in range(j * pf_share, min((j + 1) * pf_share, n), pf_stride):
+                            if use16:
+                                _prefetch(nx16, q)
+                            else:
+                                _prefetch(nx32, q)
+                    if accumulate:
+                        pos = base[j] + int(round(total[li, j]))
+                        s = min(max(pos, 0), n - w)
+                        if s != pos:
+                            flags[j] = FLAG_EDGE      # the window's tissue has left the line
                     else:
-                        c = min(max(int(round(prior[li, j])), lmin), lmax)
-                        h0, h1, widen = half, max_half, min_rho
-                    bi, best, f2, blo, bhi = _search(a0, ea, line, s, w, c, h0, h1, lmin, lmax,
-                                                     buf, widen, eb)
-                    if guided_now and (best < recover_rho or f2 != 0):
-                        guided_now = False
-                        flag |= FLAG_RECOVERED
+                        s = base[j]
+                    ea, raw = _prepare(pline, s, w, a0)
+                    lmin = -s
+                    lmax = n - w - s
+                    if ea <= 1e-10 * raw or raw <= 0.0:
+                        shift[j] = prior[li, j]
+                        rho[j] = 0.0
+                        flags[j] |= FLAG_ZERO_VARIANCE
+                        above_ok = False
                         continue
-                    flag |= f2
-                    break
-                if best <= 0.0:
-                    # every candidate is constant (or anti-correlated): no usable match
-                    shift[j] = prior[li, j]
-                    rho[j] = 0.0
-                    flags[j] |= flag | FLAG_ZERO_VARIANCE
-                    above_ok = False
-                    continue
-                # refine the integer peak; a peak straddling two lags can lose the integer
-                # argmax to a side lobe one RF period away, so every other local maximum
-                # within RIVAL of the best integer value is refined too, and the highest
-                # interpolated peak wins
-                top = best
-                cand = bi
-                if (estimator == SINC and bi - tab_half >= lmin and bi + tab_half <= lmax
-                        and not _has_rival(buf, blo, bhi, cand, top)):
-                    # the usual case, refined after the line's search (below); the
-                    # window below is guided by the integer peak
-                    _taps(a0, ea, line, s, w, buf, blo, bhi, bi, tab_half, taps[j])
-                    pend[j] = True
-                    shift[j] = bi
-                    rho[j] = best
-                    flags[j] |= flag
-                    above = bi
-                    above_ok = best >= recover_rho
-                    continue
-                frac, peak, f3 = 0.0, -2.0, 0
-                for lag in range(blo - 1, bhi):
-                    if lag >= blo:
-                        if estimator == NONE:
-                            break
-                        r = buf[lag - blo]
-                        if not (lag != cand and lag > blo and r > top - RIVAL
-                                and r >= buf[lag - blo - 1] and r >= buf[lag - blo + 1]):
+                    flag = 0
+                    # guided: window above's estimate +- guided_half, no widening; otherwise (and
+                    # as recovery when the guided peak is weak or on its edge) the full search
+                    # centred on the temporal prior, widened while needed
+                    guided_now = guided_half > 0 and above_ok
+                    for attempt in range(2):
+                        if guided_now:
+                            c = min(max(int(round(above)), lmin), lmax)
+                            h0, h1, widen = guided_half, guided_half, -1.0
+                        else:
+                            c = min(max(int(round(prior[li, j])), lmin), lmax)
+                            h0, h1, widen = half, max_half, min_rho
+                        bi, best, f2, blo, bhi = _search(a0, ea, line, s, w, c, h0, h1, lmin, lmax,
+                                                         buf, widen, eb)
+                        if guided_now and (best < recover_rho or f2 != 0):
+                            guided_now = False
+                            flag |= FLAG_RECOVERED
                             continue
+                        flag |= f2
+                        break
+                    if best <= 0.0:
+                        # every candidate is constant (or anti-correlated): no usable match
+                        shift[j] = prior[li, j]
+                        rho[j] = 0.0
+                        flags[j] |= flag | FLAG_ZERO_VARIANCE
+                        above_ok = False
+                        continue
+                    # refine the integer peak; a peak straddling two lags can lose the integer
+                    # argmax to a side lobe one RF period away, so every other local maximum
+                    # within RIVAL of the best integer value is refined too, and the highest
+                    # interpolated peak wins
+                    top = best
+                    cand = bi
+                    if (estimator == SINC and bi - tab_half >= lmin and bi + tab_half <= lmax
+                            and not _has_rival(buf, blo, bhi, cand, top)):
+                        # the usual case, refined after the line's search (below); the
+                        # window below is guided by the integer peak
+                        _taps(a0, ea, line, s, w, buf, blo, bhi, bi, tab_half, taps[j])
+                        pend[j] = True
+                        shift[j] = bi
+                        rho[j] = best
+                        flags[j] |= flag
+                        above = bi
+                        above_ok = best >= recover_rho
+                        continue
+                    frac, peak, f3 = 0.0, -2.0, 0
+                    for lag in range(blo - 1, bhi):
+                        if lag >= blo:
+                            if estimator == NONE:
+                                break
+                            r = buf[lag - blo]
+                            if not (lag != cand and lag > blo and r > top - RIVAL
+                                    and r >= buf[lag - blo - 1] and r >= buf[lag - blo + 1]):
+                                continue
+                        else:
+                            lag = cand          # first pass: the integer peak itself
+                            r = top
+                        fr2, pk2, f4 = _refine(a0, ea, line, s, w, buf, blo, bhi, lag, r, lmin,
+                                               lmax, estimator, table, vals)
+                        if pk2 > peak:
+                            bi, frac, peak, f3 = lag, fr2, pk2, f4
+                    best = peak
+                    shift[j] = bi + frac
+                    rho[j] = best
+                    flags[j] |= flag | f3
+                    above = bi + frac
+                    above_ok = best >= recover_rho
+                # the deferred band-limited refinements: independent of each other, so their
+                # dependency chains (a division, a table row, a square root) overlap
+                for j in range(n_win):
+                    if pend[j]:
+                        frac, peak = _sinc_peak(table, taps[j], rho[j])
+                        shift[j] += frac
+                        rho[j] = peak
+                # quality: no variance, peak on the edge, low correlation (each a failure of
+                # the window itself), or a break of continuity: further than ``jump`` from the
+                # median of the up to two neighbours each side that did not fail themselves. A
+                # failed neighbour is no reference: with it in the median, two failed windows
+                # side by side flagged the good ones next to them as well. So the continuity
+                # test runs twice: against the neighbours that passed the window's own tests,
+                # then a window it flagged is cleared if it agrees with the neighbours that
+                # passed every test (this only clears flags, so it cannot spread them).
+                any_bad = False
+                for j in range(n_win):
+                    hard[j] = (flags[j] & (FLAG_ZERO_VARIANCE | FLAG_EDGE)) != 0 or rho[j] < min_rho
+                for j in range(n_win):
+                    b = hard[j]
+                    if not b and n_win > 1:
+                        med, n_ref = _median_neighbours(shift, hard, j, n_win)
+                        b = n_ref > 0 and abs(shift[j] - med) > jump
+                    bad[j] = b
+                for j in range(n_win):
+                    b = bad[j]
+                    if b and not hard[j]:
+                        med, n_ref = _median_neighbours(shift, bad, j, n_win)
+                        b = n_ref == 0 or abs(shift[j] - med) > jump
+                    jumped[j] = b
+                    any_bad = any_bad or b
+                for j in range(n_win):
+                    bad[j] = jumped[j]
+                if replace and any_bad:
+                    _replace(shift, bad, prior[li])
+                n_rec = n_exp = n_edge = n_zero = n_bad = 0
+                for j in range(n_win):
+                    if accumulate:
+                        total[li, j] += shift[j]
                     else:
-                        lag = cand          # first pass: the integer peak itself
-                        r = top
-                    fr2, pk2, f4 = _refine(a0, ea, line, s, w, buf, blo, bhi, lag, r, lmin,
-                                           lmax, estimator, table, vals)
-                    if pk2 > peak:
-                        bi, frac, peak, f3 = lag, fr2, pk2, f4
-                best = peak
-                shift[j] = bi + frac
-                rho[j] = best
-                flags[j] |= flag | f3
-                above = bi + frac
-                above_ok = best >= recover_rho
-            # the deferred band-limited refinements: independent of each other, so their
-            # dependency chains (a division, a table row, a square root) overlap
-            for j in range(n_win):
-                if pend[j]:
-                    frac, peak = _sinc_peak(table, taps[j], rho[j])
-                    shift[j] += frac
-                    rho[j] = peak
-            # quality: no variance, peak on the edge, low correlation (each a failure of
-            # the window itself), or a break of continuity: further than ``jump`` from the
-            # median of the up to two neighbours each side that did not fail themselves. A
-            # failed neighbour is no reference: with it in the median, two failed windows
-            # side by side flagged the good ones next to them as well. So the continuity
-            # test runs twice: against the neighbours that passed the window's own tests,
-            # then a window it flagged is cleared if it agrees with the neighbours that
-            # passed every test (this only clears flags, so it cannot spread them).
-            any_bad = False
-            for j in range(n_win):
-                hard[j] = (flags[j] & (FLAG_ZERO_VARIANCE | FLAG_EDGE)) != 0 or rho[j] < min_rho
-            for j in range(n_win):
-                b = hard[j]
-                if not b and n_win > 1:
-                    med, n_ref = _median_neighbours(shift, hard, j, n_win)
-                    b = n_ref > 0 and abs(shift[j] - med) > jump
-                bad[j] = b
-            for j in range(n_win):
-                b = bad[j]
-                if b and not hard[j]:
-                    med, n_ref = _median_neighbours(shift, bad, j, n_win)
-                    b = n_ref == 0 or abs(shift[j] - med) > jump
-                jumped[j] = b
-                any_bad = any_bad or b
-            for j in range(n_win):
-                bad[j] = jumped[j]
-            if replace and any_bad:
-                _replace(shift, bad, prior[li])
-            n_rec = n_exp = n_edge = n_zero = n_bad = 0
-            for j in range(n_win):
-                if accumulate:
-                    total[li, j] += shift[j]
-                else:
-                    total[li, j] = shift[j]
-                prior[li, j] = shift[j]
-                disp_out[k, li, j] = np.float32(total[li, j] * dz)
-                rho_out[k, li, j] = np.float32(rho[j])
-                outlier_out[k, li, j] = bad[j]
-                replaced_out[k, li, j] = replace and bad[j]
-                f = flags[j]
-                n_rec += (f & FLAG_RECOVERED) != 0
-                n_exp += (f & FLAG_EXPANDED) != 0
-                n_edge += (f & FLAG_EDGE) != 0
-                n_zero += (f & FLAG_ZERO_VARIANCE) != 0
-                n_bad += bad[j]
-            # counted in registers, added once per line and frame
-            counts[li, 0] += n_win
-            counts[li, 1] += n_rec
-            counts[li, 2] += n_exp
-            counts[li, 3] += n_edge
-            counts[li, 4] += n_zero
-            counts[li, 5] += n_bad
+                        total[li, j] = shift[j]
+                    prior[li, j] = shift[j]
+                    disp_out[k, li, j] = np.float32(total[li, j] * dz)
+                    rho_out[k, li, j] = np.float32(rho[j])
+                    outlier_out[k, li, j] = bad[j]
+                    replaced_out[k, li, j] = replace and bad[j]
+                    f = flags[j]
+                    n_rec += (f & FLAG_RECOVERED) != 0
+                    n_exp += (f & FLAG_EXPANDED) != 0
+                    n_edge += (f & FLAG_EDGE) != 0
+                    n_zero += (f & FLAG_ZERO_VARIANCE) != 0
+                    n_bad += bad[j]
+                # counted in registers, added once per line and frame
+                counts[li, 0] += n_win
+                counts[li, 1] += n_rec
+                counts[li, 2] += n_exp
+                counts[li, 3] += n_edge
+                counts[li, 4] += n_zero
+                counts[li, 5] += n_bad
 
 
 def warm_up() -> None:
@@ -686,4 +713,4 @@ def warm_up() -> None:
     b = np.empty((1, 1, 1), np.bool_)
     track_block(pre, pre[None], np.empty((0, 1, 32), np.int16), pre, base, z.copy(),
                 z.copy(), True, 8, 2, 4, 1, 0.5, SINC, sinc_table(), 0.5, 1.0, False, 1.0,
-                f32, f32.copy(), b, b.copy(), np.zeros((1, len(COUNTS)), np.int64))
+                f32, f32.copy(), b, b.copy(), np.zeros((1, len(COUNTS)), np.int64), 1)

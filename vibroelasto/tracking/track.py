@@ -13,7 +13,6 @@ from vibroelasto.tracking.params import SampleGrid, TrackingParams, sample_grid
 from vibroelasto.tracking.result import Displacements
 
 _TABLE = K.sinc_table()
-LINES_PER_CHUNK = 4
 
 
 class FrameTracker:
@@ -73,17 +72,17 @@ class FrameTracker:
         block16, block = _kernel_blocks(block, self.shape[0], self.n_samples)
         if len(block) == 0 and len(block16) == 0:
             return
-        # lines in chunks of LINES_PER_CHUNK; note that Numba still splits the chunks
-        # between the threads statically (equal shares), so this is not a dynamic
-        # schedule
-        old = numba.set_parallel_chunksize(LINES_PER_CHUNK)
+        # one iteration of the kernel's parallel loop per thread (each then takes lines
+        # from a shared counter), whatever chunk size the caller's Numba code has set
+        old = numba.set_parallel_chunksize(0)
         try:
             K.track_block(self.prev, block, block16, self.ref, g.starts, self.total, self.prior,
                           p.mode == "accumulate", g.window, g.half, g.max_half,
                           g.guided_half, float(p.recovery_correlation), self.estimator,
                           _TABLE, float(p.min_correlation), float(g.jump),
                           bool(p.replace_outliers), float(g.axial_step_m), disp_out,
-                          rho_out, outlier_out, replaced_out, self._counts)
+                          rho_out, outlier_out, replaced_out, self._counts,
+                          numba.get_num_threads())
         finally:
             numba.set_parallel_chunksize(old)
         last = block16[-1] if len(block16) else block[-1]
