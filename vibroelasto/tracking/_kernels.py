@@ -384,12 +384,15 @@ def _sinc_peak(table, vals, r0):
 def _has_rival(buf, blo, bhi, cand, top):
     """Whether a local maximum of rho other than ``cand`` lies within RIVAL of ``top``
     (strictly inside blo..bhi)."""
+    # the tests combined with & (no short-circuit): no data-dependent branch per lag,
+    # whose mispredictions cost more than the few comparisons
+    found = False
+    thr = top - RIVAL
     for lag in range(blo + 1, bhi):
-        r = buf[lag - blo]
-        if (lag != cand and r > top - RIVAL and r >= buf[lag - blo - 1]
-                and r >= buf[lag - blo + 1]):
-            return True
-    return False
+        k = lag - blo
+        r = buf[k]
+        found |= (lag != cand) & (r > thr) & (r >= buf[k - 1]) & (r >= buf[k + 1])
+    return found
 
 
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
