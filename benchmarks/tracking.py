@@ -194,18 +194,20 @@ def end_to_end(args, res, base):
                    "--window-mm", str(W * DZ * 1e3), "--overlap", "0.5", "--search-mm",
                    str(16 * DZ * 1e3), "--guided-mm", str(3 * DZ * 1e3), "--json",
                    "--no-progress", *flags]
-            runs = [json.loads(_run(cmd)) for _ in range(2)]     # best of two runs
+            runs = [json.loads(_run(cmd)) for _ in range(args.e2e_runs)]
+            rates = sorted(r["frame_pairs_per_s"] for r in runs)
             s = max(runs, key=lambda r: r["frame_pairs_per_s"])
             rss_mb = max(r["peak_rss_mb"] for r in runs)        # measured by the command
             name = "e2e_full" if flags else "e2e_guided"
             res[name] = s["frame_pairs_per_s"]
             res[name + "_rss_mb"] = rss_mb
+            med = float(np.median(rates))
             print(f"end to end ({'full' if flags else 'guided'}), vibroelasto track on "
-                  f"{n_frames} x {N_LINES} x {N_SAMPLES} int16: {s['frame_pairs_per_s']:.0f} "
-                  f"frame pairs/s best of 2 (x{s['frame_pairs_per_s'] / res['numpy'][0]:.1f} "
-                  f"numpy best), "
-                  f"tracking {s['tracking_s']:.2f} s, peak RSS {rss_mb:.0f} MB, outliers "
-                  f"{100 * s['outlier_fraction']:.3f} %")
+                  f"{n_frames} x {N_LINES} x {N_SAMPLES} int16: {rates[-1]:.0f} frame pairs/s "
+                  f"best of {len(rates)}, median {med:.0f} (best x"
+                  f"{rates[-1] / res['numpy'][0]:.1f} numpy best, median x"
+                  f"{med / res['numpy'][1]:.1f} numpy median), tracking {s['tracking_s']:.2f} "
+                  f"s, peak RSS {rss_mb:.0f} MB, outliers {100 * s['outlier_fraction']:.3f} %")
 
 
 def _run(cmd):
@@ -294,6 +296,8 @@ def main():
     ap.add_argument("--only", choices=("speed", "e2e", "bias", "jitter"))
     ap.add_argument("--figure", type=Path, help="write the bias curves to this PNG")
     ap.add_argument("--tmp", default=None, help="folder for the temporary RF file")
+    ap.add_argument("--e2e-runs", type=int, default=3,
+                    help="runs of the command per search mode (best and median printed)")
     args = ap.parse_args()
     K.warm_up()
     res = {}
