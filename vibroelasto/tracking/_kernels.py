@@ -662,7 +662,8 @@ def track_block(prev, block, block16, ref, base, total, prior, accumulate, w, ha
                 # passed every test (this only clears flags, so it cannot spread them).
                 any_bad = False
                 for j in range(n_win):
-                    hard[j] = (flags[j] & (FLAG_ZERO_VARIANCE | FLAG_EDGE)) != 0 or rho[j] < min_rho
+                    hard[j] = ((flags[j] & (FLAG_ZERO_VARIANCE | FLAG_EDGE)) != 0
+                               or rho[j] < min_rho)
                 for j in range(n_win):
                     b = hard[j]
                     if not b and n_win > 1:
