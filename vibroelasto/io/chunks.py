@@ -11,6 +11,10 @@ damaged chunk is an ``OSError`` naming the frame, as h5py's own read would raise
 
 Any other layout (other chunk shapes, compression, shuffle, a non-native byte order) is read
 through h5py's slicing unchanged.
+
+:class:`ChunkWriter` is the same for writing products chunked along frames: whole chunks go
+in as their bytes with the checksum computed here (``H5Dwrite_chunk``); HDF5's own filter
+then verifies it on every ordinary read.
 """
 from __future__ import annotations
 

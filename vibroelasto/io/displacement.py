@@ -91,8 +91,8 @@ class DisplacementWriter(FrameBlockWriter):
         self._mark_written(first, n)
 
     def _write(self, name: str, first: int, block: np.ndarray) -> None:
-        # a block that is one whole chunk goes in as the chunk's bytes, checksum ours;
-        # others through h5py's slicing
+        # a block of whole chunks goes in as the chunks' bytes with our checksums
+        # (io/chunks.py); any other block through h5py's slicing
         writer = self._writers.get(name)
         if writer is None:
             writer = self._writers[name] = ChunkWriter(self.ds[name])
