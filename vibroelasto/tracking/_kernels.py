@@ -508,7 +508,10 @@ def track_block(prev, block, block16, ref, base, total, prior, accumulate, w, ha
     # by other work (the reader thread, another process) takes fewer of them: a
     # dynamic schedule inside the static one-iteration-per-thread parallel loop
     n_workers = max(1, min(n_threads, n_lines))
-    next_line = np.zeros(1, np.int64)
+    # (np.empty and a store: in a parallel function np.zeros is a parallel loop of its
+    # own, one more fork and join per call)
+    next_line = np.empty(1, np.int64)
+    next_line[0] = 0
     for _worker in nb.prange(n_workers):
         a0 = np.empty(w, np.float32)
         # the line's pre and post frames, in float32 (swapped from frame to frame)
