@@ -59,6 +59,19 @@ def test_changed_config_reruns_that_stage_and_downstream(tmp_path, run_dir, over
     assert not any(s["ran"] for s in third["stages"].values())
 
 
+def test_edited_source_reruns_every_stage(tmp_path, run_dir, small_config, monkeypatch):
+    # an edited checkout has another source hash: nothing of the old code is reused
+    from vibroelasto.pipeline import hashing
+
+    out, run = run_dir
+    work = tmp_path / "copy"
+    shutil.copytree(out, work)
+    monkeypatch.setattr(hashing, "source_sha256", lambda: "0" * 64)
+    again = run_scan(run["input"], work, small_config, progress=False)
+    assert all(s["ran"] for s in again["stages"].values())
+    assert read_provenance(work / "displacement.h5")["code_version"].endswith("+src.000000000000")
+
+
 def test_damaged_product_is_rebuilt(tmp_path, run_dir, small_config):
     out, run = run_dir
     work = tmp_path / "copy"

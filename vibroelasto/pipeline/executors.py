@@ -106,26 +106,28 @@ def dask_client(*, scheduler: str = "", workers: int = 0):
 
 
 def _worker_version() -> str:
-    import vibroelasto
+    from vibroelasto.pipeline.hashing import code_version
 
-    return vibroelasto.__version__
+    return code_version()
 
 
 def check_worker_versions(client) -> None:
-    """Refuse a cluster whose workers run another vibroelasto version than this process
-    (their products would carry another code version and never match)."""
-    import vibroelasto
+    """Refuse a cluster whose workers run other vibroelasto code than this process (another
+    version or edited sources: their products would be labelled with this process's code
+    version but computed by other code)."""
+    from vibroelasto.pipeline.hashing import code_version
 
     versions = client.run(_worker_version)
     if not versions:
         raise ConfigError("the Dask cluster has no workers; start some with "
                           "`dask worker SCHEDULER_ADDRESS`")
-    other = {w: v for w, v in versions.items() if v != vibroelasto.__version__}
+    mine = code_version()
+    other = {w: v for w, v in versions.items() if v != mine}
     if other:
         listed = ", ".join(f"{w} has {v}" for w, v in sorted(other.items()))
-        raise ConfigError(f"Dask workers run another vibroelasto than this process "
-                          f"({vibroelasto.__version__}): {listed}; install the same version "
-                          "on every worker")
+        raise ConfigError(f"Dask workers run other vibroelasto code than this process "
+                          f"({mine}): {listed}; install the same version, from the same "
+                          "sources, on every worker")
 
 
 def run_dask(fn: Callable, tasks: Iterable, *, scheduler: str = "", workers: int = 0) \

@@ -4,7 +4,9 @@
 * configuration: SHA-256 of the canonical JSON (sorted keys, no spaces) of a stage's own
   section and every section upstream of it, so a change reruns that stage and the ones
   after it, never the ones before;
-* code: the package version.
+* code: the package version and a SHA-256 of the package's own source files, so that an
+  edited checkout (or an installed copy that differs) does not reuse the products of the
+  code it replaced.
 """
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ import hashlib
 import json
 import math
 import platform
+from pathlib import Path
 
 import vibroelasto
 from vibroelasto.pipeline.config import STAGE_SECTIONS, PipelineConfig
@@ -61,13 +64,27 @@ def config_sha256(config: PipelineConfig, stage: str) -> str:
     return hashlib.sha256(canonical_json(stage_config(config, stage)).encode()).hexdigest()
 
 
-def code_version() -> str:
-    """The package version (``vibroelasto.__version__``) that products are reused across.
+@functools.lru_cache(maxsize=1)
+def source_sha256() -> str:
+    """Hex SHA-256 of the package's Python sources: every ``*.py`` under the package
+    folder, by relative path (sorted) and content, so the same code gives the same value
+    wherever it is installed; read once per process (about 1 MB)."""
+    root = Path(vibroelasto.__file__).resolve().parent
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode() + b"\0")
+        h.update(hashlib.sha256(path.read_bytes()).digest())
+    return h.hexdigest()
 
-    A development checkout whose code changed without a version bump reuses products of
-    the old code: run with ``--force`` (or delete the outputs) after editing the stages.
+
+def code_version() -> str:
+    """What products are reused across: the package version and the first 12 hex digits
+    of :func:`source_sha256`, e.g. ``"0.1.0+src.3f2a9c81d0e4"``.
+
+    Editing any source file of the package changes it, so the stages rerun on the next
+    run (no ``--force`` needed after an edit).
     """
-    return str(vibroelasto.__version__)
+    return f"{vibroelasto.__version__}+src.{source_sha256()[:12]}"
 
 
 @functools.lru_cache(maxsize=1)

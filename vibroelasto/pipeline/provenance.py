@@ -6,7 +6,7 @@ Every product of a stage records, beside ``created_by``, ``created_utc`` and ``s
 ``input_sha256``     SHA-256 of the scan's input file
 ``config_sha256``    SHA-256 of the canonical JSON of the stage's section and upstream ones
 ``config_json``      that canonical JSON itself
-``code_version``     the package version
+``code_version``     the package version and a hash of its sources (``0.1.0+src.<hex>``)
 ``versions_json``    Python and library versions
 
 HDF5 products keep them as root attributes, PNG images as text chunks, the HTML report
