@@ -129,6 +129,16 @@ def fletcher32(buf) -> int:
     return int(_fletcher32(data))
 
 
+def _filters(ds: h5py.Dataset) -> list:
+    """The dataset's filter pipeline, as HDF5 filter codes."""
+    plist = ds.id.get_create_plist()
+    return [plist.get_filter(i)[0] for i in range(plist.get_nfilters())]
+
+
+#: The pipelines whose chunks are the raw frame bytes, with or without a checksum trailer.
+_RAW_PIPELINES = ([], [h5py.h5z.FILTER_FLETCHER32])
+
+
 def fast_path_reason(ds: h5py.Dataset) -> str | None:
     """Why ``ds`` cannot be read chunk by chunk (``None`` where it can)."""
     if ds.chunks is None or ds.ndim < 1:
@@ -138,9 +148,8 @@ def fast_path_reason(ds: h5py.Dataset) -> str | None:
     dt = ds.dtype
     if dt.kind not in "iuf" or not dt.isnative:
         return f"dtype {dt.str} is not a native-byte-order number"
-    plist = ds.id.get_create_plist()
-    filters = [plist.get_filter(i)[0] for i in range(plist.get_nfilters())]
-    if filters not in ([], [h5py.h5z.FILTER_FLETCHER32]):
+    filters = _filters(ds)
+    if filters not in _RAW_PIPELINES:
         return f"filters {filters} other than fletcher32"
     if int(np.prod(ds.shape[1:], dtype=np.int64)) == 0:
         return "empty frames"
@@ -243,9 +252,8 @@ class ChunkWriter:
         if (ds.chunks is not None and ds.ndim >= 1
                 and tuple(ds.chunks[1:]) == tuple(ds.shape[1:])
                 and dt.kind in "iufb" and dt.isnative):
-            plist = ds.id.get_create_plist()
-            filters = [plist.get_filter(i)[0] for i in range(plist.get_nfilters())]
-            if filters in ([], [h5py.h5z.FILTER_FLETCHER32]):
+            filters = _filters(ds)
+            if filters in _RAW_PIPELINES:
                 self._c = int(ds.chunks[0])
                 self._checksum = bool(filters)
 
