@@ -37,7 +37,7 @@ mode, argv = sys.argv[1], json.loads(sys.argv[2])
 t0 = time.perf_counter()
 if mode == "open":            # the io layer alone: read_rf + the info summary, no CLI
     from vibroelasto.io import read_rf
-    from vibroelasto.io.commands import summary
+    from vibroelasto.cli.info import summary
 else:
     from vibroelasto.cli import build_parser, main
 t1 = time.perf_counter()
@@ -74,7 +74,7 @@ def _run(mode, argv=()):
 
 def _write(path: Path, gb: float, n_lines=128, n_samples=8192) -> tuple:
     from vibroelasto.io import NativeRFWriter
-    from vibroelasto.io.fixtures import EXAMPLE_METADATA
+    from vibroelasto.testing import EXAMPLE_METADATA
 
     frame_bytes = n_lines * n_samples * 2
     n_frames = max(2, int(round(gb * 1e9 / frame_bytes)))
@@ -95,7 +95,7 @@ def _read_figure(folder: Path, n_frames=1000, n_lines=128, n_samples=2048, block
 
     from vibroelasto.io import NativeRFWriter, read_rf
     from vibroelasto.io.chunks import FrameChunks
-    from vibroelasto.io.fixtures import EXAMPLE_METADATA
+    from vibroelasto.testing import EXAMPLE_METADATA
 
     path = folder / "read.h5"
     rng = np.random.default_rng(1)

@@ -239,7 +239,7 @@ def bias(args, figure):
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        from vibroelasto.io.atomic import atomic_path
+        from vibroelasto._util.atomic import atomic_path
 
         fig, ax = plt.subplots(figsize=(6, 3.6), dpi=120)
         for est, c in curves.items():

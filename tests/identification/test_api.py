@@ -10,8 +10,8 @@ from vibroelasto import cli
 from vibroelasto.errors import ConfigError, InputError, PhysicalRangeError, SchemaError
 from vibroelasto.identification import (CompensationParams, IdentificationParams, compensate,
                                         compensate_array, identify, identify_array)
-from vibroelasto.io.displacement import write_displacement
-from vibroelasto.io.results import read_results, write_results
+from vibroelasto.tracking.product import write_displacement
+from vibroelasto.identification.product import read_results, write_results
 from vibroelasto.tracking import Displacements, TrackingParams
 
 FS = 500.0

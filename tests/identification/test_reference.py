@@ -17,7 +17,7 @@ from tests.identification._chain import three_layer_motion
 from vibroelasto import cli
 from vibroelasto.errors import ConfigError
 from vibroelasto.identification import IdentificationParams, identify_array
-from vibroelasto.io.displacement import write_displacement
+from vibroelasto.tracking.product import write_displacement
 from vibroelasto.tracking import Displacements, TrackingParams
 
 FS, N, SUB, NODES, LINES, BAD = 200.0, 4000, 10, 12, 4, 2

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from vibroelasto.io.fixtures import EXAMPLE_METADATA, example_rf
+from vibroelasto.testing import EXAMPLE_METADATA, example_rf
 
 
 @pytest.fixture

@@ -8,7 +8,7 @@ from vibroelasto import cli
 from vibroelasto.errors import (CorruptFileError, InputError, PhysicalRangeError, SchemaError,
                                 UnsupportedFormatError)
 from vibroelasto.io import RFScan, read_rf, write_native
-from vibroelasto.io.fixtures import EXAMPLE_METADATA, example_rf, write_uff_fixture
+from vibroelasto.testing import EXAMPLE_METADATA, example_rf, write_uff_fixture
 
 from .conftest import listing
 
@@ -163,7 +163,7 @@ def test_cli_exit_1_and_nothing_left(tmp_path, case, capsys):
 
 
 def test_nan_in_a_middle_frame(tmp_path, capsys, monkeypatch):
-    from vibroelasto.io import commands
+    from vibroelasto.cli import info as commands
 
     x = RF.astype(np.float32)
     x[2, 1, 5] = np.inf

@@ -13,7 +13,7 @@ from vibroelasto import cli
 from vibroelasto.errors import CorruptFileError
 from vibroelasto.io import NativeRFWriter, read_rf
 from vibroelasto.io.chunks import ChunkWriter, FrameChunks, fletcher32
-from vibroelasto.io.fixtures import EXAMPLE_METADATA, example_rf
+from vibroelasto.testing import EXAMPLE_METADATA, example_rf
 
 RNG_SEED = 20240611
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from vibroelasto import cli
-from vibroelasto.io import fixtures as fx
+from vibroelasto import testing as fx
 from vibroelasto.io import read_rf
 
 from .conftest import listing

@@ -8,7 +8,7 @@ import scipy.io
 
 from vibroelasto.errors import ConfigError, InputError, SchemaError
 from vibroelasto.io import detect_format, read_rf
-from vibroelasto.io.fixtures import mat73_header, write_mat_v5_fixture, write_mat_v73_fixture
+from vibroelasto.testing import mat73_header, write_mat_v5_fixture, write_mat_v73_fixture
 
 
 def _mat_meta(meta):

@@ -10,7 +10,7 @@ from vibroelasto.errors import CorruptFileError, SchemaError
 from vibroelasto.io import NativeRFWriter, RFScan, read_native, read_rf, write_native
 from vibroelasto.io.chunks import FrameChunks
 from vibroelasto.io.container import FrameSource
-from vibroelasto.io.native import provenance_attrs
+from vibroelasto.io.hdf5 import provenance_attrs
 
 from .conftest import listing
 

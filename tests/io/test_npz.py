@@ -6,7 +6,7 @@ import pytest
 
 from vibroelasto.errors import CorruptFileError, SchemaError
 from vibroelasto.io import detect_format, read_rf
-from vibroelasto.io.fixtures import write_npz_fixture
+from vibroelasto.testing import write_npz_fixture
 
 
 @pytest.mark.parametrize("compressed", [False, True])

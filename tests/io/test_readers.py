@@ -5,7 +5,7 @@ import pytest
 
 from vibroelasto.errors import ConfigError, CorruptFileError, SchemaError, UnsupportedFormatError
 from vibroelasto.io import RFScan, detect_format, read_rf, write_native
-from vibroelasto.io import fixtures as fx
+from vibroelasto import testing as fx
 from vibroelasto.io.container import FrameSource
 
 WRITERS = {

@@ -5,7 +5,7 @@ import pytest
 
 from vibroelasto.errors import ConfigError, SchemaError, UnsupportedFormatError
 from vibroelasto.io import detect_format, read_rf
-from vibroelasto.io.fixtures import write_uff_fixture
+from vibroelasto.testing import write_uff_fixture
 
 
 def _matlab_uff(path, pixels_matlab, x, z, *, fs=None, f0=None, c=None, frame_rate=None,

@@ -6,7 +6,7 @@ import pytest
 
 from vibroelasto.errors import CorruptFileError, SchemaError
 from vibroelasto.io import detect_format, read_rf
-from vibroelasto.io.fixtures import write_ultrasonix_fixture
+from vibroelasto.testing import write_ultrasonix_fixture
 
 
 def _pack(path, rf, *, tagged=False, sf=40_000_000, txf=5_000_000, dr=30, type_=16,

@@ -5,7 +5,7 @@ import h5py
 import numpy as np
 import pytest
 
-from vibroelasto.io.atomic import TMP_PREFIX
+from vibroelasto._util.atomic import TMP_PREFIX
 
 # A small three-layer scan: 12 lines, 2 s at 100 frames/s (200 frames), 4 cm at 40 MHz.
 SMALL = {"n_lines": 12, "duration_s": 2.0, "frame_rate_hz": 100.0}

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from vibroelasto.io.images import bmode_db, write_bmode, write_coherence, write_stiffness
+from vibroelasto.pipeline.figures import write_bmode, write_coherence, write_stiffness
+from vibroelasto.tracking.envelope import bmode_db
 
 
 def _tone(n=2048, cycles_per_sample=0.125):

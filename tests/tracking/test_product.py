@@ -9,7 +9,7 @@ from tests.tracking.conftest import DZ_M
 from tests.tracking.speckle import C_M_S, FS_HZ
 from vibroelasto.cli import main
 from vibroelasto.errors import CorruptFileError, SchemaError
-from vibroelasto.io.displacement import read_displacement, write_displacement
+from vibroelasto.tracking.product import read_displacement, write_displacement
 from vibroelasto.io.native import NativeRFWriter
 from vibroelasto.tracking import TrackingParams, track
 from vibroelasto.tracking.params import EDGE_SAMPLES

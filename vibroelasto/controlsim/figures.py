@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vibroelasto.io.atomic import atomic_path
+from vibroelasto._util.atomic import atomic_path
 
 from .params import SystemParams
 from .stability import dr_dsubdivision, operational_range, pi_dsubdivision

@@ -67,7 +67,7 @@ def load_parameters(path) -> SystemParams:
         The file cannot be parsed, holds an unknown table or key (named with the file), or a
         value breaks its rule (a mass <= 0, ...).
     """
-    from vibroelasto.io.toml import read_toml
+    from vibroelasto._util.toml import read_toml
 
     data = read_toml(path, what="parameter file", see="docs/FORMATS.md, 'controlsim parameter "
                      "files (TOML)'")

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-from vibroelasto._validate import check_nonnegative, check_positive
+from vibroelasto._util.validate import check_nonnegative, check_positive
 from vibroelasto.errors import ConfigError
 
 

@@ -17,10 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vibroelasto._validate import check_all_finite, check_positive
+from vibroelasto._util.validate import check_all_finite, check_positive
 from vibroelasto.errors import ConfigError
 
-from . import _kernel
+import vibroelasto.controlsim._kernel as _kernel
 from .params import SystemParams, named_parameters
 from .tuning import tune_dr, tune_pi
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from vibroelasto._validate import check_positive
+from vibroelasto._util.validate import check_positive
 
 
 def chain_matrices(mass_kg, damping_n_s_per_m, stiffness_n_per_m):

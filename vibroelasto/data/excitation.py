@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vibroelasto._validate import check_nonnegative, check_positive
+from vibroelasto._util.validate import check_nonnegative, check_positive
 
 EXCITATION_KINDS = ("noise", "sweep", "tone", "multitone", "array")
 

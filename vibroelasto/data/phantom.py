@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vibroelasto._validate import check_positive
+from vibroelasto._util.validate import check_positive
 
 #: Relaxation time eta / E used when a region gives no viscosity: 2 ms, so that
 #: k / b = E / eta = 500 1/s, the ratio of thesis section 5.1.4.

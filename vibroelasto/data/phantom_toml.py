@@ -90,7 +90,7 @@ def phantom_from_dict(d: dict, *, path="phantom") -> Phantom:
 
 def load_phantom(path) -> Phantom:
     """Read a TOML phantom file."""
-    from vibroelasto.io.toml import read_toml
+    from vibroelasto._util.toml import read_toml
 
     path = Path(path)
     d = read_toml(path, what="phantom file", missing="give a TOML file or one of "

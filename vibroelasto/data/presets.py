@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vibroelasto._validate import check_positive
+from vibroelasto._util.validate import check_positive
 from vibroelasto.data.chain import simulate_chain
 from vibroelasto.data.excitation import Excitation, make_force
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vibroelasto._validate import check_nonnegative, check_positive, check_range
+from vibroelasto._util.validate import check_nonnegative, check_positive, check_range
 
 #: Pulse table oversampling (phases per RF sample): each echo's delay is rounded to the
 #: nearest 1/1024 sample (error uniform in +-0.0005 sample, independent between

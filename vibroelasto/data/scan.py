@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vibroelasto._validate import check_nonnegative, check_positive
+from vibroelasto._util.validate import check_nonnegative, check_positive
 from vibroelasto.data.chain import ChainStepper
 from vibroelasto.data.excitation import Excitation, ForceSignal, make_force
 from vibroelasto.data.phantom import ChainParameters, Phantom, named_phantom, phantom_chains
@@ -284,8 +284,9 @@ def simulate_scan(config: ScanConfig, out_path, *, progress=None) -> Path:
     None (a bar on a terminal), True/False, or a callable ``(n_frames_done) -> None``.
     The file appears atomically; the same configuration and seed give the same datasets.
     """
-    from vibroelasto.io.native import NativeRFWriter, provenance_attrs
-    from vibroelasto.io.progress import progress_bar
+    from vibroelasto.io.hdf5 import provenance_attrs
+    from vibroelasto.io.native import NativeRFWriter
+    from vibroelasto._util.progress import progress_bar
 
     c = config
     sim = _Simulation(c)

@@ -9,10 +9,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vibroelasto._validate import check_all_finite, check_positive, check_range
+from vibroelasto._util.validate import check_all_finite, check_positive, check_range
 from vibroelasto.errors import ConfigError, InputError, SchemaError
-from vibroelasto.identification import msd as _msd
-from vibroelasto.identification import tf as _tf
+import vibroelasto.identification.msd as _msd
+import vibroelasto.identification.tf as _tf
 from vibroelasto.identification.derivatives import ESTIMATORS, make_estimator
 from vibroelasto.identification.probe_band import detect_probe_band
 from vibroelasto.identification.viscosity import fit_frequency_response

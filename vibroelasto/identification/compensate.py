@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vibroelasto._validate import check_all_finite
+from vibroelasto._util.validate import check_all_finite
 from vibroelasto.errors import ConfigError, SchemaError
 
 MODES = ("reference-node", "rigid-boundary", "external")

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
-from vibroelasto._validate import check_positive
+from vibroelasto._util.validate import check_positive
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from vibroelasto._validate import check_all_finite, check_positive, check_range
+from vibroelasto._util.validate import check_all_finite, check_positive, check_range
 from vibroelasto.errors import CorruptFileError, PhysicalRangeError, SchemaError
 
 #: Sample types an RF container accepts (real integers and floats).

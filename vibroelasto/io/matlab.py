@@ -165,7 +165,7 @@ def _read_v5(path, opts):
 
 # -- v7.3 -----------------------------------------------------------------------------------
 def _h5_get(f, name, path):
-    from vibroelasto.io.readers import safe_item
+    from vibroelasto.io.hdf5 import safe_item
 
     return safe_item(f, name.replace(".", "/"), path=path)
 
@@ -214,7 +214,7 @@ def _h5_vector(f, name, path):
 
 
 def _read_v73(path, opts):
-    from vibroelasto.io.native import open_hdf5
+    from vibroelasto.io.hdf5 import open_hdf5
 
     rf_name = opts.rf_variable or DEFAULT_RF_VARIABLE
     order = opts.axis_order or DEFAULT_AXIS_ORDER

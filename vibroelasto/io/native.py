@@ -7,17 +7,16 @@ float32, chunked one frame per chunk with the Fletcher-32 checksum filter; root 
 """
 from __future__ import annotations
 
-import datetime as _dt
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-from vibroelasto import __version__
-from vibroelasto.errors import CorruptFileError, SchemaError
-from vibroelasto.io.atomic import atomic_path
+from vibroelasto.errors import SchemaError
 from vibroelasto.io.chunks import FrameChunks
 from vibroelasto.io.container import METADATA_FIELDS, FrameSource, RFScan, Truth
+from vibroelasto.io.hdf5 import (FrameBlockWriter, check_product_format, open_hdf5,
+                                 provenance_attrs, safe_item)
 
 FORMAT_NAME = "vibroelasto.rf"
 FORMAT_VERSION = 1
@@ -25,31 +24,6 @@ RF_DTYPES = (np.dtype("int16"), np.dtype("float32"))
 TRUTH_ARRAYS = ("node_depth_m", "node_displacement_m", "probe_displacement_m", "mass_kg",
                 "damping_n_s_per_m", "stiffness_n_per_m", "relative_modulus", "depth_m")
 REQUIRED_ATTRS = METADATA_FIELDS[:-1]  # start_depth_m defaults to 0
-
-
-def provenance_attrs(source=None, **extra) -> dict:
-    """Root attributes every product carries: who wrote it, when, from what."""
-    attrs = {
-        "created_by": f"vibroelasto {__version__}",
-        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "source": "" if source is None else str(source),
-    }
-    attrs.update({k: v for k, v in extra.items() if v is not None})
-    return attrs
-
-
-def open_hdf5(path, *, kind: str = "HDF5") -> h5py.File:
-    """Open an HDF5 file read-only, turning h5py's OSError into a :class:`CorruptFileError`."""
-    path = Path(path)
-    if not path.is_file():
-        raise CorruptFileError("no such file", path=path)
-    try:
-        return h5py.File(path, "r")
-    except OSError as exc:
-        reason = str(exc).split("(", 1)[-1].rstrip(")") if "(" in str(exc) else str(exc)
-        raise CorruptFileError(
-            f"cannot be opened as {kind} ({reason}); the file is truncated, damaged or not "
-            "an HDF5 file: copy it again from its source", path=path) from None
 
 
 def _attr(f, name, path):
@@ -61,70 +35,6 @@ def _attr(f, name, path):
         return float(np.asarray(value).item())
     except (TypeError, ValueError):
         raise SchemaError(f"root attribute {name}={value!r} is not a number", path=path) from None
-
-
-def check_product_format(f, name: str, version: int, path, *, fix: str = "") -> None:
-    """Raise a :class:`SchemaError` unless ``f`` is a ``name`` file of format ``version``."""
-    fmt = f.attrs.get("format")
-    fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
-    if fmt != name:
-        raise SchemaError(f"root attribute format={fmt!r}, expected {name!r}", path=path)
-    got = int(np.asarray(f.attrs.get("format_version", -1)).item())
-    if got != version:
-        raise SchemaError(f"format_version={got} is not supported (this vibroelasto reads "
-                          f"version {version}){'; ' + fix if fix else ''}", path=path)
-
-
-class FrameBlockWriter:
-    """Base of the streaming HDF5 product writers: a context manager that writes into a
-    temporary file and moves it onto ``path`` only when the block ends without an error
-    and every frame was marked written. Subclasses set ``path`` and ``shape`` (frames
-    first) and implement ``_create(f)``, which lays out the new file."""
-
-    path: Path
-    shape: tuple
-
-    def __enter__(self):
-        self._written = np.zeros(self.shape[0], dtype=bool)
-        self._ctx = atomic_path(self.path)
-        tmp = self._ctx.__enter__()
-        self.file = None
-        try:
-            self.file = h5py.File(tmp, "w")
-            self._create(self.file)
-        except BaseException as exc:
-            self._abort(exc)
-            raise
-        return self
-
-    def _create(self, f) -> None:
-        raise NotImplementedError
-
-    def _mark_written(self, first: int, n: int) -> None:
-        self._written[first:first + n] = True
-
-    def _abort(self, exc) -> None:
-        if self.file is not None:
-            self.file.close()
-            self.file = None
-        ctx, self._ctx = self._ctx, None
-        if ctx is not None:
-            ctx.__exit__(type(exc), exc, exc.__traceback__)
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is None and not self._written.all():
-            exc = ValueError(f"{int((~self._written).sum())} of {self.shape[0]} frames were "
-                             f"never written to {self.path}; the file was not created")
-            self._abort(exc)
-            raise exc
-        if exc_type is not None:
-            self._abort(exc)
-            return False
-        self.file.close()
-        self.file = None
-        ctx, self._ctx = self._ctx, None
-        ctx.__exit__(None, None, None)
-        return False
 
 
 def read_native(path) -> RFScan:
@@ -141,7 +51,6 @@ def read_native(path) -> RFScan:
                               "named .mat", path=path)
         check_product_format(f, FORMAT_NAME, FORMAT_VERSION, path,
                              fix="convert it with the version that wrote it")
-        from vibroelasto.io.readers import safe_item
 
         ds = safe_item(f, "rf", path=path)
         if not isinstance(ds, h5py.Dataset):
@@ -171,7 +80,6 @@ def _optional_array(f, name):
 
 def _read_truth(f, path) -> Truth:
     g = f["truth"]
-    from vibroelasto.io.readers import safe_item
 
     for n in g:
         safe_item(g, n, path=path)

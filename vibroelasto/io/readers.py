@@ -43,7 +43,7 @@ def _head(path: Path, n: int = 1024 + 8) -> bytes:
 
 def _hdf5_kind(path: Path) -> str:
     """``native``, ``uff`` or ``mat`` for an HDF5 file, from its root attributes."""
-    from vibroelasto.io.native import open_hdf5
+    from vibroelasto.io.hdf5 import open_hdf5
 
     with open_hdf5(path) as f:
         fmt = f.attrs.get("format")
@@ -130,28 +130,3 @@ def read_rf(path, *, format: str | None = None, **options) -> RFScan:
 
 
 # -- checks shared by the HDF5 readers -------------------------------------------------------
-def safe_item(group, name: str, *, path=None):
-    """``group[name]`` without following an external link, external storage or a
-    virtual dataset (which could read files outside the input's folder).
-
-    Returns ``None`` when ``name`` does not exist.
-    """
-    import h5py
-
-    node = group
-    for part in [p for p in name.split("/") if p]:
-        if not isinstance(node, h5py.Group):
-            return None
-        link = node.get(part, getlink=True)
-        if link is None:
-            return None
-        if isinstance(link, h5py.ExternalLink):
-            raise InputError(f"{node.name.rstrip('/')}/{part} is an external link to "
-                             f"{link.filename}:{link.path}; readers do not follow links out "
-                             "of the input file", path=path)
-        node = node[part]
-    if isinstance(node, h5py.Dataset) and (node.external or node.is_virtual):
-        raise InputError(f"dataset {node.name} keeps its data in other files (external or "
-                         "virtual storage); readers do not follow links out of the input "
-                         "file: repack it with h5repack", path=path)
-    return node

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from vibroelasto.errors import ConfigError, InputError, SchemaError
 from vibroelasto.io.container import METADATA_FIELDS
-from vibroelasto.io.toml import read_toml
+from vibroelasto._util.toml import read_toml
 
 #: Documented defaults for metadata a file may lack (reported in ``RFScan.defaults_used``).
 DEFAULTS = {

@@ -27,8 +27,7 @@ import numpy as np
 
 from vibroelasto.errors import ConfigError, SchemaError, UnsupportedFormatError
 from vibroelasto.io.container import FrameSource, RFScan
-from vibroelasto.io.native import open_hdf5
-from vibroelasto.io.readers import safe_item
+from vibroelasto.io.hdf5 import open_hdf5, safe_item
 from vibroelasto.io.sidecar import DEFAULTS, ReaderOptions, resolve_metadata
 
 BEAMFORMED_CLASS = "uff.beamformed_data"

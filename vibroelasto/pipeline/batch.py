@@ -209,7 +209,7 @@ def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None 
 
 def _run_batch_locked(inputs, out, config, *, progress, executor, workers, scheduler, force,
                       t0) -> BatchSummary:
-    from vibroelasto.io.progress import progress_bar
+    from vibroelasto._util.progress import progress_bar
     from vibroelasto.pipeline.executors import run_tasks
     from vibroelasto.pipeline.report import write_batch_index
     from vibroelasto.pipeline.runner import remove_stale_temporaries

@@ -18,7 +18,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import importlib
-from vibroelasto.io.toml import TOMLDecodeError, parse_toml, read_toml
+from vibroelasto._util.toml import TOMLDecodeError, parse_toml, read_toml
 from dataclasses import dataclass, field
 
 from vibroelasto.errors import ConfigError

@@ -3,7 +3,7 @@
 Reads ``rf.h5`` (a B-mode frame, the probe record, the truth), ``displacement.h5`` (strain,
 tracking quality) and ``results.h5`` (the elastogram, coherence, transfer functions); the
 numerics come from the stage packages (``tracking.axial_strain``) and
-:mod:`vibroelasto.pipeline.metrics`; the drawing from :mod:`vibroelasto.io.images`.
+:mod:`vibroelasto.evaluation`; the drawing from :mod:`vibroelasto.pipeline.figures`.
 """
 from __future__ import annotations
 
@@ -12,28 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from vibroelasto.io import images
-from vibroelasto.io.atomic import write_text_atomic
+import vibroelasto.pipeline.figures as draw
+from vibroelasto._util.atomic import write_text_atomic
 from vibroelasto.pipeline.manifest import json_safe
-
-DEFINITIONS = {
-    "cnr": "CNR = sqrt(2 (m_t - m_b)^2 / (s_t^2 + s_b^2)), with m and s the mean and standard "
-           "deviation of log10(relative stiffness) (the elastogram's logarithmic colour "
-           "scale; positive values only) in the target region t (the region whose true "
-           "modulus differs most from the background's) and the background b (the largest "
-           "region of the modulus that covers most of the image).",
-    "snr_e": "SNRe = |mean(strain)| / std(strain) over the background region of the strain "
-             "image (a region of uniform true modulus).",
-    "error": "Relative stiffness error of region r = median(a E_est) / E_true - 1 over the "
-             "region's elements, with E_est scaled by the one factor a = exp(median(log E_true "
-             "- log E_est)) over all elements (the estimate is relative: its scale is "
-             "arbitrary). Elements whose extent crosses a boundary are left out.",
-    "lost": "Lost tracking windows: the fraction of estimates (frames 1.., all lines and "
-            "windows) the tracker flagged as outliers (low correlation or broken continuity); "
-            "with track.replace_outliers on (the pipeline's default) they were replaced from "
-            "their neighbours on the line, still flagged.",
-}
-
 
 def strain_frame(displacement_m: np.ndarray, requested: int) -> int:
     """``requested``, or (-1) the frame of largest total compression: the largest
@@ -67,9 +48,9 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
     The products read default to ``out/rf.h5``, ``out/displacement.h5``,
     ``out/results.h5``. Returns the summary (the key figures and the products written).
     """
-    from vibroelasto.io.displacement import read_displacement
+    from vibroelasto.tracking.product import read_displacement
     from vibroelasto.io.native import read_native
-    from vibroelasto.io.results import read_results
+    from vibroelasto.identification.product import read_results
     from vibroelasto.tracking import axial_strain
 
     out = Path(out)
@@ -108,20 +89,20 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
     strain = np.asarray(axial_strain(disp.displacement_m[sf:sf + 1], disp.depth_m,
                                      n_windows=p.strain_windows))[0].T  # (n_windows, n_lines)
     written = {}
-    written["bmode.png"] = images.write_bmode(
+    written["bmode.png"] = draw.write_bmode(
         out / "bmode.png", frame, depth_m=rf_depth_m, lateral_m=lateral_m,
         dynamic_range_db=p.dynamic_range_db, title=f"B-mode, frame {bf}", dpi=p.dpi,
         metadata=md)
-    written["strain.png"] = images.write_strain(
+    written["strain.png"] = draw.write_strain(
         out / "strain.png", strain, depth_m=disp.depth_m, lateral_m=disp.lateral_m,
         title=f"axial strain at t = {disp.time_s[sf]:.2f} s (frame {sf} vs 0)",
         dpi=p.dpi, metadata=md, edge_rows=p.strain_windows)
     method = str(getattr(res, "method", ""))
-    written["elastogram.png"] = images.write_stiffness(
+    written["elastogram.png"] = draw.write_stiffness(
         out / "elastogram.png", res.relative_stiffness, depth_m=res.element_depth_m,
         lateral_m=res.lateral_m, title=f"relative stiffness ({method})", dpi=p.dpi,
         metadata=md)
-    written["coherence.png"] = images.write_coherence(
+    written["coherence.png"] = draw.write_coherence(
         out / "coherence.png", res.coherence, depth_m=res.element_depth_m,
         lateral_m=res.lateral_m, dpi=p.dpi, metadata=md)
 
@@ -148,7 +129,7 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
         "truth": None,
     }
     if truth_img is not None:
-        from vibroelasto.pipeline.metrics import elastogram_quality
+        from vibroelasto.evaluation import elastogram_quality
 
         figures["truth"] = elastogram_quality(res.relative_stiffness, res.element_depth_m,
                                               strain, disp.depth_m, *truth_img)
@@ -190,7 +171,7 @@ def _transfer_plot(out, res, lines, p, md):
                            "curves": [(f"element at {depth_mm[e]:.1f} mm",
                                        np.asarray(coh)[line, e]) for e in picks]})
     panels[-1]["xlabel"] = "frequency (Hz)"
-    return images.write_curves(out / "transfer_functions.png", panels,
+    return draw.write_curves(out / "transfer_functions.png", panels,
                                title="transfer functions and coherence of chosen lines",
                                dpi=p.dpi, metadata=md, figsize=(6.4, 2.0 * len(panels)))
 
@@ -205,7 +186,7 @@ def _probe_plot(out, disp, probe_record, truth_probe, p, md):
     deep = np.median(disp.displacement_m[:, :, -1], axis=1) * 1e3
     curves.append(("deepest window relative to the probe, sign reversed "
                    "(= probe motion if the far end is fixed)", -deep))
-    return images.write_curves(
+    return draw.write_curves(
         out / "probe_motion.png",
         [{"x": t, "curves": curves, "ylabel": "axial displacement (mm)",
           "xlabel": "time (s)"}],

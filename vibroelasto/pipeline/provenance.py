@@ -20,7 +20,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from vibroelasto.io.native import provenance_attrs
+from vibroelasto.io.hdf5 import provenance_attrs
 from vibroelasto.pipeline.hashing import (canonical_json, code_version, config_sha256,
                                           library_versions, stage_config)
 

@@ -1,10 +1,12 @@
-"""The per-scan report page and the batch index page (content; HTML helpers in io.report)."""
+"""The per-scan report page and the batch index page (content; the HTML helpers are in
+:mod:`vibroelasto.pipeline.html`)."""
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-from vibroelasto.io.report import esc, figure, table, write_page
+from vibroelasto.evaluation import DEFINITIONS
+from vibroelasto.pipeline.html import esc, figure, table, write_page
 from vibroelasto.pipeline.provenance import html_meta
 
 CAPTIONS = {
@@ -60,7 +62,6 @@ def _key_figures(fig: dict) -> str:
 
 
 def _truth_section(truth: dict) -> str:
-    from vibroelasto.pipeline.imaging import DEFINITIONS
 
     rows = []
     for r in truth["regions"]:
@@ -84,7 +85,6 @@ def _truth_section(truth: dict) -> str:
 def write_scan_report(path, *, summary: dict, images: dict, lines, config, input_path,
                       provenance: dict) -> Path:
     """One self-contained HTML page for a scan (images embedded)."""
-    from vibroelasto.pipeline.imaging import DEFINITIONS
 
     fig = summary["figures"]
     sections = [(None, f"<p>Input: <code>{esc(input_path)}</code><br>Written by "

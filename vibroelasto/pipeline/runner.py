@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 from vibroelasto.errors import ConfigError, InputError
-from vibroelasto.io.atomic import TMP_PREFIX
+from vibroelasto._util.atomic import TMP_PREFIX
 from vibroelasto.pipeline.config import PipelineConfig, default_config
 from vibroelasto.pipeline.hashing import file_sha256
 from vibroelasto.pipeline.provenance import StageKey, read_provenance
@@ -49,7 +49,7 @@ def params(config: PipelineConfig, section: str):
 
 
 def _bar(progress, total, desc, unit):
-    from vibroelasto.io.progress import progress_bar
+    from vibroelasto._util.progress import progress_bar
 
     return progress_bar(total=total, desc=desc, unit=unit, enabled=progress)
 
@@ -69,7 +69,7 @@ def stage_ingest(ctx, key: StageKey) -> None:
 
 
 def stage_track(ctx, key: StageKey) -> None:
-    from vibroelasto.io.displacement import write_displacement
+    from vibroelasto.tracking.product import write_displacement
     from vibroelasto.io.native import read_native
     from vibroelasto.tracking import track_scan
 
@@ -80,7 +80,7 @@ def stage_track(ctx, key: StageKey) -> None:
 
 def stage_compensate(ctx, key: StageKey) -> None:
     from vibroelasto.identification import compensate
-    from vibroelasto.io.displacement import read_displacement, write_displacement
+    from vibroelasto.tracking.product import read_displacement, write_displacement
 
     disp = read_displacement(ctx.out / "displacement.h5")
     comp = compensate(disp, params(ctx.config, "compensate"))
@@ -89,8 +89,8 @@ def stage_compensate(ctx, key: StageKey) -> None:
 
 def stage_identify(ctx, key: StageKey) -> None:
     from vibroelasto.identification import identify
-    from vibroelasto.io.displacement import read_displacement
-    from vibroelasto.io.results import write_results
+    from vibroelasto.tracking.product import read_displacement
+    from vibroelasto.identification.product import write_results
 
     disp = read_displacement(ctx.out / "compensated.h5")
     result = identify(disp, params(ctx.config, "identify"))

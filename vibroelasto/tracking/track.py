@@ -8,7 +8,7 @@ from typing import Iterable, Iterator
 import numba
 import numpy as np
 
-from vibroelasto.tracking import _kernels as K
+import vibroelasto.tracking._kernels as K
 from vibroelasto.tracking.params import SampleGrid, TrackingParams, sample_grid
 from vibroelasto.tracking.result import Displacements
 
@@ -219,7 +219,7 @@ def iter_track_scan(scan, params: TrackingParams = TrackingParams(), *, progress
     """Stream ``scan`` (an RFScan) through the tracker block by block (see
     :func:`iter_track`), reading the next block while the current one is tracked; a
     progress bar counts frames (``progress``: None = when stderr is a terminal)."""
-    from vibroelasto.io.progress import progress_bar
+    from vibroelasto._util.progress import progress_bar
 
     tracker = scan_tracker(scan, params) if tracker is None else tracker
     with progress_bar(total=scan.n_frames, desc="track", unit="frame",

@@ -4,6 +4,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from vibroelasto.cli._common import print_json
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -87,7 +89,6 @@ def _config(args):
 def _simulate(args) -> int:
     import numpy as np
 
-    from vibroelasto.cli import print_json
     from vibroelasto.data.scan import simulate_scan
     from vibroelasto.io.native import read_native
 

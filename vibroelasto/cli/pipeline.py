@@ -5,47 +5,9 @@ import sys
 import time
 from pathlib import Path
 
+from vibroelasto.cli._common import (config_arguments, load_config_from_args,
+                                     os_errors_as_input_errors, print_json)
 from vibroelasto.errors import ConfigError
-
-
-def _config_args(p) -> None:
-    p.add_argument("--config", type=Path, metavar="FILE.toml",
-                   help="configuration file (see `vibroelasto config --dump-defaults`)")
-    p.add_argument("--set", dest="overrides", action="append", default=[],
-                   metavar="SECTION.KEY=VALUE",
-                   help="override one setting, e.g. --set track.window_m=0.002 (repeatable; "
-                        "wins over the file)")
-    p.add_argument("--json", action="store_true", help="machine-readable summary on stdout")
-    p.add_argument("--no-progress", dest="progress", action="store_false", default=None,
-                   help="no progress bars (they show only on a terminal anyway)")
-
-
-def _load(args, extra=None):
-    from vibroelasto.pipeline.config import load_config
-
-    overrides = dict(extra or {})
-    if args.overrides:
-        from vibroelasto.pipeline.config import parse_override
-
-        overrides.update(parse_override(o) for o in args.overrides)
-    return load_config(args.config, overrides=overrides)
-
-
-def _os_errors_as_input_errors(handler):
-    """A file-system failure (permission denied, disk full) becomes one line, exit 1."""
-    import functools
-
-    @functools.wraps(handler)
-    def wrapped(args):
-        try:
-            return handler(args)
-        except OSError as exc:
-            from vibroelasto.errors import InputError
-
-            where = exc.filename or ""
-            raise InputError(f"{where}{': ' if where else ''}{exc.strerror or exc}") from None
-
-    return wrapped
 
 
 def register(sub) -> None:
@@ -60,8 +22,8 @@ def register(sub) -> None:
                                             ".npz")
     p.add_argument("--out", type=Path, required=True, metavar="DIR")
     p.add_argument("--force", action="store_true", help="rerun every stage")
-    _config_args(p)
-    p.set_defaults(handler=_os_errors_as_input_errors(_run))
+    config_arguments(p)
+    p.set_defaults(handler=os_errors_as_input_errors(_run))
 
     p = sub.add_parser("batch", help="the pipeline over many scans (resumable)",
                        description="Run the pipeline over files, folders and glob patterns, "
@@ -82,8 +44,8 @@ def register(sub) -> None:
                         "--executor dask); without it dask starts a local cluster")
     p.add_argument("--force", action="store_true",
                    help="rerun every scan and stage, even those already done")
-    _config_args(p)
-    p.set_defaults(handler=_os_errors_as_input_errors(_batch))
+    config_arguments(p)
+    p.set_defaults(handler=os_errors_as_input_errors(_batch))
 
     p = sub.add_parser("demo", help="simulate the three-layer phantom and run the pipeline",
                        description="Simulate the default three-layer phantom (a stiff layer "
@@ -98,8 +60,8 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="length of the simulated scan in seconds (default 3; the 5-25 Hz "
                         "sweep spans it)")
-    _config_args(p)
-    p.set_defaults(handler=_os_errors_as_input_errors(_demo))
+    config_arguments(p)
+    p.set_defaults(handler=os_errors_as_input_errors(_demo))
 
     p = sub.add_parser("image", help="images and report from results.h5",
                        description="Draw the elastogram, coherence, B-mode and strain images "
@@ -109,8 +71,8 @@ def register(sub) -> None:
                                               "displacement.h5)")
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="where the images go (default: the folder of results.h5)")
-    _config_args(p)
-    p.set_defaults(handler=_os_errors_as_input_errors(_image))
+    config_arguments(p)
+    p.set_defaults(handler=os_errors_as_input_errors(_image))
 
     p = sub.add_parser("config", help="print the default or the effective configuration",
                        description="Print the pipeline configuration as TOML: the defaults "
@@ -122,7 +84,7 @@ def register(sub) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    metavar="SECTION.KEY=VALUE")
     p.add_argument("--json", action="store_true", help="as JSON instead of TOML")
-    p.set_defaults(handler=_os_errors_as_input_errors(_config))
+    p.set_defaults(handler=os_errors_as_input_errors(_config))
 
 
 def _figures_lines(fig: dict) -> list[str]:
@@ -161,10 +123,9 @@ def _pct(v, spec=".2%"):
 
 
 def _run(args) -> int:
-    from vibroelasto.cli import print_json
     from vibroelasto.pipeline.runner import run_scan
 
-    config = _load(args)
+    config = load_config_from_args(args)
     t0 = time.perf_counter()
     run = run_scan(args.input, args.out, config, force=args.force, progress=args.progress)
     run["elapsed_s"] = round(time.perf_counter() - t0, 3)
@@ -184,7 +145,6 @@ def _run(args) -> int:
 
 
 def _batch(args) -> int:
-    from vibroelasto.cli import print_json
     from vibroelasto.pipeline.batch import run_batch
 
     extra = {}
@@ -197,7 +157,7 @@ def _batch(args) -> int:
         if args.executor not in (None, "dask"):
             raise ConfigError(f"--scheduler needs --executor dask, not {args.executor}")
         extra["batch.executor"] = "dask"
-    config = _load(args, extra)
+    config = load_config_from_args(args, extra)
     summary = run_batch(args.inputs, args.out, config, progress=args.progress,
                         force=args.force)
     if args.json:
@@ -213,10 +173,9 @@ def _batch(args) -> int:
 
 
 def _demo(args) -> int:
-    from vibroelasto.cli import print_json
     from vibroelasto.pipeline.demo import run_demo
 
-    config = _load(args)
+    config = load_config_from_args(args)
     changes = {k: v for k, v in (("n_lines", args.lines), ("duration_s", args.duration))
                if v is not None}
     out = run_demo(args.out, config, absorber=args.absorber, seed=args.seed,
@@ -234,7 +193,6 @@ def _demo(args) -> int:
 
 
 def _image(args) -> int:
-    from vibroelasto.cli import print_json
     from vibroelasto.pipeline.imaging import render_scan
     from vibroelasto.pipeline.provenance import read_provenance
     from vibroelasto.pipeline.runner import params
@@ -247,9 +205,9 @@ def _image(args) -> int:
     if not args.results.is_file():
         raise ConfigError(f"{args.results}: no such file")
     out = args.out or folder
-    config = _load(args)
+    config = load_config_from_args(args)
     out.mkdir(parents=True, exist_ok=True)
-    from vibroelasto.io.native import provenance_attrs
+    from vibroelasto.io.hdf5 import provenance_attrs
     from vibroelasto.pipeline.provenance import PROVENANCE_KEYS
 
     recorded = read_provenance(args.results) or {}
@@ -267,7 +225,6 @@ def _image(args) -> int:
 
 
 def _config(args) -> int:
-    from vibroelasto.cli import print_json
     from vibroelasto.pipeline.config import default_config, load_config
     from vibroelasto.pipeline.toml_out import dump_toml
 

@@ -1,71 +1,48 @@
 """The ``vibroelasto`` command.
 
-Each subpackage registers its own subcommands from a ``commands`` module with a
-``register(subparsers)`` function; a subcommand's handler takes the parsed arguments
-and returns an exit code. Exit codes: 0 success, 1 an input failed, 2 a usage or
+One module of this package per command group (``info``, ``track``, ``identify``,
+``controlsim``, ``simulate``, ``pipeline``), each with a ``register(subparsers)``
+function; a subcommand's handler takes the parsed arguments and returns an exit code.
+The stage commands run the pipeline's own stage functions
+(:mod:`vibroelasto.pipeline.stages`) with the pipeline's configuration schema. Nothing
+outside this package imports it. Exit codes: 0 success, 1 an input failed, 2 a usage or
 configuration error, each failure with one clear line on stderr and no traceback.
 """
 from __future__ import annotations
 
-import argparse
 import importlib
-import json
 import sys
 
 from vibroelasto import __version__
+from vibroelasto.cli._common import EXIT_INPUT, EXIT_OK, EXIT_USAGE, Parser
 from vibroelasto.errors import ConfigError, InputError
 
 # Modules whose ``register(subparsers)`` adds subcommands, in the order --help lists them,
 # with the subcommands each one adds: a command imports only its own module, so that
 # `vibroelasto info` does not pay for Numba and SciPy start-up it never uses.
 COMMAND_MODULES = {
-    "vibroelasto.io.commands": ("info", "convert"),
-    "vibroelasto.tracking.commands": ("track",),
-    "vibroelasto.identification.commands": ("identify",),
-    "vibroelasto.controlsim.commands": ("controlsim",),
-    "vibroelasto.data.commands": ("simulate",),
-    "vibroelasto.pipeline.commands": ("run", "batch", "demo", "image", "config"),
+    "vibroelasto.cli.info": ("info", "convert"),
+    "vibroelasto.cli.track": ("track",),
+    "vibroelasto.cli.identify": ("identify",),
+    "vibroelasto.cli.controlsim": ("controlsim",),
+    "vibroelasto.cli.simulate": ("simulate",),
+    "vibroelasto.cli.pipeline": ("run", "batch", "demo", "image", "config"),
 }
 
-EXIT_OK, EXIT_INPUT, EXIT_USAGE = 0, 1, 2
 
-
-class _Parser(argparse.ArgumentParser):
-    """argparse that exits 2 with one line (its default, kept explicit)."""
-
-    def error(self, message):
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
-
-
-def build_parser(argv=None) -> argparse.ArgumentParser:
+def build_parser(argv=None) -> Parser:
     """The parser; with ``argv`` naming a known command, only that command's module is
     imported (``--help`` and unknown commands import them all)."""
-    parser = _Parser(prog="vibroelasto", description="Ultrasound vibro-elastography: RF "
+    parser = Parser(prog="vibroelasto", description="Ultrasound vibro-elastography: RF "
                      "frames in; tracked motion, mechanical parameters and elastograms out.")
     parser.add_argument("--version", action="version", version=f"vibroelasto {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     sub.required = True
     first = next((a for a in (argv or ()) if not a.startswith("-")), None)
     modules = [m for m, names in COMMAND_MODULES.items() if first in names] or COMMAND_MODULES
     for name in modules:
         importlib.import_module(name).register(sub)
     return parser
-
-
-def print_json(obj) -> None:
-    """Print a JSON summary on stdout (the ``--json`` output of every command)."""
-    json.dump(obj, sys.stdout, indent=2, sort_keys=False, default=_json_default)
-    sys.stdout.write("\n")
-
-
-def _json_default(o):
-    import numpy as np
-
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"cannot write {type(o).__name__} as JSON")
 
 
 def main(argv=None) -> int:

@@ -10,7 +10,7 @@ import base64
 import html
 from pathlib import Path
 
-from vibroelasto.io.atomic import write_text_atomic
+from vibroelasto._util.atomic import write_text_atomic
 
 CSS = """
 body { font-family: sans-serif; max-width: 1100px; margin: 1em auto; color: #222; }

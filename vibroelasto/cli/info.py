@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from vibroelasto.io.readers import read_rf
+from vibroelasto.cli._common import add_reader_arguments, open_input, print_json
 
 
 #: ``info`` reads every frame of a file whose samples take at most this many bytes (a few
@@ -35,84 +35,6 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="machine-readable summary on stdout")
     add_reader_arguments(p)
     p.set_defaults(handler=_convert)
-
-
-#: Convenience flags for the metadata reader options: (flag, option, metavar).
-_METADATA_FLAGS = (
-    ("--sampling-frequency", "sampling_frequency_hz", "HZ"),
-    ("--center-frequency", "center_frequency_hz", "HZ"),
-    ("--speed-of-sound", "speed_of_sound_m_s", "M_PER_S"),
-    ("--frame-rate", "frame_rate_hz", "HZ"),
-    ("--line-pitch", "line_pitch_m", "M"),
-    ("--start-depth", "start_depth_m", "M"),
-)
-
-
-def add_reader_arguments(p) -> None:
-    """The reader-option flags of every command that reads an RF input."""
-    from vibroelasto.io.readers import FORMATS
-
-    g = p.add_argument_group("reader options (docs/FORMATS.md, 'Reader options'; SI units)")
-    g.add_argument("--format", choices=FORMATS, help="skip format detection")
-    g.add_argument("--sidecar", type=Path, metavar="FILE.toml",
-                   help="reader options from a TOML file (default: INPUT with suffix .toml, "
-                        "if present)")
-    g.add_argument("--option", "-O", action="append", default=[], metavar="KEY=VALUE",
-                   help="a reader option, repeatable; tables with a dot, e.g. "
-                        "variables.sampling_frequency_hz=fs or scale.sampling_frequency_hz=1e6")
-    g.add_argument("--rf-variable", metavar="NAME", help="variable holding the RF (.mat, .npz)")
-    for flag, option, metavar in _METADATA_FLAGS:
-        g.add_argument(flag, type=float, dest=option, metavar=metavar,
-                       help=f"set {option}")
-
-
-def _value(text: str):
-    for conv in (int, float):
-        try:
-            return conv(text)
-        except ValueError:
-            pass
-    return text
-
-
-def reader_options(args) -> dict:
-    """The keyword options for :func:`read_rf` from the parsed flags."""
-    from vibroelasto.errors import ConfigError
-
-    opts: dict = {}
-    for item in args.option:
-        key, sep, text = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ConfigError(f"--option {item!r} must be KEY=VALUE")
-        if "." in key:
-            table, _, sub = key.partition(".")
-            opts.setdefault(table, {})
-            if not isinstance(opts[table], dict):
-                raise ConfigError(f"--option {item!r}: {table} is not a table")
-            opts[table][sub] = _value(text.strip())
-        else:
-            opts[key] = _value(text.strip())
-    if args.sidecar is not None:
-        opts["sidecar"] = args.sidecar
-    if args.rf_variable is not None:
-        opts["rf_variable"] = args.rf_variable
-    for _, option, _ in _METADATA_FLAGS:
-        if getattr(args, option) is not None:
-            opts[option] = getattr(args, option)
-    if args.format is not None:
-        opts["format"] = args.format
-    return opts
-
-
-def open_input(path, args):
-    """:func:`read_rf` with the command's reader options; an OS error is an input error."""
-    from vibroelasto.errors import InputError
-
-    try:
-        return read_rf(path, **reader_options(args))
-    except OSError as exc:
-        raise InputError(f"cannot be read ({exc.strerror or exc})", path=path) from None
 
 
 def summary(scan) -> dict:
@@ -153,7 +75,6 @@ def _print_summary(s: dict) -> None:
 
 
 def _info(args) -> int:
-    from vibroelasto.cli import print_json
 
     with open_input(args.file, args) as scan:
         n_bytes = scan.n_frames * scan.n_lines * scan.n_samples * scan.rf.dtype.itemsize
@@ -175,10 +96,10 @@ def _info(args) -> int:
 
 
 def _convert(args) -> int:
-    from vibroelasto.cli import print_json
     from vibroelasto.errors import ConfigError, InputError
-    from vibroelasto.io.native import provenance_attrs, write_native
-    from vibroelasto.io.progress import progress_bar
+    from vibroelasto.io.hdf5 import provenance_attrs
+    from vibroelasto.io.native import write_native
+    from vibroelasto._util.progress import progress_bar
 
     if args.output.exists() and args.input.exists() and args.output.samefile(args.input):
         raise ConfigError(f"output {args.output} is the input; choose another output path")

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vibroelasto.cli._common import print_json
 from vibroelasto.identification.api import METHODS, PROBES, IdentificationParams, identify
 
 
@@ -54,10 +55,9 @@ def register(sub) -> None:
 
 
 def _identify(args) -> int:
-    from vibroelasto.cli import print_json
-    from vibroelasto.io.displacement import read_displacement
-    from vibroelasto.io.native import provenance_attrs
-    from vibroelasto.io.results import write_results
+    from vibroelasto.tracking.product import read_displacement
+    from vibroelasto.io.hdf5 import provenance_attrs
+    from vibroelasto.identification.product import write_results
 
     params = IdentificationParams(
         method=args.method, node_stride=args.node_stride,

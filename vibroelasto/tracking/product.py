@@ -16,8 +16,10 @@ import numpy as np
 
 from vibroelasto.errors import SchemaError
 from vibroelasto.io.chunks import ChunkWriter
-from vibroelasto.io.native import (FrameBlockWriter, check_product_format, open_hdf5,
-                                   provenance_attrs)
+from vibroelasto.io.hdf5 import (FrameBlockWriter, check_product_format, open_hdf5,
+                                 provenance_attrs)
+from vibroelasto.tracking.params import TrackingParams
+from vibroelasto.tracking.result import Displacements
 
 FORMAT_NAME = "vibroelasto.displacement"
 FORMAT_VERSION = 1
@@ -117,8 +119,6 @@ def write_displacement(path, disp, *, provenance: dict | None = None) -> Path:
 
 
 def _params_from_attrs(attrs):
-    from vibroelasto.tracking.params import TrackingParams
-
     kw = {}
     for fld in dataclasses.fields(TrackingParams):
         key = f"tracking_{fld.name}"
@@ -132,8 +132,6 @@ def _params_from_attrs(attrs):
 
 def read_displacement(path):
     """Read ``displacement.h5`` into a :class:`~vibroelasto.tracking.Displacements`."""
-    from vibroelasto.tracking.result import Displacements
-
     path = Path(path)
     with open_hdf5(path, kind="a displacement product") as f:
         check_product_format(f, FORMAT_NAME, FORMAT_VERSION, path)

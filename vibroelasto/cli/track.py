@@ -6,6 +6,7 @@ import sys
 import time
 from pathlib import Path
 
+from vibroelasto.cli._common import print_json
 from vibroelasto.errors import ConfigError
 
 
@@ -83,9 +84,8 @@ def _peak_rss_mb() -> float:
 
 
 def _track(args) -> int:
-    from vibroelasto.cli import print_json
-    from vibroelasto.io.displacement import DisplacementWriter
-    from vibroelasto.io.native import provenance_attrs
+    from vibroelasto.tracking.product import DisplacementWriter
+    from vibroelasto.io.hdf5 import provenance_attrs
     from vibroelasto.io.readers import read_rf
     from vibroelasto.tracking import _kernels
     from vibroelasto.tracking.track import _depth, iter_track_scan, scan_tracker

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vibroelasto.cli._common import print_json
 from vibroelasto.errors import ConfigError
 
 _PARAMS_HELP = ("parameter set: a TOML file (docs/FORMATS.md, 'controlsim parameter files') or "
@@ -116,13 +117,12 @@ def _scan(p):
 
 
 def _params(args):
-    from .paramfile import resolve_parameters
+    from vibroelasto.controlsim.paramfile import resolve_parameters
 
     return resolve_parameters(args.params)
 
 
 def _emit(args, obj, lines):
-    from vibroelasto.cli import print_json
 
     if args.json:
         print_json(obj)
@@ -131,8 +131,8 @@ def _emit(args, obj, lines):
 
 
 def _tune(args) -> int:
-    from .stability import check_in_range
-    from .tuning import tune_dr, tune_pi
+    from vibroelasto.controlsim.stability import check_in_range
+    from vibroelasto.controlsim.tuning import tune_dr, tune_pi
 
     params = _params(args)
     f = args.frequency_hz
@@ -161,7 +161,7 @@ def _tune(args) -> int:
 
 
 def _range(args) -> int:
-    from .stability import operational_range
+    from vibroelasto.controlsim.stability import operational_range
 
     params = _params(args)
     rng = operational_range(params, args.controller, absorber_only=args.absorber_only,
@@ -176,7 +176,7 @@ def _range(args) -> int:
 
 
 def _chart(args) -> int:
-    from . import figures
+    import vibroelasto.controlsim.figures as figures
 
     params = _params(args)
     if args.kind == "stability":
@@ -184,7 +184,7 @@ def _chart(args) -> int:
         rng = fn(params, args.out, from_hz=args.from_hz, to_hz=args.to_hz)
         obj = {"png": str(args.out), "kind": "stability", **rng}
     else:
-        from .analysis import absorption_vs_amplitude
+        from vibroelasto.controlsim.analysis import absorption_vs_amplitude
 
         amps = np.linspace(0.1, 1.0, 10)
         sw = absorption_vs_amplitude(params, amps, frequency_hz=args.frequency_hz,
@@ -200,7 +200,7 @@ def _chart(args) -> int:
 
 
 def _excitation(args):
-    from . import excitation as ex
+    import vibroelasto.controlsim.excitation as ex
 
     e, dt, d = args.excitation, args.dt_s, args.duration_s
     f1, a1 = args.frequency_hz, args.amplitude_n
@@ -231,8 +231,8 @@ def _excitation(args):
 
 
 def _simulate(args) -> int:
-    from .analysis import amplitude_at
-    from .simulate import probe_motion
+    from vibroelasto.controlsim.analysis import amplitude_at
+    from vibroelasto.controlsim.simulate import probe_motion
 
     params = _params(args)
     if args.excitation in ("fig4.2", "fig4.4", "fig4.5"):
@@ -261,7 +261,7 @@ def _simulate(args) -> int:
         if "passive" in amp and ab not in ("none", "passive"):
             obj["absorption_vs_passive_pct"][ab] = 100 * (1 - amp[ab] / amp["passive"])
     if args.out is not None:
-        from .figures import time_response
+        from vibroelasto.controlsim.figures import time_response
 
         time_response(motions, args.out, title=f"excitation {args.excitation}",
                       force=(exc.time_s, exc.force_n))
@@ -273,9 +273,9 @@ def _simulate(args) -> int:
 
 
 def _simulate_absorber_only(args, params, exc, t_read) -> int:
-    from .analysis import amplitude_at
-    from .simulate import probe_motion
-    from .stability import dr_dominant_root, pi_dominant_root
+    from vibroelasto.controlsim.analysis import amplitude_at
+    from vibroelasto.controlsim.simulate import probe_motion
+    from vibroelasto.controlsim.stability import dr_dominant_root, pi_dominant_root
 
     absorbers = args.absorber or ["passive", "dr", "pi"]
     if "none" in absorbers:
@@ -320,7 +320,7 @@ def _simulate_absorber_only(args, params, exc, t_read) -> int:
            "initial_absorber_m": 1e-3 * x0_mm, "dr_gain_factor": args.dr_gain_factor,
            "absorber_amplitude_m": amp, "dominant_root": analysed}
     if args.out is not None:
-        from .figures import absorber_alone_response
+        from vibroelasto.controlsim.figures import absorber_alone_response
 
         marks = ([args.change_at_s] if args.to_frequency_hz is not None and
                  args.excitation in ("free", "frequency-step") else [])
@@ -337,7 +337,7 @@ def _simulate_absorber_only(args, params, exc, t_read) -> int:
 
 
 def _absorber_alone_figure(args, params) -> int:
-    from .absorber_alone import absorber_alone_runs
+    from vibroelasto.controlsim.absorber_alone import absorber_alone_runs
 
     if not args.absorber_only:
         raise ConfigError(f"--excitation {args.excitation} is an absorber-alone run: add "
@@ -350,7 +350,7 @@ def _absorber_alone_figure(args, params) -> int:
     obj = {"excitation": args.excitation, "primary": "fixed", "initial_absorber_m": x0,
            "absorber_peak_last_tenth_m": amp, "analysed": runs.notes}
     if args.out is not None:
-        from .figures import absorber_alone_response
+        from vibroelasto.controlsim.figures import absorber_alone_response
 
         absorber_alone_response(runs.motions, args.out, notes=runs.notes, marks_s=runs.marks_s,
                                 title=f"Thesis {args.excitation.replace('fig', 'Fig ')}: absorber "

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from vibroelasto.pipeline.metrics import (best_scale, cnr, elastogram_quality, find_regions,
+from vibroelasto.evaluation import (best_scale, cnr, elastogram_quality, find_regions,
                                           region_errors, snr_e)
 
 

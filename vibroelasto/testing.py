@@ -14,7 +14,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from vibroelasto.io.atomic import atomic_path
+from vibroelasto._util.atomic import atomic_path
 from vibroelasto.io.container import METADATA_FIELDS
 
 #: Metadata of :func:`example_rf` scans (a 5 MHz linear probe sampled at 40 MHz).

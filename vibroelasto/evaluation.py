@@ -25,6 +25,25 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: The definitions of the figures below, as the report prints them.
+DEFINITIONS = {
+    "cnr": "CNR = sqrt(2 (m_t - m_b)^2 / (s_t^2 + s_b^2)), with m and s the mean and standard "
+           "deviation of log10(relative stiffness) (the elastogram's logarithmic colour "
+           "scale; positive values only) in the target region t (the region whose true "
+           "modulus differs most from the background's) and the background b (the largest "
+           "region of the modulus that covers most of the image).",
+    "snr_e": "SNRe = |mean(strain)| / std(strain) over the background region of the strain "
+             "image (a region of uniform true modulus).",
+    "error": "Relative stiffness error of region r = median(a E_est) / E_true - 1 over the "
+             "region's elements, with E_est scaled by the one factor a = exp(median(log E_true "
+             "- log E_est)) over all elements (the estimate is relative: its scale is "
+             "arbitrary). Elements whose extent crosses a boundary are left out.",
+    "lost": "Lost tracking windows: the fraction of estimates (frames 1.., all lines and "
+            "windows) the tracker flagged as outliers (low correlation or broken continuity); "
+            "with track.replace_outliers on (the pipeline's default) they were replaced from "
+            "their neighbours on the line, still flagged.",
+}
+
 
 @dataclass(frozen=True)
 class Regions:

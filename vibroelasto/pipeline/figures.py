@@ -2,7 +2,7 @@
 
 Every image is ``(n_depths, n_lines)`` (depth down the rows), drawn with depth and lateral
 axes in millimetres and a colour bar, by matplotlib's Agg backend on a figure of its own
-(no pyplot state), and written through :func:`~vibroelasto.io.atomic.atomic_path` with the
+(no pyplot state), and written through :func:`~vibroelasto._util.atomic.atomic_path` with the
 product's provenance as PNG text chunks (``metadata``: ``{str: str}``).
 """
 from __future__ import annotations
@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from vibroelasto.io.atomic import atomic_path
+from vibroelasto._util.atomic import atomic_path
+from vibroelasto.tracking.envelope import bmode_db
 
 FIGSIZE_IN = (6.4, 4.8)
 
@@ -42,35 +43,6 @@ def _edges(centres_mm: np.ndarray) -> np.ndarray:
         return np.array([c[0] - 0.5, c[0] + 0.5])
     mid = (c[1:] + c[:-1]) / 2
     return np.concatenate([[c[0] - (mid[0] - c[0])], mid, [c[-1] + (c[-1] - mid[-1])]])
-
-
-def bmode_db(rf_frame, *, dynamic_range_db: float = 50.0) -> np.ndarray:
-    """Log-compressed envelope of one RF frame, in dB below its maximum.
-
-    Parameters
-    ----------
-    rf_frame : (n_lines, n_samples) array
-        One frame of RF A-lines.
-    dynamic_range_db : float
-        Values below ``-dynamic_range_db`` are clipped to it.
-
-    Returns
-    -------
-    (n_samples, n_lines) array in [-dynamic_range_db, 0] dB (image orientation).
-    """
-    from scipy.signal import hilbert
-
-    rf = np.asarray(rf_frame, dtype=np.float64)
-    if rf.ndim != 2:
-        raise ValueError(f"rf_frame has shape {rf.shape}, expected (n_lines, n_samples)")
-    if not dynamic_range_db > 0:
-        raise ValueError(f"{dynamic_range_db=} must be > 0")
-    envelope = np.abs(hilbert(rf, axis=-1))   # analytic-signal magnitude along each line
-    peak = envelope.max()
-    if peak <= 0:
-        return np.full(rf.shape[::-1], -float(dynamic_range_db))
-    db = 20.0 * np.log10(np.maximum(envelope / peak, 10 ** (-dynamic_range_db / 20)))
-    return db.T
 
 
 def _image(path, image, *, depth_m, lateral_m, title, label, cmap, dpi, metadata, norm=None,

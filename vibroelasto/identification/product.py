@@ -19,8 +19,9 @@ import h5py
 import numpy as np
 
 from vibroelasto.errors import SchemaError
-from vibroelasto.io.atomic import atomic_path
-from vibroelasto.io.native import check_product_format, open_hdf5, provenance_attrs
+from vibroelasto._util.atomic import atomic_path
+from vibroelasto.identification.api import IdentificationResult
+from vibroelasto.io.hdf5 import check_product_format, open_hdf5, provenance_attrs
 
 FORMAT_NAME = "vibroelasto.results"
 FORMAT_VERSION = 1
@@ -76,8 +77,6 @@ def write_results(path, result, *, provenance: dict | None = None) -> Path:
 
 def read_results(path):
     """Read ``results.h5`` into an :class:`~vibroelasto.identification.IdentificationResult`."""
-    from vibroelasto.identification.api import IdentificationResult
-
     path = Path(path)
     with open_hdf5(path, kind="a results product") as f:
         check_product_format(f, FORMAT_NAME, FORMAT_VERSION, path)

@@ -1,0 +1,152 @@
+"""What every command shares: exit codes, the parser class, JSON output, the
+configuration flags (``--config``, ``--set``) and the reader-option flags."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from vibroelasto.errors import ConfigError, InputError
+
+EXIT_OK, EXIT_INPUT, EXIT_USAGE = 0, 1, 2
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse that exits 2 with one line (its default, kept explicit)."""
+
+    def error(self, message):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def print_json(obj) -> None:
+    """Print a JSON summary on stdout (the ``--json`` output of every command)."""
+    json.dump(obj, sys.stdout, indent=2, sort_keys=False, default=_json_default)
+    sys.stdout.write("\n")
+
+
+def _json_default(o):
+    import numpy as np
+
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"cannot write {type(o).__name__} as JSON")
+
+
+def config_arguments(p) -> None:
+    """``--config``, ``--set``, ``--json`` and ``--no-progress``: the flags of every stage
+    command, read by :func:`load_config_from_args`."""
+    p.add_argument("--config", type=Path, metavar="FILE.toml",
+                   help="configuration file (see `vibroelasto config --dump-defaults`)")
+    p.add_argument("--set", dest="overrides", action="append", default=[],
+                   metavar="SECTION.KEY=VALUE",
+                   help="override one setting, e.g. --set track.window_m=0.002 (repeatable; "
+                        "wins over the file)")
+    p.add_argument("--json", action="store_true", help="machine-readable summary on stdout")
+    p.add_argument("--no-progress", dest="progress", action="store_false", default=None,
+                   help="no progress bars (they show only on a terminal anyway)")
+
+
+def load_config_from_args(args, extra=None):
+    """The pipeline configuration: defaults < ``--config`` < ``extra`` < ``--set``."""
+    from vibroelasto.pipeline.config import load_config
+
+    overrides = dict(extra or {})
+    if args.overrides:
+        from vibroelasto.pipeline.config import parse_override
+
+        overrides.update(parse_override(o) for o in args.overrides)
+    return load_config(args.config, overrides=overrides)
+
+
+def os_errors_as_input_errors(handler):
+    """A file-system failure (permission denied, disk full) becomes one line, exit 1."""
+    import functools
+
+    @functools.wraps(handler)
+    def wrapped(args):
+        try:
+            return handler(args)
+        except OSError as exc:
+            where = exc.filename or ""
+            raise InputError(f"{where}{': ' if where else ''}{exc.strerror or exc}") from None
+
+    return wrapped
+
+
+#: Convenience flags for the metadata reader options: (flag, option, metavar).
+_METADATA_FLAGS = (
+    ("--sampling-frequency", "sampling_frequency_hz", "HZ"),
+    ("--center-frequency", "center_frequency_hz", "HZ"),
+    ("--speed-of-sound", "speed_of_sound_m_s", "M_PER_S"),
+    ("--frame-rate", "frame_rate_hz", "HZ"),
+    ("--line-pitch", "line_pitch_m", "M"),
+    ("--start-depth", "start_depth_m", "M"),
+)
+
+
+def add_reader_arguments(p) -> None:
+    """The reader-option flags of every command that reads an RF input."""
+    from vibroelasto.io.readers import FORMATS
+
+    g = p.add_argument_group("reader options (docs/FORMATS.md, 'Reader options'; SI units)")
+    g.add_argument("--format", choices=FORMATS, help="skip format detection")
+    g.add_argument("--sidecar", type=Path, metavar="FILE.toml",
+                   help="reader options from a TOML file (default: INPUT with suffix .toml, "
+                        "if present)")
+    g.add_argument("--option", "-O", action="append", default=[], metavar="KEY=VALUE",
+                   help="a reader option, repeatable; tables with a dot, e.g. "
+                        "variables.sampling_frequency_hz=fs or scale.sampling_frequency_hz=1e6")
+    g.add_argument("--rf-variable", metavar="NAME", help="variable holding the RF (.mat, .npz)")
+    for flag, option, metavar in _METADATA_FLAGS:
+        g.add_argument(flag, type=float, dest=option, metavar=metavar,
+                       help=f"set {option}")
+
+
+def _value(text: str):
+    for conv in (int, float):
+        try:
+            return conv(text)
+        except ValueError:
+            pass
+    return text
+
+
+def reader_options(args) -> dict:
+    """The keyword options for :func:`read_rf` from the parsed flags."""
+    opts: dict = {}
+    for item in args.option:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ConfigError(f"--option {item!r} must be KEY=VALUE")
+        if "." in key:
+            table, _, sub = key.partition(".")
+            opts.setdefault(table, {})
+            if not isinstance(opts[table], dict):
+                raise ConfigError(f"--option {item!r}: {table} is not a table")
+            opts[table][sub] = _value(text.strip())
+        else:
+            opts[key] = _value(text.strip())
+    if args.sidecar is not None:
+        opts["sidecar"] = args.sidecar
+    if args.rf_variable is not None:
+        opts["rf_variable"] = args.rf_variable
+    for _, option, _ in _METADATA_FLAGS:
+        if getattr(args, option) is not None:
+            opts[option] = getattr(args, option)
+    if args.format is not None:
+        opts["format"] = args.format
+    return opts
+
+
+def open_input(path, args):
+    """:func:`read_rf` with the command's reader options; an OS error is an input error."""
+    from vibroelasto.io.readers import read_rf
+
+    try:
+        return read_rf(path, **reader_options(args))
+    except OSError as exc:
+        raise InputError(f"cannot be read ({exc.strerror or exc})", path=path) from None
