@@ -5,9 +5,6 @@ Subpackages: ``io`` (readers, the RF container, product files), ``tracking``
 motion), ``controlsim`` (the hand-held probe and its vibration absorber),
 ``data`` (simulated phantoms and scans) and ``pipeline`` (stages, batch).
 """
-from importlib.metadata import PackageNotFoundError, version as _version
+from vibroelasto._util.version import __version__
 
-try:
-    __version__ = _version("vibroelasto")
-except PackageNotFoundError:  # running from a source tree that is not installed
-    __version__ = "0.0.0+unknown"
+__all__ = ["__version__"]

@@ -2,8 +2,9 @@ import numpy as np
 import pytest
 
 from tests.identification._chain import band_noise, chain_matrices, simulate_chain, thesis_chain
+from tests.identification._filterpy_reference import rts_filterpy
 from vibroelasto.identification import ConsistentFilter, KalmanSmoother, ThesisFilter
-from vibroelasto.identification._kalman import rts_filterpy, rts_vectorised
+from vibroelasto.identification._kalman import rts_vectorised
 from vibroelasto.identification.derivatives import kinematic_model
 
 FS = 500.0

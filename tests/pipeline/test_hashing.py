@@ -15,30 +15,29 @@ def _tree(root, files):
     return root / "__init__.py"
 
 
-def _sha(monkeypatch, init):
-    monkeypatch.setattr(vibroelasto, "__file__", str(init))
+def _sha(init):
     hashing.source_sha256.cache_clear()
     try:
-        return hashing.source_sha256()
+        return hashing.source_sha256(init.parent)
     finally:
         hashing.source_sha256.cache_clear()
 
 
-def test_source_hash_follows_the_code_not_its_location(tmp_path, monkeypatch):
+def test_source_hash_follows_the_code_not_its_location(tmp_path):
     files = {"__init__.py": "", "a.py": "x = 1\n", "sub/b.py": "y = 2\n", "notes.txt": "-"}
-    first = _sha(monkeypatch, _tree(tmp_path / "one" / "pkg", files))
+    first = _sha(_tree(tmp_path / "one" / "pkg", files))
     # the same sources elsewhere (another install, another clone): the same hash
     shutil.copytree(tmp_path / "one", tmp_path / "two")
-    assert _sha(monkeypatch, tmp_path / "two" / "pkg" / "__init__.py") == first
+    assert _sha(tmp_path / "two" / "pkg" / "__init__.py") == first
     # a file that is not Python source does not count
     (tmp_path / "two" / "pkg" / "notes.txt").write_text("changed")
-    assert _sha(monkeypatch, tmp_path / "two" / "pkg" / "__init__.py") == first
+    assert _sha(tmp_path / "two" / "pkg" / "__init__.py") == first
     # one character of one source file changes it, and so does a renamed file
     (tmp_path / "two" / "pkg" / "sub" / "b.py").write_text("y = 3\n")
-    assert _sha(monkeypatch, tmp_path / "two" / "pkg" / "__init__.py") != first
+    assert _sha(tmp_path / "two" / "pkg" / "__init__.py") != first
     (tmp_path / "two" / "pkg" / "sub" / "b.py").write_text("y = 2\n")
     (tmp_path / "two" / "pkg" / "sub" / "b.py").rename(tmp_path / "two" / "pkg" / "sub" / "c.py")
-    assert _sha(monkeypatch, tmp_path / "two" / "pkg" / "__init__.py") != first
+    assert _sha(tmp_path / "two" / "pkg" / "__init__.py") != first
 
 
 def test_code_version_is_the_version_and_the_source_hash():

@@ -13,7 +13,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-from vibroelasto import __version__
+from vibroelasto._util.version import __version__
 from vibroelasto.cli._common import EXIT_INPUT, EXIT_OK, EXIT_USAGE, Parser
 from vibroelasto.errors import ConfigError, InputError
 

@@ -3,7 +3,8 @@
 The covariance recursion does not depend on the data, so for many series measured on
 the same time grid with the same model (every node of every line) the gains are
 computed once and only the mean recursions run on all series together.
-:func:`rts_filterpy` is the reference: filterpy, one series at a time.
+The tests compare it with filterpy run one series at a time (tests/identification/
+_filterpy_reference.py).
 """
 from __future__ import annotations
 
@@ -31,7 +32,7 @@ def _gains(n, F, Q, H, R, P0):
     return K, C
 
 
-def _prior():
+def diffuse_prior():
     """Diffuse prior (unit measurement variance): start at the first sample."""
     return np.diag([1e2, 1e6, 1e10])
 
@@ -42,7 +43,7 @@ def rts_vectorised(z, F, Q, H, R):
     n, m = z.shape
     scale = float(np.max(np.abs(z))) or 1.0
     zs = z / scale                                   # the model is linear: work in O(1) units
-    P0 = _prior()
+    P0 = diffuse_prior()
     K, C = _gains(n, F, Q, H, R, P0)
     d = F.shape[0]
     xf = np.empty((n, d, m))
@@ -60,31 +61,5 @@ def rts_vectorised(z, F, Q, H, R):
         # x_k|N = x_k|k + C_k (x_k+1|N - F x_k|k)
         xsm = xf[k] + C[k] @ (xsm - F @ xf[k])
         out[k] = xsm
-    out *= scale
-    return out[:, 0], out[:, 1], out[:, 2]
-
-
-def rts_filterpy(z, F, Q, H, R):
-    """The same smoother with filterpy, one series at a time (reference implementation)."""
-    try:
-        from filterpy.kalman import KalmanFilter
-    except ImportError as exc:  # pragma: no cover - filterpy is a test/reference dependency
-        raise ImportError("the filterpy reference smoother needs filterpy: "
-                          "pip install filterpy") from exc
-    z = np.asarray(z, dtype=float)
-    n, m = z.shape
-    scale = float(np.max(np.abs(z))) or 1.0
-    out = np.empty((n, 3, m))
-    for j in range(m):
-        kf = KalmanFilter(dim_x=3, dim_z=1)
-        kf.F, kf.Q, kf.H, kf.R = F, Q, H, R
-        kf.x = np.array([[z[0, j] / scale], [0.0], [0.0]])
-        kf.P = _prior()
-        # filterpy predicts before each update; the first update uses x0, P0 as the prior,
-        # as _gains does, so give it one step "backwards" via an identity first predict.
-        mu, cov, _, _ = kf.batch_filter(z[:, j] / scale, Fs=[np.eye(3)] + [F] * (n - 1),
-                                        Qs=[np.zeros((3, 3))] + [Q] * (n - 1))
-        xs, _, _, _ = kf.rts_smoother(mu, cov, Fs=[F] * n, Qs=[Q] * n)
-        out[:, :, j] = xs[:, :, 0]
     out *= scale
     return out[:, 0], out[:, 1], out[:, 2]

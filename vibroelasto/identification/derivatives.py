@@ -26,6 +26,7 @@ import numpy as np
 from scipy import signal
 
 from vibroelasto._util.validate import check_positive
+from vibroelasto.identification._kalman import rts_vectorised
 
 
 @dataclass(frozen=True)
@@ -151,12 +152,8 @@ class KalmanSmoother(DerivativeEstimator):
     ----------
     cutoff_hz : float
         Bandwidth of the smoother (gain 1/2), in Hz.
-    vectorised : bool
-        True (default) computes the gains once and runs the mean recursions on every
-        series together; False runs filterpy series by series (the reference).
     """
     cutoff_hz: float = 30.0
-    vectorised: bool = True
     name = "kalman"
 
     def __post_init__(self):
@@ -167,15 +164,12 @@ class KalmanSmoother(DerivativeEstimator):
         return kinematic_model(dt_s, self.cutoff_hz)
 
     def _estimate(self, x, dt_s):
-        from vibroelasto.identification._kalman import rts_filterpy, rts_vectorised
-
         if self.cutoff_hz >= 0.5 / dt_s:
             raise ValueError(f"cutoff_hz={self.cutoff_hz} must be below the Nyquist frequency "
                              f"{0.5 / dt_s:g} Hz")
         shape = x.shape
         flat = x.reshape(shape[0], -1)
-        run = rts_vectorised if self.vectorised else rts_filterpy
-        xs, vs, as_ = run(flat, *self.model(dt_s))
+        xs, vs, as_ = rts_vectorised(flat, *self.model(dt_s))
         trim = int(math.ceil(2.0 / (self.cutoff_hz * dt_s)))
         return Kinematics(x=xs.reshape(shape), v=vs.reshape(shape), a=as_.reshape(shape),
                           trim=min(trim, shape[0] // 4))

@@ -13,7 +13,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from vibroelasto import __version__
+from vibroelasto._util.version import __version__
 from vibroelasto._util.atomic import atomic_path
 from vibroelasto.errors import CorruptFileError, InputError, SchemaError
 

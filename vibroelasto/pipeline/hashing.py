@@ -17,7 +17,7 @@ import math
 import platform
 from pathlib import Path
 
-import vibroelasto
+from vibroelasto._util.version import __version__
 from vibroelasto.pipeline.config import STAGE_SECTIONS, PipelineConfig
 
 CHUNK_BYTES = 1 << 20
@@ -64,12 +64,15 @@ def config_sha256(config: PipelineConfig, stage: str) -> str:
     return hashlib.sha256(canonical_json(stage_config(config, stage)).encode()).hexdigest()
 
 
-@functools.lru_cache(maxsize=1)
-def source_sha256() -> str:
-    """Hex SHA-256 of the package's Python sources: every ``*.py`` under the package
-    folder, by relative path (sorted) and content, so the same code gives the same value
-    wherever it is installed; read once per process (about 1 MB)."""
-    root = Path(vibroelasto.__file__).resolve().parent
+#: The package folder (``vibroelasto/``).
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+
+
+@functools.lru_cache(maxsize=4)
+def source_sha256(root: Path = PACKAGE_ROOT) -> str:
+    """Hex SHA-256 of a package's Python sources (default: this package's): every
+    ``*.py`` under ``root``, by relative path (sorted) and content, so the same code gives
+    the same value wherever it is installed; read once per process (about 1 MB)."""
     h = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
         h.update(path.relative_to(root).as_posix().encode() + b"\0")
@@ -84,7 +87,7 @@ def code_version() -> str:
     Editing any source file of the package changes it, so the stages rerun on the next
     run (no ``--force`` needed after an edit).
     """
-    return f"{vibroelasto.__version__}+src.{source_sha256()[:12]}"
+    return f"{__version__}+src.{source_sha256()[:12]}"
 
 
 @functools.lru_cache(maxsize=1)
