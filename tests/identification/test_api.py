@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from tests.identification._chain import thesis_chain, thesis_motion
+from tests.identification._params import PER_WINDOW_FLAGS, chain_params
 from vibroelasto import cli
 from vibroelasto.errors import ConfigError, InputError, PhysicalRangeError, SchemaError
-from vibroelasto.identification import (CompensationParams, IdentificationParams, compensate,
+from vibroelasto.identification import (CompensationParams, compensate,
                                         compensate_array, identify, identify_array)
 from vibroelasto.tracking.product import write_displacement
 from vibroelasto.identification.product import read_results, write_results
@@ -34,7 +35,7 @@ def _disp(rel, probe=None, lines=2):
 
 def test_identify_msd_vp_external_probe_on_displacements(motion):
     rel, probe, truth = motion
-    res = identify(_disp(rel, probe), IdentificationParams(method="msd-vp", probe="external"))
+    res = identify(_disp(rel, probe), chain_params(method="msd-vp", probe="external"))
     assert res.mass.shape == res.damping.shape == res.stiffness.shape == (2, 5)
     assert np.isnan(res.mass[:, 0]).all()                      # node 0's mass: not identified
     # float32 storage of 1 mm motion rounds at 6e-11 m, far below the 0.3 um noise
@@ -53,7 +54,7 @@ def test_identify_msd_vp_external_probe_on_displacements(motion):
 def test_identify_msd_ls_with_band_limited_probe(motion):
     rel, _, truth = motion
     res = identify_array(rel[:, None, :], frame_rate_hz=FS, depth_m=np.arange(6) * 8e-3,
-                         params=IdentificationParams(method="msd-ls", probe_band_hz=(14, 16)))
+                         params=chain_params(method="msd-ls", probe_band_hz=(14, 16)))
     np.testing.assert_allclose(res.stiffness[0], truth["stiffness"], rtol=0.02)
     assert res.history["delta_m"].shape == (1, 50)
     assert res.converged[0]
@@ -66,7 +67,7 @@ def test_rigid_boundary_gives_the_probe_motion():
     m, b, k = thesis_chain()
     x = np.concatenate([rel, -probe[:, None]], axis=1)[:, None, :]
     res = identify_array(x, frame_rate_hz=FS, depth_m=np.arange(7) * 8e-3,
-                         params=IdentificationParams(method="msd-vp", probe="rigid-boundary"))
+                         params=chain_params(method="msd-vp", probe="rigid-boundary"))
     np.testing.assert_allclose(res.stiffness[0], k / k[0], rtol=0.02)
     np.testing.assert_allclose(res.damping[0], b / k[0], rtol=0.10)
     np.testing.assert_allclose(res.mass[0, 1:], m[1:] / k[0], rtol=0.25)
@@ -98,7 +99,7 @@ def test_bad_input_errors(motion):
     depth = np.arange(6) * 8e-3
     run = lambda x, **kw: identify_array(x, frame_rate_hz=kw.pop("fs", FS),  # noqa: E731
                                          depth_m=kw.pop("depth", depth),
-                                         params=IdentificationParams(**kw))
+                                         params=chain_params(**kw))
     bad = rel[:, None, :].copy()
     bad[10, 0, 3] = np.nan
     with pytest.raises(PhysicalRangeError, match="displacement_m holds 1 non-finite"):
@@ -114,13 +115,13 @@ def test_bad_input_errors(motion):
     with pytest.raises(InputError, match="at least 4"):
         run(rel[:, None, :3], depth=depth[:3], method="msd-vp")
     with pytest.raises(ConfigError, match="method="):
-        IdentificationParams(method="fem")
+        chain_params(method="fem")
 
 
 def test_results_round_trip(tmp_path, motion):
     rel, _, _ = motion
     res = identify_array(rel[:, None, :], frame_rate_hz=FS, depth_m=np.arange(6) * 8e-3,
-                         params=IdentificationParams(method="msd-ls", max_iter=3))
+                         params=chain_params(method="msd-ls", max_iter=3))
     path = write_results(tmp_path / "r.h5", res)
     back = read_results(path)
     for name in ("relative_stiffness", "coherence", "mass", "damping", "stiffness",
@@ -140,7 +141,8 @@ def test_identify_command(tmp_path, motion, capsys):
     write_displacement(tmp_path / "d.h5", _disp(rel, probe))
     out = tmp_path / "r.h5"
     # --probe auto (default) uses the file's probe record
-    assert cli.main(["identify", str(tmp_path / "d.h5"), "--method", "msd-vp", "--out",
+    assert cli.main(["identify", str(tmp_path / "d.h5"), *PER_WINDOW_FLAGS,
+                     "--method", "msd-vp", "--out",
                      str(out), "--json"]) == 0
     assert '"lines_converged": 2' in capsys.readouterr().out
     back = read_results(out)
@@ -148,14 +150,17 @@ def test_identify_command(tmp_path, motion, capsys):
     np.testing.assert_allclose(back.stiffness[1], truth["stiffness"], rtol=0.02)
     np.testing.assert_allclose(back.damping[1], truth["damping"], rtol=0.10)
     np.testing.assert_allclose(back.mass[1, 1:], truth["mass"], rtol=0.25)
-    assert cli.main(["identify", str(tmp_path / "d.h5"), "--out", str(tmp_path / "t.h5")]) == 0
+    assert cli.main(["identify", str(tmp_path / "d.h5"), *PER_WINDOW_FLAGS,
+                     "--out", str(tmp_path / "t.h5")]) == 0
     assert read_results(tmp_path / "t.h5").transfer_magnitude is not None
     write_displacement(tmp_path / "n.h5", _disp(rel))        # no probe record
-    assert cli.main(["identify", str(tmp_path / "n.h5"), "--method", "msd-ls", "--probe",
+    assert cli.main(["identify", str(tmp_path / "n.h5"), *PER_WINDOW_FLAGS,
+                     "--method", "msd-ls", "--probe",
                      "unknown", "--out", str(tmp_path / "n_r.h5")]) == 0
     assert "nearly degenerate" in capsys.readouterr().out
     # the default (--probe auto) finds the 15 Hz tone's band instead and says so
-    assert cli.main(["identify", str(tmp_path / "n.h5"), "--method", "msd-vp", "--out",
+    assert cli.main(["identify", str(tmp_path / "n.h5"), *PER_WINDOW_FLAGS,
+                     "--method", "msd-vp", "--out",
                      str(tmp_path / "n_a.h5")]) == 0
     assert "band(s) found in the data" in capsys.readouterr().out
     auto = read_results(tmp_path / "n_a.h5")
@@ -168,6 +173,7 @@ def test_identify_command(tmp_path, motion, capsys):
     bad = rel.copy()
     bad[5, 2] = np.nan
     write_displacement(tmp_path / "bad.h5", _disp(bad))
-    assert cli.main(["identify", str(tmp_path / "bad.h5"), "--out", str(tmp_path / "x.h5")]) == 1
+    assert cli.main(["identify", str(tmp_path / "bad.h5"), *PER_WINDOW_FLAGS,
+                     "--out", str(tmp_path / "x.h5")]) == 1
     assert "non-finite" in capsys.readouterr().err
     assert not (tmp_path / "x.h5").exists()

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from tests.identification._chain import band_noise, simulate_chain, thesis_chain
+from tests.identification._params import chain_params
 from vibroelasto.data import thesis_preset
-from vibroelasto.identification import IdentificationParams, identify_array
+from vibroelasto.identification import identify_array
 from vibroelasto.identification.probe_band import detect_probe_band
 
 NOISE_M = 0.3e-6
@@ -35,7 +36,7 @@ def _errors(res, truth):
 
 def _identify(y, fs, **kw):
     return identify_array(y, frame_rate_hz=fs, depth_m=np.arange(y.shape[2]) * 1e-3,
-                          params=IdentificationParams(**kw))
+                          params=chain_params(**kw))
 
 
 @pytest.mark.parametrize("name, tone_hz", [("5.1.4-1mm", 15.0), ("5.1.4-0.2mm", 15.0),

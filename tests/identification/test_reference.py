@@ -14,9 +14,10 @@ import numpy as np
 import pytest
 
 from tests.identification._chain import three_layer_motion
+from tests.identification._params import PER_WINDOW_FLAGS, chain_params
 from vibroelasto import cli
 from vibroelasto.errors import ConfigError
-from vibroelasto.identification import IdentificationParams, identify_array
+from vibroelasto.identification import identify_array
 from vibroelasto.tracking.product import write_displacement
 from vibroelasto.tracking import Displacements, TrackingParams
 
@@ -40,7 +41,7 @@ def lines():
 
 def _id(rel, outlier=None, **kw):
     return identify_array(rel, frame_rate_hz=FS, depth_m=np.arange(NODES) * 8e-3,
-                          params=IdentificationParams(method="tf", **kw), outlier=outlier)
+                          params=chain_params(method="tf", **kw), outlier=outlier)
 
 
 def test_region_reference_survives_a_bad_shallowest_node(lines):
@@ -87,11 +88,11 @@ def test_every_element_flagged_falls_back_to_the_shallowest(lines):
 
 def test_reference_options_are_checked():
     with pytest.raises(ConfigError, match="reference='node' must be one of region, element"):
-        IdentificationParams(reference="node")
+        chain_params(reference="node")
     with pytest.raises(ConfigError, match="n_reference=0 must be >= 1"):
-        IdentificationParams(n_reference=0)
+        chain_params(n_reference=0)
     with pytest.raises(ValueError, match="max_reference_outlier"):
-        IdentificationParams(max_reference_outlier=1.5)
+        chain_params(max_reference_outlier=1.5)
 
 
 def test_identify_command_records_the_reference(tmp_path, lines):
@@ -104,7 +105,7 @@ def test_identify_command_records_the_reference(tmp_path, lines):
     write_displacement(tmp_path / "d.h5", disp)
     for ref in ("region", "element"):
         out = tmp_path / f"{ref}.h5"
-        assert cli.main(["identify", str(tmp_path / "d.h5"), "--reference", ref,
+        assert cli.main(["identify", str(tmp_path / "d.h5"), *PER_WINDOW_FLAGS, "--reference", ref,
                          "--out", str(out)]) == 0
         with h5py.File(out) as f:
             assert f.attrs["param_reference"] == ref

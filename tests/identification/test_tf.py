@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from tests.identification._chain import simulate_chain, three_layer_motion
+from tests.identification._params import chain_params
 from vibroelasto.errors import InputError
-from vibroelasto.identification import IdentificationParams, identify_array
+from vibroelasto.identification import identify_array
 from vibroelasto.identification.tf import transfer_functions
 
 FS, N, SUB, NODES = 200.0, 4000, 10, 12
@@ -33,7 +34,7 @@ def layered():
 
 def _tf(rel, **kw):
     return identify_array(rel, frame_rate_hz=FS, depth_m=np.arange(NODES) * 8e-3,
-                          params=IdentificationParams(method="tf", **kw))
+                          params=chain_params(method="tf", **kw))
 
 
 def test_three_layer_stiffness_with_any_probe_motion(layered):

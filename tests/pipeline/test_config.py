@@ -104,15 +104,15 @@ def test_file_hash_streams_in_chunks(tmp_path):
     assert file_sha256(p, chunk_bytes=1000) == hashlib.sha256(data).hexdigest()
 
 
-def test_pipeline_defaults_apply_and_are_overridable():
-    from vibroelasto.pipeline.config import PIPELINE_DEFAULTS, section_class
+def test_one_set_of_defaults_for_the_library_the_commands_and_the_pipeline():
+    # a construction: the pipeline's defaults are the parameter classes' own
+    from vibroelasto.identification import IdentificationParams
+    from vibroelasto.tracking import TrackingParams
 
     d = default_config()
-    for section, values in PIPELINE_DEFAULTS.items():
-        package_default = section_class(section)()
-        for key, value in values.items():
-            assert getattr(d.section(section), key) == value
-            assert getattr(package_default, key) != value   # a real difference
+    assert d.track == TrackingParams() and d.identify == IdentificationParams()
+    assert (d.track.replace_outliers, d.identify.node_stride, d.identify.max_band_hz) == \
+        (True, 4, 10.0)
     assert load_config(overrides=["identify.node_stride=1"]).identify.node_stride == 1
     assert load_config(overrides=["track.replace_outliers=false"]).track.replace_outliers \
         is False

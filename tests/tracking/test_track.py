@@ -43,7 +43,7 @@ def test_replacing_outliers_stops_false_increments_accumulating():
     # frame of its window unless the flagged increment is replaced from its neighbours
     scan = vibrating_scan(n_frames=60, snr_db=10.0, seed=3)
     kw = dict(fs_hz=FS_HZ, c_m_per_s=C_M_S, frame_rate_hz=scan.frame_rate_hz)
-    raw = track(scan.rf, params=TrackingParams(window_m=W * DZ_M), **kw)
+    raw = track(scan.rf, params=TrackingParams(window_m=W * DZ_M, replace_outliers=False), **kw)
     rep = track(scan.rf, params=TrackingParams(window_m=W * DZ_M, replace_outliers=True),
                 **kw)
     bad_raw = (np.abs(_errors(scan, raw)[0]) > QUARTER_WAVELENGTH).mean()
@@ -118,7 +118,7 @@ def test_outliers_replaced_only_on_request_and_still_flagged():
     b[:, 400:470] = rng.standard_normal((4, 70)) * 3
     rf = np.stack([a, b]).astype(np.float32)
     kw = dict(fs_hz=FS_HZ, c_m_per_s=C_M_S)
-    raw = track(rf, params=TrackingParams(window_m=W * DZ_M), **kw)
+    raw = track(rf, params=TrackingParams(window_m=W * DZ_M, replace_outliers=False), **kw)
     rep = track(rf, params=TrackingParams(window_m=W * DZ_M, replace_outliers=True), **kw)
     assert raw.replaced is None
     assert np.array_equal(rep.outlier, raw.outlier) and raw.outlier[1].any()

@@ -23,7 +23,7 @@ from vibroelasto.errors import ConfigError, InputError
 COMMAND_MODULES = {
     "vibroelasto.cli.info": ("info", "convert"),
     "vibroelasto.cli.track": ("track",),
-    "vibroelasto.cli.identify": ("identify",),
+    "vibroelasto.cli.identify": ("identify", "compensate"),
     "vibroelasto.cli.controlsim": ("controlsim",),
     "vibroelasto.cli.simulate": ("simulate",),
     "vibroelasto.cli.pipeline": ("run", "batch", "demo", "image", "config"),

@@ -142,11 +142,21 @@ def reader_options(args) -> dict:
     return opts
 
 
-def open_input(path, args):
-    """:func:`read_rf` with the command's reader options; an OS error is an input error."""
+def open_input(path, args, *, options: dict | None = None):
+    """:func:`read_rf` with the command's reader options (or ``options``); an OS error is
+    an input error."""
     from vibroelasto.io.readers import read_rf
 
     try:
-        return read_rf(path, **reader_options(args))
+        return read_rf(path, **(reader_options(args) if options is None else options))
     except OSError as exc:
         raise InputError(f"cannot be read ({exc.strerror or exc})", path=path) from None
+
+
+def open_scan(path, args, config):
+    """Open an RF input as the ingest stage does: the ``[ingest]`` format and reader
+    options of ``config``, updated with the command's reader-option flags."""
+    options = {**config.ingest.reader, **reader_options(args)}
+    if config.ingest.format and "format" not in options:
+        options["format"] = config.ingest.format
+    return open_input(path, args, options=options)

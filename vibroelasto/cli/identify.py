@@ -1,76 +1,136 @@
-"""``vibroelasto identify``: displacement.h5 -> results.h5."""
+"""``vibroelasto identify``: displacement.h5 -> results.h5 (the pipeline's identify stage),
+and ``vibroelasto compensate``: displacement.h5 -> compensated.h5 (its compensate stage)."""
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
 
-from vibroelasto.cli._common import print_json
-from vibroelasto.identification.api import METHODS, PROBES, IdentificationParams, identify
+from vibroelasto.cli._common import (config_arguments, load_config_from_args,
+                                     os_errors_as_input_errors, print_json)
+from vibroelasto.identification.api import METHODS, PROBES, IdentificationParams
+
+#: Flags for the [identify] settings: (flag, key, type, nargs, metavar, help). Each sets
+#: ``identify.KEY`` (as ``--set`` does) when given; the defaults shown are the schema's.
+FLAGS = (
+    ("--node-stride", "node_stride", int, None, "N", "every N-th tracking window is a chain "
+                                                     "node"),
+    ("--band", "band_hz", float, 2, ("LO_HZ", "HI_HZ"), "tf: low band for stiffness "
+                                                        "(default: coherent bins up to "
+                                                        "--max-band)"),
+    ("--max-band", "max_band_hz", float, None, "HZ", "tf: highest frequency of the band rule"),
+    ("--min-coherence", "min_coherence", float, None, "C", "tf: least median coherence of a "
+                                                           "band bin"),
+    ("--n-reference", "n_reference", int, None, "N", "tf, --reference region: elements in "
+                                                     "the reference region"),
+    ("--max-reference-outlier", "max_reference_outlier", float, None, "FRACTION",
+     "tf, --reference region: largest fraction of frames flagged by the tracker at a node "
+     "of a reference element"),
+    ("--cutoff", "cutoff_hz", float, None, "HZ", "msd: derivative estimator bandwidth"),
+    ("--probe-band", "probe_band_hz", float, 2, ("LO_HZ", "HI_HZ"),
+     "msd: band the unknown probe motion lies in (default with --probe auto: detected from "
+     "the data, else free per frame)"),
+    ("--tol", "tol", float, None, "TOL", "msd: stopping tolerance on the relative changes"),
+    ("--max-iter", "max_iter", int, None, "N", "msd: most iterations per line"),
+)
 
 
 def register(sub) -> None:
+    d = IdentificationParams()
     p = sub.add_parser(
         "identify", help="relative stiffness (and MSD parameters) from displacement.h5",
         description="Identify the tissue chain of every line from a displacement product: "
                     "transfer-function elasticity (tf) or mass-spring-damper identification "
                     "from a moving reference (msd-ls, msd-iv: the thesis iteration; msd-vp: "
-                    "ratio-form Levenberg-Marquardt). Writes results.h5 atomically.")
-    p.add_argument("displacement", type=Path, help="displacement.h5 from `vibroelasto track`")
-    p.add_argument("--method", choices=METHODS, default="tf")
+                    "ratio-form Levenberg-Marquardt). Writes results.h5 atomically. The same "
+                    "stage as in `vibroelasto run` (which gives it compensated.h5), with the "
+                    "same [identify] settings (`vibroelasto config --dump-defaults`); a flag "
+                    "is the --set of its key.")
+    p.add_argument("displacement", type=Path, help="displacement.h5 from `vibroelasto track` "
+                                                   "(or compensated.h5)")
     p.add_argument("--out", type=Path, required=True, help="results.h5 to write")
-    p.add_argument("--node-stride", type=int, default=1,
-                   help="every N-th tracking window is a chain node (default 1)")
-    p.add_argument("--band", type=float, nargs=2, metavar=("LO_HZ", "HI_HZ"),
-                   help="tf: low band for stiffness (default: coherent bins up to 5 Hz)")
-    p.add_argument("--max-band", type=float, default=5.0, metavar="HZ")
-    p.add_argument("--min-coherence", type=float, default=0.9)
-    p.add_argument("--reference", choices=("region", "element"), default="region",
-                   help="tf: unit of relative stiffness per line: region (default) = median "
+    p.add_argument("--method", choices=METHODS,
+                   help=f"identification method (default {d.method}; identify.method)")
+    for flag, key, kind, nargs, metavar, text in FLAGS:
+        default = getattr(d, key)
+        p.add_argument(flag, type=kind, nargs=nargs, metavar=metavar,
+                       help=f"{text} (default {'unset' if default is None else default}; "
+                            f"identify.{key})")
+    p.add_argument("--reference", choices=("region", "element"),
+                   help="tf: unit of relative stiffness per line: region = median "
                         "compliance of the shallowest N well-tracked elements; element = "
-                        "element 0 alone (the thesis's k_1 = 1)")
-    p.add_argument("--n-reference", type=int, default=3, metavar="N",
-                   help="tf, --reference region: elements in the reference region (default 3)")
-    p.add_argument("--max-reference-outlier", type=float, default=0.05, metavar="FRACTION",
-                   help="tf, --reference region: largest fraction of frames flagged by the "
-                        "tracker at a node of a reference element (default 0.05)")
-    p.add_argument("--viscosity", action="store_true",
-                   help="tf: also fit damping and mass to the transfer functions")
-    p.add_argument("--derivative", choices=("kalman", "consistent", "thesis"), default="kalman")
-    p.add_argument("--cutoff", type=float, default=20.0, metavar="HZ",
-                   help="msd: derivative estimator bandwidth (default 20 Hz)")
-    p.add_argument("--probe", choices=PROBES, default="auto",
+                        "element 0 alone (the thesis's k_1 = 1) "
+                        f"(default {d.reference}; identify.reference)")
+    p.add_argument("--viscosity", action="store_true", default=None,
+                   help="tf: also fit damping and mass to the transfer functions "
+                        "(identify.fit_viscosity)")
+    p.add_argument("--derivative", choices=("kalman", "consistent", "thesis"),
+                   help=f"msd: derivative estimator (default {d.derivative}; "
+                        "identify.derivative)")
+    p.add_argument("--probe", choices=PROBES,
                    help="msd: probe acceleration unknown, from the file's record, from the "
-                        "deepest node taken as fixed, or zero (stationary); auto (default): "
+                        "deepest node taken as fixed, or zero (stationary); auto: "
                         "the record if the file has one, else unknown restricted to the "
                         "probe's band(s) when they are found in the data (common-mode "
-                        "spectrum), stationary when no probe motion is seen there, else free")
-    p.add_argument("--probe-band", type=float, nargs=2, metavar=("LO_HZ", "HI_HZ"),
-                   help="msd: band the unknown probe motion lies in (default with --probe auto: "
-                        "detected from the data, else free per frame)")
-    p.add_argument("--tol", type=float, default=None)
-    p.add_argument("--max-iter", type=int, default=50)
-    p.add_argument("--json", action="store_true", help="machine-readable summary on stdout")
-    p.set_defaults(handler=_identify)
+                        "spectrum), stationary when no probe motion is seen there, else free "
+                        f"(default {d.probe}; identify.probe)")
+    config_arguments(p)
+    p.set_defaults(handler=os_errors_as_input_errors(_identify))
+
+    p = sub.add_parser(
+        "compensate", help="motion relative to a chosen reference (compensated.h5)",
+        description="Write the motion of a displacement product relative to the reference "
+                    "the [compensate] settings choose: the node nearest the probe "
+                    "(reference-node, the default), a node fixed in space (rigid-boundary) "
+                    "or the file's probe record (external). The same stage as in "
+                    "`vibroelasto run`; streamed block by block of frames.")
+    p.add_argument("displacement", type=Path, help="displacement.h5 from `vibroelasto track`")
+    p.add_argument("--out", type=Path, required=True, help="compensated.h5 to write")
+    config_arguments(p)
+    p.set_defaults(handler=os_errors_as_input_errors(_compensate))
+
+
+def identify_overrides(args) -> dict:
+    """The ``identify.KEY`` settings the flags give."""
+    extra = {}
+    for flag, key, _, nargs, _, _ in FLAGS:
+        value = getattr(args, flag.lstrip("-").replace("-", "_"))
+        if value is not None:
+            extra[f"identify.{key}"] = list(value) if nargs else value
+    for name, key in (("method", "method"), ("reference", "reference"),
+                      ("viscosity", "fit_viscosity"), ("derivative", "derivative"),
+                      ("probe", "probe")):
+        if getattr(args, name) is not None:
+            extra[f"identify.{key}"] = getattr(args, name)
+    return extra
+
+
+def _compensate(args) -> int:
+    from vibroelasto.io.hdf5 import provenance_attrs
+    from vibroelasto.pipeline import stages
+
+    config = load_config_from_args(args)
+    stages.compensate(args.displacement, args.out, config.compensate,
+                      provenance=provenance_attrs(args.displacement,
+                                                  pipeline_stage="compensate"))
+    summary = {"input": str(args.displacement), "output": str(args.out),
+               "mode": config.compensate.mode}
+    if args.json:
+        print_json(summary)
+    else:
+        print(f"{args.out}: motion of {args.displacement} relative to the "
+              f"{config.compensate.mode} reference")
+    return 0
 
 
 def _identify(args) -> int:
-    from vibroelasto.tracking.product import read_displacement
     from vibroelasto.io.hdf5 import provenance_attrs
-    from vibroelasto.identification.product import write_results
+    from vibroelasto.pipeline import stages
 
-    params = IdentificationParams(
-        method=args.method, node_stride=args.node_stride,
-        band_hz=tuple(args.band) if args.band else None, max_band_hz=args.max_band,
-        min_coherence=args.min_coherence, fit_viscosity=args.viscosity,
-        reference=args.reference, n_reference=args.n_reference,
-        max_reference_outlier=args.max_reference_outlier,
-        derivative=args.derivative, cutoff_hz=args.cutoff, probe=args.probe,
-        probe_band_hz=tuple(args.probe_band) if args.probe_band else None, tol=args.tol,
-        max_iter=args.max_iter)
-    disp = read_displacement(args.displacement)
-    res = identify(disp, params)
-    write_results(args.out, res, provenance=provenance_attrs(args.displacement))
+    config = load_config_from_args(args, identify_overrides(args))
+    params = config.identify
+    res = stages.identify(args.displacement, args.out, params,
+                          provenance=provenance_attrs(args.displacement))
     k = res.relative_stiffness
     summary = {"input": str(args.displacement), "output": str(args.out), "method": res.method,
                "n_elements": res.n_elements, "n_lines": res.n_lines,
@@ -121,7 +181,7 @@ def _identify(args) -> int:
               f"coherence median {summary['coherence_median']:.3g}")
         if res.converged is not None and not res.converged.all():
             print(f"  {int((~res.converged).sum())} of {res.n_lines} lines did not converge "
-                  f"within {args.max_iter} iterations (history in /history)")
+                  f"within {params.max_iter} iterations (history in /history)")
         for note in notes:
             print(f"  note: {note}")
     return 0

@@ -4,7 +4,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from vibroelasto.cli._common import add_reader_arguments, open_input, print_json
+from vibroelasto.cli._common import (add_reader_arguments, config_arguments,
+                                     load_config_from_args, open_input, open_scan, print_json)
 
 
 #: ``info`` reads every frame of a file whose samples take at most this many bytes (a few
@@ -29,10 +30,12 @@ def register(sub) -> None:
 
     p = sub.add_parser("convert", help="any supported RF file to the native rf.h5",
                        description="Convert an RF file of any supported format to the native "
-                                   "HDF5 format, atomically (nothing is left on failure).")
+                                   "HDF5 format, atomically (nothing is left on failure): the "
+                                   "pipeline's ingest stage, with its [ingest] settings "
+                                   "(dtype, chunk_frames, format, reader).")
     p.add_argument("input", type=Path)
     p.add_argument("output", type=Path)
-    p.add_argument("--json", action="store_true", help="machine-readable summary on stdout")
+    config_arguments(p)
     add_reader_arguments(p)
     p.set_defaults(handler=_convert)
 
@@ -98,19 +101,18 @@ def _info(args) -> int:
 def _convert(args) -> int:
     from vibroelasto.errors import ConfigError, InputError
     from vibroelasto.io.hdf5 import provenance_attrs
-    from vibroelasto.io.native import write_native
-    from vibroelasto._util.progress import progress_bar
+    from vibroelasto.pipeline import stages
 
     if args.output.exists() and args.input.exists() and args.output.samefile(args.input):
         raise ConfigError(f"output {args.output} is the input; choose another output path")
-    with open_input(args.input, args) as scan:
-        with progress_bar(total=scan.n_frames, desc="convert", unit="frame") as bar:
-            try:
-                write_native(args.output, scan, provenance=provenance_attrs(args.input),
-                             progress=bar.update)
-            except OSError as exc:
-                raise InputError(f"cannot write {args.output} ({exc.strerror or exc}); "
-                                 "nothing was written", path=args.input) from None
+    config = load_config_from_args(args)
+    with open_scan(args.input, args, config) as scan:
+        try:
+            stages.ingest(scan, args.output, config.ingest,
+                          provenance=provenance_attrs(args.input), progress=args.progress)
+        except OSError as exc:
+            raise InputError(f"cannot write {args.output} ({exc.strerror or exc}); "
+                             "nothing was written", path=args.input) from None
         s = summary(scan)
     s["output"] = str(args.output)
     if args.json:

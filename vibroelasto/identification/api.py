@@ -40,7 +40,9 @@ class IdentificationParams:
         Transfer functions (5.2); the thesis iteration (5.1.3.1) with least squares or
         instrumental variables; our ratio-form Levenberg-Marquardt solver.
     node_stride : int
-        Every ``node_stride``-th tracking window is a chain node (1: every window).
+        Every ``node_stride``-th tracking window is a chain node (1: every window). The
+        default 4 makes chain elements of 4 windows (3 mm with the default 1.5 mm, 50 %
+        overlap windows), which average the jitter that makes one-window elements noisy.
     reference_node : int
         TF: the node motion is taken relative to (0: nearest the probe).
     reference : "region" or "element"
@@ -59,7 +61,10 @@ class IdentificationParams:
         TF: the low band averaged for stiffness; None picks the bins up to
         ``max_band_hz`` whose median coherence is at least ``min_coherence``.
     max_band_hz, min_coherence, segment_s : float
-        TF band rule and Welch segment length (seconds; at most half the record).
+        TF band rule and Welch segment length (seconds; at most half the record). The
+        default ``max_band_hz = 10`` suits the default excitation, a 5-25 Hz sweep
+        (``vibroelasto simulate``), whose transfer functions are coherent from about 5 Hz;
+        10 Hz is still below the first mode of a 4 cm column (about 20 Hz for 10 kPa).
     fit_viscosity : bool
         TF: also fit the chain's frequency response (damping, mass) where coherent.
     derivative : "kalman", "consistent" or "thesis"
@@ -86,13 +91,13 @@ class IdentificationParams:
         msd-iv: delay of the instruments, in seconds.
     """
     method: str = "tf"
-    node_stride: int = 1
+    node_stride: int = 4
     reference_node: int = 0
     reference: str = "region"
     n_reference: int = 3
     max_reference_outlier: float = 0.05
     band_hz: tuple | None = None
-    max_band_hz: float = 5.0
+    max_band_hz: float = 10.0
     min_coherence: float = 0.9
     segment_s: float = 2.0
     fit_viscosity: bool = False

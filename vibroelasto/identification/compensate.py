@@ -54,26 +54,36 @@ class CompensationParams:
         return 0 if self.mode == "reference-node" else -1
 
 
+def external_record(params: CompensationParams, probe_displacement_m, n_frames: int):
+    """The probe record ``external`` compensation adds: ``params``'s own, else the one the
+    displacement product carries; checked to hold one finite value per frame."""
+    rec = params.probe_displacement_m if params.probe_displacement_m is not None \
+        else probe_displacement_m
+    if rec is None:
+        raise SchemaError("mode='external' needs a probe displacement record: the "
+                          "displacement file has no /probe_displacement_m and none was "
+                          "given; use mode='reference-node' instead")
+    rec = np.asarray(rec, dtype=float)
+    if rec.shape != (n_frames,):
+        raise ValueError(f"probe_displacement_m has shape {rec.shape}, expected "
+                         f"({n_frames},), one value per frame")
+    check_all_finite("probe_displacement_m", rec)
+    return rec
+
+
 def compensate_array(displacement_m, params: CompensationParams = CompensationParams(), *,
                      probe_displacement_m=None) -> np.ndarray:
-    """Array-level compensation of ``(n_frames, n_lines, n_nodes)`` relative motion."""
+    """Array-level compensation of ``(n_frames, n_lines, n_nodes)`` relative motion.
+
+    Frame by frame, so a block of frames is compensated alone (streaming) when
+    ``probe_displacement_m`` (and ``params.probe_displacement_m``) cover that block."""
     x = np.asarray(displacement_m, dtype=float)
     if x.ndim != 3:
         raise ValueError(f"displacement_m has shape {x.shape}, expected (n_frames, n_lines, "
                          "n_nodes)")
     check_all_finite("displacement_m", x)
     if params.mode == "external":
-        rec = params.probe_displacement_m if params.probe_displacement_m is not None \
-            else probe_displacement_m
-        if rec is None:
-            raise SchemaError("mode='external' needs a probe displacement record: the "
-                              "displacement file has no /probe_displacement_m and none was "
-                              "given; use mode='reference-node' instead")
-        rec = np.asarray(rec, dtype=float)
-        if rec.shape != (x.shape[0],):
-            raise ValueError(f"probe_displacement_m has shape {rec.shape}, expected "
-                             f"({x.shape[0]},), one value per frame")
-        check_all_finite("probe_displacement_m", rec)
+        rec = external_record(params, probe_displacement_m, x.shape[0])
         return x + rec[:, None, None]                        # x_abs = x_r + x_cs
     i = params.node_index
     if not -x.shape[2] <= i < x.shape[2]:

@@ -263,31 +263,10 @@ def build_section(cls, values: dict, *, prefix: str, where: str = "", base=None)
         raise ConfigError(f"[{prefix}]{where}: {exc}") from None
 
 
-#: Where the pipeline's defaults differ from the stage package's own (``Params()``), and why:
-#: * track.replace_outliers: a window the tracker flags (lost near the moving probe face,
-#:   a false peak) is replaced from its neighbours on the line instead of entering the
-#:   element compressions, whose sum is the transfer functions' reference signal: one lost
-#:   window otherwise spoils the coherence of its whole line. The estimates stay flagged in
-#:   displacement.h5 (/outlier, /replaced) and are counted as lost windows in the report.
-#: * identify.max_band_hz: the default excitation is a 5-25 Hz sweep (``vibroelasto
-#:   simulate``), so the transfer functions are coherent from about 5 Hz: the band rule may
-#:   look up to 10 Hz, still below the first mode of a 4 cm column (about 20 Hz for 10 kPa);
-#: * identify.node_stride: chain elements of 4 tracking windows (3 mm with the default
-#:   1.5 mm, 50 % overlap windows) average the jitter that makes one-window elements noisy.
-PIPELINE_DEFAULTS = {"track": {"replace_outliers": True},
-                     "identify": {"max_band_hz": 10.0, "node_stride": 4}}
-
-
 def default_config() -> PipelineConfig:
-    """Every section at its defaults (the stage packages' own, except
-    :data:`PIPELINE_DEFAULTS`)."""
-    sections = {}
-    for name in SECTIONS:
-        obj = section_class(name)()
-        fields = {f.name for f in dataclasses.fields(obj)}
-        changes = {k: v for k, v in PIPELINE_DEFAULTS.get(name, {}).items() if k in fields}
-        sections[name] = dataclasses.replace(obj, **changes) if changes else obj
-    return PipelineConfig(**sections)
+    """Every section at its defaults: the parameter classes' own, the one set of defaults
+    every command and the library share."""
+    return PipelineConfig(**{name: section_class(name)() for name in SECTIONS})
 
 
 def parse_override(text: str) -> tuple[str, object]:

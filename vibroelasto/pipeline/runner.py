@@ -27,6 +27,7 @@ from pathlib import Path
 
 from vibroelasto.errors import ConfigError, InputError
 from vibroelasto._util.atomic import TMP_PREFIX
+import vibroelasto.pipeline.stages as stages
 from vibroelasto.pipeline.config import PipelineConfig, default_config
 from vibroelasto.pipeline.hashing import file_sha256
 from vibroelasto.pipeline.provenance import StageKey, read_provenance
@@ -48,60 +49,37 @@ def params(config: PipelineConfig, section: str):
     return config.section(section)
 
 
-def _bar(progress, total, desc, unit):
-    from vibroelasto._util.progress import progress_bar
-
-    return progress_bar(total=total, desc=desc, unit=unit, enabled=progress)
-
-
-# -- the stages: each reads the previous product and writes its own, atomically ---------------
+# -- the stages (pipeline/stages.py): each reads the previous product and writes its own --
 def stage_ingest(ctx, key: StageKey) -> None:
-    from vibroelasto.io.native import write_native
     from vibroelasto.io.readers import read_rf
 
     p = params(ctx.config, "ingest")
     with read_rf(ctx.input, format=p.format or None, **p.reader) as scan:
-        with _bar(ctx.progress, scan.n_frames, "ingest", "frame") as bar:
-            prov = {**key.attrs(), "input_format": scan.format,
-                    "reader_defaults_used": json.dumps(list(scan.defaults_used))}
-            write_native(ctx.out / "rf.h5", scan, dtype=None if p.dtype == "auto" else p.dtype,
-                         chunk_frames=p.chunk_frames, provenance=prov, progress=bar.update)
+        stages.ingest(scan, ctx.out / "rf.h5", p, provenance=key.attrs(),
+                      progress=ctx.progress)
 
 
 def stage_track(ctx, key: StageKey) -> None:
-    from vibroelasto.tracking.product import write_displacement
     from vibroelasto.io.native import read_native
-    from vibroelasto.tracking import track_scan
 
     with read_native(ctx.out / "rf.h5") as scan:
-        disp = track_scan(scan, params(ctx.config, "track"), progress=ctx.progress)
-    write_displacement(ctx.out / "displacement.h5", disp, provenance=key.attrs())
+        stages.track(scan, ctx.out / "displacement.h5", params(ctx.config, "track"),
+                     provenance=key.attrs(), progress=ctx.progress)
 
 
 def stage_compensate(ctx, key: StageKey) -> None:
-    from vibroelasto.identification import compensate
-    from vibroelasto.tracking.product import read_displacement, write_displacement
-
-    disp = read_displacement(ctx.out / "displacement.h5")
-    comp = compensate(disp, params(ctx.config, "compensate"))
-    write_displacement(ctx.out / "compensated.h5", comp, provenance=key.attrs())
+    stages.compensate(ctx.out / "displacement.h5", ctx.out / "compensated.h5",
+                      params(ctx.config, "compensate"), provenance=key.attrs())
 
 
 def stage_identify(ctx, key: StageKey) -> None:
-    from vibroelasto.identification import identify
-    from vibroelasto.tracking.product import read_displacement
-    from vibroelasto.identification.product import write_results
-
-    disp = read_displacement(ctx.out / "compensated.h5")
-    result = identify(disp, params(ctx.config, "identify"))
-    write_results(ctx.out / "results.h5", result, provenance=key.attrs())
+    stages.identify(ctx.out / "compensated.h5", ctx.out / "results.h5",
+                    params(ctx.config, "identify"), provenance=key.attrs())
 
 
 def stage_image(ctx, key: StageKey) -> None:
-    from vibroelasto.pipeline.imaging import render_scan
-
-    render_scan(ctx.out, params(ctx.config, "image"), provenance=key.attrs(),
-                config=ctx.config, input_path=ctx.input)
+    stages.image(ctx.out, params(ctx.config, "image"), provenance=key.attrs(),
+                 config=ctx.config, input_path=ctx.input)
 
 
 STAGE_FUNCTIONS = {"ingest": stage_ingest, "track": stage_track,

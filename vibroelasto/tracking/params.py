@@ -54,8 +54,11 @@ class TrackingParams:
         flagged as an outlier (a break of continuity).
     replace_outliers : bool
         Replace flagged estimates by linear interpolation of their unflagged neighbours on
-        the line (they stay flagged in ``Displacements.outlier``). Off by default: flagged
-        estimates are kept as measured.
+        the line (they stay flagged in ``Displacements.outlier`` and are recorded in
+        ``Displacements.replaced``). On by default: a window the tracker flags (lost near
+        the moving probe face, a false peak) would otherwise enter the element
+        compressions, whose sum is the transfer functions' reference signal, and one lost
+        window spoils the coherence of its whole line. False keeps them as measured.
     chunk_frames : int
         Frames read from the file per block when streaming.
     """
@@ -70,7 +73,7 @@ class TrackingParams:
     mode: str = "accumulate"
     min_correlation: float = 0.5
     jump_m: float = 50e-6
-    replace_outliers: bool = False
+    replace_outliers: bool = True
     chunk_frames: int = 16
 
     def __post_init__(self):

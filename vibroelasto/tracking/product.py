@@ -130,32 +130,100 @@ def _params_from_attrs(attrs):
     return TrackingParams(**kw)
 
 
-def read_displacement(path):
-    """Read ``displacement.h5`` into a :class:`~vibroelasto.tracking.Displacements`."""
-    path = Path(path)
-    with open_hdf5(path, kind="a displacement product") as f:
+class DisplacementFile:
+    """An open ``displacement.h5``, checked, read block by block of frames.
+
+    Use as a context manager: ``with DisplacementFile(path) as src:``; then ``src.depth_m``,
+    ``time_s``, ``lateral_m``, ``frame_rate_hz``, ``params``, ``probe_displacement_m``,
+    ``source``, ``n_frames``, ``has_replaced`` describe the product and
+    :meth:`iter_blocks` yields its frames.
+    """
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self.file = f = open_hdf5(self.path, kind="a displacement product")
+        try:
+            self._check(f)
+        except BaseException:
+            f.close()
+            raise
+
+    def _check(self, f) -> None:
+        path = self.path
         check_product_format(f, FORMAT_NAME, FORMAT_VERSION, path)
         missing = [n for n in FIELDS + AXES if n not in f]
         if missing or "frame_rate_hz" not in f.attrs:
             raise SchemaError(f"lacks {', '.join(missing or ['attribute frame_rate_hz'])}",
                               path=path)
-        data = {n: f[n][...] for n in FIELDS + AXES}
+        for n in AXES:
+            setattr(self, n, f[n][...])
         try:
-            params = _params_from_attrs(f.attrs)
+            self.params = _params_from_attrs(f.attrs)
         except (TypeError, ValueError) as exc:
             raise SchemaError(f"tracking parameter attributes are invalid: {exc}",
                               path=path) from None
-        probe = f["probe_displacement_m"][...] if "probe_displacement_m" in f else None
-        replaced = f["replaced"][...].astype(bool) if "replaced" in f else None
+        self.probe_displacement_m = f["probe_displacement_m"][...] \
+            if "probe_displacement_m" in f else None
+        self.has_replaced = "replaced" in f
         source = f.attrs.get("source", "")
-        source = source.decode() if isinstance(source, bytes) else str(source)
+        self.source = source.decode() if isinstance(source, bytes) else str(source)
+        self.frame_rate_hz = float(f.attrs["frame_rate_hz"])
+        shape = (self.time_s.size, self.lateral_m.size, self.depth_m.size)
+        for n in FIELDS + (("replaced",) if self.has_replaced else ()):
+            if f[n].shape != shape:
+                raise SchemaError(f"/{n} has shape {f[n].shape}, expected {shape} (frames of "
+                                  "/time_s, lines of /lateral_m, windows of /depth_m)",
+                                  path=path)
+        self.n_frames = shape[0]
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.file.close()
+        return False
+
+    def frames(self, start: int, stop: int):
+        """``(displacement_m, correlation, outlier, replaced or None)`` of frames
+        ``start:stop``."""
+        f = self.file
+        sl = slice(start, stop)
+        return (f["displacement_m"][sl].astype(np.float32, copy=False),
+                f["correlation"][sl].astype(np.float32, copy=False),
+                f["outlier"][sl].astype(bool, copy=False),
+                f["replaced"][sl].astype(bool) if self.has_replaced else None)
+
+    def iter_blocks(self, n_frames: int):
+        """Yield ``(first, displacement_m, correlation, outlier, replaced or None)`` per
+        block of ``n_frames`` frames."""
+        for first in range(0, self.n_frames, n_frames):
+            yield (first,) + self.frames(first, min(first + n_frames, self.n_frames))
+
+    def read(self) -> Displacements:
+        """The whole product as a :class:`~vibroelasto.tracking.Displacements`."""
+        disp, corr, out, rep = self.frames(0, self.n_frames)
         try:
             return Displacements(
-                displacement_m=data["displacement_m"].astype(np.float32, copy=False),
-                correlation=data["correlation"].astype(np.float32, copy=False),
-                outlier=data["outlier"].astype(bool, copy=False), depth_m=data["depth_m"],
-                time_s=data["time_s"], lateral_m=data["lateral_m"],
-                frame_rate_hz=float(f.attrs["frame_rate_hz"]), params=params,
-                probe_displacement_m=probe, replaced=replaced, source=source)
+                displacement_m=disp, correlation=corr, outlier=out, depth_m=self.depth_m,
+                time_s=self.time_s, lateral_m=self.lateral_m,
+                frame_rate_hz=self.frame_rate_hz, params=self.params,
+                probe_displacement_m=self.probe_displacement_m, replaced=rep,
+                source=self.source)
         except ValueError as exc:
-            raise SchemaError(str(exc), path=path) from None
+            raise SchemaError(str(exc), path=self.path) from None
+
+    def writer(self, path, *, probe_displacement_m=None, provenance: dict | None = None):
+        """A :class:`DisplacementWriter` for a product on the same grid (frames, lines,
+        windows, tracking parameters), with another probe record."""
+        return DisplacementWriter(path, n_frames=self.n_frames, depth_m=self.depth_m,
+                                  time_s=self.time_s, lateral_m=self.lateral_m,
+                                  frame_rate_hz=self.frame_rate_hz, params=self.params,
+                                  probe_displacement_m=probe_displacement_m,
+                                  provenance={**provenance_attrs(self.source or None),
+                                              **(provenance or {})})
+
+
+def read_displacement(path) -> Displacements:
+    """Read ``displacement.h5`` into a :class:`~vibroelasto.tracking.Displacements`."""
+    with DisplacementFile(path) as src:
+        return src.read()

@@ -177,13 +177,14 @@ def track(rf, *, fs_hz: float, c_m_per_s: float, params: TrackingParams = Tracki
     disp, corr, out, rep = _collect(iter_track(blocks, tracker), n_frames, shape)
     lat = np.zeros(n_lines) if lateral_m is None else np.asarray(lateral_m, float)
     return Displacements(displacement_m=disp, correlation=corr, outlier=out,
-                         depth_m=_depth(tracker.grid, start_depth_m),
+                         depth_m=window_depth_m(tracker.grid, start_depth_m),
                          time_s=np.arange(n_frames) / float(frame_rate_hz), lateral_m=lat,
                          frame_rate_hz=float(frame_rate_hz), params=params,
                          probe_displacement_m=probe_displacement_m, replaced=rep)
 
 
-def _depth(grid: SampleGrid, start_depth_m: float) -> np.ndarray:
+def window_depth_m(grid: SampleGrid, start_depth_m: float) -> np.ndarray:
+    """Depth of each window centre in frame 0, in metres."""
     # centre of window j: start_depth + (start_j + (W - 1) / 2) c / (2 fs)
     return start_depth_m + (grid.starts + (grid.window - 1) / 2.0) * grid.axial_step_m
 
@@ -239,8 +240,14 @@ def track_scan(scan, params: TrackingParams = TrackingParams(), *,
     parts = iter_track_scan(scan, params, progress=progress, tracker=tracker)
     disp, corr, out, rep = _collect(parts, scan.n_frames, shape)
     return Displacements(displacement_m=disp, correlation=corr, outlier=out,
-                         depth_m=_depth(tracker.grid, scan.start_depth_m),
+                         depth_m=window_depth_m(tracker.grid, scan.start_depth_m),
                          time_s=scan.time_s, lateral_m=scan.lateral_positions_m,
                          frame_rate_hz=float(scan.frame_rate_hz), params=params,
                          probe_displacement_m=scan.probe_displacement_m, replaced=rep,
                          source=scan.source)
+
+
+def warm_up() -> None:
+    """Load the compiled tracking kernel (compiled once on the first run after an install,
+    then read from Numba's on-disk cache), so that a timed run measures tracking alone."""
+    K.warm_up()

@@ -1,0 +1,145 @@
+"""The stage functions: one per stage, called by the pipeline's runner and by the
+single-stage commands (``convert``, ``track``, ``compensate``, ``identify``, ``image``), so
+a stage run alone and the same stage in ``vibroelasto run`` are the same code with the same
+defaults (the configuration schema of :mod:`vibroelasto.pipeline.config`).
+
+Each reads its input (an open scan or the previous product), runs the stage package's
+function with its frozen parameter object, and writes its product atomically. Ingest,
+track and compensate stream blocks of frames (memory does not grow with the number of
+frames); identify holds the motion of the whole scan, ``(n_frames, n_lines, n_windows)``
+float32 (about 60 MB for 1000 frames x 128 lines x 128 windows, a sixteenth of the int16 RF
+it came from), since every line's time series and the common-mode probe band are needed
+whole.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from vibroelasto._util.progress import progress_bar
+
+
+def ingest(scan, out_path, params, *, provenance: dict, progress=None) -> Path:
+    """Write an open :class:`~vibroelasto.io.RFScan` as the native ``rf.h5``.
+
+    ``params`` is an :class:`~vibroelasto.pipeline.config.IngestParams` (its ``dtype`` and
+    ``chunk_frames``; the reader options were used to open ``scan``); ``provenance`` the
+    product's attributes, completed here with the input format and the reader defaults
+    the file needed.
+    """
+    from vibroelasto.io.native import write_native
+
+    prov = {**provenance, "input_format": scan.format,
+            "reader_defaults_used": json.dumps(list(scan.defaults_used))}
+    with progress_bar(total=scan.n_frames, desc="ingest", unit="frame",
+                      enabled=progress) as bar:
+        return write_native(out_path, scan, dtype=None if params.dtype == "auto" else params.dtype,
+                            chunk_frames=params.chunk_frames, provenance=prov,
+                            progress=bar.update)
+
+
+@dataclass(frozen=True)
+class TrackReport:
+    """What the track stage measured: the sample grid, the tracker's counts, the sum of
+    the peak correlations of frames 1.. and the time spent tracking (reading, tracking,
+    writing and closing the product; start-up and compilation excluded)."""
+    n_frames: int
+    n_lines: int
+    grid: object
+    counts: dict
+    correlation_sum: float
+    tracking_s: float
+
+    @property
+    def mean_correlation(self) -> float:
+        return self.correlation_sum / max(self.counts["estimates"], 1)
+
+
+def track(scan, out_path, params, *, provenance: dict, progress=None) -> TrackReport:
+    """Track an open scan into ``displacement.h5``, block by block of
+    ``params.chunk_frames`` frames (the next block is read while one is tracked).
+
+    ``params`` is a :class:`~vibroelasto.tracking.TrackingParams`; ``provenance`` the
+    product's attributes.
+    """
+    from vibroelasto.tracking.product import DisplacementWriter
+    from vibroelasto.tracking.track import iter_track_scan, scan_tracker, warm_up, window_depth_m
+
+    tracker = scan_tracker(scan, params)
+    warm_up()         # loads the compiled kernels (start-up, not tracking time)
+    t0 = time.perf_counter()
+    corr_sum = 0.0
+    with DisplacementWriter(out_path, n_frames=scan.n_frames,
+                            depth_m=window_depth_m(tracker.grid, scan.start_depth_m),
+                            time_s=scan.time_s, lateral_m=scan.lateral_positions_m,
+                            frame_rate_hz=scan.frame_rate_hz, params=params,
+                            probe_displacement_m=scan.probe_displacement_m,
+                            provenance=provenance) as w:
+        for first, disp, corr, out, rep in iter_track_scan(scan, params, progress=progress,
+                                                           tracker=tracker):
+            w.write_block(first, disp, corr, out, rep)
+            corr_sum += float(corr.sum(dtype="float64"))
+    # frame 0 holds correlation 1 at every window: not an estimate
+    corr_sum -= scan.n_lines * tracker.grid.n_windows
+    return TrackReport(n_frames=scan.n_frames, n_lines=scan.n_lines, grid=tracker.grid,
+                       counts=tracker.counts, correlation_sum=corr_sum,
+                       tracking_s=time.perf_counter() - t0)
+
+
+def compensate(displacement_path, out_path, params, *, provenance: dict) -> Path:
+    """Write the motion of ``displacement.h5`` relative to the reference ``params`` (a
+    :class:`~vibroelasto.identification.CompensationParams`) chooses, block by block.
+
+    The product's ``/probe_displacement_m`` then describes the new reference: zeros for
+    ``rigid-boundary`` and ``external`` (fixed in space), absent for ``reference-node``
+    (the node's own motion is unknown and differs per line).
+    """
+    from vibroelasto.identification.compensate import compensate_array, external_record
+    from vibroelasto.tracking.product import DisplacementFile
+
+    with DisplacementFile(displacement_path) as src:
+        record = None
+        if params.mode == "external":
+            record = external_record(params, src.probe_displacement_m, src.n_frames)
+        probe = None if params.mode == "reference-node" else np.zeros(src.n_frames)
+        with src.writer(out_path, probe_displacement_m=probe, provenance=provenance) as w:
+            for first, disp, corr, out, rep in src.iter_blocks(w.chunk_frames):
+                block = params if record is None else dataclasses.replace(
+                    params, probe_displacement_m=record[first:first + len(disp)])
+                w.write_block(first, compensate_array(disp, block).astype(np.float32), corr,
+                              out, rep)
+    return Path(out_path)
+
+
+def identify(displacement_path, out_path, params, *, provenance: dict):
+    """Identify the motion of a displacement product (``compensated.h5`` in the
+    pipeline) with ``params`` (an :class:`~vibroelasto.identification.IdentificationParams`)
+    and write ``results.h5``; returns the
+    :class:`~vibroelasto.identification.IdentificationResult`."""
+    from vibroelasto.identification import identify as identify_motion
+    from vibroelasto.identification.product import write_results
+    from vibroelasto.tracking.product import read_displacement
+
+    result = identify_motion(read_displacement(displacement_path), params)
+    write_results(out_path, result, provenance=provenance)
+    return result
+
+
+def image(folder, params, *, provenance: dict, config=None, input_path=None, out=None,
+          results_path=None) -> dict:
+    """Images, ``summary.json`` and ``report.html`` from a scan folder's products
+    (``rf.h5``, ``displacement.h5``, ``results.h5``); ``params`` is an
+    :class:`~vibroelasto.pipeline.config.ImageParams`. Returns the summary."""
+    from vibroelasto.pipeline.imaging import render_scan
+
+    folder = Path(folder)
+    return render_scan(folder if out is None else Path(out), params, provenance=provenance,
+                       config=config, input_path=input_path, rf_path=folder / "rf.h5",
+                       displacement_path=folder / "displacement.h5",
+                       results_path=folder / "results.h5" if results_path is None
+                       else results_path)
