@@ -99,7 +99,7 @@ def test_bad_input():
     with pytest.raises(ConfigError, match=r"outside the stable range .* DR absorber \(stable: "
                                           r"7\.66\d-23\.9 Hz\)"):
         probe_motion(f, DT, absorber="dr", tune_frequency_hz=5.0)
-    with pytest.raises(PhysicalRangeError, match=r"dt_s=-0.001 must be > 0"):
+    with pytest.raises(ConfigError, match=r"dt_s=-0.001 must be > 0"):   # a parameter
         probe_motion(f, -1e-3)
     with pytest.raises(ConfigError, match=r"must be 1-D"):
         probe_motion(np.zeros((3, 4)), DT)

@@ -1,59 +1,107 @@
-"""One validation helper, so that every message reads the same.
+"""One validation vocabulary, so that every message reads the same and a bad value gets
+the same error wherever it is caught.
 
-Each check raises :class:`~vibroelasto.errors.PhysicalRangeError` (an ``InputError``)
-with the name, the value and the rule; ``where`` prefixes the file or object.
+Each check returns the value (converted) or raises with the name, the value and the rule
+(``name=value must be ...``), then the fix where one is given. What it raises says whose
+fault it is: a parameter value (the default, ``error=ConfigError``: a flag, a
+configuration file, an argument; exit code 2) or a value read from a file
+(``error=PhysicalRangeError``, an ``InputError``: exit code 1), whose path ``where`` names.
+Array contents (:func:`check_all_finite`) are data, an input error.
 """
 from __future__ import annotations
 
+import difflib
 import math
+import numbers
 
 import numpy as np
 
-from vibroelasto.errors import PhysicalRangeError
+from vibroelasto.errors import ConfigError, InputError, PhysicalRangeError
 
 
-def _fail(name, value, rule, where, fix):
+def _fail(name, value, rule, where, fix, error=ConfigError):
     msg = f"{name}={value!r} {rule}"
     if fix:
         msg += f"; {fix}"
-    raise PhysicalRangeError(msg, path=where)
+    if issubclass(error, InputError):
+        raise error(msg, path=where)
+    raise error(f"{where}: {msg}" if where else msg)
 
 
-def check_finite(name: str, value, *, where=None, fix: str | None = None) -> float:
+def check_finite(name: str, value, *, where=None, fix: str | None = None,
+                 error=ConfigError) -> float:
     """Return ``value`` as a float, raising if it is not a finite real number."""
+    if isinstance(value, (bool, np.bool_)):
+        _fail(name, value, "must be a real number, not true or false", where, fix, error)
     try:
         v = float(value)
-    except (TypeError, ValueError):
-        _fail(name, value, "must be a real number", where, fix)
+    except (TypeError, ValueError, OverflowError):
+        _fail(name, value, "must be a real number", where, fix, error)
     if not math.isfinite(v):
-        _fail(name, value, "must be finite", where, fix)
+        _fail(name, value, "must be finite", where, fix, error)
     return v
 
 
-def check_positive(name: str, value, *, where=None, fix: str | None = None) -> float:
+def check_positive(name: str, value, *, where=None, fix: str | None = None,
+                   error=ConfigError) -> float:
     """Return ``value`` as a float, raising unless it is finite and > 0."""
-    v = check_finite(name, value, where=where, fix=fix)
+    v = check_finite(name, value, where=where, fix=fix, error=error)
     if v <= 0:
-        _fail(name, v, "must be > 0", where, fix)
+        _fail(name, v, "must be > 0", where, fix, error)
     return v
 
 
-def check_nonnegative(name: str, value, *, where=None, fix: str | None = None) -> float:
+def check_nonnegative(name: str, value, *, where=None, fix: str | None = None,
+                      error=ConfigError) -> float:
     """Return ``value`` as a float, raising unless it is finite and >= 0."""
-    v = check_finite(name, value, where=where, fix=fix)
+    v = check_finite(name, value, where=where, fix=fix, error=error)
     if v < 0:
-        _fail(name, v, "must be >= 0", where, fix)
+        _fail(name, v, "must be >= 0", where, fix, error)
     return v
 
 
 def check_range(name: str, value, lo: float, hi: float, *, where=None,
-                fix: str | None = None, unit: str = "") -> float:
-    """Return ``value`` as a float, raising unless ``lo <= value <= hi``."""
-    v = check_finite(name, value, where=where, fix=fix)
-    if not lo <= v <= hi:
+                fix: str | None = None, unit: str = "", lo_open: bool = False,
+                hi_open: bool = False, error=ConfigError) -> float:
+    """Return ``value`` as a float, raising unless ``lo <= value <= hi`` (``<`` at an open
+    end: ``lo_open``, ``hi_open``)."""
+    v = check_finite(name, value, where=where, fix=fix, error=error)
+    if not ((lo < v if lo_open else lo <= v) and (v < hi if hi_open else v <= hi)):
         u = f" {unit}" if unit else ""
-        _fail(name, v, f"must be in [{lo:g}, {hi:g}]{u}", where, fix)
+        _fail(name, v, f"must be in {'(' if lo_open else '['}{lo:g}, {hi:g}"
+                       f"{')' if hi_open else ']'}{u}", where, fix, error)
     return v
+
+
+def check_integer(name: str, value, *, minimum: int | None = None,
+                  maximum: int | None = None, where=None, fix: str | None = None,
+                  error=ConfigError) -> int:
+    """Return ``value`` as an int, raising unless it is a whole number (``3`` or ``3.0``,
+    not ``True`` or ``3.5``) in ``[minimum, maximum]``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real) \
+            or not math.isfinite(value) or value != int(value):
+        _fail(name, value, "must be an integer", where, fix, error)
+    v = int(value)
+    if minimum is not None and v < minimum:
+        _fail(name, v, f"must be >= {minimum}", where, fix, error)
+    if maximum is not None and v > maximum:
+        _fail(name, v, f"must be <= {maximum}", where, fix, error)
+    return v
+
+
+def check_option(name: str, value, options, *, where=None, fix: str | None = None,
+                 error=ConfigError):
+    """Return ``value`` unless it is not one of ``options`` (then the message lists them,
+    with the nearest one when the value looks like a misspelling)."""
+    options = tuple(options)
+    if value in options and isinstance(value, type(options[0])):
+        return value
+    close = difflib.get_close_matches(str(value), [str(o) for o in options], n=1) \
+        if isinstance(value, str) else []
+    rule = f"must be one of {', '.join(map(str, options))}"
+    if close:
+        rule += f" (did you mean {close[0]!r}?)"
+    _fail(name, value, rule, where, fix, error)
 
 
 def check_all_finite(name: str, array: np.ndarray, *, where=None, offset: int = 0) -> None:

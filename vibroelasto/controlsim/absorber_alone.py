@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vibroelasto._util.validate import check_option
 from vibroelasto.errors import ConfigError
 
 from .params import SystemParams
@@ -44,8 +45,7 @@ def absorber_alone_runs(name: str, params: SystemParams, *, dt_s: float = 1e-4,
     """The panels of thesis Fig 4.2 (a passive, b DR at 10 Hz, c gain x 1.05, d DR at 6.5 Hz,
     below the range), 4.4 (PI at 6.5 and 2 Hz) or 4.5 (PI and DR retuned from 15 to 7.5 Hz at
     2 s), simulated with the probe held fixed."""
-    if name not in FIGURES:
-        raise ConfigError(f"{name=} must be one of {', '.join(FIGURES)}")
+    check_option("name", name, FIGURES)
     p = params.without_actuator().without_filters()
     kw = dict(params=p, primary="fixed", initial_absorber_displacement_m=initial_displacement_m)
     motions, notes, marks = {}, {}, ()

@@ -9,6 +9,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from vibroelasto._util.validate import check_option
 from vibroelasto.errors import ConfigError
 
 from .excitation import Excitation, scenario, tone
@@ -40,8 +41,7 @@ def frequency_response(params: SystemParams, frequency_hz, *, absorber: str = "d
     absorber's bandwidth. Passive: coil open. Stability is not checked here (see
     :func:`~vibroelasto.controlsim.stability.operational_range`).
     """
-    if absorber not in ABSORBERS:
-        raise ConfigError(f"{absorber=} must be one of {', '.join(ABSORBERS)}")
+    check_option("absorber", absorber, ABSORBERS)
     f = np.atleast_1d(np.asarray(frequency_hz, float))
     s = 2j * np.pi * f
     polys = polynomials(params)

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vibroelasto._util.validate import check_all_finite, check_positive
+from vibroelasto._util.validate import check_all_finite, check_option, check_positive
 from vibroelasto.errors import ConfigError
 
 import vibroelasto.controlsim._kernel as _kernel
@@ -131,10 +131,8 @@ def probe_motion(force_on_probe_n, dt_s, *, absorber: str = "none",
     -------
     ProbeMotion
     """
-    if absorber not in ABSORBERS:
-        raise ConfigError(f"{absorber=} must be one of {', '.join(ABSORBERS)}")
-    if primary not in PRIMARY:
-        raise ConfigError(f"{primary=} must be one of {', '.join(PRIMARY)}")
+    check_option("absorber", absorber, ABSORBERS)
+    check_option("primary", primary, PRIMARY)
     if primary == "fixed" and absorber == "none":
         raise ConfigError("primary='fixed' needs an absorber (passive, dr or pi): with the probe "
                           "held still and no absorber nothing moves")

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vibroelasto._util.validate import check_nonnegative, check_positive
+from vibroelasto._util.validate import check_nonnegative, check_option, check_positive
 
 EXCITATION_KINDS = ("noise", "sweep", "tone", "multitone", "array")
 
@@ -47,9 +47,7 @@ class Excitation:
     ramp_s: float = 0.2
 
     def __post_init__(self):
-        if self.kind not in EXCITATION_KINDS:
-            raise ValueError(f"excitation kind={self.kind!r} must be one of "
-                             f"{', '.join(EXCITATION_KINDS)}")
+        check_option("excitation kind", self.kind, EXCITATION_KINDS)
         check_nonnegative("amplitude_n", self.amplitude_n)
         check_nonnegative("ramp_s", self.ramp_s)
         if self.kind == "noise":

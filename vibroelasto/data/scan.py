@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vibroelasto._util.validate import check_nonnegative, check_positive
+from vibroelasto._util.validate import check_nonnegative, check_option, check_positive
 from vibroelasto.data.chain import ChainStepper
 from vibroelasto.data.excitation import Excitation, ForceSignal, make_force
 from vibroelasto.data.phantom import ChainParameters, Phantom, named_phantom, phantom_chains
@@ -92,9 +92,7 @@ class ScanConfig:
     def __post_init__(self):
         if not isinstance(self.phantom, Phantom):
             raise TypeError(f"phantom must be a Phantom, not {type(self.phantom).__name__}")
-        if self.absorber not in ABSORBER_CHOICES:
-            raise ConfigError(f"absorber={self.absorber!r} must be one of "
-                              f"{', '.join(ABSORBER_CHOICES)}")
+        check_option("absorber", self.absorber, ABSORBER_CHOICES)
         check_positive("duration_s", self.duration_s)
         check_positive("frame_rate_hz", self.frame_rate_hz)
         if int(self.n_lines) < 1:

@@ -9,7 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vibroelasto._util.validate import check_all_finite, check_positive, check_range
+from vibroelasto._util.validate import (check_all_finite, check_integer, check_option,
+                                        check_positive, check_range)
 from vibroelasto.errors import ConfigError, InputError, SchemaError
 import vibroelasto.identification.msd as _msd
 import vibroelasto.identification.tf as _tf
@@ -110,22 +111,18 @@ class IdentificationParams:
     iv_delay_s: float = 0.01
 
     def __post_init__(self):
-        if self.method not in METHODS:
-            raise ConfigError(f"method={self.method!r} must be one of {', '.join(METHODS)}")
-        if self.derivative not in ESTIMATORS:
-            raise ConfigError(f"derivative={self.derivative!r} must be one of "
-                              f"{', '.join(ESTIMATORS)}")
-        if self.probe not in PROBES:
-            raise ConfigError(f"probe={self.probe!r} must be one of {', '.join(PROBES)}")
-        if self.reference not in REFERENCES:
-            raise ConfigError(f"reference={self.reference!r} must be one of "
-                              f"{', '.join(REFERENCES)}")
-        if int(self.n_reference) < 1:
-            raise ConfigError(f"n_reference={self.n_reference} must be >= 1")
+        check_option("method", self.method, METHODS)
+        check_option("derivative", self.derivative, ESTIMATORS)
+        check_option("probe", self.probe, PROBES)
+        check_option("reference", self.reference, REFERENCES)
+        check_integer("n_reference", self.n_reference, minimum=1)
         check_range("max_reference_outlier", self.max_reference_outlier, 0.0, 1.0)
-        if int(self.node_stride) < 1:
-            raise ConfigError(f"node_stride={self.node_stride} must be >= 1")
+        check_integer("node_stride", self.node_stride, minimum=1)
+        check_integer("reference_node", self.reference_node)
+        check_integer("max_iter", self.max_iter, minimum=1)
         check_range("min_coherence", self.min_coherence, 0.0, 1.0)
+        if self.tol is not None:
+            check_positive("tol", self.tol)
         for name in ("max_band_hz", "segment_s", "cutoff_hz", "iv_delay_s"):
             check_positive(name, getattr(self, name))
         for name in ("band_hz", "probe_band_hz"):

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vibroelasto._util.validate import check_all_finite
-from vibroelasto.errors import ConfigError, SchemaError
+from vibroelasto._util.validate import check_all_finite, check_integer, check_option
+from vibroelasto.errors import SchemaError
 
 MODES = ("reference-node", "rigid-boundary", "external")
 
@@ -44,8 +44,9 @@ class CompensationParams:
     probe_displacement_m: np.ndarray | None = None
 
     def __post_init__(self):
-        if self.mode not in MODES:
-            raise ConfigError(f"mode={self.mode!r} must be one of {', '.join(MODES)}")
+        check_option("mode", self.mode, MODES)
+        if self.node is not None:
+            check_integer("node", self.node)
 
     @property
     def node_index(self) -> int:

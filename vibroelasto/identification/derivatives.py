@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
-from vibroelasto._util.validate import check_positive
+from vibroelasto._util.validate import check_option, check_positive
 from vibroelasto.identification._kalman import rts_vectorised
 
 
@@ -193,6 +193,5 @@ ESTIMATORS = {"thesis": ThesisFilter, "consistent": ConsistentFilter, "kalman": 
 
 def make_estimator(name: str, cutoff_hz: float) -> DerivativeEstimator:
     """The estimator called ``name`` (``thesis``, ``consistent``, ``kalman``)."""
-    if name not in ESTIMATORS:
-        raise ValueError(f"derivative={name!r} must be one of {', '.join(ESTIMATORS)}")
+    check_option("derivative", name, ESTIMATORS)
     return ESTIMATORS[name](cutoff_hz=cutoff_hz)

@@ -201,13 +201,15 @@ class RFScan:
                               path=where)
         for name in ("sampling_frequency_hz", "center_frequency_hz", "frame_rate_hz",
                      "line_pitch_m"):
-            object.__setattr__(self, name, check_positive(name, getattr(self, name), where=where))
+            object.__setattr__(self, name, check_positive(
+                name, getattr(self, name), where=where, error=PhysicalRangeError))
         lo, hi = SPEED_OF_SOUND_RANGE_M_S
         object.__setattr__(self, "speed_of_sound_m_s", check_range(
             "speed_of_sound_m_s", self.speed_of_sound_m_s, lo, hi, where=where, unit="m/s",
-            fix="soft tissue is about 1540 m/s"))
+            fix="soft tissue is about 1540 m/s", error=PhysicalRangeError))
         object.__setattr__(self, "start_depth_m", check_range(
-            "start_depth_m", self.start_depth_m, 0.0, 10.0, where=where, unit="m"))
+            "start_depth_m", self.start_depth_m, 0.0, 10.0, where=where, unit="m",
+            error=PhysicalRangeError))
         nyquist = self.sampling_frequency_hz / 2
         if self.center_frequency_hz >= nyquist:
             raise PhysicalRangeError(

@@ -21,6 +21,7 @@ import importlib
 from vibroelasto._util.toml import TOMLDecodeError, parse_toml, read_toml
 from dataclasses import dataclass, field
 
+from vibroelasto._util.validate import check_integer, check_option, check_range
 from vibroelasto.errors import ConfigError
 
 EXECUTORS = ("serial", "processes", "dask")
@@ -50,11 +51,8 @@ class IngestParams:
     reader: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        if self.dtype not in ("auto", "int16", "float32"):
-            raise ValueError(f"{self.dtype=} must be 'auto', 'int16' or 'float32'")
-        if isinstance(self.chunk_frames, bool) or int(self.chunk_frames) != self.chunk_frames \
-                or self.chunk_frames < 1:
-            raise ValueError(f"{self.chunk_frames=} must be an integer >= 1")
+        check_option("dtype", self.dtype, ("auto", "int16", "float32"))
+        check_integer("chunk_frames", self.chunk_frames, minimum=1)
 
 
 @dataclass(frozen=True)
@@ -86,18 +84,15 @@ class ImageParams:
     dpi: int = 100
 
     def __post_init__(self):
-        if not 0 < self.dynamic_range_db <= 200:
-            raise ValueError(f"{self.dynamic_range_db=} must be in (0, 200] dB")
-        if self.strain_windows < 2:
-            raise ValueError(f"{self.strain_windows=} must be >= 2 (a slope needs two points)")
-        if self.bmode_frame < 0:
-            raise ValueError(f"{self.bmode_frame=} must be >= 0")
-        if self.strain_frame < -1:
-            raise ValueError(f"{self.strain_frame=} must be >= 0, or -1 for automatic")
-        if not 20 <= self.dpi <= 600:
-            raise ValueError(f"{self.dpi=} must be in [20, 600]")
-        if any(int(i) < 0 for i in self.report_lines):
-            raise ValueError(f"{self.report_lines=} must hold line indices >= 0")
+        check_range("dynamic_range_db", self.dynamic_range_db, 0.0, 200.0, unit="dB",
+                    lo_open=True)
+        check_integer("strain_windows", self.strain_windows, minimum=2,
+                      fix="a slope needs two points")
+        check_integer("bmode_frame", self.bmode_frame, minimum=0)
+        check_integer("strain_frame", self.strain_frame, minimum=-1, fix="-1 for automatic")
+        check_integer("dpi", self.dpi, minimum=20, maximum=600)
+        for i in self.report_lines:
+            check_integer("report_lines[]", i, minimum=0, fix="line indices")
 
 
 @dataclass(frozen=True)
@@ -120,10 +115,8 @@ class BatchParams:
     scheduler: str = ""
 
     def __post_init__(self):
-        if self.executor not in EXECUTORS:
-            raise ValueError(f"{self.executor=} must be one of {', '.join(EXECUTORS)}")
-        if self.workers < 0:
-            raise ValueError(f"{self.workers=} must be >= 0 (0 = one per CPU core)")
+        check_option("executor", self.executor, EXECUTORS)
+        check_integer("workers", self.workers, minimum=0, fix="0 = one per CPU core")
 
 
 # section name -> (module, class name); pipeline order.

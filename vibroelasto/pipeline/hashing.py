@@ -17,6 +17,7 @@ import math
 import platform
 from pathlib import Path
 
+from vibroelasto._util.validate import check_option
 from vibroelasto._util.version import __version__
 from vibroelasto.pipeline.config import STAGE_SECTIONS, PipelineConfig
 
@@ -50,8 +51,7 @@ def canonical_json(obj) -> str:
 
 def stage_sections(stage: str) -> tuple:
     """The configuration sections a stage's product depends on (its own and upstream)."""
-    if stage not in STAGE_SECTIONS:
-        raise ValueError(f"{stage=} must be one of {', '.join(STAGE_SECTIONS)}")
+    check_option("stage", stage, STAGE_SECTIONS)
     return STAGE_SECTIONS[:STAGE_SECTIONS.index(stage) + 1]
 
 

@@ -15,6 +15,8 @@ import math
 import os
 from pathlib import Path
 
+from vibroelasto._util.validate import check_option
+
 MANIFEST_NAME = "manifest.jsonl"
 STATUSES = ("ok", "failed")
 
@@ -48,9 +50,7 @@ class Manifest:
 
     def append(self, record: dict) -> None:
         """Add one record as one line; flush and fsync before returning."""
-        if record.get("status") not in STATUSES:
-            raise ValueError(f"record status={record.get('status')!r} must be one of "
-                             f"{STATUSES}")
+        check_option("record status", record.get("status"), STATUSES, error=ValueError)
         line = json.dumps(json_safe(record), sort_keys=False, allow_nan=False, default=str) + "\n"
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with open(self.path, "ab") as fh:

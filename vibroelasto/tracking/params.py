@@ -1,9 +1,12 @@
 """Tracking parameters (physical units) and their conversion to samples."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from vibroelasto._util.validate import check_integer, check_option, check_positive, check_range
+from vibroelasto.errors import ConfigError
 from vibroelasto.tracking._kernels import ESTIMATORS, SINC_HALF
 
 MODES = ("accumulate", "reference")
@@ -78,27 +81,21 @@ class TrackingParams:
 
     def __post_init__(self):
         for name in ("window_m", "search_m", "max_search_m", "guided_m", "jump_m"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name}={v!r} must be a finite length > 0 in metres"
-                                 + ("; a zero search range cannot follow any motion"
-                                    if "search" in name or name == "guided_m" else ""))
-        if not 0 <= self.overlap < 1:
-            raise ValueError(f"overlap={self.overlap!r} must be in [0, 1)")
+            check_positive(name, getattr(self, name), fix="a length in metres"
+                           + (" (a zero search range cannot follow any motion)"
+                              if "search" in name or name == "guided_m" else ""))
+        check_range("overlap", self.overlap, 0.0, 1.0, hi_open=True)
         if self.max_search_m < self.search_m:
-            raise ValueError(f"max_search_m={self.max_search_m!r} must be >= "
-                             f"search_m={self.search_m!r}")
+            raise ConfigError(f"max_search_m={self.max_search_m!r} must be >= "
+                              f"search_m={self.search_m!r}")
         for name in ("recovery_correlation", "min_correlation"):
-            v = getattr(self, name)
-            if not 0 <= v <= 1:
-                raise ValueError(f"{name}={v!r} must be in [0, 1]")
-        if self.subsample not in ESTIMATORS:
-            raise ValueError(f"subsample={self.subsample!r} must be one of "
-                             f"{', '.join(ESTIMATORS)}")
-        if self.mode not in MODES:
-            raise ValueError(f"mode={self.mode!r} must be one of {', '.join(MODES)}")
-        if int(self.chunk_frames) != self.chunk_frames or self.chunk_frames < 1:
-            raise ValueError(f"chunk_frames={self.chunk_frames!r} must be an integer >= 1")
+            check_range(name, getattr(self, name), 0.0, 1.0)
+        for name in ("guided", "replace_outliers"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ConfigError(f"{name}={getattr(self, name)!r} must be true or false")
+        check_option("subsample", self.subsample, ESTIMATORS)
+        check_option("mode", self.mode, MODES)
+        check_integer("chunk_frames", self.chunk_frames, minimum=1)
 
     def attrs(self) -> dict:
         """The parameters as HDF5 attributes (``tracking_<name>``)."""
@@ -122,8 +119,6 @@ class SampleGrid:
 def sample_grid(params: TrackingParams, n_samples: int, *, fs_hz: float,
                 c_m_per_s: float) -> SampleGrid:
     """Convert ``params`` to samples for lines of ``n_samples`` samples."""
-    import numpy as np
-
     dz = c_m_per_s / (2.0 * fs_hz)   # axial sample spacing c / (2 fs)
     w = int(round(params.window_m / dz))
     if w < 4:
