@@ -67,7 +67,7 @@ class ProbeBandDecision:
         return len(self.bands_hz) > 0
 
 
-def common_mode_spectrum(y, fs_hz, *, segment_s=None):
+def common_mode_spectrum(y, frame_rate_hz, *, segment_s=None):
     """Conditioned common-mode spectrum of relative motion ``y (n_frames, n_lines, n_nodes)``.
 
     Returns ``(f_hz, P, s2, share, nperseg)``: the common power and per-node incoherent
@@ -75,13 +75,13 @@ def common_mode_spectrum(y, fs_hz, *, segment_s=None):
     """
     y = np.asarray(y, dtype=float)
     n_frames, n_lines, n = y.shape
-    T = n_frames / fs_hz
+    T = n_frames / frame_rate_hz
     seg_s = min(4.0, T / 4.0) if segment_s is None else float(segment_s)
-    nper = max(16, min(n_frames // 2, int(round(seg_s * fs_hz))))
+    nper = max(16, min(n_frames // 2, int(round(seg_s * frame_rate_hz))))
     y = y - y.mean(axis=0)
     d = y[:, :, 0] - y[:, :, -1]
-    kw = dict(fs=fs_hz, nperseg=nper, noverlap=nper // 2, window="blackmanharris", detrend=False,
-              axis=0)
+    kw = dict(fs=frame_rate_hz, nperseg=nper, noverlap=nper // 2, window="blackmanharris",
+              detrend=False, axis=0)
     # only the trace and the sum of the conditioned matrix are needed:
     #   tr S_c   = sum_i S_ii - sum_i |S_id|^2 / S_dd
     #   1' S_c 1 = S_uu - |S_ud|^2 / S_dd,  u = sum_i y_i
@@ -103,7 +103,7 @@ def common_mode_spectrum(y, fs_hz, *, segment_s=None):
     return f, P, s2, share, nper
 
 
-def detect_probe_band(y, fs_hz, *, min_share=0.98, min_snr_db=20.0, min_prominence_db=20.0,
+def detect_probe_band(y, frame_rate_hz, *, min_share=0.98, min_snr_db=20.0, min_prominence_db=20.0,
                       edge_db=20.0, max_bands=3, max_width_hz=4.0, max_hz=None,
                       segment_s=None) -> ProbeBandDecision:
     """Decide the band(s) of the unknown probe's motion (see the module docstring).
@@ -112,7 +112,7 @@ def detect_probe_band(y, fs_hz, *, min_share=0.98, min_snr_db=20.0, min_prominen
     ----------
     y : (n_frames, n_lines, n_nodes)
         Tissue motion relative to the probe, metres (at least 3 nodes).
-    fs_hz : float
+    frame_rate_hz : float
         Frame rate.
     min_share : float
         Smallest common share (equal amplitude and phase across nodes) of a probe bin.
@@ -137,8 +137,8 @@ def detect_probe_band(y, fs_hz, *, min_share=0.98, min_snr_db=20.0, min_prominen
         return ProbeBandDecision((), f"{n_frames} frames of {np.shape(y)[2]} nodes are too few "
                                      "to estimate the common-mode spectrum (need 64 frames, "
                                      "3 nodes)", {})
-    f, P, s2, share, nper = common_mode_spectrum(y, fs_hz, segment_s=segment_s)
-    df = fs_hz / nper
+    f, P, s2, share, nper = common_mode_spectrum(y, frame_rate_hz, segment_s=segment_s)
+    df = frame_rate_hz / nper
     use = f > 0
     if max_hz is not None:
         use &= f <= max_hz
@@ -230,7 +230,7 @@ def detect_probe_band(y, fs_hz, *, min_share=0.98, min_snr_db=20.0, min_prominen
                                      f"{len(wide)} wider than {width_limit:g} Hz: broadband "
                                      "probe motion, not a vibrator's tone; no band claimed", ev)
     bands = tuple((m["band_hz"][0], m["band_hz"][1]) for m in merged)
-    tones = _refine_tones(np.asarray(y, float), fs_hz, bands)
+    tones = _refine_tones(np.asarray(y, float), frame_rate_hz, bands)
     for m, f0 in zip(merged, tones):
         m["tone_hz"] = f0
     txt = ", ".join(f"{lo:.3g}-{hi:.3g} Hz ({m['snr_db']:.0f} dB, share {m['share']:.3f})"
@@ -239,13 +239,13 @@ def detect_probe_band(y, fs_hz, *, min_share=0.98, min_snr_db=20.0, min_prominen
                              ev, tones)
 
 
-def _refine_tones(y, fs_hz, bands):
+def _refine_tones(y, frame_rate_hz, bands):
     """Peak of the deepest node's 8x zero-padded Hann periodogram within each band."""
     deep = y[:, :, -1] - y[:, :, -1].mean(axis=0)
     n = deep.shape[0]
     nfft = 8 * n
     spec = (np.abs(np.fft.rfft(deep * np.hanning(n)[:, None], nfft, axis=0)) ** 2).sum(axis=1)
-    f = np.fft.rfftfreq(nfft, 1.0 / fs_hz)
+    f = np.fft.rfftfreq(nfft, 1.0 / frame_rate_hz)
     out = []
     for lo, hi in bands:
         sel = (f >= lo) & (f <= hi)

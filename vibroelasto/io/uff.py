@@ -131,12 +131,14 @@ def _sound_speed(g, path):
 class _Frames:
     """Frames of a UFF ``data`` array as ``(n, n_lines, n_samples)`` real RF."""
 
-    def __init__(self, parts, *, wave, channel, n_x, n_z, upsample, f_mod_hz, tau0_s, fs_hz):
+    def __init__(self, parts, *, wave, channel, n_x, n_z, upsample, f_mod_hz, tau0_s,
+                 sampling_frequency_hz):
         self.parts = parts          # (real dataset,) or (real, imag) or (compound,)
         self.index = (wave, channel)
         self.n_x, self.n_z = n_x, n_z
         self.upsample = upsample
-        self.f_mod_hz, self.tau0_s, self.fs_hz = f_mod_hz, tau0_s, fs_hz
+        self.f_mod_hz, self.tau0_s = f_mod_hz, tau0_s
+        self.sampling_frequency_hz = sampling_frequency_hz
         n_frames = parts[0].shape[0]
         self.shape = (n_frames, n_x, n_z * upsample)
         self.dtype = np.dtype("float32") if len(parts) > 1 or parts[0].dtype.names \
@@ -163,7 +165,7 @@ class _Frames:
 
             block = resample_poly(block, self.upsample, 1, axis=-1)
         n = np.arange(block.shape[-1])
-        tau = self.tau0_s + n / (self.upsample * self.fs_hz)
+        tau = self.tau0_s + n / (self.upsample * self.sampling_frequency_hz)
         # rf(tau) = Re{ iq(tau) exp(j 2 pi f_mod tau) }
         carrier = np.exp(2j * np.pi * self.f_mod_hz * tau)
         return (block * carrier).real.astype(np.float32)
@@ -328,7 +330,7 @@ def _read(f, path, opts):
         "frame_rate_hz": f"no {g.name}/frame_rate"})
     frames = _Frames(parts, wave=wave, channel=channel, n_x=x.size, n_z=z.size,
                      upsample=upsample, f_mod_hz=f_mod, tau0_s=2.0 * float(z[0]) / c,
-                     fs_hz=fs)
+                     sampling_frequency_hz=fs)
     return RFScan(rf=FrameSource(frames, close=f.close, where=path), lateral_m=x,
                   source=str(path),
                   format="uff", defaults_used=tuple(used) + more, **meta)
