@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 from vibroelasto.errors import ConfigError, InputError
@@ -160,3 +161,41 @@ def open_scan(path, args, config):
     if config.ingest.format and "format" not in options:
         options["format"] = config.ingest.format
     return open_input(path, args, options=options)
+
+
+@dataclass(frozen=True)
+class SettingFlag:
+    """A command-line shorthand for one key of a configuration section: ``--flag VALUE``
+    sets ``SECTION.KEY = VALUE * scale`` (as ``--set`` would) when given."""
+    flag: str
+    key: str
+    help: str
+    type: type = float
+    scale: float = 1.0          # flag units -> SI (1e-3 for a flag in mm)
+    nargs: int | None = None
+    metavar: str | tuple | None = None
+
+    @property
+    def dest(self) -> str:
+        return self.flag.lstrip("-").replace("-", "_")
+
+
+def add_setting_flags(p, section: str, flags, defaults) -> None:
+    """Add ``flags`` (:class:`SettingFlag`) to parser ``p``, their help showing the default
+    of ``defaults`` (the section's parameter object) in the flag's units."""
+    for f in flags:
+        d = getattr(defaults, f.key)
+        shown = "unset" if d is None else (f"{d / f.scale:g}" if isinstance(d, float) else d)
+        p.add_argument(f.flag, dest=f.dest, type=f.type, nargs=f.nargs, metavar=f.metavar,
+                       help=f"{f.help} (default {shown}; {section}.{f.key})")
+
+
+def setting_overrides(args, section: str, flags) -> dict:
+    """``{"SECTION.KEY": value}`` for the ``flags`` given on the command line (SI units)."""
+    out = {}
+    for f in flags:
+        value = getattr(args, f.dest)
+        if value is not None:
+            out[f"{section}.{f.key}"] = [v * f.scale if f.scale != 1.0 else v for v in value] \
+                if f.nargs else (value * f.scale if f.scale != 1.0 else value)
+    return out

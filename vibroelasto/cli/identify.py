@@ -6,32 +6,34 @@ from pathlib import Path
 
 import numpy as np
 
-from vibroelasto.cli._common import (config_arguments, load_config_from_args,
-                                     os_errors_as_input_errors, print_json)
+from vibroelasto.cli._common import (SettingFlag, add_setting_flags, config_arguments,
+                                     load_config_from_args, os_errors_as_input_errors,
+                                     print_json, setting_overrides)
 from vibroelasto.identification.api import METHODS, PROBES, IdentificationParams
 
-#: Flags for the [identify] settings: (flag, key, type, nargs, metavar, help). Each sets
-#: ``identify.KEY`` (as ``--set`` does) when given; the defaults shown are the schema's.
+#: Shorthands for [identify] settings; the defaults shown are the schema's.
 FLAGS = (
-    ("--node-stride", "node_stride", int, None, "N", "every N-th tracking window is a chain "
-                                                     "node"),
-    ("--band", "band_hz", float, 2, ("LO_HZ", "HI_HZ"), "tf: low band for stiffness "
-                                                        "(default: coherent bins up to "
-                                                        "--max-band)"),
-    ("--max-band", "max_band_hz", float, None, "HZ", "tf: highest frequency of the band rule"),
-    ("--min-coherence", "min_coherence", float, None, "C", "tf: least median coherence of a "
-                                                           "band bin"),
-    ("--n-reference", "n_reference", int, None, "N", "tf, --reference region: elements in "
-                                                     "the reference region"),
-    ("--max-reference-outlier", "max_reference_outlier", float, None, "FRACTION",
-     "tf, --reference region: largest fraction of frames flagged by the tracker at a node "
-     "of a reference element"),
-    ("--cutoff", "cutoff_hz", float, None, "HZ", "msd: derivative estimator bandwidth"),
-    ("--probe-band", "probe_band_hz", float, 2, ("LO_HZ", "HI_HZ"),
-     "msd: band the unknown probe motion lies in (default with --probe auto: detected from "
-     "the data, else free per frame)"),
-    ("--tol", "tol", float, None, "TOL", "msd: stopping tolerance on the relative changes"),
-    ("--max-iter", "max_iter", int, None, "N", "msd: most iterations per line"),
+    SettingFlag("--node-stride", "node_stride", "every N-th tracking window is a chain node",
+                type=int, metavar="N"),
+    SettingFlag("--band", "band_hz", "tf: low band for stiffness (default: coherent bins up "
+                "to --max-band)", nargs=2, metavar=("LO_HZ", "HI_HZ")),
+    SettingFlag("--max-band", "max_band_hz", "tf: highest frequency of the band rule",
+                metavar="HZ"),
+    SettingFlag("--min-coherence", "min_coherence", "tf: least median coherence of a band "
+                "bin", metavar="C"),
+    SettingFlag("--n-reference", "n_reference", "tf, --reference region: elements in the "
+                "reference region", type=int, metavar="N"),
+    SettingFlag("--max-reference-outlier", "max_reference_outlier", "tf, --reference region: "
+                "largest fraction of frames flagged by the tracker at a node of a reference "
+                "element", metavar="FRACTION"),
+    SettingFlag("--cutoff", "cutoff_hz", "msd: derivative estimator bandwidth", metavar="HZ"),
+    SettingFlag("--probe-band", "probe_band_hz", "msd: band the unknown probe motion lies in "
+                "(default with --probe auto: detected from the data, else free per frame)",
+                nargs=2, metavar=("LO_HZ", "HI_HZ")),
+    SettingFlag("--tol", "tol", "msd: stopping tolerance on the relative changes",
+                metavar="TOL"),
+    SettingFlag("--max-iter", "max_iter", "msd: most iterations per line", type=int,
+                metavar="N"),
 )
 
 
@@ -51,11 +53,7 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, required=True, help="results.h5 to write")
     p.add_argument("--method", choices=METHODS,
                    help=f"identification method (default {d.method}; identify.method)")
-    for flag, key, kind, nargs, metavar, text in FLAGS:
-        default = getattr(d, key)
-        p.add_argument(flag, type=kind, nargs=nargs, metavar=metavar,
-                       help=f"{text} (default {'unset' if default is None else default}; "
-                            f"identify.{key})")
+    add_setting_flags(p, "identify", FLAGS, d)
     p.add_argument("--reference", choices=("region", "element"),
                    help="tf: unit of relative stiffness per line: region = median "
                         "compliance of the shallowest N well-tracked elements; element = "
@@ -92,11 +90,7 @@ def register(sub) -> None:
 
 def identify_overrides(args) -> dict:
     """The ``identify.KEY`` settings the flags give."""
-    extra = {}
-    for flag, key, _, nargs, _, _ in FLAGS:
-        value = getattr(args, flag.lstrip("-").replace("-", "_"))
-        if value is not None:
-            extra[f"identify.{key}"] = list(value) if nargs else value
+    extra = setting_overrides(args, "identify", FLAGS)
     for name, key in (("method", "method"), ("reference", "reference"),
                       ("viscosity", "fit_viscosity"), ("derivative", "derivative"),
                       ("probe", "probe")):

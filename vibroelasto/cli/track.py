@@ -6,24 +6,26 @@ import resource
 import sys
 from pathlib import Path
 
-from vibroelasto.cli._common import (add_reader_arguments, config_arguments,
-                                     load_config_from_args, open_scan, os_errors_as_input_errors,
-                                     print_json)
+from vibroelasto.cli._common import (SettingFlag, add_reader_arguments, add_setting_flags,
+                                     config_arguments, load_config_from_args, open_scan,
+                                     os_errors_as_input_errors, print_json, setting_overrides)
 
-#: Flags for the [track] settings: (flag, key, scale to SI, metavar, help). Each sets
-#: ``track.KEY`` (as ``--set`` does) when given; the defaults shown are the schema's.
+#: Shorthands for [track] settings; the defaults shown are the schema's.
 FLAGS = (
-    ("--window-mm", "window_m", 1e-3, "MM", "correlation window length, mm"),
-    ("--overlap", "overlap", 1.0, "FRACTION", "fraction of a window shared with the next, "
-                                              "in [0, 1)"),
-    ("--search-mm", "search_m", 1e-3, "MM", "full-search half-range around the predicted "
-                                            "displacement, mm"),
-    ("--max-search-mm", "max_search_m", 1e-3, "MM", "largest half-range the search widens "
-                                                    "to, mm"),
-    ("--guided-mm", "guided_m", 1e-3, "MM", "guided-search half-range, mm"),
-    ("--min-correlation", "min_correlation", 1.0, "RHO", "flag estimates whose peak "
-                                                         "correlation is below this"),
-    ("--chunk-frames", "chunk_frames", None, "N", "frames read per block"),
+    SettingFlag("--window-mm", "window_m", "correlation window length, mm", scale=1e-3,
+                metavar="MM"),
+    SettingFlag("--overlap", "overlap", "fraction of a window shared with the next, in [0, 1)",
+                metavar="FRACTION"),
+    SettingFlag("--search-mm", "search_m", "full-search half-range around the predicted "
+                "displacement, mm", scale=1e-3, metavar="MM"),
+    SettingFlag("--max-search-mm", "max_search_m", "largest half-range the search widens to, "
+                "mm", scale=1e-3, metavar="MM"),
+    SettingFlag("--guided-mm", "guided_m", "guided-search half-range, mm", scale=1e-3,
+                metavar="MM"),
+    SettingFlag("--min-correlation", "min_correlation", "flag estimates whose peak "
+                "correlation is below this", metavar="RHO"),
+    SettingFlag("--chunk-frames", "chunk_frames", "frames read per block", type=int,
+                metavar="N"),
 )
 
 
@@ -42,10 +44,7 @@ def register(sub) -> None:
                     "(`vibroelasto config --dump-defaults`); a flag is the --set of its key.")
     p.add_argument("rf_file", type=Path, metavar="RF_FILE")
     p.add_argument("--out", type=Path, required=True, help="the displacement.h5 to write")
-    for flag, key, scale, metavar, text in FLAGS:
-        default = getattr(d, key) / (scale or 1)
-        p.add_argument(flag, type=int if scale is None else float, metavar=metavar,
-                       help=f"{text} (default {default:g}; track.{key})")
+    add_setting_flags(p, "track", FLAGS, d)
     p.add_argument("--guided", action=argparse.BooleanOptionalAction, default=None,
                    help="prior-guided search; --no-guided: full search for every window "
                         f"(slower) (default {'on' if d.guided else 'off'}; track.guided)")
@@ -67,11 +66,7 @@ def track_overrides(args, base) -> dict:
     """The ``track.KEY`` settings the flags give (SI units); ``base`` is the configuration
     without them. A search range above the largest one raises that too, as the flag
     always did."""
-    extra = {}
-    for flag, key, scale, _, _ in FLAGS:
-        value = getattr(args, flag.lstrip("-").replace("-", "_"))
-        if value is not None:
-            extra[f"track.{key}"] = value if scale is None else value * scale
+    extra = setting_overrides(args, "track", FLAGS)
     for key in ("guided", "subsample", "mode", "replace_outliers"):
         if getattr(args, key) is not None:
             extra[f"track.{key}"] = getattr(args, key)
