@@ -65,3 +65,37 @@ def test_demo_small(tmp_path, capsys):
     assert f"elastogram: {out / 'elastogram.png'}" in text
     assert "three-layer phantom, absorber pi, 6 lines, 1.5 s" in text
     assert (out / "report.html").is_file() and (out / "simulated_scan.h5").is_file()
+
+
+def test_single_stage_commands_write_the_pipelines_products(tmp_path, run_dir, capsys):
+    # the stage commands run the pipeline's stage functions with the same defaults: chained
+    # by hand on the run's input they give its products bit for bit
+    from tests.pipeline.conftest import assert_same_products
+
+    out, run = run_dir
+    d = tmp_path
+    assert main(["convert", run["input"], str(d / "rf.h5")]) == 0
+    assert main(["track", str(d / "rf.h5"), "--out", str(d / "displacement.h5")]) == 0
+    assert main(["compensate", str(d / "displacement.h5"), "--out",
+                 str(d / "compensated.h5")]) == 0
+    assert main(["identify", str(d / "compensated.h5"), "--out", str(d / "results.h5")]) == 0
+    capsys.readouterr()
+    assert_same_products(out, d)
+
+
+def test_stage_commands_take_the_configuration(tmp_path, run_dir, capsys):
+    # a flag and its --set are the same setting; a bad value is exit 2, one line
+    out, run = run_dir
+    rf = out / "rf.h5"
+    assert main(["track", str(rf), "--out", str(tmp_path / "a.h5"), "--window-mm", "2",
+                 "--json"]) == 0
+    a = json.loads(capsys.readouterr().out)
+    assert main(["track", str(rf), "--out", str(tmp_path / "b.h5"), "--set",
+                 "track.window_m=0.002", "--json"]) == 0
+    b = json.loads(capsys.readouterr().out)
+    assert a["window_samples"] == b["window_samples"] == 104   # 2 mm at 40 MHz, 1540 m/s
+    assert main(["compensate", str(out / "displacement.h5"), "--out", str(tmp_path / "c.h5"),
+                 "--set", "compensate.mode='sideways'"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "mode='sideways' must be one of" in err
+    assert not (tmp_path / "c.h5").exists()
