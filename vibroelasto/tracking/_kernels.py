@@ -8,7 +8,10 @@ post-frame samples ``post[s+L:s+L+W]``; a positive lag means the echo moved deep
 """
 from __future__ import annotations
 
+import concurrent.futures
 import math
+import threading
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
@@ -16,6 +19,7 @@ from llvmlite import ir
 from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
+from numba.np.arrayobj import populate_array
 
 @intrinsic
 def _prefetch(typingctx, arr, idx):
@@ -471,253 +475,420 @@ def _replace(x, bad, fallback):
         prev = j
 
 
-@nb.njit(cache=True, parallel=True, nogil=True, fastmath=FASTMATH)
-def track_block(prev, block, block16, ref, base, total, prior, accumulate, w, half, max_half,
-                guided_half, recover_rho, estimator, table, min_rho, jump, replace, dz,
-                disp_out, rho_out, outlier_out, replaced_out, counts, n_threads):
-    """Track every window of every line through a block of frames.
+class TrackSettings(NamedTuple):
+    """The kernel's scalars (lengths in samples), built once per tracker from its
+    :class:`~vibroelasto.tracking.params.SampleGrid` (``SampleGrid.kernel_settings``).
 
+    A named tuple of typed fields is one argument of one Numba type, so the kernel
+    compiles once for any values; the fields are named where a call spelled 12 positional
+    scalars (two of them floats that could be swapped and still run).
+    """
+    window: int              # W, samples per correlation window
+    half: int                # half-range of the full search, lags
+    max_half: int            # the full search widens (doubling) up to this, lags
+    guided_half: int         # lags either side of the window above's estimate; 0 = no guided search
+    recovery_rho: float      # guided peaks below this are redone with a full search
+    min_rho: float           # peaks below this are flagged
+    jump: float              # continuity threshold, samples
+    axial_step_m: float      # metres per sample, c / (2 fs)
+    estimator: int           # NONE, PARABOLIC, COSINE or SINC
+    accumulate: bool         # frame to frame (windows follow the tissue), else against frame 0
+    replace: bool            # flagged estimates replaced from their unflagged neighbours
+
+
+class Workspace(NamedTuple):
+    """Scratch arrays of one kernel thread (allocated by :func:`_workspace`)."""
+    a0: np.ndarray           # (W,) float32, zero-mean pre-frame window
+    pline: np.ndarray        # (samples,) float32, the line in the pre frame
+    line: np.ndarray         # (samples,) float32, the line in the post frame
+    buf: np.ndarray          # rho per lag of the widest search, float64
+    eb: np.ndarray           # post-window sums per lag (two halves), float64
+    vals: np.ndarray         # (taps,) float64, the taps of one refinement
+    taps: np.ndarray         # (windows, taps) float64, the deferred sinc refinements
+    pend: np.ndarray         # (windows,) bool, a sinc refinement is deferred
+    shift: np.ndarray        # (windows,) float64, the line's estimates, samples
+    rho: np.ndarray          # (windows,) float64, their peak correlation
+    flags: np.ndarray        # (windows,) uint8, FLAG_* bits
+    hard: np.ndarray         # (windows,) bool, failed the window's own tests
+    bad: np.ndarray          # (windows,) bool, flagged
+    jumped: np.ndarray       # (windows,) bool, the second continuity pass
+
+
+@nb.njit(cache=True, inline="always")
+def _workspace(cfg, n, n_win, n_taps):
+    """Scratch for one thread: lines of ``n`` samples, ``n_win`` windows, ``n_taps`` sinc
+    taps (every entry is written before it is read). Allocated in the kernel: LLVM then
+    knows that the arrays do not overlap (each from its own allocation), which passed
+    in from Python it does not (the full search 7 % slower)."""
+    n_buf = 2 * cfg.max_half + 2 + LAG_BLOCK       # lags of the widest search + 1 block
+    return Workspace(
+        np.empty(cfg.window, np.float32), np.empty(n, np.float32), np.empty(n, np.float32),
+        np.empty(n_buf, np.float64), np.empty(2 * n_buf, np.float64),
+        np.empty(n_taps, np.float64), np.empty((n_win, n_taps), np.float64),
+        np.empty(n_win, np.bool_), np.empty(n_win, np.float64), np.empty(n_win, np.float64),
+        np.empty(n_win, np.uint8), np.empty(n_win, np.bool_), np.empty(n_win, np.bool_),
+        np.empty(n_win, np.bool_))
+
+
+@nb.njit(cache=True, inline="always")
+def _borrowed_workspace(ws):
+    return Workspace(_borrowed(ws.a0), _borrowed(ws.pline), _borrowed(ws.line),
+                     _borrowed(ws.buf), _borrowed(ws.eb), _borrowed(ws.vals),
+                     _borrowed(ws.taps), _borrowed(ws.pend), _borrowed(ws.shift),
+                     _borrowed(ws.rho), _borrowed(ws.flags), _borrowed(ws.hard),
+                     _borrowed(ws.bad), _borrowed(ws.jumped))
+
+
+@intrinsic
+def _keep_alive(typingctx, owner):
+    """Nothing, but a use of ``owner``: Numba releases a variable after its last use, so
+    the arrays borrowed from ``owner`` stay valid up to this call."""
+    def codegen(context, builder, sig, args):
+        return context.get_dummy_value()
+
+    return types.none(owner), codegen
+
+
+@intrinsic
+def _borrowed(typingctx, arr):
+    """``arr`` without its reference count (a null NRT meminfo): its views then need no
+    atomic increment and decrement each (one per slice of the window loop: 20 % of the
+    kernel's time, measured with perf). Only while something else holds ``arr``: the
+    caller, for the kernel's arguments; :func:`_keep_alive`, for its scratch."""
+    if not isinstance(arr, types.Array):
+        return None
+
+    def codegen(context, builder, sig, args):
+        src = context.make_array(sig.args[0])(context, builder, args[0])
+        out = context.make_array(sig.return_type)(context, builder)
+        populate_array(out, data=src.data, shape=src.shape, strides=src.strides,
+                       itemsize=src.itemsize, meminfo=None)
+        return out._getvalue()
+
+    return arr(arr), codegen
+
+
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
+def _load_line(block, block16, k, li, line):
+    """Frame ``k`` of line ``li`` into ``line`` as float32 (int16 converted here)."""
+    n = line.size
+    if block16.shape[0] > 0:
+        r16 = block16[k, li]
+        for i in range(n):
+            line[i] = np.float32(r16[i])
+    else:
+        r32 = block[k, li]
+        for i in range(n):
+            line[i] = r32[i]
+
+
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
+def _track_window(cfg, ws, pline, line, table, s, c_prior, above, above_ok, j):
+    """Search and refine window ``j`` (start ``s`` in the pre-frame line ``pline``) in the
+    post-frame ``line``, the full search centred on ``c_prior``: writes ws.shift[j], ws.rho[j], ws.pend[j] and ORs into ws.flags[j]; returns
+    (estimate the window below is guided by, whether it may be)."""
+    w = cfg.window
+    n = line.size
+    a0, buf, eb = ws.a0, ws.buf, ws.eb
+    tab_half = (table.shape[1] - 1) // 2
+    ea, raw = _prepare(pline, s, w, a0)
+    lmin = -s
+    lmax = n - w - s
+    if ea <= 1e-10 * raw or raw <= 0.0:
+        ws.shift[j] = c_prior
+        ws.rho[j] = 0.0
+        ws.flags[j] |= FLAG_ZERO_VARIANCE
+        return above, False
+    flag = 0
+    # guided: window above's estimate +- guided_half, no widening; otherwise (and as
+    # recovery when the guided peak is weak or on its edge) the full search centred on
+    # the temporal prior, widened while needed
+    guided_now = cfg.guided_half > 0 and above_ok
+    for attempt in range(2):
+        if guided_now:
+            c = min(max(int(round(above)), lmin), lmax)
+            h0, h1, widen = cfg.guided_half, cfg.guided_half, -1.0
+        else:
+            c = min(max(int(round(c_prior)), lmin), lmax)
+            h0, h1, widen = cfg.half, cfg.max_half, cfg.min_rho
+        bi, best, f2, blo, bhi = _search(a0, ea, line, s, w, c, h0, h1, lmin, lmax, buf,
+                                         widen, eb)
+        if guided_now and (best < cfg.recovery_rho or f2 != 0):
+            guided_now = False
+            flag |= FLAG_RECOVERED
+            continue
+        flag |= f2
+        break
+    if best <= 0.0:
+        # every candidate is constant (or anti-correlated): no usable match
+        ws.shift[j] = c_prior
+        ws.rho[j] = 0.0
+        ws.flags[j] |= flag | FLAG_ZERO_VARIANCE
+        return above, False
+    # refine the integer peak; a peak straddling two lags can lose the integer argmax to
+    # a side lobe one RF period away, so every other local maximum within RIVAL of the
+    # best integer value is refined too, and the highest interpolated peak wins
+    top = best
+    cand = bi
+    if (cfg.estimator == SINC and bi - tab_half >= lmin and bi + tab_half <= lmax
+            and not _has_rival(buf, blo, bhi, cand, top)):
+        # the usual case, refined after the line's search (_finish_sinc); the window
+        # below is guided by the integer peak
+        _taps(a0, ea, line, s, w, buf, blo, bhi, bi, tab_half, ws.taps[j])
+        ws.pend[j] = True
+        ws.shift[j] = bi
+        ws.rho[j] = best
+        ws.flags[j] |= flag
+        return bi, best >= cfg.recovery_rho
+    frac, peak, f3 = 0.0, -2.0, 0
+    for lag in range(blo - 1, bhi):
+        if lag >= blo:
+            if cfg.estimator == NONE:
+                break
+            r = buf[lag - blo]
+            if not (lag != cand and lag > blo and r > top - RIVAL
+                    and r >= buf[lag - blo - 1] and r >= buf[lag - blo + 1]):
+                continue
+        else:
+            lag = cand          # first pass: the integer peak itself
+            r = top
+        fr2, pk2, f4 = _refine(a0, ea, line, s, w, buf, blo, bhi, lag, r, lmin, lmax,
+                               cfg.estimator, table, ws.vals)
+        if pk2 > peak:
+            bi, frac, peak, f3 = lag, fr2, pk2, f4
+    ws.shift[j] = bi + frac
+    ws.rho[j] = peak
+    ws.flags[j] |= flag | f3
+    return bi + frac, peak >= cfg.recovery_rho
+
+
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
+def _finish_sinc(ws, table):
+    """The deferred band-limited refinements: independent of each other, so their
+    dependency chains (a division, a table row, a square root) overlap."""
+    for j in range(ws.shift.size):
+        if ws.pend[j]:
+            frac, peak = _sinc_peak(table, ws.taps[j], ws.rho[j])
+            ws.shift[j] += frac
+            ws.rho[j] = peak
+
+
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
+def _flag_outliers(cfg, ws, fallback):
+    """Quality flags into ws.bad (replacing flagged estimates from ``fallback`` and their
+    neighbours when ``cfg.replace``).
+
+    Flagged: no variance, peak on the edge, low correlation (each a failure of the window
+    itself), or a break of continuity: further than ``jump`` from the median of the up
+    to two neighbours each side that did not fail themselves. A failed neighbour is no
+    reference: with it in the median, two failed windows side by side flagged the good
+    ones next to them as well. So the continuity test runs twice: against the neighbours
+    that passed the window's own tests, then a window it flagged is cleared if it agrees
+    with the neighbours that passed every test (this only clears flags, so it cannot
+    spread them)."""
+    shift, flags, hard, bad, jumped = ws.shift, ws.flags, ws.hard, ws.bad, ws.jumped
+    n_win = shift.size
+    any_bad = False
+    for j in range(n_win):
+        hard[j] = ((flags[j] & (FLAG_ZERO_VARIANCE | FLAG_EDGE)) != 0
+                   or ws.rho[j] < cfg.min_rho)
+    for j in range(n_win):
+        b = hard[j]
+        if not b and n_win > 1:
+            med, n_ref = _median_neighbours(shift, hard, j, n_win)
+            b = n_ref > 0 and abs(shift[j] - med) > cfg.jump
+        bad[j] = b
+    for j in range(n_win):
+        b = bad[j]
+        if b and not hard[j]:
+            med, n_ref = _median_neighbours(shift, bad, j, n_win)
+            b = n_ref == 0 or abs(shift[j] - med) > cfg.jump
+        jumped[j] = b
+        any_bad = any_bad or b
+    for j in range(n_win):
+        bad[j] = jumped[j]
+    if cfg.replace and any_bad:
+        _replace(shift, bad, fallback)
+
+
+@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
+def _store(cfg, ws, total, prior, disp_out, rho_out, outlier_out, replaced_out, counts,
+           k, li):
+    """The line's estimates into the state and the outputs of frame ``k``; the counts
+    (in registers, added once per line and frame)."""
+    n_rec = n_exp = n_edge = n_zero = n_bad = 0
+    n_win = ws.shift.size
+    for j in range(n_win):
+        if cfg.accumulate:
+            total[li, j] += ws.shift[j]
+        else:
+            total[li, j] = ws.shift[j]
+        prior[li, j] = ws.shift[j]
+        disp_out[k, li, j] = np.float32(total[li, j] * cfg.axial_step_m)
+        rho_out[k, li, j] = np.float32(ws.rho[j])
+        outlier_out[k, li, j] = ws.bad[j]
+        replaced_out[k, li, j] = cfg.replace and ws.bad[j]
+        f = ws.flags[j]
+        n_rec += (f & FLAG_RECOVERED) != 0
+        n_exp += (f & FLAG_EXPANDED) != 0
+        n_edge += (f & FLAG_EDGE) != 0
+        n_zero += (f & FLAG_ZERO_VARIANCE) != 0
+        n_bad += ws.bad[j]
+    counts[li, 0] += n_win
+    counts[li, 1] += n_rec
+    counts[li, 2] += n_exp
+    counts[li, 3] += n_edge
+    counts[li, 4] += n_zero
+    counts[li, 5] += n_bad
+
+
+# error_model "numpy": a float division by zero gives inf or nan instead of raising
+# (no test per division, as in Numba's parallel loop bodies, where this kernel ran
+# before); every division here is guarded or by a non-zero count.
+@nb.njit(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy")
+def track_lines(cfg, prev, block, block16, ref, base, total, prior, table, disp_out,
+                rho_out, outlier_out, replaced_out, counts, next_line):
+    """Track lines through a block of frames, taking the next untracked line from the
+    shared counter ``next_line`` (int64[1], atomically incremented) until none is left;
+    run by each of the threads of :func:`track_block`.
+
+    cfg : TrackSettings.
     prev : (lines, samples) float32, the frame before the block's first.
     block, block16 : (frames, lines, samples) float32 and int16: the block, in whichever
         of the two has frames (the other is empty; int16 samples are converted line by
         line here, so the block is never converted whole). Tracked in order: frame k from
-        frame k - 1 (``prev`` for k = 0) when ``accumulate``, else from ``ref`` (frame 0).
+        frame k - 1 (``prev`` for k = 0) when ``cfg.accumulate``, else from ``ref``
+        (frame 0).
     ref : (lines, samples) float32, frame 0.
     base : (windows,) int64 window starts in frame 0.
     total : (lines, windows) float64, displacement from frame 0 in samples (updated).
     prior : (lines, windows) float64, the last estimate of each window, on which the full
-        search is centred (updated): the frame-to-frame increment when ``accumulate``
+        search is centred (updated): the frame-to-frame increment when accumulating
         (windows then start at base + rint(total) in the previous frame), else the total.
-    guided_half : lags either side of the window above's estimate; 0 = full search only.
-    Outputs (frames, lines, windows): disp_out (total x dz, float32 metres), rho_out (peak
-    NCC), outlier_out, replaced_out (bool); counts (lines, 6) int64 accumulates COUNTS.
-    n_threads : the number of Numba threads (``numba.get_num_threads()``; read outside,
-        since reading it here would keep the kernel out of the on-disk cache).
-    Lines are independent, so each thread tracks whole lines through the block (one
-    fork and join per block, not per frame), taking the next untracked line when it has
-    finished one.
+    table : the sinc table (:func:`sinc_table`).
+    Outputs (frames, lines, windows): disp_out (total x axial step, float32 metres),
+    rho_out (peak NCC), outlier_out, replaced_out (bool); counts (lines, 6) int64
+    accumulates COUNTS.
     """
+    # every array borrowed (the caller holds them): views without reference counting
+    prev, block, block16, ref = (_borrowed(prev), _borrowed(block), _borrowed(block16),
+                                 _borrowed(ref))
+    base, total, prior, table = _borrowed(base), _borrowed(total), _borrowed(prior), \
+        _borrowed(table)
+    disp_out, rho_out = _borrowed(disp_out), _borrowed(rho_out)
+    outlier_out, replaced_out = _borrowed(outlier_out), _borrowed(replaced_out)
+    counts, next_line = _borrowed(counts), _borrowed(next_line)
     use16 = block16.shape[0] > 0
     n_frames = block16.shape[0] if use16 else block.shape[0]
     n_lines, n = prev.shape
     n_win = base.size
-    tab_half = (table.shape[1] - 1) // 2
+    scratch = _workspace(cfg, n, n_win, table.shape[1])
+    ws = _borrowed_workspace(scratch)
+    w = cfg.window
     pf_share = (n + n_win - 1) // n_win              # samples prefetched per window
     pf_stride = 32 if use16 else 16                  # samples per 64-byte cache line
-    # lines are handed out one at a time from a shared counter, so a thread slowed
-    # by other work (the reader thread, another process) takes fewer of them: a
-    # dynamic schedule inside the static one-iteration-per-thread parallel loop
-    n_workers = max(1, min(n_threads, n_lines))
-    # (np.empty and a store: in a parallel function np.zeros is a parallel loop of its
-    # own, one more fork and join per call)
-    next_line = np.empty(1, np.int64)
-    next_line[0] = 0
-    for _worker in nb.prange(n_workers):
-        a0 = np.empty(w, np.float32)
-        # the line's pre and post frames, in float32 (swapped from frame to frame)
-        pline = np.empty(n, np.float32)
-        line = np.empty(n, np.float32)
-        buf = np.empty(2 * max_half + 2 + LAG_BLOCK, np.float64)
-        eb = np.empty(2 * (2 * max_half + 2 + LAG_BLOCK), np.float64)
-        vals = np.empty(table.shape[1], np.float64)
-        taps = np.empty((n_win, table.shape[1]), np.float64)
-        pend = np.zeros(n_win, np.bool_)
-        no16 = np.empty(0, np.int16)
-        no32 = np.empty(0, np.float32)
-        shift = np.empty(n_win)
-        rho = np.empty(n_win)
-        flags = np.zeros(n_win, np.uint8)
-        bad = np.zeros(n_win, np.bool_)
-        jumped = np.zeros(n_win, np.bool_)
-        hard = np.zeros(n_win, np.bool_)
-        while True:
-            li = _fetch_add(next_line, 1)
-            if li >= n_lines:
-                break
-            src = prev[li] if accumulate else ref[li]
-            for i in range(n):
-                pline[i] = src[i]
-            for k in range(n_frames):
-                if k > 0 and accumulate:
-                    pline, line = line, pline
-                if use16:
-                    r16 = block16[k, li]
-                    for i in range(n):
-                        line[i] = np.float32(r16[i])
+    no16 = np.empty(0, np.int16)
+    no32 = np.empty(0, np.float32)
+    # the line's pre and post frames, in float32 (swapped from frame to frame)
+    pline, line = ws.pline, ws.line
+    while True:
+        li = _fetch_add(next_line, 1)
+        if li >= n_lines:
+            break
+        src = prev[li] if cfg.accumulate else ref[li]
+        for i in range(n):
+            pline[i] = src[i]
+        for k in range(n_frames):
+            if k > 0 and cfg.accumulate:
+                pline, line = line, pline
+            _load_line(block, block16, k, li, line)
+            # the line of the next frame is brought into the cache while this one is
+            # tracked, a share of it per window (its copy above then finds it there)
+            kn = min(k + 1, n_frames - 1)
+            nx16 = block16[kn, li] if use16 else no16
+            nx32 = no32 if use16 else block[kn, li]
+            pf = k + 1 < n_frames
+            ws.flags[:] = 0
+            ws.pend[:] = False
+            above_ok = False
+            above = 0.0
+            for j in range(n_win):
+                if pf:
+                    for q in range(j * pf_share, min((j + 1) * pf_share, n), pf_stride):
+                        if use16:
+                            _prefetch(nx16, q)
+                        else:
+                            _prefetch(nx32, q)
+                if cfg.accumulate:
+                    pos = base[j] + int(round(total[li, j]))
+                    s = min(max(pos, 0), n - w)
+                    if s != pos:
+                        ws.flags[j] = FLAG_EDGE      # the window's tissue has left the line
                 else:
-                    r32 = block[k, li]
-                    for i in range(n):
-                        line[i] = r32[i]
-                # the line of the next frame is brought into the cache while this one is
-                # tracked, a share of it per window (its copy above then finds it there)
-                kn = min(k + 1, n_frames - 1)
-                nx16 = block16[kn, li] if use16 else no16
-                nx32 = no32 if use16 else block[kn, li]
-                pf = k + 1 < n_frames
-                flags[:] = 0
-                pend[:] = False
-                above_ok = False
-                above = 0.0
-                for j in range(n_win):
-                    if pf:
-                        for q in range(j * pf_share, min((j + 1) * pf_share, n), pf_stride):
-                            if use16:
-                                _prefetch(nx16, q)
-                            else:
-                                _prefetch(nx32, q)
-                    if accumulate:
-                        pos = base[j] + int(round(total[li, j]))
-                        s = min(max(pos, 0), n - w)
-                        if s != pos:
-                            flags[j] = FLAG_EDGE      # the window's tissue has left the line
-                    else:
-                        s = base[j]
-                    ea, raw = _prepare(pline, s, w, a0)
-                    lmin = -s
-                    lmax = n - w - s
-                    if ea <= 1e-10 * raw or raw <= 0.0:
-                        shift[j] = prior[li, j]
-                        rho[j] = 0.0
-                        flags[j] |= FLAG_ZERO_VARIANCE
-                        above_ok = False
-                        continue
-                    flag = 0
-                    # guided: window above's estimate +- guided_half, no widening; otherwise (and
-                    # as recovery when the guided peak is weak or on its edge) the full search
-                    # centred on the temporal prior, widened while needed
-                    guided_now = guided_half > 0 and above_ok
-                    for attempt in range(2):
-                        if guided_now:
-                            c = min(max(int(round(above)), lmin), lmax)
-                            h0, h1, widen = guided_half, guided_half, -1.0
-                        else:
-                            c = min(max(int(round(prior[li, j])), lmin), lmax)
-                            h0, h1, widen = half, max_half, min_rho
-                        bi, best, f2, blo, bhi = _search(a0, ea, line, s, w, c, h0, h1, lmin, lmax,
-                                                         buf, widen, eb)
-                        if guided_now and (best < recover_rho or f2 != 0):
-                            guided_now = False
-                            flag |= FLAG_RECOVERED
-                            continue
-                        flag |= f2
-                        break
-                    if best <= 0.0:
-                        # every candidate is constant (or anti-correlated): no usable match
-                        shift[j] = prior[li, j]
-                        rho[j] = 0.0
-                        flags[j] |= flag | FLAG_ZERO_VARIANCE
-                        above_ok = False
-                        continue
-                    # refine the integer peak; a peak straddling two lags can lose the integer
-                    # argmax to a side lobe one RF period away, so every other local maximum
-                    # within RIVAL of the best integer value is refined too, and the highest
-                    # interpolated peak wins
-                    top = best
-                    cand = bi
-                    if (estimator == SINC and bi - tab_half >= lmin and bi + tab_half <= lmax
-                            and not _has_rival(buf, blo, bhi, cand, top)):
-                        # the usual case, refined after the line's search (below); the
-                        # window below is guided by the integer peak
-                        _taps(a0, ea, line, s, w, buf, blo, bhi, bi, tab_half, taps[j])
-                        pend[j] = True
-                        shift[j] = bi
-                        rho[j] = best
-                        flags[j] |= flag
-                        above = bi
-                        above_ok = best >= recover_rho
-                        continue
-                    frac, peak, f3 = 0.0, -2.0, 0
-                    for lag in range(blo - 1, bhi):
-                        if lag >= blo:
-                            if estimator == NONE:
-                                break
-                            r = buf[lag - blo]
-                            if not (lag != cand and lag > blo and r > top - RIVAL
-                                    and r >= buf[lag - blo - 1] and r >= buf[lag - blo + 1]):
-                                continue
-                        else:
-                            lag = cand          # first pass: the integer peak itself
-                            r = top
-                        fr2, pk2, f4 = _refine(a0, ea, line, s, w, buf, blo, bhi, lag, r, lmin,
-                                               lmax, estimator, table, vals)
-                        if pk2 > peak:
-                            bi, frac, peak, f3 = lag, fr2, pk2, f4
-                    best = peak
-                    shift[j] = bi + frac
-                    rho[j] = best
-                    flags[j] |= flag | f3
-                    above = bi + frac
-                    above_ok = best >= recover_rho
-                # the deferred band-limited refinements: independent of each other, so their
-                # dependency chains (a division, a table row, a square root) overlap
-                for j in range(n_win):
-                    if pend[j]:
-                        frac, peak = _sinc_peak(table, taps[j], rho[j])
-                        shift[j] += frac
-                        rho[j] = peak
-                # quality: no variance, peak on the edge, low correlation (each a failure of
-                # the window itself), or a break of continuity: further than ``jump`` from the
-                # median of the up to two neighbours each side that did not fail themselves. A
-                # failed neighbour is no reference: with it in the median, two failed windows
-                # side by side flagged the good ones next to them as well. So the continuity
-                # test runs twice: against the neighbours that passed the window's own tests,
-                # then a window it flagged is cleared if it agrees with the neighbours that
-                # passed every test (this only clears flags, so it cannot spread them).
-                any_bad = False
-                for j in range(n_win):
-                    hard[j] = ((flags[j] & (FLAG_ZERO_VARIANCE | FLAG_EDGE)) != 0
-                               or rho[j] < min_rho)
-                for j in range(n_win):
-                    b = hard[j]
-                    if not b and n_win > 1:
-                        med, n_ref = _median_neighbours(shift, hard, j, n_win)
-                        b = n_ref > 0 and abs(shift[j] - med) > jump
-                    bad[j] = b
-                for j in range(n_win):
-                    b = bad[j]
-                    if b and not hard[j]:
-                        med, n_ref = _median_neighbours(shift, bad, j, n_win)
-                        b = n_ref == 0 or abs(shift[j] - med) > jump
-                    jumped[j] = b
-                    any_bad = any_bad or b
-                for j in range(n_win):
-                    bad[j] = jumped[j]
-                if replace and any_bad:
-                    _replace(shift, bad, prior[li])
-                n_rec = n_exp = n_edge = n_zero = n_bad = 0
-                for j in range(n_win):
-                    if accumulate:
-                        total[li, j] += shift[j]
-                    else:
-                        total[li, j] = shift[j]
-                    prior[li, j] = shift[j]
-                    disp_out[k, li, j] = np.float32(total[li, j] * dz)
-                    rho_out[k, li, j] = np.float32(rho[j])
-                    outlier_out[k, li, j] = bad[j]
-                    replaced_out[k, li, j] = replace and bad[j]
-                    f = flags[j]
-                    n_rec += (f & FLAG_RECOVERED) != 0
-                    n_exp += (f & FLAG_EXPANDED) != 0
-                    n_edge += (f & FLAG_EDGE) != 0
-                    n_zero += (f & FLAG_ZERO_VARIANCE) != 0
-                    n_bad += bad[j]
-                # counted in registers, added once per line and frame
-                counts[li, 0] += n_win
-                counts[li, 1] += n_rec
-                counts[li, 2] += n_exp
-                counts[li, 3] += n_edge
-                counts[li, 4] += n_zero
-                counts[li, 5] += n_bad
+                    s = base[j]
+                above, above_ok = _track_window(cfg, ws, pline, line, table, s,
+                                                prior[li, j], above, above_ok, j)
+            _finish_sinc(ws, table)
+            _flag_outliers(cfg, ws, prior[li])
+            _store(cfg, ws, total, prior, disp_out, rho_out, outlier_out, replaced_out,
+                   counts, k, li)
+    _keep_alive(scratch)
+
+
+_POOL_LOCK = threading.Lock()
+_POOL: list = []        # [ThreadPoolExecutor], grown on demand
+
+
+def _pool(n_workers: int) -> concurrent.futures.ThreadPoolExecutor:
+    """A thread pool of at least ``n_workers`` threads (kept for later calls)."""
+    with _POOL_LOCK:
+        if not _POOL or _POOL[0]._max_workers < n_workers:
+            if _POOL:
+                _POOL.pop().shutdown(wait=False)
+            _POOL.append(concurrent.futures.ThreadPoolExecutor(
+                n_workers, thread_name_prefix="vibroelasto-track"))
+        return _POOL[0]
+
+
+def track_block(settings: TrackSettings, n_threads: int, *, prev, block, block16, ref,
+                base, total, prior, table, disp_out, rho_out, outlier_out, replaced_out,
+                counts) -> None:
+    """Track every window of every line through a block of frames (the arguments of
+    :func:`track_lines`) on ``n_threads`` threads (at most one per line).
+
+    Lines are independent: each thread takes the next untracked line from a shared
+    counter and tracks it through the block (one start and join per block, not per
+    frame), so a thread slowed by other work (the reader thread, another process) takes
+    fewer lines. The kernel runs without the GIL; the calling thread is one of the
+    threads.
+    """
+    n_workers = max(1, min(n_threads, prev.shape[0]))
+    arrays = dict(prev=prev, block=block, block16=block16, ref=ref, base=base, total=total,
+                  prior=prior, table=table, disp_out=disp_out, rho_out=rho_out,
+                  outlier_out=outlier_out, replaced_out=replaced_out, counts=counts,
+                  next_line=np.zeros(1, np.int64))
+    others = []
+    if n_workers > 1:
+        pool = _pool(n_workers - 1)
+        others = [pool.submit(track_lines, settings, **arrays) for _ in range(n_workers - 1)]
+    try:
+        track_lines(settings, **arrays)
+    finally:
+        for f in others:
+            f.result()
 
 
 def warm_up() -> None:
     """Call the kernel once on tiny arrays (compiles, or loads the on-disk cache)."""
     pre = np.zeros((1, 32), np.float32)
     pre[0, ::3] = 1.0
-    base = np.zeros(1, np.int64)
-    z = np.zeros((1, 1))
+    cfg = TrackSettings(window=8, half=2, max_half=4, guided_half=1, recovery_rho=0.5,
+                        min_rho=0.5, jump=1.0, axial_step_m=1.0, estimator=SINC,
+                        accumulate=True, replace=False)
     f32 = np.empty((1, 1, 1), np.float32)
     b = np.empty((1, 1, 1), np.bool_)
-    track_block(pre, pre[None], np.empty((0, 1, 32), np.int16), pre, base, z.copy(),
-                z.copy(), True, 8, 2, 4, 1, 0.5, SINC, sinc_table(), 0.5, 1.0, False, 1.0,
-                f32, f32.copy(), b, b.copy(), np.zeros((1, len(COUNTS)), np.int64), 1)
+    track_block(cfg, 1, prev=pre, block=pre[None], block16=np.empty((0, 1, 32), np.int16),
+                ref=pre, base=np.zeros(1, np.int64), total=np.zeros((1, 1)),
+                prior=np.zeros((1, 1)), table=sinc_table(), disp_out=f32,
+                rho_out=f32.copy(), outlier_out=b, replaced_out=b.copy(),
+                counts=np.zeros((1, len(COUNTS)), np.int64))

@@ -4,7 +4,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from vibroelasto.tracking._kernels import ESTIMATORS, SINC_HALF
+from vibroelasto.tracking._kernels import ESTIMATORS, SINC_HALF, TrackSettings
 
 MODES = ("accumulate", "reference")
 #: Samples left free at each end of a line (the band-limited estimator's half-width + 1).
@@ -114,6 +114,17 @@ class SampleGrid:
     guided_half: int          # 0 when the guided search is off
     jump: float               # samples
     axial_step_m: float
+
+    def kernel_settings(self, params: TrackingParams) -> TrackSettings:
+        """The tracking kernel's scalars for this grid and ``params``, each of the type
+        its field states (so that every tracker uses the one compiled kernel)."""
+        return TrackSettings(
+            window=int(self.window), half=int(self.half), max_half=int(self.max_half),
+            guided_half=int(self.guided_half),
+            recovery_rho=float(params.recovery_correlation),
+            min_rho=float(params.min_correlation), jump=float(self.jump),
+            axial_step_m=float(self.axial_step_m), estimator=int(ESTIMATORS[params.subsample]),
+            accumulate=params.mode == "accumulate", replace=bool(params.replace_outliers))
 
 
 def sample_grid(params: TrackingParams, n_samples: int, *, fs_hz: float,

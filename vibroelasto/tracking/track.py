@@ -35,7 +35,7 @@ class FrameTracker:
         self.n_lines, self.n_samples = n_lines, n_samples
         self.total = np.zeros(shape)          # samples, from frame 0
         self.prior = np.zeros(shape)          # last estimate: centre of the next search
-        self.estimator = K.ESTIMATORS[params.subsample]
+        self._settings = self.grid.kernel_settings(params)
         self._counts = np.zeros((n_lines, len(K.COUNTS)), np.int64)
         self.prev = None
         self.ref = None
@@ -68,23 +68,15 @@ class FrameTracker:
         """Track the frames of ``block`` (n, n_lines, n_samples), the next ones in order,
         into the given (n, n_lines, n_windows) arrays. int16 blocks are converted line by
         line inside the kernel; other types are converted to float32 first."""
-        p, g = self.params, self.grid
         block16, block = _kernel_blocks(block, self.shape[0], self.n_samples)
         if len(block) == 0 and len(block16) == 0:
             return
-        # one iteration of the kernel's parallel loop per thread (each then takes lines
-        # from a shared counter), whatever chunk size the caller's Numba code has set
-        old = numba.set_parallel_chunksize(0)
-        try:
-            K.track_block(self.prev, block, block16, self.ref, g.starts, self.total, self.prior,
-                          p.mode == "accumulate", g.window, g.half, g.max_half,
-                          g.guided_half, float(p.recovery_correlation), self.estimator,
-                          _TABLE, float(p.min_correlation), float(g.jump),
-                          bool(p.replace_outliers), float(g.axial_step_m), disp_out,
-                          rho_out, outlier_out, replaced_out, self._counts,
-                          numba.get_num_threads())
-        finally:
-            numba.set_parallel_chunksize(old)
+        # as many kernel threads as Numba threads (numba.set_num_threads)
+        K.track_block(self._settings, numba.get_num_threads(), prev=self.prev,
+                      block=block, block16=block16, ref=self.ref, base=self.grid.starts,
+                      total=self.total, prior=self.prior, table=_TABLE, disp_out=disp_out,
+                      rho_out=rho_out, outlier_out=outlier_out, replaced_out=replaced_out,
+                      counts=self._counts)
         last = block16[-1] if len(block16) else block[-1]
         self.prev = np.array(last, np.float32)
 
