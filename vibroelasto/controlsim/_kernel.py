@@ -110,7 +110,10 @@ def run(force, m_sub, h, pars, mode, has_act, has_lp, has_hp, gain, delay, kp_ar
     n = force.shape[0]
     x = np.zeros(7)
     if x0 is not None:
-        x[:] = x0
+        # element by element: a slice assignment compiles numpy's broadcasting with its
+        # error message (2 of the kernel's 4 s of compilation)
+        for c in range(7):
+            x[c] = x0[c]
     xs = np.zeros(7)
     k1 = np.zeros(7)
     k2 = np.zeros(7)
