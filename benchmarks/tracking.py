@@ -2,6 +2,7 @@
 same process.
 
     .venv/bin/python benchmarks/tracking.py [--quick] [--skip-e2e] [--figure PNG]
+    .venv/bin/python benchmarks/tracking.py --only e2e --against ../baseline --rounds 4
 
 Speed: frame pairs per second for frames of 128 lines x 2048 samples (float32), 64-sample
 windows at 50 % overlap, full search +-16 samples and guided search +-3, beside a plain
@@ -9,6 +10,10 @@ vectorized numpy implementation (one einsum over a strided view, cumulative-sum 
 and OpenCV matchTemplate run per window. Warm-up (numba compilation) is excluded.
 End to end: the ``vibroelasto track`` command on a 1000-frame 128 x 2048 int16 file, its
 own tracking time (start-up excluded) and the peak resident memory of its process.
+Before and after: ``--against DIR`` measures the speed (and end to end) of this checkout
+and of the checkout DIR (e.g. a worktree of the revision before a change), each round in
+fresh processes, alternating (this, DIR, this, DIR, ...): on a shared machine the two
+then see the same load; best and median over the rounds are printed for each.
 Accuracy: the bias of each sub-sample estimator over fractional shifts 0..1 sample, and
 the jitter against the Walker-Trahey bound.
 """
@@ -26,7 +31,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+# the checkout whose package is measured (``--against`` runs this script on another one)
+PACKAGE = Path(os.environ.get("VIBROELASTO_BENCH_PACKAGE", ROOT)).resolve()
+sys.path.insert(0, str(PACKAGE))
 
 from tests.tracking.speckle import (BANDWIDTH, C_M_S, F0_HZ, FS_HZ,  # noqa: E402
                                     WarpedSpeckle, shifted_pair)
@@ -211,7 +218,8 @@ def end_to_end(args, res, base):
 
 
 def _run(cmd):
-    proc = subprocess.run(cmd, capture_output=True)
+    proc = subprocess.run(cmd, capture_output=True,
+                          env=dict(os.environ, PYTHONPATH=str(PACKAGE)))
     if proc.returncode:
         raise RuntimeError(proc.stderr.decode())
     return proc.stdout.decode()
@@ -289,6 +297,58 @@ def jitter(args):
                   f"{100 * false.mean():.2f} %")
 
 
+def speed_json(args):
+    """One round of :func:`against`: the in-memory rates (and one end-to-end run per
+    search mode unless ``--skip-e2e``) of this process's package, as JSON on stdout."""
+    frames = moving_frames(PERIOD, np.random.default_rng(0))
+    short = 1.0 if args.quick else 3.0
+    res = {name: rate_blocks(tracker_fn(guided, frames), 16, short)
+           for name, guided in (("full", False), ("guided", True))}
+    # the numpy baseline: the same in both checkouts, so it shows the load of the round
+    res["numpy"] = rate(lambda a, b: numpy_pair(a, b, 16), frames, short, group=3)
+    if not args.skip_e2e:
+        import contextlib
+        import io
+
+        args.e2e_runs = 1
+        with contextlib.redirect_stdout(io.StringIO()):
+            end_to_end(args, res, frames)
+    print(json.dumps(res))
+
+
+def against(args):
+    """This checkout and ``args.against``, alternating round by round (fresh processes)."""
+    roots = {"this": PACKAGE, "against": Path(args.against).resolve()}
+    runs = {k: [] for k in roots}
+    for r in range(args.rounds):
+        for label, root in roots.items():
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--speed-json"]
+            cmd += ["--quick"] * args.quick + ["--skip-e2e"] * (
+                args.skip_e2e or args.only == "speed")
+            cmd += ["--tmp", args.tmp] if args.tmp else []
+            env = dict(os.environ, VIBROELASTO_BENCH_PACKAGE=str(root))
+            out = subprocess.run(cmd, capture_output=True, env=env)
+            if out.returncode:
+                raise RuntimeError(out.stderr.decode())
+            runs[label].append(json.loads(out.stdout.decode().splitlines()[-1]))
+            print(f"  round {r + 1} {label:7s} " + ", ".join(
+                f"{k} {v[0] if isinstance(v, list) else v:.0f}"
+                for k, v in runs[label][-1].items() if not k.endswith("rss_mb")), flush=True)
+    print(f"frame pairs/s over {args.rounds} alternating rounds, best (median); in memory: "
+          "per round the best and median group (load average "
+          f"{os.getloadavg()[0]:.2f} at the end):")
+    for label, root in roots.items():
+        parts = []
+        for key in ("guided", "full", "e2e_guided", "e2e_full", "numpy"):
+            if key not in runs[label][0]:
+                continue
+            v = [r[key] for r in runs[label]]
+            best = max(x[0] if isinstance(x, list) else x for x in v)
+            med = float(np.median([x[1] if isinstance(x, list) else x for x in v]))
+            parts.append(f"{key} {best:.0f} ({med:.0f})")
+        print(f"  {label:7s} {root}: " + ", ".join(parts))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer frames, for a smoke run")
@@ -298,8 +358,17 @@ def main():
     ap.add_argument("--tmp", default=None, help="folder for the temporary RF file")
     ap.add_argument("--e2e-runs", type=int, default=3,
                     help="runs of the command per search mode (best and median printed)")
+    ap.add_argument("--against", metavar="DIR",
+                    help="also measure the checkout DIR, alternating with this one "
+                         "(speed, and end to end unless --skip-e2e or --only speed)")
+    ap.add_argument("--rounds", type=int, default=4, help="alternating rounds of --against")
+    ap.add_argument("--speed-json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     K.warm_up()
+    if args.speed_json:
+        return speed_json(args)
+    if args.against:
+        return against(args)
     res = {}
     if args.only in (None, "speed", "e2e"):
         frames = moving_frames(PERIOD, np.random.default_rng(0))
