@@ -836,18 +836,18 @@ def track_lines(cfg, prev, block, block16, ref, base, total, prior, table, disp_
 
 
 _POOL_LOCK = threading.Lock()
-_POOL: list = []        # [ThreadPoolExecutor], grown on demand
+_POOL: list = []        # [(threads, ThreadPoolExecutor)], grown on demand
 
 
 def _pool(n_workers: int) -> concurrent.futures.ThreadPoolExecutor:
     """A thread pool of at least ``n_workers`` threads (kept for later calls)."""
     with _POOL_LOCK:
-        if not _POOL or _POOL[0]._max_workers < n_workers:
+        if not _POOL or _POOL[0][0] < n_workers:
             if _POOL:
-                _POOL.pop().shutdown(wait=False)
-            _POOL.append(concurrent.futures.ThreadPoolExecutor(
-                n_workers, thread_name_prefix="vibroelasto-track"))
-        return _POOL[0]
+                _POOL.pop()[1].shutdown(wait=False)
+            _POOL.append((n_workers, concurrent.futures.ThreadPoolExecutor(
+                n_workers, thread_name_prefix="vibroelasto-track")))
+        return _POOL[0][1]
 
 
 def track_block(settings: TrackSettings, n_threads: int, *, prev, block, block16, ref,
