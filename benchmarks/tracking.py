@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = Path(os.environ.get("VIBROELASTO_BENCH_PACKAGE", ROOT)).resolve()
 sys.path.insert(0, str(PACKAGE))
 
-from tests.tracking.speckle import (BANDWIDTH, C_M_S, F0_HZ, FS_HZ,  # noqa: E402
+from tests.tracking.speckle import (GEOMETRY, BANDWIDTH, C_M_S, F0_HZ, FS_HZ,  # noqa: E402
                                     WarpedSpeckle, shifted_pair)
 from vibroelasto.tracking import TrackingParams, track  # noqa: E402
 from vibroelasto.tracking import _kernels as K  # noqa: E402
@@ -123,7 +123,7 @@ def tracker_fn(guided, frames, block=16):
     the streaming tracker does (one kernel call per block of frames)."""
     p = TrackingParams(window_m=W * DZ, overlap=0.5, search_m=16 * DZ, guided=guided,
                        guided_m=3 * DZ)
-    t = FrameTracker(p, frames.shape[1], frames.shape[2], fs_hz=FS_HZ, c_m_per_s=C_M_S)
+    t = FrameTracker(p, frames.shape[1], frames.shape[2], **GEOMETRY)
     t.start(frames[0])
     out = t.new_outputs(block)
     idx = {"i": 1}
@@ -236,7 +236,7 @@ def bias(args, figure):
         curves[est] = []
         for d in shifts:
             a, b = shifted_pair((n_lines, N_SAMPLES), d, np.random.default_rng(rng.integers(1 << 30)))
-            r = track(np.stack([a, b]).astype(np.float32), fs_hz=FS_HZ, c_m_per_s=C_M_S, params=p)
+            r = track(np.stack([a, b]).astype(np.float32), **GEOMETRY, params=p)
             curves[est].append(float((r.displacement_m[1, :, 2:-2] / DZ - d).mean()))
     print(f"bias (mean error, samples) over {len(shifts)} shifts, 5 MHz, 60 % bandwidth, 40 MHz:")
     for est, c in curves.items():
@@ -282,7 +282,7 @@ def jitter(args):
         d = rng.uniform(0, 1, n_lines)
         a, b = shifted_pair((n_lines, N_SAMPLES), d, rng, snr_db=snr_db)
         p = TrackingParams(window_m=W * DZ, search_m=16 * DZ, guided=False)
-        r = track(np.stack([a, b]).astype(np.float32), fs_hz=FS_HZ, c_m_per_s=C_M_S, params=p)
+        r = track(np.stack([a, b]).astype(np.float32), **GEOMETRY, params=p)
         err = r.displacement_m[1, :, 2:-2] / DZ - d[:, None]
         rho = float(r.correlation[1, :, 2:-2].mean())
         snr = 10 ** (snr_db / 20)

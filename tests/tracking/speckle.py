@@ -9,11 +9,14 @@ FS_HZ = 40e6        # sampling frequency
 F0_HZ = 5e6         # transducer centre frequency
 BANDWIDTH = 0.6     # fractional -6 dB bandwidth of the echo amplitude spectrum
 C_M_S = 1540.0
+#: The sample grid of these signals as the tracker takes it.
+GEOMETRY = {"sampling_frequency_hz": FS_HZ, "speed_of_sound_m_s": C_M_S}
 
 
-def spectrum(n: int, *, fs_hz=FS_HZ, f0_hz=F0_HZ, bandwidth=BANDWIDTH) -> np.ndarray:
+def spectrum(n: int, *, sampling_frequency_hz=FS_HZ, f0_hz=F0_HZ,
+             bandwidth=BANDWIDTH) -> np.ndarray:
     """Gaussian amplitude spectrum on rfftfreq(n): 0.5 at f0 (1 +- bandwidth / 2)."""
-    f = np.fft.rfftfreq(n, 1 / fs_hz)
+    f = np.fft.rfftfreq(n, 1 / sampling_frequency_hz)
     sigma = bandwidth * f0_hz / 2 / np.sqrt(2 * np.log(2))
     return np.exp(-((f - f0_hz) ** 2) / (2 * sigma ** 2))
 

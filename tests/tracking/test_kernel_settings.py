@@ -5,7 +5,7 @@ import typing
 import numpy as np
 import pytest
 
-from tests.tracking.speckle import C_M_S, FS_HZ
+from tests.tracking.speckle import GEOMETRY
 from vibroelasto.tracking import TrackingParams, track
 from vibroelasto.tracking import _kernels as K
 from vibroelasto.tracking.params import sample_grid
@@ -16,7 +16,7 @@ def test_settings_hold_the_default_parameters_in_samples():
     # search 0.3 mm = 15.6 -> 16, max 1.5 mm -> 78, guided 60 um = 3.1 -> 3 lags,
     # jump 50 um = 2.597 samples (docs/tracking.md, "Parameters")
     p = TrackingParams()
-    cfg = sample_grid(p, 2048, fs_hz=FS_HZ, c_m_per_s=C_M_S).kernel_settings(p)
+    cfg = sample_grid(p, 2048, **GEOMETRY).kernel_settings(p)
     assert cfg._replace(jump=0.0, axial_step_m=0.0) == K.TrackSettings(
         window=78, half=16, max_half=78, guided_half=3, recovery_rho=0.75, min_rho=0.5,
         jump=0.0, axial_step_m=0.0, estimator=K.SINC, accumulate=True, replace=True)
@@ -25,7 +25,7 @@ def test_settings_hold_the_default_parameters_in_samples():
     # each field of the type it declares, whatever types the parameters came in
     q = TrackingParams(recovery_correlation=1, min_correlation=0, guided=False,
                        mode="reference", subsample="none", replace_outliers=np.True_)
-    cfg = sample_grid(q, 2048, fs_hz=FS_HZ, c_m_per_s=C_M_S).kernel_settings(q)
+    cfg = sample_grid(q, 2048, **GEOMETRY).kernel_settings(q)
     hints = typing.get_type_hints(K.TrackSettings)
     assert [type(v) for v in cfg] == [hints[f] for f in K.TrackSettings._fields]
     assert (cfg.guided_half, cfg.estimator, cfg.accumulate, cfg.replace) == (0, K.NONE,
@@ -37,6 +37,6 @@ def test_one_compiled_kernel_for_every_setting(vibrating):
     rf = vibrating.rf[:6]
     for p in (TrackingParams(), TrackingParams(guided=False, mode="reference",
                                                subsample="parabolic", replace_outliers=True)):
-        track(rf, fs_hz=FS_HZ, c_m_per_s=C_M_S, params=p)
-    track(rf.astype(np.int16), fs_hz=FS_HZ, c_m_per_s=C_M_S)
+        track(rf, **GEOMETRY, params=p)
+    track(rf.astype(np.int16), **GEOMETRY)
     assert len(K.track_lines.signatures) == 1

@@ -85,7 +85,7 @@ def test_lines_handed_out_dynamically_give_the_same_result_on_any_thread_count(v
     import numba
 
     from tests.tracking.conftest import DZ_M
-    from tests.tracking.speckle import C_M_S, FS_HZ
+    from tests.tracking.speckle import GEOMETRY
     from vibroelasto.tracking import TrackingParams, track
 
     p = TrackingParams(window_m=W * DZ_M, chunk_frames=7)
@@ -93,9 +93,9 @@ def test_lines_handed_out_dynamically_give_the_same_result_on_any_thread_count(v
     old = numba.get_num_threads()
     try:
         numba.set_num_threads(1)
-        one = track(rf, fs_hz=FS_HZ, c_m_per_s=C_M_S, params=p)
+        one = track(rf, **GEOMETRY, params=p)
         numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
-        many = track(rf, fs_hz=FS_HZ, c_m_per_s=C_M_S, params=p)
+        many = track(rf, **GEOMETRY, params=p)
     finally:
         numba.set_num_threads(old)
     assert np.array_equal(one.displacement_m, many.displacement_m)

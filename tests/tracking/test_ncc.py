@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from tests.tracking.conftest import DZ_M
-from tests.tracking.speckle import BANDWIDTH, C_M_S, F0_HZ, FS_HZ, shifted_pair
+from tests.tracking.speckle import GEOMETRY, BANDWIDTH, F0_HZ, FS_HZ, shifted_pair
 from vibroelasto.tracking import TrackingParams, track
 from vibroelasto.tracking.params import EDGE_SAMPLES
 
@@ -13,7 +13,7 @@ N = 1024
 
 def _track_pair(a, b, **kw):
     p = TrackingParams(window_m=W * DZ_M, **{"search_m": 16 * DZ_M, **kw})
-    return track(np.stack([a, b]).astype(np.float32), fs_hz=FS_HZ, c_m_per_s=C_M_S, params=p)
+    return track(np.stack([a, b]).astype(np.float32), **GEOMETRY, params=p)
 
 
 def test_integer_lag_and_correlation_match_a_direct_numpy_ncc():
@@ -120,14 +120,14 @@ def test_bad_parameters_are_clear_errors(kw, match):
     rf = np.random.default_rng(0).standard_normal((2, 2, N)).astype(np.float32)
     with pytest.raises(ValueError, match=match):
         p = TrackingParams(**{"window_m": W * DZ_M, **kw})
-        track(rf, fs_hz=FS_HZ, c_m_per_s=C_M_S, params=p)
+        track(rf, **GEOMETRY, params=p)
 
 
 def test_one_frame_and_nan_rf_are_rejected():
     rf = np.zeros((1, 2, N), np.float32)
     with pytest.raises(ValueError, match="at least 2 frames"):
-        track(rf, fs_hz=FS_HZ, c_m_per_s=C_M_S)
+        track(rf, **GEOMETRY)
     rf = np.zeros((2, 2, N), np.float32)
     rf[1, 0, 5] = np.nan
     with pytest.raises(ValueError, match="NaN"):
-        track(rf, fs_hz=FS_HZ, c_m_per_s=C_M_S)
+        track(rf, **GEOMETRY)

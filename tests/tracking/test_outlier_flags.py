@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from tests.tracking.conftest import DZ_M
-from tests.tracking.speckle import C_M_S, FS_HZ, band_noise
+from tests.tracking.speckle import GEOMETRY, band_noise
 from vibroelasto.tracking import TrackingParams, track
 from vibroelasto.tracking.params import EDGE_SAMPLES
 
@@ -35,7 +35,7 @@ def test_two_failed_windows_do_not_flag_their_good_neighbours(replace):
     a, b = _shifted(spec, n, 0.0), _shifted(spec, n, 1.5)
     s = EDGE_SAMPLES + W * j
     a[:, s:s + 2 * W] = _shifted(spec, n, -12.0)[:, s:s + 2 * W]
-    d = track(np.stack([a, b]).astype(np.float32), fs_hz=FS_HZ, c_m_per_s=C_M_S,
+    d = track(np.stack([a, b]).astype(np.float32), **GEOMETRY,
               params=TrackingParams(window_m=W * DZ_M, overlap=0.0,
                                     replace_outliers=replace))
     expected = np.zeros(d.n_windows, bool)
@@ -62,7 +62,7 @@ def test_one_corrupted_window_is_flagged_where_it_is_corrupted_and_not_later():
     # where the windows sit in frame 4 (start + rint(3.2))
     p = s + 3
     rf[4, :, p:p + 2 * W] = _shifted(spec, n, step * 4 + 12.0)[:, p:p + 2 * W]
-    d = track(rf.astype(np.float32), fs_hz=FS_HZ, c_m_per_s=C_M_S,
+    d = track(rf.astype(np.float32), **GEOMETRY,
               params=TrackingParams(window_m=W * DZ_M, overlap=0.0, replace_outliers=True))
     hit = np.zeros(d.n_windows, bool)
     hit[[j, j + 1]] = True
@@ -78,7 +78,7 @@ def test_one_corrupted_window_is_flagged_where_it_is_corrupted_and_not_later():
     # after that nothing accumulates: the later increments are the clean record's (0.02
     # sample for a window placed one sample apart by the rounding of its position)
     clean = np.stack([_shifted(spec, n, step * k) for k in range(n_frames)])
-    dc = track(clean.astype(np.float32), fs_hz=FS_HZ, c_m_per_s=C_M_S,
+    dc = track(clean.astype(np.float32), **GEOMETRY,
                params=TrackingParams(window_m=W * DZ_M, overlap=0.0, replace_outliers=True))
     assert not dc.outlier.any()
     diff = (d.displacement_m - dc.displacement_m) / DZ_M

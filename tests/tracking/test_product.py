@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tests.tracking.conftest import DZ_M
-from tests.tracking.speckle import C_M_S, FS_HZ
+from tests.tracking.speckle import GEOMETRY, C_M_S, FS_HZ
 from vibroelasto.cli import main
 from vibroelasto.errors import CorruptFileError, SchemaError
 from vibroelasto.tracking.product import read_displacement, write_displacement
@@ -32,7 +32,7 @@ def rf_file(tmp_path_factory, vibrating):
 
 def test_write_read_round_trip(tmp_path, vibrating):
     p = TrackingParams(window_m=64 * DZ_M, replace_outliers=True, subsample="cosine")
-    d = track(vibrating.rf[:6], fs_hz=FS_HZ, c_m_per_s=C_M_S, params=p, frame_rate_hz=500.0,
+    d = track(vibrating.rf[:6], **GEOMETRY, params=p, frame_rate_hz=500.0,
               probe_displacement_m=np.arange(6.0))
     out = write_displacement(tmp_path / "displacement.h5", d)
     back = read_displacement(out)

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from tests.tracking.conftest import DZ_M, vibrating_scan
-from tests.tracking.speckle import C_M_S, FS_HZ, shifted_pair
+from tests.tracking.speckle import GEOMETRY, C_M_S, FS_HZ, shifted_pair
 from vibroelasto.io.container import RFScan
 from vibroelasto.tracking import TrackingParams, outlier_fraction, track, track_scan
 from vibroelasto.tracking.params import EDGE_SAMPLES
@@ -28,7 +28,7 @@ def test_vibrating_probe_quarter_wavelength_errors_below_0_1_percent(vibrating, 
     # whose error exceeds a quarter wavelength stay below 0.1 % with guided search.
     # The same figure holds for the full search on this scan (20 dB SNR).
     p = TrackingParams(window_m=W * DZ_M, guided=guided)
-    d = track(vibrating.rf, fs_hz=FS_HZ, c_m_per_s=C_M_S, params=p,
+    d = track(vibrating.rf, **GEOMETRY, params=p,
               frame_rate_hz=vibrating.frame_rate_hz)
     err, inside = _errors(vibrating, d)
     assert inside.sum() >= 40                              # nearly every window counts
@@ -42,7 +42,7 @@ def test_replacing_outliers_stops_false_increments_accumulating():
     # at 10 dB SNR a false peak in one frame-to-frame increment stays in every later
     # frame of its window unless the flagged increment is replaced from its neighbours
     scan = vibrating_scan(n_frames=60, snr_db=10.0, seed=3)
-    kw = dict(fs_hz=FS_HZ, c_m_per_s=C_M_S, frame_rate_hz=scan.frame_rate_hz)
+    kw = dict(**GEOMETRY, frame_rate_hz=scan.frame_rate_hz)
     raw = track(scan.rf, params=TrackingParams(window_m=W * DZ_M, replace_outliers=False), **kw)
     rep = track(scan.rf, params=TrackingParams(window_m=W * DZ_M, replace_outliers=True),
                 **kw)
@@ -53,7 +53,7 @@ def test_replacing_outliers_stops_false_increments_accumulating():
 
 
 def test_frame_zero_is_zero_and_correlation_one(vibrating):
-    d = track(vibrating.rf[:5], fs_hz=FS_HZ, c_m_per_s=C_M_S,
+    d = track(vibrating.rf[:5], **GEOMETRY,
               params=TrackingParams(window_m=W * DZ_M), frame_rate_hz=500.0)
     assert np.all(d.displacement_m[0] == 0) and np.all(d.correlation[0] == 1)
     assert not d.outlier[0].any()
@@ -69,7 +69,7 @@ def test_reference_mode_and_accumulate_agree_with_truth_on_small_motion(vibratin
     # 20 dB for 64 samples is about 0.06 sample per estimate (Walker-Trahey with rho = 1);
     # accumulation adds the jitter of each increment (sqrt(4) x), reference mode does not
     rf = vibrating.rf[:5]
-    kw = dict(fs_hz=FS_HZ, c_m_per_s=C_M_S)
+    kw = dict(**GEOMETRY)
     acc = track(rf, params=TrackingParams(window_m=W * DZ_M), **kw)
     ref = track(rf, params=TrackingParams(window_m=W * DZ_M, mode="reference"), **kw)
     err_a, _ = _errors(vibrating, acc)
@@ -85,13 +85,13 @@ def test_search_range_adapts_to_motion_larger_than_it():
     rng = np.random.default_rng(7)
     a, b = shifted_pair((4, 1024), 40.3, rng)
     p = TrackingParams(window_m=W * DZ_M, search_m=8 * DZ_M, max_search_m=64 * DZ_M)
-    d = track(np.stack([a, b]).astype(np.float32), fs_hz=FS_HZ, c_m_per_s=C_M_S, params=p)
+    d = track(np.stack([a, b]).astype(np.float32), **GEOMETRY, params=p)
     inner = d.displacement_m[1, :, 2:-2] / DZ_M
     assert np.allclose(inner, 40.3, atol=0.05)
     # a fixed range that cannot reach the peak: most estimates are flagged instead
     # (a peak of unrelated speckle on the range edge or below 0.5 correlation)
     p = TrackingParams(window_m=W * DZ_M, search_m=8 * DZ_M, max_search_m=8 * DZ_M)
-    d = track(np.stack([a, b]).astype(np.float32), fs_hz=FS_HZ, c_m_per_s=C_M_S, params=p)
+    d = track(np.stack([a, b]).astype(np.float32), **GEOMETRY, params=p)
     assert d.outlier[1, :, 2:-2].mean() > 0.5
 
 
@@ -102,7 +102,7 @@ def test_guided_search_recovers_after_a_decorrelated_patch():
     rng = np.random.default_rng(8)
     a, b = shifted_pair((6, 1024), 2.6, rng)
     b[:, 300:500] = rng.standard_normal((6, 200))
-    d = track(np.stack([a, b]).astype(np.float32), fs_hz=FS_HZ, c_m_per_s=C_M_S,
+    d = track(np.stack([a, b]).astype(np.float32), **GEOMETRY,
               params=TrackingParams(window_m=W * DZ_M))
     starts = EDGE_SAMPLES + 32 * np.arange(d.n_windows)
     below = starts > 500 + 16
@@ -117,7 +117,7 @@ def test_outliers_replaced_only_on_request_and_still_flagged():
     a, b = shifted_pair((4, 1024), 1.5, rng)
     b[:, 400:470] = rng.standard_normal((4, 70)) * 3
     rf = np.stack([a, b]).astype(np.float32)
-    kw = dict(fs_hz=FS_HZ, c_m_per_s=C_M_S)
+    kw = dict(**GEOMETRY)
     raw = track(rf, params=TrackingParams(window_m=W * DZ_M, replace_outliers=False), **kw)
     rep = track(rf, params=TrackingParams(window_m=W * DZ_M, replace_outliers=True), **kw)
     assert raw.replaced is None
@@ -138,7 +138,7 @@ def test_track_scan_streams_and_matches_track(vibrating):
                   probe_displacement_m=np.zeros(40))
     p = TrackingParams(window_m=W * DZ_M, chunk_frames=7)
     streamed = track_scan(scan, p, progress=False)
-    direct = track(rf, fs_hz=FS_HZ, c_m_per_s=C_M_S, params=p, frame_rate_hz=500.0)
+    direct = track(rf, **GEOMETRY, params=p, frame_rate_hz=500.0)
     assert np.array_equal(streamed.displacement_m, direct.displacement_m)
     assert np.array_equal(streamed.correlation, direct.correlation)
     assert streamed.lateral_m == pytest.approx(scan.lateral_positions_m)
@@ -154,7 +154,7 @@ def test_int16_frames_track_exactly_as_their_float32_copy(vibrating, mode):
     rf16 = np.clip(np.rint(vibrating.rf[:30] * (8000 / np.abs(vibrating.rf[:30]).max())),
                    -32768, 32767).astype(np.int16)
     p = TrackingParams(window_m=W * DZ_M, chunk_frames=7, mode=mode)
-    kw = dict(fs_hz=FS_HZ, c_m_per_s=C_M_S, params=p, frame_rate_hz=500.0)
+    kw = dict(**GEOMETRY, params=p, frame_rate_hz=500.0)
     a = track(rf16, **kw)
     b = track(rf16.astype(np.float32), **kw)
     assert np.array_equal(a.displacement_m, b.displacement_m)

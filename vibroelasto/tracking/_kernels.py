@@ -585,8 +585,9 @@ def _load_line(block, block16, k, li, line):
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
 def _track_window(cfg, ws, pline, line, table, s, c_prior, above, above_ok, j):
     """Search and refine window ``j`` (start ``s`` in the pre-frame line ``pline``) in the
-    post-frame ``line``, the full search centred on ``c_prior``: writes ws.shift[j], ws.rho[j], ws.pend[j] and ORs into ws.flags[j]; returns
-    (estimate the window below is guided by, whether it may be)."""
+    post-frame ``line``, the full search centred on ``c_prior``: writes ws.shift[j],
+    ws.rho[j], ws.pend[j] and ORs into ws.flags[j]; returns (estimate the window below
+    is guided by, whether it may be)."""
     w = cfg.window
     n = line.size
     a0, buf, eb = ws.a0, ws.buf, ws.eb

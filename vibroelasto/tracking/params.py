@@ -127,10 +127,10 @@ class SampleGrid:
             accumulate=params.mode == "accumulate", replace=bool(params.replace_outliers))
 
 
-def sample_grid(params: TrackingParams, n_samples: int, *, fs_hz: float,
-                c_m_per_s: float) -> SampleGrid:
+def sample_grid(params: TrackingParams, n_samples: int, *, sampling_frequency_hz: float,
+                speed_of_sound_m_s: float) -> SampleGrid:
     """Convert ``params`` to samples for lines of ``n_samples`` samples."""
-    dz = c_m_per_s / (2.0 * fs_hz)   # axial sample spacing c / (2 fs)
+    dz = speed_of_sound_m_s / (2.0 * sampling_frequency_hz)   # axial sample spacing c / (2 fs)
     w = int(round(params.window_m / dz))
     if w < 4:
         raise ValueError(f"window_m={params.window_m!r} is {w} samples at {dz * 1e6:.3g} um "

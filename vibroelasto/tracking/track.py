@@ -26,10 +26,11 @@ class FrameTracker:
     """
 
     def __init__(self, params: TrackingParams, n_lines: int, n_samples: int, *,
-                 fs_hz: float, c_m_per_s: float):
+                 sampling_frequency_hz: float, speed_of_sound_m_s: float):
         self.params = params
-        self.grid: SampleGrid = sample_grid(params, n_samples, fs_hz=fs_hz,
-                                            c_m_per_s=c_m_per_s)
+        self.grid: SampleGrid = sample_grid(params, n_samples,
+                                            sampling_frequency_hz=sampling_frequency_hz,
+                                            speed_of_sound_m_s=speed_of_sound_m_s)
         shape = (n_lines, self.grid.n_windows)
         self.shape = shape
         self.n_lines, self.n_samples = n_lines, n_samples
@@ -132,7 +133,8 @@ def _collect(parts, n_frames, shape):
     return disp, corr, out, rep
 
 
-def track(rf, *, fs_hz: float, c_m_per_s: float, params: TrackingParams = TrackingParams(),
+def track(rf, *, sampling_frequency_hz: float, speed_of_sound_m_s: float,
+          params: TrackingParams = TrackingParams(),
           start_depth_m: float = 0.0, frame_rate_hz: float = 1.0, lateral_m=None,
           probe_displacement_m=None) -> Displacements:
     """Track the axial displacement of every window of every A-line.
@@ -141,9 +143,9 @@ def track(rf, *, fs_hz: float, c_m_per_s: float, params: TrackingParams = Tracki
     ----------
     rf : (n_frames, n_lines, n_samples) array
         Beamformed RF, real; at least 2 frames.
-    fs_hz : float
+    sampling_frequency_hz : float
         Axial sampling frequency, in Hz.
-    c_m_per_s : float
+    speed_of_sound_m_s : float
         Speed of sound, in m/s (axial sample spacing ``c / (2 fs)``).
     params : TrackingParams
     start_depth_m : float
@@ -162,7 +164,9 @@ def track(rf, *, fs_hz: float, c_m_per_s: float, params: TrackingParams = Tracki
     if not np.all(np.isfinite(rf)):
         raise ValueError("rf holds NaN or infinite samples; they must be finite")
     n_frames, n_lines, n_samples = rf.shape
-    tracker = FrameTracker(params, n_lines, n_samples, fs_hz=fs_hz, c_m_per_s=c_m_per_s)
+    tracker = FrameTracker(params, n_lines, n_samples,
+                           sampling_frequency_hz=sampling_frequency_hz,
+                           speed_of_sound_m_s=speed_of_sound_m_s)
     blocks = ((i, rf[i:i + params.chunk_frames]) for i in range(0, n_frames,
                                                                 params.chunk_frames))
     shape = (n_lines, tracker.grid.n_windows)
@@ -204,7 +208,8 @@ def prefetch(chunks: Iterator):
 
 def scan_tracker(scan, params: TrackingParams) -> FrameTracker:
     return FrameTracker(params, scan.n_lines, scan.n_samples,
-                        fs_hz=scan.sampling_frequency_hz, c_m_per_s=scan.speed_of_sound_m_s)
+                        sampling_frequency_hz=scan.sampling_frequency_hz,
+                        speed_of_sound_m_s=scan.speed_of_sound_m_s)
 
 
 def iter_track_scan(scan, params: TrackingParams = TrackingParams(), *, progress=None,
