@@ -157,6 +157,8 @@ def mix_lines(cols, weights, noise_seed, first_frame, use_noise, noise_sigma, ga
 
     out[f, l] = scale * gain * (sum_d weights[d] cols[f, l + d] + noise_sigma * n[f, l])
 
+    ``out`` is float32 (one compiled signature); with ``to_int`` its values are rounded
+    to integers and clipped to the int16 range, for an exact cast afterwards.
     ``kn, wn, fn`` are the ziggurat tables (:data:`ZIGGURAT`).
     The noise ``n`` is standard Gaussian (ziggurat on a xorshift64* stream), its stream
     keyed by ``(noise_seed, first_frame + f, l)`` so that a sample does not depend on

@@ -295,8 +295,9 @@ class RFRenderer:
                 self.scale = 0.25 * 32767 / peak if peak > 0 else 1.0
             else:
                 self.scale = 1.0
-        out = np.empty((n_frames, self.n_lines, self.n_samples),
-                       np.int16 if p.dtype == "int16" else np.float32)
+        # the kernel writes float32 only (one compiled signature); int16 samples leave it
+        # rounded and clipped, so the cast below is exact
+        out = np.empty((n_frames, self.n_lines, self.n_samples), np.float32)
         mix_lines(cols, self.weights, seed, int(first_frame), use_noise, float(self.noise_sigma),
                   self.gain, float(self.scale), p.dtype == "int16", out, *ZIGGURAT)
-        return out
+        return out.astype(np.int16) if p.dtype == "int16" else out

@@ -399,7 +399,11 @@ def _has_rival(buf, blo, bhi, cand, top):
     return found
 
 
-@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
+# _refine, _replace and _flag_outliers are called, not inlined: the rare path (rival
+# peaks, windows at a line end) and once per line and frame; inlined at Numba's level
+# they cost about 4.5 s of the kernel's cold compilation and gained no speed
+# (docs/tracking.md, "Speed")
+@nb.njit(cache=True, fastmath=FASTMATH)
 def _refine(a0, ea, line, s, w, buf, blo, bhi, bi, r0, lmin, lmax, estimator, table,
             vals):
     """Fractional offset of the peak from integer lag ``bi``; (offset, peak rho, flag).
@@ -453,7 +457,7 @@ def _median_neighbours(x, hard, j, n_win):
     return total / k, k
 
 
-@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
+@nb.njit(cache=True, fastmath=FASTMATH)
 def _replace(x, bad, fallback):
     """Flagged entries of ``x`` by linear interpolation (in window index) between the
     nearest unflagged ones; the nearest one beyond the last; ``fallback`` if none."""
@@ -674,7 +678,7 @@ def _finish_sinc(ws, table):
             ws.rho[j] = peak
 
 
-@nb.njit(cache=True, fastmath=FASTMATH, inline="always")
+@nb.njit(cache=True, fastmath=FASTMATH)
 def _flag_outliers(cfg, ws, fallback):
     """Quality flags into ws.bad (replacing flagged estimates from ``fallback`` and their
     neighbours when ``cfg.replace``).
