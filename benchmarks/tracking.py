@@ -72,7 +72,11 @@ def numpy_pair(pre, post, half):
 
 def opencv_pair(pre, post, half):
     """OpenCV matchTemplate (TM_CCOEFF_NORMED) per window, integer peak + parabola."""
-    import cv2
+    try:
+        import cv2
+    except ImportError:
+        raise ImportError("the OpenCV baseline needs the bench extra: "
+                          "pip install -e '.[bench]'") from None
 
     n = pre.shape[1]
     out = []
