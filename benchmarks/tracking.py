@@ -204,7 +204,8 @@ def end_to_end(args, res, base):
                    "sys.exit(main())", "track", str(rf), "--out", str(Path(tmp) / "d.h5"),
                    "--window-mm", str(W * DZ * 1e3), "--overlap", "0.5", "--search-mm",
                    str(16 * DZ * 1e3), "--guided-mm", str(3 * DZ * 1e3), "--json",
-                   "--no-progress", *flags]
+                   # replacement on, as the default is now (a flag every version takes)
+                   "--replace-outliers", "--no-progress", *flags]
             runs = [json.loads(_run(cmd)) for _ in range(args.e2e_runs)]
             rates = sorted(r["frame_pairs_per_s"] for r in runs)
             s = max(runs, key=lambda r: r["frame_pairs_per_s"])
