@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = Path(os.environ.get("VIBROELASTO_BENCH_PACKAGE", ROOT)).resolve()
 sys.path.insert(0, str(PACKAGE))
 
-from tests.tracking.speckle import (GEOMETRY, BANDWIDTH, C_M_S, F0_HZ, FS_HZ,  # noqa: E402
+from tests.tracking.speckle import (BANDWIDTH, C_M_S, F0_HZ, FS_HZ,  # noqa: E402
                                     WarpedSpeckle, shifted_pair)
 from vibroelasto.tracking import TrackingParams, track  # noqa: E402
 from vibroelasto.tracking import _kernels as K  # noqa: E402
@@ -43,6 +43,16 @@ from vibroelasto.tracking.track import FrameTracker  # noqa: E402
 
 DZ = C_M_S / (2 * FS_HZ)
 W, STEP, N_LINES, N_SAMPLES = 64, 32, 128, 2048
+GEOMETRY = {"sampling_frequency_hz": FS_HZ, "speed_of_sound_m_s": C_M_S}
+
+
+def frame_tracker(params, n_lines, n_samples):
+    """A FrameTracker of the measured checkout (checkouts before version 0.1.0's renaming
+    call the sample grid fs_hz and c_m_per_s)."""
+    try:
+        return FrameTracker(params, n_lines, n_samples, **GEOMETRY)
+    except TypeError:
+        return FrameTracker(params, n_lines, n_samples, fs_hz=FS_HZ, c_m_per_s=C_M_S)
 
 
 def numpy_pair(pre, post, half):
@@ -127,7 +137,7 @@ def tracker_fn(guided, frames, block=16):
     the streaming tracker does (one kernel call per block of frames)."""
     p = TrackingParams(window_m=W * DZ, overlap=0.5, search_m=16 * DZ, guided=guided,
                        guided_m=3 * DZ)
-    t = FrameTracker(p, frames.shape[1], frames.shape[2], **GEOMETRY)
+    t = frame_tracker(p, frames.shape[1], frames.shape[2])
     t.start(frames[0])
     out = t.new_outputs(block)
     idx = {"i": 1}
