@@ -193,9 +193,8 @@ def _demo(args) -> int:
 
 
 def _image(args) -> int:
-    from vibroelasto.pipeline.imaging import render_scan
+    from vibroelasto.pipeline import stages
     from vibroelasto.pipeline.provenance import read_provenance
-    from vibroelasto.pipeline.runner import params
 
     folder = args.results.parent
     for need in ("rf.h5", "displacement.h5"):
@@ -213,10 +212,9 @@ def _image(args) -> int:
     recorded = read_provenance(args.results) or {}
     prov = {k: str(recorded[k]) for k in PROVENANCE_KEYS if k in recorded}
     prov.update(provenance_attrs(recorded.get("source", args.results), pipeline_stage="image"))
-    summary = render_scan(out, params(config, "image"), provenance=prov, config=config,
-                          input_path=prov.get("source", args.results),
-                          rf_path=folder / "rf.h5", displacement_path=folder / "displacement.h5",
-                          results_path=args.results)
+    summary = stages.image(folder, config.image, provenance=prov, config=config,
+                           input_path=prov.get("source", args.results), out=out,
+                           results_path=args.results)
     if args.json:
         print_json({"out": str(out), **summary})
     else:
