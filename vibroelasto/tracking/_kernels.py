@@ -5,6 +5,10 @@ so the first call compiles once and later runs load the cache.
 
 Lags are in samples: lag ``L`` compares the pre-frame window ``pre[s:s+W]`` with the
 post-frame samples ``post[s+L:s+L+W]``; a positive lag means the echo moved deeper.
+
+The helpers stay in this one module, long as it is: Numba's on-disk cache of a kernel is
+invalidated by a change to the kernel's own file only, so a helper moved to another
+module and edited there would leave a stale compiled kernel in a developer's cache.
 """
 from __future__ import annotations
 
