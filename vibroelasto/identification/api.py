@@ -61,15 +61,21 @@ class IdentificationParams:
     band_hz : (lo, hi) or None
         TF: the low band averaged for stiffness; None picks the bins up to
         ``max_band_hz`` whose median coherence is at least ``min_coherence``.
-    max_band_hz, min_coherence, segment_s : float
-        TF band rule and Welch segment length (seconds; at most half the record). The
-        default ``max_band_hz = 10`` suits the default excitation, a 5-25 Hz sweep
-        (``vibroelasto simulate``), whose transfer functions are coherent from about 5 Hz;
-        10 Hz is still below the first mode of a 4 cm column (about 20 Hz for 10 kPa).
+    max_band_hz : float
+        TF band rule: the highest frequency of the bins it may average, in Hz. The
+        default 10 Hz suits the default excitation, a 5-25 Hz sweep (``vibroelasto
+        simulate``), whose transfer functions are coherent from about 5 Hz; 10 Hz is still
+        below the first mode of a 4 cm column (about 20 Hz for 10 kPa).
+    min_coherence : float
+        TF band rule: the least median coherence of a bin it averages, in [0, 1].
+    segment_s : float
+        TF: Welch segment length, in seconds (at most half the record).
     fit_viscosity : bool
         TF: also fit the chain's frequency response (damping, mass) where coherent.
     derivative : "kalman", "consistent" or "thesis"
-        MSD: derivative estimator; ``cutoff_hz`` its bandwidth (Hz).
+        MSD: derivative estimator.
+    cutoff_hz : float
+        MSD: the derivative estimator's bandwidth, in Hz.
     probe : "auto", "unknown", "external", "rigid-boundary" or "stationary"
         MSD: the probe acceleration is unknown (estimated per frame), taken from the
         file's probe record, from the deepest node taken as fixed in space, or zero
@@ -85,9 +91,11 @@ class IdentificationParams:
         MSD, unknown probe: restrict the probe acceleration to this band (where the
         probe is known to move); None leaves it free at every frame, as the thesis
         (or, with ``probe="auto"``, restricts it to the detected band(s)).
-    tol, max_iter : float, int
+    tol : float or None
         MSD stopping rule on delta_m, delta_b, delta_k (thesis eq. 5.12); None: 4.5e-3
         for the thesis iteration (the thesis's tolerance), 1e-5 for msd-vp.
+    max_iter : int
+        MSD: most iterations per line.
     iv_delay_s : float
         msd-iv: delay of the instruments, in seconds.
     """
