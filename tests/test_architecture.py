@@ -40,6 +40,9 @@ ALLOWED["vibroelasto"] = {"vibroelasto._util"}
 
 #: Distribution name -> the module it provides, for the runtime dependencies.
 IMPORT_NAMES = {"opencv-python-headless": "cv2", "pillow": "PIL"}
+#: Modules a declared dependency installs with it: numba's own compiler, llvmlite, which
+#: the kernels' intrinsics use directly.
+PROVIDED_BY = {"llvmlite": "numba"}
 
 
 def _module_name(path: Path) -> str:
@@ -177,7 +180,7 @@ def _third_party_imports() -> dict[str, set[str]]:
     for name, path in MODULES.items():
         for _, target, _ in _imports(name, path):
             top = target.partition(".")[0]
-            if top and top != "vibroelasto" and top not in std and top != "llvmlite":
+            if top and top != "vibroelasto" and top not in std:
                 found.setdefault(top, set()).add(name)
     return found
 
@@ -207,9 +210,8 @@ def test_every_runtime_dependency_is_imported_by_the_package():
 def test_every_third_party_import_is_declared():
     runtime, extras = _dependencies()
     declared = {IMPORT_NAMES.get(d, d) for d in runtime | extras}
-    # numba brings llvmlite (the kernels' intrinsics use it directly)
     undeclared = {m: sorted(users) for m, users in _third_party_imports().items()
-                  if m not in declared}
+                  if m not in declared and PROVIDED_BY.get(m) not in declared}
     assert not undeclared, f"imported but not declared in pyproject.toml: {undeclared}"
 
 

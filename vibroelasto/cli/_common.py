@@ -196,6 +196,7 @@ def setting_overrides(args, section: str, flags) -> dict:
     for f in flags:
         value = getattr(args, f.dest)
         if value is not None:
-            out[f"{section}.{f.key}"] = [v * f.scale if f.scale != 1.0 else v for v in value] \
-                if f.nargs else (value * f.scale if f.scale != 1.0 else value)
+            # scaled only where the flag has other units (an integer stays an integer)
+            si = (lambda v: v * f.scale) if f.scale != 1.0 else (lambda v: v)
+            out[f"{section}.{f.key}"] = [si(v) for v in value] if f.nargs else si(value)
     return out

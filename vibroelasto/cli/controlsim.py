@@ -123,7 +123,6 @@ def _params(args):
 
 
 def _emit(args, obj, lines):
-
     if args.json:
         print_json(obj)
     else:

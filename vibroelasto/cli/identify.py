@@ -9,7 +9,8 @@ import numpy as np
 from vibroelasto.cli._common import (SettingFlag, add_setting_flags, config_arguments,
                                      load_config_from_args, os_errors_as_input_errors,
                                      print_json, setting_overrides)
-from vibroelasto.identification.api import METHODS, PROBES, IdentificationParams
+from vibroelasto.identification.api import METHODS, PROBES, REFERENCES, IdentificationParams
+from vibroelasto.identification.derivatives import ESTIMATORS
 
 #: Shorthands for [identify] settings; the defaults shown are the schema's.
 FLAGS = (
@@ -54,7 +55,7 @@ def register(sub) -> None:
     p.add_argument("--method", choices=METHODS,
                    help=f"identification method (default {d.method}; identify.method)")
     add_setting_flags(p, "identify", FLAGS, d)
-    p.add_argument("--reference", choices=("region", "element"),
+    p.add_argument("--reference", choices=REFERENCES,
                    help="tf: unit of relative stiffness per line: region = median "
                         "compliance of the shallowest N well-tracked elements; element = "
                         "element 0 alone (the thesis's k_1 = 1) "
@@ -62,7 +63,7 @@ def register(sub) -> None:
     p.add_argument("--viscosity", action="store_true", default=None,
                    help="tf: also fit damping and mass to the transfer functions "
                         "(identify.fit_viscosity)")
-    p.add_argument("--derivative", choices=("kalman", "consistent", "thesis"),
+    p.add_argument("--derivative", choices=tuple(ESTIMATORS),
                    help=f"msd: derivative estimator (default {d.derivative}; "
                         "identify.derivative)")
     p.add_argument("--probe", choices=PROBES,

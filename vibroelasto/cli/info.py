@@ -78,7 +78,6 @@ def _print_summary(s: dict) -> None:
 
 
 def _info(args) -> int:
-
     with open_input(args.file, args) as scan:
         n_bytes = scan.n_frames * scan.n_lines * scan.n_samples * scan.rf.dtype.itemsize
         check_all = args.verify or n_bytes <= FULL_CHECK_BYTES

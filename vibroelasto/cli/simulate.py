@@ -57,16 +57,8 @@ def register(sub) -> None:
 
 
 def config_from_args(args):
-    """The :class:`ScanConfig` of the command's flags (a value out of range is a usage error)."""
-    from vibroelasto.errors import ConfigError, PhysicalRangeError
-
-    try:
-        return _config(args)
-    except PhysicalRangeError as exc:
-        raise ConfigError(str(exc)) from None
-
-
-def _config(args):
+    """The :class:`ScanConfig` of the command's flags (a value out of range is a
+    configuration error, exit 2, raised by the parameter classes themselves)."""
     from vibroelasto.data.excitation import Excitation
     from vibroelasto.data.phantom import NAMED_PHANTOMS, named_phantom
     from vibroelasto.data.phantom_toml import load_phantom

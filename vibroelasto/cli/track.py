@@ -62,16 +62,17 @@ def register(sub) -> None:
     p.set_defaults(handler=os_errors_as_input_errors(_track))
 
 
-def track_overrides(args, base) -> dict:
-    """The ``track.KEY`` settings the flags give (SI units); ``base`` is the configuration
-    without them. A search range above the largest one raises that too, as the flag
+def track_overrides(args) -> dict:
+    """The ``track.KEY`` settings the flags give (SI units). A search range above the
+    largest one (of the configuration without the flags) raises that too, as the flag
     always did."""
     extra = setting_overrides(args, "track", FLAGS)
     for key in ("guided", "subsample", "mode", "replace_outliers"):
         if getattr(args, key) is not None:
             extra[f"track.{key}"] = getattr(args, key)
     if "track.search_m" in extra and "track.max_search_m" not in extra:
-        extra["track.max_search_m"] = max(extra["track.search_m"], base.track.max_search_m)
+        largest = load_config_from_args(args).track.max_search_m
+        extra["track.max_search_m"] = max(extra["track.search_m"], largest)
     return extra
 
 
@@ -93,7 +94,7 @@ def _track(args) -> int:
     from vibroelasto.io.hdf5 import provenance_attrs
     from vibroelasto.pipeline import stages
 
-    config = load_config_from_args(args, track_overrides(args, load_config_from_args(args)))
+    config = load_config_from_args(args, track_overrides(args))
     params = config.track
     with open_scan(args.rf_file, args, config) as scan:
         report = stages.track(scan, args.out, params, provenance=provenance_attrs(scan.source),

@@ -103,9 +103,9 @@ def common_mode_spectrum(y, frame_rate_hz, *, segment_s=None):
     return f, P, s2, share, nper
 
 
-def detect_probe_band(y, frame_rate_hz, *, min_share=0.98, min_snr_db=20.0, min_prominence_db=20.0,
-                      edge_db=20.0, max_bands=3, max_width_hz=4.0, max_hz=None,
-                      segment_s=None) -> ProbeBandDecision:
+def detect_probe_band(y, frame_rate_hz, *, min_share=0.98, min_snr_db=20.0,
+                      min_prominence_db=20.0, edge_db=20.0, max_bands=3, max_width_hz=4.0,
+                      max_hz=None, segment_s=None) -> ProbeBandDecision:
     """Decide the band(s) of the unknown probe's motion (see the module docstring).
 
     Parameters

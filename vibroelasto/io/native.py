@@ -51,7 +51,6 @@ def read_native(path) -> RFScan:
                               "named .mat", path=path)
         check_product_format(f, FORMAT_NAME, FORMAT_VERSION, path,
                              fix="convert it with the version that wrote it")
-
         ds = safe_item(f, "rf", path=path)
         if not isinstance(ds, h5py.Dataset):
             raise SchemaError("dataset /rf is missing", path=path)
@@ -80,7 +79,6 @@ def _optional_array(f, name):
 
 def _read_truth(f, path) -> Truth:
     g = f["truth"]
-
     for n in g:
         safe_item(g, n, path=path)
     missing = [n for n in TRUTH_ARRAYS if n not in g]

@@ -128,5 +128,3 @@ def read_rf(path, *, format: str | None = None, **options) -> RFScan:
         scan = scan.with_changes(**opts.values)
     return scan
 
-
-# -- checks shared by the HDF5 readers -------------------------------------------------------

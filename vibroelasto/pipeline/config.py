@@ -18,9 +18,9 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import importlib
-from vibroelasto._util.toml import TOMLDecodeError, parse_toml, read_toml
 from dataclasses import dataclass, field
 
+from vibroelasto._util.toml import TOMLDecodeError, parse_toml, read_toml
 from vibroelasto._util.validate import check_integer, check_option, check_range
 from vibroelasto.errors import ConfigError
 

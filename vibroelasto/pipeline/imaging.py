@@ -172,8 +172,8 @@ def _transfer_plot(out, res, lines, p, md):
                                        np.asarray(coh)[line, e]) for e in picks]})
     panels[-1]["xlabel"] = "frequency (Hz)"
     return draw.write_curves(out / "transfer_functions.png", panels,
-                               title="transfer functions and coherence of chosen lines",
-                               dpi=p.dpi, metadata=md, figsize=(6.4, 2.0 * len(panels)))
+                             title="transfer functions and coherence of chosen lines",
+                             dpi=p.dpi, metadata=md, figsize=(6.4, 2.0 * len(panels)))
 
 
 def _probe_plot(out, disp, probe_record, truth_probe, p, md):

@@ -62,7 +62,6 @@ def _key_figures(fig: dict) -> str:
 
 
 def _truth_section(truth: dict) -> str:
-
     rows = []
     for r in truth["regions"]:
         lo, hi = r["depth_range_m"]
@@ -85,7 +84,6 @@ def _truth_section(truth: dict) -> str:
 def write_scan_report(path, *, summary: dict, images: dict, lines, config, input_path,
                       provenance: dict) -> Path:
     """One self-contained HTML page for a scan (images embedded)."""
-
     fig = summary["figures"]
     sections = [(None, f"<p>Input: <code>{esc(input_path)}</code><br>Written by "
                        f"{esc(provenance.get('created_by', ''))} "

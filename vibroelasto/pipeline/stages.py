@@ -38,7 +38,8 @@ def ingest(scan, out_path, params, *, provenance: dict, progress=None) -> Path:
             "reader_defaults_used": json.dumps(list(scan.defaults_used))}
     with progress_bar(total=scan.n_frames, desc="ingest", unit="frame",
                       enabled=progress) as bar:
-        return write_native(out_path, scan, dtype=None if params.dtype == "auto" else params.dtype,
+        return write_native(out_path, scan,
+                            dtype=None if params.dtype == "auto" else params.dtype,
                             chunk_frames=params.chunk_frames, provenance=prov,
                             progress=bar.update)
 
@@ -105,14 +106,15 @@ def compensate(displacement_path, out_path, params, *, provenance: dict) -> Path
     with DisplacementFile(displacement_path) as src:
         record = None
         if params.mode == "external":
+            # the whole record checked once, then given block by block
             record = external_record(params, src.probe_displacement_m, src.n_frames)
+            params = dataclasses.replace(params, probe_displacement_m=None)
         probe = None if params.mode == "reference-node" else np.zeros(src.n_frames)
         with src.writer(out_path, probe_displacement_m=probe, provenance=provenance) as w:
             for first, disp, corr, out, rep in src.iter_blocks(w.chunk_frames):
-                block = params if record is None else dataclasses.replace(
-                    params, probe_displacement_m=record[first:first + len(disp)])
-                w.write_block(first, compensate_array(disp, block).astype(np.float32), corr,
-                              out, rep)
+                rec = None if record is None else record[first:first + len(disp)]
+                rel = compensate_array(disp, params, probe_displacement_m=rec)
+                w.write_block(first, rel.astype(np.float32), corr, out, rep)
     return Path(out_path)
 
 

@@ -112,8 +112,8 @@ def sinc_table(half: int = SINC_HALF, phases: int = SINC_PHASES,
 RIVAL = 0.1
 
 # Floating-point licence for every kernel: reassociation (so the dot products vectorize)
-# and contraction to FMA, but no assumption that values are finite. Helpers are inlined
-# into the kernel at Numba IR level (no calls, no reference counting per window).
+# and contraction to FMA, but no assumption that values are finite. The helpers of the
+# window loop are inlined into the kernel at Numba IR level (no calls per window).
 FASTMATH = {"reassoc", "contract", "nsz", "arcp"}
 
 # The normalisation runs over the lags in whole blocks of this many (one vector).
