@@ -45,10 +45,13 @@ def test_identify_msd_vp_external_probe_on_displacements(motion):
     np.testing.assert_array_equal(res.relative_stiffness, res.stiffness.T)
     assert res.converged.all()
     # the probe acceleration returned is the record's, filtered like the tissue: the
-    # 20 Hz smoother's gain at 15 Hz is 1 / (1 + (15/20)^6) (KalmanSmoother docstring)
+    # band-pass (2 Hz to the cutoff it chose)'s gain at 15 Hz is exp(-ln2 (15/fc)^2 / 2) -
+    # exp(-ln2 (15/2)^2 / 2) (BandpassFilter docstring)
     w = 2 * np.pi * 15.0
+    fc = res.parameters["cutoff_hz_used"]
+    gain = np.exp(-np.log(2) * (15 / fc) ** 2 / 2) - np.exp(-np.log(2) * 7.5 ** 2 / 2)
     mid = res.probe_acceleration[0, 500:1500]
-    assert np.abs(mid).max() == pytest.approx(1e-3 * w * w / (1 + 0.75 ** 6), rel=0.03)
+    assert np.abs(mid).max() == pytest.approx(1e-3 * w * w * gain, rel=0.01)
 
 
 def test_identify_msd_ls_with_band_limited_probe(motion):
@@ -77,9 +80,14 @@ def test_compensation_modes(motion):
     rel, probe, _ = motion
     d = _disp(rel, probe)
     ref = compensate(d, CompensationParams(mode="reference-node"))
-    assert np.all(ref.displacement_m[:, :, 0] == 0) and ref.probe_displacement_m is None
+    assert np.all(ref.displacement_m[:, :, 0] == 0)
+    assert (ref.motion_reference, ref.reference_node) == ("node", 0)
     ext = compensate(d, CompensationParams(mode="external"))
-    assert np.all(ext.probe_displacement_m == 0)              # the new reference is fixed
+    assert ext.motion_reference == "inertial"                # the new reference is fixed
+    for c in (ref, ext):                                      # the record still describes
+        np.testing.assert_array_equal(c.probe_displacement_m, probe)  # the probe
+    with pytest.raises(SchemaError, match="already compensated"):
+        compensate(ref)
     # construction: relative = absolute - probe, so + probe gives the absolute motion back,
     # and a node fixed in space (absolute 0) gives it too
     absolute = compensate_array(rel[:, None, :], CompensationParams(mode="external"),
@@ -108,8 +116,8 @@ def test_bad_input_errors(motion):
         run(rel[:, None, :2], depth=depth[:2])
     with pytest.raises(InputError, match="too few frames"):
         run(rel[:8, None, :], method="msd-vp")
-    with pytest.raises(InputError, match="frame rate too low"):
-        run(rel[:, None, :], method="msd-ls", fs=30.0)
+    with pytest.raises(InputError, match="the most it allows at 30 frames/s"):
+        run(rel[:, None, :], method="msd-ls", fs=30.0, cutoff_hz=20.0)
     with pytest.raises(InputError, match="Nyquist"):
         run(rel[:, None, :], method="msd-ls", probe_band_hz=(10, 300))
     with pytest.raises(InputError, match="at least 4"):

@@ -69,7 +69,7 @@ def test_kalman_smoother_bandwidth():
 def test_derivative_errors():
     with pytest.raises(ValueError, match="at least 3 samples"):
         KalmanSmoother()(np.zeros(2), 1 / FS)
-    with pytest.raises(ValueError, match="fifth of the frame rate"):
+    with pytest.raises(ValueError, match="eighth of the frame rate"):
         ConsistentFilter(cutoff_hz=60.0)(np.zeros(100), 1 / 200.0)
     with pytest.raises(ValueError, match="Nyquist"):
         ThesisFilter(cutoff_hz=150.0)(np.zeros(100), 1 / 200.0)

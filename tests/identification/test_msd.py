@@ -81,7 +81,7 @@ def test_thesis_iteration_needs_fewer_steps_with_less_probe_motion(thesis_1mm, t
 def test_iv_solver(thesis_1mm, thesis_02mm):
     for rel, _, truth, dt in (thesis_1mm, thesis_02mm):
         X, V, A, _ = _kin(rel, dt)
-        fit = solve_thesis(X, V, A, solver="iv", iv_delay=5,
+        fit = solve_thesis(X, V, A, solver="iv",
                            probe_basis=probe_basis(len(X), dt, (14.0, 16.0)))
         e = _err(fit, truth)
         assert fit.converged

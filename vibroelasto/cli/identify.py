@@ -9,13 +9,17 @@ import numpy as np
 from vibroelasto.cli._common import (SettingFlag, add_setting_flags, config_arguments,
                                      load_config_from_args, os_errors_as_input_errors,
                                      print_json, setting_overrides)
-from vibroelasto.identification.api import METHODS, PROBES, REFERENCES, IdentificationParams
+from vibroelasto.identification.api import (MASS_MODELS, METHODS, PROBES, REFERENCES,
+                                           IdentificationParams)
 from vibroelasto.identification.derivatives import ESTIMATORS
 
 #: Shorthands for [identify] settings; the defaults shown are the schema's.
 FLAGS = (
-    SettingFlag("--node-stride", "node_stride", "every N-th tracking window is a chain node",
+    SettingFlag("--node-stride", "node_stride", "every N-th tracking window is a chain node "
+                "(default: 4 for tf; for msd the elements of at least --msd-element)",
                 type=int, metavar="N"),
+    SettingFlag("--msd-element", "msd_element_m", "msd: shortest element when --node-stride "
+                "is not given, metres", metavar="M"),
     SettingFlag("--band", "band_hz", "tf: low band for stiffness (default: coherent bins up "
                 "to --max-band)", nargs=2, metavar=("LO_HZ", "HI_HZ")),
     SettingFlag("--max-band", "max_band_hz", "tf: highest frequency of the band rule",
@@ -27,7 +31,10 @@ FLAGS = (
     SettingFlag("--max-reference-outlier", "max_reference_outlier", "tf, --reference region: "
                 "largest fraction of frames flagged by the tracker at a node of a reference "
                 "element", metavar="FRACTION"),
-    SettingFlag("--cutoff", "cutoff_hz", "msd: derivative estimator bandwidth", metavar="HZ"),
+    SettingFlag("--cutoff", "cutoff_hz", "msd: derivative estimator bandwidth (default: "
+                "bandpass from the tissue's band, see docs/identification.md)", metavar="HZ"),
+    SettingFlag("--highpass", "highpass_hz", "msd, --derivative bandpass: high-pass corner",
+                metavar="HZ"),
     SettingFlag("--probe-band", "probe_band_hz", "msd: band the unknown probe motion lies in "
                 "(default with --probe auto: detected from the data, else free per frame)",
                 nargs=2, metavar=("LO_HZ", "HI_HZ")),
@@ -66,6 +73,11 @@ def register(sub) -> None:
     p.add_argument("--derivative", choices=tuple(ESTIMATORS),
                    help=f"msd: derivative estimator (default {d.derivative}; "
                         "identify.derivative)")
+    p.add_argument("--mass-model", choices=MASS_MODELS,
+                   help="msd: each node's inertia spread over its elements by the mean of "
+                        "the consistent and lumped mass matrices (averaged), the consistent "
+                        "one, or lumped at the node (the thesis) "
+                        f"(default {d.mass_model}; identify.mass_model)")
     p.add_argument("--probe", choices=PROBES,
                    help="msd: probe acceleration unknown, from the file's record, from the "
                         "deepest node taken as fixed, or zero (stationary); auto: "
@@ -94,7 +106,7 @@ def identify_overrides(args) -> dict:
     extra = setting_overrides(args, "identify", FLAGS)
     for name, key in (("method", "method"), ("reference", "reference"),
                       ("viscosity", "fit_viscosity"), ("derivative", "derivative"),
-                      ("probe", "probe")):
+                      ("mass_model", "mass_model"), ("probe", "probe")):
         if getattr(args, name) is not None:
             extra[f"identify.{key}"] = getattr(args, name)
     return extra

@@ -11,15 +11,22 @@ import numpy as np
 
 from vibroelasto._util.validate import (check_all_finite, check_integer, check_option,
                                         check_positive, check_range)
-from vibroelasto.errors import ConfigError, InputError, SchemaError
+from vibroelasto.errors import ConfigError, InputError, PhysicalRangeError, SchemaError
 import vibroelasto.identification.msd as _msd
 import vibroelasto.identification.tf as _tf
-from vibroelasto.identification.derivatives import ESTIMATORS, make_estimator
+from vibroelasto.identification.derivatives import (ESTIMATORS, GAUSSIAN_RATE,
+                                                    default_cutoff_hz, make_estimator)
 from vibroelasto.identification.probe_band import detect_probe_band
 from vibroelasto.identification.viscosity import fit_frequency_response
 
 METHODS = ("tf", "msd-ls", "msd-iv", "msd-vp")
 PROBES = ("auto", "unknown", "external", "rigid-boundary", "stationary")
+MASS_MODELS = _msd.MASS_MODELS
+#: What a displacement product's motion is relative to (its ``motion_reference``
+#: attribute): the probe (tracked), a node of each line (reference-node compensation) or
+#: a reference fixed in space (external or rigid-boundary compensation).
+MOTION_REFERENCES = ("probe", "node", "inertial")
+TF_NODE_STRIDE = 4
 REFERENCES = ("region", "element")
 NORMALISATION = ("relative to the stiffness of element 0 (nearest the probe; the thesis's "
                  "k_1 = 1): stiffness k_e/k_0, damping b_e/k_0 in s, mass m_e/k_0 in s^2")
@@ -40,10 +47,16 @@ class IdentificationParams:
     method : "tf", "msd-ls", "msd-iv" or "msd-vp"
         Transfer functions (5.2); the thesis iteration (5.1.3.1) with least squares or
         instrumental variables; our ratio-form Levenberg-Marquardt solver.
-    node_stride : int
-        Every ``node_stride``-th tracking window is a chain node (1: every window). The
-        default 4 makes chain elements of 4 windows (3 mm with the default 1.5 mm, 50 %
-        overlap windows), which average the jitter that makes one-window elements noisy.
+    node_stride : int or None
+        Every ``node_stride``-th tracking window is a chain node (1: every window). None
+        (default): 4 for ``tf`` (elements of 4 windows, 3 mm with the default 1.5 mm, 50 %
+        overlap windows, which average the jitter that makes one-window elements noisy);
+        for the MSD methods the smallest stride whose elements are at least
+        ``msd_element_m`` long (the inertial and viscous terms that MSD needs grow with the
+        element while the tracking error of its two nodes does not; see
+        docs/identification.md).
+    msd_element_m : float
+        MSD, ``node_stride=None``: the shortest element, in metres.
     reference_node : int
         TF: the node motion is taken relative to (0: nearest the probe).
     reference : "region" or "element"
@@ -72,15 +85,32 @@ class IdentificationParams:
         TF: Welch segment length, in seconds (at most half the record).
     fit_viscosity : bool
         TF: also fit the chain's frequency response (damping, mass) where coherent.
-    derivative : "kalman", "consistent" or "thesis"
-        MSD: derivative estimator.
-    cutoff_hz : float
-        MSD: the derivative estimator's bandwidth, in Hz.
+    derivative : "bandpass", "kalman", "consistent" or "thesis"
+        MSD: derivative estimator (docs/identification.md): ``bandpass`` (default), one
+        zero-phase band-pass on every signal of the equation with exact derivatives, so
+        the equation still holds and a tracker's drift is gone.
+    cutoff_hz : float or None
+        MSD: the derivative estimator's bandwidth, in Hz; None: for ``bandpass``, 1.2 x the
+        upper edge of the band the tissue moves in (where the spectrum of the lines' total
+        compressions falls to 20 dB above its high-frequency floor; :func:`signal_band_hz`),
+        between 10 Hz and an eighth of the frame rate; for the others their default
+        (kalman 20 Hz, consistent 30, thesis 15).
+    highpass_hz : float
+        MSD, ``derivative="bandpass"``: its high-pass corner, in Hz.
+    mass_model : "averaged", "consistent" or "lumped"
+        MSD: how each node's inertia is spread over its two elements
+        (:class:`~vibroelasto.identification.msd.Layout`): the mean of the consistent and
+        lumped mass matrices (default; exact to 0.1 % for elements spanning 1 to 8 masses
+        of a chain, where the other two are off by up to 4 % in opposite directions), the
+        consistent mass matrix of bar elements, or the thesis's masses lumped at the nodes.
     probe : "auto", "unknown", "external", "rigid-boundary" or "stationary"
         MSD: the probe acceleration is unknown (estimated per frame), taken from the
-        file's probe record, from the deepest node taken as fixed in space, or zero
-        ("stationary"); "auto"
-        (default) is "external" when a probe record is present, else "unknown" with the
+        file's probe record (the accelerometer's ``/probe_acceleration_m_s2`` as it is,
+        else ``/probe_displacement_m`` differentiated by the derivative estimator), from
+        the deepest node taken as fixed in space, or zero ("stationary"); "auto"
+        (default) is "stationary" for motion already relative to a reference fixed in
+        space, "unknown" for motion relative to a tissue node (reference-node
+        compensation), "external" when a probe record is present, else "unknown" with the
         probe's band(s) found from the common-mode spectrum of the nodes' motion
         (:func:`~vibroelasto.identification.probe_band.detect_probe_band`) when the
         evidence is strong, "stationary" when the spectrum shows no common-mode motion
@@ -96,11 +126,16 @@ class IdentificationParams:
         for the thesis iteration (the thesis's tolerance), 1e-5 for msd-vp.
     max_iter : int
         MSD: most iterations per line.
-    iv_delay_s : float
-        msd-iv: delay of the instruments, in seconds.
+    iv_far_nodes : int
+        msd-iv: how many of the nodes at least 2 away from each equation give its
+        instruments (the nearest on each side first; :func:`~vibroelasto.identification.
+        msd.spatial_instruments`).
+    iv_lag_s : float
+        msd-iv: the instruments also shifted by +- this, in seconds (0: unshifted only).
     """
     method: str = "tf"
-    node_stride: int = 4
+    node_stride: int | None = None
+    msd_element_m: float = 6e-3
     reference_node: int = 0
     reference: str = "region"
     n_reference: int = 3
@@ -110,13 +145,16 @@ class IdentificationParams:
     min_coherence: float = 0.9
     segment_s: float = 2.0
     fit_viscosity: bool = False
-    derivative: str = "kalman"
-    cutoff_hz: float = 20.0
+    derivative: str = "bandpass"
+    cutoff_hz: float | None = None
+    highpass_hz: float = 2.0
+    mass_model: str = "averaged"
     probe: str = "auto"
     probe_band_hz: tuple | None = None
     tol: float | None = None
     max_iter: int = 50
-    iv_delay_s: float = 0.01
+    iv_far_nodes: int = 2
+    iv_lag_s: float = 0.01
 
     def __post_init__(self):
         check_option("method", self.method, METHODS)
@@ -125,14 +163,48 @@ class IdentificationParams:
         check_option("reference", self.reference, REFERENCES)
         check_integer("n_reference", self.n_reference, minimum=1)
         check_range("max_reference_outlier", self.max_reference_outlier, 0.0, 1.0)
-        check_integer("node_stride", self.node_stride, minimum=1)
+        if self.node_stride is not None:
+            check_integer("node_stride", self.node_stride, minimum=1)
+        check_option("mass_model", self.mass_model, MASS_MODELS)
         check_integer("reference_node", self.reference_node)
         check_integer("max_iter", self.max_iter, minimum=1)
+        check_integer("iv_far_nodes", self.iv_far_nodes, minimum=1)
+        check_range("iv_lag_s", self.iv_lag_s, 0.0, 1.0)
         check_range("min_coherence", self.min_coherence, 0.0, 1.0)
         if self.tol is not None:
             check_positive("tol", self.tol)
-        for name in ("max_band_hz", "segment_s", "cutoff_hz", "iv_delay_s"):
+        for name in ("max_band_hz", "segment_s", "highpass_hz", "msd_element_m"):
             check_positive(name, getattr(self, name))
+        if self.cutoff_hz is not None:
+            check_positive("cutoff_hz", self.cutoff_hz)
+        if self.derivative == "bandpass" and self.cutoff_hz is not None and \
+                self.highpass_hz >= self.cutoff_hz:
+            raise ConfigError(f"highpass_hz={self.highpass_hz:g} must be below "
+                              f"cutoff_hz={self.cutoff_hz:g}")
+
+    @property
+    def msd(self) -> bool:
+        return self.method != "tf"
+
+    def cutoff_for(self, frame_rate_hz: float, motion=None) -> float:
+        """The derivative estimator's bandwidth at ``frame_rate_hz``, in Hz (from the
+        ``motion``'s band when it is given and the rule needs it)."""
+        if self.cutoff_hz is not None:
+            return float(self.cutoff_hz)
+        c = default_cutoff_hz(self.derivative, frame_rate_hz)
+        if self.derivative == "bandpass" and motion is not None:
+            top = signal_band_hz(motion, frame_rate_hz)
+            if np.isfinite(top):
+                c = min(max(1.2 * top, 10.0), frame_rate_hz / GAUSSIAN_RATE)
+        return float(c)
+
+    def node_stride_for(self, window_step_m: float) -> int:
+        """The node stride used on windows ``window_step_m`` apart."""
+        if self.node_stride is not None:
+            return int(self.node_stride)
+        if not self.msd:
+            return TF_NODE_STRIDE
+        return max(1, int(np.ceil(self.msd_element_m / window_step_m - 1e-6)))
         for name in ("band_hz", "probe_band_hz"):
             b = getattr(self, name)
             if b is not None and not (len(b) == 2 and 0 <= float(b[0]) < float(b[1])):
@@ -177,6 +249,29 @@ class IdentificationResult:
         return self.relative_stiffness.shape[1]
 
 
+def signal_band_hz(x, frame_rate_hz: float, *, snr_db: float = 20.0) -> float:
+    """The upper edge of the band the tissue moves in, in Hz (NaN when none stands out).
+
+    The total compression of each line, ``x_0 - x_{n-1}`` (which holds no probe motion),
+    pooled over lines: Welch spectrum with 1 s segments (at most a quarter of the record);
+    the floor is its median above a quarter of the frame rate (tracking jitter); the edge
+    is the highest frequency below that whose power is ``snr_db`` above the floor.
+    """
+    from scipy import signal
+
+    d = np.asarray(x[:, :, 0] - x[:, :, -1], dtype=float)
+    n = d.shape[0]
+    nper = int(min(max(16, round(frame_rate_hz)), max(16, n // 4)))
+    if n < 2 * nper:
+        return float("nan")
+    f, p = signal.welch(d - d.mean(axis=0), fs=frame_rate_hz, nperseg=nper, axis=0)
+    p = p.mean(axis=1)
+    hi = f >= frame_rate_hz / 4
+    floor = float(np.median(p[hi])) if hi.any() else 0.0
+    above = np.nonzero((p > floor * 10 ** (snr_db / 10)) & ~hi & (f > 0))[0]
+    return float(f[above[-1]]) if above.size and floor > 0 else float("nan")
+
+
 def _check_input(x, frame_rate_hz, params):
     if x.ndim != 3:
         raise SchemaError(f"displacement_m has shape {x.shape}, expected (n_frames, n_lines, "
@@ -209,35 +304,61 @@ def _check_input(x, frame_rate_hz, params):
         if params.probe_band_hz is not None and params.probe_band_hz[1] > fs / 2:
             raise InputError(f"probe_band_hz upper edge {params.probe_band_hz[1]:g} Hz is above "
                              f"the Nyquist frequency {fs / 2:g} Hz of frame_rate_hz={fs:g}")
-        if params.cutoff_hz >= fs / 2:
-            raise InputError(f"cutoff_hz={params.cutoff_hz:g} of the derivative estimator is "
-                             f"above the Nyquist frequency {fs / 2:g} Hz: frame rate too low")
+        cutoff = params.cutoff_for(fs, x)
+        limit = fs / GAUSSIAN_RATE if params.derivative in ("bandpass", "consistent") else fs / 2
+        if cutoff > limit or cutoff >= fs / 2:
+            raise InputError(f"cutoff_hz={cutoff:g} of the {params.derivative} derivative "
+                             f"estimator is above {limit:g} Hz, the most it allows at "
+                             f"{fs:g} frames/s: lower cutoff_hz or record faster")
+        if params.derivative == "bandpass" and params.highpass_hz >= cutoff:
+            raise InputError(f"highpass_hz={params.highpass_hz:g} is not below the band-pass's "
+                             f"upper corner {cutoff:g} Hz at {fs:g} frames/s: lower "
+                             "highpass_hz or record faster")
     return fs
 
 
 def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=None,
                    params: IdentificationParams = IdentificationParams(),
-                   probe_displacement_m=None, outlier=None) -> IdentificationResult:
+                   probe_displacement_m=None, probe_acceleration_m_s2=None, outlier=None,
+                   motion_reference: str = "probe", reference_node: int = 0
+                   ) -> IdentificationResult:
     """Identify every line of ``displacement_m`` (n_frames, n_lines, n_windows).
 
     Parameters
     ----------
     displacement_m : array
-        Tissue motion relative to the probe, metres, + away from the probe.
+        Tissue motion, metres, + away from the probe, relative to ``motion_reference``.
     frame_rate_hz : float
     depth_m : (n_windows,) window depths, metres.
     lateral_m : (n_lines,) or None
-    probe_displacement_m : (n_frames,) or None
-        External probe record (``probe="external"``).
+    probe_displacement_m, probe_acceleration_m_s2 : (n_frames,) or None
+        External probe records (``probe="external"``; the acceleration is used when both
+        are given), + into the tissue.
     outlier : (n_frames, n_lines, n_windows) bool or None
         The tracker's flags (``Displacements.outlier``), which choose the TF reference
         region (``reference="region"``); None: every node counts as reliable.
+    motion_reference : "probe", "node" or "inertial"
+        What the motion is relative to: the probe (tracked motion), one node of each line
+        (``reference_node``, reference-node compensation) or a reference fixed in space
+        (external or rigid-boundary compensation). It decides which MSD probe models are
+        valid (docs/identification.md, "Which motion, which probe model").
     """
     x_all = np.asarray(displacement_m, dtype=float)
     depth_all = np.asarray(depth_m, dtype=float)
-    stride = int(params.node_stride)
-    x = x_all[:, :, ::stride]
+    check_option("motion_reference", motion_reference, MOTION_REFERENCES)
+    if x_all.ndim == 3 and depth_all.shape != (x_all.shape[2],):
+        raise SchemaError(f"depth_m has shape {depth_all.shape}, expected ({x_all.shape[2]},), "
+                          "one depth per window")
+    step = float(np.median(np.diff(depth_all))) if depth_all.size > 1 else 1.0
+    stride = params.node_stride_for(step) if step > 0 else 1
+    x = x_all[:, :, ::stride] if x_all.ndim == 3 else x_all
     node_depth = depth_all[::stride]
+    if params.msd and params.node_stride is None and x_all.ndim == 3 and x.shape[2] < 5 <= \
+            x_all.shape[2]:
+        # a short column: the longest elements that still leave 3 interior nodes
+        stride = max(1, (x_all.shape[2] - 1) // 4)
+        x = x_all[:, :, ::stride]
+        node_depth = depth_all[::stride]
     fs = _check_input(x, frame_rate_hz, params)
     n_frames, n_lines, n_nodes = x.shape
     lateral = (np.arange(n_lines, dtype=float) if lateral_m is None
@@ -271,7 +392,8 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
                            for b in band])
     common = dict(coherence=coh_img, element_depth_m=el_depth, lateral_m=lateral,
                   node_depth_m=node_depth, band_hz=band_edges,
-                  parameters=_param_attrs(params))
+                  parameters=dict(_param_attrs(params), node_stride_used=stride,
+                                  motion_reference=motion_reference))
     if params.method == "tf":
         extra = {}
         if ref_mask is not None:
@@ -292,24 +414,55 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
             method="tf", relative_stiffness=k_img, frequency_hz=f,
             transfer_magnitude=np.abs(tfs.element_transfer).astype(np.float32),
             coherence_spectra=tfs.element_coherence.astype(np.float32), **common, **extra)
-    return _identify_msd(x, fs, params, probe_displacement_m, common)
+    records = _probe_records(n_frames, probe_displacement_m, probe_acceleration_m_s2)
+    return _identify_msd(x, fs, params, records, motion_reference, reference_node, common)
 
 
-def _identify_msd(x, fs, params, probe_displacement_m, common):
-    n_frames, n_lines, n_nodes = x.shape
-    dt = 1.0 / fs
-    est = make_estimator(params.derivative, params.cutoff_hz)
-    kin = est(x, dt)
-    tr = kin.trim
-    sl = slice(tr, n_frames - tr)
-    acs = None
-    probe_mode = params.probe
+def _probe_records(n_frames, displacement, acceleration) -> dict:
+    """The probe records, checked: one finite value per frame, in plausible units."""
+    out = {}
+    for name, rec, limit, unit in (("probe_displacement_m", displacement, 0.05, "m"),
+                                   ("probe_acceleration_m_s2", acceleration, 2000.0, "m/s^2")):
+        if rec is None:
+            continue
+        rec = np.asarray(rec, dtype=float)
+        if rec.shape != (n_frames,):
+            raise SchemaError(f"{name} has shape {rec.shape}, expected ({n_frames},): one "
+                              "value per frame of the motion")
+        check_all_finite(name, rec)
+        peak = float(np.max(np.abs(rec))) if rec.size else 0.0
+        if peak > limit:
+            raise PhysicalRangeError(f"{name} reaches {peak:g} {unit}, more than a hand-held "
+                                     f"probe moves ({limit:g} {unit}): is the record in other "
+                                     f"units? The format wants {unit}")
+        out[name] = rec
+    return out
+
+
+def _choose_probe(params, motion_reference, reference_node, records, x, fs):
+    """(probe model, why, band info, bands, tones) for the MSD methods."""
+    mode = params.probe
     bands = None if params.probe_band_hz is None else (tuple(params.probe_band_hz),)
     tones = ()
     band_info = {"probe_band_source": "given" if bands else "none"}
-    if probe_mode == "auto":
-        probe_mode = "unknown" if probe_displacement_m is None else "external"
-        if probe_mode == "unknown" and bands is None and n_nodes >= 4:
+    has_record = bool(records)
+    kind = ("the accelerometer record /probe_acceleration_m_s2"
+            if "probe_acceleration_m_s2" in records else
+            "the probe displacement record /probe_displacement_m")
+    if mode == "auto":
+        if motion_reference == "inertial":
+            return ("stationary", "the motion is relative to a reference fixed in space "
+                    "(external or rigid-boundary compensation)", band_info, None, ())
+        if motion_reference == "node":
+            why = ("the motion is relative to a tissue node (reference-node compensation), "
+                   "whose acceleration is unknown")
+            mode = "unknown"
+        elif has_record:
+            return "external", f"the file carries {kind}", band_info, None, ()
+        else:
+            why = "the file carries no probe record"
+            mode = "unknown"
+        if bands is None and x.shape[2] >= 4:
             dec = detect_probe_band(x, fs, max_hz=fs / 2)
             band_info = {"probe_band_source": "detected" if dec.claimed else "none",
                          "probe_band_detected_hz": [list(b) for b in dec.bands_hz],
@@ -317,50 +470,112 @@ def _identify_msd(x, fs, params, probe_displacement_m, common):
                          "probe_band_evidence": dec.evidence}
             if dec.claimed:
                 bands, tones = dec.bands_hz, dec.tones_hz
-            elif "peaks" in dec.evidence and not dec.evidence["peaks"]:
+                why += "; its motion was found in the band(s) " + ", ".join(
+                    f"{lo:g}-{hi:g} Hz" for lo, hi in dec.bands_hz)
+            elif "peaks" in dec.evidence and not dec.evidence["peaks"] and \
+                    motion_reference == "probe":
                 # no common-mode motion beyond the noise anywhere: the probe is taken as
                 # stationary (its motion coherent with the force, if any, is invisible
                 # to the spectrum and is then read as tissue; see docs/identification.md)
-                probe_mode = "stationary"
+                return ("stationary", why + "; the common-mode spectrum of the nodes shows no "
+                        "probe motion above the noise", {"probe_band_source": "none",
+                                                          **{k: v for k, v in band_info.items()
+                                                             if k != "probe_band_source"}},
+                        None, ())
+            else:
+                why += "; free at every frame (" + dec.reason + ")"
+        return mode, why, band_info, bands, tones
+    if motion_reference == "node" and mode in ("external", "stationary"):
+        raise ConfigError(
+            f"probe={mode!r} takes the reference of the motion as the probe, but this motion "
+            f"is relative to node {reference_node} of each line (reference-node "
+            "compensation), which accelerates with the tissue: the inertial terms would be "
+            "wrong. Identify the tracked motion (displacement.h5) instead, or use "
+            "probe='unknown' or 'rigid-boundary'")
+    if motion_reference == "inertial" and mode == "external":
+        raise ConfigError("probe='external' adds the probe's acceleration, but this motion is "
+                          "already relative to a reference fixed in space (external or "
+                          "rigid-boundary compensation): use probe='stationary', or identify "
+                          "the tracked motion (displacement.h5)")
+    if mode == "external" and not has_record:
+        raise SchemaError("probe='external' needs a probe record, and the displacement file has "
+                          "neither /probe_acceleration_m_s2 nor /probe_displacement_m: use "
+                          "probe='unknown' or 'rigid-boundary'")
+    why = {"external": f"probe='external': {kind}",
+           "stationary": "probe='stationary': taken as not moving",
+           "rigid-boundary": "probe='rigid-boundary': the deepest node is taken as fixed in "
+                             "space",
+           "unknown": "probe='unknown': estimated at every frame"}[mode]
+    if mode == "unknown" and bands is not None:
+        why += f", within {bands[0][0]:g}-{bands[0][1]:g} Hz"
+    if mode != "unknown":
+        band_info = {"probe_band_source": "none"}
+    return mode, why, band_info, bands, tones
+
+
+def _identify_msd(x, fs, params, records, motion_reference, reference_node, common):
+    n_frames, n_lines, n_nodes = x.shape
+    dt = 1.0 / fs
+    cutoff = params.cutoff_for(fs, x)
+    est = make_estimator(params.derivative, cutoff, highpass_hz=params.highpass_hz)
+    kin = est(x, dt)
+    tr = kin.trim
+    sl = slice(tr, n_frames - tr)
+    probe_mode, why, band_info, bands, tones = _choose_probe(params, motion_reference,
+                                                             reference_node, records, x, fs)
+    acs = acs_lines = None
+    record_used = "none"
     if probe_mode == "external":
-        if probe_displacement_m is None:
-            raise SchemaError("probe='external' needs a probe displacement record, and the "
-                              "displacement file has no /probe_displacement_m: use "
-                              "probe='unknown' or 'rigid-boundary'")
-        rec = np.asarray(probe_displacement_m, dtype=float)
-        check_all_finite("probe_displacement_m", rec)
-        acs = est(rec[:, None], dt).a[sl, 0]                    # filtered like the tissue
+        if "probe_acceleration_m_s2" in records:
+            acs = est.smooth(records["probe_acceleration_m_s2"], dt)[sl]
+            record_used = "acceleration"
+        else:
+            acs = est(records["probe_displacement_m"][:, None], dt).a[sl, 0]
+            record_used = "displacement"
     elif probe_mode == "stationary":
         acs = np.zeros(n_frames - 2 * tr)
     elif probe_mode == "rigid-boundary":
         acs_lines = -kin.a[sl, :, -1]                            # a_cs = -a_{boundary, r}
     n_used = n_frames - 2 * tr
-    lay = _msd.Layout(n_nodes)
+    mass_model = params.mass_model
+    lay = _msd.Layout(n_nodes, mass_model)
     known = probe_mode != "unknown"
-    if probe_mode not in ("unknown", "stationary") or params.probe == "stationary":
-        band_info = {"probe_band_source": "none"}
-    common = dict(common, parameters=dict(common["parameters"], probe_used=probe_mode,
-                                          **band_info))
+    solver = "iv" if params.method == "msd-iv" else "ls"
+    lag = int(round(params.iv_lag_s * fs))
+    iv = {"n_far": params.iv_far_nodes, "lags": (0, lag, -lag) if lag else (0,)}
+    common = dict(common, parameters=dict(
+        common["parameters"], probe_used=probe_mode, probe_reason=why,
+        probe_record_used=record_used,
+        cutoff_hz_used=cutoff,
+        element_m=float(np.median(np.diff(common["node_depth_m"]))),
+        instruments=(f"x, v, a of the {params.iv_far_nodes} nearest nodes at least 2 away "
+                     f"from each row, shifted by 0 and +-{lag} frames" if solver == "iv"
+                     else "none"), **band_info))
     if not known and n_nodes < 4:
         raise InputError(f"each line has {n_nodes} nodes; with the probe acceleration unknown "
                          "the MSD methods need at least 4 (2 interior equations per frame): "
-                         "use more windows, probe='external', or method='tf'")
+                         "use more windows, a smaller node_stride, probe='external', or "
+                         "method='tf'")
+    if solver == "iv" and n_nodes < 4:
+        raise InputError(f"each line has {n_nodes} nodes; msd-iv needs at least 4 (its "
+                         "instruments are nodes 2 or more away from each equation): use more "
+                         "windows, a smaller node_stride, or method='msd-ls'")
     basis = None
     if not known and bands is not None:
         basis = _msd.probe_basis(n_used, dt, bands, tones_hz=tones)
     n_c = 0 if known else (n_used if basis is None else basis.shape[1])
-    delay = int(round(params.iv_delay_s * fs)) if params.method == "msd-iv" else 0
-    n_eq = (n_used - delay) * lay.nr
+    n_eq = n_used * lay.nr
     n_unknown = lay.n_params + n_c
     if n_eq < n_unknown + 1:
-        raise InputError(f"too few frames: {n_frames} frames ({n_used - delay} after the "
-                         f"derivative filter's {tr} edge frames each side) give {n_eq} equations "
-                         f"for {n_unknown} unknowns ({lay.n_params} chain parameters + {n_c} "
-                         f"probe accelerations); record more frames")
+        raise InputError(f"too few frames: {n_frames} frames ({n_used} after the derivative "
+                         f"filter's {tr} edge frames each side) give {n_eq} equations for "
+                         f"{n_unknown} unknowns ({lay.n_params} chain parameters + {n_c} probe "
+                         "accelerations); record more frames")
     tol = params.tol if params.tol is not None else (1e-5 if params.method == "msd-vp"
                                                      else 4.5e-3)
     n_el = n_nodes - 1
     mass = np.full((n_lines, n_el), np.nan)
+    mcols = slice(1, n_nodes - 1)
     damping = np.empty((n_lines, n_el))
     stiffness = np.empty((n_lines, n_el))
     probe_acc = np.full((n_lines, n_frames), np.nan)
@@ -374,18 +589,19 @@ def _identify_msd(x, fs, params, probe_displacement_m, common):
         a_known = None if not known else (acs if acs is not None else acs_lines[:, line])
         if params.method == "msd-vp":
             fit = _msd.solve_vp(X, V, A, tol=tol, max_iter=params.max_iter,
-                                probe_acceleration=a_known, probe_basis=basis)
+                                probe_acceleration=a_known, probe_basis=basis,
+                                mass_model=mass_model)
         elif known:
-            fit = _msd.solve_known(X, V, A, a_known)
+            fit = _msd.solve_known(X, V, A, a_known, solver=solver, mass_model=mass_model,
+                                   iv=iv)
         else:
-            fit = _msd.solve_thesis(X, V, A, solver=params.method[4:], tol=tol,
-                                    max_iter=params.max_iter, iv_delay=max(delay, 1),
-                                    probe_basis=basis)
-        mass[line, 1:n_nodes - 1] = fit.mass
+            fit = _msd.solve_thesis(X, V, A, solver=solver, tol=tol, max_iter=params.max_iter,
+                                    probe_basis=basis, mass_model=mass_model, iv=iv)
+        mass[line, mcols] = fit.mass
         damping[line] = fit.damping
         stiffness[line] = fit.stiffness
         probe_acc[line, sl] = fit.probe_acceleration
-        rse["mass"][line, 1:n_nodes - 1] = fit.relative_se["mass"]
+        rse["mass"][line, mcols] = fit.relative_se["mass"]
         rse["damping"][line] = fit.relative_se["damping"]
         rse["stiffness"][line] = fit.relative_se["stiffness"]
         for key in hist:
@@ -411,4 +627,8 @@ def identify(disp, params: IdentificationParams = IdentificationParams()) -> Ide
     return identify_array(disp.displacement_m, frame_rate_hz=disp.frame_rate_hz,
                           depth_m=disp.depth_m, lateral_m=disp.lateral_m, params=params,
                           probe_displacement_m=disp.probe_displacement_m,
-                          outlier=disp.outlier)
+                          probe_acceleration_m_s2=getattr(disp, "probe_acceleration_m_s2",
+                                                          None),
+                          outlier=disp.outlier,
+                          motion_reference=getattr(disp, "motion_reference", "probe"),
+                          reference_node=getattr(disp, "reference_node", 0))

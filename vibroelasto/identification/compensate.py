@@ -93,17 +93,27 @@ def compensate_array(displacement_m, params: CompensationParams = CompensationPa
     return x - x[:, :, i:i + 1]                              # x_i - x_ref
 
 
+def motion_reference(params: CompensationParams, n_windows: int) -> tuple[str, int]:
+    """``(motion_reference, reference_node)`` of motion compensated with ``params``: a
+    node of each line for ``reference-node``, a reference fixed in space otherwise."""
+    if params.mode != "reference-node":
+        return "inertial", 0
+    return "node", params.node_index % max(int(n_windows), 1)
+
+
 def compensate(disp, params: CompensationParams = CompensationParams()):
     """The :class:`~vibroelasto.tracking.Displacements` twin of :func:`compensate_array`.
 
     Returns a copy whose ``displacement_m`` (float32) is relative to the chosen
-    reference. ``probe_displacement_m`` then describes the new reference: zeros for
-    ``rigid-boundary`` and ``external`` (the reference is fixed in space), None for
-    ``reference-node`` (the node's own motion is unknown and differs per line). Every
-    other field is kept.
+    reference, said by ``motion_reference`` and ``reference_node``. The probe records
+    are kept (they still describe the probe), as is every other field.
     """
+    if disp.motion_reference != "probe":
+        raise SchemaError(f"this motion is already compensated (relative to the "
+                          f"{disp.motion_reference}); compensate the tracked motion "
+                          "(displacement.h5)")
     out = compensate_array(disp.displacement_m, params,
                            probe_displacement_m=disp.probe_displacement_m)
-    probe = None if params.mode == "reference-node" else np.zeros(disp.displacement_m.shape[0])
+    ref, node = motion_reference(params, disp.displacement_m.shape[2])
     return dataclasses.replace(disp, displacement_m=out.astype(np.float32),
-                               probe_displacement_m=probe)
+                               motion_reference=ref, reference_node=node)

@@ -14,8 +14,16 @@ unreliable (filter transients), which the identification drops.
   exact derivatives ``G'``, ``G''`` giving v and a. Because the same linear filter acts
   on all three, the filtered signals satisfy the chain's equation exactly (the
   state-variable-filter idea of continuous-time identification).
+- :class:`BandpassFilter`: :class:`ConsistentFilter` with a high-pass as well: the
+  difference of two zero-phase Gaussians, with their exact derivatives. Still one linear
+  filter on x, v and a, so the chain's equation still holds for the filtered signals, and
+  the drift of motion accumulated by a tracker (a random walk, whose power grows as
+  1 / f^2 towards 0 Hz) no longer reaches the stiffness terms.
 - :class:`KalmanSmoother`: a Rauch-Tung-Striebel smoother of a white-jerk kinematic
   model (state x, v, a), vectorised across every series at once.
+
+Every estimator also smooths a signal that is already an acceleration (an accelerometer
+record) the way it smooths the acceleration it derives (:meth:`DerivativeEstimator.smooth`).
 """
 from __future__ import annotations
 
@@ -26,6 +34,7 @@ import numpy as np
 from scipy import signal
 
 from vibroelasto._util.validate import check_option, check_positive
+from vibroelasto.errors import ConfigError
 from vibroelasto.identification._kalman import rts_vectorised
 
 
@@ -58,6 +67,13 @@ class DerivativeEstimator:
             raise ValueError(f"need at least 3 samples along axis 0 to differentiate, got "
                              f"shape {x.shape}")
         return self._estimate(x, dt_s)
+
+    def smooth(self, y, dt_s: float) -> np.ndarray:
+        """``y`` (an acceleration record) through the filter that gives the estimated
+        acceleration from the true one: for the linear, zero-phase estimators the same
+        filter as x, so that ``a`` of a displacement record and ``smooth`` of its exact
+        second derivative agree; the others smooth it as a displacement."""
+        return self(y, dt_s).x
 
     def _estimate(self, x: np.ndarray, dt_s: float) -> Kinematics:  # pragma: no cover
         raise NotImplementedError
@@ -108,8 +124,10 @@ class ConsistentFilter(DerivativeEstimator):
         ``g(t) = exp(-t^2 / (2 sigma^2)) / (sqrt(2 pi) sigma)`` has
         ``sigma = sqrt(ln 2) / (2 pi cutoff_hz)``; v and a use ``g'`` and ``g''``
         sampled on the same grid, so ``v = d x_f / dt`` and ``a = d v / dt`` hold to the
-        aliasing error of the kernel (below 1e-9 while ``cutoff_hz`` is under a fifth of
-        the frame rate).
+        sampling error of the kernels while ``cutoff_hz`` is at most an eighth of the frame
+        rate (their sigma then spans at least 1.3 frames; at a fifth, 0.7 frames, an
+        identification of a 24-mass chain, noise-free, was off by 40 %, at an eighth by
+        5e-6).
     """
     cutoff_hz: float = 30.0
     name = "consistent"
@@ -119,18 +137,89 @@ class ConsistentFilter(DerivativeEstimator):
 
     def _estimate(self, x, dt_s):
         fs = 1.0 / dt_s
-        if self.cutoff_hz > fs / 5:
-            raise ValueError(f"cutoff_hz={self.cutoff_hz} must be at most a fifth of the frame "
-                             f"rate ({fs / 5:g} Hz) for the sampled Gaussian derivatives to be "
-                             "exact; lower it or record faster")
-        sigma = math.sqrt(math.log(2.0)) / (2 * math.pi * self.cutoff_hz)
-        half = int(math.ceil(6 * sigma / dt_s))
-        t = np.arange(-half, half + 1) * dt_s
-        g = np.exp(-t * t / (2 * sigma * sigma)) / (math.sqrt(2 * math.pi) * sigma) * dt_s
-        g1 = -t / sigma ** 2 * g                              # g'(t)
-        g2 = (t * t / sigma ** 4 - 1 / sigma ** 2) * g        # g''(t)
+        if self.cutoff_hz > fs / GAUSSIAN_RATE:
+            raise ValueError(f"cutoff_hz={self.cutoff_hz} must be at most an eighth of the "
+                             f"frame rate ({fs / GAUSSIAN_RATE:g} Hz) for the sampled Gaussian "
+                             "derivatives to be exact; lower it or record faster")
+        half, g, g1, g2 = gaussian_kernels(self.cutoff_hz, dt_s)
         return Kinematics(x=_convolve(x, g), v=_convolve(x, g1), a=_convolve(x, g2),
                           trim=min(half, x.shape[0] // 4))
+
+
+#: The Gaussian filters' ``cutoff_hz`` is at most ``frame_rate_hz / GAUSSIAN_RATE``.
+GAUSSIAN_RATE = 8.0
+
+
+def gaussian_kernels(cutoff_hz: float, dt_s: float, *, half_sigmas: float = 6.0):
+    """``(half, g, g', g'')`` of the unit-gain Gaussian low-pass whose -3 dB frequency is
+    ``cutoff_hz`` (``sigma = sqrt(ln 2) / (2 pi cutoff_hz)``), sampled at ``dt_s`` out to
+    ``half_sigmas`` standard deviations either side (``half`` samples)."""
+    sigma = math.sqrt(math.log(2.0)) / (2 * math.pi * cutoff_hz)
+    half = int(math.ceil(half_sigmas * sigma / dt_s))
+    t = np.arange(-half, half + 1) * dt_s
+    g = np.exp(-t * t / (2 * sigma * sigma)) / (math.sqrt(2 * math.pi) * sigma) * dt_s
+    return half, g, -t / sigma ** 2 * g, (t * t / sigma ** 4 - 1 / sigma ** 2) * g
+
+
+@dataclass(frozen=True)
+class BandpassFilter(DerivativeEstimator):
+    """A zero-phase Gaussian band-pass on x, with its exact derivatives for v and a.
+
+    The filter is ``G_hi - G_lo``: the Gaussian low-pass of :class:`ConsistentFilter` at
+    ``cutoff_hz`` minus a wider one at ``highpass_hz``. Its gain is
+    ``exp(-ln2 (f/f_hi)^2 / 2) - exp(-ln2 (f/f_lo)^2 / 2)``: 0 at 0 Hz, 0.71 - 0.71 at
+    each corner's own Gaussian; with the defaults (2 and 30 Hz) 0.87 at 5 Hz, 0.62 at 25
+    Hz. v and a use the first and second derivatives of the same kernel, so ``M a + B v
+    + K x = 0`` holds for the filtered signals exactly (to the kernels' sampling error,
+    while ``cutoff_hz`` is at most an eighth of the frame rate, as for
+    :class:`ConsistentFilter`), and an acceleration record is smoothed by the zero-order
+    kernel alone.
+
+    Parameters
+    ----------
+    cutoff_hz : float
+        The low-pass corner, in Hz.
+    highpass_hz : float
+        The high-pass corner, in Hz; below the band the tissue is driven in and above the
+        tracker's drift (a random walk has most of its power at the lowest frequencies).
+    """
+    cutoff_hz: float = 30.0
+    highpass_hz: float = 2.0
+    name = "bandpass"
+
+    def __post_init__(self):
+        check_positive("cutoff_hz", self.cutoff_hz)
+        check_positive("highpass_hz", self.highpass_hz)
+        if self.highpass_hz >= self.cutoff_hz:
+            raise ConfigError(f"highpass_hz={self.highpass_hz:g} must be below "
+                              f"cutoff_hz={self.cutoff_hz:g}")
+
+    def _kernels(self, dt_s):
+        fs = 1.0 / dt_s
+        if self.cutoff_hz > fs / GAUSSIAN_RATE:
+            raise ValueError(f"cutoff_hz={self.cutoff_hz} must be at most an eighth of the "
+                             f"frame rate ({fs / GAUSSIAN_RATE:g} Hz) for the sampled Gaussian "
+                             "derivatives to be exact; lower it or record faster")
+        _, *hi = gaussian_kernels(self.cutoff_hz, dt_s)
+        # the wide Gaussian to 4 sigma: its tail beyond holds 6e-5 of its weight
+        half, *lo = gaussian_kernels(self.highpass_hz, dt_s, half_sigmas=4.0)
+        out = []
+        for h, w in zip(hi, lo):
+            k = -w.copy()
+            mid = (len(h) - 1) // 2
+            k[half - mid:half + mid + 1] += h
+            out.append(k)
+        return half, out
+
+    def _estimate(self, x, dt_s):
+        half, (g, g1, g2) = self._kernels(dt_s)
+        return Kinematics(x=_convolve(x, g), v=_convolve(x, g1), a=_convolve(x, g2),
+                          trim=min(half, x.shape[0] // 4))
+
+    def smooth(self, y, dt_s):
+        y = np.asarray(y, dtype=float)
+        half, (g, _, _) = self._kernels(check_positive("dt_s", dt_s))
+        return _convolve(y, g)
 
 
 def _convolve(x, kernel):
@@ -188,10 +277,30 @@ def kinematic_model(dt_s: float, cutoff_hz: float):
     return F, Q, H, R
 
 
-ESTIMATORS = {"thesis": ThesisFilter, "consistent": ConsistentFilter, "kalman": KalmanSmoother}
+ESTIMATORS = {"bandpass": BandpassFilter, "kalman": KalmanSmoother,
+              "consistent": ConsistentFilter, "thesis": ThesisFilter}
 
 
-def make_estimator(name: str, cutoff_hz: float) -> DerivativeEstimator:
-    """The estimator called ``name`` (``thesis``, ``consistent``, ``kalman``)."""
+# kalman: 20 Hz, the bandwidth the earlier figures of docs/identification.md used
+DEFAULT_CUTOFF_HZ = {"bandpass": 30.0, "kalman": 20.0, "consistent": 30.0, "thesis": 15.0}
+
+
+def default_cutoff_hz(name: str, frame_rate_hz: float) -> float:
+    """The bandwidth ``name`` uses when none is given: its class default, for the Gaussian
+    filters at most an eighth of the frame rate (where their sampled derivatives stay
+    exact)."""
     check_option("derivative", name, ESTIMATORS)
+    c = DEFAULT_CUTOFF_HZ[name]
+    if name in ("bandpass", "consistent"):
+        c = min(c, frame_rate_hz / GAUSSIAN_RATE)
+    return c
+
+
+def make_estimator(name: str, cutoff_hz: float, *, highpass_hz: float | None = None
+                   ) -> DerivativeEstimator:
+    """The estimator called ``name`` (``bandpass``, ``kalman``, ``consistent``, ``thesis``);
+    ``highpass_hz`` for ``bandpass`` only (None: its default)."""
+    check_option("derivative", name, ESTIMATORS)
+    if name == "bandpass" and highpass_hz is not None:
+        return BandpassFilter(cutoff_hz=cutoff_hz, highpass_hz=highpass_hz)
     return ESTIMATORS[name](cutoff_hz=cutoff_hz)

@@ -61,20 +61,54 @@ class ChainFit:
     relative_se: dict = field(default_factory=dict)
 
 
-class Layout:
-    """Parameter indices of an n-node chain: [masses | dampings | stiffnesses 1..n-2]."""
+MASS_MODELS = ("averaged", "consistent", "lumped")
 
-    def __init__(self, n_nodes: int):
+
+class Layout:
+    """Parameter indices of an n-node chain: [masses | dampings | stiffnesses 1..n-2].
+
+    One mass per interior node (the mass of the half elements either side of it), its
+    inertial term ``m_i w a`` with the accelerations ``a_{i-1}, a_i, a_{i+1}`` weighted
+    by ``w``: ``mass_model="lumped"`` (the thesis) ``w = (0, 1, 0)``; ``"consistent"``
+    ``w = (1, 4, 1) / 6``, the consistent mass matrix ``(m_e / 6) [[2, 1], [1, 2]]`` of
+    the two bar elements either side of the node assembled with equal masses, so that
+    an element spanning several of the tissue's masses (a continuum, or a chain finer
+    than the elements) keeps its inertia distributed along it instead of at its nodes.
+    (Element masses of their own would leave each row with two mass unknowns whose
+    alternating pattern the data barely see.) The unknown probe acceleration enters row
+    i with coefficient ``m_i`` in both.
+    """
+
+    WEIGHTS = {"lumped": (0.0, 1.0, 0.0), "consistent": (1 / 6, 4 / 6, 1 / 6),
+               "averaged": (1 / 12, 10 / 12, 1 / 12)}
+
+    def __init__(self, n_nodes: int, mass_model: str = "lumped"):
         n = int(n_nodes)
         self.n = n
         self.nr = n - 2
-        self.n_params = self.nr + (n - 1) + (n - 2)
+        self.mass_model = mass_model
+        self.weights = self.WEIGHTS[mass_model]
+        self.n_mass = n - 2
+        self.n_params = self.n_mass + (n - 1) + (n - 2)
         i = np.arange(1, n - 1)
-        self.im = i - 1
-        ib = lambda e: self.nr + e                                  # noqa: E731
-        ik = lambda e: np.where(e == 0, -1, self.nr + (n - 1) + e - 1)  # noqa: E731
+        nm = self.n_mass
+        self.mass_idx = (i - 1)[:, None]
+        ib = lambda e: nm + e                                       # noqa: E731
+        ik = lambda e: np.where(e == 0, -1, nm + (n - 1) + e - 1)   # noqa: E731
         # force slots of row i: b_{i-1}, b_i, k_{i-1}, k_i (k_0 known: index -1)
         self.force_idx = np.stack([ib(i - 1), ib(i), ik(i - 1), ik(i)], axis=1)
+
+    def mass_vals(self, a):
+        """(n_obs, n_rows, 1) inertial regressors of absolute accelerations ``a``
+        (n_obs, n_nodes)."""
+        w0, w1, w2 = self.weights
+        if self.mass_model == "lumped":
+            return a[:, 1:-1, None]
+        return (w0 * a[:, :-2] + w1 * a[:, 1:-1] + w2 * a[:, 2:])[:, :, None]
+
+    def probe_column(self, m):
+        """Row coefficients of the probe acceleration for masses ``m`` (n_mass,)."""
+        return np.asarray(m, dtype=float)
 
     def force_vals(self, x, v):
         """(n_obs, n_rows, 4): v_i - v_{i-1}, v_i - v_{i+1}, x_i - x_{i-1}, x_i - x_{i+1}."""
@@ -82,10 +116,10 @@ class Layout:
                          x[:, 1:-1] - x[:, :-2], x[:, 1:-1] - x[:, 2:]], axis=2)
 
     def split(self, theta):
-        """(mass-slot values, dampings, stiffnesses with k_0 = 1)."""
-        nr, n = self.nr, self.n
-        return (theta[:nr], theta[nr:nr + n - 1],
-                np.concatenate([[1.0], theta[nr + n - 1:]]))
+        """(masses, dampings, stiffnesses with k_0 = 1)."""
+        nm, n = self.n_mass, self.n
+        return (theta[:nm], theta[nm:nm + n - 1],
+                np.concatenate([[1.0], theta[nm + n - 1:]]))
 
 
 def _delta(new, old):
@@ -94,28 +128,120 @@ def _delta(new, old):
 
 
 def _thesis_system(lay, x, v, a):
-    """Slots of the thesis form: [m_i: a_ir] + the four force slots; k_0's term folded."""
-    vals = np.concatenate([a[:, 1:-1, None], lay.force_vals(x, v)], axis=2)
-    idx = np.concatenate([lay.im[:, None], lay.force_idx], axis=1)
+    """Slots of the thesis form: the mass slots + the four force slots; k_0's term folded."""
+    vals = np.concatenate([lay.mass_vals(a), lay.force_vals(x, v)], axis=2)
+    idx = np.concatenate([lay.mass_idx, lay.force_idx], axis=1)
     return fold_known(vals, idx, np.zeros(vals.shape[:2]))
 
 
-def solve_known(x, v, a, probe_acceleration, *, weights=None) -> ChainFit:
-    """Linear least squares of the thesis form when the probe acceleration is known."""
-    lay = Layout(x.shape[1])
+def spatial_instruments(x, v, a, vals, *, gap: int = 2, n_far: int = 2, lags=(0, 5, -5)):
+    """Instruments of every slot: its projection on the motion of nodes far from the row.
+
+    Row i's equation holds the tracking errors of nodes i-1, i, i+1 only. The motion
+    (x, v, a) of the ``n_far`` nearest nodes at least ``gap`` away (the nearest on each
+    side first), each also shifted by the ``lags`` (in observations), is correlated with
+    the true regressors (the whole column moves with one force) and, when the tracker's
+    errors of windows that do not overlap are independent, not with that row's errors:
+    projecting each slot's regressor on their span (two-stage least squares, per row)
+    gives valid instruments. Jitter and drift of the row's own nodes then no longer bias
+    the fit towards zero (errors in variables), whatever the probe model. More
+    instruments (``n_far``, ``lags``) lower the variance and move the estimate towards
+    least squares; the default lags are 10 ms at 500 frames/s (the identification
+    passes its ``iv_lag_s`` in frames).
+
+    Returns ``zvals`` shaped like ``vals`` (n_obs, n_rows, n_slots).
+    """
+    n_obs, n_nodes = x.shape
+    n_rows = vals.shape[1]
+    picks = []
+    for r in range(n_rows):
+        i = r + 1
+        far = sorted((j for j in range(n_nodes) if abs(j - i) >= gap),
+                     key=lambda j: (abs(j - i), j))
+        if not far:
+            raise ValueError(f"a chain of {n_nodes} nodes has no node {gap} or more away from "
+                             f"node {i}: instrumental variables need at least {gap + 2} nodes")
+        first = [j for j in far if j > i][:1] + [j for j in far if j < i][:1]
+        picks.append((first + [j for j in far if j not in first])[:n_far])
+    lags = [int(L) for L in lags]
+    q = 3 * len(lags) * max(len(pk) for pk in picks)
+    Z = np.zeros((n_rows, n_obs, q))
+    for r, pk in enumerate(picks):
+        base = np.concatenate([x[:, pk], v[:, pk], a[:, pk]], axis=1)
+        cols = np.concatenate([_shift(base, L) for L in lags], axis=1)
+        scale = np.sqrt(np.mean(cols * cols, axis=0))
+        Z[r, :, :cols.shape[1]] = cols / np.where(scale > 0, scale, 1.0)
+    Q, R = np.linalg.qr(Z)                                        # (n_rows, n_obs, q)
+    keep = np.abs(np.diagonal(R, axis1=1, axis2=2)) > 1e-9 * np.sqrt(n_obs)
+    Q = Q * keep[:, None, :]
+    coef = np.einsum("rtq,trs->rqs", Q, vals, optimize=True)
+    return np.einsum("rtq,rqs->trs", Q, coef, optimize=True)
+
+
+def _shift(y, lag):
+    """``y`` delayed by ``lag`` observations along axis 0 (advanced when negative), the
+    edges filled with zeros."""
+    if lag == 0:
+        return y
+    out = np.zeros_like(y)
+    if lag > 0:
+        out[lag:] = y[:-lag]
+    else:
+        out[:lag] = y[-lag:]
+    return out
+
+
+def _instruments(solver, x, v, a, vals, off, iv):
+    """``(zvals, zoffset)`` for ``gram``: none for least squares."""
+    if solver == "ls":
+        return None, None
+    return spatial_instruments(x, v, a, vals, **(iv or {})), np.zeros_like(off)
+
+
+def _no_se(lay):
+    return {key: np.full(n, np.nan) for key, n in
+            (("mass", lay.n_mass), ("damping", lay.n - 1), ("stiffness", lay.n - 1))}
+
+
+def solve_known(x, v, a, probe_acceleration, *, solver: str = "ls", weights=None,
+                mass_model: str = "lumped", iv=None) -> ChainFit:
+    """The thesis form when the probe acceleration is known: linear, one solve by least
+    squares (``solver="ls"``) or instrumental variables (``"iv"``, see
+    :func:`spatial_instruments`, whose keywords ``iv`` gives)."""
+    lay = Layout(x.shape[1], mass_model)
     acs = np.asarray(probe_acceleration, dtype=float)
     vals, idx, off = _thesis_system(lay, x, v, a + acs[:, None])
-    theta = solve_normal(gram(vals, idx, off, lay.n_params, weights=weights))
+    zvals, zoff = _instruments(solver, x, v, a, vals, off, iv)
+    G = gram(vals, idx, off, lay.n_params, weights=weights, zvals=zvals, zoffset=zoff)
+    theta = solve_normal(G)
     m, b, k = lay.split(theta)
     hist = {key: np.zeros(0) for key in ("delta_m", "delta_b", "delta_k", "cost")}
-    return ChainFit(m, b, k, acs.copy(), hist, True, 1,
-                    {key: np.full(n, np.nan) for key, n in
-                     (("mass", lay.nr), ("damping", lay.n - 1), ("stiffness", lay.n - 1))})
+    r, _ = projected_residual(vals, idx, off, theta)
+    rse = _linear_se(G if zvals is None else gram(vals, idx, off, lay.n_params,
+                                                   weights=weights),
+                     float(np.sum(r * r)), r.size - lay.n_params, theta, lay)
+    return ChainFit(m, b, k, acs.copy(), hist, True, 1, rse)
+
+
+def _linear_se(G, cost, dof, theta, lay):
+    """Relative standard errors of a linear fit, ``s^2 (Phi' Phi)^-1`` (the least-squares
+    form, also quoted for instrumental variables as its optimistic bound)."""
+    if dof <= 0:
+        return _no_se(lay)
+    try:
+        cov = np.linalg.inv(G[:-1, :-1]) * (cost / dof)
+    except np.linalg.LinAlgError:
+        return _no_se(lay)
+    rse = np.sqrt(np.abs(np.diag(cov))) / np.abs(theta)
+    m_, b_, k_ = lay.split(rse)
+    k_ = k_.copy()
+    k_[0] = 0.0
+    return {"mass": m_, "damping": b_, "stiffness": k_}
 
 
 def solve_thesis(x, v, a, *, solver: str = "ls", tol: float = 4.5e-3, max_iter: int = 50,
-                 mass_guess=None, iv_delay: int = 5, weights=None,
-                 probe_basis=None) -> ChainFit:
+                 mass_guess=None, weights=None, probe_basis=None,
+                 mass_model: str = "lumped", iv=None) -> ChainFit:
     """The thesis iteration (5.1.3.1) with least squares or instrumental variables.
 
     Parameters
@@ -123,39 +249,33 @@ def solve_thesis(x, v, a, *, solver: str = "ls", tol: float = 4.5e-3, max_iter: 
     x, v, a : (n_obs, n_nodes)
         Relative displacement, velocity, acceleration of one line.
     solver : "ls" or "iv"
-        Instrumental variables use the regressors delayed by ``iv_delay`` observations
-        as instruments (correlated with the true regressors, not with the noise once the
-        delay exceeds the noise's correlation length).
+        Instrumental variables: each slot's regressor projected on the motion of nodes
+        far from its row (:func:`spatial_instruments`, whose keywords ``iv`` gives).
     tol : float
         Stop when ``delta_m``, ``delta_b`` and ``delta_k`` (thesis eq. 5.12) are all below it.
-    mass_guess : (n_nodes - 2,) or None
+    mass_guess : (n_mass,) or None
         Start; uniform by default. Only its direction matters (``c_j`` absorbs the scale).
     probe_basis : (n_obs, n_basis) or None
         Orthonormal basis the probe acceleration is restricted to (see
         :func:`probe_basis`); None leaves it free at every observation (the thesis).
+    mass_model : "lumped" (the thesis) or "consistent" (see :class:`Layout`)
     """
-    lay = Layout(x.shape[1])
+    lay = Layout(x.shape[1], mass_model)
     vals, idx, off = _thesis_system(lay, x, v, a)
-    if solver == "iv":
-        d = int(iv_delay)
-        zvals, vals, off = vals[:-d], vals[d:], off[d:]
-        zoff = np.zeros_like(off)
-        w = None if weights is None else weights[d:]
-        basis = None if probe_basis is None else _orth(probe_basis[d:])
-    else:
-        zvals = zoff = None
-        w = weights
-        basis = probe_basis
-    m = np.ones(lay.nr) if mass_guess is None else np.asarray(mass_guess, dtype=float)
+    zvals, zoff = _instruments(solver, x, v, a, vals, off, iv)
+    w = weights
+    basis = probe_basis
+    m = np.ones(lay.n_mass) if mass_guess is None else np.asarray(mass_guess, dtype=float)
     b = k = None
     hist = {key: [] for key in ("delta_m", "delta_b", "delta_k", "cost")}
     converged = False
     for it in range(1, max_iter + 1):
-        G = gram(vals, idx, off, lay.n_params, col=m, weights=w, zvals=zvals, zoffset=zoff,
+        col = lay.probe_column(m)
+        G = gram(vals, idx, off, lay.n_params, col=col, weights=w, zvals=zvals, zoffset=zoff,
                  basis=basis)
         theta = solve_normal(G)
         m_new, b_new, k_new = lay.split(theta)
-        r, _ = projected_residual(vals, idx, off, theta, col=m, basis=basis)
+        r, _ = projected_residual(vals, idx, off, theta, col=lay.probe_column(m), basis=basis)
         hist["cost"].append(float(np.sum(r * r)))
         dm = _delta(m_new, m)
         db = _delta(b_new, b) if b is not None else float("inf")
@@ -168,13 +288,10 @@ def solve_thesis(x, v, a, *, solver: str = "ls", tol: float = 4.5e-3, max_iter: 
             converged = True
             break
     # the probe acceleration from the last solve, on every observation
-    vals_all, idx_all, off_all = _thesis_system(lay, x, v, a)
     theta = np.concatenate([m, b, k[1:]])
-    _, c = projected_residual(vals_all, idx_all, off_all, theta, col=m, basis=probe_basis)
+    _, c = projected_residual(vals, idx, off, theta, col=lay.probe_column(m), basis=basis)
     return ChainFit(m, b, k, c, {key: np.asarray(val) for key, val in hist.items()},
-                    converged, it, {key: np.full(n, np.nan) for key, n in
-                                    (("mass", lay.nr), ("damping", lay.n - 1),
-                                     ("stiffness", lay.n - 1))})
+                    converged, it, _no_se(lay))
 
 
 def _ratio_start(lay, x, v, a, weights, col, basis=None):
@@ -213,13 +330,19 @@ def _ratio_residual(lay, fv, a, q, b, k, known_acs=None):
 
 
 def solve_vp(x, v, a, *, tol: float = 1e-6, max_iter: int = 30, weights=None,
-             probe_acceleration=None, probe_basis=None) -> ChainFit:
+             probe_acceleration=None, probe_basis=None,
+             mass_model: str = "lumped") -> ChainFit:
     """Our solver: ratio form, linear start, Levenberg-Marquardt on ``(q, b, k)``.
 
     ``probe_acceleration`` given (n_obs,) makes it a known-reference fit (no elimination);
-    ``probe_basis`` restricts the unknown probe acceleration to its span.
+    ``probe_basis`` restricts the unknown probe acceleration to its span. The mass
+    model's weights sum to one, so its weighted accelerations replace a node's own and the
+    probe acceleration still enters every row with coefficient one.
     """
-    lay = Layout(x.shape[1])
+    lay = Layout(x.shape[1], mass_model)
+    a_nodes = a
+    a = a.copy()
+    a[:, 1:-1] = lay.mass_vals(a_nodes)[:, :, 0]
     fv = lay.force_vals(x, v)
     col = None if probe_acceleration is not None else np.ones(lay.nr)
     acs = None if probe_acceleration is None else np.asarray(probe_acceleration, float)
@@ -227,11 +350,12 @@ def solve_vp(x, v, a, *, tol: float = 1e-6, max_iter: int = 30, weights=None,
     basis = probe_basis if acs is None else None
     start = _ratio_start(lay, x, v, aa, weights, col, basis)
     if start is None:                                     # fall back on the thesis's LS
-        t = (solve_known(x, v, a, acs) if acs is not None
-             else solve_thesis(x, v, a, max_iter=3, probe_basis=basis))
+        t = (solve_known(x, v, a_nodes, acs, mass_model=mass_model) if acs is not None
+             else solve_thesis(x, v, a_nodes, max_iter=3, probe_basis=basis,
+                               mass_model=mass_model))
         start = (1.0 / np.abs(t.mass), np.abs(t.damping), np.abs(t.stiffness))
     q, b, k = start
-    jidx = np.concatenate([lay.im[:, None], lay.force_idx], axis=1)
+    jidx = np.concatenate([lay.mass_idx, lay.force_idx], axis=1)
     w = weights
 
     def cost_of(q, b, k):
@@ -346,8 +470,7 @@ def probe_basis(n_obs: int, dt_s: float, band_hz, *, tones_hz=()) -> np.ndarray:
 
 def _relative_se(lay, G, cost, dof, q, b, k):
     """Relative standard errors from ``s^2 (J' P J)^-1``; m = 1/q has rse(m) = rse(q)."""
-    nan = {key: np.full(n, np.nan) for key, n in
-           (("mass", lay.nr), ("damping", lay.n - 1), ("stiffness", lay.n - 1))}
+    nan = _no_se(lay)
     if G is None or dof <= 0:
         return nan
     try:

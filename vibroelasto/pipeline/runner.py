@@ -73,8 +73,9 @@ def stage_compensate(ctx, key: StageKey) -> None:
 
 
 def stage_identify(ctx, key: StageKey) -> None:
-    stages.identify(ctx.out / "compensated.h5", ctx.out / "results.h5",
-                    params(ctx.config, "identify"), provenance=key.attrs())
+    p = params(ctx.config, "identify")
+    stages.identify(ctx.out / stages.identify_input(p, params(ctx.config, "compensate")),
+                    ctx.out / "results.h5", p, provenance=key.attrs())
 
 
 def stage_image(ctx, key: StageKey) -> None:

@@ -96,21 +96,30 @@ def compensate(displacement_path, out_path, params, *, provenance: dict) -> Path
     """Write the motion of ``displacement.h5`` relative to the reference ``params`` (a
     :class:`~vibroelasto.identification.CompensationParams`) chooses, block by block.
 
-    The product's ``/probe_displacement_m`` then describes the new reference: zeros for
-    ``rigid-boundary`` and ``external`` (fixed in space), absent for ``reference-node``
-    (the node's own motion is unknown and differs per line).
+    The product keeps the probe records (they still describe the probe) and says what its
+    motion is relative to in the attributes ``motion_reference`` (``node`` for
+    reference-node, ``inertial`` for rigid-boundary and external) and
+    ``motion_reference_node``.
     """
-    from vibroelasto.identification.compensate import compensate_array, external_record
+    from vibroelasto.errors import SchemaError
+    from vibroelasto.identification.compensate import (compensate_array, external_record,
+                                                       motion_reference)
     from vibroelasto.tracking.product import DisplacementFile
 
     with DisplacementFile(displacement_path) as src:
+        if src.motion_reference != "probe":
+            raise SchemaError(f"is already compensated (motion relative to the "
+                              f"{src.motion_reference}): compensate the tracked motion "
+                              "(displacement.h5)", path=displacement_path)
         record = None
         if params.mode == "external":
             # the whole record checked once, then given block by block
             record = external_record(params, src.probe_displacement_m, src.n_frames)
             params = dataclasses.replace(params, probe_displacement_m=None)
-        probe = None if params.mode == "reference-node" else np.zeros(src.n_frames)
-        with src.writer(out_path, probe_displacement_m=probe, provenance=provenance) as w:
+        ref, node = motion_reference(params, src.depth_m.size)
+        attrs = {**provenance, "motion_reference": ref, "motion_reference_node": node}
+        with src.writer(out_path, probe_displacement_m=src.probe_displacement_m,
+                        provenance=attrs) as w:
             for first, disp, corr, out, rep in src.iter_blocks(w.chunk_frames):
                 rec = None if record is None else record[first:first + len(disp)]
                 rel = compensate_array(disp, params, probe_displacement_m=rec)
@@ -118,16 +127,28 @@ def compensate(displacement_path, out_path, params, *, provenance: dict) -> Path
     return Path(out_path)
 
 
+def identify_input(params, compensation) -> str:
+    """The product the pipeline's identify stage reads: ``compensated.h5``, except for the
+    MSD methods when the motion is compensated to a tissue node (the default
+    reference-node compensation, made for the transfer functions): they need the motion
+    relative to the probe, with its records, so they read ``displacement.h5``."""
+    if params.msd and compensation.mode == "reference-node":
+        return "displacement.h5"
+    return "compensated.h5"
+
+
 def identify(displacement_path, out_path, params, *, provenance: dict):
-    """Identify the motion of a displacement product (``compensated.h5`` in the
-    pipeline) with ``params`` (an :class:`~vibroelasto.identification.IdentificationParams`)
-    and write ``results.h5``; returns the
-    :class:`~vibroelasto.identification.IdentificationResult`."""
+    """Identify the motion of a displacement product with ``params`` (an
+    :class:`~vibroelasto.identification.IdentificationParams`) and write ``results.h5``;
+    returns the :class:`~vibroelasto.identification.IdentificationResult`. Its
+    ``parameters["identified_from"]`` names the product."""
     from vibroelasto.identification import identify as identify_motion
     from vibroelasto.identification.product import write_results
     from vibroelasto.tracking.product import read_displacement
 
     result = identify_motion(read_displacement(displacement_path), params)
+    result = dataclasses.replace(result, parameters={
+        **result.parameters, "identified_from": Path(displacement_path).name})
     write_results(out_path, result, provenance=provenance)
     return result
 

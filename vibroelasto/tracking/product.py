@@ -5,7 +5,8 @@ Schema (see docs/FORMATS.md, "Displacement product"): ``/displacement_m``,
 ``/correlation`` and ``/outlier`` ``(n_frames, n_lines, n_windows)``, ``/depth_m``,
 ``/time_s``, ``/lateral_m``, optional ``/probe_displacement_m`` and ``/replaced``; root
 attributes ``format = "vibroelasto.displacement"``, ``format_version``, ``frame_rate_hz``,
-the tracking parameters as ``tracking_<name>`` and the provenance attributes.
+the tracking parameters as ``tracking_<name>``, the provenance attributes and, for
+compensated motion, ``motion_reference`` (+ ``motion_reference_node``).
 """
 from __future__ import annotations
 
@@ -24,6 +25,9 @@ from vibroelasto.tracking.result import Displacements
 FORMAT_NAME = "vibroelasto.displacement"
 FORMAT_VERSION = 1
 FIELDS = ("displacement_m", "correlation", "outlier")
+#: Root attribute ``motion_reference``: what the motion is relative to (absent: the probe,
+#: as tracked); with ``"node"``, ``motion_reference_node`` is the reference window.
+MOTION_REFERENCES = ("probe", "node", "inertial")
 AXES = ("depth_m", "time_s", "lateral_m")
 
 
@@ -105,6 +109,9 @@ class DisplacementWriter(FrameBlockWriter):
 def write_displacement(path, disp, *, provenance: dict | None = None) -> Path:
     """Write a :class:`~vibroelasto.tracking.Displacements` as ``displacement.h5``."""
     prov = {**provenance_attrs(disp.source or None), **(provenance or {})}
+    if disp.motion_reference != "probe":
+        prov.update(motion_reference=disp.motion_reference,
+                    motion_reference_node=int(disp.reference_node))
     with DisplacementWriter(path, n_frames=disp.n_frames, depth_m=disp.depth_m,
                             time_s=disp.time_s, lateral_m=disp.lateral_m,
                             frame_rate_hz=disp.frame_rate_hz, params=disp.params,
@@ -165,6 +172,12 @@ class DisplacementFile:
         self.probe_displacement_m = f["probe_displacement_m"][...] \
             if "probe_displacement_m" in f else None
         self.has_replaced = "replaced" in f
+        ref = f.attrs.get("motion_reference", "probe")
+        self.motion_reference = ref.decode() if isinstance(ref, bytes) else str(ref)
+        if self.motion_reference not in MOTION_REFERENCES:
+            raise SchemaError(f"attribute motion_reference={self.motion_reference!r} is not "
+                              f"one of {', '.join(MOTION_REFERENCES)}", path=path)
+        self.reference_node = int(f.attrs.get("motion_reference_node", 0))
         source = f.attrs.get("source", "")
         self.source = source.decode() if isinstance(source, bytes) else str(source)
         self.frame_rate_hz = float(f.attrs["frame_rate_hz"])
@@ -208,7 +221,8 @@ class DisplacementFile:
                 time_s=self.time_s, lateral_m=self.lateral_m,
                 frame_rate_hz=self.frame_rate_hz, params=self.params,
                 probe_displacement_m=self.probe_displacement_m, replaced=rep,
-                source=self.source)
+                source=self.source, motion_reference=self.motion_reference,
+                reference_node=self.reference_node)
         except ValueError as exc:
             raise SchemaError(str(exc), path=self.path) from None
 

@@ -33,6 +33,12 @@ class Displacements:
     replaced : (n_frames, n_lines, n_windows) bool or None
         Estimates replaced from their neighbours (``params.replace_outliers``).
     source : str, the RF file tracked.
+    motion_reference : "probe", "node" or "inertial"
+        What ``displacement_m`` is relative to: the probe (as tracked), node
+        ``reference_node`` of each line (reference-node compensation) or a reference fixed
+        in space (external or rigid-boundary compensation).
+    reference_node : int
+        The window index of the reference node (``motion_reference="node"``).
     """
     displacement_m: np.ndarray
     correlation: np.ndarray
@@ -45,6 +51,8 @@ class Displacements:
     probe_displacement_m: np.ndarray | None = None
     replaced: np.ndarray | None = None
     source: str = ""
+    motion_reference: str = "probe"
+    reference_node: int = 0
 
     def __post_init__(self):
         shape = np.shape(self.displacement_m)
