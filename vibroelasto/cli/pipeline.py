@@ -101,6 +101,17 @@ def _figures_lines(fig: dict) -> list[str]:
     if conv:
         out.append(f"  MSD: {conv['converged_lines']} of {conv['n_lines']} lines converged "
                    f"(median {_g(conv['median_iterations'])} iterations)")
+    msd = fig.get("msd") or {}
+    if msd.get("probe_used"):
+        el = msd.get("element_m")
+        out.append(f"  MSD from {msd.get('identified_from') or 'the displacement product'}: "
+                   f"elements {_g(None if el is None else el * 1e3)} mm (node stride "
+                   f"{msd.get('node_stride')}), mass model {msd.get('mass_model')}")
+        out.append(f"  probe model: {msd['probe_used']} ({msd.get('probe_reason')})")
+        bad = msd.get("lines_not_converged") or []
+        if bad:
+            out.append(f"  lines that did not converge: {', '.join(map(str, bad[:20]))}"
+                       + (" ..." if len(bad) > 20 else ""))
     for d in s.get("defaults_used") or []:
         out.append(f"  default used (not in the input file): {d}")
     t = fig.get("truth")

@@ -135,7 +135,7 @@ class IdentificationParams:
     """
     method: str = "tf"
     node_stride: int | None = None
-    msd_element_m: float = 6e-3
+    msd_element_m: float = 7.5e-3
     reference_node: int = 0
     reference: str = "region"
     n_reference: int = 3
@@ -584,6 +584,10 @@ def _identify_msd(x, fs, params, records, motion_reference, reference_node, comm
             for key in ("delta_m", "delta_b", "delta_k", "cost")}
     converged = np.zeros(n_lines, dtype=bool)
     n_it = np.zeros(n_lines, dtype=int)
+    # the residual's samples are correlated over about 1 / (2 x bandwidth): the standard
+    # errors of the fits (which count every sample) scaled to the independent ones
+    band = cutoff - (params.highpass_hz if params.derivative == "bandpass" else 0.0)
+    se_scale = float(np.sqrt(max(1.0, fs / (2.0 * band))))
     for line in range(n_lines):
         X, V, A = kin.x[sl, line], kin.v[sl, line], kin.a[sl, line]
         a_known = None if not known else (acs if acs is not None else acs_lines[:, line])
@@ -601,9 +605,9 @@ def _identify_msd(x, fs, params, records, motion_reference, reference_node, comm
         damping[line] = fit.damping
         stiffness[line] = fit.stiffness
         probe_acc[line, sl] = fit.probe_acceleration
-        rse["mass"][line, mcols] = fit.relative_se["mass"]
-        rse["damping"][line] = fit.relative_se["damping"]
-        rse["stiffness"][line] = fit.relative_se["stiffness"]
+        rse["mass"][line, mcols] = se_scale * fit.relative_se["mass"]
+        rse["damping"][line] = se_scale * fit.relative_se["damping"]
+        rse["stiffness"][line] = se_scale * fit.relative_se["stiffness"]
         for key in hist:
             h = fit.history[key][:params.max_iter]
             hist[key][line, :len(h)] = h

@@ -289,9 +289,13 @@ def solve_thesis(x, v, a, *, solver: str = "ls", tol: float = 4.5e-3, max_iter: 
             break
     # the probe acceleration from the last solve, on every observation
     theta = np.concatenate([m, b, k[1:]])
-    _, c = projected_residual(vals, idx, off, theta, col=lay.probe_column(m), basis=basis)
+    col = lay.probe_column(m)
+    r, c = projected_residual(vals, idx, off, theta, col=col, basis=basis)
+    n_c = r.shape[0] if basis is None else basis.shape[1]
+    G_ls = gram(vals, idx, off, lay.n_params, col=col, weights=w, basis=basis)
+    rse = _linear_se(G_ls, float(np.sum(r * r)), r.size - lay.n_params - n_c, theta, lay)
     return ChainFit(m, b, k, c, {key: np.asarray(val) for key, val in hist.items()},
-                    converged, it, _no_se(lay))
+                    converged, it, rse)
 
 
 def _ratio_start(lay, x, v, a, weights, col, basis=None):

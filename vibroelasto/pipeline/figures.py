@@ -137,14 +137,24 @@ def write_stiffness(path, relative_stiffness, *, depth_m, lateral_m,
 
     Values that are not positive and finite are left blank (masked).
     """
+    return write_positive(path, relative_stiffness, depth_m=depth_m, lateral_m=lateral_m,
+                          title=title, label="relative stiffness (log scale)", dpi=dpi,
+                          metadata=metadata, note=note)
+
+
+def write_positive(path, image, *, depth_m, lateral_m, title: str, label: str,
+                   cmap: str = "viridis", dpi: int = 100, metadata=None, note=None) -> Path:
+    """A positive quantity ``(n_depths, n_lines)`` (stiffness, damping, mass) on a
+    logarithmic colour scale from its 5th to 95th percentile; values that are not
+    positive and finite are left blank (masked)."""
     from matplotlib.colors import LogNorm
 
-    img = np.asarray(relative_stiffness, dtype=float)
+    img = np.asarray(image, dtype=float)
     img = np.where(np.isfinite(img) & (img > 0), img, np.nan)
     lo, hi = _limits(img, 5.0, 95.0, positive=True)
     return _image(path, img, depth_m=depth_m, lateral_m=lateral_m, title=title,
-                  label="relative stiffness (log scale)", cmap="viridis",
-                  norm=LogNorm(vmin=lo, vmax=hi), dpi=dpi, metadata=metadata, note=note)
+                  label=label, cmap=cmap, norm=LogNorm(vmin=lo, vmax=hi), dpi=dpi,
+                  metadata=metadata, note=note)
 
 
 def write_coherence(path, coherence, *, depth_m, lateral_m,

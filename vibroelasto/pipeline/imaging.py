@@ -106,6 +106,7 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
         out / "coherence.png", res.coherence, depth_m=res.element_depth_m,
         lateral_m=res.lateral_m, dpi=p.dpi, metadata=md)
 
+    msd = _msd_products(out, res, p, md, written)
     lines = _report_lines(p.report_lines, len(res.lateral_m))
     tf_png = _transfer_plot(out, res, lines, p, md)
     if tf_png is not None:
@@ -126,6 +127,7 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
             "median_iterations": None if getattr(res, "n_iterations", None) is None
             else float(np.median(res.n_iterations))},
         "strain_frame": sf,
+        "msd": msd,
         "truth": None,
     }
     if truth_img is not None:
@@ -141,6 +143,66 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
                       config=config, input_path=input_path, provenance=provenance)
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def _median_rse(rse, key):
+    if not rse or key not in rse or rse[key] is None:
+        return None
+    return np.asarray(rse[key], dtype=float)
+
+
+def _column_stats(a) -> list:
+    a = np.asarray(a, dtype=float)
+    out = []
+    for col in a.T:
+        v = col[np.isfinite(col)]
+        out.append(float(np.median(v)) if v.size else None)
+    return out
+
+
+def _msd_products(out, res, p, md, written) -> dict | None:
+    """The damping and mass images of an MSD (or TF viscosity) result and its figures:
+    per element the medians over lines of stiffness, damping, mass and their relative
+    standard errors; the probe model and why; the lines that did not converge."""
+    if getattr(res, "damping", None) is None:
+        return None
+    params = dict(getattr(res, "parameters", {}) or {})
+    el_depth = np.asarray(res.element_depth_m)
+    node_depth = np.asarray(res.node_depth_m)
+    written["damping.png"] = draw.write_positive(
+        out / "damping.png", np.asarray(res.damping).T, depth_m=el_depth,
+        lateral_m=res.lateral_m, title=f"damping b / k_ref ({res.method})",
+        label="damping relative to the reference stiffness (s, log scale)", cmap="plasma",
+        dpi=p.dpi, metadata=md)
+    if res.mass is not None and np.isfinite(res.mass).any():
+        written["mass.png"] = draw.write_positive(
+            out / "mass.png", np.asarray(res.mass).T, depth_m=node_depth[:-1],
+            lateral_m=res.lateral_m, title=f"node mass m / k_ref ({res.method})",
+            label="mass relative to the reference stiffness (s^2, log scale)",
+            cmap="cividis", dpi=p.dpi, metadata=md)
+    rse = getattr(res, "relative_se", None) or {}
+    conv = getattr(res, "converged", None)
+    return {
+        "probe_used": params.get("probe_used"),
+        "probe_reason": params.get("probe_reason"),
+        "probe_record_used": params.get("probe_record_used"),
+        "identified_from": params.get("identified_from"),
+        "mass_model": params.get("mass_model"),
+        "element_m": params.get("element_m"),
+        "node_stride": params.get("node_stride_used"),
+        "element_depth_m": el_depth.tolist(),
+        "stiffness_median": _column_stats(res.stiffness),
+        "damping_median": _column_stats(res.damping),
+        "mass_median": _column_stats(res.mass) if res.mass is not None else None,
+        "stiffness_rse_median": _column_stats(_median_rse(rse, "stiffness"))
+        if _median_rse(rse, "stiffness") is not None else None,
+        "damping_rse_median": _column_stats(_median_rse(rse, "damping"))
+        if _median_rse(rse, "damping") is not None else None,
+        "mass_rse_median": _column_stats(_median_rse(rse, "mass"))
+        if _median_rse(rse, "mass") is not None else None,
+        "lines_not_converged": [] if conv is None else
+        [int(i) for i in np.nonzero(~np.asarray(conv, dtype=bool))[0]],
+    }
 
 
 def _transfer_plot(out, res, lines, p, md):

@@ -22,6 +22,11 @@ CAPTIONS = {
                               "elements near the top, middle and bottom; shaded: the band used.",
     "probe_motion.png": "Probe-motion trace: the probe record or truth when the file has one, "
                         "and the deepest window's motion relative to the probe.",
+    "damping.png": "Damping of each element relative to the reference stiffness (b / k_ref, "
+                   "in s; viscosity x element length / modulus), logarithmic colour scale.",
+    "mass.png": "Mass of each node relative to the reference stiffness (m / k_ref, in s^2; "
+                "density x element length^2 / modulus), at the node's depth, logarithmic "
+                "colour scale.",
 }
 
 
@@ -59,6 +64,39 @@ def _key_figures(fig: dict) -> str:
                      f"{conv['converged_lines']} of {conv['n_lines']} "
                      f"({_fmt(conv['median_iterations'])})"))
     return table(("quantity", "value"), rows, left_columns=2)
+
+
+def _msd_section(msd: dict, images: dict) -> str:
+    rows = [("probe model", f"{msd.get('probe_used')}: {msd.get('probe_reason')}"),
+            ("identified from", msd.get("identified_from") or "n/a"),
+            ("elements", f"{_fmt(None if msd.get('element_m') is None else msd['element_m'] * 1e3)}"
+                         f" mm (node stride {msd.get('node_stride')}), mass model "
+                         f"{msd.get('mass_model')}"),
+            ("lines that did not converge",
+             ", ".join(map(str, msd.get("lines_not_converged") or [])) or "none")]
+    parts = [table(("quantity", "value"), rows, left_columns=2)]
+    cols = [("stiffness_median", "stiffness k/k_ref"), ("stiffness_rse_median", "its RSE"),
+            ("damping_median", "damping b/k_ref (s)"), ("damping_rse_median", "its RSE"),
+            ("mass_median", "mass m/k_ref (s^2)"), ("mass_rse_median", "its RSE")]
+    depth = msd.get("element_depth_m") or []
+    body = []
+    for e, d in enumerate(depth):
+        row = [f"{d * 1e3:.1f}"]
+        for key, _ in cols:
+            v = (msd.get(key) or [None] * len(depth))[e]
+            row.append(_fmt(v, ".2%" if key.endswith("rse_median") else ".3g"))
+        body.append(tuple(row))
+    parts.append(table(("element depth (mm)",) + tuple(name for _, name in cols), body,
+                       left_columns=1))
+    parts.append('<p class="def">Medians over lines. Mass column e is node e, the upper '
+                 "node of element e. RSE: relative standard error from the fit's residual "
+                 "(least-squares form, the effective number of independent samples taken "
+                 "as twice the band-pass's bandwidth times the record length); a lower "
+                 "bound that does not see errors common to the nodes.</p>")
+    figs = [figure(images[n], CAPTIONS[n]) for n in ("damping.png", "mass.png") if n in images]
+    if figs:
+        parts.append('<div class="figs">' + "".join(figs) + "</div>")
+    return "\n".join(parts)
 
 
 def _truth_section(truth: dict) -> str:
@@ -101,6 +139,8 @@ def write_scan_report(path, *, summary: dict, images: dict, lines, config, input
                                 CAPTIONS["transfer_functions.png"])))
     sections.append(("Probe motion", figure(images["probe_motion.png"],
                                             CAPTIONS["probe_motion.png"])))
+    if fig.get("msd"):
+        sections.append(("Mass-spring-damper parameters", _msd_section(fig["msd"], images)))
     if fig.get("truth"):
         sections.append(("Against the ground truth", _truth_section(fig["truth"])))
     if config is not None:
