@@ -19,6 +19,20 @@ from vibroelasto.errors import CorruptFileError, PhysicalRangeError, SchemaError
 #: Sample types an RF container accepts (real integers and floats).
 RF_DTYPE_KINDS = "iuf"
 SPEED_OF_SOUND_RANGE_M_S = (1000.0, 2000.0)
+#: Largest plausible |value| of the external probe records: a hand-held probe moves by
+#: millimetres (5 cm is already an arm's swing), and its accelerometer sees well under
+#: 2000 m/s^2 (200 g, a drop onto a hard floor). Beyond these the record is in other units.
+PROBE_DISPLACEMENT_LIMIT_M = 0.05
+PROBE_ACCELERATION_LIMIT_M_S2 = 2000.0
+#: The external probe records an RF scan may carry, ``(n_frames,)`` each, + into the tissue.
+PROBE_RECORD_FIELDS = ("probe_displacement_m", "probe_acceleration_m_s2")
+#: Each record's plausible range: (limit, unit, the fix the error names).
+_PROBE_RECORD_RULES = {
+    "probe_displacement_m": (PROBE_DISPLACEMENT_LIMIT_M, "m", "metres-sized motion: is "
+                             "the record in mm or um? the format wants metres"),
+    "probe_acceleration_m_s2": (PROBE_ACCELERATION_LIMIT_M_S2, "m/s^2", "is the record in "
+                                "mm/s^2 or um/s^2? the format wants m/s^2"),
+}
 
 
 class FrameSource:
@@ -99,6 +113,8 @@ class Truth:
     mass_kg, damping_n_s_per_m, stiffness_n_per_m : (n_lines, n_elements) chain parameters.
     relative_modulus : (n_depths, n_lines) Young's modulus over the background's.
     relative_modulus_depth_m : (n_depths,) depth of each row of ``relative_modulus``.
+    probe_acceleration_m_s2 : (n_frames,) or None, the probe's noise-free acceleration,
+        m/s^2, + into the tissue (present when the scan has an accelerometer record).
     extra : further named arrays of the group (kept as read).
     """
     node_depth_m: np.ndarray
@@ -109,6 +125,7 @@ class Truth:
     stiffness_n_per_m: np.ndarray
     relative_modulus: np.ndarray
     relative_modulus_depth_m: np.ndarray
+    probe_acceleration_m_s2: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
 
     def validate(self, n_frames: int, n_lines: int, *, where=None) -> None:
@@ -117,6 +134,8 @@ class Truth:
             "node_displacement_m": (n_frames, n_lines, n_nodes),
             "probe_displacement_m": (n_frames,),
         }
+        if self.probe_acceleration_m_s2 is not None:
+            expect["probe_acceleration_m_s2"] = (n_frames,)
         for name, shape in expect.items():
             got = _shape(getattr(self, name))
             if got != shape:
@@ -132,6 +151,22 @@ class Truth:
         if len(img) != 2 or img != (np.shape(self.relative_modulus_depth_m)[0], n_lines):
             raise SchemaError(f"truth relative_modulus has shape {img}, expected (n_depths, "
                               f"n_lines={n_lines}) with n_depths = len(depth_m)", path=where)
+
+
+def _probe_record(name, values, n_frames, where) -> np.ndarray:
+    """An external probe record checked: ``(n_frames,)``, finite, within its plausible
+    range (:data:`_PROBE_RECORD_RULES`)."""
+    limit, unit, fix = _PROBE_RECORD_RULES[name]
+    p = np.asarray(values, dtype=float)
+    if p.shape != (n_frames,):
+        raise SchemaError(f"{name} has shape {p.shape}, expected (n_frames={n_frames},)",
+                          path=where)
+    check_all_finite(name, p, where=where)
+    if p.size and np.abs(p).max() > limit:
+        i = int(np.argmax(np.abs(p)))
+        raise PhysicalRangeError(f"{name}[{i}]={p[i]:g} {unit} must be within +-{limit:g} "
+                                 f"{unit} (a hand-held probe); {fix}", path=where)
+    return p
 
 
 @dataclass(frozen=True)
@@ -155,7 +190,11 @@ class RFScan:
     start_depth_m : float
         Depth of sample 0, in metres.
     probe_displacement_m : (n_frames,) array, optional
-        Axial probe motion from an external tracker, metres, + away from the probe face.
+        Axial probe motion from an external tracker, metres, + away from the probe face;
+        |value| <= 0.05 m.
+    probe_acceleration_m_s2 : (n_frames,) array, optional
+        Axial probe acceleration from an accelerometer on the probe, m/s^2, on the same
+        axis and with the same sign as ``probe_displacement_m``; |value| <= 2000 m/s^2.
     truth : Truth, optional
         Ground truth of a simulated scan.
     lateral_m : (n_lines,) array, optional
@@ -175,6 +214,7 @@ class RFScan:
     line_pitch_m: float
     start_depth_m: float = 0.0
     probe_displacement_m: np.ndarray | None = None
+    probe_acceleration_m_s2: np.ndarray | None = None
     truth: Truth | None = None
     lateral_m: np.ndarray | None = None
     source: str = ""
@@ -216,13 +256,10 @@ class RFScan:
                 f"center_frequency_hz={self.center_frequency_hz:g} must be below the Nyquist "
                 f"frequency sampling_frequency_hz/2={nyquist:g}; check the units (Hz, not MHz)",
                 path=where)
-        if self.probe_displacement_m is not None:
-            p = np.asarray(self.probe_displacement_m, dtype=float)
-            if p.shape != (n_frames,):
-                raise SchemaError(f"probe_displacement_m has shape {p.shape}, expected "
-                                  f"(n_frames={n_frames},)", path=where)
-            check_all_finite("probe_displacement_m", p, where=where)
-            object.__setattr__(self, "probe_displacement_m", p)
+        for name in PROBE_RECORD_FIELDS:
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, _probe_record(name, getattr(self, name),
+                                                             n_frames, where))
         if self.lateral_m is not None:
             lat = np.asarray(self.lateral_m, dtype=float)
             if lat.shape != (n_lines,):

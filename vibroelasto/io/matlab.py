@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from vibroelasto.errors import CorruptFileError, SchemaError
-from vibroelasto.io.container import FrameSource, RFScan
+from vibroelasto.io.container import PROBE_RECORD_FIELDS, FrameSource, RFScan
 from vibroelasto.io.sidecar import ReaderOptions, metadata_from_variables, variable_name
 
 DEFAULT_RF_VARIABLE = "rf"
@@ -70,12 +70,11 @@ def _rf_shape_check(shape, name, order, path):
 
 def _assemble(path, opts, rf_data, order, lookup, array_lookup, fmt_close=None) -> RFScan:
     lateral = array_lookup(variable_name(opts, "lateral_m"))
-    probe = array_lookup(variable_name(opts, "probe_displacement_m"))
+    records = {name: array_lookup(variable_name(opts, name)) for name in PROBE_RECORD_FIELDS}
     meta, used = metadata_from_variables(opts, lookup, where=path, lateral_m=lateral)
     view = AxisView(rf_data, _perm(order))
     return RFScan(rf=FrameSource(view, close=fmt_close, where=path), lateral_m=lateral,
-                  probe_displacement_m=probe, source=str(path), format="mat",
-                  defaults_used=used, **meta)
+                  **records, source=str(path), format="mat", defaults_used=used, **meta)
 
 
 # -- v5 -------------------------------------------------------------------------------------
@@ -149,7 +148,7 @@ def _read_v5(path, opts):
                                               ("sampling_frequency_hz", "center_frequency_hz",
                                                "speed_of_sound_m_s", "frame_rate_hz",
                                                "line_pitch_m", "start_depth_m", "lateral_m",
-                                               "probe_displacement_m")]
+                                               *PROBE_RECORD_FIELDS)]
     names = sorted({top} | {n.split(".")[0] for n in fields if n.split(".")[0] in listing})
     variables = _load_v5(path, names)
     rf = _v5_get(variables, rf_name)

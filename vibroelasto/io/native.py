@@ -3,7 +3,7 @@
 Schema (see docs/FORMATS.md): dataset ``/rf`` ``(n_frames, n_lines, n_samples)`` int16 or
 float32, chunked one frame per chunk with the Fletcher-32 checksum filter; root attributes
 ``format = "vibroelasto.rf"``, ``format_version = 1`` and the acquisition metadata; optional
-``/probe_displacement_m``, ``/lateral_m`` and ``/truth`` group.
+``/probe_displacement_m``, ``/probe_acceleration_m_s2``, ``/lateral_m`` and ``/truth`` group.
 """
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ import numpy as np
 
 from vibroelasto.errors import SchemaError
 from vibroelasto.io.chunks import FrameChunks
-from vibroelasto.io.container import METADATA_FIELDS, FrameSource, RFScan, Truth
+from vibroelasto.io.container import (METADATA_FIELDS, PROBE_RECORD_FIELDS, FrameSource,
+                                      RFScan, Truth)
 from vibroelasto.io.hdf5 import (FrameBlockWriter, check_product_format, open_hdf5,
                                  provenance_attrs, safe_item)
 
@@ -24,6 +25,8 @@ RF_DTYPES = (np.dtype("int16"), np.dtype("float32"))
 TRUTH_ARRAYS = ("node_depth_m", "node_displacement_m", "probe_displacement_m", "mass_kg",
                 "damping_n_s_per_m", "stiffness_n_per_m", "relative_modulus", "depth_m")
 REQUIRED_ATTRS = METADATA_FIELDS[:-1]  # start_depth_m defaults to 0
+#: Optional ``/truth`` datasets read into their own :class:`Truth` field.
+TRUTH_OPTIONAL = ("probe_acceleration_m_s2",)
 
 
 def _attr(f, name, path):
@@ -54,18 +57,18 @@ def read_native(path) -> RFScan:
         ds = safe_item(f, "rf", path=path)
         if not isinstance(ds, h5py.Dataset):
             raise SchemaError("dataset /rf is missing", path=path)
-        for name in ("probe_displacement_m", "lateral_m", "truth"):
+        for name in (*PROBE_RECORD_FIELDS, "lateral_m", "truth"):
             safe_item(f, name, path=path)
         if ds.dtype not in RF_DTYPES:
             raise SchemaError(f"/rf has dtype {ds.dtype}, expected int16 or float32", path=path)
         meta = {name: _attr(f, name, path) for name in REQUIRED_ATTRS}
         meta["start_depth_m"] = (_attr(f, "start_depth_m", path)
                                  if "start_depth_m" in f.attrs else 0.0)
-        probe = _optional_array(f, "probe_displacement_m")
+        records = {name: _optional_array(f, name) for name in PROBE_RECORD_FIELDS}
         lateral = _optional_array(f, "lateral_m")
         truth = _read_truth(f, path) if "truth" in f else None
         return RFScan(rf=FrameSource(FrameChunks(ds), close=f.close, where=path),
-                      probe_displacement_m=probe,
+                      **records,
                       truth=truth, lateral_m=lateral, source=str(path), format="native",
                       **meta)
     except BaseException:
@@ -85,7 +88,8 @@ def _read_truth(f, path) -> Truth:
     if missing:
         raise SchemaError(f"/truth lacks {', '.join(missing)}", path=path)
     small = {n: np.asarray(g[n][...]) for n in TRUTH_ARRAYS if n != "node_displacement_m"}
-    extra = {n: np.asarray(g[n][...]) for n in g if n not in TRUTH_ARRAYS
+    optional = {n: np.asarray(g[n][...], dtype=float) for n in TRUTH_OPTIONAL if n in g}
+    extra = {n: np.asarray(g[n][...]) for n in g if n not in TRUTH_ARRAYS + TRUTH_OPTIONAL
              and isinstance(g[n], h5py.Dataset)}
     return Truth(node_depth_m=small["node_depth_m"],
                  node_displacement_m=FrameSource(FrameChunks(g["node_displacement_m"]),
@@ -94,7 +98,7 @@ def _read_truth(f, path) -> Truth:
                  mass_kg=small["mass_kg"], damping_n_s_per_m=small["damping_n_s_per_m"],
                  stiffness_n_per_m=small["stiffness_n_per_m"],
                  relative_modulus=small["relative_modulus"],
-                 relative_modulus_depth_m=small["depth_m"], extra=extra)
+                 relative_modulus_depth_m=small["depth_m"], extra=extra, **optional)
 
 
 class NativeRFWriter(FrameBlockWriter):
@@ -151,7 +155,8 @@ class NativeRFWriter(FrameBlockWriter):
         self._mark_written(first, len(block))
 
     def write_array(self, name: str, data, *, chunk_frames: bool = False) -> None:
-        """Write a whole dataset (``probe_displacement_m``, ``lateral_m``, ``truth/...``)."""
+        """Write a whole dataset (``probe_displacement_m``, ``probe_acceleration_m_s2``,
+        ``lateral_m``, ``truth/...``)."""
         data = np.asarray(data)
         chunks = ((1,) + data.shape[1:]) if chunk_frames and data.ndim > 1 else True
         self.file.create_dataset(name, data=data, chunks=chunks if data.size else None,
@@ -183,8 +188,9 @@ def write_native(path, scan: RFScan, *, dtype=None, chunk_frames: int = 32,
             w.write_frames(first, block)
             if progress is not None:
                 progress(len(block))
-        if scan.probe_displacement_m is not None:
-            w.write_array("probe_displacement_m", scan.probe_displacement_m)
+        for name in PROBE_RECORD_FIELDS:
+            if getattr(scan, name) is not None:
+                w.write_array(name, getattr(scan, name))
         if scan.lateral_m is not None:
             w.write_array("lateral_m", scan.lateral_m)
         if scan.truth is not None:
@@ -200,6 +206,9 @@ def _write_truth(w: NativeRFWriter, t: Truth, chunk_frames: int) -> None:
                       ("relative_modulus", t.relative_modulus),
                       ("depth_m", t.relative_modulus_depth_m), *t.extra.items()):
         w.write_array(f"truth/{name}", arr)
+    for name in TRUTH_OPTIONAL:
+        if getattr(t, name) is not None:
+            w.write_array(f"truth/{name}", getattr(t, name))
     src = t.node_displacement_m
     src = src if isinstance(src, FrameSource) else FrameSource(np.asarray(src))
     ds = w.create_truth_displacement(src.shape[2])

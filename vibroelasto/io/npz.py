@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from vibroelasto.errors import CorruptFileError, SchemaError
-from vibroelasto.io.container import FrameSource, RFScan
+from vibroelasto.io.container import PROBE_RECORD_FIELDS, FrameSource, RFScan
 from vibroelasto.io.matlab import AxisView
 from vibroelasto.io.sidecar import ReaderOptions, metadata_from_variables, variable_name
 
@@ -139,13 +139,14 @@ def read_npz(path, opts: ReaderOptions = ReaderOptions()) -> RFScan:
         if m.dtype.hasobject:
             m.array()   # raises: object arrays are never unpickled
         lateral = _vector(members, variable_name(opts, "lateral_m"), path)
-        probe = _vector(members, variable_name(opts, "probe_displacement_m"), path)
+        records = {name: _vector(members, variable_name(opts, name), path)
+                   for name in PROBE_RECORD_FIELDS}
         meta, used = metadata_from_variables(opts, lambda n: _scalar(members, n, path),
                                              where=path, lateral_m=lateral)
         order = list(order)
         view = AxisView(m, tuple(order.index(a) for a in ("frames", "lines", "samples")))
         return RFScan(rf=FrameSource(view, close=zf.close, where=path), lateral_m=lateral,
-                      probe_displacement_m=probe, source=str(path), format="npz",
+                      **records, source=str(path), format="npz",
                       defaults_used=used, **meta)
     except BaseException:
         zf.close()

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from vibroelasto.errors import ConfigError, InputError, SchemaError
-from vibroelasto.io.container import METADATA_FIELDS
+from vibroelasto.io.container import METADATA_FIELDS, PROBE_RECORD_FIELDS
 from vibroelasto._util.toml import read_toml
 
 #: Documented defaults for metadata a file may lack (reported in ``RFScan.defaults_used``).
@@ -34,7 +34,7 @@ FORMAT_OPTIONS = {
     "npz": frozenset({"rf_variable", "axis_order", "variables", "scale"}),
 }
 #: Array fields a ``variables`` table may name besides the metadata fields.
-ARRAY_FIELDS = ("probe_displacement_m", "lateral_m")
+ARRAY_FIELDS = PROBE_RECORD_FIELDS + ("lateral_m",)
 AXIS_NAMES = ("frames", "lines", "samples")
 
 
