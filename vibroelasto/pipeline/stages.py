@@ -80,6 +80,7 @@ def track(scan, out_path, params, *, provenance: dict, progress=None) -> TrackRe
                             time_s=scan.time_s, lateral_m=scan.lateral_positions_m,
                             frame_rate_hz=scan.frame_rate_hz, params=params,
                             probe_displacement_m=scan.probe_displacement_m,
+                            probe_acceleration_m_s2=scan.probe_acceleration_m_s2,
                             provenance=provenance) as w:
         for first, disp, corr, out, rep in iter_track_scan(scan, params, progress=progress,
                                                            tracker=tracker):

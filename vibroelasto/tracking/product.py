@@ -3,7 +3,8 @@ and reader.
 
 Schema (see docs/FORMATS.md, "Displacement product"): ``/displacement_m``,
 ``/correlation`` and ``/outlier`` ``(n_frames, n_lines, n_windows)``, ``/depth_m``,
-``/time_s``, ``/lateral_m``, optional ``/probe_displacement_m`` and ``/replaced``; root
+``/time_s``, ``/lateral_m``, optional ``/probe_displacement_m``,
+``/probe_acceleration_m_s2`` and ``/replaced``; root
 attributes ``format = "vibroelasto.displacement"``, ``format_version``, ``frame_rate_hz``,
 the tracking parameters as ``tracking_<name>``, the provenance attributes and, for
 compensated motion, ``motion_reference`` (+ ``motion_reference_node``).
@@ -29,6 +30,8 @@ FIELDS = ("displacement_m", "correlation", "outlier")
 #: as tracked); with ``"node"``, ``motion_reference_node`` is the reference window.
 MOTION_REFERENCES = ("probe", "node", "inertial")
 AXES = ("depth_m", "time_s", "lateral_m")
+#: The RF file's external probe records, copied when it has them (``(n_frames,)`` each).
+PROBE_RECORDS = ("probe_displacement_m", "probe_acceleration_m_s2")
 
 
 class DisplacementWriter(FrameBlockWriter):
@@ -37,7 +40,8 @@ class DisplacementWriter(FrameBlockWriter):
 
     def __init__(self, path, *, n_frames: int, depth_m, time_s, lateral_m,
                  frame_rate_hz: float, params, probe_displacement_m=None,
-                 provenance: dict | None = None, chunk_frames: int = 16):
+                 probe_acceleration_m_s2=None, provenance: dict | None = None,
+                 chunk_frames: int = 16):
         self.path = Path(path)
         self.depth_m = np.asarray(depth_m, float)
         self.time_s = np.asarray(time_s, float)
@@ -48,8 +52,13 @@ class DisplacementWriter(FrameBlockWriter):
                              f"({self.shape[0]},)")
         self.frame_rate_hz = float(frame_rate_hz)
         self.params = params
-        self.probe = None if probe_displacement_m is None else np.asarray(
-            probe_displacement_m, float)
+        self.records = {}
+        for name, rec in zip(PROBE_RECORDS, (probe_displacement_m, probe_acceleration_m_s2)):
+            if rec is not None:
+                rec = self.records[name] = np.asarray(rec, float)
+                if rec.shape != (self.shape[0],):
+                    raise ValueError(f"{name} has shape {rec.shape}, expected "
+                                     f"({self.shape[0]},)")
         # the provenance attributes every product carries, completed by the caller's
         self.provenance = {**provenance_attrs(), **(provenance or {})}
         self.chunk_frames = max(1, min(int(chunk_frames), self.shape[0]))
@@ -74,9 +83,8 @@ class DisplacementWriter(FrameBlockWriter):
         for name in AXES:
             f.create_dataset(name, data=getattr(self, name), fletcher32=True,
                              chunks=True).attrs["units"] = name.rsplit("_", 1)[1]
-        if self.probe is not None:
-            f.create_dataset("probe_displacement_m", data=self.probe, fletcher32=True,
-                             chunks=True)
+        for name, rec in self.records.items():
+            f.create_dataset(name, data=rec, fletcher32=True, chunks=True)
 
     def write_block(self, first: int, displacement_m, correlation, outlier,
                     replaced=None) -> None:
@@ -116,6 +124,7 @@ def write_displacement(path, disp, *, provenance: dict | None = None) -> Path:
                             time_s=disp.time_s, lateral_m=disp.lateral_m,
                             frame_rate_hz=disp.frame_rate_hz, params=disp.params,
                             probe_displacement_m=disp.probe_displacement_m,
+                            probe_acceleration_m_s2=disp.probe_acceleration_m_s2,
                             provenance=prov) as w:
         step = w.chunk_frames
         for i in range(0, disp.n_frames, step):
@@ -142,7 +151,8 @@ class DisplacementFile:
 
     Use as a context manager: ``with DisplacementFile(path) as src:``; then ``src.depth_m``,
     ``time_s``, ``lateral_m``, ``frame_rate_hz``, ``params``, ``probe_displacement_m``,
-    ``source``, ``n_frames``, ``has_replaced`` describe the product and
+    ``probe_acceleration_m_s2`` (None when absent), ``source``, ``n_frames``,
+    ``has_replaced`` describe the product and
     :meth:`iter_blocks` yields its frames.
     """
 
@@ -169,8 +179,8 @@ class DisplacementFile:
         except (TypeError, ValueError) as exc:
             raise SchemaError(f"tracking parameter attributes are invalid: {exc}",
                               path=path) from None
-        self.probe_displacement_m = f["probe_displacement_m"][...] \
-            if "probe_displacement_m" in f else None
+        for name in PROBE_RECORDS:
+            setattr(self, name, f[name][...] if name in f else None)
         self.has_replaced = "replaced" in f
         ref = f.attrs.get("motion_reference", "probe")
         self.motion_reference = ref.decode() if isinstance(ref, bytes) else str(ref)
@@ -187,6 +197,11 @@ class DisplacementFile:
                 raise SchemaError(f"/{n} has shape {f[n].shape}, expected {shape} (frames of "
                                   "/time_s, lines of /lateral_m, windows of /depth_m)",
                                   path=path)
+        for n in PROBE_RECORDS:
+            rec = getattr(self, n)
+            if rec is not None and rec.shape != shape[:1]:
+                raise SchemaError(f"/{n} has shape {rec.shape}, expected {shape[:1]} (the "
+                                  "frames of /time_s)", path=path)
         self.n_frames = shape[0]
 
     def __enter__(self):
@@ -220,19 +235,22 @@ class DisplacementFile:
                 displacement_m=disp, correlation=corr, outlier=out, depth_m=self.depth_m,
                 time_s=self.time_s, lateral_m=self.lateral_m,
                 frame_rate_hz=self.frame_rate_hz, params=self.params,
-                probe_displacement_m=self.probe_displacement_m, replaced=rep,
+                probe_displacement_m=self.probe_displacement_m,
+                probe_acceleration_m_s2=self.probe_acceleration_m_s2, replaced=rep,
                 source=self.source, motion_reference=self.motion_reference,
                 reference_node=self.reference_node)
         except ValueError as exc:
             raise SchemaError(str(exc), path=self.path) from None
 
-    def writer(self, path, *, probe_displacement_m=None, provenance: dict | None = None):
+    def writer(self, path, *, probe_displacement_m=None, probe_acceleration_m_s2=None,
+               provenance: dict | None = None):
         """A :class:`DisplacementWriter` for a product on the same grid (frames, lines,
-        windows, tracking parameters), with another probe record."""
+        windows, tracking parameters), with other probe records (none unless given)."""
         return DisplacementWriter(path, n_frames=self.n_frames, depth_m=self.depth_m,
                                   time_s=self.time_s, lateral_m=self.lateral_m,
                                   frame_rate_hz=self.frame_rate_hz, params=self.params,
                                   probe_displacement_m=probe_displacement_m,
+                                  probe_acceleration_m_s2=probe_acceleration_m_s2,
                                   provenance={**provenance_attrs(self.source or None),
                                               **(provenance or {})})
 

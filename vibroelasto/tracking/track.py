@@ -136,7 +136,7 @@ def _collect(parts, n_frames, shape):
 def track(rf, *, sampling_frequency_hz: float, speed_of_sound_m_s: float,
           params: TrackingParams = TrackingParams(),
           start_depth_m: float = 0.0, frame_rate_hz: float = 1.0, lateral_m=None,
-          probe_displacement_m=None) -> Displacements:
+          probe_displacement_m=None, probe_acceleration_m_s2=None) -> Displacements:
     """Track the axial displacement of every window of every A-line.
 
     Parameters
@@ -154,6 +154,8 @@ def track(rf, *, sampling_frequency_hz: float, speed_of_sound_m_s: float,
         Frames per second (for ``time_s``).
     lateral_m : (n_lines,) array, optional
         Lateral line positions, metres; default 0, 1, 2, ... x nothing (zeros).
+    probe_displacement_m, probe_acceleration_m_s2 : (n_frames,) arrays, optional
+        The scan's external probe records (metres; m/s^2), carried into the result.
 
     Returns
     -------
@@ -176,7 +178,8 @@ def track(rf, *, sampling_frequency_hz: float, speed_of_sound_m_s: float,
                          depth_m=window_depth_m(tracker.grid, start_depth_m),
                          time_s=np.arange(n_frames) / float(frame_rate_hz), lateral_m=lat,
                          frame_rate_hz=float(frame_rate_hz), params=params,
-                         probe_displacement_m=probe_displacement_m, replaced=rep)
+                         probe_displacement_m=probe_displacement_m,
+                         probe_acceleration_m_s2=probe_acceleration_m_s2, replaced=rep)
 
 
 def window_depth_m(grid: SampleGrid, start_depth_m: float) -> np.ndarray:
@@ -240,7 +243,8 @@ def track_scan(scan, params: TrackingParams = TrackingParams(), *,
                          depth_m=window_depth_m(tracker.grid, scan.start_depth_m),
                          time_s=scan.time_s, lateral_m=scan.lateral_positions_m,
                          frame_rate_hz=float(scan.frame_rate_hz), params=params,
-                         probe_displacement_m=scan.probe_displacement_m, replaced=rep,
+                         probe_displacement_m=scan.probe_displacement_m,
+                         probe_acceleration_m_s2=scan.probe_acceleration_m_s2, replaced=rep,
                          source=scan.source)
 
 
