@@ -218,11 +218,12 @@ _MATLAB_CLASS = {"f8": "double", "f4": "single", "i2": "int16", "i4": "int32", "
 
 
 def write_mat_v73_fixture(path, rf, metadata: dict, *, rf_variable: str = "rf",
-                          names: dict | None = None) -> Path:
+                          names: dict | None = None, extra: dict | None = None) -> Path:
     """Write a MATLAB v7.3 MAT-file (HDF5 with a 512-byte user block and MATLAB's text
     header): ``rf`` of MATLAB size ``[n_samples x n_lines x n_frames]``, i.e. h5py shape
     ``(n_frames, n_lines, n_samples)``, and the metadata as ``(1, 1)`` double datasets,
-    each with the attribute ``MATLAB_class``."""
+    each with the attribute ``MATLAB_class``. ``extra`` maps further variable names to
+    vectors, written as MATLAB column vectors ``[N x 1]`` (h5py shape ``(1, N)``)."""
     rf = _rf3(rf)
     meta = _metadata(metadata)
     names = names or {}
@@ -232,6 +233,9 @@ def write_mat_v73_fixture(path, rf, metadata: dict, *, rf_variable: str = "rf",
             ds.attrs["MATLAB_class"] = np.bytes_(_MATLAB_CLASS[rf.dtype.str[1:]])
             for k, v in meta.items():
                 d = f.create_dataset(names.get(k, k), data=np.full((1, 1), v))
+                d.attrs["MATLAB_class"] = np.bytes_("double")
+            for k, v in (extra or {}).items():
+                d = f.create_dataset(k, data=np.asarray(v, dtype=np.float64).reshape(1, -1))
                 d.attrs["MATLAB_class"] = np.bytes_("double")
         with open(tmp, "r+b") as fh:
             fh.write(mat73_header())
