@@ -50,6 +50,13 @@ def register(sub) -> None:
     p.add_argument("--probe-record", action="store_true",
                    help="also write the probe motion as /probe_displacement_m (an external "
                         "tracker record)")
+    p.add_argument("--probe-acceleration", action="store_true",
+                   help="also write an accelerometer record /probe_acceleration_m_s2: the "
+                        "probe's acceleration at the frame instants plus white noise of RMS "
+                        "--accelerometer-noise (the noise-free one goes to /truth)")
+    p.add_argument("--accelerometer-noise", type=float, default=0.05, metavar="M_S2",
+                   help="RMS of the accelerometer's white noise, m/s^2 (default 0.05, a MEMS "
+                        "accelerometer over the frames' bandwidth)")
     p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed (default 0)")
     p.add_argument("--out", type=Path, required=True, help="output rf.h5")
     p.add_argument("--json", action="store_true", help="machine-readable summary on stdout")
@@ -75,7 +82,9 @@ def config_from_args(args):
                       rf=RFParams(snr_db=args.snr, dtype=args.dtype,
                                   attenuation_db_per_cm_mhz=args.attenuation, tgc=args.tgc,
                                   out_of_plane_fraction=args.out_of_plane),
-                      write_probe_record=args.probe_record)
+                      write_probe_record=args.probe_record,
+                      write_probe_acceleration=args.probe_acceleration,
+                      accelerometer_noise_m_s2=args.accelerometer_noise)
 
 
 def _simulate(args) -> int:
@@ -101,8 +110,13 @@ def _simulate(args) -> int:
             "skin_rms_m": float(np.sqrt(np.mean(skin ** 2))),
             "relative_modulus_range": [float(t.relative_modulus.min()),
                                        float(t.relative_modulus.max())],
+            "probe_acceleration_record": scan.probe_acceleration_m_s2 is not None,
             "seconds": elapsed,
         }
+        if t.probe_acceleration_m_s2 is not None:
+            acc = t.probe_acceleration_m_s2
+            summary["probe_acceleration_rms_m_s2"] = float(np.sqrt(np.mean(acc ** 2)))
+            summary["accelerometer_noise_m_s2"] = config.accelerometer_noise_m_s2
     if args.json:
         print_json(summary)
     else:
@@ -112,4 +126,8 @@ def _simulate(args) -> int:
         print(f"  probe motion RMS {summary['probe_rms_m'] * 1e3:.3g} mm (peak "
               f"{summary['probe_peak_m'] * 1e3:.3g} mm); skin RMS "
               f"{summary['skin_rms_m'] * 1e3:.3g} mm")
+        if summary["probe_acceleration_record"]:
+            print(f"  accelerometer record /probe_acceleration_m_s2: probe acceleration RMS "
+                  f"{summary['probe_acceleration_rms_m_s2']:.3g} m/s^2, noise RMS "
+                  f"{summary['accelerometer_noise_m_s2']:.3g} m/s^2")
     return 0

@@ -5,6 +5,8 @@ The exciter pushes the tissue with a total force ``F(t)`` spread uniformly over
 the skin by ``F(t) column_area_m2 / force_area_m2``. The probe feels the reaction,
 ``-F(t)`` (positive into the tissue), and moves according to controlsim's probe + hand +
 absorber model (or a motion the user gives). Every echo is timed from the moving probe.
+An accelerometer on the probe may be simulated too: the probe's acceleration at the frame
+instants plus white noise.
 """
 from __future__ import annotations
 
@@ -23,6 +25,9 @@ from vibroelasto.data.rf import RFParams, RFRenderer, make_scatterers
 from vibroelasto.errors import ConfigError
 
 ABSORBER_CHOICES = ("none", "passive", "dr", "pi")
+#: RMS of the accelerometer's white noise, m/s^2: a MEMS accelerometer's noise over the
+#: bandwidth of the frames.
+ACCELEROMETER_NOISE_M_S2 = 0.05
 #: Tuning frequency of an active absorber when the excitation has no single frequency.
 DEFAULT_TUNE_HZ = 10.0
 
@@ -44,7 +49,8 @@ class ScanConfig:
     n_lines : int
         A-lines, ``rf.line_pitch_m`` apart, centred on lateral 0 (128).
     seed : int
-        Seeds the excitation noise, the scatterers and the electronic noise.
+        Seeds the excitation noise, the scatterers, the electronic noise and the
+        accelerometer noise (each its own stream).
     rf : RFParams
     n_elements : int
         Chain elements (= nodes) per line (40, i.e. 1 mm apart over 4 cm).
@@ -68,6 +74,15 @@ class ScanConfig:
     write_probe_record : bool
         Also write the probe motion as ``/probe_displacement_m`` (an "external tracker"
         record that the pipeline may use); it is always in ``/truth``.
+    write_probe_acceleration : bool
+        Also write an accelerometer record ``/probe_acceleration_m_s2``: the probe's
+        acceleration at the frame instants (m/s^2, + into the tissue) plus white noise of
+        RMS ``accelerometer_noise_m_s2``; the noise-free acceleration goes to
+        ``/truth/probe_acceleration_m_s2``. Needs the simulated probe motion (not with
+        ``probe_displacement_m``).
+    accelerometer_noise_m_s2 : float
+        RMS of the accelerometer's white noise, m/s^2, >= 0 (0.05: a MEMS accelerometer
+        over the frames' bandwidth).
     chunk_frames : int
         Frames simulated and written at a time (memory does not grow with the scan).
     """
@@ -87,6 +102,8 @@ class ScanConfig:
     probe_displacement_m: np.ndarray | None = None
     max_step_s: float = 1e-3
     write_probe_record: bool = False
+    write_probe_acceleration: bool = False
+    accelerometer_noise_m_s2: float = ACCELEROMETER_NOISE_M_S2
     chunk_frames: int = 16
 
     def __post_init__(self):
@@ -114,6 +131,13 @@ class ScanConfig:
                 raise ConfigError(f"probe_displacement_m must be {self.n_frames} finite values "
                                   f"(one per frame), got shape {p.shape}")
             object.__setattr__(self, "probe_displacement_m", p)
+        object.__setattr__(self, "accelerometer_noise_m_s2", check_nonnegative(
+            "accelerometer_noise_m_s2", self.accelerometer_noise_m_s2,
+            fix="the RMS of the accelerometer's noise in m/s^2"))
+        if self.write_probe_acceleration and self.probe_displacement_m is not None:
+            raise ConfigError("write_probe_acceleration needs the simulated probe motion: a "
+                              "probe_displacement_m given at the frame instants has no finer "
+                              "motion to take the acceleration from; leave one of them out")
         check_nonnegative("seed", self.seed)
 
     @property
@@ -149,6 +173,9 @@ class ScanMotion:
     absorber_displacement_m : (n_frames,) m (zeros without an absorber or for a user motion).
     total_force_n : (n_frames,) exciter force on the tissue, N (the probe feels minus it).
     chains : ChainParameters
+    probe_acceleration_m_s2 : (n_frames,) or None
+        The probe's acceleration, m/s^2, + into the tissue (noise-free; see
+        :func:`probe_acceleration_at_frames`); None for a user-given probe motion.
     """
     time_s: np.ndarray
     node_displacement_m: np.ndarray
@@ -156,12 +183,64 @@ class ScanMotion:
     absorber_displacement_m: np.ndarray
     total_force_n: np.ndarray
     chains: ChainParameters
+    probe_acceleration_m_s2: np.ndarray | None = None
 
 
 def _seeds(seed: int):
     excitation, scatterers, noise = np.random.SeedSequence(int(seed)).spawn(3)
     return (np.random.default_rng(excitation), np.random.default_rng(scatterers),
             int(noise.generate_state(1, dtype=np.uint64)[0]))
+
+
+def _accelerometer_rng(seed: int) -> np.random.Generator:
+    """The accelerometer noise's own stream: the fourth child of the scan's seed sequence,
+    ``SeedSequence(seed).spawn(4)[3]`` (the first three are :func:`_seeds`' streams, which
+    stay as they were)."""
+    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(3,)))
+
+
+def probe_acceleration_at_frames(probe_displacement_m, dt_s: float,
+                                 steps_per_frame: int) -> np.ndarray:
+    """The probe's acceleration at the frame instants, from its motion at every force step.
+
+    Parameters
+    ----------
+    probe_displacement_m : (n_frames * steps_per_frame,) array
+        Probe displacement at the force-step instants ``j dt_s``, metres, from rest at
+        ``t = 0`` (as :func:`probe_motion_for` returns it).
+    dt_s : float
+        The force step, in s.
+    steps_per_frame : int
+        Force steps per frame (frame ``k`` is step ``k steps_per_frame``).
+
+    Returns
+    -------
+    (n_frames,) array, m/s^2, + into the tissue.
+
+    Notes
+    -----
+    A central second difference on the force-step grid (much finer than the frames):
+    ``a_k = (x[j+1] - 2 x[j] + x[j-1]) / dt^2`` at ``j = k steps_per_frame``, with
+    ``x = 0`` before ``t = 0`` (the probe rests until the force starts). It is the
+    triangle-weighted mean of the acceleration over ``[t_j - dt, t_j + dt]``: at a force
+    step, where the zero-order-hold force makes the acceleration jump, the mean of its two
+    sides; elsewhere ``a(t_j) + dt^2 a''(t_j) / 12``, a relative error of
+    ``(2 pi f dt)^2 / 12`` for a component of frequency ``f`` (3.3e-4 at 10 Hz with the
+    1 ms step). Only with one step per frame (1 kHz frames and faster at the default
+    ``max_step_s``) is the step grid the frame grid, and the last frame has no step after
+    it; there the one-sided ``(2 x[j] - 5 x[j-1] + 4 x[j-2] - x[j-3]) / dt^2`` (also
+    second order).
+    """
+    q = int(steps_per_frame)
+    x = np.concatenate([np.zeros(3), np.asarray(probe_displacement_m, float)])
+    j = 3 + np.arange(0, x.size - 3, q)
+    a = np.empty(j.size)
+    inner = j + 1 < x.size
+    ji = j[inner]
+    a[inner] = (x[ji + 1] - 2.0 * x[ji] + x[ji - 1]) / dt_s ** 2
+    je = j[~inner]
+    a[~inner] = (2.0 * x[je] - 5.0 * x[je - 1] + 4.0 * x[je - 2] - x[je - 3]) / dt_s ** 2
+    return a
 
 
 def _tuning(config: ScanConfig, force: ForceSignal):
@@ -228,13 +307,22 @@ class _Simulation:
         if c.probe_displacement_m is not None:
             self.probe_frames = c.probe_displacement_m
             self.absorber_frames = np.zeros(c.n_frames)
+            self.probe_acceleration_frames = None
         else:
             probe, absorber = probe_motion_for(c, self.force)
             self.probe_frames = probe[::q].copy()
             self.absorber_frames = absorber[::q].copy()
+            self.probe_acceleration_frames = probe_acceleration_at_frames(probe, c.dt_s, q)
         self.column_force_n = self.force.force_n * (c.column_area_m2 / c.force_area_m2)
         self.stepper = ChainStepper(self.chains.mass_kg, self.chains.damping_n_s_per_m,
                                     self.chains.stiffness_n_per_m, c.dt_s, output_every=q)
+
+    def accelerometer_record(self) -> np.ndarray:
+        """``/probe_acceleration_m_s2``: the true acceleration plus white noise of RMS
+        ``accelerometer_noise_m_s2``, from the accelerometer's own stream."""
+        c = self.config
+        noise = _accelerometer_rng(c.seed).standard_normal(c.n_frames)
+        return self.probe_acceleration_frames + c.accelerometer_noise_m_s2 * noise
 
     def motion_chunks(self):
         """Yield ``(first_frame, node_displacement (F, L, n))`` in chunks of frames."""
@@ -254,7 +342,8 @@ def simulate_motion(config: ScanConfig) -> ScanMotion:
     return ScanMotion(time_s=np.arange(config.n_frames) / config.frame_rate_hz,
                       node_displacement_m=disp, probe_displacement_m=sim.probe_frames,
                       absorber_displacement_m=sim.absorber_frames,
-                      total_force_n=sim.force.force_n[::q].copy(), chains=sim.chains)
+                      total_force_n=sim.force.force_n[::q].copy(), chains=sim.chains,
+                      probe_acceleration_m_s2=sim.probe_acceleration_frames)
 
 
 def _config_attrs(config: ScanConfig) -> dict:
@@ -321,6 +410,8 @@ def simulate_scan(config: ScanConfig, out_path, *, progress=None) -> Path:
         w.write_array("lateral_m", c.lateral_m)
         if c.write_probe_record:
             w.write_array("probe_displacement_m", sim.probe_frames)
+        if c.write_probe_acceleration:
+            w.write_array("probe_acceleration_m_s2", sim.accelerometer_record())
         q = c.steps_per_frame
         for name, arr in (("node_depth_m", ch.node_depth_m),
                           ("probe_displacement_m", sim.probe_frames),
@@ -333,6 +424,8 @@ def simulate_scan(config: ScanConfig, out_path, *, progress=None) -> Path:
                           ("column_force_n", sim.column_force_n[::q]),
                           ("lateral_m", c.lateral_m)):
             w.write_array(f"truth/{name}", np.asarray(arr, dtype=np.float64))
+        if c.write_probe_acceleration:
+            w.write_array("truth/probe_acceleration_m_s2", sim.probe_acceleration_frames)
         g = w.file["truth"]
         g.attrs["boundary_depth_m"] = float(ch.boundary_depth_m)
         g.attrs["node_spacing_m"] = float(ch.element_length_m)
@@ -342,4 +435,6 @@ def simulate_scan(config: ScanConfig, out_path, *, progress=None) -> Path:
         g.attrs["rf_scale"] = float(renderer.scale)
         for k, v in _config_attrs(c).items():
             g.attrs[k] = v
+        if c.write_probe_acceleration:
+            g.attrs["accelerometer_noise_m_s2"] = float(c.accelerometer_noise_m_s2)
     return Path(out_path)
