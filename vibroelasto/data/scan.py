@@ -219,13 +219,13 @@ def probe_acceleration_at_frames(probe_displacement_m, dt_s: float,
 
     Notes
     -----
-    A central second difference on the force-step grid (much finer than the frames):
+    A central second difference on the force-step grid (finer than the frames):
     ``a_k = (x[j+1] - 2 x[j] + x[j-1]) / dt^2`` at ``j = k steps_per_frame``, with
     ``x = 0`` before ``t = 0`` (the probe rests until the force starts). It is the
-    triangle-weighted mean of the acceleration over ``[t_j - dt, t_j + dt]``: at a force
-    step, where the zero-order-hold force makes the acceleration jump, the mean of its two
-    sides; elsewhere ``a(t_j) + dt^2 a''(t_j) / 12``, a relative error of
-    ``(2 pi f dt)^2 / 12`` for a component of frequency ``f`` (3.3e-4 at 10 Hz with the
+    triangle-weighted mean of the acceleration over ``[t_j - dt, t_j + dt]``: the force is
+    held over each step and changes at ``t_j``, and the acceleration jumps with it, so the
+    estimate is about the mean of the values on either side; for a component of frequency
+    ``f`` the truncation error is a relative ``(2 pi f dt)^2 / 12`` (3.3e-4 at 10 Hz with the
     1 ms step). Only with one step per frame (1 kHz frames and faster at the default
     ``max_step_s``) is the step grid the frame grid, and the last frame has no step after
     it; there the one-sided ``(2 x[j] - 5 x[j-1] + 4 x[j-2] - x[j-3]) / dt^2`` (also

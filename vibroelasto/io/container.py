@@ -162,7 +162,7 @@ def _probe_record(name, values, n_frames, where) -> np.ndarray:
         raise SchemaError(f"{name} has shape {p.shape}, expected (n_frames={n_frames},)",
                           path=where)
     check_all_finite(name, p, where=where)
-    if p.size and np.abs(p).max() > limit:
+    if np.abs(p).max() > limit:
         i = int(np.argmax(np.abs(p)))
         raise PhysicalRangeError(f"{name}[{i}]={p[i]:g} {unit} must be within +-{limit:g} "
                                  f"{unit} (a hand-held probe); {fix}", path=where)

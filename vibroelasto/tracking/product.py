@@ -3,11 +3,11 @@ and reader.
 
 Schema (see docs/FORMATS.md, "Displacement product"): ``/displacement_m``,
 ``/correlation`` and ``/outlier`` ``(n_frames, n_lines, n_windows)``, ``/depth_m``,
-``/time_s``, ``/lateral_m``, optional ``/probe_displacement_m``,
-``/probe_acceleration_m_s2`` and ``/replaced``; root
-attributes ``format = "vibroelasto.displacement"``, ``format_version``, ``frame_rate_hz``,
-the tracking parameters as ``tracking_<name>``, the provenance attributes and, for
-compensated motion, ``motion_reference`` (+ ``motion_reference_node``).
+``/time_s``, ``/lateral_m``, optional ``/probe_displacement_m``, ``/probe_acceleration_m_s2``
+and ``/replaced``; root attributes ``format = "vibroelasto.displacement"``,
+``format_version``, ``frame_rate_hz``, the tracking parameters as ``tracking_<name>``, the
+provenance attributes and, for compensated motion, ``motion_reference`` (+
+``motion_reference_node``).
 """
 from __future__ import annotations
 
@@ -152,8 +152,7 @@ class DisplacementFile:
     Use as a context manager: ``with DisplacementFile(path) as src:``; then ``src.depth_m``,
     ``time_s``, ``lateral_m``, ``frame_rate_hz``, ``params``, ``probe_displacement_m``,
     ``probe_acceleration_m_s2`` (None when absent), ``source``, ``n_frames``,
-    ``has_replaced`` describe the product and
-    :meth:`iter_blocks` yields its frames.
+    ``has_replaced`` describe the product and :meth:`iter_blocks` yields its frames.
     """
 
     def __init__(self, path):
