@@ -631,8 +631,6 @@ def identify(disp, params: IdentificationParams = IdentificationParams()) -> Ide
     return identify_array(disp.displacement_m, frame_rate_hz=disp.frame_rate_hz,
                           depth_m=disp.depth_m, lateral_m=disp.lateral_m, params=params,
                           probe_displacement_m=disp.probe_displacement_m,
-                          probe_acceleration_m_s2=getattr(disp, "probe_acceleration_m_s2",
-                                                          None),
-                          outlier=disp.outlier,
-                          motion_reference=getattr(disp, "motion_reference", "probe"),
-                          reference_node=getattr(disp, "reference_node", 0))
+                          probe_acceleration_m_s2=disp.probe_acceleration_m_s2,
+                          outlier=disp.outlier, motion_reference=disp.motion_reference,
+                          reference_node=disp.reference_node)

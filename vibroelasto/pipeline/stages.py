@@ -120,6 +120,7 @@ def compensate(displacement_path, out_path, params, *, provenance: dict) -> Path
         ref, node = motion_reference(params, src.depth_m.size)
         attrs = {**provenance, "motion_reference": ref, "motion_reference_node": node}
         with src.writer(out_path, probe_displacement_m=src.probe_displacement_m,
+                        probe_acceleration_m_s2=src.probe_acceleration_m_s2,
                         provenance=attrs) as w:
             for first, disp, corr, out, rep in src.iter_blocks(w.chunk_frames):
                 rec = None if record is None else record[first:first + len(disp)]
