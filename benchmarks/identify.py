@@ -30,8 +30,8 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tests.identification._chain import band_noise, simulate_chain, thesis_motion  # noqa: E402
-from vibroelasto.identification import (IdentificationParams, KalmanSmoother,  # noqa: E402
-                                        ThesisFilter, identify_array)
+from vibroelasto.identification import (BandpassFilter, IdentificationParams,  # noqa: E402
+                                        KalmanSmoother, ThesisFilter, identify_array)
 from vibroelasto.identification.msd import (probe_basis, solve_known, solve_thesis,  # noqa: E402
                                             solve_vp)
 
@@ -51,7 +51,8 @@ def part_a(seeds, amplitudes=(1e-3, 0.2e-3)):
         for seed in seeds:
             rel, probe, truth, dt = thesis_motion(probe_amplitude_m=amp, seed=seed)
             for est_name, est in (("thesis filter", ThesisFilter(15.0)),
-                                  ("kalman 20 Hz", KalmanSmoother(20.0))):
+                                  ("kalman 20 Hz", KalmanSmoother(20.0)),
+                                  ("bandpass 2-20 Hz", BandpassFilter(20.0))):
                 kin = est(rel, dt)
                 sl = slice(kin.trim, -kin.trim)
                 X, V, A = kin.x[sl], kin.v[sl], kin.a[sl]
@@ -62,10 +63,11 @@ def part_a(seeds, amplitudes=(1e-3, 0.2e-3)):
                     "msd-ls probe band 14-16 Hz": lambda: solve_thesis(X, V, A, solver="ls",
                                                                       probe_basis=B),
                     "msd-iv probe band 14-16 Hz": lambda: solve_thesis(
-                        X, V, A, solver="iv", iv_delay=5, probe_basis=B),
+                        X, V, A, solver="iv", probe_basis=B),
                     "msd-vp free probe": lambda: solve_vp(X, V, A),
                     "msd-vp probe band 14-16 Hz": lambda: solve_vp(X, V, A, probe_basis=B),
                     "known probe (linear)": lambda: solve_known(X, V, A, acs),
+                    "known probe, iv": lambda: solve_known(X, V, A, acs, solver="iv"),
                 }
                 for name, fn in cases.items():
                     t0 = time.perf_counter()
@@ -137,18 +139,28 @@ def image_motion(n_lines=128, n_nodes=61, n_frames=2000, fs=500.0, seed=0):
 
 
 def part_b(n_lines):
-    print(f"B. speed: {n_lines} lines x 60 elements x 2000 frames (500 frames/s)")
+    print(f"B. speed: {n_lines} lines x 60 elements x 2000 frames (500 frames/s), node "
+          "stride 1 (every window a node), defaults otherwise")
     x = image_motion(n_lines=n_lines)
     depth = np.arange(61) * 0.6e-3
+    t = np.arange(x.shape[0]) / 500.0
+    probe = 1e-3 * np.sin(2 * np.pi * 15 * t)
     base = None
-    for label, params in (("tf", IdentificationParams(method="tf")),
-                          ("msd-vp probe band", IdentificationParams(method="msd-vp",
-                                                                     probe_band_hz=(14, 16))),
-                          ("msd-ls probe band", IdentificationParams(method="msd-ls",
-                                                                     probe_band_hz=(14, 16))),
-                          ("msd-vp auto band", IdentificationParams(method="msd-vp"))):
+    one = {"node_stride": 1}
+    for label, params, rec in (
+            ("tf", IdentificationParams(method="tf", **one), None),
+            ("msd-ls probe record", IdentificationParams(method="msd-ls", **one), probe),
+            ("msd-iv probe record", IdentificationParams(method="msd-iv", **one), probe),
+            ("msd-ls probe band", IdentificationParams(method="msd-ls", probe_band_hz=(14, 16),
+                                                       **one), None),
+            ("msd-iv probe band", IdentificationParams(method="msd-iv", probe_band_hz=(14, 16),
+                                                       **one), None),
+            ("msd-vp probe band", IdentificationParams(method="msd-vp", probe_band_hz=(14, 16),
+                                                       **one), None),
+            ("msd-iv auto band", IdentificationParams(method="msd-iv", **one), None)):
         t0 = time.perf_counter()
-        res = identify_array(x, frame_rate_hz=500.0, depth_m=depth, params=params)
+        res = identify_array(x, frame_rate_hz=500.0, depth_m=depth, params=params,
+                             probe_displacement_m=rec)
         el = time.perf_counter() - t0
         base = base or el
         extra = ""

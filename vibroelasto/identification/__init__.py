@@ -4,9 +4,11 @@ from vibroelasto.identification.api import (IdentificationParams, Identification
                                             identify, identify_array)
 from vibroelasto.identification.compensate import (CompensationParams, compensate,
                                                    compensate_array)
-from vibroelasto.identification.derivatives import (ConsistentFilter, DerivativeEstimator,
+from vibroelasto.identification.derivatives import (BandpassFilter, ConsistentFilter,
+                                                    DerivativeEstimator,
                                                     KalmanSmoother, Kinematics, ThesisFilter)
 
 __all__ = ["IdentificationParams", "IdentificationResult", "identify", "identify_array",
            "CompensationParams", "compensate", "compensate_array", "DerivativeEstimator",
-           "ConsistentFilter", "KalmanSmoother", "ThesisFilter", "Kinematics"]
+           "BandpassFilter", "ConsistentFilter", "KalmanSmoother", "ThesisFilter",
+           "Kinematics"]

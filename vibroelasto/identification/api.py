@@ -132,6 +132,11 @@ class IdentificationParams:
         msd.spatial_instruments`).
     iv_lag_s : float
         msd-iv: the instruments also shifted by +- this, in seconds (0: unshifted only).
+        With a probe record, the record's span (its filtered acceleration shifted by
+        multiples of 2 ms up to +-16 ms) is projected out of the instruments: a tracker's
+        error that grows with the motion relative to the probe reaches every node through
+        the probe's part of that motion (docs/identification.md); not where that leaves
+        the instruments weak (a probe that moves with the tissue).
     """
     method: str = "tf"
     node_stride: int | None = None
@@ -153,7 +158,7 @@ class IdentificationParams:
     probe_band_hz: tuple | None = None
     tol: float | None = None
     max_iter: int = 50
-    iv_far_nodes: int = 2
+    iv_far_nodes: int = 3
     iv_lag_s: float = 0.01
 
     def __post_init__(self):
@@ -513,6 +518,14 @@ def _choose_probe(params, motion_reference, reference_node, records, x, fs):
     return mode, why, band_info, bands, tones
 
 
+def _record_span(signal, fs):
+    """``signal`` shifted by multiples of 2 ms up to +-16 ms, (n_obs, n_shifts)."""
+    step = max(1, int(round(0.002 * fs)))
+    reach = max(step, int(round(0.016 * fs)))
+    return np.stack([_msd._shift(signal[:, None], L)[:, 0]
+                     for L in range(-reach, reach + 1, step)], axis=1)
+
+
 def _identify_msd(x, fs, params, records, motion_reference, reference_node, common):
     n_frames, n_lines, n_nodes = x.shape
     dt = 1.0 / fs
@@ -525,6 +538,7 @@ def _identify_msd(x, fs, params, records, motion_reference, reference_node, comm
                                                              reference_node, records, x, fs)
     acs = acs_lines = None
     record_used = "none"
+    exclude = None
     if probe_mode == "external":
         if "probe_acceleration_m_s2" in records:
             acs = est.smooth(records["probe_acceleration_m_s2"], dt)[sl]
@@ -532,6 +546,11 @@ def _identify_msd(x, fs, params, records, motion_reference, reference_node, comm
         else:
             acs = est(records["probe_displacement_m"][:, None], dt).a[sl, 0]
             record_used = "displacement"
+        if params.method == "msd-iv":
+            # a tracker's error grows with the motion relative to the probe, whose probe
+            # part is common to every node and so reaches the instruments; with the probe
+            # known, that part is projected out of them
+            exclude = _record_span(acs, fs)
     elif probe_mode == "stationary":
         acs = np.zeros(n_frames - 2 * tr)
     elif probe_mode == "rigid-boundary":
@@ -542,15 +561,18 @@ def _identify_msd(x, fs, params, records, motion_reference, reference_node, comm
     known = probe_mode != "unknown"
     solver = "iv" if params.method == "msd-iv" else "ls"
     lag = int(round(params.iv_lag_s * fs))
-    iv = {"n_far": params.iv_far_nodes, "lags": (0, lag, -lag) if lag else (0,)}
+    iv = {"n_far": params.iv_far_nodes, "lags": (0, lag, -lag) if lag else (0,),
+          "exclude": exclude}
     common = dict(common, parameters=dict(
         common["parameters"], probe_used=probe_mode, probe_reason=why,
         probe_record_used=record_used,
         cutoff_hz_used=cutoff,
         element_m=float(np.median(np.diff(common["node_depth_m"]))),
         instruments=(f"x, v, a of the {params.iv_far_nodes} nearest nodes at least 2 away "
-                     f"from each row, shifted by 0 and +-{lag} frames" if solver == "iv"
-                     else "none"), **band_info))
+                     f"from each row, shifted by 0 and +-{lag} frames"
+                     + ("; the probe record's span projected out of them where they keep "
+                        "10 % of the regressors' variance" if exclude is not None
+                        else "") if solver == "iv" else "none"), **band_info))
     if not known and n_nodes < 4:
         raise InputError(f"each line has {n_nodes} nodes; with the probe acceleration unknown "
                          "the MSD methods need at least 4 (2 interior equations per frame): "

@@ -134,7 +134,8 @@ def _thesis_system(lay, x, v, a):
     return fold_known(vals, idx, np.zeros(vals.shape[:2]))
 
 
-def spatial_instruments(x, v, a, vals, *, gap: int = 2, n_far: int = 2, lags=(0, 5, -5)):
+def spatial_instruments(x, v, a, vals, *, gap: int = 2, n_far: int = 2, lags=(0, 5, -5),
+                        exclude=None, min_relevance: float = 0.1):
     """Instruments of every slot: its projection on the motion of nodes far from the row.
 
     Row i's equation holds the tracking errors of nodes i-1, i, i+1 only. The motion
@@ -148,6 +149,13 @@ def spatial_instruments(x, v, a, vals, *, gap: int = 2, n_far: int = 2, lags=(0,
     instruments (``n_far``, ``lags``) lower the variance and move the estimate towards
     least squares; the default lags are 10 ms at 500 frames/s (the identification
     passes its ``iv_lag_s`` in frames).
+
+    ``exclude`` (n_obs, q) or None: signals projected out of the instruments first (the
+    probe record: a tracker's error that grows with the motion relative to the probe
+    would otherwise reach the instruments through the probe's motion common to every
+    node), unless that leaves them weak: less than ``min_relevance`` of the force slots'
+    variance explained (median over slots), as when the probe moves with the tissue
+    (no absorber: 0.003 against 0.43 with the PI absorber on the project's scans).
 
     Returns ``zvals`` shaped like ``vals`` (n_obs, n_rows, n_slots).
     """
@@ -171,6 +179,23 @@ def spatial_instruments(x, v, a, vals, *, gap: int = 2, n_far: int = 2, lags=(0,
         cols = np.concatenate([_shift(base, L) for L in lags], axis=1)
         scale = np.sqrt(np.mean(cols * cols, axis=0))
         Z[r, :, :cols.shape[1]] = cols / np.where(scale > 0, scale, 1.0)
+    out = _project(Z, vals)
+    if exclude is not None:
+        E = np.linalg.qr(np.asarray(exclude, dtype=float).reshape(n_obs, -1))[0]
+        Zx = Z - np.einsum("tq,rqs->rts", E, np.einsum("tq,rts->rqs", E, Z))
+        kept = _project(Zx, vals)
+        force = vals[:, :, -4:]
+        total = np.sum(force * force, axis=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            share = np.sum(kept[:, :, -4:] ** 2, axis=0) / total
+        if np.nanmedian(np.where(total > 0, share, np.nan)) >= min_relevance:
+            out = kept
+    return out
+
+
+def _project(Z, vals):
+    """Each row's slots projected on the span of its instruments ``Z[r]``."""
+    n_obs = Z.shape[1]
     Q, R = np.linalg.qr(Z)                                        # (n_rows, n_obs, q)
     keep = np.abs(np.diagonal(R, axis1=1, axis2=2)) > 1e-9 * np.sqrt(n_obs)
     Q = Q * keep[:, None, :]

@@ -3,7 +3,11 @@ its PI absorber, and run the whole pipeline on it.
 
 The scan is kept modest so that the demo runs in well under a minute on a laptop: 64 lines,
 4 cm deep at 40 MHz (2078 samples), 3 s at 200 frames/s (600 frames), the default 5-25 Hz
-swept-sine excitation compressed into those 3 s.
+swept-sine excitation compressed into those 3 s. The scan carries an accelerometer record
+of the probe (``/probe_acceleration_m_s2``, 0.05 m/s^2 of noise), which the MSD methods use
+as the probe's acceleration: an accelerometer is the realistic sensor on a hand-held probe
+(the thesis's probe already carries one, on its absorber mass, for the absorber's
+feedback: 2.2.3, Fig. 3.1); the transfer functions do not use it.
 """
 from __future__ import annotations
 
@@ -11,7 +15,8 @@ import time
 from pathlib import Path
 
 DEMO_SCAN = "simulated_scan.h5"
-DEMO = {"phantom": "three-layer", "duration_s": 3.0, "frame_rate_hz": 200.0, "n_lines": 64}
+DEMO = {"phantom": "three-layer", "duration_s": 3.0, "frame_rate_hz": 200.0, "n_lines": 64,
+        "write_probe_acceleration": True}
 
 
 def demo_scan_config(*, absorber: str = "pi", seed: int = 1, **changes):
