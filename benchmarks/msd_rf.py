@@ -15,7 +15,7 @@ every other setting at its default; the errors are read from the products it wri
   elements twice as stiff, white-noise force to 15 Hz, probe 15 Hz sine of 1 mm and of
   0.2 mm) and 5.2.2 (the same, probe 1 Hz, 1 mm) rendered to RF: a 45 mm column of
   6 elements 7.5 mm long (so k/m = E / (rho L^2) = 3e5 with E = 16.9 kPa), the probe
-  motion given, 500 frames/s, 4 s, with the probe record;
+  motion given, 500 frames/s, 4 s, with the probe record and without it;
 - the demo's scan (``vibroelasto demo``: 64 lines, 200 frames/s, 3 s, 5-25 Hz sweep, its
   accelerometer record).
 
@@ -61,7 +61,7 @@ def simulate_cli(path, *extra, lines=32):
     return path
 
 
-def simulate_thesis(path, probe_hz, probe_m, *, lines=32, seed=0):
+def simulate_thesis(path, probe_hz, probe_m, *, lines=32, seed=0, record=True):
     """The thesis's 6-mass chain (5.1.4, 5.2.2) as a layered column rendered to RF."""
     if path.exists():
         return path
@@ -83,7 +83,7 @@ def simulate_thesis(path, probe_hz, probe_m, *, lines=32, seed=0):
                      excitation=Excitation(kind="noise", band_low_hz=0.5, band_high_hz=15.0,
                                            amplitude_n=1.0),
                      probe_displacement_m=probe_m * np.sin(2 * np.pi * probe_hz * t),
-                     write_probe_record=True)
+                     write_probe_record=record)
     simulate_scan(cfg, path, progress=False)
     return path
 
@@ -155,6 +155,9 @@ def main():
             path = tmp / f"thesis_{hz:g}_{amp * 1e3:g}.h5"
             simulate_thesis(path, hz, amp)
             scans.append((label, "displacement record", path))
+            path = tmp / f"thesis_{hz:g}_{amp * 1e3:g}_norecord.h5"
+            simulate_thesis(path, hz, amp, record=False)
+            scans.append((label, "no record", path))
         demo = tmp / "demo"
         if not (demo / "simulated_scan.h5").exists():
             sh(["demo", "--out", demo])

@@ -149,6 +149,9 @@ def _identify(args) -> int:
         summary["lines_converged"] = int(res.converged.sum())
         summary["iterations_median"] = float(np.median(res.n_iterations))
         summary["probe_used"] = res.parameters.get("probe_used")
+        summary["probe_reason"] = res.parameters.get("probe_reason")
+        summary["element_m"] = res.parameters.get("element_m")
+        summary["lines_not_converged"] = [int(i) for i in np.nonzero(~res.converged)[0]]
         src = res.parameters.get("probe_band_source")
         summary["probe_band_source"] = src
         if src == "detected":
@@ -186,9 +189,15 @@ def _identify(args) -> int:
         print(f"{args.out}: {res.method}, {res.n_elements} elements x {res.n_lines} lines; "
               f"relative stiffness median {summary['relative_stiffness_median']:.3g}, "
               f"coherence median {summary['coherence_median']:.3g}")
-        if res.converged is not None and not res.converged.all():
-            print(f"  {int((~res.converged).sum())} of {res.n_lines} lines did not converge "
-                  f"within {params.max_iter} iterations (history in /history)")
+        if res.converged is not None:
+            el = summary.get("element_m")
+            print(f"  probe model: {summary['probe_used']} ({summary['probe_reason']}); "
+                  f"elements {float(el) * 1e3:.3g} mm")
+            if not res.converged.all():
+                bad = summary["lines_not_converged"]
+                print(f"  {len(bad)} of {res.n_lines} lines did not converge within "
+                      f"{params.max_iter} iterations (history in /history): lines "
+                      f"{', '.join(map(str, bad[:20]))}{' ...' if len(bad) > 20 else ''}")
         for note in notes:
             print(f"  note: {note}")
     return 0
