@@ -128,3 +128,18 @@ def test_probe_records_through_the_writer_of_an_open_product(tmp_path, vibrating
     with pytest.raises(SchemaError, match=r"/probe_acceleration_m_s2 has shape \(4,\), "
                                           r"expected \(6,\)"):
         read_displacement(src_path)
+
+
+def test_track_writes_the_quality_figures(tmp_path, rf_file, capsys):
+    out = tmp_path / "d.h5"
+    assert main(["track", str(rf_file), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "false peaks" in printed
+    with h5py.File(out) as f:
+        flags = f["outlier"][1:]
+        assert f.attrs["quality_flagged_fraction"] == pytest.approx(flags.mean())
+        assert 0 <= f.attrs["quality_false_peak_fraction"] <= 1
+        # c / f0 / 4 of the scan
+        with h5py.File(rf_file) as s:
+            q = s.attrs["speed_of_sound_m_s"] / s.attrs["center_frequency_hz"] / 4
+        assert f.attrs["quality_false_peak_threshold_m"] == pytest.approx(q)

@@ -96,7 +96,10 @@ def _figures_lines(fig: dict) -> list[str]:
            f"(5th to 95th percentile: {_g(rs.get('p5'))} to {_g(rs.get('p95'))}); "
            f"coherence median {_g(coh.get('median'))}",
            f"  tracking: lost windows {_pct(tr.get('lost_window_fraction'))}, median "
-           f"correlation {_g(tr.get('median_correlation'), '.4f')}"]
+           f"correlation {_g(tr.get('median_correlation'), '.4f')}"
+           + (f", false peaks {_pct(tr['quality']['false_peak_fraction'], '.2%')} of the "
+              "unflagged" if (tr.get("quality") or {}).get("false_peak_fraction") is not None
+              else "")]
     conv = fig.get("convergence")
     if conv:
         out.append(f"  MSD: {conv['converged_lines']} of {conv['n_lines']} lines converged "

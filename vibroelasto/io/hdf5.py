@@ -83,6 +83,11 @@ class FrameBlockWriter:
     def _mark_written(self, first: int, n: int) -> None:
         self._written[first:first + n] = True
 
+    def set_attributes(self, attrs: dict) -> None:
+        """Root attributes known only once the frames are written (summaries)."""
+        for k, v in attrs.items():
+            self.file.attrs[k] = v
+
     def _abort(self, exc) -> None:
         if self.file is not None:
             self.file.close()

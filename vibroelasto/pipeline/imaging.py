@@ -121,7 +121,8 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
         "relative_stiffness": _finite_stats(res.relative_stiffness),
         "coherence": _finite_stats(res.coherence),
         "tracking": {"lost_window_fraction": outlier_fraction(disp.outlier),
-                     "median_correlation": float(np.median(disp.correlation[1:]))},
+                     "median_correlation": float(np.median(disp.correlation[1:])),
+                     "quality": dict(disp.quality)},
         "convergence": None if getattr(res, "converged", None) is None else {
             "converged_lines": int(np.sum(res.converged)), "n_lines": int(np.size(res.converged)),
             "median_iterations": None if getattr(res, "n_iterations", None) is None

@@ -58,6 +58,12 @@ def _key_figures(fig: dict) -> str:
          if tr.get("lost_window_fraction") is not None else "n/a"),
         ("median peak correlation", _fmt(tr.get("median_correlation"), ".4f")),
     ]
+    q = tr.get("quality") or {}
+    if q.get("false_peak_fraction") is not None:
+        rows.append(("false peaks among the unflagged windows (no truth needed)",
+                     f"{_fmt(q['false_peak_fraction'], '.2%')} (more than "
+                     f"{_fmt(q['false_peak_threshold_m'] * 1e6, '.0f')} um, a quarter "
+                     "wavelength, from the median of their five neighbours along the line)"))
     conv = fig.get("convergence")
     if conv:
         rows.append(("MSD lines converged (median iterations)",

@@ -47,14 +47,16 @@ def ingest(scan, out_path, params, *, provenance: dict, progress=None) -> Path:
 @dataclass(frozen=True)
 class TrackReport:
     """What the track stage measured: the sample grid, the tracker's counts, the sum of
-    the peak correlations of frames 1.. and the time spent tracking (reading, tracking,
-    writing and closing the product; start-up and compilation excluded)."""
+    the peak correlations of frames 1.., the time spent tracking (reading, tracking,
+    writing and closing the product; start-up and compilation excluded) and the
+    truth-free quality figures (:class:`~vibroelasto.tracking.quality.QualityTally`)."""
     n_frames: int
     n_lines: int
     grid: object
     counts: dict
     correlation_sum: float
     tracking_s: float
+    quality: dict = dataclasses.field(default_factory=dict)
 
     @property
     def mean_correlation(self) -> float:
@@ -66,13 +68,17 @@ def track(scan, out_path, params, *, provenance: dict, progress=None) -> TrackRe
     ``params.chunk_frames`` frames (the next block is read while one is tracked).
 
     ``params`` is a :class:`~vibroelasto.tracking.TrackingParams`; ``provenance`` the
-    product's attributes.
+    product's attributes. The truth-free quality figures go into the product as root
+    attributes ``quality_<name>``.
     """
     from vibroelasto.tracking.product import DisplacementWriter
+    from vibroelasto.tracking.quality import FALSE_PEAK_WAVELENGTHS, QualityTally
     from vibroelasto.tracking.track import iter_track_scan, scan_tracker, warm_up, window_depth_m
 
     tracker = scan_tracker(scan, params)
     warm_up()         # loads the compiled kernels (start-up, not tracking time)
+    tally = QualityTally(FALSE_PEAK_WAVELENGTHS * scan.speed_of_sound_m_s
+                         / scan.center_frequency_hz)
     t0 = time.perf_counter()
     corr_sum = 0.0
     with DisplacementWriter(out_path, n_frames=scan.n_frames,
@@ -86,11 +92,14 @@ def track(scan, out_path, params, *, provenance: dict, progress=None) -> TrackRe
                                                            tracker=tracker):
             w.write_block(first, disp, corr, out, rep)
             corr_sum += float(corr.sum(dtype="float64"))
+            tally.update(first, disp, corr, out)
+        quality = tally.figures()
+        w.set_attributes({f"quality_{k}": v for k, v in quality.items()})
     # frame 0 holds correlation 1 at every window: not an estimate
     corr_sum -= scan.n_lines * tracker.grid.n_windows
     return TrackReport(n_frames=scan.n_frames, n_lines=scan.n_lines, grid=tracker.grid,
                        counts=tracker.counts, correlation_sum=corr_sum,
-                       tracking_s=time.perf_counter() - t0)
+                       tracking_s=time.perf_counter() - t0, quality=quality)
 
 
 def compensate(displacement_path, out_path, params, *, provenance: dict) -> Path:
@@ -118,7 +127,8 @@ def compensate(displacement_path, out_path, params, *, provenance: dict) -> Path
             record = external_record(params, src.probe_displacement_m, src.n_frames)
             params = dataclasses.replace(params, probe_displacement_m=None)
         ref, node = motion_reference(params, src.depth_m.size)
-        attrs = {**provenance, "motion_reference": ref, "motion_reference_node": node}
+        attrs = {**provenance, "motion_reference": ref, "motion_reference_node": node,
+                 **{f"quality_{k}": v for k, v in src.quality.items()}}
         with src.writer(out_path, probe_displacement_m=src.probe_displacement_m,
                         probe_acceleration_m_s2=src.probe_acceleration_m_s2,
                         provenance=attrs) as w:

@@ -131,6 +131,7 @@ def write_displacement(path, disp, *, provenance: dict | None = None) -> Path:
             sl = slice(i, i + step)
             w.write_block(i, disp.displacement_m[sl], disp.correlation[sl], disp.outlier[sl],
                           None if disp.replaced is None else disp.replaced[sl])
+        w.set_attributes({f"quality_{k}": v for k, v in disp.quality.items()})
     return Path(path)
 
 
@@ -187,6 +188,8 @@ class DisplacementFile:
             raise SchemaError(f"attribute motion_reference={self.motion_reference!r} is not "
                               f"one of {', '.join(MOTION_REFERENCES)}", path=path)
         self.reference_node = int(f.attrs.get("motion_reference_node", 0))
+        self.quality = {k[8:]: (v.item() if isinstance(v, np.generic) else v)
+                        for k, v in f.attrs.items() if k.startswith("quality_")}
         source = f.attrs.get("source", "")
         self.source = source.decode() if isinstance(source, bytes) else str(source)
         self.frame_rate_hz = float(f.attrs["frame_rate_hz"])
@@ -237,7 +240,7 @@ class DisplacementFile:
                 probe_displacement_m=self.probe_displacement_m,
                 probe_acceleration_m_s2=self.probe_acceleration_m_s2, replaced=rep,
                 source=self.source, motion_reference=self.motion_reference,
-                reference_node=self.reference_node)
+                reference_node=self.reference_node, quality=self.quality)
         except ValueError as exc:
             raise SchemaError(str(exc), path=self.path) from None
 

@@ -1,7 +1,7 @@
 """The tracking product: :class:`Displacements`."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -41,6 +41,10 @@ class Displacements:
         in space (external or rigid-boundary compensation).
     reference_node : int
         The window index of the reference node (``motion_reference="node"``).
+    quality : dict
+        Truth-free quality figures of the tracking run (``quality_<name>`` attributes of
+        displacement.h5; :class:`~vibroelasto.tracking.quality.QualityTally`), empty when
+        not recorded.
     """
     displacement_m: np.ndarray
     correlation: np.ndarray
@@ -56,6 +60,7 @@ class Displacements:
     source: str = ""
     motion_reference: str = "probe"
     reference_node: int = 0
+    quality: dict = field(default_factory=dict)
 
     def __post_init__(self):
         shape = np.shape(self.displacement_m)

@@ -1,0 +1,52 @@
+"""Truth-free quality figures of a tracking run (tracking/quality.py)."""
+import numpy as np
+import pytest
+
+from vibroelasto.tracking.quality import QualityTally, false_peak_mask
+
+Q = 92e-6          # a quarter wavelength at 4.2 MHz (c / f0 / 4)
+
+
+def _smooth(n_frames=5, n_lines=3, n_windows=20):
+    # a displacement that grows with depth and time, 1 um per window and frame: far below
+    # a quarter wavelength over five windows
+    k, _, j = np.meshgrid(np.arange(n_frames), np.arange(n_lines), np.arange(n_windows),
+                          indexing="ij")
+    return 1e-6 * k * j, np.zeros((n_frames, n_lines, n_windows), bool)
+
+
+def test_peak_hops_are_counted_and_flagged_ones_are_not():
+    d, o = _smooth()
+    assert not false_peak_mask(d, o, Q).any()
+    # construction: three estimates hop by one RF period (half a wavelength, 2 Q), one at
+    # each end of a line (its median then has three neighbours), one in the middle
+    d[2, 0, 10] += 2 * Q
+    d[3, 1, 0] -= 2 * Q
+    d[4, 2, 19] += 2 * Q
+    # a hop that the tracker flagged is not a false peak, and two adjacent hops still are
+    # (the median of five is not moved by two)
+    d[1, 1, 5] += 2 * Q
+    o[1, 1, 5] = True
+    d[2, 2, 7:9] += 2 * Q
+    m = false_peak_mask(d, o, Q)
+    assert set(zip(*np.nonzero(m))) == {(2, 0, 10), (3, 1, 0), (4, 2, 19), (2, 2, 7),
+                                        (2, 2, 8)}
+
+
+def test_the_tally_over_blocks_equals_the_whole_run():
+    d, o = _smooth(n_frames=9)
+    d[4, 0, 3] += 2 * Q
+    o[6, 1, :4] = True
+    corr = np.full(d.shape, 0.9)
+    corr[0] = 1.0                       # frame 0, the reference: not an estimate
+    whole = QualityTally(Q)
+    whole.update(0, d, corr, o)
+    parts = QualityTally(Q)
+    for first in range(0, 9, 4):
+        parts.update(first, d[first:first + 4], corr[first:first + 4], o[first:first + 4])
+    assert whole.figures() == parts.figures()
+    f = whole.figures()
+    n = 8 * 3 * 20                      # frames 1..8
+    assert f["flagged_fraction"] == pytest.approx(4 / n)
+    assert f["false_peak_fraction"] == pytest.approx(1 / (n - 4))
+    assert f["unflagged_mean_correlation"] == pytest.approx(0.9)
