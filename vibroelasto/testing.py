@@ -9,6 +9,7 @@ atomically. :func:`example_rf` makes speckle-like RF to write.
 from __future__ import annotations
 
 import datetime as _dt
+import zlib
 from pathlib import Path
 
 import h5py
@@ -253,3 +254,72 @@ def write_npz_fixture(path, rf, metadata: dict, *, compressed: bool = False,
         with open(tmp, "wb") as fh:
             (np.savez_compressed if compressed else np.savez)(fh, **arrays)
     return Path(path)
+
+
+def write_metaimage_fixture(path, rf, *, spacing_mm=(0.3, 0.0192), dtype: str = "<f4",
+                            data: str = "single", compressed: bool = False,
+                            timestamps_s=None, orientation: str | None = None,
+                            header_size: int = 0, extra: dict | None = None) -> Path:
+    """Write a MetaImage header ``path`` (``.mhd``, or ``.mha`` for ``data="local"``) and
+    its data: ``rf`` ``(n_frames, n_lines, n_samples)`` stored with the lines varying
+    fastest (``DimSize = lines samples frames``) as ``dtype`` (its byte order sets
+    ``ElementByteOrderMSB``).
+
+    ``data``: ``"single"`` (one ``<stem>.raw``), ``"pattern"`` (``<stem>_%02d.raw 1 N 1``),
+    ``"list"`` (``ElementDataFile = LIST`` and ``<stem>_K.raw``) or ``"local"`` (the data
+    after the header). ``timestamps_s`` writes ``Seq_FrameNNNN_Timestamp`` fields;
+    ``extra`` further header fields (before ``ElementDataFile``).
+    """
+    path = Path(path)
+    rf = _rf3(rf)
+    dt = np.dtype(dtype)
+    met = {"f4": "MET_FLOAT", "f8": "MET_DOUBLE", "i2": "MET_SHORT", "u2": "MET_USHORT",
+           "u1": "MET_UCHAR", "i1": "MET_CHAR", "i4": "MET_INT", "u4": "MET_UINT"}[
+               dt.kind + str(dt.itemsize)]
+    n_frames, n_lines, n_samples = rf.shape
+    disk = np.ascontiguousarray(rf.transpose(0, 2, 1)).astype(dt)   # (frames, samples, lines)
+    blobs = [disk[k].tobytes() for k in range(n_frames)]
+    fields = {"ObjectType": "Image", "NDims": "3", "DimSize": f"{n_lines} {n_samples} {n_frames}",
+              "ElementType": met, "ElementSpacing": " ".join(map(str, spacing_mm)) + " 1",
+              "BinaryData": "True",
+              "ElementByteOrderMSB": str(dt.byteorder == ">" or (dt.byteorder == "=" and
+                                                                  np.little_endian is False)),
+              "CompressedData": str(compressed)}
+    if header_size:
+        fields["HeaderSize"] = str(header_size)
+    if orientation:
+        fields["UltrasoundImageOrientation"] = orientation
+    for k, t in enumerate(timestamps_s if timestamps_s is not None else ()):
+        fields[f"Seq_Frame{k:04d}_Timestamp"] = repr(float(t))
+    fields.update(extra or {})
+
+    def payload(parts):
+        raw = b"".join(parts)
+        return zlib.compress(raw) if compressed else raw
+
+    files = {}
+    if data == "single":
+        files[path.with_suffix(".raw")] = payload(blobs)
+        if compressed:
+            fields["CompressedDataSize"] = str(len(files[path.with_suffix(".raw")]))
+        fields["ElementDataFile"] = path.with_suffix(".raw").name
+    elif data in ("pattern", "list"):
+        names = [f"{path.stem}_{k + 1:02d}.raw" for k in range(n_frames)]
+        files.update({path.parent / n: payload([b]) for n, b in zip(names, blobs)})
+        fields["ElementDataFile"] = (f"{path.stem}_%02d.raw 1 {n_frames} 1" if data == "pattern"
+                                     else "LIST\n" + "\n".join(names))
+    elif data == "local":
+        fields["ElementDataFile"] = "LOCAL"
+        local = payload(blobs)
+        if compressed:
+            fields["CompressedDataSize"] = str(len(local))
+    else:
+        raise ValueError(f"{data=} must be single, pattern, list or local")
+    fields["ElementDataFile"] = fields.pop("ElementDataFile")   # the header's last line
+    text = "".join(f"{k} = {v}\n" for k, v in fields.items()).encode("ascii")
+    for f, blob in files.items():
+        with atomic_path(f) as tmp:
+            Path(tmp).write_bytes(b"\0" * header_size + blob)
+    with atomic_path(path) as tmp:
+        Path(tmp).write_bytes(text + (local if data == "local" else b""))
+    return path

@@ -202,9 +202,16 @@ class RFScan:
     source : str
         The file the scan was read from.
     format : str
-        The reader that produced it (``native``, ``uff``, ``ultrasonix``, ``mat``, ``npz``).
+        The reader that produced it (``native``, ``uff``, ``ultrasonix``, ``mat``, ``npz``,
+        ``metaimage``).
     defaults_used : tuple of str
         Metadata that the file lacked and a documented default supplied, as ``"name=value"``.
+    notes : tuple of str
+        What the reader noticed or changed, as ``"name=what"`` (a non-uniform frame timing,
+        an image orientation brought to the reference one, a frame sequence's files).
+    sequence : tuple of (str, int)
+        For a scan read from a frame sequence (several files), each file and its number of
+        frames, in order; empty for a scan from one file.
     """
     rf: FrameSource
     sampling_frequency_hz: float
@@ -220,6 +227,8 @@ class RFScan:
     source: str = ""
     format: str = "array"
     defaults_used: tuple = ()
+    notes: tuple = ()
+    sequence: tuple = ()
 
     def __post_init__(self):
         where = self.source or None
@@ -270,6 +279,8 @@ class RFScan:
         if self.truth is not None:
             self.truth.validate(n_frames, n_lines, where=where)
         object.__setattr__(self, "defaults_used", tuple(self.defaults_used))
+        object.__setattr__(self, "notes", tuple(self.notes))
+        object.__setattr__(self, "sequence", tuple(self.sequence))
 
     # -- shape and axes --------------------------------------------------------------------
     @property

@@ -12,6 +12,9 @@ from pathlib import Path
 
 from vibroelasto.errors import CorruptFileError, InputError, UnsupportedFormatError
 from vibroelasto.io.container import RFScan
+from vibroelasto.io.metaimage import looks_like_metaimage
+from vibroelasto.io.sequence import is_sequence, join as join_sequence
+from vibroelasto.io.sequence import members as sequence_members
 from vibroelasto.io.sidecar import check_inside_folder, resolve_options
 
 HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
@@ -21,16 +24,18 @@ ZIP_SIGNATURES = (b"PK\x03\x04", b"PK\x05\x06")
 #: HDF5 looks for its superblock at 0, 512, 1024, ... (a user block comes first).
 HDF5_USERBLOCK_OFFSETS = (0, 512, 1024)
 
-FORMATS = ("native", "uff", "ultrasonix", "mat", "npz")
+FORMATS = ("native", "uff", "ultrasonix", "mat", "npz", "metaimage")
 _READERS = {
     "native": ("vibroelasto.io.native", "read_native"),
     "uff": ("vibroelasto.io.uff", "read_uff"),
     "ultrasonix": ("vibroelasto.io.ultrasonix", "read_ultrasonix"),
     "mat": ("vibroelasto.io.matlab", "read_mat"),
     "npz": ("vibroelasto.io.npz", "read_npz"),
+    "metaimage": ("vibroelasto.io.metaimage", "read_metaimage"),
 }
 _SUFFIXES = {".h5": "native", ".hdf5": "native", ".hdf": "native", ".uff": "uff",
-             ".rf": "ultrasonix", ".mat": "mat", ".npz": "npz"}
+             ".rf": "ultrasonix", ".mat": "mat", ".npz": "npz",
+             ".mhd": "metaimage", ".mha": "metaimage"}
 
 
 def _head(path: Path, n: int = 1024 + 8) -> bytes:
@@ -83,16 +88,20 @@ def detect_format(path) -> str:
         return "npz"
     if suffix == ".rf":
         return "ultrasonix"
+    if suffix in (".mhd", ".mha") and looks_like_metaimage(head):
+        return "metaimage"
     if suffix in _SUFFIXES:
         what = {"native": "an HDF5 file", "uff": "an HDF5 (UFF) file",
                 "mat": "a MAT-file (no 'MATLAB 5.0' or 'MATLAB 7.3' header)",
-                "npz": "a .npz (ZIP) archive"}[_SUFFIXES[suffix]]
+                "npz": "a .npz (ZIP) archive",
+                "metaimage": "a MetaImage text header (Key = Value lines)"}[_SUFFIXES[suffix]]
         raise CorruptFileError(f"is named {suffix} but is not {what} (its first bytes are "
                                f"{head[:8]!r}); the file is damaged or misnamed",
                                path=path)
     raise UnsupportedFormatError(
         f"unsupported file type {suffix or '(no suffix)'!r}; supported: native HDF5 (.h5), "
-        "USTB UFF (.uff/.h5), Ultrasonix (.rf), MATLAB (.mat v5/v7.3), NumPy (.npz)",
+        "USTB UFF (.uff/.h5), Ultrasonix (.rf), MATLAB (.mat v5/v7.3), NumPy (.npz), "
+        "MetaImage (.mhd/.mha)",
         path=path)
 
 
@@ -101,8 +110,10 @@ def read_rf(path, *, format: str | None = None, **options) -> RFScan:
 
     Parameters
     ----------
-    path : path-like
-        The input file. It must not be a link leading out of its folder.
+    path : path-like, or a list of them
+        The input file. It must not be a link leading out of its folder. A folder, a
+        glob pattern (that is not a file's name) or a list of files is a frame sequence,
+        read as one scan (docs/FORMATS.md, "Frame sequences").
     format : str, optional
         Skip detection and use this reader (one of :data:`FORMATS`).
     **options
@@ -114,13 +125,23 @@ def read_rf(path, *, format: str | None = None, **options) -> RFScan:
         ``group``, ``channel``, ``wave``, ``upsample`` (UFF). An unknown option raises
         :class:`~vibroelasto.errors.ConfigError`.
     """
+    if is_sequence(path):
+        return _read_sequence(path, format, options)
     path = Path(path)
+    fmt, opts = _resolve(path, format, options)
+    return _read_file(path, fmt, opts)
+
+
+def _resolve(path: Path, format, options):
     check_inside_folder(path, what="input")
     fmt = detect_format(path) if format is None else format
     if fmt not in _READERS:
         raise UnsupportedFormatError(f"no reader for format {fmt!r}; known: "
                                      f"{', '.join(FORMATS)}", path=path)
-    opts = resolve_options(fmt, path, options)
+    return fmt, resolve_options(fmt, path, options)
+
+
+def _read_file(path: Path, fmt: str, opts) -> RFScan:
     module, func = _READERS[fmt]
     reader = getattr(importlib.import_module(module), func)
     scan = reader(path) if fmt == "native" else reader(path, opts)
@@ -128,3 +149,25 @@ def read_rf(path, *, format: str | None = None, **options) -> RFScan:
         scan = scan.with_changes(**opts.values)
     return scan
 
+
+def _read_sequence(spec, format, options) -> RFScan:
+    """A frame sequence (docs/FORMATS.md, "Frame sequences") as one scan: each file opened
+    as it would be alone (MetaImage files as parts, so that one frame is enough)."""
+    from vibroelasto.io.metaimage import open_part
+
+    files = sequence_members(spec, tuple(_SUFFIXES))
+    source = (str(spec) if not isinstance(spec, (list, tuple)) else
+              f"{files[0]} (+{len(files) - 1} files)" if len(files) > 1 else str(files[0]))
+    opened, first_opts = [], None
+    try:
+        for f in files:
+            fmt, opts = _resolve(f, format, options)
+            first_opts = first_opts or opts
+            opened.append((f, open_part(f, opts) if fmt == "metaimage"
+                           else _read_file(f, fmt, opts)))
+        return join_sequence(source, opened, first_opts)
+    except BaseException:
+        for _, item in opened:
+            if isinstance(item, RFScan):
+                item.close()
+        raise

@@ -32,6 +32,7 @@ FORMAT_OPTIONS = {
     "ultrasonix": frozenset({"scale"}),
     "mat": frozenset({"rf_variable", "axis_order", "variables", "scale"}),
     "npz": frozenset({"rf_variable", "axis_order", "variables", "scale"}),
+    "metaimage": frozenset(),
 }
 #: Array fields a ``variables`` table may name besides the metadata fields.
 ARRAY_FIELDS = PROBE_RECORD_FIELDS + ("lateral_m",)

@@ -1,0 +1,159 @@
+"""Frame sequences: several RF files read as one scan, in natural (numeric-aware) order.
+
+A sequence is a folder (its files with a known RF suffix, not recursively, hidden files
+left out), a glob pattern, or a list of files; each file is of any supported format and
+holds one or more frames (MetaImage files may hold one; the other formats at least two,
+as alone). The files must agree on the lines and samples per frame and on every metadata
+value they hold; the first disagreement is one :class:`~vibroelasto.errors.SchemaError`
+naming the file and the frame. :func:`~vibroelasto.io.readers.read_rf` opens each file
+and calls :func:`join` here.
+"""
+from __future__ import annotations
+
+import glob
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+
+from vibroelasto.errors import InputError, SchemaError
+from vibroelasto.io.container import FrameSource, METADATA_FIELDS, PROBE_RECORD_FIELDS, RFScan
+from vibroelasto.io.metaimage import MetaImagePart, frame_timing
+from vibroelasto.io.sidecar import resolve_metadata
+
+#: Two metadata values of the files of a sequence agree within this relative tolerance.
+METADATA_RTOL = 1e-6
+
+
+def natural_key(path) -> tuple:
+    """Sort key of a file name with its digit runs compared as numbers (``f2`` < ``f10``)."""
+    parts = re.split(r"(\d+)", Path(path).name)
+    return tuple((0, int(p), "") if p.isdigit() else (1, 0, p.lower()) for p in parts) \
+        + (str(path),)
+
+
+def is_sequence(spec) -> bool:
+    """Whether ``spec`` names a sequence: a list of files, a folder, or a glob pattern that
+    is not itself the name of a file."""
+    if isinstance(spec, (list, tuple)):
+        return True
+    p = Path(spec)
+    return p.is_dir() or (not p.exists() and glob.has_magic(str(spec)))
+
+
+def members(spec, suffixes) -> list[Path]:
+    """The files of a sequence in natural order (a list keeps its order)."""
+    if isinstance(spec, (list, tuple)):
+        files = [Path(p) for p in spec]
+    elif Path(spec).is_dir():
+        folder = Path(spec)
+        files = sorted((f for f in folder.iterdir() if f.is_file()
+                        and f.suffix.lower() in suffixes and not f.name.startswith(".")),
+                       key=natural_key)
+        if not files:
+            raise InputError(f"the folder holds no RF file (suffixes {', '.join(suffixes)})",
+                             path=folder)
+    else:
+        files = sorted((Path(m) for m in glob.glob(str(spec)) if Path(m).is_file()),
+                       key=natural_key)
+        if not files:
+            raise InputError("the pattern matches no file", path=spec)
+    if not files:
+        raise InputError("an empty list of files is not a sequence")
+    return files
+
+
+class _Joined:
+    """Frames of several :class:`FrameSource` objects one after another."""
+
+    def __init__(self, sources):
+        self.sources = list(sources)
+        first = self.sources[0].shape
+        self.shape = (sum(s.shape[0] for s in self.sources),) + tuple(first[1:])
+        self.dtype = np.result_type(*(s.dtype for s in self.sources))
+
+    def __getitem__(self, index):
+        start, stop, _ = index.indices(self.shape[0])
+        out, first = [], 0
+        for s in self.sources:
+            lo, hi = max(start, first), min(stop, first + s.shape[0])
+            if lo < hi:
+                out.append(s.read(lo - first, hi - first).astype(self.dtype, copy=False))
+            first += s.shape[0]
+        return np.concatenate(out) if out else np.empty((0,) + self.shape[1:], self.dtype)
+
+    def close(self):
+        for s in self.sources:
+            s.close()
+
+
+def _agree(a, b) -> bool:
+    if a is None or b is None:
+        return a is b
+    return math.isclose(a, b, rel_tol=METADATA_RTOL, abs_tol=0.0)
+
+
+def join(source: str, opened, opts) -> RFScan:
+    """One scan from the opened files of a sequence.
+
+    ``opened`` is a list of ``(path, item)`` in order, each ``item`` an
+    :class:`~vibroelasto.io.metaimage.MetaImagePart` or an :class:`RFScan`; ``opts`` the
+    reader options of the first file (they resolve the sequence's metadata).
+    """
+    parts = []
+    for path, item in opened:
+        if isinstance(item, MetaImagePart):
+            parts.append(dict(path=path, rf=FrameSource(item.frames, where=path),
+                              found=item.found, hints=item.hints, notes=item.notes,
+                              stamps=item.header.timestamps_s, used=(), records={}))
+        else:
+            parts.append(dict(path=path, rf=item.rf, found=item.metadata(), hints={},
+                              notes=item.notes, stamps=None, used=item.defaults_used,
+                              records={n: getattr(item, n) for n in PROBE_RECORD_FIELDS}))
+    p0, frame = parts[0], 0
+    for p in parts:
+        if p["rf"].shape[1:] != p0["rf"].shape[1:]:
+            raise SchemaError(
+                f"frame {frame} (the file's first) has {p['rf'].shape[1]} lines x "
+                f"{p['rf'].shape[2]} samples, but the sequence's first file {p0['path']} has "
+                f"{p0['rf'].shape[1]} x {p0['rf'].shape[2]}: the files of a sequence must "
+                "have frames of one shape", path=p["path"])
+        for name in METADATA_FIELDS:
+            if name in opts.values or (name == "frame_rate_hz" and p["stamps"] is not None):
+                continue   # an option overrides every file; timestamps are joined below
+            if not _agree(p["found"][name], p0["found"][name]):
+                raise SchemaError(
+                    f"frame {frame} (the file's first): {name}={p['found'][name]} differs from "
+                    f"{name}={p0['found'][name]} of the sequence's first file {p0['path']}: "
+                    "the files of a sequence must agree on their metadata", path=p["path"])
+        frame += p["rf"].shape[0]
+    found = dict(p0["found"])
+    notes = [n for p in parts for n in p["notes"]]
+    if all(p["stamps"] is not None for p in parts):
+        rate, timing = frame_timing(np.concatenate([p["stamps"] for p in parts]), where=source)
+        found["frame_rate_hz"] = rate
+        notes.append(timing)
+    meta, used = resolve_metadata(opts, found, where=source, hints=p0["hints"])
+    records = {}
+    for name in PROBE_RECORD_FIELDS:
+        recs = [p["records"].get(name) for p in parts]
+        if all(r is not None for r in recs):
+            records[name] = np.concatenate(recs)
+        elif any(r is not None for r in recs):
+            notes.append(f"{name}=dropped (not every file of the sequence has one)")
+    counts = [p["rf"].shape[0] for p in parts]
+    each = (f"{counts[0]} frames" if len(counts) == 1 else
+            f"{counts[0]} frame{'s' if counts[0] > 1 else ''} each" if len(set(counts)) == 1
+            else "+".join(map(str, counts)) + " frames")
+    notes.append(f"sequence={len(parts)} file{'s' if len(parts) > 1 else ''}, {each}")
+    joined = _Joined([p["rf"] for p in parts])
+    fmts = {"metaimage" if isinstance(item, MetaImagePart) else item.format
+            for _, item in opened}
+    fmt = fmts.pop() if len(fmts) == 1 else "mixed"
+    return RFScan(rf=FrameSource(joined, close=joined.close, where=source), source=source,
+                  format=fmt, defaults_used=tuple(dict.fromkeys(used + tuple(
+                      u for p in parts for u in p["used"]))),
+                  notes=tuple(dict.fromkeys(n for n in notes if n)),
+                  sequence=tuple((str(p["path"]), c) for p, c in zip(parts, counts)),
+                  **records, **meta)
