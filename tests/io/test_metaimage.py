@@ -1,8 +1,8 @@
 """MetaImage (.mhd/.mha) and frame sequences: fixtures written here, the recorded forearm
 scans of /work/shared/real/deepuse_forearm (Delaunay, Hu and Vercauteren, Phys. Med. Biol.
 66 (2021), MIT licence), and the bad inputs."""
+import json
 import os
-import zlib
 from pathlib import Path
 
 import numpy as np
@@ -243,3 +243,19 @@ def test_forearm_upstream_headers():
         assert 1 / 0.044 < rate < 1 / 0.042 and note is None   # README: 42-44 ms
         with pytest.raises(CorruptFileError, match=r"\.raw \(frames 0-5\).*does not exist"):
             read_rf(path, center_frequency_hz=4.2e6)
+
+
+def test_cli_info_on_a_sequence(tmp_path, ramp, capsys):
+    from vibroelasto import cli
+
+    _frames(tmp_path, ramp)
+    argv = ["info", str(tmp_path / "f*.mhd"), "--center-frequency", "5e6", "--frame-rate",
+            "20", "--json"]
+    assert cli.main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["n_frames"] == 3 and [s["n_frames"] for s in out["sequence"]] == [1, 1, 1]
+    assert "sequence=3 files, 1 frame each" in out["notes"]
+    write_metaimage_fixture(tmp_path / "f7.mhd", ramp[:1, :4], spacing_mm=(0.3, DZ_MM))
+    assert cli.main(argv[:2] + argv[2:6]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "f7.mhd: frame 2" in err[0]

@@ -21,7 +21,8 @@ def register(sub) -> None:
                                    "read and checked when the samples take at most "
                                    f"{FULL_CHECK_BYTES >> 20} MiB; beyond that only the first "
                                    "and last frames, unless --verify is given.")
-    p.add_argument("file", type=Path)
+    p.add_argument("file", type=Path, help="an RF file, or a frame sequence: a folder, a "
+                   "quoted glob ('dir/*.mhd') of files read as one scan in natural order")
     p.add_argument("--json", action="store_true", help="machine-readable summary on stdout")
     p.add_argument("--verify", action="store_true",
                    help="also read every frame (checksums, finite samples); slow on big files")
@@ -58,6 +59,8 @@ def summary(scan) -> dict:
         "has_probe_acceleration": scan.probe_acceleration_m_s2 is not None,
         "has_truth": scan.truth is not None,
         "defaults_used": list(scan.defaults_used),
+        "notes": list(scan.notes),
+        "sequence": [{"file": f, "n_frames": n} for f, n in scan.sequence],
     }
     return out
 
@@ -77,6 +80,11 @@ def _print_summary(s: dict) -> None:
         print("  also holds: " + ", ".join(extras))
     for d in s["defaults_used"]:
         print(f"  default used (not in the file): {d}")
+    for n in s["notes"]:
+        print(f"  note: {n}")
+    if len(s["sequence"]) > 1:
+        first, last = s["sequence"][0], s["sequence"][-1]
+        print(f"  files: {first['file']} ... {last['file']}")
 
 
 def _info(args) -> int:

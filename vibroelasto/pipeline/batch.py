@@ -34,7 +34,7 @@ from vibroelasto.pipeline.manifest import Manifest
 from vibroelasto.pipeline.runner import ALL_PRODUCTS
 
 #: Suffixes a folder's files must have to join a batch (explicit files always join).
-INPUT_SUFFIXES = (".h5", ".hdf5", ".hdf", ".uff", ".rf", ".mat", ".npz")
+INPUT_SUFFIXES = (".h5", ".hdf5", ".hdf", ".uff", ".rf", ".mat", ".npz", ".mhd", ".mha")
 INDEX_NAME = "index.html"
 INDEX_EVERY_S = 10.0   # the index is rewritten at most this often while a batch runs
 
