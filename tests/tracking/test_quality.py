@@ -50,3 +50,31 @@ def test_the_tally_over_blocks_equals_the_whole_run():
     assert f["flagged_fraction"] == pytest.approx(4 / n)
     assert f["false_peak_fraction"] == pytest.approx(1 / (n - 4))
     assert f["unflagged_mean_correlation"] == pytest.approx(0.9)
+
+
+def test_the_lateral_shift_of_a_sliding_probe_is_found():
+    # construction: speckle whose lines slide sideways by a known, fractional number of
+    # line pitches per frame (band-limited interpolation across lines), no axial motion
+    from scipy.ndimage import gaussian_filter, shift as nd_shift
+
+    from vibroelasto.io.container import RFScan
+    from vibroelasto.tracking.lateral import lateral_shift
+
+    rng = np.random.default_rng(3)
+    n_lines, n_samples, fs, f0 = 96, 1024, 40e6, 5e6
+    t = np.arange(-24, 25) / fs
+    pulse = np.exp(-0.5 * (t * f0 * 1.1) ** 2) * np.cos(2 * np.pi * f0 * t)
+    field = gaussian_filter(rng.standard_normal((n_lines * 2, n_samples)), (1.2, 0))
+    base = np.apply_along_axis(lambda r: np.convolve(r, pulse, mode="same"), 1, field)
+    slide = np.array([0.0, 0.4, 0.9, 1.5, 2.2, 3.0])          # line pitches from frame 0
+    frames = np.stack([nd_shift(base, (s, 0), order=3, mode="wrap")[n_lines // 2:][:n_lines]
+                       for s in slide]).astype(np.float32)
+    pitch = 3e-4
+    scan = RFScan(rf=frames, sampling_frequency_hz=fs, center_frequency_hz=f0,
+                  speed_of_sound_m_s=1540.0, frame_rate_hz=20.0, line_pitch_m=pitch)
+    shift, peaks, stride = lateral_shift(scan)
+    assert stride == 1 and peaks.min() > 0.5
+    # the image moves towards larger line index by the slide: each frame pair's step
+    # within 0.1 line pitch (measured: at most 0.08), the sum of five within 0.2
+    np.testing.assert_allclose(np.diff(shift) / pitch, np.diff(slide), atol=0.1)
+    np.testing.assert_allclose(shift / pitch, slide, atol=0.2)

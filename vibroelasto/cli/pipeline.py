@@ -99,7 +99,9 @@ def _figures_lines(fig: dict) -> list[str]:
            f"correlation {_g(tr.get('median_correlation'), '.4f')}"
            + (f", false peaks {_pct(tr['quality']['false_peak_fraction'], '.2%')} of the "
               "unflagged" if (tr.get("quality") or {}).get("false_peak_fraction") is not None
-              else "")]
+              else "")
+           + (f", lateral shift up to {tr['quality']['lateral_shift_max_m'] * 1e3:.2g} mm"
+              if (tr.get("quality") or {}).get("lateral_shift_max_m") is not None else "")]
     conv = fig.get("convergence")
     if conv:
         out.append(f"  MSD: {conv['converged_lines']} of {conv['n_lines']} lines converged "

@@ -133,5 +133,8 @@ def _track(args) -> int:
               f"{q['false_peak_threshold_m'] * 1e6:.0f} um, a quarter wavelength, from the "
               f"median of their five neighbours), unflagged mean correlation "
               f"{q['unflagged_mean_correlation']:.3f}")
+        print(f"  lateral shift of the image from frame 0: up to "
+              f"{q['lateral_shift_max_m'] * 1e3:.3g} mm (phase correlation every "
+              f"{q['lateral_stride_frames']} frames, least peak {q['lateral_correlation_min']:.2f})")
         print(f"  tracked in {elapsed:.2f} s ({summary['frame_pairs_per_s']:.0f} frame pairs/s)")
     return 0

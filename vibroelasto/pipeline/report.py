@@ -64,6 +64,11 @@ def _key_figures(fig: dict) -> str:
                      f"{_fmt(q['false_peak_fraction'], '.2%')} (more than "
                      f"{_fmt(q['false_peak_threshold_m'] * 1e6, '.0f')} um, a quarter "
                      "wavelength, from the median of their five neighbours along the line)"))
+    if q.get("lateral_shift_max_m") is not None:
+        rows.append(("lateral shift of the image from frame 0, largest",
+                     f"{_fmt(q['lateral_shift_max_m'] * 1e3)} mm (phase correlation of the "
+                     f"envelope every {q.get('lateral_stride_frames')} frames; least peak "
+                     f"{_fmt(q.get('lateral_correlation_min'), '.2f')}: 1 = a pure shift)"))
     conv = fig.get("convergence")
     if conv:
         rows.append(("MSD lines converged (median iterations)",

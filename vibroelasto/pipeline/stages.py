@@ -69,8 +69,10 @@ def track(scan, out_path, params, *, provenance: dict, progress=None) -> TrackRe
 
     ``params`` is a :class:`~vibroelasto.tracking.TrackingParams`; ``provenance`` the
     product's attributes. The truth-free quality figures go into the product as root
-    attributes ``quality_<name>``.
+    attributes ``quality_<name>``, the image's lateral shift from frame 0 as
+    ``/lateral_shift_m`` (:func:`~vibroelasto.tracking.lateral.lateral_shift`).
     """
+    from vibroelasto.tracking.lateral import lateral_shift
     from vibroelasto.tracking.product import DisplacementWriter
     from vibroelasto.tracking.quality import FALSE_PEAK_WAVELENGTHS, QualityTally
     from vibroelasto.tracking.track import iter_track_scan, scan_tracker, warm_up, window_depth_m
@@ -94,6 +96,11 @@ def track(scan, out_path, params, *, provenance: dict, progress=None) -> TrackRe
             corr_sum += float(corr.sum(dtype="float64"))
             tally.update(first, disp, corr, out)
         quality = tally.figures()
+        shift, peaks, stride = lateral_shift(scan)
+        w.write_series("lateral_shift_m", shift)
+        quality.update(lateral_shift_max_m=float(np.max(np.abs(shift))),
+                       lateral_correlation_min=float(peaks.min()) if peaks.size else 1.0,
+                       lateral_stride_frames=int(stride))
         w.set_attributes({f"quality_{k}": v for k, v in quality.items()})
     # frame 0 holds correlation 1 at every window: not an estimate
     corr_sum -= scan.n_lines * tracker.grid.n_windows

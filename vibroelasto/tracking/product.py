@@ -104,6 +104,13 @@ class DisplacementWriter(FrameBlockWriter):
             self._write("replaced", first, np.asarray(replaced, bool))
         self._mark_written(first, n)
 
+    def write_series(self, name: str, values) -> None:
+        """A per-frame series known once the frames are tracked (``lateral_shift_m``)."""
+        v = np.asarray(values, dtype=np.float64)
+        if v.shape != (self.shape[0],):
+            raise ValueError(f"{name} has shape {v.shape}, expected ({self.shape[0]},)")
+        self.file.create_dataset(name, data=v, fletcher32=True, chunks=True)
+
     def _write(self, name: str, first: int, block: np.ndarray) -> None:
         # a block of whole chunks goes in as the chunks' bytes with our checksums
         # (io/chunks.py); any other block through h5py's slicing
@@ -182,6 +189,7 @@ class DisplacementFile:
         for name in PROBE_RECORDS:
             setattr(self, name, f[name][...] if name in f else None)
         self.has_replaced = "replaced" in f
+        self.lateral_shift_m = f["lateral_shift_m"][...] if "lateral_shift_m" in f else None
         ref = f.attrs.get("motion_reference", "probe")
         self.motion_reference = ref.decode() if isinstance(ref, bytes) else str(ref)
         if self.motion_reference not in MOTION_REFERENCES:

@@ -18,7 +18,8 @@ import numpy as np
 #: A false peak: an unflagged estimate more than this many wavelengths (c / f0) from the
 #: median of the five windows around it along the line.
 FALSE_PEAK_WAVELENGTHS = 0.25
-#: Windows either side of an estimate in its neighbourhood median.
+#: Windows either side of an estimate in its neighbourhood median (the median of five is
+#: computed by a min/max network, so this is fixed).
 FALSE_PEAK_HALF = 2
 
 
@@ -38,11 +39,17 @@ def false_peak_mask(displacement_m, outlier, quarter_wavelength_m: float) -> np.
     displacement's smoothness along depth exposes; a true displacement varies by far less
     than a quarter wavelength over five windows at the strains elastography images.
     """
-    d = np.asarray(displacement_m, dtype=np.float64)
+    d = np.asarray(displacement_m, dtype=np.float32)
     h = FALSE_PEAK_HALF
-    pad = np.pad(d, ((0, 0), (0, 0), (h, h)), constant_values=np.nan)
-    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * h + 1, axis=2)
-    med = np.nanmedian(win, axis=3)
+    n = d.shape[2]
+    med = np.empty_like(d)
+    if n > 2 * h:                              # interior: the median of five, by min/max
+        a, b, c, e, x = (d[:, :, i:n - 2 * h + i] for i in range(2 * h + 1))
+        p = np.maximum(np.minimum(a, b), np.minimum(e, x))
+        q = np.minimum(np.maximum(a, b), np.maximum(e, x))
+        med[:, :, h:n - h] = np.maximum(np.minimum(p, q), np.minimum(np.maximum(p, q), c))
+    for j in list(range(min(h, n))) + list(range(max(n - h, h), n)):
+        med[:, :, j] = np.median(d[:, :, max(0, j - h):j + h + 1], axis=2)
     return (np.abs(d - med) > quarter_wavelength_m) & ~np.asarray(outlier, dtype=bool)
 
 
