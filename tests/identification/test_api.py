@@ -115,7 +115,11 @@ def test_bad_input_errors(motion):
     with pytest.raises(InputError, match="1 element"):
         run(rel[:, None, :2], depth=depth[:2])
     with pytest.raises(InputError, match="too few frames"):
-        run(rel[:8, None, :], method="msd-vp")
+        run(rel[:8, None, :], method="msd-vp", derivative="kalman")
+    # the band-pass's 2 Hz high-pass spoils 4 sigma = 0.265 s at each end (133 frames at
+    # 500 frames/s): a record must be longer than four of those
+    with pytest.raises(InputError, match="spoils 133 frames .* record more than 1.06 s"):
+        run(rel[:500, None, :], method="msd-ls")
     with pytest.raises(InputError, match="the most it allows at 30 frames/s"):
         run(rel[:, None, :], method="msd-ls", fs=30.0, cutoff_hz=20.0)
     with pytest.raises(InputError, match="Nyquist"):

@@ -319,6 +319,15 @@ def _check_input(x, frame_rate_hz, params):
             raise InputError(f"highpass_hz={params.highpass_hz:g} is not below the band-pass's "
                              f"upper corner {cutoff:g} Hz at {fs:g} frames/s: lower "
                              "highpass_hz or record faster")
+        if params.derivative == "bandpass":
+            edge = make_estimator("bandpass", cutoff,
+                                  highpass_hz=params.highpass_hz).edge_frames(1 / fs)
+            if n_frames <= 4 * edge:
+                raise InputError(f"{n_frames} frames ({n_frames / fs:.3g} s) are too few for "
+                                 f"the band-pass's {params.highpass_hz:g} Hz high-pass, which "
+                                 f"spoils {edge} frames ({edge / fs:.3g} s) at each end: "
+                                 f"record more than {4 * edge / fs:.3g} s, or raise "
+                                 "highpass_hz (identify.highpass_hz)")
     return fs
 
 

@@ -211,10 +211,19 @@ class BandpassFilter(DerivativeEstimator):
             out.append(k)
         return half, out
 
+    def edge_frames(self, dt_s: float) -> int:
+        """Samples at each end where the filtered signals do not obey the equation (the
+        wide Gaussian's half-length), all of which :meth:`_estimate` trims."""
+        return gaussian_kernels(self.highpass_hz, dt_s, half_sigmas=4.0)[0]
+
     def _estimate(self, x, dt_s):
         half, (g, g1, g2) = self._kernels(dt_s)
+        if x.shape[0] <= 4 * half:
+            raise ValueError(f"{x.shape[0]} samples are too few for the {self.highpass_hz:g} "
+                             f"Hz high-pass, which spoils {half} at each end: need more than "
+                             f"{4 * half}; raise highpass_hz or record longer")
         return Kinematics(x=_convolve(x, g), v=_convolve(x, g1), a=_convolve(x, g2),
-                          trim=min(half, x.shape[0] // 4))
+                          trim=half)
 
     def smooth(self, y, dt_s):
         y = np.asarray(y, dtype=float)
