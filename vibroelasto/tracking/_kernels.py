@@ -520,6 +520,7 @@ class Workspace(NamedTuple):
     hard: np.ndarray         # (windows,) bool, failed the window's own tests
     bad: np.ndarray          # (windows,) bool, flagged
     jumped: np.ndarray       # (windows,) bool, the second continuity pass
+    starts: np.ndarray       # (windows,) int64, each window's start in the pre frame
 
 
 @nb.njit(cache=True, inline="always")
@@ -535,7 +536,7 @@ def _workspace(cfg, n, n_win, n_taps):
         np.empty(n_taps, np.float64), np.empty((n_win, n_taps), np.float64),
         np.empty(n_win, np.bool_), np.empty(n_win, np.float64), np.empty(n_win, np.float64),
         np.empty(n_win, np.uint8), np.empty(n_win, np.bool_), np.empty(n_win, np.bool_),
-        np.empty(n_win, np.bool_))
+        np.empty(n_win, np.bool_), np.empty(n_win, np.int64))
 
 
 @nb.njit(cache=True, inline="always")
@@ -544,7 +545,7 @@ def _borrowed_workspace(ws):
                      _borrowed(ws.buf), _borrowed(ws.eb), _borrowed(ws.vals),
                      _borrowed(ws.taps), _borrowed(ws.pend), _borrowed(ws.shift),
                      _borrowed(ws.rho), _borrowed(ws.flags), _borrowed(ws.hard),
-                     _borrowed(ws.bad), _borrowed(ws.jumped))
+                     _borrowed(ws.bad), _borrowed(ws.jumped), _borrowed(ws.starts))
 
 
 @intrinsic
@@ -684,8 +685,9 @@ def _finish_sinc(ws, table):
 
 @nb.njit(cache=True, fastmath=FASTMATH)
 def _flag_outliers(cfg, ws, fallback):
-    """Quality flags into ws.bad (replacing flagged estimates from ``fallback`` and their
-    neighbours when ``cfg.replace``).
+    """Quality flags into ws.bad; returns whether any is set (the caller re-searches the
+    windows only the continuity test flagged, :func:`_research`, then replaces what is
+    still flagged from ``fallback`` and the neighbours when ``cfg.replace``).
 
     Flagged: no variance, peak on the edge, low correlation (each a failure of the window
     itself), or a break of continuity: further than ``jump`` from the median of the up
@@ -716,8 +718,55 @@ def _flag_outliers(cfg, ws, fallback):
         any_bad = any_bad or b
     for j in range(n_win):
         bad[j] = jumped[j]
-    if cfg.replace and any_bad:
-        _replace(shift, bad, fallback)
+    return any_bad
+
+
+@nb.njit(cache=True, fastmath=FASTMATH)
+def _research(cfg, ws, pline, line, table):
+    """Windows that only the continuity test flagged, searched again within
+    ``guided_half`` lags of the median of their unflagged neighbours (the lobe continuity
+    expects; a freehand scan decorrelates enough that a side lobe one RF period away can
+    win the full search). The new estimate replaces the flagged one, unflagged, only if it
+    passes the tests every estimate passes: its peak correlation at least ``min_rho``, its
+    peak not on the edge of that search, and agreement with the neighbours within
+    ``jump``; otherwise the window stays flagged. Returns whether any window is still
+    flagged."""
+    shift, bad, hard = ws.shift, ws.bad, ws.hard
+    n_win = shift.size
+    w = cfg.window
+    n = line.size
+    any_bad = False
+    for j in range(n_win):
+        if not bad[j] or hard[j] or cfg.guided_half <= 0:
+            any_bad = any_bad or bad[j]
+            continue
+        med, n_ref = _median_neighbours(shift, bad, j, n_win)
+        if n_ref < 2:
+            any_bad = True
+            continue
+        s = ws.starts[j]
+        ea, raw = _prepare(pline, s, w, ws.a0)
+        lmin = -s
+        lmax = n - w - s
+        c = min(max(int(round(med)), lmin), lmax)
+        if ea <= 1e-10 * raw or raw <= 0.0:
+            any_bad = True
+            continue
+        bi, best, f2, blo, bhi = _search(ws.a0, ea, line, s, w, c, cfg.guided_half,
+                                         cfg.guided_half, lmin, lmax, ws.buf, -1.0, ws.eb)
+        if f2 != 0 or best < cfg.min_rho:
+            any_bad = True
+            continue
+        frac, peak, f3 = _refine(ws.a0, ea, line, s, w, ws.buf, blo, bhi, bi, best, lmin,
+                                 lmax, cfg.estimator, table, ws.vals)
+        new = bi + frac
+        if f3 != 0 or peak < cfg.min_rho or abs(new - med) > cfg.jump:
+            any_bad = True
+            continue
+        shift[j] = new
+        ws.rho[j] = peak
+        bad[j] = False
+    return any_bad
 
 
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
@@ -835,10 +884,13 @@ def track_lines(cfg, prev, block, block16, ref, base, total, prior, table, disp_
                         ws.flags[j] = FLAG_EDGE      # the window's tissue has left the line
                 else:
                     s = base[j]
+                ws.starts[j] = s
                 above, above_ok = _track_window(cfg, ws, pline, line, table, s,
                                                 prior[li, j], above, above_ok, j)
             _finish_sinc(ws, table)
-            _flag_outliers(cfg, ws, prior[li])
+            if _flag_outliers(cfg, ws, prior[li]):
+                if _research(cfg, ws, pline, line, table) and cfg.replace:
+                    _replace(ws.shift, ws.bad, prior[li])
             _store(cfg, ws, total, prior, disp_out, rho_out, outlier_out, replaced_out,
                    counts, k, li)
     _keep_alive(scratch)
