@@ -166,7 +166,7 @@ def test_bad_probe_records_are_refused_naming_the_record(chain):
     bad[5] = np.nan
     with pytest.raises(PhysicalRangeError, match="probe_displacement_m holds 1 non-finite"):
         _run(y, method="msd-ls", probe_displacement_m=bad)
-    with pytest.raises(PhysicalRangeError, match="probe_displacement_m reaches .* units"):
+    with pytest.raises(PhysicalRangeError, match="probe_displacement_m.* must be within .*mm or um"):
         _run(y, method="msd-ls", probe_displacement_m=p * 1e3)        # mm written as m
-    with pytest.raises(PhysicalRangeError, match="probe_acceleration_m_s2 reaches"):
+    with pytest.raises(PhysicalRangeError, match="probe_acceleration_m_s2.* must be within"):
         _run(y, method="msd-ls", probe_acceleration_m_s2=chain["acc"] * 1e6)

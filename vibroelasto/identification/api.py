@@ -11,21 +11,19 @@ import numpy as np
 
 from vibroelasto._util.validate import (check_all_finite, check_integer, check_option,
                                         check_positive, check_range)
-from vibroelasto.errors import ConfigError, InputError, PhysicalRangeError, SchemaError
+from vibroelasto.errors import ConfigError, InputError, SchemaError
 import vibroelasto.identification.msd as _msd
 import vibroelasto.identification.tf as _tf
 from vibroelasto.identification.derivatives import (ESTIMATORS, GAUSSIAN_RATE,
                                                     default_cutoff_hz, make_estimator)
 from vibroelasto.identification.probe_band import detect_probe_band
 from vibroelasto.identification.viscosity import fit_frequency_response
+from vibroelasto.io.container import PROBE_RECORD_FIELDS, check_probe_record
+from vibroelasto.tracking.result import MOTION_REFERENCES
 
 METHODS = ("tf", "msd-ls", "msd-iv", "msd-vp")
 PROBES = ("auto", "unknown", "external", "rigid-boundary", "stationary")
 MASS_MODELS = _msd.MASS_MODELS
-#: What a displacement product's motion is relative to (its ``motion_reference``
-#: attribute): the probe (tracked), a node of each line (reference-node compensation) or
-#: a reference fixed in space (external or rigid-boundary compensation).
-MOTION_REFERENCES = ("probe", "node", "inertial")
 TF_NODE_STRIDE = 4
 REFERENCES = ("region", "element")
 NORMALISATION = ("relative to the stiffness of element 0 (nearest the probe; the thesis's "
@@ -278,6 +276,8 @@ def signal_band_hz(x, frame_rate_hz: float, *, snr_db: float = 20.0) -> float:
 
 
 def _check_input(x, frame_rate_hz, params):
+    """The checks of :func:`identify_array`'s input; ``(frame rate, the MSD methods'
+    derivative estimator or None)``."""
     if x.ndim != 3:
         raise SchemaError(f"displacement_m has shape {x.shape}, expected (n_frames, n_lines, "
                           "n_windows)")
@@ -309,7 +309,7 @@ def _check_input(x, frame_rate_hz, params):
         if params.probe_band_hz is not None and params.probe_band_hz[1] > fs / 2:
             raise InputError(f"probe_band_hz upper edge {params.probe_band_hz[1]:g} Hz is above "
                              f"the Nyquist frequency {fs / 2:g} Hz of frame_rate_hz={fs:g}")
-        cutoff = params.cutoff_for(fs, x)
+        cutoff = params.cutoff_for(fs, x)          # the tissue's band: one Welch pass
         limit = fs / GAUSSIAN_RATE if params.derivative in ("bandpass", "consistent") else fs / 2
         if cutoff > limit or cutoff >= fs / 2:
             raise InputError(f"cutoff_hz={cutoff:g} of the {params.derivative} derivative "
@@ -319,16 +319,17 @@ def _check_input(x, frame_rate_hz, params):
             raise InputError(f"highpass_hz={params.highpass_hz:g} is not below the band-pass's "
                              f"upper corner {cutoff:g} Hz at {fs:g} frames/s: lower "
                              "highpass_hz or record faster")
+        est = make_estimator(params.derivative, cutoff, highpass_hz=params.highpass_hz)
         if params.derivative == "bandpass":
-            edge = make_estimator("bandpass", cutoff,
-                                  highpass_hz=params.highpass_hz).edge_frames(1 / fs)
+            edge = est.edge_frames(1 / fs)
             if n_frames <= 4 * edge:
                 raise InputError(f"{n_frames} frames ({n_frames / fs:.3g} s) are too few for "
                                  f"the band-pass's {params.highpass_hz:g} Hz high-pass, which "
                                  f"spoils {edge} frames ({edge / fs:.3g} s) at each end: "
                                  f"record more than {4 * edge / fs:.3g} s, or raise "
                                  "highpass_hz (identify.highpass_hz)")
-    return fs
+        return fs, est
+    return fs, None
 
 
 def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=None,
@@ -373,7 +374,7 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
         stride = max(1, (x_all.shape[2] - 1) // 4)
         x = x_all[:, :, ::stride]
         node_depth = depth_all[::stride]
-    fs = _check_input(x, frame_rate_hz, params)
+    fs, est = _check_input(x, frame_rate_hz, params)
     n_frames, n_lines, n_nodes = x.shape
     lateral = (np.arange(n_lines, dtype=float) if lateral_m is None
                else np.asarray(lateral_m, dtype=float))
@@ -429,28 +430,16 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
             transfer_magnitude=np.abs(tfs.element_transfer).astype(np.float32),
             coherence_spectra=tfs.element_coherence.astype(np.float32), **common, **extra)
     records = _probe_records(n_frames, probe_displacement_m, probe_acceleration_m_s2)
-    return _identify_msd(x, fs, params, records, motion_reference, reference_node, common)
+    return _identify_msd(x, fs, est, params, records, motion_reference, reference_node,
+                         common)
 
 
 def _probe_records(n_frames, displacement, acceleration) -> dict:
-    """The probe records, checked: one finite value per frame, in plausible units."""
-    out = {}
-    for name, rec, limit, unit in (("probe_displacement_m", displacement, 0.05, "m"),
-                                   ("probe_acceleration_m_s2", acceleration, 2000.0, "m/s^2")):
-        if rec is None:
-            continue
-        rec = np.asarray(rec, dtype=float)
-        if rec.shape != (n_frames,):
-            raise SchemaError(f"{name} has shape {rec.shape}, expected ({n_frames},): one "
-                              "value per frame of the motion")
-        check_all_finite(name, rec)
-        peak = float(np.max(np.abs(rec))) if rec.size else 0.0
-        if peak > limit:
-            raise PhysicalRangeError(f"{name} reaches {peak:g} {unit}, more than a hand-held "
-                                     f"probe moves ({limit:g} {unit}): is the record in other "
-                                     f"units? The format wants {unit}")
-        out[name] = rec
-    return out
+    """The probe records given, checked as the RF readers check them (one finite value
+    per frame, in plausible units)."""
+    return {name: check_probe_record(name, rec, n_frames)
+            for name, rec in zip(PROBE_RECORD_FIELDS, (displacement, acceleration))
+            if rec is not None}
 
 
 def _choose_probe(params, motion_reference, reference_node, records, x, fs):
@@ -492,10 +481,7 @@ def _choose_probe(params, motion_reference, reference_node, records, x, fs):
                 # stationary (its motion coherent with the force, if any, is invisible
                 # to the spectrum and is then read as tissue; see docs/identification.md)
                 return ("stationary", why + "; the common-mode spectrum of the nodes shows no "
-                        "probe motion above the noise", {"probe_band_source": "none",
-                                                          **{k: v for k, v in band_info.items()
-                                                             if k != "probe_band_source"}},
-                        None, ())
+                        "probe motion above the noise", band_info, None, ())
             else:
                 why += "; free at every frame (" + dec.reason + ")"
         return mode, why, band_info, bands, tones
@@ -535,11 +521,10 @@ def _record_span(signal, fs):
                      for L in range(-reach, reach + 1, step)], axis=1)
 
 
-def _identify_msd(x, fs, params, records, motion_reference, reference_node, common):
+def _identify_msd(x, fs, est, params, records, motion_reference, reference_node, common):
     n_frames, n_lines, n_nodes = x.shape
     dt = 1.0 / fs
-    cutoff = params.cutoff_for(fs, x)
-    est = make_estimator(params.derivative, cutoff, highpass_hz=params.highpass_hz)
+    cutoff = est.cutoff_hz
     kin = est(x, dt)
     tr = kin.trim
     sl = slice(tr, n_frames - tr)

@@ -69,14 +69,16 @@ class Layout:
 
     One mass per interior node (the mass of the half elements either side of it), its
     inertial term ``m_i w a`` with the accelerations ``a_{i-1}, a_i, a_{i+1}`` weighted
-    by ``w``: ``mass_model="lumped"`` (the thesis) ``w = (0, 1, 0)``; ``"consistent"``
-    ``w = (1, 4, 1) / 6``, the consistent mass matrix ``(m_e / 6) [[2, 1], [1, 2]]`` of
-    the two bar elements either side of the node assembled with equal masses, so that
-    an element spanning several of the tissue's masses (a continuum, or a chain finer
-    than the elements) keeps its inertia distributed along it instead of at its nodes.
-    (Element masses of their own would leave each row with two mass unknowns whose
-    alternating pattern the data barely see.) The unknown probe acceleration enters row
-    i with coefficient ``m_i`` in both.
+    by ``w`` (:data:`WEIGHTS`): ``mass_model="lumped"`` (the thesis) ``w = (0, 1, 0)``;
+    ``"consistent"`` ``w = (1, 4, 1) / 6``, the consistent mass matrix
+    ``(m_e / 6) [[2, 1], [1, 2]]`` of the two bar elements either side of the node
+    assembled with equal masses, so that an element spanning several of the tissue's
+    masses (a continuum, or a chain finer than the elements) keeps its inertia
+    distributed along it instead of at its nodes; ``"averaged"`` their mean,
+    ``w = (1, 10, 1) / 12``, whose leading dispersion errors cancel. (Element masses of
+    their own would leave each row with two mass unknowns whose alternating pattern the
+    data barely see.) The weights sum to one, so the unknown probe acceleration enters
+    row i with coefficient ``m_i`` in every model.
     """
 
     WEIGHTS = {"lumped": (0.0, 1.0, 0.0), "consistent": (1 / 6, 4 / 6, 1 / 6),
@@ -85,13 +87,11 @@ class Layout:
     def __init__(self, n_nodes: int, mass_model: str = "lumped"):
         n = int(n_nodes)
         self.n = n
-        self.nr = n - 2
-        self.mass_model = mass_model
+        self.nr = n - 2                       # rows = interior nodes = masses
         self.weights = self.WEIGHTS[mass_model]
-        self.n_mass = n - 2
-        self.n_params = self.n_mass + (n - 1) + (n - 2)
+        self.n_params = self.nr + (n - 1) + (n - 2)
         i = np.arange(1, n - 1)
-        nm = self.n_mass
+        nm = self.nr
         self.mass_idx = (i - 1)[:, None]
         ib = lambda e: nm + e                                       # noqa: E731
         ik = lambda e: np.where(e == 0, -1, nm + (n - 1) + e - 1)   # noqa: E731
@@ -102,13 +102,9 @@ class Layout:
         """(n_obs, n_rows, 1) inertial regressors of absolute accelerations ``a``
         (n_obs, n_nodes)."""
         w0, w1, w2 = self.weights
-        if self.mass_model == "lumped":
+        if w0 == w2 == 0.0:                    # lumped: the node's own, unscaled
             return a[:, 1:-1, None]
         return (w0 * a[:, :-2] + w1 * a[:, 1:-1] + w2 * a[:, 2:])[:, :, None]
-
-    def probe_column(self, m):
-        """Row coefficients of the probe acceleration for masses ``m`` (n_mass,)."""
-        return np.asarray(m, dtype=float)
 
     def force_vals(self, x, v):
         """(n_obs, n_rows, 4): v_i - v_{i-1}, v_i - v_{i+1}, x_i - x_{i-1}, x_i - x_{i+1}."""
@@ -117,7 +113,7 @@ class Layout:
 
     def split(self, theta):
         """(masses, dampings, stiffnesses with k_0 = 1)."""
-        nm, n = self.n_mass, self.n
+        nm, n = self.nr, self.n
         return (theta[:nm], theta[nm:nm + n - 1],
                 np.concatenate([[1.0], theta[nm + n - 1:]]))
 
@@ -179,7 +175,6 @@ def spatial_instruments(x, v, a, vals, *, gap: int = 2, n_far: int = 2, lags=(0,
         cols = np.concatenate([_shift(base, L) for L in lags], axis=1)
         scale = np.sqrt(np.mean(cols * cols, axis=0))
         Z[r, :, :cols.shape[1]] = cols / np.where(scale > 0, scale, 1.0)
-    out = _project(Z, vals)
     if exclude is not None:
         E = np.linalg.qr(np.asarray(exclude, dtype=float).reshape(n_obs, -1))[0]
         Zx = Z - np.einsum("tq,rqs->rts", E, np.einsum("tq,rts->rqs", E, Z))
@@ -189,8 +184,8 @@ def spatial_instruments(x, v, a, vals, *, gap: int = 2, n_far: int = 2, lags=(0,
         with np.errstate(invalid="ignore", divide="ignore"):
             share = np.sum(kept[:, :, -4:] ** 2, axis=0) / total
         if np.nanmedian(np.where(total > 0, share, np.nan)) >= min_relevance:
-            out = kept
-    return out
+            return kept
+    return _project(Z, vals)
 
 
 def _project(Z, vals):
@@ -225,7 +220,7 @@ def _instruments(solver, x, v, a, vals, off, iv):
 
 def _no_se(lay):
     return {key: np.full(n, np.nan) for key, n in
-            (("mass", lay.n_mass), ("damping", lay.n - 1), ("stiffness", lay.n - 1))}
+            (("mass", lay.nr), ("damping", lay.n - 1), ("stiffness", lay.n - 1))}
 
 
 def solve_known(x, v, a, probe_acceleration, *, solver: str = "ls", weights=None,
@@ -278,7 +273,7 @@ def solve_thesis(x, v, a, *, solver: str = "ls", tol: float = 4.5e-3, max_iter: 
         far from its row (:func:`spatial_instruments`, whose keywords ``iv`` gives).
     tol : float
         Stop when ``delta_m``, ``delta_b`` and ``delta_k`` (thesis eq. 5.12) are all below it.
-    mass_guess : (n_mass,) or None
+    mass_guess : (n_nodes - 2,) or None
         Start; uniform by default. Only its direction matters (``c_j`` absorbs the scale).
     probe_basis : (n_obs, n_basis) or None
         Orthonormal basis the probe acceleration is restricted to (see
@@ -290,17 +285,17 @@ def solve_thesis(x, v, a, *, solver: str = "ls", tol: float = 4.5e-3, max_iter: 
     zvals, zoff = _instruments(solver, x, v, a, vals, off, iv)
     w = weights
     basis = probe_basis
-    m = np.ones(lay.n_mass) if mass_guess is None else np.asarray(mass_guess, dtype=float)
+    m = np.ones(lay.nr) if mass_guess is None else np.asarray(mass_guess, dtype=float)
     b = k = None
     hist = {key: [] for key in ("delta_m", "delta_b", "delta_k", "cost")}
     converged = False
     for it in range(1, max_iter + 1):
-        col = lay.probe_column(m)
-        G = gram(vals, idx, off, lay.n_params, col=col, weights=w, zvals=zvals, zoffset=zoff,
+        # the probe acceleration enters row i with the current mass guess m_i
+        G = gram(vals, idx, off, lay.n_params, col=m, weights=w, zvals=zvals, zoffset=zoff,
                  basis=basis)
         theta = solve_normal(G)
         m_new, b_new, k_new = lay.split(theta)
-        r, _ = projected_residual(vals, idx, off, theta, col=lay.probe_column(m), basis=basis)
+        r, _ = projected_residual(vals, idx, off, theta, col=m, basis=basis)
         hist["cost"].append(float(np.sum(r * r)))
         dm = _delta(m_new, m)
         db = _delta(b_new, b) if b is not None else float("inf")
@@ -314,10 +309,9 @@ def solve_thesis(x, v, a, *, solver: str = "ls", tol: float = 4.5e-3, max_iter: 
             break
     # the probe acceleration from the last solve, on every observation
     theta = np.concatenate([m, b, k[1:]])
-    col = lay.probe_column(m)
-    r, c = projected_residual(vals, idx, off, theta, col=col, basis=basis)
+    r, c = projected_residual(vals, idx, off, theta, col=m, basis=basis)
     n_c = r.shape[0] if basis is None else basis.shape[1]
-    G_ls = gram(vals, idx, off, lay.n_params, col=col, weights=w, basis=basis)
+    G_ls = gram(vals, idx, off, lay.n_params, col=m, weights=w, basis=basis)
     rse = _linear_se(G_ls, float(np.sum(r * r)), r.size - lay.n_params - n_c, theta, lay)
     return ChainFit(m, b, k, c, {key: np.asarray(val) for key, val in hist.items()},
                     converged, it, rse)

@@ -153,9 +153,9 @@ class Truth:
                               f"n_lines={n_lines}) with n_depths = len(depth_m)", path=where)
 
 
-def _probe_record(name, values, n_frames, where) -> np.ndarray:
-    """An external probe record checked: ``(n_frames,)``, finite, within its plausible
-    range (:data:`_PROBE_RECORD_RULES`)."""
+def check_probe_record(name, values, n_frames, where=None) -> np.ndarray:
+    """An external probe record (``name`` one of :data:`PROBE_RECORD_FIELDS`) checked:
+    ``(n_frames,)``, finite, within its plausible range (:data:`_PROBE_RECORD_RULES`)."""
     limit, unit, fix = _PROBE_RECORD_RULES[name]
     p = np.asarray(values, dtype=float)
     if p.shape != (n_frames,):
@@ -267,7 +267,7 @@ class RFScan:
                 path=where)
         for name in PROBE_RECORD_FIELDS:
             if getattr(self, name) is not None:
-                object.__setattr__(self, name, _probe_record(name, getattr(self, name),
+                object.__setattr__(self, name, check_probe_record(name, getattr(self, name),
                                                              n_frames, where))
         if self.lateral_m is not None:
             lat = np.asarray(self.lateral_m, dtype=float)

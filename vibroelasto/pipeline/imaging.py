@@ -146,12 +146,6 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
     return summary
 
 
-def _median_rse(rse, key):
-    if not rse or key not in rse or rse[key] is None:
-        return None
-    return np.asarray(rse[key], dtype=float)
-
-
 def _column_stats(a) -> list:
     a = np.asarray(a, dtype=float)
     out = []
@@ -183,6 +177,8 @@ def _msd_products(out, res, p, md, written) -> dict | None:
             cmap="cividis", dpi=p.dpi, metadata=md)
     rse = getattr(res, "relative_se", None) or {}
     conv = getattr(res, "converged", None)
+    medians = {f"{key}_rse_median": None if rse.get(key) is None else _column_stats(rse[key])
+               for key in ("stiffness", "damping", "mass")}
     return {
         "probe_used": params.get("probe_used"),
         "probe_reason": params.get("probe_reason"),
@@ -195,12 +191,7 @@ def _msd_products(out, res, p, md, written) -> dict | None:
         "stiffness_median": _column_stats(res.stiffness),
         "damping_median": _column_stats(res.damping),
         "mass_median": _column_stats(res.mass) if res.mass is not None else None,
-        "stiffness_rse_median": _column_stats(_median_rse(rse, "stiffness"))
-        if _median_rse(rse, "stiffness") is not None else None,
-        "damping_rse_median": _column_stats(_median_rse(rse, "damping"))
-        if _median_rse(rse, "damping") is not None else None,
-        "mass_rse_median": _column_stats(_median_rse(rse, "mass"))
-        if _median_rse(rse, "mass") is not None else None,
+        **medians,
         "lines_not_converged": [] if conv is None else
         [int(i) for i in np.nonzero(~np.asarray(conv, dtype=bool))[0]],
     }

@@ -21,14 +21,13 @@ from vibroelasto.io.chunks import ChunkWriter
 from vibroelasto.io.hdf5 import (FrameBlockWriter, check_product_format, open_hdf5,
                                  provenance_attrs)
 from vibroelasto.tracking.params import TrackingParams
-from vibroelasto.tracking.result import Displacements
+from vibroelasto.tracking.result import MOTION_REFERENCES, Displacements
 
 FORMAT_NAME = "vibroelasto.displacement"
 FORMAT_VERSION = 1
 FIELDS = ("displacement_m", "correlation", "outlier")
-#: Root attribute ``motion_reference``: what the motion is relative to (absent: the probe,
-#: as tracked); with ``"node"``, ``motion_reference_node`` is the reference window.
-MOTION_REFERENCES = ("probe", "node", "inertial")
+#: Root attribute ``motion_reference`` (one of ``MOTION_REFERENCES``; absent: the probe, as
+#: tracked); with ``"node"``, ``motion_reference_node`` is the reference window.
 AXES = ("depth_m", "time_s", "lateral_m")
 #: The RF file's external probe records, copied when it has them (``(n_frames,)`` each).
 PROBE_RECORDS = ("probe_displacement_m", "probe_acceleration_m_s2")

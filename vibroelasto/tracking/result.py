@@ -7,6 +7,12 @@ import numpy as np
 
 from vibroelasto.tracking.params import TrackingParams
 
+#: What a displacement's motion is relative to (``Displacements.motion_reference``, the
+#: attribute ``motion_reference`` of a product): the probe (tracked), a node of each line
+#: (reference-node compensation) or a reference fixed in space (external or rigid-boundary
+#: compensation).
+MOTION_REFERENCES = ("probe", "node", "inertial")
+
 
 @dataclass(frozen=True)
 class Displacements:
