@@ -154,6 +154,15 @@ def test_bad_headers(tmp_path, ramp):
     path.write_text(text.replace("ElementDataFile = scan.raw\n", ""))
     with pytest.raises(SchemaError, match="no ElementDataFile"):
         read_rf(path, **CF)
+    path.write_text(text.replace("ElementDataFile = scan.raw", "ElementDataFile ="))
+    with pytest.raises(SchemaError, match="ElementDataFile is empty"):
+        read_rf(path, **CF)
+    path.write_text(text.replace("ElementDataFile", "HeaderSize = abc\nElementDataFile"))
+    with pytest.raises(SchemaError, match="HeaderSize = 'abc' must be integers"):
+        read_rf(path, **CF)
+    path.write_text(text.replace("ElementSpacing = 0.3", "ElementSpacing = nan"))
+    with pytest.raises(SchemaError, match="ElementSpacing = .* both finite and > 0"):
+        read_rf(path, **CF)
     path.write_bytes(b"\x00\x01binary")
     with pytest.raises(CorruptFileError, match="is not a MetaImage text header"):
         read_rf(path, **CF)
@@ -183,6 +192,13 @@ def test_sequence_of_multi_frame_files_and_timestamps(tmp_path, ramp):
         np.testing.assert_array_equal(scan.frames(), np.concatenate([ramp, ramp]))
         assert scan.frame_rate_hz == pytest.approx(50.0)   # joined timestamps, 20 ms apart
         assert "sequence=2 files, 3 frames each" in scan.notes
+    # single-frame files, one timestamp each: only the joined timestamps give a rate
+    single = tmp_path / "single"
+    single.mkdir()
+    for k in range(3):
+        _write(single, ramp[k:k + 1], f"s{k}.mhd", timestamps_s=[k * 0.04])
+    with read_rf(single, **CF) as scan:
+        assert scan.frame_rate_hz == pytest.approx(25.0)   # 40 ms apart
 
 
 def test_sequence_shapes_differ(tmp_path, ramp):
@@ -238,7 +254,7 @@ def test_forearm_upstream_headers():
         assert (hdr.n_frames, hdr.n_lines, hdr.n_samples) == (6, 128, 2000)
         assert hdr.spacing_mm[:2] == (0.2, 0.02) and hdr.orientation == "MFA"
         intervals = np.diff(hdr.timestamps_s)
-        assert np.all((intervals > 0.042) & (intervals < 0.044)) or path.name == "rf0304_86.mhd"
+        assert np.all((intervals > 0.042) & (intervals < 0.044))
         rate, note = frame_timing(hdr.timestamps_s)
         assert 1 / 0.044 < rate < 1 / 0.042 and note is None   # README: 42-44 ms
         with pytest.raises(CorruptFileError, match=r"\.raw \(frames 0-5\).*does not exist"):
@@ -256,6 +272,6 @@ def test_cli_info_on_a_sequence(tmp_path, ramp, capsys):
     assert out["n_frames"] == 3 and [s["n_frames"] for s in out["sequence"]] == [1, 1, 1]
     assert "sequence=3 files, 1 frame each" in out["notes"]
     write_metaimage_fixture(tmp_path / "f7.mhd", ramp[:1, :4], spacing_mm=(0.3, DZ_MM))
-    assert cli.main(argv[:2] + argv[2:6]) == 1
+    assert cli.main(argv[:6]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "f7.mhd: frame 2" in err[0]

@@ -126,7 +126,7 @@ def _simulate(args) -> int:
         print(f"  probe motion RMS {summary['probe_rms_m'] * 1e3:.3g} mm (peak "
               f"{summary['probe_peak_m'] * 1e3:.3g} mm); skin RMS "
               f"{summary['skin_rms_m'] * 1e3:.3g} mm")
-        if summary["probe_acceleration_record"]:
+        if "probe_acceleration_rms_m_s2" in summary:
             print(f"  accelerometer record /probe_acceleration_m_s2: probe acceleration RMS "
                   f"{summary['probe_acceleration_rms_m_s2']:.3g} m/s^2, noise RMS "
                   f"{summary['accelerometer_noise_m_s2']:.3g} m/s^2")

@@ -162,8 +162,8 @@ def check_probe_record(name, values, n_frames, where=None) -> np.ndarray:
         raise SchemaError(f"{name} has shape {p.shape}, expected (n_frames={n_frames},)",
                           path=where)
     check_all_finite(name, p, where=where)
-    if np.abs(p).max() > limit:
-        i = int(np.argmax(np.abs(p)))
+    i = int(np.argmax(np.abs(p))) if p.size else 0
+    if p.size and abs(p[i]) > limit:
         raise PhysicalRangeError(f"{name}[{i}]={p[i]:g} {unit} must be within +-{limit:g} "
                                  f"{unit} (a hand-held probe); {fix}", path=where)
     return p

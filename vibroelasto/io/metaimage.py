@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from vibroelasto.errors import CorruptFileError, InputError, SchemaError
-from vibroelasto.io.container import FrameSource, RFScan
+from vibroelasto.io.container import METADATA_FIELDS, FrameSource, RFScan
 from vibroelasto.io.sidecar import DEFAULTS, ReaderOptions, check_inside_folder, resolve_metadata
 
 SUFFIXES = (".mhd", ".mha")
@@ -100,6 +100,16 @@ def _ints(fields, key, path) -> list[int]:
             from None
 
 
+def _int(fields, key, path, default: int) -> int:
+    """A one-integer field, ``default`` when absent or empty."""
+    if not fields.get(key, "").strip():
+        return default
+    values = _ints(fields, key, path)
+    if len(values) != 1:
+        raise SchemaError(f"header {key} = {fields[key]!r} must be one integer", path=path)
+    return values[0]
+
+
 def _read_text_header(path: Path):
     """The ``Key = Value`` fields up to ``ElementDataFile``, the lines after it, and the
     byte offset just past the ``ElementDataFile`` line."""
@@ -119,6 +129,9 @@ def _read_text_header(path: Path):
                                        "not a MetaImage header, or one damaged", path=path)
             fields[m.group(1)] = m.group(2)
             if m.group(1) == "ElementDataFile":
+                if not m.group(2).split():
+                    raise SchemaError("ElementDataFile is empty: it must name the data (a "
+                                      "file, a %d pattern, LIST or LOCAL)", path=path)
                 rest = b"" if m.group(2).split()[0] == "LOCAL" else fh.read()
                 return fields, rest.decode("latin-1").splitlines(), offset
     raise SchemaError("has no ElementDataFile line (the header's last line, naming the "
@@ -190,7 +203,7 @@ def read_header(path) -> MetaHeader:
         raise SchemaError(f"header DimSize = {fields['DimSize']!r} must be >= 1 each", path=path)
     n_lines, n_samples = dims[0], dims[1]
     n_frames = dims[2] if ndims == 3 else 1
-    channels = int(fields.get("ElementNumberOfChannels", "1") or 1)
+    channels = _int(fields, "ElementNumberOfChannels", path, 1)
     if channels != 1:
         raise SchemaError(f"header ElementNumberOfChannels = {channels}: only scalar RF "
                           "(one channel) is read", path=path)
@@ -204,7 +217,7 @@ def read_header(path) -> MetaHeader:
     if not _bool(fields, "BinaryData", path, True):
         raise SchemaError("header BinaryData = False (ASCII data) is not read", path=path)
     compressed = _bool(fields, "CompressedData", path)
-    header_size = int(fields.get("HeaderSize", "0") or 0)
+    header_size = _int(fields, "HeaderSize", path, 0)
     value = fields["ElementDataFile"]
     local = value.split()[0] == "LOCAL"
     files = () if local else _data_files(path, value, after, n_frames)
@@ -215,9 +228,10 @@ def read_header(path) -> MetaHeader:
         except ValueError:
             raise SchemaError(f"header ElementSpacing = {fields['ElementSpacing']!r} must be "
                               "numbers", path=path) from None
-        if len(spacing) < 2 or min(spacing[:2]) <= 0:
+        if len(spacing) < 2 or not all(np.isfinite(spacing[:2])) or min(spacing[:2]) <= 0:
             raise SchemaError(f"header ElementSpacing = {fields['ElementSpacing']!r} must "
-                              "hold the lateral and axial spacing (mm), both > 0", path=path)
+                              "hold the lateral and axial spacing (mm), both finite and > 0",
+                              path=path)
     status = tuple(sorted((int(m.group(1)), v) for k, v in fields.items()
                           if (m := _STATUS.match(k)) and v.upper() != "OK"))
     return MetaHeader(path=path, fields=fields, n_lines=n_lines, n_samples=n_samples,
@@ -240,7 +254,7 @@ def _chunk(hdr: MetaHeader, path: Path, n_frames: int, first_frame: int, *,
     need = n_frames * hdr.frame_bytes
     if hdr.compressed:
         start = offset if offset is not None else max(hdr.header_size, 0)
-        n_comp = int(hdr.fields.get("CompressedDataSize", "0") or 0) if offset is not None \
+        n_comp = _int(hdr.fields, "CompressedDataSize", hdr.path, 0) if offset is not None \
             or len(hdr.data_files) == 1 else 0
         with open(path, "rb") as fh:
             fh.seek(start)
@@ -366,9 +380,7 @@ def open_part(path, opts: ReaderOptions = ReaderOptions()) -> MetaImagePart:
     flip_lines, flip_samples, orient_note = orientation_flips(hdr.orientation)
     frames = MetaFrames(hdr, chunks, flip_lines=flip_lines, flip_samples=flip_samples)
     notes = [n for n in (orient_note,) if n]
-    found = dict.fromkeys(("sampling_frequency_hz", "center_frequency_hz",
-                           "speed_of_sound_m_s", "frame_rate_hz", "line_pitch_m",
-                           "start_depth_m"))
+    found = dict.fromkeys(METADATA_FIELDS)
     if hdr.spacing_mm is not None:
         c = opts.values.get("speed_of_sound_m_s", DEFAULTS["speed_of_sound_m_s"])
         found["line_pitch_m"] = hdr.spacing_mm[0] * MM

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from vibroelasto.errors import CorruptFileError, InputError, UnsupportedFormatError
 from vibroelasto.io.container import RFScan
+from vibroelasto.io.metaimage import SUFFIXES as METAIMAGE_SUFFIXES
 from vibroelasto.io.metaimage import looks_like_metaimage
 from vibroelasto.io.sequence import is_sequence, join as join_sequence
 from vibroelasto.io.sequence import members as sequence_members
@@ -88,7 +89,7 @@ def detect_format(path) -> str:
         return "npz"
     if suffix == ".rf":
         return "ultrasonix"
-    if suffix in (".mhd", ".mha") and looks_like_metaimage(head):
+    if suffix in METAIMAGE_SUFFIXES and looks_like_metaimage(head):
         return "metaimage"
     if suffix in _SUFFIXES:
         what = {"native": "an HDF5 file", "uff": "an HDF5 (UFF) file",

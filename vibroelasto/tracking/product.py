@@ -18,6 +18,7 @@ import numpy as np
 
 from vibroelasto.errors import SchemaError
 from vibroelasto.io.chunks import ChunkWriter
+from vibroelasto.io.container import PROBE_RECORD_FIELDS
 from vibroelasto.io.hdf5 import (FrameBlockWriter, check_product_format, open_hdf5,
                                  provenance_attrs)
 from vibroelasto.tracking.params import TrackingParams
@@ -30,7 +31,7 @@ FIELDS = ("displacement_m", "correlation", "outlier")
 #: tracked); with ``"node"``, ``motion_reference_node`` is the reference window.
 AXES = ("depth_m", "time_s", "lateral_m")
 #: The RF file's external probe records, copied when it has them (``(n_frames,)`` each).
-PROBE_RECORDS = ("probe_displacement_m", "probe_acceleration_m_s2")
+PROBE_RECORDS = PROBE_RECORD_FIELDS
 
 
 class DisplacementWriter(FrameBlockWriter):
