@@ -196,9 +196,14 @@ def test_sequence_of_multi_frame_files_and_timestamps(tmp_path, ramp):
     single = tmp_path / "single"
     single.mkdir()
     for k in range(3):
-        _write(single, ramp[k:k + 1], f"s{k}.mhd", timestamps_s=[k * 0.04])
+        path = _write(single, ramp[k:k + 1], f"s{k}.mhd", timestamps_s=[k * 0.04])
+        if k:                               # frames 1 and 2 marked invalid, each its file's 0
+            path.write_text(path.read_text().replace(
+                "ElementDataFile", "Seq_Frame0000_ImageStatus = INVALID\nElementDataFile"))
     with read_rf(single, **CF) as scan:
         assert scan.frame_rate_hz == pytest.approx(25.0)   # 40 ms apart
+        # the frame-status note counts the sequence's frames, not each file's
+        assert "frame_status=1:INVALID, 2:INVALID" in scan.notes
 
 
 def test_sequence_shapes_differ(tmp_path, ramp):

@@ -129,8 +129,19 @@ def join(source: str, opened, opts) -> RFScan:
                     "the files of a sequence must agree on their metadata", path=p["path"])
         frame += p["rf"].shape[0]
     found = dict(p0["found"])
-    notes = [n for p in parts for n in p["notes"]]
-    if all(p["stamps"] is not None for p in parts):
+    joined_timing = all(p["stamps"] is not None for p in parts)
+    # the files' own frame-status notes count frames within each file, and their timing
+    # notes are redone on the joined timestamps: both are made again for the sequence
+    notes = [n for p in parts for n in p["notes"] if not n.startswith("frame_status=")
+             and not (joined_timing and n.startswith("frame_timing="))]
+    status, first = [], 0
+    for (_, item), p in zip(opened, parts):
+        if isinstance(item, MetaImagePart):
+            status += [(first + k, v) for k, v in item.header.frame_status]
+        first += p["rf"].shape[0]
+    if status:
+        notes.append("frame_status=" + ", ".join(f"{k}:{v}" for k, v in status))
+    if joined_timing:
         rate, timing = frame_timing(np.concatenate([p["stamps"] for p in parts]), where=source)
         found["frame_rate_hz"] = rate
         notes.append(timing)
