@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from tests.tracking.speckle import GEOMETRY
+from vibroelasto.errors import ConfigError
 from vibroelasto.tracking import TrackingParams, track
 from vibroelasto.tracking import _kernels as K
 from vibroelasto.tracking.params import sample_grid
@@ -40,3 +41,10 @@ def test_one_compiled_kernel_for_every_setting(vibrating):
         track(rf, **GEOMETRY, params=p)
     track(rf.astype(np.int16), **GEOMETRY)
     assert len(K.track_lines.signatures) == 1
+
+
+def test_a_guided_range_wider_than_the_largest_search_is_refused():
+    # the kernel's lag buffer is sized from the largest of its ranges; a guided search
+    # wider than the full search's largest range is also no guide: refused, naming both
+    with pytest.raises(ConfigError, match="guided_m=0.002.*max_search_m=0.0015"):
+        TrackingParams(guided_m=2e-3)

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from tests.tracking.conftest import DZ_M, vibrating_scan
-from tests.tracking.speckle import GEOMETRY, C_M_S, FS_HZ, shifted_pair
+from tests.tracking.speckle import GEOMETRY, C_M_S, FS_HZ, WarpedSpeckle, band_noise, shifted_pair
 from vibroelasto.io.container import RFScan
 from vibroelasto.tracking import TrackingParams, outlier_fraction, track, track_scan
 from vibroelasto.tracking.params import EDGE_SAMPLES
@@ -38,18 +38,29 @@ def test_vibrating_probe_quarter_wavelength_errors_below_0_1_percent(vibrating, 
     assert np.isfinite(d.displacement_m).all()
 
 
-def test_replacing_outliers_stops_false_increments_accumulating():
-    # at 10 dB SNR a false peak in one frame-to-frame increment stays in every later
-    # frame of its window unless the flagged increment is replaced from its neighbours
-    scan = vibrating_scan(n_frames=60, snr_db=10.0, seed=3)
-    kw = dict(**GEOMETRY, frame_rate_hz=scan.frame_rate_hz)
-    raw = track(scan.rf, params=TrackingParams(window_m=W * DZ_M, replace_outliers=False), **kw)
-    rep = track(scan.rf, params=TrackingParams(window_m=W * DZ_M, replace_outliers=True),
-                **kw)
-    bad_raw = (np.abs(_errors(scan, raw)[0]) > QUARTER_WAVELENGTH).mean()
-    bad_rep = (np.abs(_errors(scan, rep)[0]) > QUARTER_WAVELENGTH).mean()
-    assert bad_rep < 2e-3 < bad_raw
-    assert rep.replaced.any() and np.array_equal(rep.replaced, rep.outlier)
+def test_a_window_decorrelated_in_its_own_line_is_recovered_from_the_lines_beside_it():
+    # construction: 7 lines of independent speckle, each moved by exactly 1.5 samples; in
+    # the post frame of line 3 the samples of window j are 0.4 x the moved speckle +
+    # sqrt(1 - 0.4^2) x independent speckle, so that window's own correlation at the true
+    # lag is about 0.4 (below min_correlation 0.5: flagged by the first pass). Summed over
+    # lines 2-4 (the re-search's second stage) the correlation is about (1 + 0.4 + 1) / 3
+    # = 0.8 with its highest lobe at the neighbours' lag: the window is re-estimated,
+    # unflagged, at the true 1.5 samples. Within 0.25 sample: the independent speckle
+    # mixed into line 3 moves the summed peak by about a tenth of a sample; a false peak,
+    # which this guards against, is a whole RF period (8 samples) away
+    n, j = 1024, 6
+    rng = np.random.default_rng(31)
+    a, b = shifted_pair((7, n), 1.5, rng)
+    s = EDGE_SAMPLES + W * j + 1
+    b[3, s:s + W] = 0.4 * b[3, s:s + W] + np.sqrt(1 - 0.16) * band_noise((1, n), rng)[0, s:s + W]
+    d = track(np.stack([a, b]).astype(np.float32), **GEOMETRY,
+              params=TrackingParams(window_m=W * DZ_M, overlap=0.0, replace_outliers=False))
+    assert not d.outlier.any()
+    assert abs(d.displacement_m[1, 3, j] / DZ_M - 1.5) < 0.25
+    # its own correlation alone is below the threshold: it was the re-search that took it
+    a0 = a[3, s:s + W] - a[3, s:s + W].mean()
+    b0 = b[3, s + 1:s + 1 + W] - b[3, s + 1:s + 1 + W].mean()   # lag 1 of the true 1.5
+    assert np.dot(a0, b0) / np.sqrt(np.dot(a0, a0) * np.dot(b0, b0)) < 0.5
 
 
 def test_frame_zero_is_zero_and_correlation_one(vibrating):
@@ -161,3 +172,38 @@ def test_int16_frames_track_exactly_as_their_float32_copy(vibrating, mode):
     assert np.array_equal(a.correlation, b.correlation)
     assert np.array_equal(a.outlier, b.outlier)
     assert np.abs(a.displacement_m).max() > 10 * DZ_M       # the frames do move
+
+
+def test_windows_stay_inside_the_samples_the_scanner_filled():
+    # construction: speckle moved by 1.5 samples whose lines end in zeros from sample 700
+    # on (a scanner's padding beyond the depth it acquired): every window lies inside the
+    # data (its end at most sample 700), none is flagged, every estimate is the 1.5
+    # samples (0.05: the sub-sample estimator's bias on noise-free speckle)
+    n, stop = 1024, 700
+    a, b = shifted_pair((4, n), 1.5, np.random.default_rng(32))
+    a[:, stop:] = 0.0
+    b[:, stop:] = 0.0
+    d = track(np.stack([a, b]).astype(np.float32), **GEOMETRY,
+              params=TrackingParams(window_m=W * DZ_M, overlap=0.0, replace_outliers=False))
+    ends = d.depth_m / DZ_M + (W - 1) / 2 + 1
+    assert ends.max() <= stop and d.n_windows == (stop - 2 * EDGE_SAMPLES - W) // W + 1
+    assert not d.outlier.any()
+    # the last window ends within a window of the data's end, and moves 1.5 samples only
+    # where its post-frame samples exist: the windows ending more than 1.5 samples before
+    assert np.allclose(d.displacement_m[1][:, ends <= stop - 2] / DZ_M, 1.5, atol=0.05)
+
+
+def test_half_percent_compression_of_independent_speckle_within_one_micrometre():
+    # issue 13's "no loss on simulated data": a 0.5 % compression (material at depth z0
+    # moves to 0.995 z0, up to 10 samples = 190 um at the bottom of 2048 samples) of
+    # speckle from tests/tracking/speckle.py (not the project's simulator), 30 dB SNR,
+    # tracked with the defaults: RMS error against u(z0) = -0.005 z0 within 1.0 um
+    rng = np.random.default_rng(33)
+    sp = WarpedSpeckle(16, 2048, rng)
+    a = sp.frame(0.0 * sp.fine_z, rng, snr_db=30.0)
+    b = sp.frame(-0.005 * sp.fine_z, rng, snr_db=30.0)
+    d = track(np.stack([a, b]).astype(np.float32), **GEOMETRY)
+    truth_m = -0.005 * d.depth_m
+    err_um = (d.displacement_m[1] - truth_m[None, :]) * 1e6
+    assert np.sqrt(np.mean(err_um ** 2)) < 1.0
+    assert d.outlier.mean() < 0.01

@@ -521,6 +521,11 @@ class Workspace(NamedTuple):
     bad: np.ndarray          # (windows,) bool, flagged
     jumped: np.ndarray       # (windows,) bool, the second continuity pass
     starts: np.ndarray       # (windows,) int64, each window's start in the pre frame
+    npre: np.ndarray         # (2 RESEARCH_LINES + 1, samples) float32, lines around: pre frame
+    npost: np.ndarray        # the same lines in the post frame
+    nvalid: np.ndarray       # (2 RESEARCH_LINES + 1,) bool, the line exists
+    a2: np.ndarray           # (2 RESEARCH_LINES + 1, 2 W) float32, their zero-mean windows
+    cen: np.ndarray          # (windows,) float64, expected lags of a re-search
 
 
 @nb.njit(cache=True, inline="always")
@@ -529,14 +534,21 @@ def _workspace(cfg, n, n_win, n_taps):
     taps (every entry is written before it is read). Allocated in the kernel: LLVM then
     knows that the arrays do not overlap (each from its own allocation), which passed
     in from Python it does not (the full search 7 % slower)."""
-    n_buf = 2 * cfg.max_half + 2 + LAG_BLOCK       # lags of the widest search + 1 block
+    # lags of the widest search (the full search widened, the guided search, a
+    # re-search) + 1 block
+    n_buf = 2 * max(cfg.max_half, cfg.half, cfg.guided_half) + 2 + LAG_BLOCK
     return Workspace(
         np.empty(cfg.window, np.float32), np.empty(n, np.float32), np.empty(n, np.float32),
         np.empty(n_buf, np.float64), np.empty(2 * n_buf, np.float64),
         np.empty(n_taps, np.float64), np.empty((n_win, n_taps), np.float64),
         np.empty(n_win, np.bool_), np.empty(n_win, np.float64), np.empty(n_win, np.float64),
         np.empty(n_win, np.uint8), np.empty(n_win, np.bool_), np.empty(n_win, np.bool_),
-        np.empty(n_win, np.bool_), np.empty(n_win, np.int64))
+        np.empty(n_win, np.bool_), np.empty(n_win, np.int64),
+        np.empty((2 * RESEARCH_LINES + 1, n), np.float32),
+        np.empty((2 * RESEARCH_LINES + 1, n), np.float32),
+        np.zeros(2 * RESEARCH_LINES + 1, np.bool_),
+        np.empty((2 * RESEARCH_LINES + 1, 2 * cfg.window), np.float32),
+        np.empty(n_win, np.float64))
 
 
 @nb.njit(cache=True, inline="always")
@@ -545,7 +557,9 @@ def _borrowed_workspace(ws):
                      _borrowed(ws.buf), _borrowed(ws.eb), _borrowed(ws.vals),
                      _borrowed(ws.taps), _borrowed(ws.pend), _borrowed(ws.shift),
                      _borrowed(ws.rho), _borrowed(ws.flags), _borrowed(ws.hard),
-                     _borrowed(ws.bad), _borrowed(ws.jumped), _borrowed(ws.starts))
+                     _borrowed(ws.bad), _borrowed(ws.jumped), _borrowed(ws.starts),
+                     _borrowed(ws.npre), _borrowed(ws.npost), _borrowed(ws.nvalid),
+                     _borrowed(ws.a2), _borrowed(ws.cen))
 
 
 @intrinsic
@@ -721,51 +735,159 @@ def _flag_outliers(cfg, ws, fallback):
     return any_bad
 
 
+# Re-search of flagged windows (:func:`_research`): the stages tried in order, each
+# (lines either side summed into the correlation, window length in windows).
+RESEARCH_STAGES = ((0, 1), (1, 1), (2, 1), (1, 2), (2, 2))
+#: Lines either side of a line that a re-search may sum over (the largest stage's).
+RESEARCH_LINES = 2
+#: Rounds of re-search per line and frame (a window accepted in one round is a
+#: neighbour the next round can centre on).
+RESEARCH_ROUNDS = 2
+
+
 @nb.njit(cache=True, fastmath=FASTMATH)
-def _research(cfg, ws, pline, line, table):
-    """Windows that only the continuity test flagged, searched again within
-    ``guided_half`` lags of the median of their unflagged neighbours (the lobe continuity
-    expects; a freehand scan decorrelates enough that a side lobe one RF period away can
-    win the full search). The new estimate replaces the flagged one, unflagged, only if it
-    passes the tests every estimate passes: its peak correlation at least ``min_rho``, its
-    peak not on the edge of that search, and agreement with the neighbours within
-    ``jump``; otherwise the window stays flagged. Returns whether any window is still
-    flagged."""
-    shift, bad, hard = ws.shift, ws.bad, ws.hard
+def _load_neighbours(cfg, ws, prev, block, block16, ref, k, li):
+    """The pre and post frames of lines ``li - RESEARCH_LINES .. li + RESEARCH_LINES``
+    into ws.npre, ws.npost (float32); ws.nvalid says which lines exist."""
+    n_lines, n = prev.shape
+    use16 = block16.shape[0] > 0
+    for q in range(2 * RESEARCH_LINES + 1):
+        lq = li - RESEARCH_LINES + q
+        ok = 0 <= lq < n_lines
+        ws.nvalid[q] = ok
+        if not ok:
+            continue
+        _load_line(block, block16, k, lq, ws.npost[q])
+        if not cfg.accumulate:
+            src = ref[lq]
+            for i in range(n):
+                ws.npre[q, i] = src[i]
+        elif k == 0:
+            src = prev[lq]
+            for i in range(n):
+                ws.npre[q, i] = src[i]
+        elif use16:
+            r16 = block16[k - 1, lq]
+            for i in range(n):
+                ws.npre[q, i] = np.float32(r16[i])
+        else:
+            r32 = block[k - 1, lq]
+            for i in range(n):
+                ws.npre[q, i] = r32[i]
+
+
+@nb.njit(cache=True, fastmath=FASTMATH)
+def _research_one(cfg, ws, table, j, c, h, m):
+    """One re-search of window ``j`` about the expected lag ``c``: the zero-mean NCC
+    summed over lines ``li - h .. li + h`` (numerators and energies summed, one
+    correlation coefficient for the block), the window ``m`` windows long and centred on
+    window j's, over lags ``c +- half`` (the full search's half-range). Accepted only if
+    the highest correlation of that range is the lobe continuity expects: its refined peak
+    within ``jump`` of ``c``, inside the range, at least ``min_rho``, and no other local
+    maximum more than ``jump`` from it within RIVAL / 2 of its height (a rival lobe makes
+    the choice a guess). Returns (accepted, estimate, peak)."""
+    w0 = cfg.window
+    w = w0 * m
+    n = ws.npre.shape[1]
+    s = ws.starts[j] - (w - w0) // 2
+    if s < 0 or s + w > n:
+        return False, 0.0, 0.0
+    ci = int(round(c))
+    lo = max(ci - cfg.half, -s)
+    hi = min(ci + cfg.half, n - w - s)
+    if hi - lo < 2:
+        return False, 0.0, 0.0
+    ea = 0.0
+    for q in range(RESEARCH_LINES - h, RESEARCH_LINES + h + 1):
+        if ws.nvalid[q]:
+            e, _ = _prepare(ws.npre[q], s, w, ws.a2[q])
+            ea += e
+    if ea <= 0.0:
+        return False, 0.0, 0.0
+    buf = ws.buf
+    best = -2.0
+    bi = lo
+    for lag in range(lo, hi + 1):
+        num = 0.0
+        sb2 = 0.0
+        eb = 0.0
+        for q in range(RESEARCH_LINES - h, RESEARCH_LINES + h + 1):
+            if ws.nvalid[q]:
+                num += _dot(ws.a2[q], ws.npost[q], s + lag, w)
+                t1, t2 = _window_sums(ws.npost[q], s + lag, w)
+                eb += t2 - t1 * t1 / w
+                sb2 += t2
+        r = num / math.sqrt(ea * eb) if eb > 1e-10 * sb2 and sb2 > 0.0 else 0.0
+        buf[lag - lo] = r
+        if r > best:
+            best = r
+            bi = lag
+    if bi == lo or bi == hi or best < cfg.min_rho:
+        return False, 0.0, 0.0
+    half = SINC_HALF
+    if cfg.estimator == SINC and bi - half >= lo and bi + half <= hi:
+        for q in range(2 * half + 1):
+            ws.vals[q] = buf[bi - half + q - lo]
+        frac, peak = _sinc_peak(table, ws.vals, best)
+    elif cfg.estimator != NONE:
+        frac, peak = _parabolic(buf[bi - 1 - lo], best, buf[bi + 1 - lo])
+    else:
+        frac, peak = 0.0, best
+    new = bi + frac
+    if peak < cfg.min_rho or abs(new - c) > cfg.jump:
+        return False, 0.0, 0.0
+    for lag in range(lo + 1, hi):
+        r = buf[lag - lo]
+        if (abs(lag - new) > cfg.jump and r > peak - 0.5 * RIVAL
+                and r >= buf[lag - lo - 1] and r >= buf[lag - lo + 1]):
+            return False, 0.0, 0.0
+    return True, new, peak
+
+
+@nb.njit(cache=True, fastmath=FASTMATH)
+def _research(cfg, ws, table):
+    """Flagged windows searched again about the lag their line expects there, with more
+    data when their own window is not enough (ws.npre / ws.npost hold the frames of the
+    lines around, :func:`_load_neighbours`). A freehand scan decorrelates: a window can
+    lose its peak to a side lobe one RF period away, or fall below ``min_rho``, while the
+    tissue around it still tracks. The expected lag is the median of the window's
+    unflagged neighbours (two each side), or where fewer than two are unflagged the
+    interpolation of the line's unflagged estimates. The stages of RESEARCH_STAGES are
+    tried in order (the window alone, then summed over 3 and 5 lines, then twice as long)
+    and the first that :func:`_research_one` accepts replaces the estimate, unflagged;
+    otherwise the window stays flagged. Windows without variance and peaks on the edge of
+    the line or the largest search are not re-searched. Returns whether any window is
+    still flagged."""
+    shift, bad, flags = ws.shift, ws.bad, ws.flags
     n_win = shift.size
-    w = cfg.window
-    n = line.size
+    cen = ws.cen
+    for _ in range(RESEARCH_ROUNDS):
+        n_good = 0
+        for j in range(n_win):
+            cen[j] = shift[j]
+            n_good += not bad[j]
+        if n_good == 0:
+            break
+        _replace(cen, bad, shift)
+        changed = False
+        for j in range(n_win):
+            if not bad[j] or (flags[j] & (FLAG_ZERO_VARIANCE | FLAG_EDGE)) != 0:
+                continue
+            med, n_ref = _median_neighbours(shift, bad, j, n_win)
+            c = med if n_ref >= 2 else cen[j]
+            for h, m in RESEARCH_STAGES:
+                ok, new, peak = _research_one(cfg, ws, table, j, c, h, m)
+                if ok:
+                    shift[j] = new
+                    ws.rho[j] = peak
+                    bad[j] = False
+                    changed = True
+                    break
+        if not changed:
+            break
     any_bad = False
     for j in range(n_win):
-        if not bad[j] or hard[j] or cfg.guided_half <= 0:
-            any_bad = any_bad or bad[j]
-            continue
-        med, n_ref = _median_neighbours(shift, bad, j, n_win)
-        if n_ref < 2:
-            any_bad = True
-            continue
-        s = ws.starts[j]
-        ea, raw = _prepare(pline, s, w, ws.a0)
-        lmin = -s
-        lmax = n - w - s
-        c = min(max(int(round(med)), lmin), lmax)
-        if ea <= 1e-10 * raw or raw <= 0.0:
-            any_bad = True
-            continue
-        bi, best, f2, blo, bhi = _search(ws.a0, ea, line, s, w, c, cfg.guided_half,
-                                         cfg.guided_half, lmin, lmax, ws.buf, -1.0, ws.eb)
-        if f2 != 0 or best < cfg.min_rho:
-            any_bad = True
-            continue
-        frac, peak, f3 = _refine(ws.a0, ea, line, s, w, ws.buf, blo, bhi, bi, best, lmin,
-                                 lmax, cfg.estimator, table, ws.vals)
-        new = bi + frac
-        if f3 != 0 or peak < cfg.min_rho or abs(new - med) > cfg.jump:
-            any_bad = True
-            continue
-        shift[j] = new
-        ws.rho[j] = peak
-        bad[j] = False
+        any_bad = any_bad or bad[j]
     return any_bad
 
 
@@ -889,7 +1011,8 @@ def track_lines(cfg, prev, block, block16, ref, base, total, prior, table, disp_
                                                 prior[li, j], above, above_ok, j)
             _finish_sinc(ws, table)
             if _flag_outliers(cfg, ws, prior[li]):
-                if _research(cfg, ws, pline, line, table) and cfg.replace:
+                _load_neighbours(cfg, ws, prev, block, block16, ref, k, li)
+                if _research(cfg, ws, table) and cfg.replace:
                     _replace(ws.shift, ws.bad, prior[li])
             _store(cfg, ws, total, prior, disp_out, rho_out, outlier_out, replaced_out,
                    counts, k, li)

@@ -88,6 +88,10 @@ class TrackingParams:
         if self.max_search_m < self.search_m:
             raise ConfigError(f"max_search_m={self.max_search_m!r} must be >= "
                               f"search_m={self.search_m!r}")
+        if self.guided and self.guided_m > self.max_search_m:
+            raise ConfigError(f"guided_m={self.guided_m!r} must be <= max_search_m="
+                              f"{self.max_search_m!r}: the guided search is the narrow one "
+                              "(60 um by default); widen max_search_m or narrow guided_m")
         for name in ("recovery_correlation", "min_correlation"):
             check_range(name, getattr(self, name), 0.0, 1.0)
         for name in ("guided", "replace_outliers"):
@@ -127,9 +131,27 @@ class SampleGrid:
             accumulate=params.mode == "accumulate", replace=bool(params.replace_outliers))
 
 
+def data_extent(frame) -> tuple[int, int]:
+    """``(start, stop)``: the samples of a frame ``(n_lines, n_samples)`` between its first
+    and last sample that is not exactly zero on some line. Scanners pad a line beyond the
+    depth they acquired (and some blank its start) with zeros: no tissue is there to
+    track, and a window straddling the edge of the data correlates its few echoes with
+    nothing. The whole line where the frame is all zeros."""
+    frame = np.asarray(frame)
+    live = np.flatnonzero(np.any(frame != 0, axis=0))
+    if live.size == 0:
+        return 0, frame.shape[-1]
+    return int(live[0]), int(live[-1]) + 1
+
+
 def sample_grid(params: TrackingParams, n_samples: int, *, sampling_frequency_hz: float,
-                speed_of_sound_m_s: float) -> SampleGrid:
-    """Convert ``params`` to samples for lines of ``n_samples`` samples."""
+                speed_of_sound_m_s: float, extent: tuple[int, int] | None = None
+                ) -> SampleGrid:
+    """Convert ``params`` to samples for lines of ``n_samples`` samples.
+
+    ``extent``: the samples ``(start, stop)`` that hold data (:func:`data_extent` of the
+    first frame); windows are placed inside it, where it is at least a window and the
+    edge margins long (else over the whole line)."""
     dz = speed_of_sound_m_s / (2.0 * sampling_frequency_hz)   # axial sample spacing c / (2 fs)
     w = int(round(params.window_m / dz))
     if w < 4:
@@ -140,11 +162,15 @@ def sample_grid(params: TrackingParams, n_samples: int, *, sampling_frequency_hz
                          f"({n_samples} samples = {n_samples * dz * 1e3:.3g} mm); use a "
                          "shorter window")
     step = max(1, int(round(w * (1.0 - params.overlap))))
-    # the first window starts EDGE_SAMPLES into the line (and the last ends as far from
+    first, stop = (0, n_samples) if extent is None else (int(extent[0]), int(extent[1]))
+    if stop - first < w + 2 * EDGE_SAMPLES:
+        first, stop = 0, n_samples
+    span = stop - first
+    # the first window starts EDGE_SAMPLES into the data (and the last ends as far from
     # its end), so that a window at rest still has the neighbouring lags the sub-sample
     # estimators need
-    margin = EDGE_SAMPLES if n_samples - w >= 2 * EDGE_SAMPLES else 0
-    n_win = (n_samples - w - 2 * margin) // step + 1
+    margin = EDGE_SAMPLES if span - w >= 2 * EDGE_SAMPLES else 0
+    n_win = (span - w - 2 * margin) // step + 1
     half = int(round(params.search_m / dz))
     if half < 1:
         raise ValueError(f"search_m={params.search_m!r} is less than half a sample "
@@ -152,6 +178,7 @@ def sample_grid(params: TrackingParams, n_samples: int, *, sampling_frequency_hz
     max_half = max(half, int(round(params.max_search_m / dz)))
     guided_half = max(1, int(round(params.guided_m / dz))) if params.guided else 0
     return SampleGrid(window=w, step=step, n_windows=n_win,
-                      starts=margin + np.arange(n_win, dtype=np.int64) * step, half=half,
+                      starts=first + margin + np.arange(n_win, dtype=np.int64) * step,
+                      half=half,
                       max_half=max_half, guided_half=guided_half,
                       jump=params.jump_m / dz, axial_step_m=dz)

@@ -9,7 +9,8 @@ import numba
 import numpy as np
 
 import vibroelasto.tracking._kernels as K
-from vibroelasto.tracking.params import SampleGrid, TrackingParams, sample_grid
+from vibroelasto.tracking.params import (SampleGrid, TrackingParams, data_extent,
+                                         sample_grid)
 from vibroelasto.tracking.result import Displacements
 
 _TABLE = K.sinc_table()
@@ -26,11 +27,13 @@ class FrameTracker:
     """
 
     def __init__(self, params: TrackingParams, n_lines: int, n_samples: int, *,
-                 sampling_frequency_hz: float, speed_of_sound_m_s: float):
+                 sampling_frequency_hz: float, speed_of_sound_m_s: float,
+                 extent: tuple[int, int] | None = None):
         self.params = params
         self.grid: SampleGrid = sample_grid(params, n_samples,
                                             sampling_frequency_hz=sampling_frequency_hz,
-                                            speed_of_sound_m_s=speed_of_sound_m_s)
+                                            speed_of_sound_m_s=speed_of_sound_m_s,
+                                            extent=extent)
         shape = (n_lines, self.grid.n_windows)
         self.shape = shape
         self.n_lines, self.n_samples = n_lines, n_samples
@@ -168,7 +171,7 @@ def track(rf, *, sampling_frequency_hz: float, speed_of_sound_m_s: float,
     n_frames, n_lines, n_samples = rf.shape
     tracker = FrameTracker(params, n_lines, n_samples,
                            sampling_frequency_hz=sampling_frequency_hz,
-                           speed_of_sound_m_s=speed_of_sound_m_s)
+                           speed_of_sound_m_s=speed_of_sound_m_s, extent=data_extent(rf[0]))
     blocks = ((i, rf[i:i + params.chunk_frames]) for i in range(0, n_frames,
                                                                 params.chunk_frames))
     shape = (n_lines, tracker.grid.n_windows)
@@ -210,9 +213,12 @@ def prefetch(chunks: Iterator):
 
 
 def scan_tracker(scan, params: TrackingParams) -> FrameTracker:
+    """The tracker of ``scan``, its windows inside the samples its first frame holds
+    (:func:`~vibroelasto.tracking.params.data_extent`)."""
     return FrameTracker(params, scan.n_lines, scan.n_samples,
                         sampling_frequency_hz=scan.sampling_frequency_hz,
-                        speed_of_sound_m_s=scan.speed_of_sound_m_s)
+                        speed_of_sound_m_s=scan.speed_of_sound_m_s,
+                        extent=data_extent(scan.frames(0, 1)[0]))
 
 
 def iter_track_scan(scan, params: TrackingParams = TrackingParams(), *, progress=None,
