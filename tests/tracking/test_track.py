@@ -207,3 +207,26 @@ def test_half_percent_compression_of_independent_speckle_within_one_micrometre()
     err_um = (d.displacement_m[1] - truth_m[None, :]) * 1e6
     assert np.sqrt(np.mean(err_um ** 2)) < 1.0
     assert d.outlier.mean() < 0.01
+
+
+@pytest.mark.parametrize("n_frames", [2, 4])
+def test_five_percent_compression_per_frame_pair_is_tracked_by_companding(n_frames):
+    # issue 13's large freehand compression: each frame compresses the medium by a further
+    # 5 % (material at z0 at 0.95^k z0 in frame k; 100 samples at the bottom per pair) of
+    # independent speckle (tests/tracking/speckle.py), 30 dB. Without companding (measured
+    # on this construction before it) 63 % of the windows are flagged and 28 % of the
+    # unflagged are false peaks: the echoes of a 78-sample window stretch by 4 samples
+    # across it. Issue 13's bar at about 5 % strain: at most 10 % flagged and 1 % false
+    # peaks; every unflagged estimate within a quarter wavelength (1 RF period is 8 samples)
+    rng = np.random.default_rng(34)
+    sp = WarpedSpeckle(16, 2048, rng, margin=200)
+    rf = np.stack([sp.frame((0.95 ** k - 1.0) * sp.fine_z, rng, snr_db=30.0)
+                   for k in range(n_frames)]).astype(np.float32)
+    d = track(rf, **GEOMETRY, params=TrackingParams(replace_outliers=False))
+    truth = (0.95 ** np.arange(n_frames) - 1.0)[:, None] * d.depth_m[None, :]
+    err = np.abs(d.displacement_m - truth[:, None, :]) / DZ_M
+    # windows whose tissue is still on the line (the deepest leave it as it compresses)
+    keep = (1.0 - d.depth_m / d.depth_m.max()) >= 0.0
+    out = d.outlier[1:][:, :, keep]
+    assert out.mean() <= 0.10
+    assert (err[1:][:, :, keep][~out] > QUARTER_WAVELENGTH).mean() <= 0.01

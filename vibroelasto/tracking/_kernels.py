@@ -526,6 +526,7 @@ class Workspace(NamedTuple):
     nvalid: np.ndarray       # (2 RESEARCH_LINES + 1,) bool, the line exists
     a2: np.ndarray           # (2 RESEARCH_LINES + 1, 2 W) float32, their zero-mean windows
     cen: np.ndarray          # (windows,) float64, expected lags of a re-search
+    cline: np.ndarray        # (samples,) float32, a stretched post-frame line (companding)
 
 
 @nb.njit(cache=True, inline="always")
@@ -548,7 +549,7 @@ def _workspace(cfg, n, n_win, n_taps):
         np.empty((2 * RESEARCH_LINES + 1, n), np.float32),
         np.zeros(2 * RESEARCH_LINES + 1, np.bool_),
         np.empty((2 * RESEARCH_LINES + 1, 2 * cfg.window), np.float32),
-        np.empty(n_win, np.float64))
+        np.empty(n_win, np.float64), np.empty(n, np.float32))
 
 
 @nb.njit(cache=True, inline="always")
@@ -559,7 +560,7 @@ def _borrowed_workspace(ws):
                      _borrowed(ws.rho), _borrowed(ws.flags), _borrowed(ws.hard),
                      _borrowed(ws.bad), _borrowed(ws.jumped), _borrowed(ws.starts),
                      _borrowed(ws.npre), _borrowed(ws.npost), _borrowed(ws.nvalid),
-                     _borrowed(ws.a2), _borrowed(ws.cen))
+                     _borrowed(ws.a2), _borrowed(ws.cen), _borrowed(ws.cline))
 
 
 @intrinsic
@@ -891,6 +892,134 @@ def _research(cfg, ws, table):
     return any_bad
 
 
+# Companding (:func:`_companded_pass`): a line and frame whose share of flagged windows
+# is still above COMPAND_TRIGGER after the re-search (or whose strain is COMPAND_STRAIN) is tracked again with its post-frame
+# line stretched by each axial strain of the grid +-COMPAND_STEP .. +-COMPAND_MAX, and
+# the strain that flags fewest windows is kept if its first pass alone flags at most
+# COMPAND_GAIN of what stays flagged without a stretch (the strain explains the failure;
+# a decorrelated patch, which no stretch repairs, keeps the unstretched estimates).
+COMPAND_TRIGGER = 0.2
+COMPAND_STEP = 0.01
+COMPAND_MAX = 0.08
+COMPAND_GAIN = 0.5
+#: ... or whose unflagged estimates show an axial strain of at least this (the uncompanded
+#: search may then flag little yet let false peaks through).
+COMPAND_STRAIN = 0.015
+
+
+@nb.njit(cache=True, fastmath=FASTMATH)
+def _line_strain(ws):
+    """The median slope of the line's estimates between neighbouring windows that are both
+    unflagged (samples per sample: the axial strain); 0 where fewer than half the pairs
+    are."""
+    n_win = ws.shift.size
+    m = 0
+    for j in range(n_win - 1):
+        if not ws.bad[j] and not ws.bad[j + 1] and ws.starts[j + 1] > ws.starts[j]:
+            ws.cen[m] = (ws.shift[j + 1] - ws.shift[j]) / (ws.starts[j + 1] - ws.starts[j])
+            m += 1
+    if m < max(1, (n_win - 1) // 2):
+        return 0.0
+    return np.median(ws.cen[:m])
+
+
+@nb.njit(cache=True, fastmath=FASTMATH)
+def _compand(line, eps, out, table):
+    """``out[i] = line(i (1 + eps))``: the line stretched by the axial strain ``eps``
+    about its first sample, band-limited interpolation (the sinc table's value rows: the
+    frame's echoes below SINC_BAND cycles per sample), zero past the line's end."""
+    n = line.size
+    half = (table.shape[1] - 1) // 2
+    nph = (table.shape[0] - 1) // 2
+    for i in range(n):
+        t = i * (1.0 + eps)
+        k0 = int(math.floor(t))
+        k = int(round((t - k0 + 1.0) * nph))
+        if k > 2 * nph:
+            k = 2 * nph
+        acc = 0.0
+        for m in range(2 * half + 1):
+            q = k0 + m - half
+            if 0 <= q < n:
+                acc += table[k, m, 0] * line[q]
+        out[i] = np.float32(acc)
+
+
+@nb.njit(cache=True, fastmath=FASTMATH)
+def _line_pass(cfg, ws, pline, line, table, total_row, prior_row, base, eps):
+    """Every window of a line tracked into ``line`` (the post frame stretched by ``eps``,
+    or as it is for 0): the first pass's loop, its full search centred on the previous
+    estimate in the stretched coordinates; then the flags. Returns how many are flagged."""
+    w = cfg.window
+    n = line.size
+    ws.flags[:] = 0
+    ws.pend[:] = False
+    above_ok = False
+    above = 0.0
+    for j in range(base.size):
+        if cfg.accumulate:
+            pos = base[j] + int(round(total_row[j]))
+            s = min(max(pos, 0), n - w)
+            if s != pos:
+                ws.flags[j] = FLAG_EDGE
+        else:
+            s = base[j]
+        ws.starts[j] = s
+        zc = s + 0.5 * (w - 1)
+        c_prior = (prior_row[j] - eps * zc) / (1.0 + eps)
+        above, above_ok = _track_window(cfg, ws, pline, line, table, s, c_prior, above,
+                                        above_ok, j)
+    _finish_sinc(ws, table)
+    _flag_outliers(cfg, ws, prior_row)
+    n_bad = 0
+    for j in range(base.size):
+        n_bad += ws.bad[j]
+    return n_bad
+
+
+@nb.njit(cache=True, fastmath=FASTMATH)
+def _companded_pass(cfg, ws, pline, line, table, total_row, prior_row, base, n_left,
+                    strained):
+    """A line and frame under large strain (more than COMPAND_TRIGGER of its windows still
+    flagged): at a few per cent strain a window's echoes stretch by several samples across
+    it and the correlation at the true lag collapses. The post-frame line is stretched by
+    each strain of the grid (:func:`_compand`) and the line tracked again
+    (:func:`_line_pass`); the strain that flags fewest windows is kept if it flags at most
+    COMPAND_GAIN x ``n_left``, what the unstretched line leaves flagged (at most ``n_left``
+    where the line's estimates show the strain, ``strained``), and its estimates re-searched over the lines around
+    (their post frames stretched the same) and converted to increments in the unstretched
+    line: a window centred at ``zc`` found ``d`` further in the stretched line moved
+    ``d + eps (zc + d)``. Returns whether it was kept (ws then holds its estimates and
+    flags; otherwise ws is left for the caller to redo)."""
+    n_steps = int(round(COMPAND_MAX / COMPAND_STEP))
+    best_eps = 0.0
+    best = n_left + 1 if strained else int(COMPAND_GAIN * n_left) + 1
+    for q in range(1, n_steps + 1):
+        for sign in (-1.0, 1.0):
+            eps = sign * q * COMPAND_STEP
+            _compand(line, eps, ws.cline, table)
+            n_bad = _line_pass(cfg, ws, pline, ws.cline, table, total_row, prior_row, base,
+                               eps)
+            if n_bad < best:
+                best = n_bad
+                best_eps = eps
+    if best_eps == 0.0:
+        return False
+    _compand(line, best_eps, ws.cline, table)
+    _line_pass(cfg, ws, pline, ws.cline, table, total_row, prior_row, base, best_eps)
+    for r in range(2 * RESEARCH_LINES + 1):
+        if ws.nvalid[r]:
+            for i in range(line.size):
+                ws.cline[i] = ws.npost[r, i]
+            _compand(ws.cline, best_eps, ws.npost[r], table)
+    _research(cfg, ws, table)
+    w = cfg.window
+    for j in range(base.size):
+        zc = ws.starts[j] + 0.5 * (w - 1)
+        ws.shift[j] = ws.shift[j] + best_eps * (zc + ws.shift[j])
+    return True
+
+
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
 def _store(cfg, ws, total, prior, disp_out, rho_out, outlier_out, replaced_out, counts,
            k, li):
@@ -1012,7 +1141,25 @@ def track_lines(cfg, prev, block, block16, ref, base, total, prior, table, disp_
             _finish_sinc(ws, table)
             if _flag_outliers(cfg, ws, prior[li]):
                 _load_neighbours(cfg, ws, prev, block, block16, ref, k, li)
-                if _research(cfg, ws, table) and cfg.replace:
+                still = _research(cfg, ws, table)
+                n_left = 0
+                for j in range(n_win):
+                    n_left += ws.bad[j]
+                strained = abs(_line_strain(ws)) >= COMPAND_STRAIN
+                if strained or n_left > COMPAND_TRIGGER * n_win:
+                    if _companded_pass(cfg, ws, pline, line, table, total[li], prior[li],
+                                       base, n_left, strained):
+                        still = False
+                        for j in range(n_win):
+                            still = still or ws.bad[j]
+                    else:
+                        # the unstretched line's estimates again (the strains tried
+                        # overwrote them)
+                        _line_pass(cfg, ws, pline, line, table, total[li], prior[li],
+                                   base, 0.0)
+                        _load_neighbours(cfg, ws, prev, block, block16, ref, k, li)
+                        still = _research(cfg, ws, table)
+                if still and cfg.replace:
                     _replace(ws.shift, ws.bad, prior[li])
             _store(cfg, ws, total, prior, disp_out, rho_out, outlier_out, replaced_out,
                    counts, k, li)
