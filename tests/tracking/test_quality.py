@@ -78,3 +78,27 @@ def test_the_lateral_shift_of_a_sliding_probe_is_found():
     # within 0.1 line pitch (measured: at most 0.08), the sum of five within 0.2
     np.testing.assert_allclose(np.diff(shift) / pitch, np.diff(slide), atol=0.1)
     np.testing.assert_allclose(shift / pitch, slide, atol=0.2)
+
+
+def test_forward_backward_consistency_and_warped_correlation_of_a_known_motion():
+    # construction: speckle moved by exactly 1.3 samples per frame (tests/tracking/
+    # speckle.py, no noise): tracked forward and back the windows agree to the sub-sample
+    # estimator's bias (f + b = 0 up to 0.01 sample = 0.2 um), none beyond a quarter
+    # wavelength, and frame k + 1 warped back by the estimates matches frame k (the cubic
+    # spline's error at 8 samples per RF period keeps it above 0.99)
+    from tests.tracking.speckle import C_M_S, FS_HZ, shifted_pair
+    from vibroelasto.io.container import RFScan
+    from vibroelasto.tracking import TrackingParams
+    from vibroelasto.tracking.quality import consistency
+
+    a, b = shifted_pair((6, 1024), 1.3, np.random.default_rng(41))
+    _, c = shifted_pair((6, 1024), 2.6, np.random.default_rng(41))
+    rf = np.stack([a, b, c]).astype(np.float32)
+    scan = RFScan(rf=rf, sampling_frequency_hz=FS_HZ, center_frequency_hz=5e6,
+                  speed_of_sound_m_s=C_M_S, frame_rate_hz=100.0, line_pitch_m=3e-4)
+    q = consistency(scan, TrackingParams(), quarter_wavelength_m=C_M_S / 5e6 / 4)
+    dz = C_M_S / (2 * FS_HZ)
+    assert q["consistency_pairs"] == 2
+    assert q["forward_backward_rms_m"] < 0.01 * dz
+    assert q["forward_backward_inconsistent_fraction"] == 0.0
+    assert q["warped_correlation_mean"] > 0.99

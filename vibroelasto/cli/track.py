@@ -136,5 +136,9 @@ def _track(args) -> int:
         print(f"  lateral shift of the image from frame 0: up to "
               f"{q['lateral_shift_max_m'] * 1e3:.3g} mm (phase correlation every "
               f"{q['lateral_stride_frames']} frames, least peak {q['lateral_correlation_min']:.2f})")
+        print(f"  forward-backward: RMS {q['forward_backward_rms_m'] * 1e6:.2f} um, "
+              f"{100 * q['forward_backward_inconsistent_fraction']:.2f} % beyond a quarter "
+              f"wavelength; correlation after warping {q['warped_correlation_mean']:.3f} "
+              f"({q['consistency_pairs']} frame pairs)")
         print(f"  tracked in {elapsed:.2f} s ({summary['frame_pairs_per_s']:.0f} frame pairs/s)")
     return 0

@@ -69,6 +69,15 @@ def _key_figures(fig: dict) -> str:
                      f"{_fmt(q['lateral_shift_max_m'] * 1e3)} mm (phase correlation of the "
                      f"envelope every {q.get('lateral_stride_frames')} frames; least peak "
                      f"{_fmt(q.get('lateral_correlation_min'), '.2f')}: 1 = a pure shift)"))
+    if q.get("forward_backward_rms_m") is not None:
+        rows.append(("forward-backward consistency (no truth needed)",
+                     f"RMS {_fmt(q['forward_backward_rms_m'] * 1e6, '.2f')} um, "
+                     f"{_fmt(q['forward_backward_inconsistent_fraction'], '.2%')} beyond a "
+                     f"quarter wavelength ({q.get('consistency_pairs')} frame pairs tracked "
+                     "both ways)"))
+        rows.append(("correlation after warping",
+                     f"{_fmt(q['warped_correlation_mean'], '.3f')} (frame k+1 warped back by "
+                     "the estimates, against frame k)"))
     conv = fig.get("convergence")
     if conv:
         rows.append(("MSD lines converged (median iterations)",

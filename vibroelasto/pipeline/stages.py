@@ -74,7 +74,7 @@ def track(scan, out_path, params, *, provenance: dict, progress=None) -> TrackRe
     """
     from vibroelasto.tracking.lateral import lateral_shift
     from vibroelasto.tracking.product import DisplacementWriter
-    from vibroelasto.tracking.quality import FALSE_PEAK_WAVELENGTHS, QualityTally
+    from vibroelasto.tracking.quality import FALSE_PEAK_WAVELENGTHS, QualityTally, consistency
     from vibroelasto.tracking.track import iter_track_scan, scan_tracker, warm_up, window_depth_m
 
     tracker = scan_tracker(scan, params)
@@ -101,6 +101,8 @@ def track(scan, out_path, params, *, provenance: dict, progress=None) -> TrackRe
         quality.update(lateral_shift_max_m=float(np.max(np.abs(shift))),
                        lateral_correlation_min=float(peaks.min()) if peaks.size else 1.0,
                        lateral_stride_frames=int(stride))
+        quality.update(consistency(scan, params,
+                                   quarter_wavelength_m=quality["false_peak_threshold_m"]))
         w.set_attributes({f"quality_{k}": v for k, v in quality.items()})
     # frame 0 holds correlation 1 at every window: not an estimate
     corr_sum -= scan.n_lines * tracker.grid.n_windows

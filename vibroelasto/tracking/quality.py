@@ -11,6 +11,7 @@ interpolation between the nearest unflagged windows of the line, and stay flagge
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -89,3 +90,65 @@ class QualityTally:
                 "false_peak_fraction": self.false_peaks / u,
                 "unflagged_mean_correlation": self.correlation_sum / u,
                 "false_peak_threshold_m": self.quarter_wavelength_m}
+
+
+#: Frame pairs, evenly spread over the scan, on which :func:`consistency` runs.
+CONSISTENCY_PAIRS = 16
+
+
+def consistency(scan, params, *, quarter_wavelength_m: float,
+                n_pairs: int = CONSISTENCY_PAIRS) -> dict:
+    """Forward-backward consistency and correlation after warping, on up to ``n_pairs``
+    frame pairs ``(k, k + 1)`` evenly spread over ``scan`` (an RFScan), each tracked
+    forward (k to k + 1) and backward (k + 1 to k) with ``params`` in reference mode.
+
+    - ``forward_backward_rms_m``: RMS over the windows unflagged both ways of
+      ``f(z) + b(z + f(z))`` (``f`` the forward displacement of the window at ``z``,
+      ``b`` the backward one interpolated along depth): a true displacement field gives 0
+      up to jitter; a false peak in either direction gives about one RF period.
+    - ``forward_backward_inconsistent_fraction``: the share of those windows where it
+      exceeds ``quarter_wavelength_m``.
+    - ``warped_correlation_mean``: the mean over pairs and lines of the correlation of
+      frame k with frame k + 1 warped back by the forward displacement (interpolated to
+      every sample, cubic spline), over the depth the windows span: 1 where the estimates
+      explain the frame's change; lower where the echoes decorrelated or the estimates
+      are wrong.
+    - ``consistency_pairs``: how many pairs entered.
+    """
+    from scipy.ndimage import map_coordinates
+
+    from vibroelasto.tracking.track import track
+
+    n = scan.n_frames - 1
+    firsts = np.unique(np.linspace(0, n - 1, min(n_pairs, n)).round().astype(int))
+    p = dataclasses.replace(params, mode="reference", replace_outliers=False)
+    kw = dict(sampling_frequency_hz=scan.sampling_frequency_hz,
+              speed_of_sound_m_s=scan.speed_of_sound_m_s, params=p)
+    dz = scan.speed_of_sound_m_s / (2.0 * scan.sampling_frequency_hz)
+    errs, warped = [], []
+    for k in firsts:
+        pair = np.asarray(scan.frames(int(k), int(k) + 2), np.float32)
+        fwd = track(pair, **kw)
+        bwd = track(pair[::-1], **kw)
+        z = fwd.depth_m / dz                                  # window centres, samples
+        f = fwd.displacement_m[1] / dz
+        b = bwd.displacement_m[1] / dz
+        ok = ~fwd.outlier[1] & ~bwd.outlier[1]
+        for li in range(pair.shape[1]):
+            back = np.interp(z + f[li], z, b[li])
+            errs.append((f[li] + back)[ok[li]])
+            u = np.interp(np.arange(pair.shape[2]), z, f[li])
+            lo, hi = int(z[0]), int(z[-1]) + 1
+            pre = pair[0, li, lo:hi].astype(np.float64)
+            post = map_coordinates(pair[1, li].astype(np.float64),
+                                   [np.arange(lo, hi) + u[lo:hi]], order=3, mode="nearest")
+            pre, post = pre - pre.mean(), post - post.mean()
+            den = np.sqrt(np.dot(pre, pre) * np.dot(post, post))
+            if den > 0:
+                warped.append(float(np.dot(pre, post) / den))
+    e = np.concatenate(errs) * dz if errs else np.zeros(0)
+    return {"forward_backward_rms_m": float(np.sqrt(np.mean(e ** 2))) if e.size else 0.0,
+            "forward_backward_inconsistent_fraction":
+                float(np.mean(np.abs(e) > quarter_wavelength_m)) if e.size else 0.0,
+            "warped_correlation_mean": float(np.mean(warped)) if warped else 0.0,
+            "consistency_pairs": int(len(firsts))}
