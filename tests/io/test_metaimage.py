@@ -280,3 +280,16 @@ def test_cli_info_on_a_sequence(tmp_path, ramp, capsys):
     assert cli.main(argv[:6]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "f7.mhd: frame 2" in err[0]
+
+
+def test_sequence_of_single_frame_files_of_other_formats(tmp_path, ramp):
+    # most labs keep one file per frame: one frame is a whole file in a sequence (the
+    # joined scan needs two), in any format; alone such a file is still refused
+    meta = dict(sampling_frequency_hz=40e6, center_frequency_hz=5e6, frame_rate_hz=20.0,
+                speed_of_sound_m_s=1540.0, line_pitch_m=3e-4)
+    for k in range(3):
+        np.savez(tmp_path / f"frame{k}.npz", rf=ramp[k:k + 1], **meta)
+    with read_rf(str(tmp_path / "frame*.npz")) as scan:
+        np.testing.assert_array_equal(scan.frames(), ramp)
+    with pytest.raises(SchemaError, match="1 frame.*at least 2"):
+        read_rf(tmp_path / "frame0.npz")

@@ -7,6 +7,8 @@ through :meth:`RFScan.frames` is checked to hold finite samples.
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import dataclasses
 from dataclasses import dataclass, field
 from typing import Callable, Iterator
@@ -169,6 +171,27 @@ def check_probe_record(name, values, n_frames, where=None) -> np.ndarray:
     return p
 
 
+#: Frames a scan needs (1 while the files of a frame sequence are read: one frame each is
+#: enough, the joined sequence needs 2).
+_MIN_FRAMES = contextvars.ContextVar("vibroelasto_min_frames", default=2)
+
+
+@contextlib.contextmanager
+def sequence_member():
+    """While reading one file of a frame sequence: a single frame is a whole file (the
+    joined scan is checked for at least two)."""
+    token = _MIN_FRAMES.set(1)
+    try:
+        yield
+    finally:
+        _MIN_FRAMES.reset(token)
+
+
+def min_frames() -> int:
+    """Frames a scan (or a file of one) needs here: 2, or 1 inside :func:`sequence_member`."""
+    return _MIN_FRAMES.get()
+
+
 @dataclass(frozen=True)
 class RFScan:
     """Beamformed RF frames and the acquisition metadata, in SI units.
@@ -242,7 +265,7 @@ class RFScan:
                               "(int16 or float32 in a native file); convert complex IQ to RF "
                               "first", path=where)
         n_frames, n_lines, n_samples = shape
-        if n_frames < 2:
+        if n_frames < min_frames():
             raise SchemaError(f"rf has {n_frames} frame(s); at least 2 are needed to measure "
                               "motion", path=where)
         if n_lines < 1 or n_samples < 2:

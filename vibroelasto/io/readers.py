@@ -154,6 +154,7 @@ def _read_file(path: Path, fmt: str, opts) -> RFScan:
 def _read_sequence(spec, format, options) -> RFScan:
     """A frame sequence (docs/FORMATS.md, "Frame sequences") as one scan: each file opened
     as it would be alone (MetaImage files as parts, so that one frame is enough)."""
+    from vibroelasto.io.container import sequence_member
     from vibroelasto.io.metaimage import open_part
 
     files = sequence_members(spec, tuple(_SUFFIXES))
@@ -164,8 +165,9 @@ def _read_sequence(spec, format, options) -> RFScan:
         for f in files:
             fmt, opts = _resolve(f, format, options)
             first_opts = first_opts or opts
-            opened.append((f, open_part(f, opts) if fmt == "metaimage"
-                           else _read_file(f, fmt, opts)))
+            with sequence_member():
+                opened.append((f, open_part(f, opts) if fmt == "metaimage"
+                               else _read_file(f, fmt, opts)))
         return join_sequence(source, opened, first_opts)
     except BaseException:
         for _, item in opened:

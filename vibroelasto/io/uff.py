@@ -26,7 +26,7 @@ import h5py
 import numpy as np
 
 from vibroelasto.errors import ConfigError, SchemaError, UnsupportedFormatError
-from vibroelasto.io.container import FrameSource, RFScan
+from vibroelasto.io.container import FrameSource, RFScan, min_frames
 from vibroelasto.io.hdf5 import open_hdf5, safe_item
 from vibroelasto.io.sidecar import DEFAULTS, ReaderOptions, resolve_metadata
 
@@ -265,7 +265,7 @@ def _read(f, path, opts):
         raise SchemaError(f"{g.name}/data has {n_pix} pixels but its linear_scan has "
                           f"{x.size} x_axis x {z.size} z_axis = {x.size * z.size}; the data "
                           "does not belong to this scan", path=path)
-    if n_frames < 2:
+    if n_frames < min_frames():
         raise SchemaError(f"{g.name}/data has {n_frames} frame(s); at least 2 are needed to "
                           "measure motion", path=path)
     used = []
