@@ -32,20 +32,29 @@ def _subsample_delay(a, b, up=64):
     return (i + d - n * up) / up
 
 
+def spectrum_centre_and_width(lines, sampling_frequency_hz):
+    """Centre and -6 dB width (Hz) of the mean amplitude spectrum of ``lines``
+    ``(n, n_samples)``, and the spectrum itself ``(freq, amp)``.
+
+    The peak of a noisy spectrum is biased high, so a -6 dB crossing read against it is
+    biased narrow; instead fit a parabola to log(amplitude) over the band (amplitude above
+    a quarter of its peak): its vertex is the centre, its -6 dB width 2 sqrt(2 ln 2) sigma.
+    """
+    freq, psd = scipy.signal.welch(lines, fs=sampling_frequency_hz, nperseg=512, axis=-1)
+    amp = np.sqrt(psd.mean(axis=0))
+    band = amp >= 0.25 * amp.max()
+    a, b, _ = np.polyfit(freq[band] / 1e6, np.log(amp[band]), 2)
+    centre_hz = -b / (2 * a) * 1e6
+    width_hz = 2 * np.sqrt(2 * np.log(2)) * np.sqrt(-1 / (2 * a)) * 1e6
+    return centre_hz, width_hz, freq, amp
+
+
 def test_pulse_spectrum_centre_and_bandwidth():
     p = RFParams(snr_db=None, dtype="float32", center_frequency_hz=5e6,
                  fractional_bandwidth=0.6, sampling_frequency_hz=40e6)
     rf = _renderer(p).frames(*_still(2)).astype(float)
     seg = rf[:1, :, 200:1900].reshape(-1, 1700)
-    freq, psd = scipy.signal.welch(seg, fs=40e6, nperseg=512, axis=-1)
-    amp = np.sqrt(psd.mean(axis=0))
-    # The peak of a noisy spectrum is biased high, so a -6 dB crossing read against it is
-    # biased narrow; instead fit a parabola to log(amplitude) over the band (amplitude above
-    # a quarter of its peak): its vertex is the centre, its -6 dB width 2 sqrt(2 ln 2) sigma.
-    band = amp >= 0.25 * amp.max()
-    a, b, _ = np.polyfit(freq[band] / 1e6, np.log(amp[band]), 2)
-    centre_hz = -b / (2 * a) * 1e6
-    width_hz = 2 * np.sqrt(2 * np.log(2)) * np.sqrt(-1 / (2 * a)) * 1e6
+    centre_hz, width_hz, freq, amp = spectrum_centre_and_width(seg, 40e6)
     # configured: centre 5 MHz, -6 dB width 0.6 * 5 MHz = 3 MHz
     assert centre_hz == pytest.approx(5e6, rel=0.05)
     assert width_hz == pytest.approx(3e6, rel=0.05)

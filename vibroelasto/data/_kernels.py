@@ -5,6 +5,35 @@ import numba
 import numpy as np
 
 
+@numba.njit(cache=True)
+def _echo_delay(depth, start_depth, dz, table_os, half_taps):
+    """``(lo, iph)`` of an echo from ``depth`` (m, from the probe): its pulse's tap 0 goes
+    to sample ``lo``, from the table's row ``iph`` (the delay rounded to the nearest
+    ``1 / table_os`` sample)."""
+    tau = (depth - start_depth) / dz                # in RF samples
+    base = int(np.floor(tau))
+    iph = int((tau - base) * table_os + 0.5)        # nearest polyphase delay
+    if iph == table_os:
+        iph = 0
+        base += 1
+    return base - half_taps, iph
+
+
+@numba.njit(cache=True)
+def _add_echo(acc, a, t1, lo):
+    """``acc[lo + j] += a t1[j]`` for the taps ``j`` that fall inside ``acc``."""
+    n_samples = acc.shape[0]
+    n_taps = t1.shape[0]
+    j0 = 0
+    j1 = n_taps
+    if lo < 0:
+        j0 = -lo
+    if lo + n_taps > n_samples:
+        j1 = n_samples - lo
+    for j in range(j0, j1):
+        acc[lo + j] += a * t1[j]
+
+
 @numba.njit(parallel=True, cache=True, fastmath=False)
 def render_columns(z_rest, amp, y_elev, col_line, disp, probe, y_probe, elev_k, use_elev,
                    table, table_os, half_taps, dl, n_nodes, dz, start_depth, out):
@@ -21,7 +50,6 @@ def render_columns(z_rest, amp, y_elev, col_line, disp, probe, y_probe, elev_k, 
     """
     n_frames, n_cols, n_samples = out.shape
     n_scat = z_rest.shape[1]
-    n_taps = table.shape[1]
     boundary = n_nodes * dl
     for job in numba.prange(n_frames * n_cols):
         f = job // n_cols
@@ -47,24 +75,115 @@ def render_columns(z_rest, amp, y_elev, col_line, disp, probe, y_probe, elev_k, 
                 u0 = 0.0
                 u1 = 0.0
             depth = z + u0 * (1.0 - w) + u1 * w - p       # seen from the moving probe
-            tau = (depth - start_depth) / dz               # in RF samples
-            base = int(np.floor(tau))
-            iph = int((tau - base) * table_os + 0.5)        # nearest polyphase delay
-            if iph == table_os:
-                iph = 0
-                base += 1
-            lo = base - half_taps                           # sample of tap 0
-            j0 = 0
-            j1 = n_taps
-            if lo < 0:
-                j0 = -lo
-            if lo + n_taps > n_samples:
-                j1 = n_samples - lo
-            t1 = table[iph]
-            for j in range(j0, j1):
-                acc[lo + j] += a * t1[j]
+            lo, iph = _echo_delay(depth, start_depth, dz, table_os, half_taps)
+            _add_echo(acc, a, table[iph], lo)
         for n in range(n_samples):
             buf[n] = acc[n]
+
+
+@numba.njit(cache=True)
+def _cell(v, v0, step, n):
+    """Grid cell ``i`` and weight ``w`` of ``v`` on the axis ``v0 + k step`` (``k < n``):
+    ``v`` lies ``w`` of the way from node ``i`` to ``i + 1``; clamped to the end nodes."""
+    pos = (v - v0) / step
+    if pos <= 0.0:
+        return 0, 0.0
+    if pos >= n - 1:
+        return n - 2, 1.0
+    i = int(pos)
+    return i, pos - i
+
+
+@numba.njit(cache=True)
+def _between(u, iz, wz, ix, wx):
+    """``u`` (nz, nx) interpolated laterally at ``(ix, wx)`` on rows ``iz`` and ``iz + 1``."""
+    u0 = u[iz, ix] * (1.0 - wx) + u[iz, ix + 1] * wx
+    u1 = u[iz + 1, ix] * (1.0 - wx) + u[iz + 1, ix + 1] * wx
+    return u0, u1
+
+
+@numba.njit(parallel=True, cache=True, fastmath=False)
+def render_field_lines(z_rest, x_rest, amp, y_elev, uz, ux, z0, dgz, x0, dgx, bottom, probe,
+                       y_probe, elev_k, use_elev, line_x, beam_k, reach, table, table_os,
+                       half_taps, dz, start_depth, out):
+    """Every line's noise-free RF from scatterers moved by a 2-D displacement field.
+
+    z_rest, x_rest, amp, y_elev : (C, S) rest depth (m), rest lateral position (m),
+        amplitude, elevation (m) of each scatterer
+    uz, ux : (F, nz, nx) absolute axial (+ deeper) and lateral displacement (m) on the
+        regular grid ``z0 + i dgz``, ``x0 + k dgx``; bilinear inside, the nearest edge value
+        outside, 0 below ``bottom`` (the fixed bottom, m)
+    probe, y_probe : (F,) axial and elevational probe displacement (m); elev_k = 4 ln2 / fwhm_e^2
+    line_x : (L,) lateral position of each line (m); beam_k = 4 ln2 / fwhm^2: a scatterer at
+        displaced lateral x adds to line l with weight exp(-beam_k (x - line_x[l])^2) when
+        |x - line_x[l]| <= reach (m)
+    table : the polyphase pulse of :func:`render_columns` (delay rounded to 1 / table_os)
+    out : (F, L, n_samples) float32, overwritten
+
+    First pass (frames x columns): each scatterer's displacement, delay and elevation
+    weight, computed once per frame; second pass (frames x lines): the scatter-add of the
+    scatterers within the beam's reach of the line.
+    """
+    n_frames, n_lines, n_samples = out.shape
+    n_cols, n_scat = z_rest.shape
+    nz = uz.shape[1]
+    nx = uz.shape[2]
+    base = np.empty((n_frames, n_cols, n_scat), np.int64)
+    phase = np.empty((n_frames, n_cols, n_scat), np.int64)
+    weight = np.empty((n_frames, n_cols, n_scat))
+    x_disp = np.empty((n_frames, n_cols, n_scat))
+    x_lo = np.empty((n_frames, n_cols))
+    x_hi = np.empty((n_frames, n_cols))
+    for job in numba.prange(n_frames * n_cols):
+        f = job // n_cols
+        c = job % n_cols
+        p = probe[f]
+        yp = y_probe[f]
+        lo = np.inf
+        hi = -np.inf
+        for s in range(n_scat):
+            z = z_rest[c, s]
+            x = x_rest[c, s]
+            a = amp[c, s]
+            if use_elev:
+                dy = y_elev[c, s] - yp
+                a = a * np.exp(-elev_k * dy * dy)
+            depth = z - p
+            if z <= bottom:
+                iz, wz = _cell(z, z0, dgz, nz)
+                ix, wx = _cell(x, x0, dgx, nx)
+                u0, u1 = _between(uz[f], iz, wz, ix, wx)
+                # the column kernel's sum in its order, so that a field equal to a chain's
+                # gives the same delays to the last bit
+                depth = z + u0 * (1.0 - wz) + u1 * wz - p    # seen from the moving probe
+                v0, v1 = _between(ux[f], iz, wz, ix, wx)
+                x = x + v0 * (1.0 - wz) + v1 * wz
+            lo_s, iph = _echo_delay(depth, start_depth, dz, table_os, half_taps)
+            base[f, c, s] = lo_s
+            phase[f, c, s] = iph
+            weight[f, c, s] = a
+            x_disp[f, c, s] = x
+            lo = min(lo, x)
+            hi = max(hi, x)
+        x_lo[f, c] = lo
+        x_hi[f, c] = hi
+    for job in numba.prange(n_frames * n_lines):
+        f = job // n_lines
+        l = job % n_lines
+        xl = line_x[l]
+        acc = np.zeros(n_samples)
+        for c in range(n_cols):
+            if x_hi[f, c] < xl - reach or x_lo[f, c] > xl + reach:
+                continue
+            for s in range(n_scat):
+                dx = x_disp[f, c, s] - xl
+                if dx > reach or dx < -reach:
+                    continue
+                a = weight[f, c, s] * np.exp(-beam_k * dx * dx)   # lateral beam profile
+                _add_echo(acc, a, table[phase[f, c, s]], base[f, c, s])
+        o = out[f, l]
+        for n in range(n_samples):
+            o[n] = acc[n]
 
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
