@@ -4,6 +4,10 @@ Target (issue 4): under 30 s on the 2-core development machine, peak memory unde
 Baseline measured in the same process: writing the same number of int16 frames (random
 bytes, no physics) through NativeRFWriter, i.e. the cost of the file alone.
 
+Also the RF of 2-D (axial + lateral) motion (issue 14): `RFRenderer.frames_field` over the
+same frames and lines in chunks of 16, against the column renderer (`RFRenderer.frames`)
+on the same axial motion in the same run (target: 400 frames x 32 lines well under 20 s).
+
     .venv/bin/python benchmarks/simulate.py [--frames 1000] [--lines 128]
 """
 from __future__ import annotations
@@ -20,6 +24,42 @@ import numpy as np
 
 def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # Linux: kB
+
+
+def _render_2d(rf, n_lines: int, n_frames: int, chunk: int = 16):
+    """Seconds to render ``n_frames`` frames of ``n_lines`` lines in chunks of ``chunk``:
+    ``(frames_field, frames)``. The axial motion is a 10 Hz standing wave of 0.1 mm at the
+    skin, 0 at the bottom, seen by both renderers; the field adds a lateral shear of
+    30 um; the probe moves by 50 um at 10 Hz; 200 frames/s."""
+    from vibroelasto.data import RFRenderer, make_scatterers
+
+    depth, n_nodes = 0.04, 40
+    sc = make_scatterers(rf, n_lines=n_lines, tissue_depth_m=depth,
+                         rng=np.random.default_rng(0), lateral_rng=np.random.default_rng(1))
+    n_samples = rf.n_samples(depth)
+    chain = RFRenderer(rf, sc, node_spacing_m=depth / n_nodes, n_nodes=n_nodes,
+                       n_samples=n_samples)
+    field = RFRenderer(rf, sc, n_samples=n_samples)
+    grid_depth = np.linspace(0.0, depth, n_nodes + 1)          # the chain's nodes + bottom
+    grid_lateral = np.linspace(-0.5, 0.5, 33) * n_lines * rf.line_pitch_m
+    shape = np.cos(np.pi / 2 * grid_depth / depth)
+    field_s = chain_s = 0.0
+    for first in range(-chunk, n_frames, chunk):   # the first chunk compiles and is not timed
+        t = (max(first, 0) + np.arange(min(chunk, n_frames - max(first, 0)))) / 200.0
+        phase = np.sin(2 * np.pi * 10 * t)
+        uz = 1e-4 * phase[:, None, None] * shape[None, :, None] * np.ones(grid_lateral.size)
+        ux = 3e-5 * np.cos(2 * np.pi * 10 * t)[:, None, None] * (grid_depth / depth)[:, None] * \
+            np.ones(grid_lateral.size)
+        nodes = np.repeat(uz[:, :n_nodes, :1].transpose(0, 2, 1), n_lines, axis=1)
+        probe = 5e-5 * phase
+        t0 = time.perf_counter()
+        field.frames_field(uz, ux, grid_depth, grid_lateral, probe, first_frame=max(first, 0))
+        t1 = time.perf_counter()
+        chain.frames(nodes, probe, first_frame=max(first, 0))
+        if first >= 0:
+            field_s += t1 - t0
+            chain_s += time.perf_counter() - t1
+    return field_s, chain_s
 
 
 def main(argv=None) -> int:
@@ -59,6 +99,7 @@ def main(argv=None) -> int:
             for first in range(0, args.frames, 16):
                 w.write_frames(first, block[:min(16, args.frames - first)])
         base_s = time.perf_counter() - t0
+    field_s, chain_s = _render_2d(rf, args.lines, args.frames)
 
     print(f"scan: {args.frames} frames x {args.lines} lines x {n_samples} samples (int16), "
           f"three-layer phantom, 5-25 Hz sweep, PI absorber; file {size_mb:.0f} MB")
@@ -68,6 +109,9 @@ def main(argv=None) -> int:
           f"ratio {sim_s / base_s:.1f}")
     print(f"peak memory (max RSS of the process): {rss1:.0f} MB (target < 1024 MB); "
           f"{rss0:.0f} MB before the scan")
+    print(f"RF of 2-D motion (frames_field, {args.frames} frames x {args.lines} lines, chunks "
+          f"of 16): {field_s:.1f} s wall; column renderer (frames) on the same axial motion: "
+          f"{chain_s:.1f} s; ratio {field_s / chain_s:.1f}")
     return 0
 
 
