@@ -67,3 +67,18 @@ def test_dask_workers_with_other_code_are_refused():
         check_worker_versions(_Client({"tcp://a": mine, "tcp://b": edited}))
     with pytest.raises(ConfigError, match="no workers"):
         check_worker_versions(_Client({}))
+
+
+def test_the_input_hash_of_a_metaimage_header_covers_its_data_file(tmp_path):
+    # a .mhd header names its data file: a changed .raw with the same header is another
+    # input (the products made from the old data are stale)
+    import numpy as np
+
+    from vibroelasto.testing import write_metaimage_fixture
+
+    rf = np.zeros((2, 3, 8), np.float32)
+    path = write_metaimage_fixture(tmp_path / "s.mhd", rf)
+    before = hashing.input_sha256(path)
+    raw = next(p for p in tmp_path.iterdir() if p.suffix != ".mhd")
+    raw.write_bytes(np.ones(rf.size, "<f4").tobytes())
+    assert hashing.input_sha256(path) != before

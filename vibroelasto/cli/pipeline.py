@@ -19,7 +19,9 @@ def register(sub) -> None:
                                    "summary.json. A stage whose products are current (same "
                                    "input, configuration and code) is skipped.")
     p.add_argument("input", type=Path, help="RF file: .h5 (native or UFF), .uff, .rf, .mat, "
-                                            ".npz")
+                                            ".npz, .mhd/.mha; or a frame sequence, a folder "
+                                            "or a quoted glob of frame files read as one "
+                                            "scan in natural order")
     p.add_argument("--out", type=Path, required=True, metavar="DIR")
     p.add_argument("--force", action="store_true", help="rerun every stage")
     config_arguments(p)
@@ -44,6 +46,9 @@ def register(sub) -> None:
                         "--executor dask); without it dask starts a local cluster")
     p.add_argument("--force", action="store_true",
                    help="rerun every scan and stage, even those already done")
+    p.add_argument("--sequences", action="store_true",
+                   help="each folder given or matched by a glob is one scan: its files are "
+                        "the frames of a frame sequence (natural order), e.g. 'scans/*/'")
     config_arguments(p)
     p.set_defaults(handler=os_errors_as_input_errors(_batch))
 
@@ -175,7 +180,7 @@ def _batch(args) -> int:
         extra["batch.executor"] = "dask"
     config = load_config_from_args(args, extra)
     summary = run_batch(args.inputs, args.out, config, progress=args.progress,
-                        force=args.force)
+                        force=args.force, sequences=args.sequences)
     if args.json:
         print_json(summary.as_dict())
     else:

@@ -29,7 +29,7 @@ from pathlib import Path
 
 from vibroelasto.errors import ConfigError, InputError
 from vibroelasto.pipeline.config import PipelineConfig
-from vibroelasto.pipeline.hashing import code_version, config_sha256, file_sha256
+from vibroelasto.pipeline.hashing import code_version, config_sha256, input_sha256
 from vibroelasto.pipeline.manifest import Manifest
 from vibroelasto.pipeline.runner import ALL_PRODUCTS
 
@@ -43,10 +43,11 @@ def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
-def expand_inputs(inputs, *, exclude=()) -> list[Path]:
+def expand_inputs(inputs, *, exclude=(), sequences: bool = False) -> list[Path]:
     """Files, folders (their files with a known RF suffix, recursively) and glob patterns,
     in the order given, each file once. A name that is none of these is kept, so that the
-    batch reports it as a failed scan."""
+    batch reports it as a failed scan. With ``sequences`` every folder given or matched is
+    one scan, its files the frames of a frame sequence (docs/FORMATS.md)."""
     exclude = {Path(e).resolve() for e in exclude}
     seen, out = set(), []
 
@@ -60,7 +61,9 @@ def expand_inputs(inputs, *, exclude=()) -> list[Path]:
     for item in inputs:
         s = str(item)
         p = Path(s)
-        if p.is_dir():
+        if p.is_dir() and sequences:
+            add(p)
+        elif p.is_dir():
             for f in sorted(p.rglob("*")):
                 if f.is_file() and f.suffix.lower() in INPUT_SUFFIXES \
                         and not any(part.startswith(".") for part in f.relative_to(p).parts):
@@ -72,7 +75,7 @@ def expand_inputs(inputs, *, exclude=()) -> list[Path]:
             if not matches:
                 raise ConfigError(f"pattern {s!r} matches no file")
             for m in matches:
-                if Path(m).is_file():
+                if Path(m).is_file() or (sequences and Path(m).is_dir()):
                     add(Path(m))
     if not out:
         raise ConfigError(f"no input files found in {', '.join(map(str, inputs))}; give "
@@ -132,7 +135,7 @@ def process_scan(task: ScanTask) -> dict:
               "code_version": code_version(), "outputs": {}, "status": "failed",
               "error": None, "started_utc": started}
     try:
-        sha = file_sha256(task.input)
+        sha = input_sha256(task.input)
         record["input_sha256"] = sha
         if not task.force and _done(task, sha):
             return {**task.previous, "status": "skipped"}
@@ -185,11 +188,13 @@ class BatchSummary:
 
 def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None = None,
               executor: str | None = None, workers: int | None = None,
-              scheduler: str | None = None, force: bool = False) -> BatchSummary:
+              scheduler: str | None = None, force: bool = False,
+              sequences: bool = False) -> BatchSummary:
     """Run the pipeline over ``inputs`` into ``out_dir``; see the module docstring.
 
     ``executor``, ``workers``, ``scheduler`` default to the configuration's ``[batch]``;
-    ``force`` reruns every scan and stage even when done.
+    ``force`` reruns every scan and stage even when done; ``sequences``: each folder is
+    one scan of frame files (:func:`expand_inputs`).
     """
     from vibroelasto.pipeline.runner import folder_lock
 
@@ -204,18 +209,19 @@ def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None 
     scheduler = b.scheduler if scheduler is None else scheduler
     with folder_lock(out, what="a batch"):
         return _run_batch_locked(inputs, out, config, progress=progress, executor=executor,
-                                 workers=workers, scheduler=scheduler, force=force, t0=t0)
+                                 workers=workers, scheduler=scheduler, force=force, t0=t0,
+                                 sequences=sequences)
 
 
 def _run_batch_locked(inputs, out, config, *, progress, executor, workers, scheduler, force,
-                      t0) -> BatchSummary:
+                      t0, sequences) -> BatchSummary:
     from vibroelasto._util.progress import progress_bar
     from vibroelasto.pipeline.executors import run_tasks
     from vibroelasto.pipeline.report import write_batch_index
     from vibroelasto.pipeline.runner import remove_stale_temporaries
 
     remove_stale_temporaries(out)   # an index.html a killed batch was writing
-    paths = expand_inputs(inputs, exclude=[out])
+    paths = expand_inputs(inputs, exclude=[out], sequences=sequences)
     manifest = Manifest(out)
     last = manifest.last_by_input()
     tasks = [ScanTask(input=str(p), scan=name, folder=str(out / name),

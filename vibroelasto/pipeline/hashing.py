@@ -1,6 +1,8 @@
 """Content hashes that decide whether a product is current: input, configuration, code.
 
-* input: SHA-256 of the input file's bytes, read in 1 MiB chunks (memory stays flat);
+* input: SHA-256 of the input file's bytes, read in 1 MiB chunks (memory stays flat), and
+  of the data files of a MetaImage header and the members of a frame sequence
+  (:func:`input_sha256`);
 * configuration: SHA-256 of the canonical JSON (sorted keys, no spaces) of a stage's own
   section and every section upstream of it, so a change reruns that stage and the ones
   after it, never the ones before;
@@ -30,6 +32,30 @@ def file_sha256(path, *, chunk_bytes: int = CHUNK_BYTES) -> str:
     with open(path, "rb") as fh:
         while block := fh.read(chunk_bytes):
             h.update(block)
+    return h.hexdigest()
+
+
+def input_sha256(spec, *, chunk_bytes: int = CHUNK_BYTES) -> str:
+    """Hex SHA-256 of everything an input's frames are read from: a file's bytes; for a
+    MetaImage header (``.mhd``) the header and each data file it names, in order; for a
+    frame sequence (a folder, a glob, a list) each member's hash with its name, in the
+    sequence's order. A changed data file or frame file then makes the products stale."""
+    from vibroelasto.io.readers import _SUFFIXES
+    from vibroelasto.io.sequence import is_sequence, members
+
+    if is_sequence(spec):
+        h = hashlib.sha256(b"sequence")
+        for f in members(spec, tuple(_SUFFIXES)):
+            h.update(f.name.encode() + b"\0" + input_sha256(f).encode())
+        return h.hexdigest()
+    path = Path(spec)
+    if path.suffix.lower() != ".mhd":
+        return file_sha256(path, chunk_bytes=chunk_bytes)
+    from vibroelasto.io.metaimage import read_header
+
+    h = hashlib.sha256(file_sha256(path, chunk_bytes=chunk_bytes).encode())
+    for f in read_header(path).data_files:
+        h.update(file_sha256(f, chunk_bytes=chunk_bytes).encode())
     return h.hexdigest()
 
 

@@ -29,7 +29,8 @@ from vibroelasto.errors import ConfigError, InputError
 from vibroelasto._util.atomic import TMP_PREFIX
 import vibroelasto.pipeline.stages as stages
 from vibroelasto.pipeline.config import PipelineConfig, default_config
-from vibroelasto.pipeline.hashing import file_sha256
+from vibroelasto.io.sequence import is_sequence
+from vibroelasto.pipeline.hashing import input_sha256 as input_content_sha256
 from vibroelasto.pipeline.provenance import StageKey, read_provenance
 
 STAGES = ("ingest", "track", "compensate", "identify", "image")
@@ -154,7 +155,8 @@ def run_scan(input_path, out_dir, config: PipelineConfig | None = None, *,
     Parameters
     ----------
     input_path : path-like
-        Any supported RF file.
+        Any supported RF file, or a frame sequence (a folder or a glob pattern: its files
+        read as one scan, docs/FORMATS.md "Frame sequences").
     out_dir : path-like
         The scan's folder (created); holds every product.
     config : PipelineConfig, optional
@@ -181,7 +183,7 @@ def run_scan(input_path, out_dir, config: PipelineConfig | None = None, *,
     if input_path.resolve() == (out / "rf.h5").resolve():
         raise ConfigError(f"the input {input_path} is the rf.h5 this run would write; give "
                           "another --out folder")
-    if not input_path.is_file():
+    if not input_path.is_file() and not is_sequence(input_path):
         raise InputError("no such file" if not input_path.exists() else "is not a file",
                          path=input_path)
     with folder_lock(out):
@@ -192,7 +194,7 @@ def run_scan(input_path, out_dir, config: PipelineConfig | None = None, *,
 def _run_locked(input_path, out, config, *, force, progress, input_sha256) -> dict:
     remove_stale_temporaries(out)   # safe: this process holds the folder's lock
     try:
-        sha = input_sha256 or file_sha256(input_path)
+        sha = input_sha256 or input_content_sha256(input_path)
     except OSError as exc:
         raise InputError(f"cannot be read ({exc.strerror})", path=input_path) from None
     ctx = _Context(input_path, out, config, progress)
