@@ -94,11 +94,23 @@ def _track(args) -> int:
     from vibroelasto.io.hdf5 import provenance_attrs
     from vibroelasto.pipeline import stages
 
+    from vibroelasto.io.container import settle_unstated
+    from vibroelasto.io.sidecar import unstated_allowed
+
     config = load_config_from_args(args, track_overrides(args))
     params = config.track
-    with open_scan(args.rf_file, args, config) as scan:
+    # the displacement needs neither the centre frequency nor the frame rate: a file that
+    # does not state them is tracked (the one estimated, the other counting frames)
+    with unstated_allowed():
+        opened = open_scan(args.rf_file, args, config)
+    with opened as raw:
+        scan = settle_unstated(raw)
+        for note in scan.defaults_used:
+            if "estimated" in note or "not stated" in note:
+                print(f"{args.rf_file}: {note}", file=sys.stderr)
         report = stages.track(scan, args.out, params, provenance=provenance_attrs(scan.source),
-                              progress=args.progress)
+                              progress=args.progress,
+                              frame_rate_stated="frame_rate_hz=unstated" not in raw.defaults_used)
     c, g, elapsed = report.counts, report.grid, report.tracking_s
     n_est = max(c["estimates"], 1)
     summary = {

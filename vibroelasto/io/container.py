@@ -386,3 +386,35 @@ class RFScan:
 
 METADATA_FIELDS = ("sampling_frequency_hz", "center_frequency_hz", "speed_of_sound_m_s",
                    "frame_rate_hz", "line_pitch_m", "start_depth_m")
+
+
+def estimate_center_frequency_hz(frame, sampling_frequency_hz: float) -> float:
+    """The power-weighted mean frequency of a frame's lines ``(n_lines, n_samples)``, Hz:
+    ``sum f P(f) / sum P(f)`` of the periodograms (each line's mean removed), summed over
+    lines. For a band-pass echo spectrum symmetric about f0 this is f0."""
+    x = np.asarray(frame, dtype=np.float64)
+    x = x - x.mean(axis=-1, keepdims=True)
+    p = (np.abs(np.fft.rfft(x, axis=-1)) ** 2).sum(axis=0)
+    f = np.fft.rfftfreq(x.shape[-1], 1.0 / sampling_frequency_hz)
+    return float((f * p).sum() / p.sum()) if p.sum() > 0 else sampling_frequency_hz / 8.0
+
+
+def settle_unstated(scan: "RFScan") -> "RFScan":
+    """A scan read with ``unstated_allowed`` (vibroelasto.io.sidecar): the centre frequency
+    the file did not state estimated from its first frame
+    (:func:`estimate_center_frequency_hz`), an unstated frame rate kept at 1 frame/s (time
+    then counts frames), each said in ``defaults_used``."""
+    used = list(scan.defaults_used)
+    changes = {}
+    if "center_frequency_hz=unstated" in used:
+        f0 = estimate_center_frequency_hz(scan.frames(0, 1)[0], scan.sampling_frequency_hz)
+        used[used.index("center_frequency_hz=unstated")] = (
+            f"center_frequency_hz={f0:.4g} (estimated from the RF spectrum)")
+        changes["center_frequency_hz"] = f0
+    if "frame_rate_hz=unstated" in used:
+        used[used.index("frame_rate_hz=unstated")] = (
+            "frame_rate_hz=1 (not stated: time counts frames; give --frame-rate for seconds)")
+    if not changes and used == list(scan.defaults_used):
+        return scan
+    return scan.with_changes(defaults_used=tuple(used), **changes)
+

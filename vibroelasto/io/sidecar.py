@@ -9,6 +9,9 @@ Unknown options raise :class:`~vibroelasto.errors.ConfigError` naming the option
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
+
 import math
 import os
 from dataclasses import dataclass, field
@@ -219,6 +222,24 @@ def resolve_options(fmt: str, path, options: dict) -> ReaderOptions:
     return ReaderOptions(**kw)
 
 
+#: Fields that a command which can do without them (``track``: the displacement needs
+#: neither) accepts unstated: the reader gives a placeholder and lists ``name=unstated``
+#: in ``defaults_used``; :func:`vibroelasto.io.container.settle_unstated` then estimates
+#: the centre frequency from the RF and says that the frame rate counts frames.
+UNSTATED_FIELDS = ("center_frequency_hz", "frame_rate_hz")
+_UNSTATED = contextvars.ContextVar("vibroelasto_unstated", default=frozenset())
+
+
+@contextlib.contextmanager
+def unstated_allowed(names=UNSTATED_FIELDS):
+    """While reading for a command that can do without ``names`` (of UNSTATED_FIELDS)."""
+    token = _UNSTATED.set(frozenset(names))
+    try:
+        yield
+    finally:
+        _UNSTATED.reset(token)
+
+
 def resolve_metadata(opts: ReaderOptions, found: dict, *, where=None,
                      hints: dict | None = None) -> tuple[dict, tuple]:
     """The six metadata fields: option, else the file's value (scaled), else a default.
@@ -245,6 +266,11 @@ def resolve_metadata(opts: ReaderOptions, found: dict, *, where=None,
         elif name in DEFAULTS:
             meta[name] = DEFAULTS[name]
             used.append(f"{name}={DEFAULTS[name]:g}")
+        elif name in _UNSTATED.get():
+            # placeholders that pass the scan's checks, replaced by settle_unstated
+            meta[name] = (meta["sampling_frequency_hz"] / 8.0
+                          if name == "center_frequency_hz" else 1.0)
+            used.append(f"{name}=unstated")
         else:
             hint = (hints or {}).get(name)
             raise SchemaError(

@@ -63,7 +63,8 @@ class TrackReport:
         return self.correlation_sum / max(self.counts["estimates"], 1)
 
 
-def track(scan, out_path, params, *, provenance: dict, progress=None) -> TrackReport:
+def track(scan, out_path, params, *, provenance: dict, progress=None,
+          frame_rate_stated: bool = True) -> TrackReport:
     """Track an open scan into ``displacement.h5``, block by block of
     ``params.chunk_frames`` frames (the next block is read while one is tracked).
 
@@ -104,6 +105,8 @@ def track(scan, out_path, params, *, provenance: dict, progress=None) -> TrackRe
         quality.update(consistency(scan, params,
                                    quarter_wavelength_m=quality["false_peak_threshold_m"]))
         w.set_attributes({f"quality_{k}": v for k, v in quality.items()})
+        if not frame_rate_stated:
+            w.set_attributes({"frame_rate_stated": False})
     # frame 0 holds correlation 1 at every window: not an estimate
     corr_sum -= scan.n_lines * tracker.grid.n_windows
     return TrackReport(n_frames=scan.n_frames, n_lines=scan.n_lines, grid=tracker.grid,
@@ -123,9 +126,10 @@ def compensate(displacement_path, out_path, params, *, provenance: dict) -> Path
     from vibroelasto.errors import SchemaError
     from vibroelasto.identification.compensate import (compensate_array, external_record,
                                                        motion_reference)
-    from vibroelasto.tracking.product import DisplacementFile
+    from vibroelasto.tracking.product import DisplacementFile, require_frame_rate
 
     with DisplacementFile(displacement_path) as src:
+        require_frame_rate(src, displacement_path)
         if src.motion_reference != "probe":
             raise SchemaError(f"is already compensated (motion relative to the "
                               f"{src.motion_reference}): compensate the tracked motion "
@@ -165,9 +169,12 @@ def identify(displacement_path, out_path, params, *, provenance: dict):
     ``parameters["identified_from"]`` names the product."""
     from vibroelasto.identification import identify as identify_motion
     from vibroelasto.identification.product import write_results
-    from vibroelasto.tracking.product import read_displacement
+    from vibroelasto.tracking.product import DisplacementFile, require_frame_rate
 
-    result = identify_motion(read_displacement(displacement_path), params)
+    with DisplacementFile(displacement_path) as src:
+        require_frame_rate(src, displacement_path)
+        motion = src.read()
+    result = identify_motion(motion, params)
     result = dataclasses.replace(result, parameters={
         **result.parameters, "identified_from": Path(displacement_path).name})
     write_results(out_path, result, provenance=provenance)

@@ -201,6 +201,8 @@ class DisplacementFile:
         source = f.attrs.get("source", "")
         self.source = source.decode() if isinstance(source, bytes) else str(source)
         self.frame_rate_hz = float(f.attrs["frame_rate_hz"])
+        #: False where the RF did not state its frame rate (time then counts frames)
+        self.frame_rate_stated = bool(f.attrs.get("frame_rate_stated", True))
         shape = (self.time_s.size, self.lateral_m.size, self.depth_m.size)
         for n in FIELDS + (("replaced",) if self.has_replaced else ()):
             if f[n].shape != shape:
@@ -269,3 +271,14 @@ def read_displacement(path) -> Displacements:
     """Read ``displacement.h5`` into a :class:`~vibroelasto.tracking.Displacements`."""
     with DisplacementFile(path) as src:
         return src.read()
+
+
+def require_frame_rate(src, path) -> None:
+    """Refuse a displacement product tracked without a stated frame rate (an input
+    error): compensation and identification need the motion's time scale."""
+    if not getattr(src, "frame_rate_stated", True):
+        raise SchemaError("was tracked from a file that does not state its frame rate (its "
+                          "time counts frames), so its motion has no time scale for "
+                          "compensation or identification; track it again with --frame-rate "
+                          "HZ (or --option frame_rate_hz=HZ)", path=path)
+
