@@ -527,6 +527,7 @@ class Workspace(NamedTuple):
     a2: np.ndarray           # (2 RESEARCH_LINES + 1, 2 W) float32, their zero-mean windows
     cen: np.ndarray          # (windows,) float64, expected lags of a re-search
     cline: np.ndarray        # (samples,) float32, a stretched post-frame line (companding)
+    rsum: np.ndarray         # (3, lags of the widest search + 1 block) float64, a re-search's sums
 
 
 @nb.njit(cache=True, inline="always")
@@ -549,7 +550,8 @@ def _workspace(cfg, n, n_win, n_taps):
         np.empty((2 * RESEARCH_LINES + 1, n), np.float32),
         np.zeros(2 * RESEARCH_LINES + 1, np.bool_),
         np.empty((2 * RESEARCH_LINES + 1, 2 * cfg.window), np.float32),
-        np.empty(n_win, np.float64), np.empty(n, np.float32))
+        np.empty(n_win, np.float64), np.empty(n, np.float32),
+        np.empty((3, n_buf), np.float64))
 
 
 @nb.njit(cache=True, inline="always")
@@ -560,7 +562,8 @@ def _borrowed_workspace(ws):
                      _borrowed(ws.rho), _borrowed(ws.flags), _borrowed(ws.hard),
                      _borrowed(ws.bad), _borrowed(ws.jumped), _borrowed(ws.starts),
                      _borrowed(ws.npre), _borrowed(ws.npost), _borrowed(ws.nvalid),
-                     _borrowed(ws.a2), _borrowed(ws.cen), _borrowed(ws.cline))
+                     _borrowed(ws.a2), _borrowed(ws.cen), _borrowed(ws.cline),
+                     _borrowed(ws.rsum))
 
 
 @intrinsic
@@ -744,6 +747,10 @@ RESEARCH_LINES = 2
 #: Rounds of re-search per line and frame (a window accepted in one round is a
 #: neighbour the next round can centre on).
 RESEARCH_ROUNDS = 2
+#: A stage over several lines whose highest correlation is this far below ``min_rho``
+#: ends the window's re-search (the later stages, averages over more data, would not
+#: reach it).
+RESEARCH_HOPELESS = 0.25
 
 
 @nb.njit(cache=True, fastmath=FASTMATH)
@@ -778,6 +785,25 @@ def _load_neighbours(cfg, ws, prev, block, block16, ref, k, li):
 
 
 @nb.njit(cache=True, fastmath=FASTMATH)
+def _add_scan_sums(a0, line, s, w, lo, nl, tmp, num, eb, sb2):
+    """Add to num[k], eb[k], sb2[k] (k < nl) the numerator sum a0 b, the energy
+    Eb = sum b^2 - (sum b)^2 / W and sum b^2 of the post-frame window at lag lo + k (the
+    blocked cross-correlation of :func:`_xcorr`; the window sums slid one sample a lag)."""
+    p0 = s + lo
+    _xcorr(a0, line, p0, nl, w, tmp)
+    t1, t2 = _window_sums(line, p0, w)
+    for k in range(nl):
+        num[k] += tmp[k]
+        eb[k] += t2 - t1 * t1 / w
+        sb2[k] += t2
+        if k + 1 < nl:
+            vin = np.float64(line[p0 + k + w])
+            vout = np.float64(line[p0 + k])
+            t1 += vin - vout
+            t2 += vin * vin - vout * vout
+
+
+@nb.njit(cache=True, fastmath=FASTMATH)
 def _research_one(cfg, ws, table, j, c, h, m):
     """One re-search of window ``j`` about the expected lag ``c``: the zero-mean NCC
     summed over lines ``li - h .. li + h`` (numerators and energies summed, one
@@ -786,45 +812,46 @@ def _research_one(cfg, ws, table, j, c, h, m):
     the highest correlation of that range is the lobe continuity expects: its refined peak
     within ``jump`` of ``c``, inside the range, at least ``min_rho``, and no other local
     maximum more than ``jump`` from it within RIVAL / 2 of its height (a rival lobe makes
-    the choice a guess). Returns (accepted, estimate, peak)."""
+    the choice a guess). Returns (accepted, estimate, peak): the peak accepted, or the
+    range's highest correlation (``min_rho`` where the stage could not run)."""
     w0 = cfg.window
     w = w0 * m
     n = ws.npre.shape[1]
     s = ws.starts[j] - (w - w0) // 2
     if s < 0 or s + w > n:
-        return False, 0.0, 0.0
+        return False, 0.0, cfg.min_rho
     ci = int(round(c))
     lo = max(ci - cfg.half, -s)
     hi = min(ci + cfg.half, n - w - s)
     if hi - lo < 2:
-        return False, 0.0, 0.0
+        return False, 0.0, cfg.min_rho
     ea = 0.0
     for q in range(RESEARCH_LINES - h, RESEARCH_LINES + h + 1):
         if ws.nvalid[q]:
             e, _ = _prepare(ws.npre[q], s, w, ws.a2[q])
             ea += e
     if ea <= 0.0:
-        return False, 0.0, 0.0
+        return False, 0.0, cfg.min_rho
     buf = ws.buf
+    nl = hi - lo + 1
+    num, eb, sb2 = ws.rsum[0], ws.rsum[1], ws.rsum[2]
+    for k in range(nl):
+        num[k] = 0.0
+        eb[k] = 0.0
+        sb2[k] = 0.0
+    for q in range(RESEARCH_LINES - h, RESEARCH_LINES + h + 1):
+        if ws.nvalid[q]:
+            _add_scan_sums(ws.a2[q], ws.npost[q], s, w, lo, nl, ws.eb, num, eb, sb2)
     best = -2.0
     bi = lo
-    for lag in range(lo, hi + 1):
-        num = 0.0
-        sb2 = 0.0
-        eb = 0.0
-        for q in range(RESEARCH_LINES - h, RESEARCH_LINES + h + 1):
-            if ws.nvalid[q]:
-                num += _dot(ws.a2[q], ws.npost[q], s + lag, w)
-                t1, t2 = _window_sums(ws.npost[q], s + lag, w)
-                eb += t2 - t1 * t1 / w
-                sb2 += t2
-        r = num / math.sqrt(ea * eb) if eb > 1e-10 * sb2 and sb2 > 0.0 else 0.0
-        buf[lag - lo] = r
+    for k in range(nl):
+        r = num[k] / math.sqrt(ea * eb[k]) if eb[k] > 1e-10 * sb2[k] and sb2[k] > 0.0 else 0.0
+        buf[k] = r
         if r > best:
             best = r
-            bi = lag
+            bi = lo + k
     if bi == lo or bi == hi or best < cfg.min_rho:
-        return False, 0.0, 0.0
+        return False, 0.0, best
     half = SINC_HALF
     if cfg.estimator == SINC and bi - half >= lo and bi + half <= hi:
         for q in range(2 * half + 1):
@@ -836,12 +863,12 @@ def _research_one(cfg, ws, table, j, c, h, m):
         frac, peak = 0.0, best
     new = bi + frac
     if peak < cfg.min_rho or abs(new - c) > cfg.jump:
-        return False, 0.0, 0.0
+        return False, 0.0, best
     for lag in range(lo + 1, hi):
         r = buf[lag - lo]
         if (abs(lag - new) > cfg.jump and r > peak - 0.5 * RIVAL
                 and r >= buf[lag - lo - 1] and r >= buf[lag - lo + 1]):
-            return False, 0.0, 0.0
+            return False, 0.0, best
     return True, new, peak
 
 
@@ -884,6 +911,11 @@ def _research(cfg, ws, table):
                     bad[j] = False
                     changed = True
                     break
+                if h > 0 and peak < cfg.min_rho - RESEARCH_HOPELESS:
+                    # summed over lines the correlation is an average; more lines or
+                    # samples do not raise it by this much: a region of noise, not a
+                    # weak window (one line alone says too little to tell)
+                    break
         if not changed:
             break
     any_bad = False
@@ -893,8 +925,9 @@ def _research(cfg, ws, table):
 
 
 # Companding (:func:`_companded_pass`): a line and frame whose share of flagged windows
-# is still above COMPAND_TRIGGER after the re-search (or whose strain is COMPAND_STRAIN) is tracked again with its post-frame
-# line stretched by each axial strain of the grid +-COMPAND_STEP .. +-COMPAND_MAX, and
+# is still above COMPAND_TRIGGER after the re-search (or whose strain is COMPAND_STRAIN) is
+# tracked again with its post-frame line stretched by axial strains of the grid
+# +-COMPAND_STEP .. +-COMPAND_MAX (COMPAND_COARSE first, then steps about the best), and
 # the strain that flags fewest windows is kept if its first pass alone flags at most
 # COMPAND_GAIN of what stays flagged without a stretch (the strain explains the failure;
 # a decorrelated patch, which no stretch repairs, keeps the unstretched estimates).
@@ -905,6 +938,14 @@ COMPAND_GAIN = 0.5
 #: ... or whose unflagged estimates show an axial strain of at least this (the uncompanded
 #: search may then flag little yet let false peaks through).
 COMPAND_STRAIN = 0.015
+#: Frames of a line not tried again after a try that no stretch helped.
+COMPAND_WAIT = 16
+#: The strains tried first (each sign), and what the best of them must leave flagged (a
+#: share of the unstretched line's) for the grid's steps about it to be tried, up to
+#: COMPAND_REFINE steps either side.
+COMPAND_COARSE = (0.02, 0.05)
+COMPAND_COARSE_GAIN = 0.75
+COMPAND_REFINE = 2
 
 
 @nb.njit(cache=True, fastmath=FASTMATH)
@@ -991,18 +1032,32 @@ def _companded_pass(cfg, ws, pline, line, table, total_row, prior_row, base, n_l
     line: a window centred at ``zc`` found ``d`` further in the stretched line moved
     ``d + eps (zc + d)``. Returns whether it was kept (ws then holds its estimates and
     flags; otherwise ws is left for the caller to redo)."""
-    n_steps = int(round(COMPAND_MAX / COMPAND_STEP))
     best_eps = 0.0
     best = n_left + 1 if strained else int(COMPAND_GAIN * n_left) + 1
-    for q in range(1, n_steps + 1):
+    # coarse strains first; the grid's steps about the best of them only where it helps
+    # (a region of noise, which no stretch repairs, then costs four passes, not the grid)
+    coarse_eps = 0.0
+    coarse = n_left + 1
+    for mag in COMPAND_COARSE:
         for sign in (-1.0, 1.0):
-            eps = sign * q * COMPAND_STEP
+            eps = sign * mag
             _compand(line, eps, ws.cline, table)
             n_bad = _line_pass(cfg, ws, pline, ws.cline, table, total_row, prior_row, base,
                                eps)
-            if n_bad < best:
-                best = n_bad
-                best_eps = eps
+            if n_bad < coarse:
+                coarse, coarse_eps = n_bad, eps
+    if coarse_eps == 0.0 or (not strained and coarse > COMPAND_COARSE_GAIN * n_left):
+        return False
+    if coarse < best:
+        best, best_eps = coarse, coarse_eps
+    for q in range(-COMPAND_REFINE, COMPAND_REFINE + 1):
+        eps = round((coarse_eps + q * COMPAND_STEP) / COMPAND_STEP) * COMPAND_STEP
+        if q == 0 or eps == 0.0 or abs(eps) > COMPAND_MAX + 1e-12:
+            continue
+        _compand(line, eps, ws.cline, table)
+        n_bad = _line_pass(cfg, ws, pline, ws.cline, table, total_row, prior_row, base, eps)
+        if n_bad < best:
+            best, best_eps = n_bad, eps
     if best_eps == 0.0:
         return False
     _compand(line, best_eps, ws.cline, table)
@@ -1056,7 +1111,7 @@ def _store(cfg, ws, total, prior, disp_out, rho_out, outlier_out, replaced_out, 
 # before); every division here is guarded or by a non-zero count.
 @nb.njit(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy")
 def track_lines(cfg, prev, block, block16, ref, base, total, prior, table, disp_out,
-                rho_out, outlier_out, replaced_out, counts, next_line):
+                rho_out, outlier_out, replaced_out, counts, wait, next_line):
     """Track lines through a block of frames, taking the next untracked line from the
     shared counter ``next_line`` (int64[1], atomically incremented) until none is left;
     run by each of the threads of :func:`track_block`.
@@ -1077,7 +1132,8 @@ def track_lines(cfg, prev, block, block16, ref, base, total, prior, table, disp_
     table : the sinc table (:func:`sinc_table`).
     Outputs (frames, lines, windows): disp_out (total x axial step, float32 metres),
     rho_out (peak NCC), outlier_out, replaced_out (bool); counts (lines, 6) int64
-    accumulates COUNTS.
+    accumulates COUNTS; wait (lines,) int64, frames before each line's next companding
+    try (updated).
     """
     # every array borrowed (the caller holds them): views without reference counting
     prev, block, block16, ref = (_borrowed(prev), _borrowed(block), _borrowed(block16),
@@ -1086,7 +1142,7 @@ def track_lines(cfg, prev, block, block16, ref, base, total, prior, table, disp_
         _borrowed(table)
     disp_out, rho_out = _borrowed(disp_out), _borrowed(rho_out)
     outlier_out, replaced_out = _borrowed(outlier_out), _borrowed(replaced_out)
-    counts, next_line = _borrowed(counts), _borrowed(next_line)
+    counts, next_line, wait = _borrowed(counts), _borrowed(next_line), _borrowed(wait)
     use16 = block16.shape[0] > 0
     n_frames = block16.shape[0] if use16 else block.shape[0]
     n_lines, n = prev.shape
@@ -1146,7 +1202,9 @@ def track_lines(cfg, prev, block, block16, ref, base, total, prior, table, disp_
                 for j in range(n_win):
                     n_left += ws.bad[j]
                 strained = abs(_line_strain(ws)) >= COMPAND_STRAIN
-                if strained or n_left > COMPAND_TRIGGER * n_win:
+                if (strained or n_left > COMPAND_TRIGGER * n_win) and wait[li] > 0:
+                    wait[li] -= 1
+                elif strained or n_left > COMPAND_TRIGGER * n_win:
                     if _companded_pass(cfg, ws, pline, line, table, total[li], prior[li],
                                        base, n_left, strained):
                         still = False
@@ -1154,7 +1212,10 @@ def track_lines(cfg, prev, block, block16, ref, base, total, prior, table, disp_
                             still = still or ws.bad[j]
                     else:
                         # the unstretched line's estimates again (the strains tried
-                        # overwrote them)
+                        # overwrote them); no stretch helped: the line's next
+                        # COMPAND_WAIT frames are not tried (a region of noise, which
+                        # no stretch repairs, would cost every frame the whole grid)
+                        wait[li] = COMPAND_WAIT
                         _line_pass(cfg, ws, pline, line, table, total[li], prior[li],
                                    base, 0.0)
                         _load_neighbours(cfg, ws, prev, block, block16, ref, k, li)
@@ -1183,7 +1244,7 @@ def _pool(n_workers: int) -> concurrent.futures.ThreadPoolExecutor:
 
 def track_block(settings: TrackSettings, n_threads: int, *, prev, block, block16, ref,
                 base, total, prior, table, disp_out, rho_out, outlier_out, replaced_out,
-                counts) -> None:
+                counts, wait) -> None:
     """Track every window of every line through a block of frames (the arguments of
     :func:`track_lines`) on ``n_threads`` threads (at most one per line).
 
@@ -1197,7 +1258,7 @@ def track_block(settings: TrackSettings, n_threads: int, *, prev, block, block16
     arrays = dict(prev=prev, block=block, block16=block16, ref=ref, base=base, total=total,
                   prior=prior, table=table, disp_out=disp_out, rho_out=rho_out,
                   outlier_out=outlier_out, replaced_out=replaced_out, counts=counts,
-                  next_line=np.zeros(1, np.int64))
+                  wait=wait, next_line=np.zeros(1, np.int64))
     others = []
     if n_workers > 1:
         pool = _pool(n_workers - 1)
@@ -1222,4 +1283,4 @@ def warm_up() -> None:
                 ref=pre, base=np.zeros(1, np.int64), total=np.zeros((1, 1)),
                 prior=np.zeros((1, 1)), table=sinc_table(), disp_out=f32,
                 rho_out=f32.copy(), outlier_out=b, replaced_out=b.copy(),
-                counts=np.zeros((1, len(COUNTS)), np.int64))
+                counts=np.zeros((1, len(COUNTS)), np.int64), wait=np.zeros(1, np.int64))

@@ -41,6 +41,7 @@ class FrameTracker:
         self.prior = np.zeros(shape)          # last estimate: centre of the next search
         self._settings = self.grid.kernel_settings(params)
         self._counts = np.zeros((n_lines, len(K.COUNTS)), np.int64)
+        self._wait = np.zeros(n_lines, np.int64)   # frames before a line's next companding try
         self.prev = None
         self.ref = None
 
@@ -80,7 +81,7 @@ class FrameTracker:
                       block=block, block16=block16, ref=self.ref, base=self.grid.starts,
                       total=self.total, prior=self.prior, table=_TABLE, disp_out=disp_out,
                       rho_out=rho_out, outlier_out=outlier_out, replaced_out=replaced_out,
-                      counts=self._counts)
+                      counts=self._counts, wait=self._wait)
         last = block16[-1] if len(block16) else block[-1]
         self.prev = np.array(last, np.float32)
 
