@@ -94,7 +94,7 @@ def test_track_command_options_and_usage_errors(tmp_path, rf_file, capsys):
     assert main(["track", str(rf_file), "--out", str(tmp_path / "x.h5"), "--search-mm",
                  "0"]) == 2
     assert main(["track", str(rf_file), "--out", str(tmp_path / "x.h5"), "--window-mm",
-                 "100"]) == 2
+                 "40"]) == 2
     assert "longer than the line" in capsys.readouterr().err
     assert not (tmp_path / "x.h5").exists()
     assert main(["track", str(tmp_path / "missing.h5"), "--out", str(out)]) == 1

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vibroelasto._util.limits import check_ceiling
 from vibroelasto._util.validate import check_nonnegative, check_positive
 from vibroelasto.errors import ConfigError
 
@@ -26,6 +27,8 @@ class Excitation:
 def _time(duration_s, dt_s):
     check_positive("duration_s", duration_s)
     check_positive("dt_s", dt_s)
+    check_ceiling("duration_s / dt_s (steps)", duration_s / dt_s, "controlsim_steps",
+                  fix="a shorter run or a longer dt_s")
     n = int(round(duration_s / dt_s))
     if n < 2:
         raise ConfigError(f"duration_s={duration_s} with dt_s={dt_s} gives fewer than 2 samples")
@@ -33,6 +36,12 @@ def _time(duration_s, dt_s):
 
 
 def _sine(t, f, a, dt):
+    for name, v in (("amplitude_n", a), ("frequency_hz", f)):
+        if not np.all(np.isfinite(v)):
+            raise ConfigError(f"{name}={float(np.ravel(v)[~np.isfinite(np.ravel(v))][0])!r} "
+                              "must be finite")
+    check_ceiling("frequency_hz", float(np.max(np.abs(f))), "controlsim_frequency_hz",
+                  fix="a frequency in Hz")
     phase = 2 * np.pi * np.concatenate([[0.0], np.cumsum(f[:-1]) * dt])
     return Excitation(time_s=t, force_n=a * np.sin(phase), frequency_hz=f, amplitude_n=a, dt_s=dt)
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vibroelasto._util.limits import check_ceiling
 from vibroelasto.errors import ConfigError
 
 from .models import dr_characteristic, pi_characteristic, polynomials
@@ -114,8 +115,12 @@ def operational_range(params: SystemParams, controller: str, *, absorber_only: b
     if not (math.isfinite(from_hz) and math.isfinite(to_hz) and 0 < from_hz < to_hz):
         raise ConfigError(f"the scan from_hz={from_hz} to to_hz={to_hz} must satisfy "
                           "0 < from_hz < to_hz")
-    if not grid_hz > 0:
+    if not (math.isfinite(grid_hz) and grid_hz > 0):
         raise ConfigError(f"{grid_hz=} must be > 0")
+    check_ceiling("to_hz", to_hz, "controlsim_frequency_hz", fix="a frequency in Hz")
+    check_ceiling("(to_hz - from_hz) / grid_hz (scan points)", (to_hz - from_hz) / grid_hz,
+                  "controlsim_grid_points", fix="a coarser --grid-hz or a narrower scan")
+    check_ceiling("branch", branch, "controlsim_branch")
     n = max(2, int(math.ceil((to_hz - from_hz) / grid_hz)) + 1)
     fs = np.linspace(from_hz, to_hz, n)
     ok = np.array([_stable(params, controller, f, absorber_only, branch, pi_method) for f in fs])

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
+from vibroelasto._util.limits import check_ceiling
 from vibroelasto.errors import ConfigError
 
 from .models import Polynomials, polynomials
@@ -52,6 +53,8 @@ def _freqs(frequency_hz, name="frequency_hz") -> np.ndarray:
     if not np.all(np.isfinite(f)) or np.any(f <= 0):
         bad = float(f[~(np.isfinite(f) & (f > 0))].ravel()[0])
         raise ConfigError(f"{name}={bad!r} must be a finite frequency > 0 Hz")
+    if f.size:
+        check_ceiling(name, float(f.max()), "controlsim_frequency_hz", fix="a frequency in Hz")
     return f
 
 
@@ -105,6 +108,7 @@ def tune_dr(params: SystemParams, frequency_hz, *, branch: int = 1) -> DRTuning:
     """
     if int(branch) != branch or branch < 1:
         raise ConfigError(f"{branch=} must be an integer >= 1")
+    check_ceiling("branch", branch, "controlsim_branch")
     f = _freqs(frequency_hz)
     polys = polynomials(params)
     w = 2 * np.pi * f

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vibroelasto._util.limits import check_ceiling
 from vibroelasto._util.validate import check_nonnegative, check_option, check_positive
 
 EXCITATION_KINDS = ("noise", "sweep", "tone", "multitone", "array")
@@ -49,6 +50,8 @@ class Excitation:
     def __post_init__(self):
         check_option("excitation kind", self.kind, EXCITATION_KINDS)
         check_nonnegative("amplitude_n", self.amplitude_n)
+        check_ceiling("amplitude_n", self.amplitude_n, "exciter_force_n",
+                      fix="the exciter's force in newtons")
         check_nonnegative("ramp_s", self.ramp_s)
         if self.kind == "noise":
             check_positive("band_high_hz", self.band_high_hz)

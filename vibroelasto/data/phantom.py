@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from vibroelasto._util.limits import check_ceiling
 from vibroelasto._util.validate import check_positive
 
 #: Relaxation time eta / E used when a region gives no viscosity: 2 ms, so that
@@ -129,6 +130,8 @@ class Phantom:
 
     def __post_init__(self):
         check_positive("phantom depth_m", self.depth_m)
+        check_ceiling("phantom depth_m", self.depth_m, "phantom_depth_m",
+                      fix="a depth in metres")
         _check_region(self, "phantom")
         object.__setattr__(self, "layers", tuple(self.layers))
         object.__setattr__(self, "inclusions", tuple(self.inclusions))

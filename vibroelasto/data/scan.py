@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vibroelasto._util.limits import check_ceiling, limit
 from vibroelasto._util.validate import check_nonnegative, check_option, check_positive
 from vibroelasto.data.chain import ChainStepper
 from vibroelasto.data.excitation import Excitation, ForceSignal, make_force
@@ -116,11 +117,25 @@ class ScanConfig:
             raise ConfigError(f"n_lines={self.n_lines} must be >= 1")
         if int(self.n_elements) < 1:
             raise ConfigError(f"n_elements={self.n_elements} must be >= 1")
+        check_ceiling("frame_rate_hz", self.frame_rate_hz, "controlsim_frequency_hz",
+                      fix="frames per second")
+        check_ceiling("duration_s * frame_rate_hz (frames)", self.duration_s
+                      * self.frame_rate_hz, "scan_frames", fix="a shorter scan")
         if self.n_frames < 2:
             raise ConfigError(f"duration_s * frame_rate_hz = {self.n_frames} frames; need >= 2")
+        check_ceiling("n_lines", self.n_lines, "scan_lines")
+        check_ceiling("n_elements", self.n_elements, "chain_elements")
         check_positive("column_area_m2", self.column_area_m2)
         check_positive("force_area_m2", self.force_area_m2)
         check_positive("max_step_s", self.max_step_s)
+        check_ceiling("force steps (n_frames * steps_per_frame)",
+                      self.n_frames * self.steps_per_frame, "force_steps",
+                      fix="a shorter scan or a longer max_step_s")
+        n_samples = self.rf.n_samples(self.image_depth_m)
+        itemsize = 2 if self.rf.dtype == "int16" else 4
+        check_ceiling("RF bytes (frames x lines x samples)",
+                      self.n_frames * self.n_lines * n_samples * itemsize, "output_bytes",
+                      fix="fewer frames, lines or samples")
         if self.absorber_tune_hz is not None:
             check_positive("absorber_tune_hz", self.absorber_tune_hz)
         if int(self.chunk_frames) < 1:
@@ -184,6 +199,19 @@ class ScanMotion:
     total_force_n: np.ndarray
     chains: ChainParameters
     probe_acceleration_m_s2: np.ndarray | None = None
+
+
+def check_motion(what: str, displacement_m, config: ScanConfig) -> None:
+    """Refuse a motion beyond the ``motion_m`` ceiling (before any RF is rendered from
+    it): the chain, the probe model and the RF renderer assume small motion, and a motion
+    of metres (an exciter force of kilonewtons) is no scan."""
+    peak = float(np.max(np.abs(displacement_m))) if np.size(displacement_m) else 0.0
+    if not np.isfinite(peak) or peak > limit("motion_m"):
+        raise ConfigError(f"{what} moves {peak * 1e3:.4g} mm with the exciter's force of "
+                          f"{config.excitation.amplitude_n:g} N, beyond the "
+                          f"{limit('motion_m') * 1e3:g} mm the models are for (small "
+                          "motion); lower the force (--force) (set VIBROELASTO_LIMIT_MOTION_M "
+                          "to raise the ceiling)")
 
 
 def _seeds(seed: int):
@@ -310,6 +338,7 @@ class _Simulation:
             self.probe_acceleration_frames = None
         else:
             probe, absorber = probe_motion_for(c, self.force)
+            check_motion("the probe", probe, c)
             self.probe_frames = probe[::q].copy()
             self.absorber_frames = absorber[::q].copy()
             self.probe_acceleration_frames = probe_acceleration_at_frames(probe, c.dt_s, q)
@@ -331,7 +360,9 @@ class _Simulation:
         per = max(1, c.chunk_frames * q // self.stepper.block) * self.stepper.block // q
         for first in range(0, c.n_frames, per):
             stop = min(first + per, c.n_frames)
-            yield first, self.stepper.advance(self.column_force_n[first * q:stop * q])
+            disp = self.stepper.advance(self.column_force_n[first * q:stop * q])
+            check_motion("the tissue", disp, c)
+            yield first, disp
 
 
 def simulate_motion(config: ScanConfig) -> ScanMotion:

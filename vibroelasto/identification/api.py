@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from vibroelasto._util.limits import check_ceiling
 from vibroelasto._util.validate import (check_all_finite, check_integer, check_option,
                                         check_positive, check_range)
 from vibroelasto.errors import ConfigError, InputError, SchemaError
@@ -171,15 +172,21 @@ class IdentificationParams:
         check_option("mass_model", self.mass_model, MASS_MODELS)
         check_integer("reference_node", self.reference_node)
         check_integer("max_iter", self.max_iter, minimum=1)
+        check_ceiling("max_iter", self.max_iter, "identify_iterations")
         check_integer("iv_far_nodes", self.iv_far_nodes, minimum=1)
         check_range("iv_lag_s", self.iv_lag_s, 0.0, 1.0)
         check_range("min_coherence", self.min_coherence, 0.0, 1.0)
         if self.tol is not None:
-            check_positive("tol", self.tol)
+            check_range("tol", self.tol, 1e-14, 1.0, fix="a relative tolerance (below 1e-14 "
+                        "no double-precision fit can meet it)")
         for name in ("max_band_hz", "segment_s", "highpass_hz", "msd_element_m"):
             check_positive(name, getattr(self, name))
+        # the filters' lengths grow as 1 / frequency: below these a filter is longer than
+        # any scan (and its allocation unbounded); vibro-elastography's band is 5-25 Hz
+        check_range("highpass_hz", self.highpass_hz, 0.1, 1e4, unit="Hz")
         if self.cutoff_hz is not None:
-            check_positive("cutoff_hz", self.cutoff_hz)
+            check_range("cutoff_hz", self.cutoff_hz, 1.0, 1e5, unit="Hz",
+                        fix="the derivative's low-pass corner, above the tissue's band")
         if self.derivative == "bandpass" and self.cutoff_hz is not None and \
                 self.highpass_hz >= self.cutoff_hz:
             raise ConfigError(f"highpass_hz={self.highpass_hz:g} must be below "

@@ -5,6 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vibroelasto._util.limits import check_ceiling
 from vibroelasto._util.validate import check_integer, check_option, check_positive, check_range
 from vibroelasto.errors import ConfigError
 from vibroelasto.tracking._kernels import ESTIMATORS, SINC_HALF, TrackSettings
@@ -84,6 +85,8 @@ class TrackingParams:
             check_positive(name, getattr(self, name), fix="a length in metres"
                            + (" (a zero search range cannot follow any motion)"
                               if "search" in name or name == "guided_m" else ""))
+            check_ceiling(name, getattr(self, name), "track_length_m",
+                          fix="a length in metres")
         check_range("overlap", self.overlap, 0.0, 1.0, hi_open=True)
         if self.max_search_m < self.search_m:
             raise ConfigError(f"max_search_m={self.max_search_m!r} must be >= "
@@ -100,6 +103,7 @@ class TrackingParams:
         check_option("subsample", self.subsample, ESTIMATORS)
         check_option("mode", self.mode, MODES)
         check_integer("chunk_frames", self.chunk_frames, minimum=1)
+        check_ceiling("chunk_frames", self.chunk_frames, "track_chunk_frames")
 
     def attrs(self) -> dict:
         """The parameters as HDF5 attributes (``tracking_<name>``)."""

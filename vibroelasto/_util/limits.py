@@ -1,0 +1,67 @@
+"""Ceilings on the sizes and magnitudes a parameter sets, checked before anything is
+allocated or computed (docs/FORMATS.md, "Ceilings").
+
+Each ceiling is far beyond any realistic value (so that no real scan meets one) and below
+what would exhaust a workstation's memory, disk or patience. A value above one is a
+configuration error (exit 2) naming the ceiling and how to raise it: the environment
+variable ``VIBROELASTO_LIMIT_<NAME>`` (``NAME`` upper case) sets a different ceiling for
+the process, for a user who really means it.
+"""
+from __future__ import annotations
+
+import math
+import os
+
+from vibroelasto.errors import ConfigError
+
+#: name -> (ceiling, what it bounds and why it is enough)
+LIMITS = {
+    "track_length_m": (0.05, "a tracking window, search range or jump (5 cm: deeper than "
+                             "most images)"),
+    "track_chunk_frames": (1024, "frames per tracking block (memory grows with it)"),
+    "exciter_force_n": (100.0, "the exciter's force amplitude (hand-held exciters give "
+                               "0.1-10 N)"),
+    "motion_m": (0.02, "the simulated probe and tissue motion (20 mm, a hand's reach; the "
+                       "models are for small motion: elastography moves tissue by "
+                       "micrometres to a millimetre)"),
+    "scan_frames": (200_000, "frames of a simulated scan"),
+    "force_steps": (20_000_000, "steps of a simulation's force (160 MB per record)"),
+    "scan_lines": (1024, "A-lines of a simulated scan"),
+    "phantom_depth_m": (0.25, "a phantom's depth"),
+    "chain_elements": (2000, "elements of a chain per line"),
+    "output_bytes": (64 * 2 ** 30, "the RF a simulation writes (64 GiB)"),
+    "controlsim_steps": (5_000_000, "time steps of a controlsim run (about 300 MB of records)"),
+    "controlsim_frequency_hz": (1e4, "a controlsim frequency: tuning, scan or chart edge "
+                                     "(10 kHz; the absorber works at 1-100 Hz)"),
+    "controlsim_branch": (50, "the delayed resonator's delay branch"),
+    "controlsim_grid_points": (10_000, "points of a frequency scan (about 1 ms each)"),
+    "identify_iterations": (10_000, "iterations of an iterative fit"),
+}
+
+
+def limit(name: str) -> float:
+    """The ceiling ``name`` (LIMITS), or the value of ``VIBROELASTO_LIMIT_<NAME>``."""
+    ceiling, _ = LIMITS[name]
+    env = os.environ.get(f"VIBROELASTO_LIMIT_{name.upper()}")
+    if env is None:
+        return ceiling
+    try:
+        v = float(env)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v > 0):
+        raise ConfigError(f"VIBROELASTO_LIMIT_{name.upper()}={env[:40]!r} must be a positive "
+                          "number")
+    return v
+
+
+def check_ceiling(what: str, value, name: str, *, fix: str | None = None) -> None:
+    """Raise a ConfigError if ``value`` (a finite number, already checked) exceeds the
+    ceiling ``name``."""
+    ceiling = limit(name)
+    if abs(float(value)) > ceiling:
+        _, why = LIMITS[name]
+        raise ConfigError(
+            f"{what}={float(value):.6g} exceeds the ceiling {ceiling:.6g} on {why}"
+            + (f"; {fix}" if fix else "")
+            + f" (set VIBROELASTO_LIMIT_{name.upper()} to raise the ceiling)")
