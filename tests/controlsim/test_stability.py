@@ -111,3 +111,36 @@ def test_dr_dominant_root_at_8_hz():
     assert d.confirmed
     assert d.root.real == pytest.approx(-14.84, abs=0.01)
     assert d.settling_time_s == pytest.approx(4 / 14.84, rel=1e-3)
+
+
+def test_a_wideband_accelerometer_lowpass_is_counted_without_an_axis_of_millions():
+    # issue 15: with an ideal force actuator and a 10 kHz accelerometer low-pass, the
+    # delayed term of the DR's characteristic quasi-polynomial stays comparable to the rest
+    # far up the axis; sampling it at 0.3 / tau all the way took over 3 GB. Counted now
+    # region by region (the delay's phase sampled only where |z| is near 1), checked
+    # against the rightmost roots found independently by Newton's method (quasi_roots):
+    # tuned to 10 Hz no root right of the line; tuned to 0.5 Hz (gain 64 kg, delay 1 s)
+    # |D1 / D0| > 1 over decades: roots right of the line, too many to count (inf)
+    import tracemalloc
+
+    import numpy as np
+
+    from vibroelasto.controlsim import rhp_count
+    from vibroelasto.controlsim.models import dr_characteristic, polynomials
+    from vibroelasto.controlsim.paramfile import parameters_from_dict
+    from vibroelasto.controlsim.roots import quasi_roots
+    from vibroelasto.controlsim.stability import _dr_gain_delay
+
+    p = parameters_from_dict({"filters": {"lowpass_hz": 10000.0, "highpass_hz": 0.5}})
+    polys = polynomials(p)
+    tracemalloc.start()
+    counts = {f: rhp_count(p, "dr", f) for f in (10.0, 0.5)}
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert counts == {10.0: 0.0, 0.5: np.inf}
+    assert peak < 200e6
+    for f, stable in ((10.0, True), (0.5, False)):
+        g, tau = (float(v[0]) for v in _dr_gain_delay(polys, np.array([2 * np.pi * f]), 1))
+        d0, d1 = dr_characteristic(polys, g, combined=True)
+        r = quasi_roots(d0, d1, tau, re_min=-50.0, im_max=2000.0)
+        assert (r.real.max() < 0) == stable, (f, r.real.max())
