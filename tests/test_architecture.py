@@ -39,7 +39,7 @@ ALLOWED["vibroelasto.__main__"] = {"vibroelasto.cli"}
 ALLOWED["vibroelasto"] = {"vibroelasto._util"}
 
 #: Distribution name -> the module it provides, for the runtime dependencies.
-IMPORT_NAMES = {"opencv-python-headless": "cv2", "pillow": "PIL"}
+IMPORT_NAMES = {"opencv-python-headless": "cv2", "pillow": "PIL", "scikit-fem": "skfem"}
 #: Modules a declared dependency installs with it: numba's own compiler, llvmlite, which
 #: the kernels' intrinsics use directly.
 PROVIDED_BY = {"llvmlite": "numba"}

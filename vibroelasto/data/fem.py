@@ -1,0 +1,564 @@
+"""The 2-D continuum of a phantom: plane-strain Kelvin-Voigt finite elements.
+
+The tissue below the probe is a plane-strain medium of depth ``phantom.depth_m`` (depth
+``z``, + away from the probe) and lateral width ``aperture_m + 2 margin_m`` (lateral ``x``,
+0 under the middle of the probe), with the phantom's Young's modulus ``E``, viscosity
+``eta`` and density ``rho`` in every point (:meth:`Phantom.properties`). It solves, for the
+displacement ``u = (u_x, u_z)``::
+
+    rho u'' = div sigma,
+    sigma = 2 G eps(u) + lambda tr(eps(u)) I + 2 G_v eps(u') + lambda_v tr(eps(u')) I
+
+with ``G = E / (2 (1 + nu))`` and ``lambda = E nu / ((1 + nu)(1 - 2 nu))`` (``G`` tends to
+``E / 3`` as ``nu`` tends to 1/2: within 0.34 % at the default ``nu = 0.495``), and the
+viscous ``G_v``, ``lambda_v`` the same expressions in ``eta``: the chain's element damping
+is ``A / integral(dz / eta)`` where its stiffness is ``A / integral(dz / E)``, so ``eta``
+plays for the velocity the role ``E`` plays for the displacement, and gets the same
+factors (``G_v = eta / (2 (1 + nu))``, about ``eta / 3``).
+
+Weak form, for every test function ``v`` vanishing where ``u`` is prescribed::
+
+    int rho u''.v + int 2 G_v eps(u'):eps(v) + int 2 G eps(u):eps(v)
+        - int (p + p_v) div v = int_top p_probe(t) v_z,
+    int (p / lambda + div u) q = 0,   int (p_v / lambda_v + div u') q = 0   for every q
+
+Elements: continuous quadratic displacement and an element-wise constant pressure (P2-P0,
+inf-sup stable, so it does not lock as ``nu -> 1/2``). The pressure is discontinuous, so it
+is eliminated element by element: the volumetric stiffness is
+``B^T diag(1 / int_e (1/lambda)) B`` with ``B[e, j] = int_e div(phi_j)``, i.e.
+``lambda`` times the product of the element means of ``div u`` and ``div v`` (a B-bar
+method), and a plain symmetric positive definite displacement system remains. Material
+values are taken at the quadrature points (6 per triangle), so an inclusion's edge that
+cuts an element is sampled inside it rather than by the element's centroid.
+
+Boundaries: the bottom (``z = depth``) is fixed (``u = 0``; ``slip``: ``u_z = 0`` only, for
+verification); the top is traction-free except under the probe face
+(``|x| <= aperture_m / 2``), where the exciter pushes with the normal pressure
+``p_probe(t) = F(t) / force_area_m2`` (+ deeper; the same spreading of the force as the
+chains' ``F column_area_m2 / force_area_m2`` on a column of area ``column_area_m2``); the
+sides are traction-free (``free``, default: the phantom ends there), ``roller``
+(``u_x = 0``: a wall the tissue slides along) or ``absorbing`` (Lysmer-Kuhlemeyer dashpots
+``sigma n = -rho c_p u'_n n - rho c_s u'_t t``, which absorb waves hitting the side at
+normal incidence: an unbounded medium).
+
+Time: the average-acceleration Newmark scheme (the trapezoidal rule on ``(u, v)``), exact
+for a force held over the step::
+
+    (M + dt/2 C + dt^2/4 K) du = dt M v - dt^2/2 K u + dt^2/2 f[k] L
+    u <- u + du,   v <- 2 du / dt - v
+
+It is unconditionally stable and of second order (relative phase error
+``(omega dt)^2 / 12``: 0.8 % at ``max_frequency_hz`` with the step limit
+``dt <= 1 / (20 max_frequency_hz)``, 0.2 % at 25 Hz with 1 ms), and the matrix is
+factorised once. A frequency-domain synthesis would be exact in time but needs one
+complex factorisation per frequency bin of the whole record (5000 for 10 s at 1 ms, each
+slower than the whole Newmark run on the default mesh; see docs/simulation.md) and
+cannot stream the record in stretches as :class:`ChainStepper` does.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from vibroelasto._util.validate import (check_integer, check_nonnegative, check_option,
+                                        check_positive, check_range)
+from vibroelasto.data.phantom import Phantom
+from vibroelasto.errors import ConfigError
+
+SIDE_CHOICES = ("free", "roller", "absorbing")
+BOTTOM_CHOICES = ("fixed", "slip")
+#: Physical ranges the model accepts (soft tissue, gels and phantoms lie well inside):
+#: Young's modulus in Pa, viscosity in Pa s, density in kg/m^3.
+YOUNGS_MODULUS_RANGE_PA = (100.0, 10e6)
+VISCOSITY_RANGE_PA_S = (1e-3, 1e4)
+DENSITY_RANGE_KG_M3 = (500.0, 3000.0)
+#: Fewest elements per shear wavelength at ``max_frequency_hz`` that the mesh may have
+#: (P2: 16 nodes per wavelength, a phase error far below 1 %), and the default's.
+MIN_ELEMENTS_PER_WAVELENGTH = 8
+DEFAULT_ELEMENTS_PER_WAVELENGTH = 10
+#: Fewest force steps per period of ``max_frequency_hz`` (Newmark phase error <= 0.8 %).
+MIN_STEPS_PER_PERIOD = 20
+#: Quadrature order of the element integrals (6 points per triangle).
+QUADRATURE_ORDER = 4
+#: Default margin beyond each edge of the probe face, in phantom depths.
+MARGIN_DEPTHS = 8.0
+#: Grid points located at a time (bounds the memory of the point location).
+PROBE_CHUNK = 256
+#: Half-side of the refined square around an inclusion, in radii.
+INCLUSION_ZONE = 1.25
+#: Growth of the mesh spacing away from a refined zone, per unit of distance.
+GRADING = 0.25
+
+
+@dataclass(frozen=True)
+class FEMParams:
+    """How the continuum is meshed and bounded.
+
+    Parameters
+    ----------
+    element_size_m : float or None
+        Edge of the mesh's squares (each split into two triangles), in metres. Default: the
+        smallest of the shear wavelength at ``max_frequency_hz`` in the softest region over
+        ``DEFAULT_ELEMENTS_PER_WAVELENGTH`` (10), a twentieth of the depth and a quarter of
+        the aperture (finer around inclusions: ``elements_per_radius``). It is the spacing
+        in depth and under the probe face; beyond the face's edges the lateral spacing grows
+        by about 25 % per element up to the wavelength over 10 (where that is coarser). A
+        given size must keep at least 8 elements per shear wavelength.
+    margin_m : float or None
+        Tissue beyond each edge of the probe face, in metres. Default
+        ``max(aperture, 8 depth)``: a laterally unbounded tissue. Above the layer's cutoff
+        ``c_s / (4 depth)`` (14 Hz for 15 kPa over 4 cm) waves run along the layer and come
+        back from the sides; 8 depths of viscous tissue damp them so that the motion under
+        the probe is within 1 % of a wider domain's (2 depths: 16 %, 4 depths: 5 %, for a
+        5-25 Hz sweep; docs/simulation.md). Give the phantom's real extent for a finite
+        phantom.
+    sides : str
+        ``free`` (traction-free, default), ``roller`` (``u_x = 0``) or ``absorbing``
+        (Lysmer dashpots).
+    bottom : str
+        ``fixed`` (``u = 0``, default: bone or a rigid holder) or ``slip`` (``u_z = 0``, the
+        tissue slides on it; one point is pinned laterally when the sides are not
+        ``roller``).
+    poisson_ratio : float
+        In [0, 0.49999]. Default 0.495: soft tissue is nearly incompressible (0.499 and
+        more), and 0.495 already makes ``G`` within 0.34 % of ``E / 3`` while the slow
+        compressional wave (``c_p = 10 c_s``, a wavelength of metres at 25 Hz) stays
+        quasi-static, as in tissue. The P2-P0 elements do not lock at any value here.
+    max_frequency_hz : float
+        Highest frequency the motion must resolve, in Hz (default 50: twice the top of the
+        default sweep, above the 30 Hz noise band). It sets the default element size and
+        the checks of the mesh and of the step.
+    elements_per_radius : float
+        Inside the square of half-side 1.25 radii around each inclusion the mesh's spacing is
+        at most ``radius / elements_per_radius`` (default 6; at least 3): the inclusion's edge
+        cuts elements, whose material is sampled at their quadrature points, so the error
+        of the strain inside falls with this number (2 % at 6 for a 3:1 inclusion,
+        docs/simulation.md).
+    """
+    element_size_m: float | None = None
+    margin_m: float | None = None
+    sides: str = "free"
+    bottom: str = "fixed"
+    poisson_ratio: float = 0.495
+    max_frequency_hz: float = 50.0
+    elements_per_radius: float = 6.0
+
+    def __post_init__(self):
+        if self.element_size_m is not None:
+            check_positive("element_size_m", self.element_size_m)
+        if self.margin_m is not None:
+            check_nonnegative("margin_m", self.margin_m)
+        check_option("sides", self.sides, SIDE_CHOICES)
+        check_option("bottom", self.bottom, BOTTOM_CHOICES)
+        check_range("poisson_ratio", self.poisson_ratio, 0.0, 0.49999,
+                    fix="a nearly incompressible tissue is 0.49-0.4999")
+        check_positive("max_frequency_hz", self.max_frequency_hz)
+        check_range("elements_per_radius", self.elements_per_radius, 3.0, 50.0,
+                    fix="an inclusion's edge needs >= 3 elements per radius to be resolved")
+
+
+class GridDisplacement(NamedTuple):
+    """Displacement on the regular grid ``(depth, lateral)``, in metres.
+
+    ``uz_m`` + away from the probe (deeper), ``ux_m`` + towards larger lateral position;
+    each ``(..., n_depths, n_lateral)``, absolute (from the fixed bottom's frame).
+    """
+    uz_m: np.ndarray
+    ux_m: np.ndarray
+
+
+def _regions(phantom: Phantom):
+    """``(label, E, eta, rho)`` of every region that lies in the phantom."""
+    out = [("phantom", phantom.youngs_modulus_pa, phantom._eta(phantom),
+            phantom.density_kg_m3)]
+    for kind, regions in (("layer", phantom.layers), ("inclusion", phantom.inclusions)):
+        for i, r in enumerate(regions):
+            if kind == "layer" and r.top_m >= phantom.depth_m:
+                continue
+            rho = phantom.density_kg_m3 if r.density_kg_m3 is None else r.density_kg_m3
+            out.append((f"{kind} {i}", r.youngs_modulus_pa, phantom._eta(r), rho))
+    return out
+
+
+def _check_phantom(phantom: Phantom, half_width_m: float) -> None:
+    fix = {"E": "soft tissue is 1-100 kPa; the model takes Pa",
+           "eta": "tissue is about 0.1-100 Pa s",
+           "rho": "tissue is about 1000 kg/m^3"}
+    for label, e, eta, rho in _regions(phantom):
+        check_range(f"{label} youngs_modulus_pa", e, *YOUNGS_MODULUS_RANGE_PA, unit="Pa",
+                    fix=fix["E"])
+        check_range(f"{label} viscosity_pa_s", eta, *VISCOSITY_RANGE_PA_S, unit="Pa s",
+                    fix=fix["eta"])
+        check_range(f"{label} density_kg_m3", rho, *DENSITY_RANGE_KG_M3, unit="kg/m^3",
+                    fix=fix["rho"])
+    for i, c in enumerate(phantom.inclusions):
+        if c.depth_m - c.radius_m < 0 or c.depth_m + c.radius_m > phantom.depth_m \
+                or abs(c.lateral_m) + c.radius_m > half_width_m:
+            raise ConfigError(
+                f"inclusion {i} (depth_m={c.depth_m!r}, lateral_m={c.lateral_m!r}, "
+                f"radius_m={c.radius_m!r}) leaves the domain depth [0, {phantom.depth_m:g}] m "
+                f"x lateral [{-half_width_m:g}, {half_width_m:g}] m; it must lie inside: move "
+                "or shrink it, or widen the domain (FEMParams.margin_m)")
+
+
+def _shear_speed_m_s(e, rho, nu):
+    return np.sqrt(e / (2.0 * (1.0 + nu)) / rho)
+
+
+def _axis_nodes(breaks, h, zones=()):
+    """Mesh nodes along one axis, from ``min(breaks)`` to ``max(breaks)`` through every break.
+
+    The spacing is at most ``h``, and at most ``h_zone`` inside each zone
+    ``(lo, hi, h_zone)``, growing from there by ``GRADING`` of a zone's spacing per unit of
+    distance (about 25 % per element) so that no element is much longer than its neighbour.
+    Within each interval between breaks the nodes equidistribute ``integral(dy / s(y))``.
+    """
+    lo_all, hi_all = min(breaks), max(breaks)
+    b = np.unique(np.asarray(breaks, float))
+    b = b[np.concatenate([[True], np.diff(b) > 1e-9 * (hi_all - lo_all)])]
+
+    def spacing(y):
+        s = np.full(y.shape, float(h))
+        for zlo, zhi, hz in zones:
+            dist = np.maximum(0.0, np.maximum(zlo - y, y - zhi))
+            s = np.minimum(s, hz + GRADING * dist)
+        return s
+
+    parts = []
+    for lo, hi in zip(b[:-1], b[1:]):
+        y = np.linspace(lo, hi, 2001)
+        inv = 1.0 / spacing(y)
+        cum = np.concatenate([[0.0], np.cumsum((inv[1:] + inv[:-1]) / 2 * np.diff(y))])
+        n = max(1, int(np.ceil(cum[-1] - 1e-6)))
+        parts.append(np.interp(np.linspace(0.0, cum[-1], n + 1)[:-1], cum, y))
+    return np.concatenate(parts + [b[-1:]])
+
+
+def _nested_dissection(coords, lines, leaf=64):
+    """An elimination order of the degrees of freedom at ``coords`` ``(2, n)`` of a tensor
+    mesh whose vertex coordinates are ``lines = (x_values, z_values)``: the set is split
+    by the mesh line nearest its median across its longer side; that line's nodes
+    separate the two halves (no P2 element reaches across it) and are numbered after
+    both (geometric nested dissection; 2/3 of the fill of scipy's best ordering here)."""
+    out = []
+
+    def split(idx):
+        c = coords[:, idx]
+        for ax in np.argsort(np.ptp(c, axis=1))[::-1]:
+            lo, hi = c[ax].min(), c[ax].max()
+            cand = lines[ax][(lines[ax] > lo) & (lines[ax] < hi)]
+            if idx.size > leaf and cand.size:
+                line = cand[np.argmin(np.abs(cand - np.median(c[ax])))]
+                tol = 1e-9 * (hi - lo)
+                split(idx[c[ax] < line - tol])
+                split(idx[c[ax] > line + tol])
+                out.append(idx[np.abs(c[ax] - line) <= tol])
+                return
+        out.append(idx)
+
+    split(np.arange(coords.shape[1]))
+    return np.concatenate(out)
+
+
+def _factor(a):
+    """Sparse LU of ``a`` in the model's own (dissection) order; the threshold pivoting
+    keeps that order wherever the diagonal is not small (always, for the positive definite
+    Newmark and static matrices; nearly always for the harmonic one)."""
+    return spla.splu(a.tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.1,
+                     options=dict(SymmetricMode=True))
+
+
+class FEMModel:
+    """The mesh and matrices of a phantom's continuum (see the module docstring).
+
+    Parameters
+    ----------
+    phantom : Phantom
+    aperture_m : float
+        Width of the probe face, in metres (``n_lines * line_pitch_m``).
+    params : FEMParams
+
+    Attributes
+    ----------
+    mesh, basis : the scikit-fem mesh (coordinates ``(x, z)``) and P2 vector basis.
+    element_size_m, margin_m, width_m : float
+    free : (n_free,) indices of the unknown degrees of freedom (the others are 0).
+    mass, damping, stiffness : (n_free, n_free) CSR matrices, SI (per metre of elevation).
+    load : (n_free,) load vector of a unit pressure (1 Pa) on the probe face.
+    """
+
+    def __init__(self, phantom: Phantom, *, aperture_m: float, params: FEMParams = FEMParams()):
+        if not isinstance(phantom, Phantom):
+            raise TypeError(f"phantom must be a Phantom, not {type(phantom).__name__}")
+        if not isinstance(params, FEMParams):
+            raise TypeError(f"params must be FEMParams, not {type(params).__name__}")
+        self.phantom, self.params = phantom, params
+        self.aperture_m = a = check_positive("aperture_m", aperture_m,
+                                             fix="the probe face: n_lines * line_pitch_m")
+        depth = float(phantom.depth_m)
+        nu = params.poisson_ratio
+        self.margin_m = max(a, MARGIN_DEPTHS * depth) if params.margin_m is None \
+            else params.margin_m
+        self.width_m = a + 2.0 * self.margin_m
+        _check_phantom(phantom, self.width_m / 2)
+        regions = _regions(phantom)
+        c_min = min(float(_shear_speed_m_s(e, rho, nu)) for _, e, _, rho in regions)
+        wavelength = c_min / params.max_frequency_hz
+        if params.element_size_m is None:
+            h = min(wavelength / DEFAULT_ELEMENTS_PER_WAVELENGTH, depth / 20, a / 4)
+        else:
+            h = params.element_size_m
+            if h * MIN_ELEMENTS_PER_WAVELENGTH > wavelength * (1 + 1e-9):
+                raise ConfigError(
+                    f"element_size_m={h!r} gives {wavelength / h:.3g} elements per shear "
+                    f"wavelength ({wavelength:.4g} m: c_s = {c_min:.4g} m/s in the softest "
+                    f"region at max_frequency_hz={params.max_frequency_hz:g}); need >= "
+                    f"{MIN_ELEMENTS_PER_WAVELENGTH}: use element_size_m <= "
+                    f"{wavelength / MIN_ELEMENTS_PER_WAVELENGTH:.3g} or leave it to the default")
+        self.element_size_m = float(h)
+        self.far_element_size_m = max(float(h), wavelength / DEFAULT_ELEMENTS_PER_WAVELENGTH)
+        self.inclusion_element_size_m = tuple(min(h, c.radius_m / params.elements_per_radius)
+                                              for c in phantom.inclusions)
+        self._assemble(phantom, nu)
+
+    # -- assembly ------------------------------------------------------------------------
+    def _assemble(self, phantom, nu):
+        import skfem as fem             # here: half a second of import, for the continuum alone
+        from skfem.helpers import ddot, div, dot, sym_grad
+
+        depth, half, h = float(phantom.depth_m), self.width_m / 2, self.element_size_m
+        a2 = self.aperture_m / 2
+        xb = [-half, -a2, a2, half]
+        zb = [0.0, depth]
+        for lay in phantom.layers:       # layer faces on element edges
+            zb += [z for z in (lay.top_m, lay.bottom_m) if 0 < z < depth]
+        hi = self.inclusion_element_size_m
+        xz = [(-a2, a2, h)] + [(c.lateral_m - INCLUSION_ZONE * c.radius_m, c.lateral_m + INCLUSION_ZONE * c.radius_m,
+               hi[i]) for i, c in enumerate(phantom.inclusions)]
+        zz = [(c.depth_m - INCLUSION_ZONE * c.radius_m, c.depth_m + INCLUSION_ZONE * c.radius_m,
+               hi[i]) for i, c in enumerate(phantom.inclusions)]
+        mesh = fem.MeshTri.init_tensor(_axis_nodes(xb, self.far_element_size_m, xz), _axis_nodes(zb, h, zz))
+        basis = fem.Basis(mesh, fem.ElementVector(fem.ElementTriP2()), intorder=QUADRATURE_ORDER)
+        basis0 = basis.with_element(fem.ElementTriP0())
+        self.mesh, self.basis = mesh, basis
+
+        xq = np.asarray(basis.global_coordinates())                # (2, n_elements, n_points)
+        e, eta, rho = phantom.properties(xq[1], xq[0])
+        g, g_v = e / (2 * (1 + nu)), eta / (2 * (1 + nu))        # G = E / (2 (1 + nu))
+        lam_over_e = nu / ((1 + nu) * (1 - 2 * nu))               # lambda = E nu / (...)
+
+        @fem.BilinearForm
+        def shear(u, v, w):                                       # 2 G eps(u):eps(v)
+            return 2.0 * w.g * ddot(sym_grad(u), sym_grad(v))
+
+        @fem.BilinearForm
+        def inertia(u, v, w):                                     # rho u.v
+            return w.rho * dot(u, v)
+
+        @fem.BilinearForm
+        def pressure_div(p, v, w):                                # p div v
+            return p * div(v)
+
+        @fem.BilinearForm
+        def compliance(p, q, w):                                  # p q / lambda
+            return p * q * w.inv
+
+        k = fem.asm(shear, basis, g=g)
+        c = fem.asm(shear, basis, g=g_v)
+        m = fem.asm(inertia, basis, rho=rho)
+        if lam_over_e > 0:
+            # element pressure eliminated: B^T diag(1 / int_e 1/lambda) B
+            b = fem.asm(pressure_div, basis0, basis).tocsr()      # (n_dofs, n_elements)
+            for target, modulus in ((0, e), (1, eta)):
+                w_e = fem.asm(compliance, basis0, inv=1.0 / (lam_over_e * modulus)).diagonal()
+                vol = (b @ sp.diags(1.0 / w_e) @ b.T)
+                if target == 0:
+                    k = k + vol
+                else:
+                    c = c + vol
+
+        top = mesh.facets_satisfying(lambda x: (np.abs(x[1]) < 1e-9 * depth)
+                                     & (np.abs(x[0]) <= a2 * (1 + 1e-9)))
+        fb_top = fem.FacetBasis(mesh, basis.elem, facets=top, intorder=QUADRATURE_ORDER)
+
+        @fem.LinearForm
+        def normal_push(v, w):                                    # p v_z, p = 1 Pa
+            return v[1]
+
+        load = fem.asm(normal_push, fb_top)
+
+        sides = mesh.facets_satisfying(lambda x: np.abs(np.abs(x[0]) - half) < 1e-9 * half)
+        if self.params.sides == "absorbing":
+            fb = fem.FacetBasis(mesh, basis.elem, facets=sides, intorder=QUADRATURE_ORDER)
+            xf = np.asarray(fb.global_coordinates())
+            ef, _, rf = phantom.properties(xf[1], xf[0])
+            cs = _shear_speed_m_s(ef, rf, nu)
+
+            @fem.BilinearForm
+            def dashpots(u, v, w):                                # rho c_s u'.v
+                return w.rho * w.cs * dot(u, v)
+
+            c = c + fem.asm(dashpots, fb, rho=rf, cs=cs)
+
+        fixed = self._fixed_dofs(mesh, basis, depth, half, sides)
+        free = np.setdiff1d(np.arange(basis.N), fixed)
+        # numbered for a sparse factor: the matrices below come out in this order
+        free = free[_nested_dissection(basis.doflocs[:, free], (np.unique(mesh.p[0]),
+                                                                np.unique(mesh.p[1])))]
+        self.free = free
+        sub = np.ix_(free, free)
+        self.stiffness = k.tocsr()[sub].tocsr()
+        self.damping = c.tocsr()[sub].tocsr()
+        self.mass = m.tocsr()[sub].tocsr()
+        self.load = np.asarray(load)[free]
+
+    def _fixed_dofs(self, mesh, basis, depth, half, sides):
+        bottom = mesh.facets_satisfying(lambda x: np.abs(x[1] - depth) < 1e-9 * depth)
+        dofs = basis.get_dofs(bottom)
+        if self.params.bottom == "fixed":
+            fixed = [dofs.all()]
+        else:
+            fixed = [dofs.all("u^2")]
+            if self.params.sides != "roller":   # pin the lateral rigid motion at one point
+                nodes = np.unique(mesh.facets[:, bottom])
+                pin = nodes[np.argmin(np.abs(mesh.p[0, nodes]))]
+                fixed.append(basis.nodal_dofs[0, [pin]])
+        if self.params.sides == "roller":
+            fixed.append(basis.get_dofs(sides).all("u^1"))
+        return np.unique(np.concatenate(fixed))
+
+    # -- solutions -----------------------------------------------------------------------
+    def grid_operator(self, grid_depth_m, grid_lateral_m):
+        """Sparse ``(Pz, Px)``, each ``(n_depths * n_lateral, n_free)``: the displacement
+        on the grid (C order, depth first) from the free degrees of freedom, by the P2
+        basis. Depths are clipped to ``[0, depth]`` (below the fixed bottom nothing moves)."""
+        z = np.atleast_1d(np.asarray(grid_depth_m, float))
+        x = np.atleast_1d(np.asarray(grid_lateral_m, float))
+        half = self.width_m / 2
+        if z.ndim != 1 or x.ndim != 1 or not (np.all(np.isfinite(z)) and np.all(np.isfinite(x))):
+            raise ConfigError("grid_depth_m and grid_lateral_m must be 1-D arrays of finite "
+                              "positions in metres")
+        if np.any(np.abs(x) > half * (1 + 1e-9)):
+            bad = float(x[np.argmax(np.abs(x))])
+            raise ConfigError(f"grid_lateral_m holds {bad!r}, outside the domain's lateral "
+                              f"[{-half:g}, {half:g}] m; widen FEMParams.margin_m")
+        depth = float(self.phantom.depth_m)
+        zz, xx = np.meshgrid(np.clip(z, 0.0, depth), np.clip(x, -half, half), indexing="ij")
+        pts = np.vstack([xx.ravel(), zz.ravel()])
+        # in chunks: skfem's point location tries every point against the elements near
+        # any of them, (points x candidates) at once
+        pz, px = [], []
+        for i in range(0, pts.shape[1], PROBE_CHUNK):
+            p = self.basis.probes(pts[:, i:i + PROBE_CHUNK]).tocsr()[:, self.free]
+            n = p.shape[0] // 2                                 # rows: u_x, then u_z
+            pz.append(p[n:])
+            px.append(p[:n])
+        return sp.vstack(pz).tocsr(), sp.vstack(px).tocsr()
+
+    def static(self, pressure_pa: float = 1.0) -> np.ndarray:
+        """Free degrees of freedom under a constant probe pressure, in Pa (``K u = p L``)."""
+        return _factor(self.stiffness).solve(pressure_pa * self.load)
+
+    def harmonic(self, frequency_hz: float, pressure_pa: complex = 1.0) -> np.ndarray:
+        """Complex amplitude of the free degrees of freedom for the probe pressure
+        ``Re(p exp(i 2 pi f t))``: ``(K + i w C - w^2 M) U = p L``."""
+        w = 2 * np.pi * check_positive("frequency_hz", frequency_hz)
+        a = self.stiffness + 1j * w * self.damping - w ** 2 * self.mass
+        return _factor(a).solve(pressure_pa * self.load.astype(complex))
+
+
+class FEMStepper:
+    """Advance the continuum in time, returning the displacement on a grid every
+    ``output_every`` steps: the 2-D counterpart of :class:`ChainStepper`.
+
+    Parameters
+    ----------
+    phantom : Phantom
+    aperture_m : float
+        Width of the probe face, in metres.
+    dt_s : float
+        Step of the piecewise-constant force, in seconds; at most
+        ``1 / (20 params.max_frequency_hz)``.
+    output_every : int
+        Displacements are returned at steps ``0, q, 2q, ...`` (``q = output_every``): the
+        state at ``t = k dt`` before the force sample ``f[k]`` acts.
+    grid_depth_m, grid_lateral_m : (n_depths,), (n_lateral,) arrays
+        Where the displacement is sampled, in metres (depth below the skin; lateral from the
+        middle of the probe).
+    params : FEMParams
+    force_area_m2 : float or None
+        None (default): :meth:`advance` takes the probe pressure in Pa. Given: it takes the
+        exciter's total force in N and pushes with ``F / force_area_m2``, as
+        :class:`ScanConfig` spreads it.
+
+    Call :meth:`advance` with consecutive stretches of the load; the state carries over.
+    """
+
+    def __init__(self, phantom: Phantom, *, aperture_m: float, dt_s: float, output_every: int,
+                 grid_depth_m, grid_lateral_m, params: FEMParams = FEMParams(),
+                 force_area_m2: float | None = None):
+        self.dt_s = dt = check_positive("dt_s", dt_s)
+        limit = 1.0 / (MIN_STEPS_PER_PERIOD * params.max_frequency_hz)
+        if dt > limit * (1 + 1e-9):
+            raise ConfigError(f"dt_s={dt!r} gives {1 / (dt * params.max_frequency_hz):.3g} steps "
+                              f"per period at max_frequency_hz={params.max_frequency_hz:g}; "
+                              f"need >= {MIN_STEPS_PER_PERIOD} (Newmark phase error): use "
+                              f"dt_s <= {limit:.3g} or a lower max_frequency_hz")
+        self.q = check_integer("output_every", output_every, minimum=1)
+        self.scale = 1.0 if force_area_m2 is None else \
+            1.0 / check_positive("force_area_m2", force_area_m2)
+        self.model = model = FEMModel(phantom, aperture_m=aperture_m, params=params)
+        self.grid_depth_m = np.atleast_1d(np.asarray(grid_depth_m, float))
+        self.grid_lateral_m = np.atleast_1d(np.asarray(grid_lateral_m, float))
+        self.pz, self.px = model.grid_operator(self.grid_depth_m, self.grid_lateral_m)
+        m, c, k = model.mass, model.damping, model.stiffness
+        # (M + dt/2 C + dt^2/4 K) du = [dt M, -dt^2/2 K] [v; u] + dt^2/2 f L
+        self._lu = _factor(m + (dt / 2) * c + (dt * dt / 4) * k)
+        self._rhs = sp.hstack([dt * m, -(dt * dt / 2) * k]).tocsr()
+        self._load = (dt * dt / 2) * model.load
+        n = model.free.size
+        self.state = np.zeros(2 * n)             # [v; u] on the free degrees of freedom
+        self.n_free = n
+
+    def _shape(self, flat):
+        return flat.reshape(flat.shape[:-1] + (self.grid_depth_m.size, self.grid_lateral_m.size))
+
+    def advance(self, load) -> GridDisplacement:
+        """Apply the load samples ``load`` (``(T,)``, Pa, or N with ``force_area_m2``; + into
+        the tissue), ``T`` a multiple of ``output_every``; return ``(uz, ux)``, each
+        ``(T // output_every, n_depths, n_lateral)``, metres."""
+        f = np.asarray(load, dtype=float) * self.scale
+        if f.ndim != 1:
+            raise ValueError(f"load of shape {f.shape} must be 1-D (T,)")
+        if f.size % self.q:
+            raise ValueError(f"{f.size} load samples is not a multiple of "
+                             f"output_every={self.q}")
+        n, dt, q = self.n_free, self.dt_s, self.q
+        s = self.state
+        v, u = s[:n], s[n:]                      # views: updated in place
+        out = np.empty((f.size // q, n))
+        solve, rhs, load_vec = self._lu.solve, self._rhs, self._load
+        for k in range(f.size):
+            if k % q == 0:
+                out[k // q] = u
+            du = solve(rhs @ s + f[k] * load_vec)
+            v *= -1.0
+            v += (2.0 / dt) * du                 # v <- 2 du / dt - v
+            u += du
+        uz = (self.pz @ out.T).T
+        ux = (self.px @ out.T).T
+        return GridDisplacement(self._shape(uz), self._shape(ux))
+
+    def static(self, load: float = 1.0) -> GridDisplacement:
+        """Grid displacement under a constant load (Pa, or N with ``force_area_m2``)."""
+        u = self.model.static(load * self.scale)
+        return GridDisplacement(self._shape(self.pz @ u), self._shape(self.px @ u))
+
+    def harmonic(self, frequency_hz: float, load: complex = 1.0) -> GridDisplacement:
+        """Complex grid amplitudes for the load ``Re(load exp(i 2 pi f t))``."""
+        u = self.model.harmonic(frequency_hz, load * self.scale)
+        return GridDisplacement(self._shape(self.pz @ u), self._shape(self.px @ u))
