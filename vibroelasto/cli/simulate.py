@@ -17,6 +17,10 @@ def register(sub) -> None:
     p.add_argument("--phantom", default="three-layer",
                    help="homogeneous, three-layer, inclusion, or a TOML phantom file "
                         "(default three-layer)")
+    p.add_argument("--tissue", default="chain", choices=("chain", "fem"),
+                   help="chain: one mass-spring-damper chain per line (default); fem: a 2-D "
+                        "plane-strain viscoelastic continuum (finite elements) whose axial "
+                        "and lateral motion move the scatterers")
     p.add_argument("--absorber", default="none", choices=("none", "passive", "dr", "pi"),
                    help="vibration absorber in the probe (default none)")
     p.add_argument("--excitation", default="sweep", choices=("noise", "sweep", "tone", "multitone"),
@@ -84,7 +88,7 @@ def config_from_args(args):
                                   out_of_plane_fraction=args.out_of_plane),
                       write_probe_record=args.probe_record,
                       write_probe_acceleration=args.probe_acceleration,
-                      accelerometer_noise_m_s2=args.accelerometer_noise)
+                      accelerometer_noise_m_s2=args.accelerometer_noise, tissue=args.tissue)
 
 
 def _simulate(args) -> int:
@@ -102,7 +106,8 @@ def _simulate(args) -> int:
         probe = t.probe_displacement_m
         skin = t.node_displacement_m.read(0, scan.n_frames)[:, :, 0]
         summary = {
-            "file": str(path), "phantom": config.phantom.name, "absorber": args.absorber,
+            "file": str(path), "phantom": config.phantom.name, "tissue": config.tissue,
+            "absorber": args.absorber,
             "excitation": args.excitation, "n_frames": scan.n_frames, "n_lines": scan.n_lines,
             "n_samples": scan.n_samples, "dtype": str(scan.rf.dtype), **scan.metadata(),
             "probe_rms_m": float(np.sqrt(np.mean(probe ** 2))),
@@ -121,7 +126,8 @@ def _simulate(args) -> int:
         print_json(summary)
     else:
         print(f"{path}: {summary['n_frames']} frames x {summary['n_lines']} lines x "
-              f"{summary['n_samples']} samples of the {summary['phantom']} phantom, absorber "
+              f"{summary['n_samples']} samples of the {summary['phantom']} phantom "
+              f"({config.tissue}), absorber "
               f"{args.absorber}, {args.excitation} excitation ({elapsed:.1f} s)")
         print(f"  probe motion RMS {summary['probe_rms_m'] * 1e3:.3g} mm (peak "
               f"{summary['probe_peak_m'] * 1e3:.3g} mm); skin RMS "

@@ -81,6 +81,20 @@ class Excitation:
             object.__setattr__(self, "samples_n", a)
 
 
+    def max_frequency_hz(self, frame_rate_hz: float) -> float:
+        """The highest frequency this excitation drives, Hz (an array: half the frame
+        rate, all that a scan can see)."""
+        if self.kind == "noise":
+            return float(self.band_high_hz)
+        if self.kind == "sweep":
+            return float(max(self.sweep_start_hz, self.sweep_stop_hz))
+        if self.kind == "tone":
+            return float(self.frequency_hz)
+        if self.kind == "multitone":
+            return float(max(self.frequencies_hz))
+        return 0.5 * float(frame_rate_hz)
+
+
 @dataclass(frozen=True)
 class ForceSignal:
     """A sampled force.

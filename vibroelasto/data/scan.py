@@ -26,6 +26,10 @@ from vibroelasto.data.rf import RFParams, RFRenderer, make_scatterers
 from vibroelasto.errors import ConfigError
 
 ABSORBER_CHOICES = ("none", "passive", "dr", "pi")
+TISSUE_CHOICES = ("chain", "fem")
+#: Rows of the FEM truth grid per chain element (the grid's depth step is the element's
+#: length over this, so that the chain's nodes are grid rows).
+FEM_ROWS_PER_ELEMENT = 4
 #: RMS of the accelerometer's white noise, m/s^2: a MEMS accelerometer's noise over the
 #: bandwidth of the frames.
 ACCELEROMETER_NOISE_M_S2 = 0.05
@@ -86,6 +90,14 @@ class ScanConfig:
         over the frames' bandwidth).
     chunk_frames : int
         Frames simulated and written at a time (memory does not grow with the scan).
+    tissue : str
+        ``chain`` (default): one mass-spring-damper chain per line; ``fem``: the 2-D
+        plane-strain viscoelastic continuum of :mod:`vibroelasto.data.fem` (the exciter's
+        pressure ``F / force_area_m2`` on the probe face, the lines' aperture wide), whose
+        axial and lateral motion both move the scatterers.
+    fem : FEMParams or None
+        The continuum's mesh and boundaries (``tissue="fem"``); default ``FEMParams`` with
+        ``max_frequency_hz`` at least twice the excitation's highest frequency.
     """
     phantom: Phantom = field(default_factory=lambda: named_phantom("three-layer"))
     absorber: str = "none"
@@ -106,6 +118,8 @@ class ScanConfig:
     write_probe_acceleration: bool = False
     accelerometer_noise_m_s2: float = ACCELEROMETER_NOISE_M_S2
     chunk_frames: int = 16
+    tissue: str = "chain"
+    fem: object = None
 
     def __post_init__(self):
         if not isinstance(self.phantom, Phantom):
@@ -154,6 +168,17 @@ class ScanConfig:
                               "probe_displacement_m given at the frame instants has no finer "
                               "motion to take the acceleration from; leave one of them out")
         check_nonnegative("seed", self.seed)
+        check_option("tissue", self.tissue, TISSUE_CHOICES)
+        if self.tissue == "fem":
+            from vibroelasto.data.fem import FEMParams
+
+            fem = FEMParams(max_frequency_hz=max(50.0, 2.0 * self.excitation.max_frequency_hz(
+                self.frame_rate_hz))) if self.fem is None else self.fem
+            if not isinstance(fem, FEMParams):
+                raise ConfigError(f"fem must be a FEMParams, not {type(fem).__name__}")
+            object.__setattr__(self, "fem", fem)
+        elif self.fem is not None:
+            raise ConfigError("fem parameters are for tissue='fem'; the chain has none")
 
     @property
     def n_frames(self) -> int:
@@ -218,6 +243,13 @@ def _seeds(seed: int):
     excitation, scatterers, noise = np.random.SeedSequence(int(seed)).spawn(3)
     return (np.random.default_rng(excitation), np.random.default_rng(scatterers),
             int(noise.generate_state(1, dtype=np.uint64)[0]))
+
+
+def _lateral_rng(seed: int) -> np.random.Generator:
+    """The scatterers' lateral positions' own stream (2-D motion only): the fifth child of
+    the scan's seed sequence (the first four are :func:`_seeds`' and the accelerometer's,
+    which stay as they were)."""
+    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(4,)))
 
 
 def _accelerometer_rng(seed: int) -> np.random.Generator:
@@ -343,8 +375,24 @@ class _Simulation:
             self.absorber_frames = absorber[::q].copy()
             self.probe_acceleration_frames = probe_acceleration_at_frames(probe, c.dt_s, q)
         self.column_force_n = self.force.force_n * (c.column_area_m2 / c.force_area_m2)
-        self.stepper = ChainStepper(self.chains.mass_kg, self.chains.damping_n_s_per_m,
-                                    self.chains.stiffness_n_per_m, c.dt_s, output_every=q)
+        if c.tissue == "fem":
+            from vibroelasto.data.fem import FEMStepper
+            from vibroelasto.data.rf import beam_weights, line_lateral_m
+
+            n_pad = (len(beam_weights(c.rf)) - 1) // 2
+            self.field_lateral_m = line_lateral_m(c.rf, c.n_lines, n_pad=n_pad)
+            self.field_pad = n_pad
+            dl = self.chains.element_length_m
+            self.field_depth_m = np.arange(c.n_elements * FEM_ROWS_PER_ELEMENT + 1) * (
+                dl / FEM_ROWS_PER_ELEMENT)
+            self.stepper = FEMStepper(c.phantom, aperture_m=c.n_lines * c.rf.line_pitch_m,
+                                      dt_s=c.dt_s, output_every=q,
+                                      grid_depth_m=self.field_depth_m,
+                                      grid_lateral_m=self.field_lateral_m, params=c.fem,
+                                      force_area_m2=c.force_area_m2)
+        else:
+            self.stepper = ChainStepper(self.chains.mass_kg, self.chains.damping_n_s_per_m,
+                                        self.chains.stiffness_n_per_m, c.dt_s, output_every=q)
 
     def accelerometer_record(self) -> np.ndarray:
         """``/probe_acceleration_m_s2``: the true acceleration plus white noise of RMS
@@ -354,21 +402,35 @@ class _Simulation:
         return self.probe_acceleration_frames + c.accelerometer_noise_m_s2 * noise
 
     def motion_chunks(self):
-        """Yield ``(first_frame, node_displacement (F, L, n))`` in chunks of frames."""
+        """Yield ``(first_frame, node_displacement (F, L, n), field)`` in chunks of
+        frames; ``field`` is the continuum's :class:`~vibroelasto.data.fem.GridDisplacement`
+        on ``field_depth_m`` x ``field_lateral_m`` (``tissue="fem"``; the node displacement
+        is then its axial part at the lines and the chain's node depths), else None."""
         c = self.config
         q = c.steps_per_frame
+        if c.tissue == "fem":
+            per = max(1, c.chunk_frames)
+            for first in range(0, c.n_frames, per):
+                stop = min(first + per, c.n_frames)
+                field = self.stepper.advance(self.force.force_n[first * q:stop * q])
+                check_motion("the tissue", field.uz_m, c)
+                check_motion("the tissue (laterally)", field.ux_m, c)
+                pad, n = self.field_pad, c.n_lines
+                nodes = field.uz_m[:, :-1:FEM_ROWS_PER_ELEMENT, pad:pad + n]
+                yield first, np.ascontiguousarray(nodes.transpose(0, 2, 1)), field
+            return
         per = max(1, c.chunk_frames * q // self.stepper.block) * self.stepper.block // q
         for first in range(0, c.n_frames, per):
             stop = min(first + per, c.n_frames)
             disp = self.stepper.advance(self.column_force_n[first * q:stop * q])
             check_motion("the tissue", disp, c)
-            yield first, disp
+            yield first, disp, None
 
 
 def simulate_motion(config: ScanConfig) -> ScanMotion:
     """The tissue and probe motion of a scan, all frames in memory (no RF)."""
     sim = _Simulation(config)
-    disp = np.concatenate([d for _, d in sim.motion_chunks()])
+    disp = np.concatenate([d for _, d, _ in sim.motion_chunks()])
     q = config.steps_per_frame
     return ScanMotion(time_s=np.arange(config.n_frames) / config.frame_rate_hz,
                       node_displacement_m=disp, probe_displacement_m=sim.probe_frames,
@@ -410,8 +472,10 @@ def simulate_scan(config: ScanConfig, out_path, *, progress=None) -> Path:
     sim = _Simulation(c)
     rfp = c.rf
     n_samples = rfp.n_samples(c.image_depth_m)
+    fem = c.tissue == "fem"
     scat = make_scatterers(rfp, n_lines=c.n_lines, tissue_depth_m=c.phantom.depth_m,
-                           rng=sim.rng_scat)
+                           rng=sim.rng_scat,
+                           lateral_rng=_lateral_rng(c.seed) if fem else None)
     renderer = RFRenderer(rfp, scat, node_spacing_m=sim.chains.element_length_m,
                           n_nodes=sim.chains.n_nodes, n_samples=n_samples)
     meta = {"sampling_frequency_hz": rfp.sampling_frequency_hz,
@@ -429,10 +493,25 @@ def simulate_scan(config: ScanConfig, out_path, *, progress=None) -> Path:
                              n_samples=n_samples, dtype=rfp.dtype, metadata=meta,
                              provenance=prov) as w:
         truth_disp = w.create_truth_displacement(ch.n_nodes)
-        for first, disp in sim.motion_chunks():
+        if fem:
+            shape = (c.n_frames, sim.field_depth_m.size, sim.field_lateral_m.size)
+            axial, lateral = (w.file.create_dataset(
+                f"truth/{name}", shape=shape, dtype="float32", chunks=(1,) + shape[1:],
+                fletcher32=True) for name in ("axial_displacement_m",
+                                               "lateral_displacement_m"))
+        for first, disp, field in sim.motion_chunks():
             stop = first + len(disp)
-            block = renderer.frames(disp, sim.probe_frames[first:stop], first_frame=first,
-                                    noise_seed=sim.noise_seed)
+            probe = sim.probe_frames[first:stop]
+            if fem:
+                block = renderer.frames_field(field.uz_m, field.ux_m, sim.field_depth_m,
+                                              sim.field_lateral_m, probe, first_frame=first,
+                                              noise_seed=sim.noise_seed,
+                                              bottom_depth_m=c.phantom.depth_m)
+                axial[first:stop] = field.uz_m.astype(np.float32)
+                lateral[first:stop] = field.ux_m.astype(np.float32)
+            else:
+                block = renderer.frames(disp, probe, first_frame=first,
+                                        noise_seed=sim.noise_seed)
             w.write_frames(first, block)
             truth_disp[first:stop] = disp.astype(np.float32)
             bar.update(len(disp))
@@ -457,7 +536,13 @@ def simulate_scan(config: ScanConfig, out_path, *, progress=None) -> Path:
             w.write_array(f"truth/{name}", np.asarray(arr, dtype=np.float64))
         if c.write_probe_acceleration:
             w.write_array("truth/probe_acceleration_m_s2", sim.probe_acceleration_frames)
+        if fem:
+            w.write_array("truth/field_depth_m", sim.field_depth_m)
+            w.write_array("truth/field_lateral_m", sim.field_lateral_m)
         g = w.file["truth"]
+        g.attrs["tissue"] = c.tissue
+        if fem:
+            g.attrs["fem_params"] = json.dumps(dataclasses.asdict(c.fem))
         g.attrs["boundary_depth_m"] = float(ch.boundary_depth_m)
         g.attrs["node_spacing_m"] = float(ch.element_length_m)
         g.attrs["scatterers_per_column"] = int(scat.depth_m.shape[1])
