@@ -208,7 +208,7 @@ def test_other_layouts_read_through_h5py(tmp_path, layout, reason):
 
 
 @pytest.mark.parametrize("fletcher", [True, False], ids=["fletcher32", "no-filter"])
-def test_a_chunk_never_written_reads_as_the_fill_value(tmp_path, fletcher):
+def test_a_chunk_never_written_is_an_error_not_the_fill_value(tmp_path, fletcher):
     rf = example_rf(4, 3, 30, seed=9)
     path = tmp_path / "x.h5"
     with h5py.File(path, "w") as f:
@@ -221,10 +221,10 @@ def test_a_chunk_never_written_reads_as_the_fill_value(tmp_path, fletcher):
         assert ds.id.get_chunk_info_by_coord((2, 0, 0)).byte_offset is None
         frames = FrameChunks(ds)
         assert frames.fast
-        got = frames[0:4]
-        np.testing.assert_array_equal(got, ds[0:4])           # oracle: h5py
-        assert (got[2] == -7).all()                            # the fill value, by construction
-        np.testing.assert_array_equal(got[[0, 1, 3]], rf[[0, 1, 3]])
+        np.testing.assert_array_equal(frames[0:2], rf[0:2])     # written frames read
+        np.testing.assert_array_equal(frames[3:4], rf[3:4])
+        with pytest.raises(OSError, match="frame 2: its chunk was never written"):
+            frames[1:4]                                          # frame 2 never written
 
 
 @pytest.mark.parametrize("dtype", ["float32", "int16", "bool"])

@@ -217,13 +217,14 @@ class FrameChunks:
         return buf[:n * frame].view(self.dtype).reshape((n,) + self.shape[1:])
 
     def _read_missing(self, i: int, dest: np.ndarray, trailer: int) -> None:
-        """Frame ``i`` whose chunk could not be read directly: a chunk never written
-        (h5py gives the fill value), else a damaged one."""
+        """Frame ``i`` whose chunk could not be read directly: never written (HDF5 would
+        give the fill value, which is not data), else damaged; either way an error."""
         info = self._ds.id.get_chunk_info_by_coord((i,) + (0,) * (len(self.shape) - 1))
-        if info.byte_offset is not None:
-            raise OSError(f"frame {i}: its chunk of {info.size} bytes cannot be read "
-                          f"(expected {self._frame_bytes + trailer})")
-        dest.view(self.dtype).reshape((1,) + self.shape[1:])[...] = self._ds[i:i + 1]
+        if info.byte_offset is None:
+            raise OSError(f"frame {i}: its chunk was never written (the file is incomplete; "
+                          "the fill value is not data)")
+        raise OSError(f"frame {i}: its chunk of {info.size} bytes cannot be read "
+                      f"(expected {self._frame_bytes + trailer})")
 
 
 class ChunkWriter:

@@ -1,6 +1,6 @@
 """HDF5 mechanics every HDF5-based format shares: opening a file, its format and version
-check, the provenance attributes of a product, contained access to its objects, and the
-atomic, streaming block writer of the products.
+check, the provenance attributes of a product, and the atomic, streaming block writer of
+the products (contained access to the objects of an input: :mod:`vibroelasto.io.h5access`).
 
 A leaf of ``io``: the format modules (native, UFF, MATLAB v7.3) and the stages' product
 schemas (``tracking.product``, ``identification.product``) import it; it imports none of them.
@@ -15,7 +15,9 @@ import numpy as np
 
 from vibroelasto._util.version import __version__
 from vibroelasto._util.atomic import atomic_path
-from vibroelasto.errors import CorruptFileError, InputError, SchemaError
+from vibroelasto.errors import CorruptFileError, SchemaError
+from vibroelasto.io.guard import check_regular_file
+from vibroelasto.io.h5access import number_attr, text_attr
 
 
 def provenance_attrs(source=None, **extra) -> dict:
@@ -30,10 +32,10 @@ def provenance_attrs(source=None, **extra) -> dict:
 
 
 def open_hdf5(path, *, kind: str = "HDF5") -> h5py.File:
-    """Open an HDF5 file read-only, turning h5py's OSError into a :class:`CorruptFileError`."""
+    """Open an HDF5 file read-only, turning h5py's OSError into a :class:`CorruptFileError`
+    (a path that is not a regular file is refused before it is opened)."""
     path = Path(path)
-    if not path.is_file():
-        raise CorruptFileError("no such file", path=path)
+    check_regular_file(path)
     try:
         return h5py.File(path, "r")
     except OSError as exc:
@@ -44,12 +46,20 @@ def open_hdf5(path, *, kind: str = "HDF5") -> h5py.File:
 
 
 def check_product_format(f, name: str, version: int, path, *, fix: str = "") -> None:
-    """Raise a :class:`SchemaError` unless ``f`` is a ``name`` file of format ``version``."""
-    fmt = f.attrs.get("format")
-    fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+    """Raise a :class:`SchemaError` unless ``f`` is a ``name`` file of format ``version``:
+    root attributes ``format``, one UTF-8 string, and ``format_version``, one integer
+    (an array, invalid UTF-8, text or NaN where the number belongs is refused)."""
+    fmt = text_attr(f, "format", path=path)
     if fmt != name:
         raise SchemaError(f"root attribute format={fmt!r}, expected {name!r}", path=path)
-    got = int(np.asarray(f.attrs.get("format_version", -1)).item())
+    got = number_attr(f, "format_version", path=path, nonfinite=SchemaError)
+    if got is None:
+        raise SchemaError(f"root attribute 'format_version' is missing; a {name} file has "
+                          f"format_version = {version}", path=path)
+    if got != int(got):
+        raise SchemaError(f"root attribute format_version={got!r} is not an integer",
+                          path=path)
+    got = int(got)
     if got != version:
         raise SchemaError(f"format_version={got} is not supported (this vibroelasto reads "
                           f"version {version}){'; ' + fix if fix else ''}", path=path)
@@ -110,28 +120,3 @@ class FrameBlockWriter:
         ctx, self._ctx = self._ctx, None
         ctx.__exit__(None, None, None)
         return False
-
-
-def safe_item(group, name: str, *, path=None):
-    """``group[name]`` without following an external link, external storage or a
-    virtual dataset (which could read files outside the input's folder).
-
-    Returns ``None`` when ``name`` does not exist.
-    """
-    node = group
-    for part in [p for p in name.split("/") if p]:
-        if not isinstance(node, h5py.Group):
-            return None
-        link = node.get(part, getlink=True)
-        if link is None:
-            return None
-        if isinstance(link, h5py.ExternalLink):
-            raise InputError(f"{node.name.rstrip('/')}/{part} is an external link to "
-                             f"{link.filename}:{link.path}; readers do not follow links out "
-                             "of the input file", path=path)
-        node = node[part]
-    if isinstance(node, h5py.Dataset) and (node.external or node.is_virtual):
-        raise InputError(f"dataset {node.name} keeps its data in other files (external or "
-                         "virtual storage); readers do not follow links out of the input "
-                         "file: repack it with h5repack", path=path)
-    return node

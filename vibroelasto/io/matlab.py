@@ -52,7 +52,9 @@ def _perm(order_in_file) -> tuple:
 
 def read_mat(path, opts: ReaderOptions = ReaderOptions()) -> RFScan:
     """Open a MAT-file (v5 or v7.3) as an :class:`RFScan`."""
-    path = Path(path)
+    from vibroelasto.io.guard import check_regular_file
+
+    path = check_regular_file(path)
     with open(path, "rb") as fh:
         head = fh.read(len(MAT73_TEXT))
     if head == MAT73_TEXT or head.startswith(b"\x89HDF\r\n\x1a\n"):
@@ -164,28 +166,42 @@ def _read_v5(path, opts):
 
 # -- v7.3 -----------------------------------------------------------------------------------
 def _h5_get(f, name, path):
-    from vibroelasto.io.hdf5 import safe_item
+    from vibroelasto.io.h5access import resolve
 
-    return safe_item(f, name.replace(".", "/"), path=path)
+    return resolve(f, name.replace(".", "/"), path=path)
 
 
-def _matlab_class(ds) -> str:
-    c = ds.attrs.get("MATLAB_class", b"")
-    return c.decode(errors="replace") if isinstance(c, bytes) else str(c)
+def _matlab_class(obj, path) -> str:
+    from vibroelasto.io.h5access import text_attr
+
+    return text_attr(obj, "MATLAB_class", path=path) or ""
 
 
 def _h5_numeric(f, name, path):
+    """The dataset of variable ``name``, checked (storage, links; real numbers), or
+    ``None`` when absent or MATLAB-empty. References (cells, struct arrays) are refused,
+    never followed."""
     import h5py
+
+    from vibroelasto.io.h5access import check_dataset, is_complex, number_attr
 
     ds = _h5_get(f, name, path)
     if ds is None:
         return None
     if not isinstance(ds, h5py.Dataset):
-        raise SchemaError(f"variable {name!r} is a {_matlab_class(ds) or 'group'}, expected "
-                          "a numeric array", path=path)
-    if int(np.asarray(ds.attrs.get("MATLAB_empty", 0)).ravel()[0]) == 1:
+        raise SchemaError(f"variable {name!r} is a {_matlab_class(ds, path) or 'group'}, "
+                          "expected a numeric array", path=path)
+    check_dataset(ds, path=path)
+    if number_attr(ds, "MATLAB_empty", path=path) == 1:
         return None
-    cls = _matlab_class(ds)
+    cls = _matlab_class(ds, path)
+    if h5py.check_dtype(ref=ds.dtype) is not None:
+        raise SchemaError(f"variable {name!r} holds object references (MATLAB class "
+                          f"{cls or 'cell'}); readers do not follow references: store it as a "
+                          "numeric array", path=path)
+    if is_complex(ds.dtype):
+        raise SchemaError(f"variable {name!r} is complex; it must be real (convert IQ to "
+                          "real RF before reading)", path=path)
     if cls in NOT_NUMERIC_CLASSES or ds.dtype.kind not in "iuf":
         raise SchemaError(f"variable {name!r} has MATLAB class {cls or ds.dtype}, expected "
                           "real numbers", path=path)
@@ -193,26 +209,31 @@ def _h5_numeric(f, name, path):
 
 
 def _h5_scalar(f, name, path):
+    from vibroelasto.io.h5access import read_array
+
     ds = _h5_numeric(f, name, path)
     if ds is None:
         return None
     if ds.size != 1:
         raise SchemaError(f"variable {name!r} has size {list(reversed(ds.shape))}, expected "
                           "a scalar", path=path)
-    return float(np.asarray(ds[()]).ravel()[0])
+    return float(read_array(ds, path=path).ravel()[0])
 
 
 def _h5_vector(f, name, path):
+    from vibroelasto.io.h5access import read_array
+
     ds = _h5_numeric(f, name, path)
     if ds is None:
         return None
     if len([n for n in ds.shape if n != 1]) > 1:
         raise SchemaError(f"variable {name!r} has size {list(reversed(ds.shape))}, expected "
                           "a vector", path=path)
-    return np.asarray(ds[()], dtype=float).ravel()
+    return np.asarray(read_array(ds, path=path), dtype=float).ravel()
 
 
 def _read_v73(path, opts):
+    from vibroelasto.io.h5access import read_array
     from vibroelasto.io.hdf5 import open_hdf5
 
     rf_name = opts.rf_variable or DEFAULT_RF_VARIABLE
@@ -225,17 +246,12 @@ def _read_v73(path, opts):
             raise SchemaError(f"no variable {rf_name!r} (the RF) in the file; it holds "
                               f"{names or 'nothing'}: name the RF with the reader option "
                               "rf_variable=NAME or in a sidecar", path=path)
-        import h5py
-
-        if isinstance(ds, h5py.Dataset) and ds.dtype.names:
-            raise SchemaError(f"variable {rf_name!r} is complex; convert IQ to real RF "
-                              "before reading", path=path)
         ds = _h5_numeric(f, rf_name, path)
         if ds is None:
             raise SchemaError(f"variable {rf_name!r} is empty", path=path)
         shape = tuple(reversed(ds.shape))   # MATLAB size
         _rf_shape_check(shape, rf_name, order, path)
-        data = ds if ds.ndim == 3 else np.asarray(ds[()])[np.newaxis]
+        data = ds if ds.ndim == 3 else read_array(ds, path=path)[np.newaxis]
         # h5py sees the axes reversed: its axis k is MATLAB axis (2 - k).
         h5_order = tuple(reversed(order))
         return _assemble(path, opts, data, h5_order, lambda n: _h5_scalar(f, n, path),

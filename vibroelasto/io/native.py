@@ -16,8 +16,10 @@ from vibroelasto.errors import SchemaError
 from vibroelasto.io.chunks import FrameChunks
 from vibroelasto.io.container import (METADATA_FIELDS, PROBE_RECORD_FIELDS, FrameSource,
                                       RFScan, Truth)
+from vibroelasto.io.h5access import (check_dataset, members, number_attr, open_dataset,
+                                     open_group, read_array, read_vector, real_kind, text_attr)
 from vibroelasto.io.hdf5 import (FrameBlockWriter, check_product_format, open_hdf5,
-                                 provenance_attrs, safe_item)
+                                 provenance_attrs)
 
 FORMAT_NAME = "vibroelasto.rf"
 FORMAT_VERSION = 1
@@ -30,43 +32,44 @@ TRUTH_OPTIONAL = ("probe_acceleration_m_s2",)
 
 
 def _attr(f, name, path):
-    if name not in f.attrs:
+    value = number_attr(f, name, path=path)
+    if value is None:
         raise SchemaError(f"root attribute {name!r} is missing; a native RF file needs "
                           f"{', '.join(REQUIRED_ATTRS)}", path=path)
-    value = f.attrs[name]
-    try:
-        return float(np.asarray(value).item())
-    except (TypeError, ValueError):
-        raise SchemaError(f"root attribute {name}={value!r} is not a number", path=path) from None
+    return value
 
 
 def read_native(path) -> RFScan:
-    """Open a native ``rf.h5``; the frames stay in the file and are read on demand."""
+    """Open a native ``rf.h5``; the frames stay in the file and are read on demand.
+
+    Every object is opened through :mod:`vibroelasto.io.h5access` (links, storage and
+    attributes checked before anything is read).
+    """
     path = Path(path)
     f = open_hdf5(path, kind="a native RF file")
     try:
-        fmt = f.attrs.get("format")
-        fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
-        if fmt is None:
+        if text_attr(f, "format", path=path) is None:
             raise SchemaError(f"is an HDF5 file without the root attribute format="
                               f"{FORMAT_NAME!r}, so not a native RF file (nor a UFF file with "
                               "a uff.beamformed_data group); a MATLAB v7.3 file must be "
                               "named .mat", path=path)
         check_product_format(f, FORMAT_NAME, FORMAT_VERSION, path,
                              fix="convert it with the version that wrote it")
-        ds = safe_item(f, "rf", path=path)
-        if not isinstance(ds, h5py.Dataset):
-            raise SchemaError("dataset /rf is missing", path=path)
-        for name in (*PROBE_RECORD_FIELDS, "lateral_m", "truth"):
-            safe_item(f, name, path=path)
+        ds = open_dataset(f, "rf", path=path, required=True,
+                          need="a native RF file holds its frames in /rf")
         if ds.dtype not in RF_DTYPES:
             raise SchemaError(f"/rf has dtype {ds.dtype}, expected int16 or float32", path=path)
+        if ds.ndim != 3:
+            raise SchemaError(f"/rf has shape {ds.shape}, expected 3 axes (n_frames, n_lines, "
+                              "n_samples)", path=path)
         meta = {name: _attr(f, name, path) for name in REQUIRED_ATTRS}
-        meta["start_depth_m"] = (_attr(f, "start_depth_m", path)
-                                 if "start_depth_m" in f.attrs else 0.0)
-        records = {name: _optional_array(f, name) for name in PROBE_RECORD_FIELDS}
-        lateral = _optional_array(f, "lateral_m")
-        truth = _read_truth(f, path) if "truth" in f else None
+        start = number_attr(f, "start_depth_m", path=path)
+        meta["start_depth_m"] = 0.0 if start is None else start
+        records = {name: read_vector(f, name, path=path) for name in PROBE_RECORD_FIELDS}
+        lateral = read_vector(f, "lateral_m", path=path)
+        truth = open_group(f, "truth", path=path,
+                           need="/truth holds the ground-truth datasets of a simulated scan")
+        truth = None if truth is None else _read_truth(truth, path)
         return RFScan(rf=FrameSource(FrameChunks(ds), close=f.close, where=path),
                       **records,
                       truth=truth, lateral_m=lateral, source=str(path), format="native",
@@ -76,24 +79,24 @@ def read_native(path) -> RFScan:
         raise
 
 
-def _optional_array(f, name):
-    return np.asarray(f[name][...], dtype=float) if name in f else None
-
-
-def _read_truth(f, path) -> Truth:
-    g = f["truth"]
-    for n in g:
-        safe_item(g, n, path=path)
-    missing = [n for n in TRUTH_ARRAYS if n not in g]
+def _read_truth(g, path) -> Truth:
+    found = members(g, path=path)
+    missing = [n for n in TRUTH_ARRAYS if not isinstance(found.get(n), h5py.Dataset)]
     if missing:
-        raise SchemaError(f"/truth lacks {', '.join(missing)}", path=path)
-    small = {n: np.asarray(g[n][...]) for n in TRUTH_ARRAYS if n != "node_displacement_m"}
-    optional = {n: np.asarray(g[n][...], dtype=float) for n in TRUTH_OPTIONAL if n in g}
-    extra = {n: np.asarray(g[n][...]) for n in g if n not in TRUTH_ARRAYS + TRUTH_OPTIONAL
-             and isinstance(g[n], h5py.Dataset)}
+        raise SchemaError(f"/truth lacks the datasets {', '.join(missing)}", path=path)
+    for n, obj in found.items():
+        if isinstance(obj, h5py.Dataset):
+            check_dataset(obj, path=path)
+    small = {n: read_array(found[n], path=path, real=False) for n in TRUTH_ARRAYS
+             if n != "node_displacement_m"}
+    optional = {n: np.asarray(read_array(found[n], path=path), dtype=float)
+                for n in TRUTH_OPTIONAL if isinstance(found.get(n), h5py.Dataset)}
+    extra = {n: read_array(obj, path=path, real=False) for n, obj in found.items()
+             if n not in TRUTH_ARRAYS + TRUTH_OPTIONAL and isinstance(obj, h5py.Dataset)}
+    node = found["node_displacement_m"]
+    real_kind(node, path=path)
     return Truth(node_depth_m=small["node_depth_m"],
-                 node_displacement_m=FrameSource(FrameChunks(g["node_displacement_m"]),
-                                                 where=path),
+                 node_displacement_m=FrameSource(FrameChunks(node), where=path),
                  probe_displacement_m=small["probe_displacement_m"],
                  mass_kg=small["mass_kg"], damping_n_s_per_m=small["damping_n_s_per_m"],
                  stiffness_n_per_m=small["stiffness_n_per_m"],

@@ -25,9 +25,14 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from vibroelasto.errors import ConfigError, SchemaError, UnsupportedFormatError
-from vibroelasto.io.container import FrameSource, RFScan, min_frames
-from vibroelasto.io.hdf5 import open_hdf5, safe_item
+from vibroelasto._util.validate import check_nonnegative, check_positive, check_range
+from vibroelasto.errors import (ConfigError, PhysicalRangeError, SchemaError,
+                                UnsupportedFormatError)
+from vibroelasto.io.container import SPEED_OF_SOUND_RANGE_M_S, FrameSource, RFScan, min_frames
+from vibroelasto.io.h5access import (complex_fields, members, open_dataset, open_group,
+                                     read_scalar, read_vector, resolve, text_attr)
+from vibroelasto.io.hdf5 import open_hdf5
+from vibroelasto.io.limits import ENV_MAX_UPSAMPLE, LimitExceededError, max_upsample
 from vibroelasto.io.sidecar import DEFAULTS, ReaderOptions, resolve_metadata
 
 BEAMFORMED_CLASS = "uff.beamformed_data"
@@ -38,37 +43,24 @@ AXIS_UNIFORMITY_RTOL = 1e-3
 GRID_MATCH_RTOL = 1e-4
 
 
-def _text(value) -> str:
-    """A MATLAB-written attribute (bytes, fixed-length string, char codes) as str."""
-    v = np.asarray(value)
-    if v.dtype.kind in "SU" or v.dtype == object:
-        v = v.ravel()[0] if v.size else ""
-        return (v.decode(errors="replace") if isinstance(v, bytes) else str(v)).rstrip("\x00")
-    if v.dtype.kind in "iuf":
-        return "".join(chr(int(c)) for c in v.ravel() if int(c) > 0)
-    return str(value)
+def uff_class(obj, path=None) -> str:
+    """The ``class`` attribute of a UFF object (a string or MATLAB char codes), or ``""``."""
+    return text_attr(obj, "class", path=path, char_codes=True) or ""
 
 
-def uff_class(obj) -> str:
-    return _text(obj.attrs["class"]) if "class" in obj.attrs else ""
-
-
-def find_uff_groups(f) -> list[str]:
+def find_uff_groups(f, path=None) -> list[str]:
     """Names of the ``uff.beamformed_data`` groups at the root or one level below.
 
-    Only hard and soft links inside the file are looked through.
+    Every member looked at is resolved through :func:`~vibroelasto.io.h5access.resolve`
+    (an external or dangling link on the way is refused).
     """
     found = []
 
     def look(group, depth):
-        for name in group:
-            link = group.get(name, getlink=True)
-            if isinstance(link, h5py.ExternalLink):
-                continue
-            obj = group.get(name)
+        for obj in members(group, path=path).values():
             if not isinstance(obj, h5py.Group):
                 continue
-            if uff_class(obj) == BEAMFORMED_CLASS:
+            if uff_class(obj, path) == BEAMFORMED_CLASS:
                 found.append(obj.name)
             elif depth < 1:
                 look(obj, depth + 1)
@@ -77,55 +69,50 @@ def find_uff_groups(f) -> list[str]:
     return found
 
 
-def looks_like_uff(f) -> bool:
+def looks_like_uff(f, path=None) -> bool:
     """Whether an open HDF5 file is a UFF file: a beamformed_data group, or any object
     at the root whose ``class`` attribute starts with ``uff.``."""
-    if find_uff_groups(f):
+    if find_uff_groups(f, path):
         return True
-    for name in f:
-        if isinstance(f.get(name, getlink=True), h5py.ExternalLink):
-            continue
-        obj = f.get(name)
-        if obj is not None and uff_class(obj).startswith("uff."):
-            return True
-    return False
-
-
-def _scalar(group, name, path):
-    ds = safe_item(group, name, path=path)
-    if ds is None:
-        return None
-    if not isinstance(ds, h5py.Dataset) or ds.size != 1 or ds.dtype.kind not in "iuf":
-        raise SchemaError(f"{group.name.rstrip('/')}/{name} has shape "
-                          f"{getattr(ds, 'shape', None)}, expected a real scalar", path=path)
-    return float(np.asarray(ds[()]).ravel()[0])
+    return any(obj is not None and uff_class(obj, path).startswith("uff.")
+               for obj in members(f, path=path).values())
 
 
 def _vector(group, name, path) -> np.ndarray:
-    ds = safe_item(group, name, path=path)
-    if not isinstance(ds, h5py.Dataset):
+    v = read_vector(group, name, path=path)
+    if v is None:
         raise SchemaError(f"{group.name}/{name} is missing; a uff.linear_scan needs "
                           "x_axis and z_axis", path=path)
-    shape = ds.shape
-    if len([n for n in shape if n != 1]) > 1 or ds.dtype.kind not in "iuf":
-        raise SchemaError(f"{ds.name} has shape {shape} and dtype {ds.dtype}, expected a "
-                          "real vector", path=path)
-    v = np.asarray(ds[()], dtype=float).ravel()
     if not np.isfinite(v).all():
-        raise SchemaError(f"{ds.name} holds non-finite values", path=path)
+        raise SchemaError(f"{group.name}/{name} holds non-finite values", path=path)
+    return v
+
+
+def _positive(group, name, path, *, fix=""):
+    """A scalar of the file that must be > 0 (a frequency), or None when absent."""
+    v = read_scalar(group, name, path=path)
+    if v is not None:
+        check_positive(f"{group.name.rstrip('/')}/{name}", v, where=path, fix=fix,
+                       error=PhysicalRangeError)
     return v
 
 
 def _sound_speed(g, path):
-    seq = safe_item(g, "sequence", path=path)
-    if isinstance(seq, h5py.Group):
-        if "sound_speed" in seq:
-            return _scalar(seq, "sound_speed", path)
-        for name in sorted(seq):
-            sub = safe_item(seq, name, path=path)
-            if isinstance(sub, h5py.Group) and "sound_speed" in sub:
-                return _scalar(sub, "sound_speed", path)
-    return None
+    seq = open_group(g, "sequence", path=path)
+    if seq is None:
+        return None, None
+    groups = [seq] + [obj for _, obj in sorted(members(seq, path=path).items())
+                      if isinstance(obj, h5py.Group)]
+    for grp in groups:
+        c = read_scalar(grp, "sound_speed", path=path)
+        if c is not None:
+            lo, hi = SPEED_OF_SOUND_RANGE_M_S
+            check_range(f"{grp.name}/sound_speed", c, lo, hi, where=path, unit="m/s",
+                        fix="soft tissue is about 1540 m/s; supply speed_of_sound_m_s as a "
+                            "reader option if the file's value is wrong",
+                        error=PhysicalRangeError)
+            return c, f"{grp.name}/sound_speed"
+    return None, None
 
 
 class _Frames:
@@ -151,7 +138,7 @@ class _Frames:
             return re + 1j * im.astype(np.float64)
         block = np.asarray(self.parts[0][sl, w, c, :])
         if block.dtype.names:
-            re, im = _complex_fields(block.dtype)
+            re, im = complex_fields(block.dtype)
             return block[re] + 1j * block[im].astype(np.float64)
         return block
 
@@ -171,37 +158,30 @@ class _Frames:
         return (block * carrier).real.astype(np.float32)
 
 
-def _complex_fields(dtype):
-    names = dtype.names or ()
-    for re, im in (("real", "imag"), ("r", "i"), ("re", "im")):
-        if re in names and im in names:
-            return re, im
-    return None
-
-
 def _data_parts(g, path):
-    node = safe_item(g, "data", path=path)
+    node = resolve(g, "data", path=path)
     if node is None:
         raise SchemaError(f"{g.name}/data is missing", path=path)
     if isinstance(node, h5py.Group):
-        re, im = safe_item(node, "real", path=path), safe_item(node, "imag", path=path)
-        if not isinstance(re, h5py.Dataset) or not isinstance(im, h5py.Dataset):
+        re = open_dataset(node, "real", path=path)
+        im = open_dataset(node, "imag", path=path)
+        if re is None or im is None:
             raise SchemaError(f"{node.name} is a group without real and imag datasets",
                               path=path)
         if re.shape != im.shape:
             raise SchemaError(f"{node.name}/real has shape {re.shape} but imag has "
                               f"{im.shape}", path=path)
         parts = (re, im)
-    elif node.dtype.names:
-        if _complex_fields(node.dtype) is None:
+    else:
+        node = open_dataset(g, "data", path=path)
+        if node.dtype.names and complex_fields(node.dtype) is None:
             raise SchemaError(f"{node.name} is a compound of {node.dtype.names}, expected "
                               "real and imag fields", path=path)
         parts = (node,)
-    else:
-        parts = (node,)
     for p in parts:
-        kind = p.dtype.kind if not p.dtype.names else "f"
-        if kind not in "iuf":
+        kinds = ([p.dtype.fields[n][0].kind for n in complex_fields(p.dtype)]
+                 if p.dtype.names else [p.dtype.kind])
+        if any(k not in "iuf" for k in kinds):
             raise SchemaError(f"{p.name} has dtype {p.dtype}, expected real numbers (or a "
                               "real/imag pair for IQ)", path=path)
     return parts
@@ -229,15 +209,15 @@ def read_uff(path, opts: ReaderOptions = ReaderOptions()) -> RFScan:
 
 def _select_group(f, path, opts):
     """The beamformed_data group to read: the option ``group``, or the only one."""
-    groups = find_uff_groups(f)
+    groups = find_uff_groups(f, path)
     if opts.group is not None:
-        g = safe_item(f, opts.group, path=path)
-        if not isinstance(g, h5py.Group) or uff_class(g) != BEAMFORMED_CLASS:
+        g = resolve(f, opts.group, path=path)
+        if not isinstance(g, h5py.Group) or uff_class(g, path) != BEAMFORMED_CLASS:
             raise SchemaError(f"group {opts.group!r} is not a {BEAMFORMED_CLASS}; the file "
                               f"holds {groups or 'none'}", path=path)
         return g
     if len(groups) == 1:
-        return f[groups[0]]
+        return resolve(f, groups[0], path=path)
     if not groups:
         raise SchemaError(f"no group with attribute class={BEAMFORMED_CLASS!r}; this reader "
                           "takes beamformed data (not channel_data)", path=path)
@@ -245,13 +225,31 @@ def _select_group(f, path, opts):
                       "one with the reader option group=NAME", path=path)
 
 
+def _iq_upsample(f_mod, fs, g, path) -> int:
+    """The smallest upsampling factor that remodulates IQ at ``f_mod`` sampled at ``fs``:
+    the modulated band ``[f_mod - fs/2, f_mod + fs/2]`` must lie below ``U fs / 2``, so
+    ``U = floor(2 f_mod / fs + 1) + 1``; refused beyond :func:`limits.max_upsample`
+    before any frame is read."""
+    if f_mod <= 0:
+        return 1
+    ratio = 2.0 * f_mod / fs + 1.0
+    limit = max_upsample()
+    if not ratio < limit:            # also catches an overflow to inf
+        need = f"{math.floor(ratio) + 1:,}" if math.isfinite(ratio) else "an unbounded"
+        raise LimitExceededError(
+            f"{g.name}/modulation_frequency={f_mod:g} Hz with a sampling frequency of "
+            f"{fs:g} Hz needs {need} times upsampling to remodulate the IQ data, beyond the "
+            f"limit {ENV_MAX_UPSAMPLE}={limit}; check the file's modulation_frequency and "
+            "sampling_frequency (Hz), or raise the limit if they are right", path=path)
+    return math.floor(ratio) + 1
+
+
 def _read(f, path, opts):
     g = _select_group(f, path, opts)
-    scan = safe_item(g, "scan", path=path)
-    if not isinstance(scan, h5py.Group):
-        raise SchemaError(f"{g.name}/scan is missing", path=path)
-    if uff_class(scan) != LINEAR_SCAN_CLASS:
-        raise UnsupportedFormatError(f"{scan.name} is a {uff_class(scan) or 'scan without class'}"
+    scan = open_group(g, "scan", path=path, required=True,
+                      need="a uff.beamformed_data group holds its scan grid there")
+    if uff_class(scan, path) != LINEAR_SCAN_CLASS:
+        raise UnsupportedFormatError(f"{scan.name} is a {uff_class(scan, path) or 'scan without class'}"
                                      f"; only {LINEAR_SCAN_CLASS} is read (lines along x)",
                                      path=path)
     x, z = _vector(scan, "x_axis", path), _vector(scan, "z_axis", path)
@@ -286,8 +284,13 @@ def _read(f, path, opts):
     dz_m = float(dz.mean())
 
     # Speed of sound and sampling frequency tie to the depth step: fs = c / (2 dz).
-    c = opts.values.get("speed_of_sound_m_s", _sound_speed(g, path))
-    fs_file = _scalar(g, "sampling_frequency", path)
+    c = opts.values.get("speed_of_sound_m_s")
+    if c is not None:
+        lo, hi = SPEED_OF_SOUND_RANGE_M_S
+        check_range("option speed_of_sound_m_s", c, lo, hi, unit="m/s")   # ConfigError
+    else:
+        c, _ = _sound_speed(g, path)
+    fs_file = _positive(g, "sampling_frequency", path)
     fs_opt = opts.values.get("sampling_frequency_hz")
     fs_known = fs_opt if fs_opt is not None else fs_file
     if c is None and fs_known is not None:
@@ -300,13 +303,16 @@ def _read(f, path, opts):
         fs = fs_file  # the grid was made from it; keep the exact value, not float32 dz
 
     iq = len(parts) == 2 or bool(parts[0].dtype.names)
-    f_mod = _scalar(g, "modulation_frequency", path)
+    f_mod = read_scalar(g, "modulation_frequency", path=path)
+    if f_mod is not None:
+        check_nonnegative(f"{g.name}/modulation_frequency", f_mod, where=path,
+                          error=PhysicalRangeError)
     if iq and f_mod is None:
         f_mod = 0.0
         used.append("modulation_frequency_hz=0")
     f_mod = f_mod or 0.0
-    pulse = safe_item(g, "pulse", path=path)
-    f0 = _scalar(pulse, "center_frequency", path) if isinstance(pulse, h5py.Group) else None
+    pulse = open_group(g, "pulse", path=path)
+    f0 = _positive(pulse, "center_frequency", path) if pulse is not None else None
     if f0 is None and iq and f_mod > 0:
         f0 = f_mod
     upsample = 1
@@ -314,11 +320,9 @@ def _read(f, path, opts):
         raise ConfigError(f"option upsample={opts.upsample} applies to IQ data; {g.name}/data "
                           "is real RF")
     if iq:
-        # the modulated band [f_mod - fs/2, f_mod + fs/2] must lie below U fs / 2
-        upsample = opts.upsample or (math.floor(2.0 * f_mod / fs + 1.0) + 1 if f_mod > 0
-                                     else 1)
+        upsample = opts.upsample or _iq_upsample(f_mod, fs, g, path)
     found = {"sampling_frequency_hz": fs * upsample, "center_frequency_hz": f0,
-             "speed_of_sound_m_s": c, "frame_rate_hz": _scalar(g, "frame_rate", path),
+             "speed_of_sound_m_s": c, "frame_rate_hz": _positive(g, "frame_rate", path),
              "line_pitch_m": float(np.abs(np.diff(x)).mean()) if x.size > 1 else None,
              "start_depth_m": float(z[0])}
     local = opts.values.copy()
