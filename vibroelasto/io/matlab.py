@@ -17,6 +17,7 @@ import numpy as np
 
 from vibroelasto.errors import CorruptFileError, SchemaError
 from vibroelasto.io.container import PROBE_RECORD_FIELDS, FrameSource, RFScan
+from vibroelasto.io.limits import LimitExceededError, check_array_bytes
 from vibroelasto.io.sidecar import ReaderOptions, metadata_from_variables, variable_name
 
 DEFAULT_RF_VARIABLE = "rf"
@@ -80,18 +81,47 @@ def _assemble(path, opts, rf_data, order, lookup, array_lookup, fmt_close=None) 
 
 
 # -- v5 -------------------------------------------------------------------------------------
-def _load_v5(path, names):
-    import scipy.io
+#: Bytes per element of the numeric MATLAB classes (whosmat's class names).
+_CLASS_BYTES = {"double": 8, "single": 4, "int8": 1, "uint8": 1, "int16": 2, "uint16": 2,
+                "int32": 4, "uint32": 4, "int64": 8, "uint64": 8, "logical": 1, "char": 2}
 
+
+def _open_v5(path):
+    """A :class:`~vibroelasto.io.mat5.Mat5View` of the file (compressed variables inflated
+    lazily, within what they declare), or the file itself for a v4 file (no compression)."""
+    from vibroelasto.io.mat5 import HEADER_BYTES, Mat5View, is_v5
+
+    with open(path, "rb") as fh:
+        head = fh.read(HEADER_BYTES)
+    return Mat5View(path) if is_v5(head) else open(path, "rb")
+
+
+def _v5_call(path, func, *args, **kwargs):
+    """``func(*args, **kwargs)`` of scipy.io, its errors turned into a CorruptFileError."""
     try:
-        return scipy.io.loadmat(path, variable_names=names, squeeze_me=False,
-                                struct_as_record=True, mat_dtype=False)
+        return func(*args, **kwargs)
+    except (CorruptFileError, LimitExceededError):
+        raise
     except NotImplementedError:
         raise CorruptFileError("is a MAT-file version this reader cannot read; save it with "
                                "-v7 or -v7.3", path=path) from None
     except Exception as exc:  # scipy raises ValueError, TypeError, OSError, zlib.error ...
         raise CorruptFileError(f"cannot be read as a MATLAB v5 MAT-file ({type(exc).__name__}:"
                                f" {exc}); the file is truncated or damaged", path=path) from None
+
+
+def _check_v5_sizes(view, listing, names, path):
+    """Refuse a variable to be loaded whose declared size is beyond the array ceiling:
+    its dimensions times its class's bytes, and (v5) its element's declared bytes,
+    compressed or not, both known before anything is inflated."""
+    sizes = getattr(view, "element_bytes", [0] * len(listing))
+    for k, ((name, shape, cls), element) in enumerate(zip(listing, sizes)):
+        if name in names:
+            n = int(np.prod(shape, dtype=np.float64)) * _CLASS_BYTES.get(cls, 1)
+            check_array_bytes(max(n, element), f"variable {name!r} (size "
+                              f"{' x '.join(map(str, shape))}, {cls})", path=path)
+            if hasattr(view, "check_numeric"):
+                view.check_numeric(k, name)
 
 
 def _v5_get(variables, name):
@@ -136,23 +166,24 @@ def _read_v5(path, opts):
 
     rf_name = opts.rf_variable or DEFAULT_RF_VARIABLE
     order = opts.axis_order or DEFAULT_AXIS_ORDER
-    try:
-        listing = {n: (shape, cls) for n, shape, cls in scipy.io.whosmat(path)}
-    except Exception as exc:
-        raise CorruptFileError(f"cannot be read as a MATLAB v5 MAT-file ({type(exc).__name__}:"
-                               f" {exc}); the file is truncated or damaged", path=path) from None
-    top = rf_name.split(".")[0]
-    if top not in listing:
-        raise SchemaError(f"no variable {rf_name!r} (the RF) in the file; it holds "
-                          f"{sorted(listing) or 'nothing'}: name the RF with the reader option "
-                          "rf_variable=NAME or in a sidecar", path=path)
-    fields = list(opts.variables.values()) + [variable_name(opts, n) for n in
-                                              ("sampling_frequency_hz", "center_frequency_hz",
-                                               "speed_of_sound_m_s", "frame_rate_hz",
-                                               "line_pitch_m", "start_depth_m", "lateral_m",
-                                               *PROBE_RECORD_FIELDS)]
-    names = sorted({top} | {n.split(".")[0] for n in fields if n.split(".")[0] in listing})
-    variables = _load_v5(path, names)
+    with _open_v5(path) as view:
+        found = _v5_call(path, scipy.io.whosmat, view)
+        listing = {n: (shape, cls) for n, shape, cls in found}
+        top = rf_name.split(".")[0]
+        if top not in listing:
+            raise SchemaError(f"no variable {rf_name!r} (the RF) in the file; it holds "
+                              f"{sorted(listing) or 'nothing'}: name the RF with the reader "
+                              "option rf_variable=NAME or in a sidecar", path=path)
+        fields = list(opts.variables.values()) + [variable_name(opts, n) for n in
+                                                  ("sampling_frequency_hz", "center_frequency_hz",
+                                                   "speed_of_sound_m_s", "frame_rate_hz",
+                                                   "line_pitch_m", "start_depth_m", "lateral_m",
+                                                   *PROBE_RECORD_FIELDS)]
+        names = sorted({top} | {n.split(".")[0] for n in fields if n.split(".")[0] in listing})
+        _check_v5_sizes(view, found, names, path)
+        view.seek(0)
+        variables = _v5_call(path, scipy.io.loadmat, view, variable_names=names,
+                             squeeze_me=False, struct_as_record=True, mat_dtype=False)
     rf = _v5_get(variables, rf_name)
     if not isinstance(rf, np.ndarray) or rf.dtype.names or rf.dtype == object:
         raise SchemaError(f"variable {rf_name!r} is not a numeric array (it is "
