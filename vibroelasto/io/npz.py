@@ -5,8 +5,12 @@ the native file) and the metadata are 0-d (or 1-element) arrays named like the n
 attributes. Reader options or a TOML sidecar rename them (``rf_variable``,
 ``variables``), reorder the axes (``axis_order``, in NumPy's ``shape`` order) and rescale
 values (``scale``). An array stored uncompressed (``np.savez``) is memory-mapped from the
-archive, so opening costs nothing; a compressed one (``np.savez_compressed``) is
-decompressed into memory at the first read. Object arrays are refused (never unpickled).
+archive once its CRC-32 is verified (one sequential read); a compressed one
+(``np.savez_compressed``) is decompressed into memory at the first read (zipfile checks
+its CRC-32), refused beyond the array ceiling (:mod:`vibroelasto.io.limits`) before that.
+Every member's ``.npy`` header must declare exactly the bytes the member holds. Encrypted
+members and compression methods zipfile cannot inflate are refused. Object arrays are
+refused (never unpickled).
 """
 from __future__ import annotations
 
@@ -17,8 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from vibroelasto.errors import CorruptFileError, SchemaError
+from vibroelasto.errors import CorruptFileError, InputError, SchemaError, UnsupportedFormatError
 from vibroelasto.io.container import PROBE_RECORD_FIELDS, FrameSource, RFScan
+from vibroelasto.io.guard import check_regular_file
+from vibroelasto.io.limits import check_array_bytes
 from vibroelasto.io.matlab import AxisView
 from vibroelasto.io.sidecar import ReaderOptions, metadata_from_variables, variable_name
 
@@ -27,33 +33,65 @@ DEFAULT_AXIS_ORDER = ("frames", "lines", "samples")
 _LOCAL_HEADER = struct.Struct("<4s5H3I2H")   # ZIP local file header, 30 bytes
 
 
+#: ZIP compression methods zipfile inflates (np.savez stores, np.savez_compressed deflates).
+COMPRESSIONS = {zipfile.ZIP_STORED: "stored", zipfile.ZIP_DEFLATED: "deflated",
+                zipfile.ZIP_BZIP2: "bzip2", zipfile.ZIP_LZMA: "lzma"}
+_CRC_BLOCK = 16 << 20
+
+
 class _Member:
-    """One ``.npy`` member of an archive: its header, and its data on demand."""
+    """One ``.npy`` member of an archive: its header, checked against the member's size,
+    and its data on demand (a stored member's CRC-32 verified before its first use)."""
 
     def __init__(self, path: Path, zf: zipfile.ZipFile, info: zipfile.ZipInfo):
         self.path, self.zf, self.info = path, zf, info
         self.name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+        if info.flag_bits & 0x1:
+            raise UnsupportedFormatError(f"member {info.filename!r} is encrypted; .npz "
+                                         "archives are read unencrypted (np.savez)", path=path)
+        if info.compress_type not in COMPRESSIONS:
+            raise UnsupportedFormatError(
+                f"member {info.filename!r} uses ZIP compression method {info.compress_type}, "
+                f"not one of {', '.join(COMPRESSIONS.values())}; save it with np.savez or "
+                "np.savez_compressed", path=path)
         with zf.open(info) as fp:
             version = np.lib.format.read_magic(fp)
             read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
                     else np.lib.format.read_array_header_2_0)
             self.shape, self.fortran_order, self.dtype = read(fp)
             self.header_size = fp.tell()
+        # what the header declares must be what the member holds (ZIP's stated size)
+        self.nbytes = int(np.prod(self.shape, dtype=np.float64)) * self.dtype.itemsize
+        if not self.dtype.hasobject and self.header_size + self.nbytes != info.file_size:
+            raise CorruptFileError(
+                f"array {self.name!r}: its .npy header declares shape {self.shape} of "
+                f"{self.dtype} = {self.nbytes:,} bytes, but the member holds "
+                f"{info.file_size - self.header_size:,} bytes of data; the header lies or the "
+                "archive is damaged", path=path)
         self._array = None
+        self._crc_checked = False
+
+    @property
+    def stored(self) -> bool:
+        return self.info.compress_type == zipfile.ZIP_STORED
 
     def __getitem__(self, index):
         return self.array()[index]
 
     def array(self):
-        """The member as an array: memory-mapped when stored, else read into memory."""
+        """The member as an array: memory-mapped when stored (its CRC-32 verified first),
+        else inflated into memory, refused beyond the array ceiling before inflating."""
         if self.dtype.hasobject:
             raise SchemaError(f"array {self.name!r} holds Python objects; .npz files are "
                               "read with allow_pickle=False: save numeric arrays only",
                               path=self.path)
         if self._array is None:
-            if self.info.compress_type == zipfile.ZIP_STORED and not self.info.flag_bits & 1:
+            if self.stored:
+                self.verify_crc()
                 self._array = self._memmap()
             else:
+                check_array_bytes(self.nbytes, f"array {self.name!r} (compressed, shape "
+                                  f"{self.shape} {self.dtype})", path=self.path)
                 try:
                     with self.zf.open(self.info) as fp:
                         self._array = np.lib.format.read_array(fp, allow_pickle=False)
@@ -62,26 +100,59 @@ class _Member:
                                            "archive is damaged", path=self.path) from None
         return self._array
 
-    def _memmap(self):
+    def load(self, what: str):
+        """The whole member read into memory (a scalar, a record), within the ceiling."""
+        check_array_bytes(self.nbytes, f"array {self.name!r} ({what})", path=self.path)
+        return np.asarray(self.array())
+
+    def verify_crc(self) -> None:
+        """Check a stored member's bytes against its ZIP CRC-32 (a flipped bit anywhere in
+        it is caught), reading it once in blocks; zipfile does the same for compressed
+        members as they are inflated."""
+        if self._crc_checked:
+            return
+        offset = self._data_offset()
+        crc, left = 0, self.info.compress_size
+        with open(self.path, "rb") as fh:
+            fh.seek(offset)
+            while left > 0:
+                block = fh.read(min(_CRC_BLOCK, left))
+                if not block:
+                    raise CorruptFileError(f"array {self.name!r} is truncated ({left:,} bytes "
+                                           "missing)", path=self.path)
+                crc = zlib.crc32(block, crc)
+                left -= len(block)
+        if crc != self.info.CRC:
+            raise CorruptFileError(f"array {self.name!r} fails its ZIP CRC-32 check (stored "
+                                   f"{self.info.CRC:08x}, computed {crc:08x}): the archive is "
+                                   "damaged; copy it again from its source", path=self.path)
+        self._crc_checked = True
+
+    def _data_offset(self) -> int:
+        """Where the member's bytes start in the file (after its local header)."""
         with open(self.path, "rb") as fh:
             fh.seek(self.info.header_offset)
-            fields = _LOCAL_HEADER.unpack(fh.read(_LOCAL_HEADER.size))
-        if fields[0] != b"PK\x03\x04":
+            raw = fh.read(_LOCAL_HEADER.size)
+        if len(raw) < _LOCAL_HEADER.size or raw[:4] != b"PK\x03\x04":
             raise CorruptFileError(f"the ZIP entry of {self.name!r} is damaged", path=self.path)
+        fields = _LOCAL_HEADER.unpack(raw)
         name_len, extra_len = fields[-2], fields[-1]
-        offset = self.info.header_offset + _LOCAL_HEADER.size + name_len + extra_len
+        return self.info.header_offset + _LOCAL_HEADER.size + name_len + extra_len
+
+    def _memmap(self):
         if not self.shape or 0 in self.shape:
             with self.zf.open(self.info) as fp:
                 return np.lib.format.read_array(fp, allow_pickle=False)
         return np.memmap(self.path, dtype=self.dtype, mode="r", shape=self.shape,
-                         offset=offset + self.header_size,
+                         offset=self._data_offset() + self.header_size,
                          order="F" if self.fortran_order else "C")
 
 
 def _open(path: Path):
+    check_regular_file(path)
     try:
         zf = zipfile.ZipFile(path)
-    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
         raise CorruptFileError(f"cannot be opened as a .npz (ZIP) archive ({exc}); the file "
                                "is truncated or damaged", path=path) from None
     try:
@@ -91,11 +162,18 @@ def _open(path: Path):
                 continue
             m = _Member(path, zf, info)
             members[m.name] = m
-    except (ValueError, zipfile.BadZipFile, OSError, EOFError, struct.error) as exc:
+    except InputError:
+        zf.close()
+        raise
+    except (ValueError, zipfile.BadZipFile, OSError, EOFError, struct.error, zlib.error,
+            RuntimeError, NotImplementedError) as exc:
         zf.close()
         raise CorruptFileError(f"holds a member that is not a valid .npy array ({exc}); the "
                                "archive is damaged or not written by numpy.savez",
                                path=path) from None
+    except BaseException:
+        zf.close()
+        raise
     return zf, members
 
 
@@ -103,7 +181,7 @@ def _scalar(members, name, path):
     m = members.get(name)
     if m is None:
         return None
-    a = np.asarray(m.array())
+    a = m.load("a scalar")
     if a.size != 1 or a.dtype.kind not in "iuf":
         raise SchemaError(f"array {name!r} has shape {a.shape} and dtype {a.dtype}, expected a "
                           "real scalar", path=path)
@@ -114,7 +192,7 @@ def _vector(members, name, path):
     m = members.get(name)
     if m is None:
         return None
-    a = np.asarray(m.array())
+    a = m.load("a vector")
     if a.dtype.kind not in "iuf" or a.ndim != 1:
         raise SchemaError(f"array {name!r} has shape {a.shape} and dtype {a.dtype}, expected a "
                           "real vector", path=path)
@@ -138,6 +216,11 @@ def read_npz(path, opts: ReaderOptions = ReaderOptions()) -> RFScan:
                               f"({', '.join('n_' + a for a in order)})", path=path)
         if m.dtype.hasobject:
             m.array()   # raises: object arrays are never unpickled
+        if m.stored:
+            m.verify_crc()      # before any work, as the other formats check their data
+        else:                   # inflated whole at the first read: refused now if too big
+            check_array_bytes(m.nbytes, f"array {rf_name!r} (compressed, shape {m.shape} "
+                              f"{m.dtype}, inflated whole at the first read)", path=path)
         lateral = _vector(members, variable_name(opts, "lateral_m"), path)
         records = {name: _vector(members, variable_name(opts, name), path)
                    for name in PROBE_RECORD_FIELDS}
