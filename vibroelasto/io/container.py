@@ -16,11 +16,22 @@ from typing import Callable, Iterator
 import numpy as np
 
 from vibroelasto._util.validate import check_all_finite, check_positive, check_range
-from vibroelasto.errors import CorruptFileError, PhysicalRangeError, SchemaError
+from vibroelasto.errors import (ConfigError, CorruptFileError, InputError, PhysicalRangeError,
+                                SchemaError)
+from vibroelasto.io.guard import PROGRAMMING_ERRORS, input_error
+from vibroelasto.io.limits import check_array_bytes
 
 #: Sample types an RF container accepts (real integers and floats).
 RF_DTYPE_KINDS = "iuf"
 SPEED_OF_SOUND_RANGE_M_S = (1000.0, 2000.0)
+#: Plausible axial sampling frequencies: 100 kHz (an axial step of 7.7 mm, coarser than any
+#: RF) to 10 GHz (beyond any ultrasound acquisition, acoustic microscopes included). A value
+#: outside is a unit or file error, refused at read time rather than blamed on a window.
+SAMPLING_FREQUENCY_RANGE_HZ = (1e5, 1e10)
+#: Largest |sample| accepted: squared and summed over a window in float32 (largest finite
+#: 3.4e38) a sample of 1e15 still leaves room for windows of 3e8 samples, while 4e34, a
+#: finite float32, overflows to inf and then NaN. No acquisition writes such values.
+RF_SAMPLE_LIMIT = 1e15
 #: Largest plausible |value| of the external probe records: a hand-held probe moves by
 #: millimetres (5 cm is already an arm's swing), and its accelerometer sees well under
 #: 2000 m/s^2 (200 g, a drop onto a hard floor). Beyond these the record is in other units.
@@ -70,16 +81,25 @@ class FrameSource:
         return self.shape[0]
 
     def read(self, start: int, stop: int) -> np.ndarray:
-        """Frames ``start:stop`` as an in-memory array."""
+        """Frames ``start:stop`` as an in-memory array.
+
+        Any failure is an input error naming the file (:func:`vibroelasto.io.guard.
+        input_error`): a damaged chunk, a failed checksum or a truncated file a
+        :class:`CorruptFileError`, a block too big for memory an ``InputError``.
+        """
         try:
             block = np.asarray(self._data[start:stop])
+            if self._transform is not None:
+                block = self._transform(block)
         except OSError as exc:
             raise CorruptFileError(
                 f"frames {start}:{stop} cannot be read ({exc}); the file is damaged (a "
                 "checksum failed or data is missing): copy it again from its source",
                 path=self._where) from None
-        if self._transform is not None:
-            block = self._transform(block)
+        except (InputError, ConfigError) + PROGRAMMING_ERRORS:
+            raise
+        except Exception as exc:
+            raise input_error(exc, self._where, f"reading frames {start}:{stop}") from exc
         return block
 
     def close(self) -> None:
@@ -155,10 +175,32 @@ class Truth:
                               f"n_lines={n_lines}) with n_depths = len(depth_m)", path=where)
 
 
+def check_samples(block: np.ndarray, *, where=None, offset: int = 0) -> None:
+    """Refuse RF samples that are not finite or beyond :data:`RF_SAMPLE_LIMIT` in
+    magnitude, naming the first one (frame index counted from ``offset``)."""
+    if block.size == 0 or (block.dtype.kind in "iu" and block.dtype.itemsize < 8):
+        return       # integers up to 32 bits are far below the limit
+    lo, hi = block.min(), block.max()        # NaN propagates through both
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        check_all_finite("rf", block, where=where, offset=offset)
+    if max(-float(lo), float(hi)) > RF_SAMPLE_LIMIT:
+        bad = np.abs(block.astype(np.float64, copy=False)) > RF_SAMPLE_LIMIT
+        idx = np.unravel_index(int(np.argmax(bad)), block.shape)
+        first = (int(idx[0]) + offset,) + tuple(int(i) for i in idx[1:])
+        raise PhysicalRangeError(
+            f"rf holds {int(bad.sum())} sample(s) beyond +-{RF_SAMPLE_LIMIT:g} in this block, "
+            f"the first at index {first} ({float(block[idx]):g}); such samples overflow "
+            "float32 arithmetic (products beyond 3.4e38) and no acquisition writes them: "
+            "the file is damaged or in the wrong units; rescale it", path=where)
+
+
 def check_probe_record(name, values, n_frames, where=None) -> np.ndarray:
     """An external probe record (``name`` one of :data:`PROBE_RECORD_FIELDS`) checked:
     ``(n_frames,)``, finite, within its plausible range (:data:`_PROBE_RECORD_RULES`)."""
     limit, unit, fix = _PROBE_RECORD_RULES[name]
+    if np.iscomplexobj(values):
+        raise SchemaError(f"{name} holds complex numbers; a probe record is real (its "
+                          "imaginary part is not dropped)", path=where)
     p = np.asarray(values, dtype=float)
     if p.shape != (n_frames,):
         raise SchemaError(f"{name} has shape {p.shape}, expected (n_frames={n_frames},)",
@@ -275,6 +317,13 @@ class RFScan:
                      "line_pitch_m"):
             object.__setattr__(self, name, check_positive(
                 name, getattr(self, name), where=where, error=PhysicalRangeError))
+        lo, hi = SAMPLING_FREQUENCY_RANGE_HZ
+        check_range("sampling_frequency_hz", self.sampling_frequency_hz, lo, hi, where=where,
+                    unit="Hz", fix="the file's (or the option's) value is implausible for RF: "
+                    "check its units (Hz, not MHz)", error=PhysicalRangeError)
+        check_array_bytes(n_lines * n_samples * self.rf.dtype.itemsize,
+                          f"one frame ({n_lines} lines x {n_samples} samples of "
+                          f"{self.rf.dtype})", path=where)
         lo, hi = SPEED_OF_SOUND_RANGE_M_S
         object.__setattr__(self, "speed_of_sound_m_s", check_range(
             "speed_of_sound_m_s", self.speed_of_sound_m_s, lo, hi, where=where, unit="m/s",
@@ -355,7 +404,7 @@ class RFScan:
         if not 0 <= start <= stop <= self.n_frames:
             raise IndexError(f"frames {start}:{stop} outside 0:{self.n_frames}")
         block = self.rf.read(start, stop)
-        check_all_finite("rf", block, where=self.source or None, offset=start)
+        check_samples(block, where=self.source or None, offset=start)
         return block
 
     def iter_chunks(self, chunk_frames: int = 64, *, start: int = 0,

@@ -26,6 +26,8 @@ import numpy as np
 
 from vibroelasto.errors import CorruptFileError, InputError, SchemaError
 from vibroelasto.io.container import METADATA_FIELDS, FrameSource, RFScan
+from vibroelasto.io.guard import check_regular_file, not_regular
+from vibroelasto.io.limits import check_array_bytes
 from vibroelasto.io.sidecar import DEFAULTS, ReaderOptions, check_inside_folder, resolve_metadata
 
 SUFFIXES = (".mhd", ".mha")
@@ -114,6 +116,7 @@ def _read_text_header(path: Path):
     """The ``Key = Value`` fields up to ``ElementDataFile``, the lines after it, and the
     byte offset just past the ``ElementDataFile`` line."""
     fields, offset = {}, 0
+    check_regular_file(path)
     with open(path, "rb") as fh:
         for _ in range(MAX_HEADER_LINES):
             raw = fh.readline()
@@ -247,12 +250,17 @@ def _chunk(hdr: MetaHeader, path: Path, n_frames: int, first_frame: int, *,
     """Check one data file's size and locate (or decompress) its frames."""
     what = (f"frame {first_frame}" if n_frames == 1 else
             f"frames {first_frame}-{first_frame + n_frames - 1}")
-    if not path.is_file():
+    kind = not_regular(path)
+    if kind is not None:
         raise CorruptFileError(f"data file {path.name} ({what}) named by {hdr.path.name} "
-                               "does not exist", path=path)
+                               + ("does not exist" if kind == "missing" else
+                                  f"is {kind}, not a regular file"), path=path)
     size = path.stat().st_size
     need = n_frames * hdr.frame_bytes
     if hdr.compressed:
+        check_array_bytes(need, f"the compressed data of {what} ({hdr.n_lines} lines x "
+                          f"{hdr.n_samples} samples of {hdr.fields['ElementType']} per frame)",
+                          path=path)
         start = offset if offset is not None else max(hdr.header_size, 0)
         n_comp = _int(hdr.fields, "CompressedDataSize", hdr.path, 0) if offset is not None \
             or len(hdr.data_files) == 1 else 0
@@ -260,12 +268,18 @@ def _chunk(hdr: MetaHeader, path: Path, n_frames: int, first_frame: int, *,
             fh.seek(start)
             comp = fh.read(n_comp if n_comp > 0 else -1)
         try:
-            raw = zlib.decompress(comp)
+            # never inflate past what the header declares (a bomb stops one byte beyond)
+            d = zlib.decompressobj()
+            raw = d.decompress(comp, need + 1)
         except zlib.error as exc:
             raise CorruptFileError(f"compressed data of {what} cannot be inflated ({exc}); "
                                    "the file is truncated or damaged", path=path) from None
+        if len(raw) == need and not d.eof:
+            raise CorruptFileError(f"compressed data of {what} end before their zlib end "
+                                   "marker; the file is truncated or damaged", path=path)
         if len(raw) != need:
-            raise CorruptFileError(f"compressed data of {what} inflate to {len(raw)} bytes, "
+            got = f"{len(raw)} bytes" if len(raw) <= need else f"more than {need} bytes"
+            raise CorruptFileError(f"compressed data of {what} inflate to {got}, "
                                    f"the header implies {need} ({hdr.n_lines} lines x "
                                    f"{hdr.n_samples} samples x {hdr.dtype.itemsize} bytes per "
                                    "frame)", path=path)

@@ -3,7 +3,9 @@
 Each format has its own reader module returning an :class:`~vibroelasto.io.RFScan`;
 this module only decides which one to call, from the file's content first (HDF5, MAT
 and ZIP signatures) and its suffix second, and holds the checks every reader shares
-(no link is followed out of the input's folder, inside or outside an HDF5 file).
+(no link is followed out of the input's folder, inside or outside an HDF5 file; only
+regular files are opened) and the boundary every reader call passes: whatever a reader
+raises leaves it as one of the project's input errors (:mod:`vibroelasto.io.guard`).
 """
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ from pathlib import Path
 
 from vibroelasto.errors import CorruptFileError, InputError, UnsupportedFormatError
 from vibroelasto.io.container import RFScan
+from vibroelasto.io.guard import check_regular_file, reader_errors
 from vibroelasto.io.metaimage import SUFFIXES as METAIMAGE_SUFFIXES
 from vibroelasto.io.metaimage import looks_like_metaimage
 from vibroelasto.io.sequence import is_sequence, join as join_sequence
@@ -40,6 +43,7 @@ _SUFFIXES = {".h5": "native", ".hdf5": "native", ".hdf": "native", ".uff": "uff"
 
 
 def _head(path: Path, n: int = 1024 + 8) -> bytes:
+    check_regular_file(path)
     try:
         with open(path, "rb") as fh:
             return fh.read(n)
@@ -49,16 +53,15 @@ def _head(path: Path, n: int = 1024 + 8) -> bytes:
 
 def _hdf5_kind(path: Path) -> str:
     """``native``, ``uff`` or ``mat`` for an HDF5 file, from its root attributes."""
+    from vibroelasto.io.h5access import text_attr
     from vibroelasto.io.hdf5 import open_hdf5
 
     with open_hdf5(path) as f:
-        fmt = f.attrs.get("format")
-        fmt = fmt.decode(errors="replace") if isinstance(fmt, bytes) else fmt
-        if fmt == "vibroelasto.rf":
+        if text_attr(f, "format", path=path) == "vibroelasto.rf":
             return "native"
         from vibroelasto.io.uff import looks_like_uff
 
-        if looks_like_uff(f):
+        if looks_like_uff(f, path):
             return "uff"
     suffix = path.suffix.lower()
     return "mat" if suffix == ".mat" else "uff" if suffix == ".uff" else "native"
@@ -74,9 +77,11 @@ def detect_format(path) -> str:
     known suffix whose content does not match raises :class:`CorruptFileError`.
     """
     path = Path(path)
-    if not path.is_file():
-        raise CorruptFileError("no such file" if not path.exists() else "is not a file",
-                               path=path)
+    with reader_errors(path, "its format"):
+        return _detect(path)
+
+
+def _detect(path: Path) -> str:
     head = _head(path)
     suffix = path.suffix.lower()
     if head.startswith(MAT73_TEXT):
@@ -135,6 +140,7 @@ def read_rf(path, *, format: str | None = None, **options) -> RFScan:
 
 def _resolve(path: Path, format, options):
     check_inside_folder(path, what="input")
+    check_regular_file(path)          # a FIFO would block the reader's open()
     fmt = detect_format(path) if format is None else format
     if fmt not in _READERS:
         raise UnsupportedFormatError(f"no reader for format {fmt!r}; known: "
@@ -142,12 +148,20 @@ def _resolve(path: Path, format, options):
     return fmt, resolve_options(fmt, path, options)
 
 
+#: What each reader reads, for the messages of :func:`~vibroelasto.io.guard.reader_errors`.
+_WHAT = {"native": "a native RF file", "uff": "a UFF file", "ultrasonix": "an Ultrasonix .rf",
+         "mat": "a MAT-file", "npz": "a .npz archive", "metaimage": "a MetaImage file"}
+
+
 def _read_file(path: Path, fmt: str, opts) -> RFScan:
+    """One reader call: any exception it raises leaves as an
+    :class:`~vibroelasto.errors.InputError` naming the file (:mod:`vibroelasto.io.guard`)."""
     module, func = _READERS[fmt]
     reader = getattr(importlib.import_module(module), func)
-    scan = reader(path) if fmt == "native" else reader(path, opts)
-    if fmt == "native" and opts.values:
-        scan = scan.with_changes(**opts.values)
+    with reader_errors(path, f"reading it as {_WHAT[fmt]}"):
+        scan = reader(path) if fmt == "native" else reader(path, opts)
+        if fmt == "native" and opts.values:
+            scan = scan.with_changes(**opts.values)
     return scan
 
 
@@ -157,7 +171,8 @@ def _read_sequence(spec, format, options) -> RFScan:
     from vibroelasto.io.container import sequence_member
     from vibroelasto.io.metaimage import open_part
 
-    files = sequence_members(spec, tuple(_SUFFIXES))
+    with reader_errors(spec, "listing the files of the frame sequence"):
+        files = sequence_members(spec, tuple(_SUFFIXES))
     source = (str(spec) if not isinstance(spec, (list, tuple)) else
               f"{files[0]} (+{len(files) - 1} files)" if len(files) > 1 else str(files[0]))
     opened, first_opts = [], None
@@ -166,9 +181,13 @@ def _read_sequence(spec, format, options) -> RFScan:
             fmt, opts = _resolve(f, format, options)
             first_opts = first_opts or opts
             with sequence_member():
-                opened.append((f, open_part(f, opts) if fmt == "metaimage"
-                               else _read_file(f, fmt, opts)))
-        return join_sequence(source, opened, first_opts)
+                if fmt == "metaimage":
+                    with reader_errors(f, "reading it as a MetaImage file"):
+                        opened.append((f, open_part(f, opts)))
+                else:
+                    opened.append((f, _read_file(f, fmt, opts)))
+        with reader_errors(source, "joining the files of the sequence"):
+            return join_sequence(source, opened, first_opts)
     except BaseException:
         for _, item in opened:
             if isinstance(item, RFScan):

@@ -20,6 +20,7 @@ import numpy as np
 
 from vibroelasto.errors import CorruptFileError, SchemaError
 from vibroelasto.io.container import FrameSource, RFScan
+from vibroelasto.io.guard import check_regular_file
 from vibroelasto.io.sidecar import ReaderOptions, resolve_metadata
 
 HEADER_FIELDS = ("type", "frames", "w", "h", "ss", "ul_x", "ul_y", "ur_x", "ur_y", "br_x",
@@ -67,6 +68,7 @@ class SonixHeader:
 def read_header(path) -> SonixHeader:
     """The header of an ``.rf`` file, checked for a plausible RF layout."""
     path = Path(path)
+    check_regular_file(path)
     with open(path, "rb") as fh:
         raw = fh.read(HEADER_SIZE)
     if len(raw) < HEADER_SIZE:
