@@ -1,7 +1,8 @@
 """Frame sequences: several RF files read as one scan, in natural (numeric-aware) order.
 
 A sequence is a folder (its files with a known RF suffix, not recursively, hidden files
-left out), a glob pattern, or a list of files; each file is of any supported format and
+left out), a glob pattern (``**`` for any depth of folders; its wildcards never enter a
+symbolic link to a folder, so a loop of links cannot make it endless), or a list of files; each file is of any supported format and
 holds one or more frames (MetaImage files may hold one; the other formats at least two,
 as alone). The files must agree on the lines and samples per frame and on every metadata
 value they hold; the first disagreement is one :class:`~vibroelasto.errors.SchemaError`
@@ -10,8 +11,10 @@ and calls :func:`join` here.
 """
 from __future__ import annotations
 
+import fnmatch
 import glob
 import math
+import os
 import re
 from pathlib import Path
 
@@ -42,6 +45,85 @@ def is_sequence(spec) -> bool:
     return p.is_dir() or (not p.exists() and glob.has_magic(str(spec)))
 
 
+def expand_pattern(pattern) -> list[Path]:
+    """The files a glob pattern names, unsorted.
+
+    As :func:`glob.glob` (``*``, ``?``, ``[...]``; hidden names only for a part that starts
+    with a dot), and ``**`` as a whole part matches any number of folders, none included.
+    The wildcards never enter a symbolic link to a folder (links to files are matched, and
+    links in the pattern's literal leading folders are followed), so a loop of links
+    cannot make the walk endless.
+    """
+    parts = Path(pattern).parts
+    n_fixed = next((i for i, p in enumerate(parts) if glob.has_magic(p)), len(parts))
+    base = Path(*parts[:n_fixed]) if n_fixed else Path(".")
+    rest = parts[n_fixed:]
+    if not rest:
+        return [base] if base.is_file() else []
+    found: list[Path] = []
+
+    def entries(folder: Path):
+        try:
+            with os.scandir(folder) as it:
+                return sorted(it, key=lambda e: e.name)
+        except OSError:
+            return []
+
+    def matches(name: str, part: str) -> bool:
+        return (not name.startswith(".") or part.startswith(".")) and \
+            fnmatch.fnmatch(name, part)
+
+    def walk(folder: Path, k: int, prefix: Path) -> None:
+        part, last = rest[k], k == len(rest) - 1
+        if part == "**":
+            if last:                                   # "dir/**": every file below
+                for e in entries(folder):
+                    if e.name.startswith("."):
+                        continue
+                    if e.is_dir(follow_symlinks=False):
+                        walk(Path(e.path), k, prefix / e.name)
+                    elif e.is_file():
+                        found.append(prefix / e.name)
+                return
+            walk(folder, k + 1, prefix)                # ** as no folder at all
+            for e in entries(folder):
+                if not e.name.startswith(".") and e.is_dir(follow_symlinks=False):
+                    walk(Path(e.path), k, prefix / e.name)
+            return
+        if not glob.has_magic(part):
+            target = folder / part
+            if last:
+                if target.is_file():
+                    found.append(prefix / part)
+            elif target.is_dir() and not target.is_symlink():
+                walk(target, k + 1, prefix / part)
+            return
+        for e in entries(folder):
+            if not matches(e.name, part):
+                continue
+            if last:
+                if e.is_file():
+                    found.append(prefix / e.name)
+            elif e.is_dir(follow_symlinks=False):
+                walk(Path(e.path), k + 1, prefix / e.name)
+
+    walk(base, 0, base if n_fixed else Path())
+    return found
+
+
+def _distinct(files: list[Path], where) -> list[Path]:
+    """Refuse a sequence that holds one file twice (reached through a link)."""
+    seen: dict[str, Path] = {}
+    for f in files:
+        real = os.path.realpath(f)
+        if real in seen:
+            raise InputError(f"{seen[real]} and {f} are the same file {real} (through a "
+                             "symbolic link); a frame sequence holds each file once: remove "
+                             "the link or narrow the pattern", path=where)
+        seen[real] = f
+    return files
+
+
 def members(spec, suffixes) -> list[Path]:
     """The files of a sequence in natural order (a list keeps its order)."""
     if isinstance(spec, (list, tuple)):
@@ -54,11 +136,12 @@ def members(spec, suffixes) -> list[Path]:
         if not files:
             raise InputError(f"the folder holds no RF file (suffixes {', '.join(suffixes)})",
                              path=folder)
+        files = _distinct(files, folder)
     else:
-        files = sorted((Path(m) for m in glob.glob(str(spec)) if Path(m).is_file()),
-                       key=natural_key)
+        files = sorted(expand_pattern(spec), key=natural_key)
         if not files:
             raise InputError("the pattern matches no file", path=spec)
+        files = _distinct(files, spec)
     if not files:
         raise InputError("an empty list of files is not a sequence")
     return files

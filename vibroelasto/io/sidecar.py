@@ -18,7 +18,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from vibroelasto.errors import ConfigError, InputError, SchemaError
-from vibroelasto.io.container import METADATA_FIELDS, PROBE_RECORD_FIELDS
+from vibroelasto.io.container import METADATA_FIELDS, PROBE_RECORD_FIELDS, SPEED_OF_SOUND_RANGE_M_S
+from vibroelasto.io.guard import not_regular
+from vibroelasto.io.limits import ENV_MAX_UPSAMPLE, max_upsample
 from vibroelasto._util.toml import read_toml
 
 #: Documented defaults for metadata a file may lack (reported in ``RFScan.defaults_used``).
@@ -109,8 +111,12 @@ def load_sidecar(path, *, input_path=None) -> dict:
     when it was found beside the input).
     """
     path = Path(path)
-    if not path.is_file():
+    kind = not_regular(path)
+    if kind == "missing":
         raise ConfigError(f"sidecar {path} does not exist")
+    if kind is not None:
+        raise ConfigError(f"sidecar {path} is {kind}, not a regular file: a sidecar is a TOML "
+                          "file (docs/FORMATS.md, 'TOML sidecar')")
     check_inside_folder(path, folder=None if input_path is None else Path(input_path).parent,
                         what="sidecar")
     data = _load_toml(path)
@@ -131,10 +137,14 @@ def _number(name, value, source) -> float:
 
 
 def _index(name, value, source) -> int:
+    if isinstance(value, bool):
+        raise ConfigError(f"option {name}={value!r} ({source}) must be an integer, not true "
+                          "or false")
     try:
         v = int(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"option {name}={value!r} ({source}) must be an integer") from None
+    except (TypeError, ValueError, OverflowError):   # OverflowError: int(inf)
+        raise ConfigError(f"option {name}={value!r} ({source}) must be a finite "
+                          "integer") from None
     if v != float(value) or v < 0:
         raise ConfigError(f"option {name}={value!r} ({source}) must be an integer >= 0")
     return v
@@ -190,8 +200,9 @@ def resolve_options(fmt: str, path, options: dict) -> ReaderOptions:
     if side is not None:
         side_path = Path(side)
         side_data = load_sidecar(side_path)
-    elif fmt != "native" and sidecar_path(path).is_file() and sidecar_path(path) != Path(path):
-        side_path = sidecar_path(path)
+    elif fmt != "native" and sidecar_path(path) != Path(path) \
+            and not_regular(sidecar_path(path)) != "missing":
+        side_path = sidecar_path(path)     # (a FIFO or folder there: load_sidecar says so)
         side_data = load_sidecar(side_path, input_path=path)
     if side_path is not None:
         _check_keys(fmt, side_data, f"sidecar {side_path}")
@@ -219,7 +230,31 @@ def resolve_options(fmt: str, path, options: dict) -> ReaderOptions:
             kw[k] = _index(k, merged[k], source[k])
     if kw.get("upsample") == 0:
         raise ConfigError("option upsample=0 must be an integer >= 1")
+    if kw.get("upsample") is not None and kw["upsample"] > max_upsample():
+        raise ConfigError(f"option upsample={kw['upsample']} ({source['upsample']}) is beyond "
+                          f"the limit {ENV_MAX_UPSAMPLE}={max_upsample()} on the IQ-to-RF "
+                          "upsampling factor (each line that many times longer); use a "
+                          f"smaller factor, or raise the limit (environment variable "
+                          f"{ENV_MAX_UPSAMPLE}) if it is really meant")
+    for name, v in kw["values"].items():
+        _check_metadata_option(name, v, source[name])
     return ReaderOptions(**kw)
+
+
+def _check_metadata_option(name, value, source) -> None:
+    """A metadata option's physical rule, as a configuration error (the option's fault,
+    not the file's): frequencies and the pitch > 0, the start depth >= 0, the speed of
+    sound in SPEED_OF_SOUND_RANGE_M_S."""
+    if name == "speed_of_sound_m_s":
+        lo, hi = SPEED_OF_SOUND_RANGE_M_S
+        if not lo <= value <= hi:
+            raise ConfigError(f"option {name}={value!r} ({source}) must be in [{lo:g}, "
+                              f"{hi:g}] m/s; soft tissue is about 1540 m/s")
+    elif name == "start_depth_m":
+        if value < 0:
+            raise ConfigError(f"option {name}={value!r} ({source}) must be >= 0")
+    elif value <= 0:
+        raise ConfigError(f"option {name}={value!r} ({source}) must be > 0 (SI units)")
 
 
 #: Fields that a command which can do without them (``track``: the displacement needs
