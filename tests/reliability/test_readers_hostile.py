@@ -10,6 +10,7 @@ space limit smaller than the bombs.
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import threading
@@ -390,8 +391,6 @@ def test_absurd_uff_options_exit_2(tmp_path, capsys, option, match):
     assert main(["info", str(path), "--option", option]) == 2
     err = capsys.readouterr().err
     assert "configuration error" in err and "Traceback" not in err
-    import re
-
     assert re.search(match, err), err
 
 
@@ -570,8 +569,6 @@ def test_sidecar_that_is_not_a_regular_file(tmp_path, capsys, kind, match):
         side.mkdir()
     box = _finishes(lambda: read_rf(path, sidecar=side))
     assert isinstance(box.get("error"), ConfigError)
-    import re
-
     assert re.search(match, str(box["error"])), box["error"]
     assert main(["info", str(path), "--sidecar", str(side)]) == 2
     assert "does not exist" not in capsys.readouterr().err

@@ -11,8 +11,6 @@ the h5py shape ``(n_frames, n_lines, n_samples)``. A v5 file is read into memory
 """
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from vibroelasto.errors import CorruptFileError, SchemaError
