@@ -292,7 +292,7 @@ def test_npz_member_inflating_to_4gb_is_refused_before_inflating(tmp_path, capsy
     with zipfile.ZipFile(path) as z:                    # it truly inflates to 4.2 GB
         assert z.getinfo("rf.npy").file_size == 128 + 4_194_304_000
     match = (r"array 'rf' \(compressed, shape \(1000, 1024, 1024\) float32.* declares "
-             r"4,194,304,000 bytes .* VIBROELASTO_MAX_ARRAY_BYTES=1,073,741,824")
+             r"4,194,304,000 bytes .* VIBROELASTO_LIMIT_ARRAY_BYTES=1,073,741,824")
     with pytest.raises(LimitExceededError, match=match):
         read_rf(path)
     assert _refusal_peak(path, LimitExceededError) < 16 << 20
@@ -326,13 +326,13 @@ def test_a_raised_ceiling_lets_the_compressed_member_through(tmp_path, monkeypat
     path = write_npz_fixture(tmp_path / "scan.npz", rf, META, compressed=True)
     monkeypatch.setenv(ENV_MAX_ARRAY_BYTES, str(4 << 20))
     with pytest.raises(LimitExceededError, match=r"declares 8,388,608 bytes .* "
-                                                 r"VIBROELASTO_MAX_ARRAY_BYTES=4,194,304"):
+                                                 r"VIBROELASTO_LIMIT_ARRAY_BYTES=4,194,304"):
         read_rf(path)
     monkeypatch.setenv(ENV_MAX_ARRAY_BYTES, str(16 << 20))
     with read_rf(path) as s:
         assert s.frames(0, 2).shape == (2, 8, 4096)
     monkeypatch.setenv(ENV_MAX_ARRAY_BYTES, "lots")
-    with pytest.raises(ConfigError, match=r"VIBROELASTO_MAX_ARRAY_BYTES='lots' must be a "
+    with pytest.raises(ConfigError, match=r"VIBROELASTO_LIMIT_ARRAY_BYTES='lots' must be a "
                                           "positive integer"):
         read_rf(path)
 
@@ -375,13 +375,13 @@ def test_uff_modulation_frequency_setting_502x_upsampling_is_refused(tmp_path):
     path = _iq_uff(tmp_path / "scan.uff", f_mod_hz=250.25 * fs)
     with pytest.raises(LimitExceededError, match=r"modulation_frequency=1\.001e\+10 Hz with a "
                                                  r"sampling frequency of 4e\+07 Hz needs 502 "
-                                                 r"times upsampling.*VIBROELASTO_MAX_UPSAMPLE"
+                                                 r"times upsampling.*VIBROELASTO_LIMIT_UPSAMPLE"
                                                  r"=32"):
         read_rf(path)
 
 
 @pytest.mark.parametrize("option, match", [
-    ("upsample=1000000", r"option upsample=1000000 .*beyond the limit VIBROELASTO_MAX_UPSAMPLE"
+    ("upsample=1000000", r"option upsample=1000000 .*beyond the limit VIBROELASTO_LIMIT_UPSAMPLE"
                          r"=32"),
     ("channel=inf", r"option channel=inf .*must be a finite integer"),
     ("wave=nan", r"option wave=nan .*must be a finite integer"),

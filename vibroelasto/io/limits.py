@@ -8,11 +8,11 @@ ceiling here and refuses the file (:class:`LimitExceededError`, an input error: 
 naming the limit and how to raise it, before it allocates. The ceilings are read from the
 environment at each check, so a caller (or a test) may change them at any time:
 
-``VIBROELASTO_MAX_ARRAY_BYTES``
+``VIBROELASTO_LIMIT_ARRAY_BYTES``
     Bytes of one array read into memory at once: an inflated ``.npz`` member, a MATLAB
     v5 variable, the compressed data of a MetaImage file, a whole HDF5 dataset that is
     not frames (a probe record, an axis, a truth array), one frame. Default 1 GiB.
-``VIBROELASTO_MAX_UPSAMPLE``
+``VIBROELASTO_LIMIT_UPSAMPLE``
     Largest IQ-to-RF upsampling factor (UFF), from the file's modulation frequency or the
     ``upsample`` option. Default 32.
 """
@@ -22,12 +22,12 @@ import os
 
 from vibroelasto.errors import ConfigError, InputError
 
-ENV_MAX_ARRAY_BYTES = "VIBROELASTO_MAX_ARRAY_BYTES"
-ENV_MAX_UPSAMPLE = "VIBROELASTO_MAX_UPSAMPLE"
-#: Default of ``VIBROELASTO_MAX_ARRAY_BYTES``: 1 GiB, four times a 1000-frame scan of 128
+ENV_MAX_ARRAY_BYTES = "VIBROELASTO_LIMIT_ARRAY_BYTES"
+ENV_MAX_UPSAMPLE = "VIBROELASTO_LIMIT_UPSAMPLE"
+#: Default of ``VIBROELASTO_LIMIT_ARRAY_BYTES``: 1 GiB, four times a 1000-frame scan of 128
 #: lines x 2048 int16 samples kept in memory, far beyond any probe record or axis.
 DEFAULT_MAX_ARRAY_BYTES = 1 << 30
-#: Default of ``VIBROELASTO_MAX_UPSAMPLE``: IQ data of real probes (a modulation
+#: Default of ``VIBROELASTO_LIMIT_UPSAMPLE``: IQ data of real probes (a modulation
 #: frequency up to a few times the IQ sampling rate) needs a factor of 2 to 10.
 DEFAULT_MAX_UPSAMPLE = 32
 
