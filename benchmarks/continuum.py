@@ -1,0 +1,91 @@
+"""The identification on continua: TF (and MSD) from RF through ``vibroelasto simulate`` and
+``vibroelasto run``, on 2-D finite-element phantoms (``--tissue fem``) beside their 1-D chain
+twins (``--tissue chain``, the same phantom, excitation, probe and seed).
+
+    .venv/bin/python benchmarks/continuum.py [--lines 64] [--duration 2] [--method tf]
+
+Printed per scan: the simulation's time, the error of each truth region of the report (the
+region's median relative stiffness against its true relative modulus), the CNR (target
+region against the background region), the contrast (target over background, estimated
+and true), and the lateral spread: the RMS over each region's element rows of the standard
+deviation across lines of log10(relative stiffness) (0 for an image without stripes;
+0.1 is a factor 1.26 from line to line).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+EXE = str(Path(sys.executable).with_name("vibroelasto"))
+
+
+def _run(args):
+    subprocess.run([EXE, *args], check=True, stdout=subprocess.DEVNULL)
+
+
+def lateral_spread(results: Path, regions) -> list[float]:
+    with h5py.File(results, "r") as f:
+        rel = f["relative_stiffness"][...]
+        z = f["element_depth_m"][...]
+    out = []
+    for r in regions:
+        lo, hi = r["depth_range_m"]
+        rows = np.log10(np.clip(rel[(z >= lo) & (z <= hi)], 1e-6, None))
+        out.append(float(np.sqrt(np.mean(np.std(rows, axis=1) ** 2))) if rows.size else np.nan)
+    return out
+
+
+def scan(tmp: Path, phantom: str, tissue: str, args) -> dict:
+    rf = tmp / f"{phantom}-{tissue}.h5"
+    t0 = time.perf_counter()
+    _run(["simulate", "--tissue", tissue, "--phantom", phantom, "--absorber", "pi",
+          "--duration", str(args.duration), "--frame-rate", str(args.frame_rate), "--lines",
+          str(args.lines), "--seed", str(args.seed), "--out", str(rf)])
+    t_sim = time.perf_counter() - t0
+    out = tmp / f"{phantom}-{tissue}"
+    _run(["run", str(rf), "--out", str(out), "--set", f"identify.method={args.method}"])
+    s = json.loads((out / "summary.json").read_text())["figures"]["truth"]
+    regions = s["regions"]
+    spread = lateral_spread(out / "results.h5", regions)
+    bg, tg = regions[s["background_region"]], regions[s["target_region"]]
+    return {"sim_s": t_sim, "regions": regions, "spread": spread, "cnr": s["cnr"],
+            "contrast": tg["estimated"] / bg["estimated"],
+            "true_contrast": tg["true_relative_modulus"] / bg["true_relative_modulus"]}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--lines", type=int, default=64)
+    ap.add_argument("--duration", type=float, default=2.0)
+    ap.add_argument("--frame-rate", type=float, default=200.0)
+    ap.add_argument("--seed", type=int, default=8)
+    ap.add_argument("--method", default="tf")
+    ap.add_argument("--phantoms", nargs="+", default=["three-layer", "inclusion"])
+    args = ap.parse_args(argv)
+    print(f"input: RF simulated by `vibroelasto simulate` ({args.lines} lines, "
+          f"{args.duration:g} s at {args.frame_rate:g} frames/s, PI absorber, seed "
+          f"{args.seed}), identified by `vibroelasto run` (method {args.method})")
+    with tempfile.TemporaryDirectory() as d:
+        for phantom in args.phantoms:
+            for tissue in ("chain", "fem"):
+                r = scan(Path(d), phantom, tissue, args)
+                regs = "; ".join(
+                    f"{g['true_relative_modulus']:g}x at {g['depth_range_m'][0] * 1e3:.0f}-"
+                    f"{g['depth_range_m'][1] * 1e3:.0f} mm: {100 * g['relative_error']:+.1f} % "
+                    f"(spread {sp:.3f})" for g, sp in zip(r["regions"], r["spread"]))
+                print(f"{phantom:12s} {tissue:5s} simulated in {r['sim_s']:5.1f} s; contrast "
+                      f"{r['contrast']:.2f} (true {r['true_contrast']:g}), CNR {r['cnr']:.2f}; "
+                      f"{regs}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
