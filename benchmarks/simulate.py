@@ -8,7 +8,12 @@ Also the RF of 2-D (axial + lateral) motion (issue 14): `RFRenderer.frames_field
 same frames and lines in chunks of 16, against the column renderer (`RFRenderer.frames`)
 on the same axial motion in the same run (target: 400 frames x 32 lines well under 20 s).
 
-    .venv/bin/python benchmarks/simulate.py [--frames 1000] [--lines 128]
+And the whole scan of the 2-D continuum (issue 14, `tissue="fem"`): `--fem` simulates the
+inclusion phantom, 2 s at 200 frames/s on 32 lines (target under 60 s, bar 120 s) and
+10 s at 100 frames/s on 128 lines (target under 10 minutes and 2 GB; the second with
+`--fem-full`), against the chain scan of the same configuration in the same run.
+
+    .venv/bin/python benchmarks/simulate.py [--frames 1000] [--lines 128] [--fem [--fem-full]]
 """
 from __future__ import annotations
 
@@ -62,11 +67,41 @@ def _render_2d(rf, n_lines: int, n_frames: int, chunk: int = 16):
     return field_s, chain_s
 
 
+def _fem_rows(full: bool) -> int:
+    """The continuum's scans beside the chain's, each in a fresh process (its peak memory
+    its own): wall seconds and peak RSS."""
+    import subprocess
+
+    exe = str(Path(sys.executable).with_name("vibroelasto"))
+    sizes = [(32, 2.0, 200.0)] + ([(128, 10.0, 100.0)] if full else [])
+    with tempfile.TemporaryDirectory() as tmp:
+        for lines, duration, fps in sizes:
+            row = {}
+            for tissue in ("chain", "fem"):
+                cmd = ["/usr/bin/time", "-f", "%M %e", exe, "simulate", "--tissue", tissue,
+                       "--phantom", "inclusion", "--absorber", "pi", "--duration",
+                       str(duration), "--frame-rate", str(fps), "--lines", str(lines),
+                       "--seed", "8", "--out", str(Path(tmp) / f"{tissue}.h5")]
+                done = subprocess.run(cmd, check=True, capture_output=True, text=True)
+                kb, wall = done.stderr.strip().splitlines()[-1].split()
+                row[tissue] = (float(wall), float(kb) / 1024.0)
+            (fw, fm), (cw, cm) = row["fem"], row["chain"]
+            print(f"FEM scan {lines} lines x {duration:g} s x {fps:g} frames/s (inclusion, PI): "
+                  f"{fw:.1f} s, peak {fm:.0f} MB; chain scan of the same: {cw:.1f} s, "
+                  f"{cm:.0f} MB; ratio {fw / cw:.1f}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--lines", type=int, default=128)
+    ap.add_argument("--fem", action="store_true", help="only the continuum's rows")
+    ap.add_argument("--fem-full", action="store_true",
+                    help="with --fem: also 128 lines x 10 s x 100 frames/s (minutes)")
     args = ap.parse_args(argv)
+    if args.fem:
+        return _fem_rows(args.fem_full)
 
     from vibroelasto.data import RFParams, ScanConfig, named_phantom, simulate_scan
     from vibroelasto.io.native import NativeRFWriter
