@@ -1,8 +1,9 @@
 """The errors the toolkit raises for bad input and bad configuration.
 
 Every message names the file (where there is one), the field, the value and the rule,
-and where it can, the fix. The command line turns an :class:`InputError` into exit
-code 1 and a :class:`ConfigError` into exit code 2, each with one line on stderr.
+and where it can, the fix. The command line turns an :class:`InputError` (an
+:class:`OutputError` too) into exit code 1 and a :class:`ConfigError` into exit code 2,
+each with one line on stderr.
 """
 from __future__ import annotations
 
@@ -29,6 +30,13 @@ class SchemaError(InputError):
 
 class PhysicalRangeError(InputError):
     """A value is outside its physical range (a negative rate, a speed of sound of 10 m/s, NaN)."""
+
+
+class OutputError(InputError):
+    """A product could not be written although its path was fine: the disk or the quota
+    is full, the file outgrew a size limit, an I/O error (exit code 1, like an input the
+    run could not process: the same command succeeds once the file system allows it).
+    Nothing half-written is left."""
 
 
 class ConfigError(ValueError):

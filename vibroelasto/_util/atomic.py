@@ -4,15 +4,168 @@ A writer works on a temporary file in the destination's folder; on success the f
 flushed, fsynced and moved into place with :func:`os.replace` (atomic on POSIX), then
 the folder is fsynced; on any error, ``KeyboardInterrupt`` included, the temporary file
 is removed and the destination is left as it was.
+
+A temporary file is named after the process that writes it (docs/FORMATS.md, "Temporary
+files")::
+
+    .vibroelasto-tmp-<host>~<pid>~<output name>.<random><suffix>
+
+so that the debris of a killed writer can be told from the file another writer is
+filling right now: a temporary file is *stale* when its host is this host and no process
+of its pid is alive. The next writer of the same output removes the stale temporary files
+of that output (:func:`atomic_path`), and a pipeline run or batch, which holds its
+folder's lock, removes every stale one in its folder (:func:`remove_stale_temporaries`).
+A file that does not parse as such a name (an input that merely starts with the prefix,
+a folder, a link) is never removed.
+
+A write that fails because the disk is full (``ENOSPC``, ``EDQUOT``, or ``EFBIG`` past a
+file-size limit) raises :class:`~vibroelasto.errors.OutputError` (exit 1) with one line.
 """
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
+import re
+import socket
+import stat
 import tempfile
 from pathlib import Path
 
+from vibroelasto._util.interrupt import check as check_interrupt
+from vibroelasto.errors import OutputError
+
 TMP_PREFIX = ".vibroelasto-tmp-"
+#: Characters of the output's name kept in a temporary file's name (a file name has at
+#: most 255 bytes; the prefix, host, pid and random part take the rest).
+NAME_KEPT = 120
+#: errno values of a full disk, a full quota and a file past the size limit.
+DISK_FULL = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
+
+_TMP_NAME = re.compile(re.escape(TMP_PREFIX)
+                       + r"(?P<host>[A-Za-z0-9._-]{1,64})~(?P<pid>[1-9][0-9]{0,9})~(?P<rest>.+)",
+                       re.DOTALL)
+#: The temporary files this process created and has not yet moved or removed: the command
+#: line's boundary removes them whatever ended the command.
+_LIVE: set = set()
+
+
+def host_tag() -> str:
+    """This host's name as it appears in a temporary file's name (letters, digits, ``.``,
+    ``-``, ``_``; at most 64 characters)."""
+    name = re.sub(r"[^A-Za-z0-9._-]", "_", socket.gethostname() or "localhost")[:64]
+    return name or "localhost"
+
+
+def temp_prefix(output_name: str) -> str:
+    """The start of the name of this process's temporary files for ``output_name``."""
+    return f"{TMP_PREFIX}{host_tag()}~{os.getpid()}~{output_name[:NAME_KEPT]}."
+
+
+def temp_owner(name: str):
+    """``(host, pid, rest)`` of a temporary file's name, or None if ``name`` is not one."""
+    m = _TMP_NAME.fullmatch(name)
+    return None if m is None else (m["host"], int(m["pid"]), m["rest"])
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists on this host (a pid that is someone else's counts
+    as alive: its file is left alone)."""
+    if pid <= 0:
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True
+    return True
+
+
+def is_stale(path, *, output=None) -> bool:
+    """Whether ``path`` is a temporary file a writer on this host left when it died: its
+    name parses, its host is this one, its pid is not this process and is dead, and it is
+    a regular file (not a folder, not a link). With ``output`` (a path or name), only the
+    temporary files of that output count."""
+    path = Path(path)
+    owner = temp_owner(path.name)
+    if owner is None:
+        return False
+    host, pid, rest = owner
+    if host != host_tag() or pid == os.getpid():
+        return False
+    if output is not None and not rest.startswith(Path(output).name[:NAME_KEPT] + "."):
+        return False
+    try:
+        if not stat.S_ISREG(os.lstat(path).st_mode):
+            return False
+    except OSError:
+        return False
+    return not pid_alive(pid)
+
+
+def stale_temporaries(folder, *, output=None) -> list[Path]:
+    """The stale temporary files (:func:`is_stale`) in ``folder``, sorted."""
+    try:
+        with os.scandir(folder) as it:
+            names = [e.name for e in it if e.name.startswith(TMP_PREFIX)]
+    except OSError:
+        return []
+    return sorted(Path(folder) / n for n in names
+                  if is_stale(Path(folder) / n, output=output))
+
+
+def remove_stale_temporaries(folder, *, output=None, keep=()) -> list[Path]:
+    """Delete the temporary files killed writers left in ``folder`` (all of them, or only
+    ``output``'s); never a live writer's, never anything in ``keep`` (the inputs), never a
+    file whose name only looks like one. Returns what was removed."""
+    keep = [Path(k) for k in keep]
+    removed = []
+    for p in stale_temporaries(folder, output=output):
+        if any(_same_file(p, k) for k in keep):
+            continue
+        try:
+            p.unlink()
+            removed.append(p)
+        except OSError:   # gone already, or not ours to remove: leave it
+            pass
+    return removed
+
+
+def remove_own_temporaries() -> list[Path]:
+    """Delete every temporary file this process created and did not finish (what a writer
+    interrupted where no cleanup could run left); the command line calls it on its way
+    out."""
+    removed = []
+    for p in sorted(_LIVE):
+        with contextlib.suppress(OSError):
+            p.unlink()
+            removed.append(p)
+        _LIVE.discard(p)
+    return removed
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+_H5_ERRNO = re.compile(r"errno = (\d+)")
+
+
+def disk_full_reason(exc: BaseException) -> str | None:
+    """The reason (``"No space left on device"``, ...) when ``exc`` says the disk is full,
+    the quota is used up or a file grew past the size limit; else None. h5py reports the
+    C library's errno inside its message."""
+    code = getattr(exc, "errno", None)
+    if code is None and isinstance(exc, (OSError, RuntimeError)):
+        m = _H5_ERRNO.search(str(exc))
+        code = int(m.group(1)) if m else None
+    if code in DISK_FULL:
+        return os.strerror(code)
+    return None
 
 
 def _umask() -> int:
@@ -39,26 +192,38 @@ def atomic_path(path, *, suffix: str | None = None):
     """Yield a temporary path beside ``path``; move it onto ``path`` if the block succeeds.
 
     The block writes the temporary file by any means (h5py, matplotlib, ...). The final
-    file gets ordinary permissions (0666 less the umask), not mkstemp's 0600.
+    file gets ordinary permissions (0666 less the umask), not mkstemp's 0600. Stale
+    temporary files of ``path`` (killed writers') are removed first. An interrupt asked
+    for while the block ran (:mod:`vibroelasto._util.interrupt`) stops the move: nothing
+    is written. A full disk raises :class:`~vibroelasto.errors.OutputError`.
     """
     dest = Path(path)
     folder = dest.parent if str(dest.parent) else Path(".")
     folder.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=TMP_PREFIX + dest.name + ".", dir=folder,
+    remove_stale_temporaries(folder, output=dest)
+    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(dest.name), dir=folder,
                                suffix=dest.suffix if suffix is None else suffix)
     os.close(fd)
     tmp = Path(tmp)
+    _LIVE.add(tmp)
     try:
         yield tmp
         with open(tmp, "rb+") as fh:
             fh.flush()
             os.fsync(fh.fileno())
         os.chmod(tmp, 0o666 & ~_umask())
+        check_interrupt()
         os.replace(tmp, dest)
+        _LIVE.discard(tmp)
         _fsync_dir(folder)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
+        _LIVE.discard(tmp)
+        reason = disk_full_reason(exc)
+        if reason is not None:
+            raise OutputError(f"cannot write {dest} ({reason}); nothing was written: free "
+                              "some space or choose another output") from None
         raise
 
 
