@@ -5,17 +5,16 @@ One module of this package per command group (``info``, ``track``, ``identify``,
 function; a subcommand's handler takes the parsed arguments and returns an exit code.
 The stage commands run the pipeline's own stage functions
 (:mod:`vibroelasto.pipeline.stages`) with the pipeline's configuration schema. Nothing
-outside this package imports it. Exit codes: 0 success, 1 an input failed, 2 a usage or
-configuration error, each failure with one clear line on stderr and no traceback.
+outside this package imports it. Exit codes: 0 success, 1 an input failed (or a write: a
+full disk), 2 a usage or configuration error, 3 an internal error (a bug), 130
+interrupted, 141 standard output closed; each failure with one clear line on stderr and no
+traceback (:mod:`vibroelasto.cli._boundary`; ``VIBROELASTO_DEBUG=1`` shows it).
 """
 from __future__ import annotations
 
-import importlib
 import sys
 
-from vibroelasto._util.version import __version__
-from vibroelasto.cli._common import EXIT_INPUT, EXIT_OK, EXIT_USAGE, Parser
-from vibroelasto.errors import ConfigError, InputError
+# Only ``sys`` at import time: a Ctrl-C during the imports of a command is caught by main.
 
 # Modules whose ``register(subparsers)`` adds subcommands, in the order --help lists them,
 # with the subcommands each one adds: a command imports only its own module, so that
@@ -28,11 +27,18 @@ COMMAND_MODULES = {
     "vibroelasto.cli.simulate": ("simulate",),
     "vibroelasto.cli.pipeline": ("run", "batch", "demo", "image", "config"),
 }
+EXIT_INTERRUPTED = 130   # as vibroelasto.cli._boundary.EXIT_INTERRUPTED
 
 
-def build_parser(argv=None) -> Parser:
-    """The parser; with ``argv`` naming a known command, only that command's module is
-    imported (``--help`` and unknown commands import them all)."""
+def build_parser(argv=None):
+    """The parser (a :class:`~vibroelasto.cli._common.Parser`); with ``argv`` naming a
+    known command, only that command's module is imported (``--help`` and unknown
+    commands import them all)."""
+    import importlib
+
+    from vibroelasto._util.version import __version__
+    from vibroelasto.cli._common import Parser
+
     parser = Parser(prog="vibroelasto", description="Ultrasound vibro-elastography: RF "
                      "frames in; tracked motion, mechanical parameters and elastograms out.")
     parser.add_argument("--version", action="version", version=f"vibroelasto {__version__}")
@@ -46,20 +52,62 @@ def build_parser(argv=None) -> Parser:
 
 
 def main(argv=None) -> int:
+    """Run one command; every way it can end is an exit code (module docstring) with at
+    most one line on stderr (:mod:`vibroelasto.cli._boundary`)."""
+    entry = argv is None   # the program itself (console script, python -m vibroelasto)
     argv = sys.argv[1:] if argv is None else list(argv)
-    parser = build_parser(argv)
-    args = parser.parse_args(argv)
+    command = next((a for a in argv if not a.startswith("-")), "")
     try:
-        return int(args.handler(args) or EXIT_OK)
-    except InputError as exc:
-        print(f"vibroelasto {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_INPUT
-    except (ConfigError, ValueError) as exc:
-        # Parameter objects validate with ValueError (house style); from the command line
-        # such a value came from a flag or a configuration file, so it is a usage error.
-        print(f"vibroelasto {args.command}: configuration error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        print(f"vibroelasto {args.command}: interrupted; finished outputs are kept, "
-              "partial ones were removed", file=sys.stderr)
-        return 130
+        from vibroelasto.cli._boundary import boundary
+
+        with boundary():
+            code = _main(argv, command)
+    except KeyboardInterrupt:   # before the boundary's handler was in place
+        print(f"vibroelasto {command}: interrupted".replace("  ", " "), file=sys.stderr)
+        code = EXIT_INTERRUPTED
+    if entry:
+        _end(code)
+    return code
+
+
+def _end(code: int) -> None:
+    """The program's end: a late Ctrl-C must not turn the exit code into a traceback, and
+    an interrupted command exits 130 (Python would end a process whose Ctrl-C passed
+    through a C extension's own evaluation, as h5py's does, by SIGINT instead)."""
+    import contextlib
+    import os
+    import signal
+
+    with contextlib.suppress(ValueError, OSError):
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if code == EXIT_INTERRUPTED:
+        import atexit
+
+        with contextlib.suppress(Exception):   # the cleanups an ordinary exit runs
+            atexit._run_exitfuncs()
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(OSError, ValueError):
+                stream.flush()
+        os._exit(EXIT_INTERRUPTED)
+
+
+def _main(argv, command) -> int:
+    from vibroelasto._util import interrupt
+    from vibroelasto.cli._boundary import EXIT_OK, StdoutError, exit_code
+
+    try:
+        parser = build_parser(argv)
+        args = parser.parse_args(argv)
+        command = args.command
+        code = int(args.handler(args) or EXIT_OK)
+        sys.stdout.flush()
+        interrupt.check()   # a Ctrl-C that a library's __del__ swallowed
+        return code
+    except SystemExit:   # argparse: --help, --version, a usage error (exit 2)
+        try:
+            sys.stdout.flush()
+        except StdoutError as exc:
+            return exit_code(exc, command)
+        raise
+    except BaseException as exc:  # the boundary: every exception becomes an exit code
+        return exit_code(exc, command)

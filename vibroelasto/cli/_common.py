@@ -8,16 +8,44 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from vibroelasto.cli._boundary import EXIT_INPUT, EXIT_OK, EXIT_USAGE  # noqa: F401 (the codes)
 from vibroelasto.errors import ConfigError, InputError
 
-EXIT_OK, EXIT_INPUT, EXIT_USAGE = 0, 1, 2
+
+#: Longest usage-error message echoed whole (argparse quotes the bad value in full).
+MAX_MESSAGE_CHARS = 400
 
 
 class Parser(argparse.ArgumentParser):
-    """argparse that exits 2 with one line (its default, kept explicit)."""
+    """argparse that exits 2 with one line (its default, kept explicit), a long value it
+    echoes cut short."""
 
     def error(self, message):
+        message = " ".join(message.split())
+        if len(message) > MAX_MESSAGE_CHARS:
+            message = f"{message[:MAX_MESSAGE_CHARS - 60]}... ({len(message)} characters)"
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+#: Largest random seed (NumPy's SeedSequence takes any, HDF5 attributes 64 bits).
+MAX_SEED = 2 ** 63 - 1
+
+
+def seed_int(text: str) -> int:
+    """argparse type of a ``--seed``: an integer in [0, 2**63 - 1]."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer from 0 to {MAX_SEED}, not "
+                                         f"{text[:40]!r}{'...' if len(text) > 40 else ''}") \
+            from None
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must be an integer from 0 to {MAX_SEED} "
+                                         f"(2**63 - 1), not one of {len(text)} characters"
+                                         if len(text) > 40 else
+                                         f"must be an integer from 0 to {MAX_SEED} "
+                                         f"(2**63 - 1), not {value}")
+    return value
 
 
 def print_json(obj) -> None:
@@ -50,6 +78,17 @@ def config_arguments(p) -> None:
                    help="no progress bars (they show only on a terminal anyway)")
 
 
+def check_out_file(args, *inputs, example: str = "", flag: str = "--out", path=None):
+    """Refuse the command's output file before any work starts (the rules of
+    :mod:`vibroelasto._util.outputs`): ``inputs`` are the files it reads; its
+    ``--config`` and ``--sidecar`` (where it has them) count as inputs too."""
+    from vibroelasto._util.outputs import check_output_file
+
+    extra = [getattr(args, name, None) for name in ("config", "sidecar")]
+    return check_output_file(args.out if path is None else path, inputs=[*inputs, *extra],
+                             flag=flag, example=example)
+
+
 def load_config_from_args(args, extra=None):
     """The pipeline configuration: defaults < ``--config`` < ``extra`` < ``--set``."""
     from vibroelasto.pipeline.config import load_config
@@ -60,21 +99,6 @@ def load_config_from_args(args, extra=None):
 
         overrides.update(parse_override(o) for o in args.overrides)
     return load_config(args.config, overrides=overrides)
-
-
-def os_errors_as_input_errors(handler):
-    """A file-system failure (permission denied, disk full) becomes one line, exit 1."""
-    import functools
-
-    @functools.wraps(handler)
-    def wrapped(args):
-        try:
-            return handler(args)
-        except OSError as exc:
-            where = exc.filename or ""
-            raise InputError(f"{where}{': ' if where else ''}{exc.strerror or exc}") from None
-
-    return wrapped
 
 
 #: Convenience flags for the metadata reader options: (flag, option, metavar).

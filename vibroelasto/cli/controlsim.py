@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vibroelasto.cli._common import print_json
+from vibroelasto.cli._common import check_out_file, print_json, seed_int
 from vibroelasto.errors import ConfigError
 
 _PARAMS_HELP = ("parameter set: a TOML file (docs/FORMATS.md, 'controlsim parameter files') or "
@@ -85,7 +85,7 @@ def register(sub) -> None:
                    help="time of the step, or start of the sweep/ramp (s)")
     s.add_argument("--duration-s", type=float, default=10.0)
     s.add_argument("--dt-s", type=float, default=1e-4, help="sample interval (s)")
-    s.add_argument("--seed", type=int, default=0, help="noise seed")
+    s.add_argument("--seed", type=seed_int, default=0, help="noise seed")
     s.add_argument("--out", type=Path, metavar="FILE.png", help="write the time responses")
     s.add_argument("--absorber-only", action="store_true",
                    help="hold the probe fixed: the absorber alone (thesis Figs 4.2, 4.4, 4.5); "
@@ -119,6 +119,8 @@ def _scan(p):
 def _params(args):
     from vibroelasto.controlsim.paramfile import resolve_parameters
 
+    if getattr(args, "out", None) is not None:   # before any work: not the parameter file
+        check_out_file(args, args.params, example="figure.png")
     return resolve_parameters(args.params)
 
 

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from vibroelasto.cli._common import (SettingFlag, add_setting_flags, config_arguments,
-                                     load_config_from_args, os_errors_as_input_errors,
-                                     print_json, setting_overrides)
+from vibroelasto.cli._common import (SettingFlag, add_setting_flags, check_out_file,
+                                     config_arguments, load_config_from_args, print_json,
+                                     setting_overrides)
 from vibroelasto.identification.api import (MASS_MODELS, METHODS, PROBES, REFERENCES,
                                            IdentificationParams)
 from vibroelasto.identification.derivatives import ESTIMATORS
@@ -86,7 +86,7 @@ def register(sub) -> None:
                         "spectrum), stationary when no probe motion is seen there, else free "
                         f"(default {d.probe}; identify.probe)")
     config_arguments(p)
-    p.set_defaults(handler=os_errors_as_input_errors(_identify))
+    p.set_defaults(handler=_identify)
 
     p = sub.add_parser(
         "compensate", help="motion relative to a chosen reference (compensated.h5)",
@@ -98,7 +98,7 @@ def register(sub) -> None:
     p.add_argument("displacement", type=Path, help="displacement.h5 from `vibroelasto track`")
     p.add_argument("--out", type=Path, required=True, help="compensated.h5 to write")
     config_arguments(p)
-    p.set_defaults(handler=os_errors_as_input_errors(_compensate))
+    p.set_defaults(handler=_compensate)
 
 
 def identify_overrides(args) -> dict:
@@ -113,12 +113,14 @@ def identify_overrides(args) -> dict:
 
 
 def _compensate(args) -> int:
+    from vibroelasto._util.outputs import printable
     from vibroelasto.io.hdf5 import provenance_attrs
     from vibroelasto.pipeline import stages
 
+    check_out_file(args, args.displacement, example="compensated.h5")
     config = load_config_from_args(args)
     stages.compensate(args.displacement, args.out, config.compensate,
-                      provenance=provenance_attrs(args.displacement,
+                      provenance=provenance_attrs(printable(args.displacement),
                                                   pipeline_stage="compensate"))
     summary = {"input": str(args.displacement), "output": str(args.out),
                "mode": config.compensate.mode}
@@ -131,13 +133,15 @@ def _compensate(args) -> int:
 
 
 def _identify(args) -> int:
+    from vibroelasto._util.outputs import printable
     from vibroelasto.io.hdf5 import provenance_attrs
     from vibroelasto.pipeline import stages
 
+    check_out_file(args, args.displacement, example="results.h5")
     config = load_config_from_args(args, identify_overrides(args))
     params = config.identify
     res = stages.identify(args.displacement, args.out, params,
-                          provenance=provenance_attrs(args.displacement))
+                          provenance=provenance_attrs(printable(args.displacement)))
     k = res.relative_stiffness
     summary = {"input": str(args.displacement), "output": str(args.out), "method": res.method,
                "n_elements": res.n_elements, "n_lines": res.n_lines,

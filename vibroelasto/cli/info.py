@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from vibroelasto.cli._common import (add_reader_arguments, config_arguments,
+from vibroelasto.cli._common import (add_reader_arguments, check_out_file, config_arguments,
                                      load_config_from_args, open_input, open_scan, print_json)
 
 
@@ -108,20 +108,23 @@ def _info(args) -> int:
 
 
 def _convert(args) -> int:
-    from vibroelasto.errors import ConfigError, InputError
+    from vibroelasto._util.atomic import disk_full_reason
+    from vibroelasto._util.outputs import printable
+    from vibroelasto.errors import InputError
     from vibroelasto.io.hdf5 import provenance_attrs
     from vibroelasto.pipeline import stages
 
-    if args.output.exists() and args.input.exists() and args.output.samefile(args.input):
-        raise ConfigError(f"output {args.output} is the input; choose another output path")
+    check_out_file(args, args.input, path=args.output, flag="output", example="rf.h5")
     config = load_config_from_args(args)
     with open_scan(args.input, args, config) as scan:
         try:
             stages.ingest(scan, args.output, config.ingest,
-                          provenance=provenance_attrs(args.input), progress=args.progress)
+                          provenance=provenance_attrs(printable(args.input)),
+                          progress=args.progress)
         except OSError as exc:
-            raise InputError(f"cannot write {args.output} ({exc.strerror or exc}); "
-                             "nothing was written", path=args.input) from None
+            reason = disk_full_reason(exc) or exc.strerror or exc
+            raise InputError(f"cannot write {args.output} ({reason}); nothing was written",
+                             path=args.input) from None
         s = summary(scan)
     s["output"] = str(args.output)
     if args.json:

@@ -5,8 +5,8 @@ import sys
 import time
 from pathlib import Path
 
-from vibroelasto.cli._common import (config_arguments, load_config_from_args,
-                                     os_errors_as_input_errors, print_json)
+from vibroelasto.cli._common import (config_arguments, load_config_from_args, print_json,
+                                     seed_int)
 from vibroelasto.errors import ConfigError
 
 
@@ -25,7 +25,7 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, required=True, metavar="DIR")
     p.add_argument("--force", action="store_true", help="rerun every stage")
     config_arguments(p)
-    p.set_defaults(handler=os_errors_as_input_errors(_run))
+    p.set_defaults(handler=_run)
 
     p = sub.add_parser("batch", help="the pipeline over many scans (resumable)",
                        description="Run the pipeline over files, folders and glob patterns, "
@@ -50,7 +50,7 @@ def register(sub) -> None:
                    help="each folder given or matched by a glob is one scan: its files are "
                         "the frames of a frame sequence (natural order), e.g. 'scans/*/'")
     config_arguments(p)
-    p.set_defaults(handler=os_errors_as_input_errors(_batch))
+    p.set_defaults(handler=_batch)
 
     p = sub.add_parser("demo", help="simulate the three-layer phantom and run the pipeline",
                        description="Simulate the default three-layer phantom (a stiff layer "
@@ -59,14 +59,14 @@ def register(sub) -> None:
                                    "pipeline on it.")
     p.add_argument("--out", type=Path, default=Path("demo_output"), metavar="DIR")
     p.add_argument("--absorber", choices=("none", "passive", "dr", "pi"), default="pi")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=seed_int, default=1)
     p.add_argument("--lines", type=int, default=None, metavar="N",
                    help="A-lines of the simulated scan (default 64)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="length of the simulated scan in seconds (default 3; the 5-25 Hz "
                         "sweep spans it)")
     config_arguments(p)
-    p.set_defaults(handler=os_errors_as_input_errors(_demo))
+    p.set_defaults(handler=_demo)
 
     p = sub.add_parser("image", help="images and report from results.h5",
                        description="Draw the elastogram, coherence, B-mode and strain images "
@@ -77,7 +77,7 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="where the images go (default: the folder of results.h5)")
     config_arguments(p)
-    p.set_defaults(handler=os_errors_as_input_errors(_image))
+    p.set_defaults(handler=_image)
 
     p = sub.add_parser("config", help="print the default or the effective configuration",
                        description="Print the pipeline configuration as TOML: the defaults "
@@ -89,7 +89,7 @@ def register(sub) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    metavar="SECTION.KEY=VALUE")
     p.add_argument("--json", action="store_true", help="as JSON instead of TOML")
-    p.set_defaults(handler=os_errors_as_input_errors(_config))
+    p.set_defaults(handler=_config)
 
 
 def _figures_lines(fig: dict) -> list[str]:
@@ -144,8 +144,11 @@ def _pct(v, spec=".2%"):
 
 
 def _run(args) -> int:
-    from vibroelasto.pipeline.runner import run_scan
+    from vibroelasto._util.outputs import check_output_folder
+    from vibroelasto.pipeline.runner import ALL_PRODUCTS, OPTIONAL_PRODUCTS, run_scan
 
+    check_output_folder(args.out, inputs=[args.config], products=ALL_PRODUCTS +
+                        OPTIONAL_PRODUCTS)   # the input itself: run_scan checks it
     config = load_config_from_args(args)
     t0 = time.perf_counter()
     run = run_scan(args.input, args.out, config, force=args.force, progress=args.progress)
@@ -224,7 +227,13 @@ def _image(args) -> int:
                               f"{folder}/ (as `vibroelasto run` writes them)")
     if not args.results.is_file():
         raise ConfigError(f"{args.results}: no such file")
-    out = args.out or folder
+    from vibroelasto._util.outputs import check_output_folder
+    from vibroelasto.pipeline.runner import OPTIONAL_PRODUCTS, PRODUCTS
+
+    out = check_output_folder(args.out or folder,
+                              inputs=[args.results, folder / "rf.h5",
+                                      folder / "displacement.h5", args.config],
+                              products=PRODUCTS["image"] + OPTIONAL_PRODUCTS)
     config = load_config_from_args(args)
     out.mkdir(parents=True, exist_ok=True)
     from vibroelasto.io.hdf5 import provenance_attrs

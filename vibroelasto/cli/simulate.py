@@ -4,7 +4,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from vibroelasto.cli._common import print_json
+from vibroelasto.cli._common import check_out_file, print_json, seed_int
 
 
 def register(sub) -> None:
@@ -57,7 +57,7 @@ def register(sub) -> None:
     p.add_argument("--accelerometer-noise", type=float, default=0.05, metavar="M_S2",
                    help="RMS of the accelerometer's white noise, m/s^2 (default 0.05, a MEMS "
                         "accelerometer over the frames' bandwidth)")
-    p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed (default 0)")
+    p.add_argument("--seed", type=seed_int, default=0, metavar="N", help="random seed (default 0)")
     p.add_argument("--out", type=Path, required=True, help="output rf.h5")
     p.add_argument("--json", action="store_true", help="machine-readable summary on stdout")
     p.set_defaults(handler=_simulate)
@@ -93,6 +93,10 @@ def _simulate(args) -> int:
     from vibroelasto.data.scan import simulate_scan
     from vibroelasto.io.native import read_native
 
+    from vibroelasto.data.phantom import NAMED_PHANTOMS
+
+    check_out_file(args, None if args.phantom in NAMED_PHANTOMS else args.phantom,
+                   example="scan.h5")
     config = config_from_args(args)
     t0 = time.perf_counter()
     path = simulate_scan(config, args.out)

@@ -7,8 +7,8 @@ import sys
 from pathlib import Path
 
 from vibroelasto.cli._common import (SettingFlag, add_reader_arguments, add_setting_flags,
-                                     config_arguments, load_config_from_args, open_scan,
-                                     os_errors_as_input_errors, print_json, setting_overrides)
+                                     check_out_file, config_arguments, load_config_from_args,
+                                     open_scan, print_json, setting_overrides)
 
 #: Shorthands for [track] settings; the defaults shown are the schema's.
 FLAGS = (
@@ -59,7 +59,7 @@ def register(sub) -> None:
                         "track.replace_outliers)")
     config_arguments(p)
     add_reader_arguments(p)
-    p.set_defaults(handler=os_errors_as_input_errors(_track))
+    p.set_defaults(handler=_track)
 
 
 def track_overrides(args) -> dict:
@@ -91,12 +91,14 @@ def _peak_rss_mb() -> float:
 
 
 def _track(args) -> int:
+    from vibroelasto._util.outputs import printable
     from vibroelasto.io.hdf5 import provenance_attrs
     from vibroelasto.pipeline import stages
 
     from vibroelasto.io.container import settle_unstated
     from vibroelasto.io.sidecar import unstated_allowed
 
+    check_out_file(args, args.rf_file, example="displacement.h5")
     config = load_config_from_args(args, track_overrides(args))
     params = config.track
     # the displacement needs neither the centre frequency nor the frame rate: a file that
@@ -108,7 +110,8 @@ def _track(args) -> int:
         for note in scan.defaults_used:
             if "estimated" in note or "not stated" in note:
                 print(f"{args.rf_file}: {note}", file=sys.stderr)
-        report = stages.track(scan, args.out, params, provenance=provenance_attrs(scan.source),
+        report = stages.track(scan, args.out, params,
+                              provenance=provenance_attrs(printable(scan.source)),
                               progress=args.progress,
                               frame_rate_stated="frame_rate_hz=unstated" not in raw.defaults_used)
     c, g, elapsed = report.counts, report.grid, report.tracking_s

@@ -20,6 +20,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from vibroelasto._util.outputs import printable
 from vibroelasto.io.hdf5 import provenance_attrs
 from vibroelasto.pipeline.hashing import (canonical_json, code_version, config_sha256,
                                           library_versions, stage_config)
@@ -44,7 +45,8 @@ class StageKey:
     def for_stage(cls, config, stage: str, *, input_sha256: str, source) -> "StageKey":
         return cls(stage=stage, input_sha256=input_sha256,
                    config_sha256=config_sha256(config, stage), code_version=code_version(),
-                   config_json=canonical_json(stage_config(config, stage)), source=str(source))
+                   config_json=canonical_json(stage_config(config, stage)),
+                   source=printable(source))
 
     def attrs(self) -> dict:
         """Root attributes (all strings) for a product of this stage."""

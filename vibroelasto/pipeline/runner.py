@@ -4,7 +4,9 @@ A stage is skipped when every product it writes exists and records, in its prove
 the same input hash, the same configuration hash (its own section and the upstream ones)
 and the same code version, and no stage before it ran; otherwise it runs and rewrites its
 products atomically (so the products of a scan always come from one chain of runs). A
-folder holds one scan; temporary files a killed run left in it are removed first.
+folder holds one scan; temporary files a killed writer left in it are removed first (only
+those of a dead process: docs/FORMATS.md, "Temporary files"). The input may not be one of
+the products, nor the folder inside the input (docs/FORMATS.md, "Output paths").
 
 Products in the scan folder:
 
@@ -26,7 +28,8 @@ import time
 from pathlib import Path
 
 from vibroelasto.errors import ConfigError, InputError
-from vibroelasto._util.atomic import TMP_PREFIX
+from vibroelasto._util.atomic import remove_stale_temporaries as _remove_stale
+from vibroelasto._util.outputs import check_output_folder
 import vibroelasto.pipeline.stages as stages
 from vibroelasto.pipeline.config import PipelineConfig, default_config
 from vibroelasto.io.sequence import is_sequence
@@ -43,6 +46,8 @@ PRODUCTS = {
               "report.html", "summary.json"),
 }
 ALL_PRODUCTS = tuple(p for s in STAGES for p in PRODUCTS[s])
+#: Products the image stage writes for some methods only (MSD, transfer functions).
+OPTIONAL_PRODUCTS = ("transfer_functions.png", "damping.png", "mass.png")
 
 
 def params(config: PipelineConfig, section: str):
@@ -94,17 +99,12 @@ class _Context:
         self.input, self.out, self.config, self.progress = input_path, out, config, progress
 
 
-def remove_stale_temporaries(folder) -> list[Path]:
-    """Delete temporary files a killed writer left in ``folder`` (nothing half-written
-    stays); only safe while no other process writes there."""
-    removed = []
-    for p in Path(folder).glob(TMP_PREFIX + "*"):
-        try:
-            p.unlink()
-            removed.append(p)
-        except FileNotFoundError:
-            pass
-    return removed
+def remove_stale_temporaries(folder, *, keep=()) -> list[Path]:
+    """Delete the temporary files killed writers left in ``folder``: only those whose
+    process is dead (same host), never a live writer's, never one of ``keep`` (the
+    inputs), never a file that only looks like one
+    (:func:`vibroelasto._util.atomic.remove_stale_temporaries`)."""
+    return _remove_stale(folder, keep=keep)
 
 
 LOCK_NAME = ".vibroelasto-lock"
@@ -176,13 +176,9 @@ def run_scan(input_path, out_dir, config: PipelineConfig | None = None, *,
     """
     config = default_config() if config is None else config
     input_path = Path(input_path)
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out} exists and is not a folder")
+    out = check_output_folder(out_dir, inputs=[input_path],
+                              products=ALL_PRODUCTS + OPTIONAL_PRODUCTS + (LOCK_NAME,))
     out.mkdir(parents=True, exist_ok=True)
-    if input_path.resolve() == (out / "rf.h5").resolve():
-        raise ConfigError(f"the input {input_path} is the rf.h5 this run would write; give "
-                          "another --out folder")
     if not input_path.is_file() and not is_sequence(input_path):
         raise InputError("no such file" if not input_path.exists() else "is not a file",
                          path=input_path)
@@ -192,7 +188,7 @@ def run_scan(input_path, out_dir, config: PipelineConfig | None = None, *,
 
 
 def _run_locked(input_path, out, config, *, force, progress, input_sha256) -> dict:
-    remove_stale_temporaries(out)   # safe: this process holds the folder's lock
+    remove_stale_temporaries(out, keep=[input_path])   # a dead writer's only
     try:
         sha = input_sha256 or input_content_sha256(input_path)
     except OSError as exc:
