@@ -3,12 +3,21 @@
 One reader so that every TOML file fails the same way: a :class:`ConfigError` naming the
 file and the parser's line and column, or, for a file that is not UTF-8 text, a
 :class:`CorruptFileError`. What the file must hold is checked by its owner.
+
+Before anything is read, the file must be a regular file of at most
+:data:`MAX_TOML_BYTES` (docs/FORMATS.md, "Ceilings"): a FIFO would block the command, a
+device such as ``/dev/zero`` would be read until memory runs out. It is opened without
+blocking and checked on the open descriptor, then read up to the ceiling and no further,
+so a file that grows while it is read is refused too.
 """
 from __future__ import annotations
 
+import os
+import stat
 import sys
 from pathlib import Path
 
+from vibroelasto._util.outputs import special_kind
 from vibroelasto.errors import ConfigError, CorruptFileError
 
 if sys.version_info >= (3, 11):
@@ -18,10 +27,54 @@ else:  # pragma: no cover - Python 3.10
 
 TOMLDecodeError = tomllib.TOMLDecodeError
 
+#: Largest TOML file read, in bytes (the toolkit's own files take a few kB).
+MAX_TOML_BYTES = 1 << 20
+
 
 def parse_toml(text: str) -> dict:
-    """Parse TOML text (raises ``TOMLDecodeError``)."""
-    return tomllib.loads(text)
+    """Parse TOML text. Raises ``TOMLDecodeError`` for text that is not TOML, and
+    :class:`ConfigError` for TOML that Python cannot hold: arrays or inline tables nested
+    deeper than the parser follows, an integer of more than 4300 digits."""
+    try:
+        return tomllib.loads(text)
+    except RecursionError:
+        raise ConfigError("arrays or inline tables nested too deeply to be read") from None
+    except TOMLDecodeError:
+        raise
+    except ValueError as exc:   # int() refuses more than sys.get_int_max_str_digits()
+        raise ConfigError(f"a value cannot be read ({str(exc).split(':')[0]})") from None
+
+
+def read_limited(path, *, what: str = "file", limit: int = MAX_TOML_BYTES) -> bytes:
+    """The bytes of the regular file ``path``, refusing (:class:`ConfigError`) anything
+    but a regular file (checked on the descriptor, opened without blocking) and a file of
+    more than ``limit`` bytes. ``FileNotFoundError`` and other ``OSError`` propagate."""
+    path = Path(path)
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise ConfigError(f"{path}: is a folder, not a {what}")
+        kind = special_kind(st.st_mode)
+        if kind is not None:
+            raise ConfigError(f"{path}: is {kind}, not a regular file; a {what} must be a "
+                              "regular file")
+        if st.st_size > limit:
+            raise ConfigError(f"{path}: the {what} has {st.st_size} bytes, more than the "
+                              f"{limit} a {what} may have (docs/FORMATS.md, 'Ceilings')")
+        chunks, n = [], 0
+        while n <= limit:
+            block = os.read(fd, min(1 << 16, limit + 1 - n))
+            if not block:
+                break
+            chunks.append(block)
+            n += len(block)
+        if n > limit:
+            raise ConfigError(f"{path}: the {what} grew past {limit} bytes while it was read "
+                              "(docs/FORMATS.md, 'Ceilings')")
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
 
 
 def read_toml(path, *, what: str = "TOML file", missing: str = "", see: str = "") -> dict:
@@ -38,7 +91,7 @@ def read_toml(path, *, what: str = "TOML file", missing: str = "", see: str = ""
     """
     path = Path(path)
     try:
-        raw = path.read_bytes()
+        raw = read_limited(path, what=what)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such {what}" + (f"; {missing}" if missing else "")) \
             from None
@@ -49,7 +102,7 @@ def read_toml(path, *, what: str = "TOML file", missing: str = "", see: str = ""
     except UnicodeDecodeError:
         raise CorruptFileError(f"is not a UTF-8 TOML {what}", path=path) from None
     try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+        return parse_toml(text)
+    except (TOMLDecodeError, ConfigError) as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})" + (f"; see {see}" if see else "")) \
             from None

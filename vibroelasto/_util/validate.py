@@ -19,8 +19,31 @@ import numpy as np
 from vibroelasto.errors import ConfigError, InputError, PhysicalRangeError
 
 
+#: About how many characters of a value a message echoes (:func:`shorten`).
+ECHO_CHARS = 60
+
+
+def shorten(value, limit: int = ECHO_CHARS) -> str:
+    """``repr(value)`` cut to about ``limit`` characters, saying how long it was: a message
+    echoes a 300-digit integer or a 10 MB key as its start and its size."""
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 3 * limit:
+        # repr of a huge integer is slow, and refused past 4300 digits
+        return f"<an integer of about {int(value.bit_length() * math.log10(2)) + 1} digits>"
+    text = repr(value)
+    if len(text) <= limit:
+        return text
+    if isinstance(value, (str, bytes)):
+        size = f"{len(value)} characters"
+    elif isinstance(value, (list, tuple, dict)):
+        size = f"{len(value)} items"
+    else:
+        size = f"{len(text)} characters"
+    return f"{text[:max(limit - 20, 8)]}... ({size})"
+
+
 def _fail(name, value, rule, where, fix, error=ConfigError):
-    msg = f"{name}={value!r} {rule}"
+    name = name if len(str(name)) <= 2 * ECHO_CHARS else shorten(str(name), 2 * ECHO_CHARS)
+    msg = f"{name}={shorten(value)} {rule}"
     if fix:
         msg += f"; {fix}"
     if issubclass(error, InputError):

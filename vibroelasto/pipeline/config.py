@@ -18,10 +18,12 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import importlib
+import math
+import typing
 from dataclasses import dataclass, field
 
 from vibroelasto._util.toml import TOMLDecodeError, parse_toml, read_toml
-from vibroelasto._util.validate import check_integer, check_option, check_range
+from vibroelasto._util.validate import check_integer, check_option, check_range, shorten
 from vibroelasto.errors import ConfigError
 
 EXECUTORS = ("serial", "processes", "dask")
@@ -189,39 +191,118 @@ def _field_default(f):
 
 def _unknown(where: str, key: str, valid) -> ConfigError:
     valid = sorted(valid)
-    close = difflib.get_close_matches(key.rsplit(".", 1)[-1], valid, n=1)
+    last = key.rsplit(".", 1)[-1]
+    close = difflib.get_close_matches(last, valid, n=1) if len(last) <= 64 else []
     hint = f" (did you mean {close[0]!r}?)" if close else ""
-    return ConfigError(f"unknown key {key!r}{where}{hint}; valid keys: {', '.join(valid)}")
+    return ConfigError(f"unknown key {shorten(key, 2 * 60)}{where}{hint}; valid keys: "
+                       f"{', '.join(valid)}")
 
 
-def _coerce(key: str, value, default, where: str):
-    """Turn a TOML value into the type the field's default has."""
+#: Integers a setting may hold: those of a signed 64-bit integer (what NumPy and HDF5
+#: store), so that no larger one fails later, deep in a stage, with a traceback.
+INT64_MAX = 2 ** 63 - 1
+
+
+def _check_number(key: str, value, where: str, *, allow_infinite: bool = False):
+    """A finite float (an infinite one where the default is infinite) or an integer that
+    fits 64 bits; anything else is a :class:`ConfigError` naming the key."""
+    if isinstance(value, float) and (math.isnan(value) or
+                                     (math.isinf(value) and not allow_infinite)):
+        raise ConfigError(f"{key}={value!r}{where} must be a finite number")
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > INT64_MAX:
+        raise ConfigError(f"{key}={shorten(value)}{where} is too large: integers must lie "
+                          f"within +-{INT64_MAX} (64 bits)")
+    return value
+
+
+def _check_elements(key: str, values, where: str) -> tuple:
+    """The items of an array setting, each number checked by :func:`_check_number`."""
+    out = []
+    for v in values:
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            _check_number(f"{key}[]", v, where)
+        out.append(tuple(v) if isinstance(v, list) else v)
+    return tuple(out)
+
+
+def _hint_kinds(hint) -> set:
+    """The kinds (``bool``, ``int``, ``float``, ``str``, ``tuple``, ``dict``) a field's
+    type annotation allows, beside None; empty when it says nothing usable."""
+    kinds = set()
+    for arg in (typing.get_args(hint) or (hint,)):
+        if arg is type(None):
+            continue
+        origin = typing.get_origin(arg) or arg
+        for k in (bool, int, float, str, tuple, dict):
+            if origin is k:
+                kinds.add(k)
+        if getattr(origin, "__name__", "") == "ndarray":
+            kinds.add(tuple)
+    return kinds
+
+
+_KIND_NAMES = {bool: "true or false", int: "an integer", float: "a number",
+               str: "a string", tuple: "an array", dict: "a table"}
+
+
+def _coerce_by_hint(key: str, value, hint, where: str):
+    """A value for a field whose default is None, checked against its annotation."""
+    kinds = _hint_kinds(hint)
+    wanted = " or ".join(_KIND_NAMES[k] for k in _KIND_NAMES if k in kinds)
+    if isinstance(value, list):
+        if kinds and tuple not in kinds:
+            raise ConfigError(f"{key}={shorten(value)}{where} must be {wanted}, not an array")
+        return _check_elements(key, value, where)
+    if isinstance(value, dict):
+        if kinds and dict not in kinds:
+            raise ConfigError(f"{key}={shorten(value)}{where} must be {wanted}, not a table")
+        return value
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if number:
+        _check_number(key, value, where)
+    if not kinds or any(type(value) is k for k in kinds):
+        return value
+    if number and float in kinds:
+        return float(value)
+    if number and int in kinds and math.isfinite(value) and value == int(value):
+        return int(value)
+    raise ConfigError(f"{key}={shorten(value)}{where} must be {wanted}")
+
+
+def _coerce(key: str, value, default, where: str, hint=None):
+    """Turn a TOML value into the type the field's default has (or, for a None default,
+    the type its annotation ``hint`` names): a wrongly typed, non-finite or oversized value
+    is a :class:`ConfigError` naming the key."""
     if default is dataclasses.MISSING or default is None:
-        return tuple(value) if isinstance(value, list) else value
+        return _coerce_by_hint(key, value, hint, where)
     if isinstance(default, bool):
         if not isinstance(value, bool):
-            raise ConfigError(f"{key}={value!r}{where} must be true or false")
+            raise ConfigError(f"{key}={shorten(value)}{where} must be true or false")
         return value
     if isinstance(default, (int, float)):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{key}={value!r}{where} must be a number"
+            raise ConfigError(f"{key}={shorten(value)}{where} must be a number"
                               f" (like the default {default!r}), in SI units")
+        _check_number(key, value, where,
+                      allow_infinite=isinstance(default, float) and math.isinf(default))
         if isinstance(default, int) and isinstance(value, float):
-            if value != int(value):
+            if not math.isfinite(value) or value != int(value):
                 raise ConfigError(f"{key}={value!r}{where} must be an integer")
-            return int(value)
+            return _check_number(key, int(value), where)
         return float(value) if isinstance(default, float) else value
     if isinstance(default, str):
         if not isinstance(value, str):
-            raise ConfigError(f"{key}={value!r}{where} must be a string (like {default!r})")
+            raise ConfigError(f"{key}={shorten(value)}{where} must be a string (like "
+                              f"{default!r})")
         return value
     if isinstance(default, tuple):
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key}={value!r}{where} must be an array (like {list(default)})")
-        return tuple(value)
+            raise ConfigError(f"{key}={shorten(value)}{where} must be an array (like "
+                              f"{list(default)})")
+        return _check_elements(key, value, where)
     if isinstance(default, dict):
         if not isinstance(value, dict):
-            raise ConfigError(f"{key}={value!r}{where} must be a table")
+            raise ConfigError(f"{key}={shorten(value)}{where} must be a table")
         return dict(value)
     return value
 
@@ -234,6 +315,10 @@ def build_section(cls, values: dict, *, prefix: str, where: str = "", base=None)
     :class:`ConfigError` naming the section.
     """
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    try:
+        hints = typing.get_type_hints(cls)
+    except (NameError, TypeError, AttributeError):  # unresolved: no hint, the class checks
+        hints = {}
     kwargs = {}
     for key, value in values.items():
         full = f"{prefix}.{key}"
@@ -247,12 +332,12 @@ def build_section(cls, values: dict, *, prefix: str, where: str = "", base=None)
             kwargs[key] = build_section(type(current), value, prefix=full, where=where,
                                         base=current)
         else:
-            kwargs[key] = _coerce(full, value, current, where)
+            kwargs[key] = _coerce(full, value, current, where, hints.get(key))
     try:
         if base is not None:
             return dataclasses.replace(base, **kwargs)
         return cls(**kwargs)
-    except (ValueError, TypeError) as exc:
+    except (ValueError, TypeError, OverflowError) as exc:
         raise ConfigError(f"[{prefix}]{where}: {exc}") from None
 
 
@@ -272,6 +357,8 @@ def parse_override(text: str) -> tuple[str, object]:
         value = parse_toml(f"v = {raw}")["v"]
     except TOMLDecodeError:
         value = raw  # a bare word is a string: identify.method=tf
+    except ConfigError as exc:
+        raise ConfigError(f"--set {shorten(key, 2 * 60)}: {exc}") from None
     return key, value
 
 
@@ -280,13 +367,15 @@ def _nest(dotted: dict) -> dict:
     for key, value in dotted.items():
         parts = key.split(".")
         if len(parts) < 2:
-            raise ConfigError(f"--set key {key!r} must name a section and a key, e.g. "
-                              f"track.{key}; sections: {', '.join(SECTIONS)}")
+            raise ConfigError(f"--set key {shorten(key, 2 * 60)} must name a section and a "
+                              f"key, e.g. track.{key if len(key) <= 40 else 'KEY'}; "
+                              f"sections: {', '.join(SECTIONS)}")
         node = out
         for p in parts[:-1]:
             node = node.setdefault(p, {})
             if not isinstance(node, dict):
-                raise ConfigError(f"--set key {key!r} conflicts with another --set")
+                raise ConfigError(f"--set key {shorten(key, 2 * 60)} conflicts with another "
+                                  "--set")
         node[parts[-1]] = value
     return out
 
