@@ -22,11 +22,13 @@ from __future__ import annotations
 import datetime as _dt
 import glob
 import hashlib
+import os
 import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
+from vibroelasto._util.outputs import check_output_folder, printable
 from vibroelasto.errors import ConfigError, InputError
 from vibroelasto.pipeline.config import PipelineConfig
 from vibroelasto.pipeline.hashing import code_version, config_sha256, input_sha256
@@ -83,12 +85,33 @@ def expand_inputs(inputs, *, exclude=(), sequences: bool = False) -> list[Path]:
     return out
 
 
+#: Names the batch folder itself uses: no scan folder may take them.
+RESERVED_NAMES = ("index.html", "manifest.jsonl", ".vibroelasto-lock")
+
+
+def _folder_name(stem: str) -> str:
+    """A scan folder name for a file stem that is safe beside the batch's own files: bytes
+    that are not UTF-8 become ``_``, a leading ``.`` (the toolkit's hidden files: the lock,
+    temporary files) becomes ``_``, and a name the batch folder uses (``index.html``,
+    ``manifest.jsonl``) gets ``-scan`` appended."""
+    name = stem.encode("utf-8", "surrogateescape").decode("utf-8", "replace") \
+        .replace("\ufffd", "_")
+    if name.startswith("."):
+        name = "_" + name[1:]
+    if name.casefold() in {r.casefold() for r in RESERVED_NAMES}:
+        name += "-scan"
+    return name or "_"
+
+
 def scan_names(paths) -> list[str]:
-    """A folder name per input: its stem, with a short path hash when stems repeat."""
-    stems = [p.stem or p.name for p in paths]
-    counts = {s: stems.count(s) for s in stems}
-    return [s if counts[s] == 1 else
-            f"{s}-{hashlib.sha256(str(p.resolve()).encode()).hexdigest()[:8]}"
+    """A folder name per input: its stem made safe (:func:`_folder_name`), with a short
+    path hash when names repeat."""
+    stems = [_folder_name(p.stem or p.name) for p in paths]
+    counts = {}
+    for s in stems:
+        counts[s.casefold()] = counts.get(s.casefold(), 0) + 1
+    return [s if counts[s.casefold()] == 1 else
+            f"{s}-{hashlib.sha256(os.fsencode(str(p.resolve()))).hexdigest()[:8]}"
             for s, p in zip(stems, paths)]
 
 
@@ -180,9 +203,11 @@ class BatchSummary:
     manifest: str
     index: str
     failed: tuple   # (input, error) pairs
+    workers: int = 0
+    notes: tuple = ()   # what the batch changed of what was asked (workers capped, ...)
 
     def as_dict(self) -> dict:
-        return {k: (list(map(list, v)) if k == "failed" else v)
+        return {k: (list(map(list, v)) if k == "failed" else list(v) if k == "notes" else v)
                 for k, v in self.__dict__.items()}
 
 
@@ -198,30 +223,37 @@ def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None 
     """
     from vibroelasto.pipeline.runner import folder_lock
 
+    from vibroelasto.pipeline.executors import default_workers
+
     t0 = time.perf_counter()
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out} exists and is not a folder")
+    out = check_output_folder(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     b = config.batch
     executor = b.executor if executor is None else executor
     workers = b.workers if workers is None else workers
     scheduler = b.scheduler if scheduler is None else scheduler
+    notes = []
+    cores = default_workers()
+    if workers > cores and not (executor == "dask" and scheduler):
+        notes.append(f"workers={workers} capped at {cores}, the CPU cores this process may "
+                     "use (more workers than cores only share them, with one scan's memory "
+                     "each)")
+        workers = cores
     with folder_lock(out, what="a batch"):
         return _run_batch_locked(inputs, out, config, progress=progress, executor=executor,
                                  workers=workers, scheduler=scheduler, force=force, t0=t0,
-                                 sequences=sequences)
+                                 sequences=sequences, notes=tuple(notes))
 
 
 def _run_batch_locked(inputs, out, config, *, progress, executor, workers, scheduler, force,
-                      t0, sequences) -> BatchSummary:
+                      t0, sequences, notes=()) -> BatchSummary:
     from vibroelasto._util.progress import progress_bar
     from vibroelasto.pipeline.executors import run_tasks
     from vibroelasto.pipeline.report import write_batch_index
     from vibroelasto.pipeline.runner import remove_stale_temporaries
 
-    remove_stale_temporaries(out)   # an index.html a killed batch was writing
     paths = expand_inputs(inputs, exclude=[out], sequences=sequences)
+    remove_stale_temporaries(out, keep=paths)   # an index.html a killed batch was writing
     manifest = Manifest(out)
     last = manifest.last_by_input()
     tasks = [ScanTask(input=str(p), scan=name, folder=str(out / name),
@@ -233,33 +265,44 @@ def _run_batch_locked(inputs, out, config, *, progress, executor, workers, sched
     failed = []
 
     def write_index():
-        entries = [{"scan": t.scan, "input": t.input, "folder": t.folder,
+        entries = [{"scan": t.scan, "input": printable(t.input), "folder": t.folder,
                     "status": status[t.input].get("status", "pending"),
                     "error": status[t.input].get("error"),
                     "figures": status[t.input].get("figures")} for t in tasks]
         return write_batch_index(out / INDEX_NAME, entries)
 
     last_index = time.monotonic()
-    with progress_bar(total=len(tasks), desc="batch", unit="scan", enabled=progress) as bar:
-        for task, rec in run_tasks(process_scan, tasks, executor=executor, workers=workers,
-                                   scheduler=scheduler):
-            if rec.get("status") == "skipped":
-                n_skipped += 1
-                rec = {**rec, "status": "ok"}
-            else:
-                rec = {"input": task.input, "scan": task.scan, **rec}
-                manifest.append(rec)
-                if rec["status"] == "ok":
-                    n_ok += 1
+    results = run_tasks(process_scan, tasks, executor=executor, workers=workers,
+                        scheduler=scheduler)
+    try:
+        with progress_bar(total=len(tasks), desc="batch", unit="scan",
+                          enabled=progress) as bar:
+            for task, rec in results:
+                if rec.get("status") == "skipped":
+                    n_skipped += 1
+                    rec = {**rec, "status": "ok"}
                 else:
-                    n_failed += 1
-                    failed.append((task.input, rec.get("error")))
-            status[task.input] = rec
-            bar.update(1)
-            if time.monotonic() - last_index > INDEX_EVERY_S:   # a live index, throttled
-                write_index()
-                last_index = time.monotonic()
+                    rec = {"input": task.input, "scan": task.scan, **rec}
+                    manifest.append(rec)
+                    if rec["status"] == "ok":
+                        n_ok += 1
+                    else:
+                        n_failed += 1
+                        failed.append((task.input, rec.get("error")))
+                status[task.input] = rec
+                bar.update(1)
+                if time.monotonic() - last_index > INDEX_EVERY_S:   # a live index, throttled
+                    write_index()
+                    last_index = time.monotonic()
+    except BaseException:   # Ctrl-C: stop the workers, then sweep what they were writing
+        close = getattr(results, "close", None)
+        if close is not None:
+            close()
+        for t in tasks:
+            remove_stale_temporaries(t.folder, keep=paths)
+        raise
     index = write_index()
     return BatchSummary(n_scans=len(tasks), n_ok=n_ok, n_failed=n_failed, n_skipped=n_skipped,
                         elapsed_s=round(time.perf_counter() - t0, 3), out=str(out),
-                        manifest=str(manifest.path), index=str(index), failed=tuple(failed))
+                        manifest=str(manifest.path), index=str(index), failed=tuple(failed),
+                        workers=workers, notes=tuple(notes))

@@ -7,6 +7,7 @@ memory) fails the tasks it held; the others go on.
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import os
 import signal
@@ -56,8 +57,39 @@ def run_serial(fn: Callable, tasks: Iterable) -> Iterator:
         yield task, fn(task)
 
 
+@contextlib.contextmanager
+def _sigint_blocked():
+    """Block SIGINT while worker processes are started: they inherit the blocked signal
+    through exec, so a Ctrl-C reaches the coordinating process alone (which stops them)
+    instead of printing a traceback from every worker. A SIGINT that arrives meanwhile is
+    delivered when the block ends."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _stop_pool(pool) -> None:
+    """Stop a process pool at once: queued tasks cancelled, running workers terminated
+    (their temporary files are then a dead process's, removed by the caller or the next
+    writer)."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            p.terminate()
+    for p in procs:
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            p.join(timeout=10)
+
+
 def run_processes(fn: Callable, tasks: Iterable, *, workers: int) -> Iterator:
-    """A ``ProcessPoolExecutor`` (spawned workers: no state inherited from the parent)."""
+    """A ``ProcessPoolExecutor`` (spawned workers: no state inherited from the parent).
+    Interrupted (Ctrl-C) or closed early, it terminates its workers before returning."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
@@ -65,9 +97,11 @@ def run_processes(fn: Callable, tasks: Iterable, *, workers: int) -> Iterator:
     tasks = list(tasks)
     ctx = multiprocessing.get_context("spawn")
     threads = max(1, default_workers() // workers)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                             initargs=(threads,)) as pool:
-        futures = {pool.submit(fn, t): t for t in tasks}
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                               initargs=(threads,))
+    try:
+        with _sigint_blocked():
+            futures = {pool.submit(fn, t): t for t in tasks}
         for fut in as_completed(futures):
             task = futures[fut]
             try:
@@ -77,6 +111,10 @@ def run_processes(fn: Callable, tasks: Iterable, *, workers: int) -> Iterator:
                           "error": "a worker process died (killed, or out of memory) while "
                                    "this scan was queued or running"}
             yield task, result
+    except BaseException:   # Ctrl-C, or the consumer stopped early: not a scan's failure
+        _stop_pool(pool)
+        raise
+    pool.shutdown(wait=True)
 
 
 def dask_client(*, scheduler: str = "", workers: int = 0):

@@ -16,10 +16,14 @@ import functools
 import hashlib
 import json
 import math
+import os
 import platform
+import stat
 from pathlib import Path
 
+from vibroelasto._util.outputs import special_kind
 from vibroelasto._util.validate import check_option
+from vibroelasto.errors import InputError
 from vibroelasto._util.version import __version__
 from vibroelasto.pipeline.config import STAGE_SECTIONS, PipelineConfig
 
@@ -27,9 +31,16 @@ CHUNK_BYTES = 1 << 20
 
 
 def file_sha256(path, *, chunk_bytes: int = CHUNK_BYTES) -> str:
-    """Hex SHA-256 of a file's content, streamed."""
+    """Hex SHA-256 of a regular file's content, streamed. Anything else (a FIFO, which
+    would block, a device, which may never end) is an :class:`InputError`, told from the
+    open descriptor (opened without blocking) before a byte is read."""
     h = hashlib.sha256()
-    with open(path, "rb") as fh:
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    with open(fd, "rb", closefd=True) as fh:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise InputError(f"is {special_kind(mode) or 'a folder'}, not a regular file",
+                             path=path)
         while block := fh.read(chunk_bytes):
             h.update(block)
     return h.hexdigest()
@@ -46,7 +57,7 @@ def input_sha256(spec, *, chunk_bytes: int = CHUNK_BYTES) -> str:
     if is_sequence(spec):
         h = hashlib.sha256(b"sequence")
         for f in members(spec, tuple(_SUFFIXES)):
-            h.update(f.name.encode() + b"\0" + input_sha256(f).encode())
+            h.update(os.fsencode(f.name) + b"\0" + input_sha256(f).encode())
         return h.hexdigest()
     path = Path(spec)
     if path.suffix.lower() != ".mhd":

@@ -10,7 +10,7 @@ import base64
 import html
 from pathlib import Path
 
-from vibroelasto._util.atomic import write_text_atomic
+from vibroelasto._util.atomic import write_bytes_atomic
 
 CSS = """
 body { font-family: sans-serif; max-width: 1100px; margin: 1em auto; color: #222; }
@@ -68,6 +68,9 @@ def page(title: str, sections, *, head_extra: str = "") -> str:
 
 
 def write_page(path, title: str, sections, *, head_extra: str = "") -> Path:
-    """Write :func:`page` to ``path`` atomically."""
-    write_text_atomic(path, page(title, sections, head_extra=head_extra))
+    """Write :func:`page` to ``path`` atomically (UTF-8; a file name that is not UTF-8,
+    quoted in a message, shows its odd bytes as ``\\udcNN`` rather than stopping the
+    page)."""
+    write_bytes_atomic(path, page(title, sections, head_extra=head_extra)
+                       .encode("utf-8", "backslashreplace"))
     return Path(path)
