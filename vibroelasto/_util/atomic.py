@@ -23,12 +23,14 @@ file-size limit) raises :class:`~vibroelasto.errors.OutputError` (exit 1) with o
 """
 from __future__ import annotations
 
+import atexit
 import contextlib
 import errno
 import os
 import re
 import socket
 import stat
+import sys
 import tempfile
 from pathlib import Path
 
@@ -45,9 +47,12 @@ DISK_FULL = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
 _TMP_NAME = re.compile(re.escape(TMP_PREFIX)
                        + r"(?P<host>[A-Za-z0-9._-]{1,64})~(?P<pid>[1-9][0-9]{0,9})~(?P<rest>.+)",
                        re.DOTALL)
-#: The temporary files this process created and has not yet moved or removed: the command
-#: line's boundary removes them whatever ended the command.
-_LIVE: set = set()
+#: The temporary files this process created and has not yet moved or removed, with their
+#: outputs: the command line's boundary removes them whatever ended the command.
+_LIVE: dict = {}
+#: Exceptions of writes that failed on a full disk, kept with everything their tracebacks
+#: hold (:func:`abandon`).
+_ABANDONED: list = []
 
 
 def host_tag() -> str:
@@ -141,8 +146,57 @@ def remove_own_temporaries() -> list[Path]:
         with contextlib.suppress(OSError):
             p.unlink()
             removed.append(p)
-        _LIVE.discard(p)
+        _LIVE.pop(p, None)
     return removed
+
+
+_H5_FILENAME = re.compile(r"filename = '([^']*)'")
+
+
+def _chain(exc):
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        yield exc
+        exc = exc.__cause__ or exc.__context__
+
+
+def output_of(exc: BaseException):
+    """The output a failed write was writing (from the file name of the error or of one it
+    was raised from, or one of this process's temporary files that they quote), or None."""
+    names = [n for e in _chain(exc)
+             for n in (getattr(e, "filename", None), *_H5_FILENAME.findall(str(e)))]
+    for name in filter(None, names):
+        p = Path(str(name))
+        for tmp, dest in _LIVE.items():
+            if tmp.name == p.name:
+                return dest
+        if temp_owner(p.name) is None:
+            return p
+    return None
+
+
+def abandon(exc: BaseException) -> None:
+    """Keep ``exc`` alive, with every object its traceback holds, and let the process end
+    without freeing them. HDF5 crashes (SIGSEGV) when it frees the objects of a file whose
+    flush failed on a full disk; so the objects of a failed write are never freed: the
+    process exits (:func:`_exit_if_abandoned`) before the interpreter would free them.
+    Nothing of the file remains on disk (its temporary file is removed)."""
+    _ABANDONED.append(exc)
+
+
+def abandoned() -> bool:
+    """Whether a failed write's objects are being kept (:func:`abandon`)."""
+    return bool(_ABANDONED)
+
+
+@atexit.register   # registered early, so it runs after the others
+def _exit_if_abandoned() -> None:
+    if _ABANDONED:
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(OSError, ValueError, AttributeError):
+                stream.flush()
+        os._exit(1)   # a write failed: the exit code of a failed run
 
 
 def _same_file(a: Path, b: Path) -> bool:
@@ -156,15 +210,17 @@ _H5_ERRNO = re.compile(r"errno = (\d+)")
 
 
 def disk_full_reason(exc: BaseException) -> str | None:
-    """The reason (``"No space left on device"``, ...) when ``exc`` says the disk is full,
-    the quota is used up or a file grew past the size limit; else None. h5py reports the
-    C library's errno inside its message."""
-    code = getattr(exc, "errno", None)
-    if code is None and isinstance(exc, (OSError, RuntimeError)):
-        m = _H5_ERRNO.search(str(exc))
-        code = int(m.group(1)) if m else None
-    if code in DISK_FULL:
-        return os.strerror(code)
+    """The reason (``"No space left on device"``, ...) when ``exc``, or an exception it was
+    raised from or while handling, says the disk is full, the quota is used up or a file
+    grew past the size limit; else None. h5py reports the C library's errno inside its
+    message."""
+    for e in _chain(exc):
+        code = getattr(e, "errno", None)
+        if code is None and isinstance(e, (OSError, RuntimeError)):
+            m = _H5_ERRNO.search(str(e))
+            code = int(m.group(1)) if m else None
+        if code in DISK_FULL:
+            return os.strerror(code)
     return None
 
 
@@ -205,7 +261,7 @@ def atomic_path(path, *, suffix: str | None = None):
                                suffix=dest.suffix if suffix is None else suffix)
     os.close(fd)
     tmp = Path(tmp)
-    _LIVE.add(tmp)
+    _LIVE[tmp] = dest
     try:
         yield tmp
         with open(tmp, "rb+") as fh:
@@ -214,14 +270,15 @@ def atomic_path(path, *, suffix: str | None = None):
         os.chmod(tmp, 0o666 & ~_umask())
         check_interrupt()
         os.replace(tmp, dest)
-        _LIVE.discard(tmp)
+        _LIVE.pop(tmp, None)
         _fsync_dir(folder)
     except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
-        _LIVE.discard(tmp)
+        _LIVE.pop(tmp, None)
         reason = disk_full_reason(exc)
         if reason is not None:
+            abandon(exc)
             raise OutputError(f"cannot write {dest} ({reason}); nothing was written: free "
                               "some space or choose another output") from None
         raise

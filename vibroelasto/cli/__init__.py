@@ -71,16 +71,20 @@ def main(argv=None) -> int:
 
 
 def _end(code: int) -> None:
-    """The program's end: a late Ctrl-C must not turn the exit code into a traceback, and
-    an interrupted command exits 130 (Python would end a process whose Ctrl-C passed
-    through a C extension's own evaluation, as h5py's does, by SIGINT instead)."""
+    """The program's end: a late Ctrl-C must not turn the exit code into a traceback; an
+    interrupted command exits 130 (Python would end a process whose Ctrl-C passed through
+    a C extension's own evaluation, as h5py's does, by SIGINT instead); after a write that
+    failed on a full disk the process ends without freeing that file's HDF5 objects
+    (:func:`vibroelasto._util.atomic.abandon`)."""
     import contextlib
     import os
     import signal
 
+    from vibroelasto._util.atomic import abandoned
+
     with contextlib.suppress(ValueError, OSError):
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if code == EXIT_INTERRUPTED:
+    if code == EXIT_INTERRUPTED or abandoned():   # abandoned: HDF5 objects never freed
         import atexit
 
         with contextlib.suppress(Exception):   # the cleanups an ordinary exit runs
@@ -88,7 +92,7 @@ def _end(code: int) -> None:
         for stream in (sys.stdout, sys.stderr):
             with contextlib.suppress(OSError, ValueError):
                 stream.flush()
-        os._exit(EXIT_INTERRUPTED)
+        os._exit(code)
 
 
 def _main(argv, command) -> int:

@@ -29,8 +29,9 @@ import sys
 import traceback
 
 from vibroelasto._util import interrupt
-from vibroelasto._util.atomic import disk_full_reason, remove_own_temporaries
-from vibroelasto.errors import ConfigError, InputError
+from vibroelasto._util.atomic import (abandon, disk_full_reason, output_of,
+                                      remove_own_temporaries)
+from vibroelasto.errors import ConfigError, InputError, OutputError
 
 EXIT_OK, EXIT_INPUT, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 3
 EXIT_INTERRUPTED = 130          # 128 + SIGINT, what a shell reports for Ctrl-C
@@ -105,6 +106,16 @@ def _unraisable(unraisable) -> None:
         sys.__unraisablehook__(unraisable)
 
 
+def _excepthook(exc_type, exc, tb) -> None:
+    """An exception printed rather than raised (Cython's ``__dealloc__`` does, h5py's
+    among them, when HDF5 cannot close a file on a full disk): as :func:`_unraisable`.
+    Nothing escapes the boundary uncaught, so no other exception comes here."""
+    if issubclass(exc_type, KeyboardInterrupt):
+        interrupt.request()
+    elif debugging():
+        sys.__excepthook__(exc_type, exc, tb)
+
+
 def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 
@@ -129,6 +140,9 @@ def exit_code(exc: BaseException, command: str) -> int:
         _say(f"{name}: error: cannot write to standard output "
              f"({exc.error.strerror or exc.error})")
         return EXIT_INPUT
+    reason = disk_full_reason(exc)
+    if reason is not None or isinstance(exc, OutputError):
+        abandon(exc)   # HDF5 must not free the objects of the file it could not flush
     if isinstance(exc, InputError):
         _say(f"{name}: error: {_one_line(exc)}")
         return EXIT_INPUT
@@ -140,11 +154,10 @@ def exit_code(exc: BaseException, command: str) -> int:
     if isinstance(exc, ImportError):
         _say(f"{name}: configuration error: {_one_line(exc)}")
         return EXIT_USAGE
-    reason = disk_full_reason(exc)
     if reason is not None:
-        where = getattr(exc, "filename", None)
+        where = output_of(exc)
         _say(f"{name}: error: cannot write{' ' + str(where) if where else ''} ({reason}); "
-             "free some space or choose another output")
+             "nothing was written: free some space or choose another output")
         return EXIT_INPUT
     if isinstance(exc, OSError):
         where = exc.filename or ""
@@ -167,14 +180,14 @@ def exit_code(exc: BaseException, command: str) -> int:
 def boundary():
     """Install the boundary's stdout, unraisable hook and Ctrl-C handling for one command;
     restore them and remove this process's unfinished temporary files afterwards."""
-    saved = sys.stdout, sys.unraisablehook
+    saved = sys.stdout, sys.unraisablehook, sys.excepthook
     sys.stdout = GuardedStdout(sys.stdout)
-    sys.unraisablehook = _unraisable
+    sys.unraisablehook, sys.excepthook = _unraisable, _excepthook
     interrupt.clear()
     try:
         with interrupt.sigint_handled():
             yield
     finally:
         remove_own_temporaries()
-        sys.stdout, sys.unraisablehook = saved
+        sys.stdout, sys.unraisablehook, sys.excepthook = saved
         interrupt.clear()

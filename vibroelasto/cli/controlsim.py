@@ -256,11 +256,13 @@ def _simulate(args) -> int:
         amp[ab] = amplitude_at(m.probe_displacement_m, exc.dt_s, t_read, f_read)
     obj = {"excitation": args.excitation, "read_time_s": float(t_read),
            "probe_amplitude_m": amp, "absorption_vs_none_pct": {}, "absorption_vs_passive_pct": {}}
-    for ab in absorbers:
+    for ab in absorbers:   # no absorption to speak of where the reference does not move
         if "none" in amp and ab != "none":
-            obj["absorption_vs_none_pct"][ab] = 100 * (1 - amp[ab] / amp["none"])
+            obj["absorption_vs_none_pct"][ab] = (100 * (1 - amp[ab] / amp["none"])
+                                                 if amp["none"] > 0 else None)
         if "passive" in amp and ab not in ("none", "passive"):
-            obj["absorption_vs_passive_pct"][ab] = 100 * (1 - amp[ab] / amp["passive"])
+            obj["absorption_vs_passive_pct"][ab] = (100 * (1 - amp[ab] / amp["passive"])
+                                                    if amp["passive"] > 0 else None)
     if args.out is not None:
         from vibroelasto.controlsim.figures import time_response
 

@@ -184,6 +184,8 @@ def _batch(args) -> int:
     config = load_config_from_args(args, extra)
     summary = run_batch(args.inputs, args.out, config, progress=args.progress,
                         force=args.force, sequences=args.sequences)
+    for note in summary.notes:
+        print(f"vibroelasto batch: note: {note}", file=sys.stderr)
     if args.json:
         print_json(summary.as_dict())
     else:

@@ -28,8 +28,10 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
+from vibroelasto._util.atomic import (abandon, disk_full_reason, output_of,
+                                      remove_own_temporaries)
 from vibroelasto._util.outputs import check_output_folder, printable
-from vibroelasto.errors import ConfigError, InputError
+from vibroelasto.errors import ConfigError, InputError, OutputError
 from vibroelasto.pipeline.config import PipelineConfig
 from vibroelasto.pipeline.hashing import code_version, config_sha256, input_sha256
 from vibroelasto.pipeline.manifest import Manifest
@@ -169,11 +171,18 @@ def process_scan(task: ScanTask) -> dict:
     except FileNotFoundError as exc:
         record["error"] = f"InputError: {exc.filename or task.input}: no such file"
     except (InputError, ValueError, OSError, ImportError) as exc:
-        record["error"] = f"{type(exc).__name__}: {exc}"
+        reason = disk_full_reason(exc)
+        if reason is not None or isinstance(exc, OutputError):
+            abandon(exc)   # HDF5 must not free the objects of the file it could not flush
+        where = output_of(exc) if reason is not None else None
+        record["error"] = (f"OutputError: cannot write {where or 'a product'} ({reason})"
+                           if reason is not None and not isinstance(exc, OutputError)
+                           else f"{type(exc).__name__}: {' '.join(str(exc).split())}")
     except Exception as exc:  # a bug, not bad input: keep the traceback's last frames
         tb = traceback.format_exc(limit=-3).strip().replace("\n", " | ")
         record["error"] = f"internal error {type(exc).__name__}: {exc} [{tb}]"
     if record["status"] == "failed":
+        remove_own_temporaries()   # those a writer could not remove (its file failed to close)
         _remove_if_empty(Path(task.folder))
     record["finished_utc"] = _now()
     record["elapsed_s"] = round(time.perf_counter() - t0, 3)

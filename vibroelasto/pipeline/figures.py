@@ -171,7 +171,8 @@ def write_curves(path, panels, *, title: str = "", dpi: int = 100, metadata=None
     """Line plots, one panel per entry of ``panels``.
 
     ``panels``: list of dicts with ``x`` (array), ``curves`` (list of ``(label, y)``),
-    ``xlabel``, ``ylabel`` and optional ``logy`` (bool), ``xlim``, ``ylim``, ``band`` (an
+    ``xlabel``, ``ylabel`` and optional ``logy`` (bool; a linear axis when no value is
+    positive), ``xlim``, ``ylim``, ``band`` (an
     ``(lo, hi)`` span of x to shade), ``legend`` (bool, default True).
     """
     fig = _figure(figsize)
@@ -180,8 +181,9 @@ def write_curves(path, panels, *, title: str = "", dpi: int = 100, metadata=None
         x = np.asarray(p["x"], dtype=float)
         for label, y in p["curves"]:
             ax.plot(x, np.asarray(y, dtype=float), label=label, linewidth=1.0)
-        if p.get("logy"):
-            ax.set_yscale("log")
+        if p.get("logy") and any(np.any(np.asarray(y, dtype=float) > 0)
+                                 for _, y in p["curves"]):
+            ax.set_yscale("log")   # not when nothing is positive (all zero: a constant scan)
         if p.get("ylim") is not None:
             ax.set_ylim(*p["ylim"])
         if p.get("band") is not None:
