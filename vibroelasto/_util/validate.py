@@ -28,7 +28,7 @@ def shorten(value, limit: int = ECHO_CHARS) -> str:
     echoes a 300-digit integer or a 10 MB key as its start and its size."""
     if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 3 * limit:
         # repr of a huge integer is slow, and refused past 4300 digits
-        return f"<an integer of about {int(value.bit_length() * math.log10(2)) + 1} digits>"
+        return f"<an integer of about {int((value.bit_length() - 1) * math.log10(2)) + 1} digits>"
     text = repr(value)
     if len(text) <= limit:
         return text
