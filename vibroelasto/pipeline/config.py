@@ -107,7 +107,8 @@ class BatchParams:
         ``"serial"`` (in this process), ``"processes"`` (a local process pool) or
         ``"dask"`` (dask.distributed; needs ``pip install 'vibroelasto[dask]'``).
     workers : int
-        Worker processes; 0 = one per CPU core.
+        Worker processes; 0 = one per CPU core; more than the cores are capped at the
+        cores (with a note).
     scheduler : str
         Address of a running Dask scheduler (``tcp://host:8786``); empty: start a local
         cluster on 127.0.0.1.
