@@ -37,10 +37,11 @@ def run_demo(out, config=None, *, absorber: str = "pi", seed: int = 1,
     """Simulate the demo scan into ``out/simulated_scan.h5`` and run the pipeline into
     ``out``; ``changes`` override :data:`DEMO` (``n_lines``, ``duration_s``, ...).
     Returns timings, the run summary and where the elastogram is."""
+    from vibroelasto._util.outputs import check_output_folder
     from vibroelasto.data import simulate_scan
     from vibroelasto.pipeline.runner import run_scan
 
-    out = Path(out)
+    out = check_output_folder(out)   # before the simulation, not after it
     out.mkdir(parents=True, exist_ok=True)
     sc = demo_scan_config(absorber=absorber, seed=seed, **changes)
     t0 = time.perf_counter()
