@@ -73,7 +73,8 @@ def writable_folder(folder) -> str | None:
     ok = (os.access(p, mode, effective_ids=True) if os.access in os.supports_effective_ids
           else os.access(p, mode))
     if not ok:
-        return f"cannot create files in {p} ({'read-only file system' if _read_only(p) else 'permission denied'})"
+        why = "read-only file system" if _read_only(p) else "permission denied"
+        return f"cannot create files in {p} ({why})"
     return None
 
 

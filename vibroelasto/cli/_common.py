@@ -33,18 +33,14 @@ MAX_SEED = 2 ** 63 - 1
 
 def seed_int(text: str) -> int:
     """argparse type of a ``--seed``: an integer in [0, 2**63 - 1]."""
+    shown = text if len(text) <= 40 else f"{text[:20]}... ({len(text)} characters)"
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer from 0 to {MAX_SEED}, not "
-                                         f"{text[:40]!r}{'...' if len(text) > 40 else ''}") \
-            from None
-    if not 0 <= value <= MAX_SEED:
+        value = None
+    if value is None or not 0 <= value <= MAX_SEED:
         raise argparse.ArgumentTypeError(f"must be an integer from 0 to {MAX_SEED} "
-                                         f"(2**63 - 1), not one of {len(text)} characters"
-                                         if len(text) > 40 else
-                                         f"must be an integer from 0 to {MAX_SEED} "
-                                         f"(2**63 - 1), not {value}")
+                                         f"(2**63 - 1), not {shown}")
     return value
 
 
