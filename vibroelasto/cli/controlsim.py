@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vibroelasto.cli._common import print_json
+from vibroelasto.cli._common import check_out_file, print_json, seed_int
 from vibroelasto.errors import ConfigError
 
 _PARAMS_HELP = ("parameter set: a TOML file (docs/FORMATS.md, 'controlsim parameter files') or "
@@ -85,7 +85,7 @@ def register(sub) -> None:
                    help="time of the step, or start of the sweep/ramp (s)")
     s.add_argument("--duration-s", type=float, default=10.0)
     s.add_argument("--dt-s", type=float, default=1e-4, help="sample interval (s)")
-    s.add_argument("--seed", type=int, default=0, help="noise seed")
+    s.add_argument("--seed", type=seed_int, default=0, help="noise seed")
     s.add_argument("--out", type=Path, metavar="FILE.png", help="write the time responses")
     s.add_argument("--absorber-only", action="store_true",
                    help="hold the probe fixed: the absorber alone (thesis Figs 4.2, 4.4, 4.5); "
@@ -119,6 +119,8 @@ def _scan(p):
 def _params(args):
     from vibroelasto.controlsim.paramfile import resolve_parameters
 
+    if getattr(args, "out", None) is not None:   # before any work: not the parameter file
+        check_out_file(args, args.params, example="figure.png")
     return resolve_parameters(args.params)
 
 
@@ -254,11 +256,13 @@ def _simulate(args) -> int:
         amp[ab] = amplitude_at(m.probe_displacement_m, exc.dt_s, t_read, f_read)
     obj = {"excitation": args.excitation, "read_time_s": float(t_read),
            "probe_amplitude_m": amp, "absorption_vs_none_pct": {}, "absorption_vs_passive_pct": {}}
-    for ab in absorbers:
+    for ab in absorbers:   # no absorption to speak of where the reference does not move
         if "none" in amp and ab != "none":
-            obj["absorption_vs_none_pct"][ab] = 100 * (1 - amp[ab] / amp["none"])
+            obj["absorption_vs_none_pct"][ab] = (100 * (1 - amp[ab] / amp["none"])
+                                                 if amp["none"] > 0 else None)
         if "passive" in amp and ab not in ("none", "passive"):
-            obj["absorption_vs_passive_pct"][ab] = 100 * (1 - amp[ab] / amp["passive"])
+            obj["absorption_vs_passive_pct"][ab] = (100 * (1 - amp[ab] / amp["passive"])
+                                                    if amp["passive"] > 0 else None)
     if args.out is not None:
         from vibroelasto.controlsim.figures import time_response
 
