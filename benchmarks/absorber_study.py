@@ -1,6 +1,7 @@
 """What the vibration absorber buys: elastogram quality with each absorber (thesis 5.2.3).
 
     .venv/bin/python benchmarks/absorber_study.py [--lines 32] [--duration 4] [--fps 200]
+        [--tissue chain|fem]
 
 Simulates the three-layer phantom (10 kPa, 30 kPa middle layer from 13 to 27 mm, 10 kPa)
 with the same excitation, scatterers and noise (same seed) for each absorber: ``none``,
@@ -35,6 +36,8 @@ def main() -> None:
     ap.add_argument("--tone-hz", type=float, default=10.0,
                     help="tone frequency (Hz); the active absorbers are tuned to it")
     ap.add_argument("--keep", type=Path, help="keep the scan folders here")
+    ap.add_argument("--tissue", choices=("chain", "fem"), default="chain",
+                    help="the tissue model (fem: the 2-D continuum, issue 14)")
     args = ap.parse_args()
 
     import h5py
@@ -51,11 +54,13 @@ def main() -> None:
         n_frames = int(round(args.duration * args.fps))
         for absorber in ABSORBERS:
             changes = dict(n_lines=args.lines, duration_s=args.duration,
-                           frame_rate_hz=args.fps)
+                           frame_rate_hz=args.fps, tissue=args.tissue)
             if args.excitation == "tone":
                 changes["excitation"] = Excitation(kind="tone", frequency_hz=args.tone_hz)
             if absorber == "clamped":
+                # a still probe has no accelerometer record to simulate
                 changes["probe_displacement_m"] = np.zeros(n_frames)
+                changes["write_probe_acceleration"] = False
             sc = demo_scan_config(absorber="none" if absorber == "clamped" else absorber,
                                   seed=args.seed, **changes)
             folder = tmp / absorber
