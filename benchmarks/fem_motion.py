@@ -76,7 +76,7 @@ def main(argv=None) -> int:
     print(f"{args.phantom}, {args.lines} lines x {args.duration:g} s x {args.fps:g} frames/s "
           f"({n_steps} steps of 1 ms; grid {depth.size} x {args.lines}):")
     print(f"  mesh: {m.mesh.t.shape[1]} triangles, {m.free.size} unknowns, element "
-          f"{m.element_size_m * 1e3:.2f} mm (margins up to {m.far_element_size_m * 1e3:.2f} mm), "
+          f"{m.element_size_m * 1e3:.2f} mm (coarse {m.coarse_element_size_m * 1e3:.2f} mm), "
           f"domain {m.width_m * 1e3:.0f} x {ph.depth_m * 1e3:.0f} mm")
     print(f"  FEM: {fem_s:.1f} s wall ({cpu_s:.1f} s CPU), of which assembly + factorisation + "
           f"grid operator {setup_s:.1f} s; {(fem_s - setup_s) / n_steps * 1e3:.2f} ms per step; "
@@ -85,7 +85,8 @@ def main(argv=None) -> int:
     print(f"  baseline, chains (40 elements per line): {chain_s:.2f} s; FEM / chains = "
           f"{fem_s / chain_s:.0f}")
     print(f"  frequency-domain synthesis instead: {n_bins} bins x {bin_s:.2f} s per complex "
-          f"factorisation = {n_bins * bin_s:.0f} s (x {n_bins * bin_s / fem_s:.0f} the Newmark run)")
+          f"factorisation = {n_bins * bin_s:.0f} s "
+          f"(x {n_bins * bin_s / fem_s:.0f} the Newmark run)")
     return 0
 
 

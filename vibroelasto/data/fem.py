@@ -27,19 +27,29 @@ inf-sup stable, so it does not lock as ``nu -> 1/2``). The pressure is discontin
 is eliminated element by element: the volumetric stiffness is
 ``B^T diag(1 / int_e (1/lambda)) B`` with ``B[e, j] = int_e div(phi_j)``, i.e.
 ``lambda`` times the product of the element means of ``div u`` and ``div v`` (a B-bar
-method), and a plain symmetric positive definite displacement system remains. Material
-values are taken at the quadrature points (6 per triangle), so an inclusion's edge that
-cuts an element is sampled inside it rather than by the element's centroid.
+method; the same with ``lambda_v`` for the damping), and a plain symmetric positive
+definite displacement system remains. Material values are taken at the quadrature points
+(6 per triangle), so an inclusion's edge that cuts an element is sampled inside it rather
+than by the element's centroid.
+
+Mesh: a tensor mesh of right triangles through the probe face's edges and the layers'
+faces, at the coarse spacing (the shear wavelength at ``max_frequency_hz`` in the softest
+region over 10), halved (red-green-blue refinement, conforming) down to
+``element_size_m`` within one depth of the probe face, a quarter of the aperture around
+the face's edges, and ``radius / elements_per_radius`` around each inclusion.
 
 Boundaries: the bottom (``z = depth``) is fixed (``u = 0``; ``slip``: ``u_z = 0`` only, for
 verification); the top is traction-free except under the probe face
 (``|x| <= aperture_m / 2``), where the exciter pushes with the normal pressure
 ``p_probe(t) = F(t) / force_area_m2`` (+ deeper; the same spreading of the force as the
 chains' ``F column_area_m2 / force_area_m2`` on a column of area ``column_area_m2``); the
-sides are traction-free (``free``, default: the phantom ends there), ``roller``
-(``u_x = 0``: a wall the tissue slides along) or ``absorbing`` (Lysmer-Kuhlemeyer dashpots
-``sigma n = -rho c_p u'_n n - rho c_s u'_t t``, which absorb waves hitting the side at
-normal incidence: an unbounded medium).
+sides are traction-free (``free``, default: the phantom ends there, far enough for an
+unbounded tissue, see :class:`FEMParams`), ``roller`` (``u_x = 0``: a wall the tissue
+slides along) or ``absorbing`` (dashpots ``sigma n = -rho c_s u'``). Lysmer and
+Kuhlemeyer's ``rho c_p`` on the normal motion absorbs a P wave at normal incidence, but
+with ``c_p = 10 c_s`` it is nearly a wall to what reaches the sides here, waves guided
+along the layer at about the shear speed; ``rho c_s`` on both components reflects far less
+of them (measured: benchmarks/fem_margin.py).
 
 Time: the average-acceleration Newmark scheme (the trapezoidal rule on ``(u, v)``), exact
 for a force held over the step::
@@ -50,10 +60,11 @@ for a force held over the step::
 It is unconditionally stable and of second order (relative phase error
 ``(omega dt)^2 / 12``: 0.8 % at ``max_frequency_hz`` with the step limit
 ``dt <= 1 / (20 max_frequency_hz)``, 0.2 % at 25 Hz with 1 ms), and the matrix is
-factorised once. A frequency-domain synthesis would be exact in time but needs one
-complex factorisation per frequency bin of the whole record (5000 for 10 s at 1 ms, each
-slower than the whole Newmark run on the default mesh; see docs/simulation.md) and
-cannot stream the record in stretches as :class:`ChainStepper` does.
+factorised once; a step is one sparse product and two triangular solves. A
+frequency-domain synthesis would be exact in time but needs one complex factorisation per
+frequency bin of the record (5000 for 10 s at 1 ms: 15 to 190 times the whole Newmark run,
+measured by benchmarks/fem_motion.py) and cannot stream the record in stretches as
+:class:`ChainStepper` does.
 """
 from __future__ import annotations
 
@@ -66,6 +77,7 @@ import scipy.sparse.linalg as spla
 
 from vibroelasto._util.validate import (check_integer, check_nonnegative, check_option,
                                         check_positive, check_range)
+from vibroelasto.data._fem_mesh import build_mesh, coarse_spacing
 from vibroelasto.data.phantom import Phantom
 from vibroelasto.errors import ConfigError
 
@@ -84,14 +96,16 @@ DEFAULT_ELEMENTS_PER_WAVELENGTH = 10
 MIN_STEPS_PER_PERIOD = 20
 #: Quadrature order of the element integrals (6 points per triangle).
 QUADRATURE_ORDER = 4
-#: Default margin beyond each edge of the probe face, in phantom depths.
-MARGIN_DEPTHS = 8.0
+#: Default margin beyond each edge of the probe face, in phantom depths, per kind of side
+#: (the motion under the probe within 1 % of an unbounded tissue's: benchmarks/fem_margin.py).
+MARGIN_DEPTHS = {"free": 8.0, "roller": 8.0, "absorbing": 4.0}
 #: Grid points located at a time (bounds the memory of the point location).
 PROBE_CHUNK = 256
 #: Half-side of the refined square around an inclusion, in radii.
 INCLUSION_ZONE = 1.25
-#: Growth of the mesh spacing away from a refined zone, per unit of distance.
-GRADING = 0.25
+#: Half-width of the zone beyond each edge of the probe face meshed at ``element_size_m``,
+#: in phantom depths (farther out, the coarse spacing).
+NEAR_DEPTHS = 1.0
 
 
 @dataclass(frozen=True)
@@ -101,24 +115,23 @@ class FEMParams:
     Parameters
     ----------
     element_size_m : float or None
-        Edge of the mesh's squares (each split into two triangles), in metres. Default: the
-        smallest of the shear wavelength at ``max_frequency_hz`` in the softest region over
-        ``DEFAULT_ELEMENTS_PER_WAVELENGTH`` (10), a twentieth of the depth and a quarter of
-        the aperture (finer around inclusions: ``elements_per_radius``). It is the spacing
-        in depth and under the probe face; beyond the face's edges the lateral spacing grows
-        by about 25 % per element up to the wavelength over 10 (where that is coarser). A
-        given size must keep at least 8 elements per shear wavelength.
+        Leg of the mesh's right triangles within one depth of the probe face, in metres.
+        Default: the shear wavelength at ``max_frequency_hz`` in the softest region over 10,
+        or a twentieth of the depth if that is smaller (2 mm for 4 cm). Finer around the
+        face's edges (a quarter of the aperture) and the inclusions
+        (``elements_per_radius``); farther out, up to the wavelength over 10. A given size
+        must keep at least 8 elements per shear wavelength.
     margin_m : float or None
-        Tissue beyond each edge of the probe face, in metres. Default
-        ``max(aperture, 8 depth)``: a laterally unbounded tissue. Above the layer's cutoff
-        ``c_s / (4 depth)`` (14 Hz for 15 kPa over 4 cm) waves run along the layer and come
-        back from the sides; 8 depths of viscous tissue damp them so that the motion under
-        the probe is within 1 % of a wider domain's (2 depths: 16 %, 4 depths: 5 %, for a
-        5-25 Hz sweep; docs/simulation.md). Give the phantom's real extent for a finite
-        phantom.
+        Tissue beyond each edge of the probe face, in metres. Default: a laterally
+        unbounded tissue, ``max(aperture, 8 depth)`` (4 depths with ``absorbing`` sides).
+        Above the layer's cutoff ``c_s / (4 depth)`` (14 Hz for 15 kPa over 4 cm) waves run
+        along the layer and come back from the sides; over 8 depths of viscous tissue (4
+        with the dashpots) they die down so that the motion under the probe is within 1 %
+        of a wider domain's (free sides at 2 depths: 16 %, at 4: 5 %; for a 5-25 Hz sweep,
+        benchmarks/fem_margin.py). Give the phantom's own extent for a finite phantom.
     sides : str
         ``free`` (traction-free, default), ``roller`` (``u_x = 0``) or ``absorbing``
-        (Lysmer dashpots).
+        (dashpots ``rho c_s`` on both components; see the module docstring).
     bottom : str
         ``fixed`` (``u = 0``, default: bone or a rigid holder) or ``slip`` (``u_z = 0``, the
         tissue slides on it; one point is pinned laterally when the sides are not
@@ -209,66 +222,11 @@ def _shear_speed_m_s(e, rho, nu):
     return np.sqrt(e / (2.0 * (1.0 + nu)) / rho)
 
 
-def _axis_nodes(breaks, h, zones=()):
-    """Mesh nodes along one axis, from ``min(breaks)`` to ``max(breaks)`` through every break.
-
-    The spacing is at most ``h``, and at most ``h_zone`` inside each zone
-    ``(lo, hi, h_zone)``, growing from there by ``GRADING`` of a zone's spacing per unit of
-    distance (about 25 % per element) so that no element is much longer than its neighbour.
-    Within each interval between breaks the nodes equidistribute ``integral(dy / s(y))``.
-    """
-    lo_all, hi_all = min(breaks), max(breaks)
-    b = np.unique(np.asarray(breaks, float))
-    b = b[np.concatenate([[True], np.diff(b) > 1e-9 * (hi_all - lo_all)])]
-
-    def spacing(y):
-        s = np.full(y.shape, float(h))
-        for zlo, zhi, hz in zones:
-            dist = np.maximum(0.0, np.maximum(zlo - y, y - zhi))
-            s = np.minimum(s, hz + GRADING * dist)
-        return s
-
-    parts = []
-    for lo, hi in zip(b[:-1], b[1:]):
-        y = np.linspace(lo, hi, 2001)
-        inv = 1.0 / spacing(y)
-        cum = np.concatenate([[0.0], np.cumsum((inv[1:] + inv[:-1]) / 2 * np.diff(y))])
-        n = max(1, int(np.ceil(cum[-1] - 1e-6)))
-        parts.append(np.interp(np.linspace(0.0, cum[-1], n + 1)[:-1], cum, y))
-    return np.concatenate(parts + [b[-1:]])
-
-
-def _nested_dissection(coords, lines, leaf=64):
-    """An elimination order of the degrees of freedom at ``coords`` ``(2, n)`` of a tensor
-    mesh whose vertex coordinates are ``lines = (x_values, z_values)``: the set is split
-    by the mesh line nearest its median across its longer side; that line's nodes
-    separate the two halves (no P2 element reaches across it) and are numbered after
-    both (geometric nested dissection; 2/3 of the fill of scipy's best ordering here)."""
-    out = []
-
-    def split(idx):
-        c = coords[:, idx]
-        for ax in np.argsort(np.ptp(c, axis=1))[::-1]:
-            lo, hi = c[ax].min(), c[ax].max()
-            cand = lines[ax][(lines[ax] > lo) & (lines[ax] < hi)]
-            if idx.size > leaf and cand.size:
-                line = cand[np.argmin(np.abs(cand - np.median(c[ax])))]
-                tol = 1e-9 * (hi - lo)
-                split(idx[c[ax] < line - tol])
-                split(idx[c[ax] > line + tol])
-                out.append(idx[np.abs(c[ax] - line) <= tol])
-                return
-        out.append(idx)
-
-    split(np.arange(coords.shape[1]))
-    return np.concatenate(out)
-
-
 def _factor(a):
-    """Sparse LU of ``a`` in the model's own (dissection) order; the threshold pivoting
-    keeps that order wherever the diagonal is not small (always, for the positive definite
-    Newmark and static matrices; nearly always for the harmonic one)."""
-    return spla.splu(a.tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.1,
+    """Sparse LU of the symmetric ``a``: minimum degree on ``A^T + A`` with the diagonal
+    pivots kept unless they are small (always, for the positive definite Newmark and
+    static matrices). On these meshes it has half the fill of scipy's default."""
+    return spla.splu(a.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
                      options=dict(SymmetricMode=True))
 
 
@@ -301,15 +259,15 @@ class FEMModel:
                                              fix="the probe face: n_lines * line_pitch_m")
         depth = float(phantom.depth_m)
         nu = params.poisson_ratio
-        self.margin_m = max(a, MARGIN_DEPTHS * depth) if params.margin_m is None \
-            else params.margin_m
+        self.margin_m = max(a, MARGIN_DEPTHS[params.sides] * depth) \
+            if params.margin_m is None else params.margin_m
         self.width_m = a + 2.0 * self.margin_m
         _check_phantom(phantom, self.width_m / 2)
         regions = _regions(phantom)
         c_min = min(float(_shear_speed_m_s(e, rho, nu)) for _, e, _, rho in regions)
         wavelength = c_min / params.max_frequency_hz
         if params.element_size_m is None:
-            h = min(wavelength / DEFAULT_ELEMENTS_PER_WAVELENGTH, depth / 20, a / 4)
+            h = min(wavelength / DEFAULT_ELEMENTS_PER_WAVELENGTH, depth / 20)
         else:
             h = params.element_size_m
             if h * MIN_ELEMENTS_PER_WAVELENGTH > wavelength * (1 + 1e-9):
@@ -320,7 +278,10 @@ class FEMModel:
                     f"{MIN_ELEMENTS_PER_WAVELENGTH}: use element_size_m <= "
                     f"{wavelength / MIN_ELEMENTS_PER_WAVELENGTH:.3g} or leave it to the default")
         self.element_size_m = float(h)
-        self.far_element_size_m = max(float(h), wavelength / DEFAULT_ELEMENTS_PER_WAVELENGTH)
+        far = max(float(h), wavelength / DEFAULT_ELEMENTS_PER_WAVELENGTH)
+        self.coarse_element_size_m = coarse_spacing(h, far, near_fraction=min(
+            1.0, (a + 2 * NEAR_DEPTHS * depth) / self.width_m))
+        self.face_element_size_m = min(float(h), a / 4)
         self.inclusion_element_size_m = tuple(min(h, c.radius_m / params.elements_per_radius)
                                               for c in phantom.inclusions)
         self._assemble(phantom, nu)
@@ -332,16 +293,19 @@ class FEMModel:
 
         depth, half, h = float(phantom.depth_m), self.width_m / 2, self.element_size_m
         a2 = self.aperture_m / 2
-        xb = [-half, -a2, a2, half]
-        zb = [0.0, depth]
-        for lay in phantom.layers:       # layer faces on element edges
-            zb += [z for z in (lay.top_m, lay.bottom_m) if 0 < z < depth]
-        hi = self.inclusion_element_size_m
-        xz = [(-a2, a2, h)] + [(c.lateral_m - INCLUSION_ZONE * c.radius_m, c.lateral_m + INCLUSION_ZONE * c.radius_m,
-               hi[i]) for i, c in enumerate(phantom.inclusions)]
-        zz = [(c.depth_m - INCLUSION_ZONE * c.radius_m, c.depth_m + INCLUSION_ZONE * c.radius_m,
-               hi[i]) for i, c in enumerate(phantom.inclusions)]
-        mesh = fem.MeshTri.init_tensor(_axis_nodes(xb, self.far_element_size_m, xz), _axis_nodes(zb, h, zz))
+        # the near field of the probe (its static field decays over about one depth beyond
+        # the face's edges) at h, the face's surroundings and the inclusions finer, the rest
+        # at the coarse spacing
+        near = a2 + NEAR_DEPTHS * depth
+        face = self.face_element_size_m      # the load's edges: within an aperture of them
+        zones = [(-near, near, 0.0, depth, h), (-3 * a2, 3 * a2, 0.0, 2 * a2, face)]
+        for c, size in zip(phantom.inclusions, self.inclusion_element_size_m):
+            r = INCLUSION_ZONE * c.radius_m
+            zones.append((c.lateral_m - r, c.lateral_m + r, c.depth_m - r, c.depth_m + r, size))
+        z_breaks = [z for lay in phantom.layers for z in (lay.top_m, lay.bottom_m)
+                    if 0 < z < depth]                                # layer faces on edges
+        mesh = build_mesh(depth=depth, half_width=half, x_breaks=[-a2, a2], z_breaks=z_breaks,
+                          coarse=self.coarse_element_size_m, zones=zones)
         basis = fem.Basis(mesh, fem.ElementVector(fem.ElementTriP2()), intorder=QUADRATURE_ORDER)
         basis0 = basis.with_element(fem.ElementTriP0())
         self.mesh, self.basis = mesh, basis
@@ -371,15 +335,14 @@ class FEMModel:
         c = fem.asm(shear, basis, g=g_v)
         m = fem.asm(inertia, basis, rho=rho)
         if lam_over_e > 0:
-            # element pressure eliminated: B^T diag(1 / int_e 1/lambda) B
             b = fem.asm(pressure_div, basis0, basis).tocsr()      # (n_dofs, n_elements)
-            for target, modulus in ((0, e), (1, eta)):
-                w_e = fem.asm(compliance, basis0, inv=1.0 / (lam_over_e * modulus)).diagonal()
-                vol = (b @ sp.diags(1.0 / w_e) @ b.T)
-                if target == 0:
-                    k = k + vol
-                else:
-                    c = c + vol
+
+            def volumetric(modulus):          # the element pressures eliminated:
+                w_e = fem.asm(compliance, basis0, inv=1.0 / (lam_over_e * modulus))
+                return b @ sp.diags(1.0 / w_e.diagonal()) @ b.T   # B^T diag(1/int_e 1/lam) B
+
+            k = k + volumetric(e)
+            c = c + volumetric(eta)
 
         top = mesh.facets_satisfying(lambda x: (np.abs(x[1]) < 1e-9 * depth)
                                      & (np.abs(x[0]) <= a2 * (1 + 1e-9)))
@@ -406,9 +369,6 @@ class FEMModel:
 
         fixed = self._fixed_dofs(mesh, basis, depth, half, sides)
         free = np.setdiff1d(np.arange(basis.N), fixed)
-        # numbered for a sparse factor: the matrices below come out in this order
-        free = free[_nested_dissection(basis.doflocs[:, free], (np.unique(mesh.p[0]),
-                                                                np.unique(mesh.p[1])))]
         self.free = free
         sub = np.ix_(free, free)
         self.stiffness = k.tocsr()[sub].tocsr()
@@ -501,6 +461,8 @@ class FEMStepper:
     def __init__(self, phantom: Phantom, *, aperture_m: float, dt_s: float, output_every: int,
                  grid_depth_m, grid_lateral_m, params: FEMParams = FEMParams(),
                  force_area_m2: float | None = None):
+        if not isinstance(params, FEMParams):
+            raise TypeError(f"params must be FEMParams, not {type(params).__name__}")
         self.dt_s = dt = check_positive("dt_s", dt_s)
         limit = 1.0 / (MIN_STEPS_PER_PERIOD * params.max_frequency_hz)
         if dt > limit * (1 + 1e-9):
@@ -532,25 +494,25 @@ class FEMStepper:
         the tissue), ``T`` a multiple of ``output_every``; return ``(uz, ux)``, each
         ``(T // output_every, n_depths, n_lateral)``, metres."""
         f = np.asarray(load, dtype=float) * self.scale
-        if f.ndim != 1:
-            raise ValueError(f"load of shape {f.shape} must be 1-D (T,)")
+        if f.ndim != 1 or not np.all(np.isfinite(f)):
+            raise ValueError(f"load of shape {f.shape} must be 1-D (T,) and finite")
         if f.size % self.q:
             raise ValueError(f"{f.size} load samples is not a multiple of "
                              f"output_every={self.q}")
         n, dt, q = self.n_free, self.dt_s, self.q
         s = self.state
         v, u = s[:n], s[n:]                      # views: updated in place
-        out = np.empty((f.size // q, n))
+        uz = np.empty((f.size // q, self.pz.shape[0]))
+        ux = np.empty_like(uz)
         solve, rhs, load_vec = self._lu.solve, self._rhs, self._load
         for k in range(f.size):
             if k % q == 0:
-                out[k // q] = u
+                uz[k // q] = self.pz @ u
+                ux[k // q] = self.px @ u
             du = solve(rhs @ s + f[k] * load_vec)
             v *= -1.0
             v += (2.0 / dt) * du                 # v <- 2 du / dt - v
             u += du
-        uz = (self.pz @ out.T).T
-        ux = (self.px @ out.T).T
         return GridDisplacement(self._shape(uz), self._shape(ux))
 
     def static(self, load: float = 1.0) -> GridDisplacement:
