@@ -152,8 +152,8 @@ def test_static_inclusion_strain_matches_eshelby(nu, e1):
     # exactly, and inside, the strain is uniform at the value of the analytic solution for
     # an infinite plate (_eshelby_strain). The 5 % of the issue covers the finite plate
     # (the inclusion's disturbance decays as (a / r)^2: 0.25 % at the edges) and the
-    # element-wise sampling of its edge (measured 1 % at 6 elements per radius, falling as
-    # they grow; docs/simulation.md). At nu = 0.4999 (lambda = 5000 G) the same error shows
+    # element-wise sampling of its edge (measured: within 1.6 % at 3-12 elements per radius;
+    # docs/simulation.md). At nu = 0.4999 (lambda = 5000 G) the same error as at 0.495 shows
     # that the P2-P0 elements do not lock.
     a, p = 5e-3, 100.0
     side = 40 * a

@@ -62,7 +62,7 @@ It is unconditionally stable and of second order (relative phase error
 ``dt <= 1 / (20 max_frequency_hz)``, 0.2 % at 25 Hz with 1 ms), and the matrix is
 factorised once; a step is one sparse product and two triangular solves. A
 frequency-domain synthesis would be exact in time but needs one complex factorisation per
-frequency bin of the record (5000 for 10 s at 1 ms: 15 to 190 times the whole Newmark run,
+frequency bin of the record (5000 for 10 s at 1 ms: tens of times the whole Newmark run,
 measured by benchmarks/fem_motion.py) and cannot stream the record in stretches as
 :class:`ChainStepper` does.
 """
@@ -146,11 +146,11 @@ class FEMParams:
         default sweep, above the 30 Hz noise band). It sets the default element size and
         the checks of the mesh and of the step.
     elements_per_radius : float
-        Inside the square of half-side 1.25 radii around each inclusion the mesh's spacing is
-        at most ``radius / elements_per_radius`` (default 6; at least 3): the inclusion's edge
-        cuts elements, whose material is sampled at their quadrature points, so the error
-        of the strain inside falls with this number (2 % at 6 for a 3:1 inclusion,
-        docs/simulation.md).
+        Inside the square of half-side 1.25 radii around each inclusion the mesh's legs are
+        at most ``radius / elements_per_radius`` (default 6; at least 3). The inclusion's
+        edge cuts elements, whose material is sampled at their quadrature points; with 3
+        to 12 the uniform strain inside a 3:1 or 1:3 inclusion is within 1.6 % of
+        Eshelby's (docs/simulation.md).
     """
     element_size_m: float | None = None
     margin_m: float | None = None
