@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vibroelasto._util.limits import check_ceiling
 from vibroelasto._util.validate import check_nonnegative, check_option, check_positive
 
 EXCITATION_KINDS = ("noise", "sweep", "tone", "multitone", "array")
@@ -49,6 +50,8 @@ class Excitation:
     def __post_init__(self):
         check_option("excitation kind", self.kind, EXCITATION_KINDS)
         check_nonnegative("amplitude_n", self.amplitude_n)
+        check_ceiling("amplitude_n", self.amplitude_n, "exciter_force_n",
+                      fix="the exciter's force in newtons")
         check_nonnegative("ramp_s", self.ramp_s)
         if self.kind == "noise":
             check_positive("band_high_hz", self.band_high_hz)
@@ -76,6 +79,20 @@ class Excitation:
                 raise ValueError("samples_n must be a 1-D array of >= 2 finite forces in N")
             check_positive("sample_rate_hz", self.sample_rate_hz)
             object.__setattr__(self, "samples_n", a)
+
+
+    def max_frequency_hz(self, frame_rate_hz: float) -> float:
+        """The highest frequency this excitation drives, Hz (an array: half the frame
+        rate, all that a scan can see)."""
+        if self.kind == "noise":
+            return float(self.band_high_hz)
+        if self.kind == "sweep":
+            return float(max(self.sweep_start_hz, self.sweep_stop_hz))
+        if self.kind == "tone":
+            return float(self.frequency_hz)
+        if self.kind == "multitone":
+            return float(max(self.frequencies_hz))
+        return 0.5 * float(frame_rate_hz)
 
 
 @dataclass(frozen=True)

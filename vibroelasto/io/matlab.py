@@ -11,12 +11,11 @@ the h5py shape ``(n_frames, n_lines, n_samples)``. A v5 file is read into memory
 """
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from vibroelasto.errors import CorruptFileError, SchemaError
 from vibroelasto.io.container import PROBE_RECORD_FIELDS, FrameSource, RFScan
+from vibroelasto.io.limits import LimitExceededError, check_array_bytes
 from vibroelasto.io.sidecar import ReaderOptions, metadata_from_variables, variable_name
 
 DEFAULT_RF_VARIABLE = "rf"
@@ -52,7 +51,9 @@ def _perm(order_in_file) -> tuple:
 
 def read_mat(path, opts: ReaderOptions = ReaderOptions()) -> RFScan:
     """Open a MAT-file (v5 or v7.3) as an :class:`RFScan`."""
-    path = Path(path)
+    from vibroelasto.io.guard import check_regular_file
+
+    path = check_regular_file(path)
     with open(path, "rb") as fh:
         head = fh.read(len(MAT73_TEXT))
     if head == MAT73_TEXT or head.startswith(b"\x89HDF\r\n\x1a\n"):
@@ -78,18 +79,47 @@ def _assemble(path, opts, rf_data, order, lookup, array_lookup, fmt_close=None) 
 
 
 # -- v5 -------------------------------------------------------------------------------------
-def _load_v5(path, names):
-    import scipy.io
+#: Bytes per element of the numeric MATLAB classes (whosmat's class names).
+_CLASS_BYTES = {"double": 8, "single": 4, "int8": 1, "uint8": 1, "int16": 2, "uint16": 2,
+                "int32": 4, "uint32": 4, "int64": 8, "uint64": 8, "logical": 1, "char": 2}
 
+
+def _open_v5(path):
+    """A :class:`~vibroelasto.io.mat5.Mat5View` of the file (compressed variables inflated
+    lazily, within what they declare), or the file itself for a v4 file (no compression)."""
+    from vibroelasto.io.mat5 import HEADER_BYTES, Mat5View, is_v5
+
+    with open(path, "rb") as fh:
+        head = fh.read(HEADER_BYTES)
+    return Mat5View(path) if is_v5(head) else open(path, "rb")
+
+
+def _v5_call(path, func, *args, **kwargs):
+    """``func(*args, **kwargs)`` of scipy.io, its errors turned into a CorruptFileError."""
     try:
-        return scipy.io.loadmat(path, variable_names=names, squeeze_me=False,
-                                struct_as_record=True, mat_dtype=False)
+        return func(*args, **kwargs)
+    except (CorruptFileError, LimitExceededError):
+        raise
     except NotImplementedError:
         raise CorruptFileError("is a MAT-file version this reader cannot read; save it with "
                                "-v7 or -v7.3", path=path) from None
     except Exception as exc:  # scipy raises ValueError, TypeError, OSError, zlib.error ...
         raise CorruptFileError(f"cannot be read as a MATLAB v5 MAT-file ({type(exc).__name__}:"
                                f" {exc}); the file is truncated or damaged", path=path) from None
+
+
+def _check_v5_sizes(view, listing, names, path):
+    """Refuse a variable to be loaded whose declared size is beyond the array ceiling:
+    its dimensions times its class's bytes, and (v5) its element's declared bytes,
+    compressed or not, both known before anything is inflated."""
+    sizes = getattr(view, "element_bytes", [0] * len(listing))
+    for k, ((name, shape, cls), element) in enumerate(zip(listing, sizes)):
+        if name in names:
+            n = int(np.prod(shape, dtype=np.float64)) * _CLASS_BYTES.get(cls, 1)
+            check_array_bytes(max(n, element), f"variable {name!r} (size "
+                              f"{' x '.join(map(str, shape))}, {cls})", path=path)
+            if hasattr(view, "check_numeric"):
+                view.check_numeric(k, name)
 
 
 def _v5_get(variables, name):
@@ -134,23 +164,24 @@ def _read_v5(path, opts):
 
     rf_name = opts.rf_variable or DEFAULT_RF_VARIABLE
     order = opts.axis_order or DEFAULT_AXIS_ORDER
-    try:
-        listing = {n: (shape, cls) for n, shape, cls in scipy.io.whosmat(path)}
-    except Exception as exc:
-        raise CorruptFileError(f"cannot be read as a MATLAB v5 MAT-file ({type(exc).__name__}:"
-                               f" {exc}); the file is truncated or damaged", path=path) from None
-    top = rf_name.split(".")[0]
-    if top not in listing:
-        raise SchemaError(f"no variable {rf_name!r} (the RF) in the file; it holds "
-                          f"{sorted(listing) or 'nothing'}: name the RF with the reader option "
-                          "rf_variable=NAME or in a sidecar", path=path)
-    fields = list(opts.variables.values()) + [variable_name(opts, n) for n in
-                                              ("sampling_frequency_hz", "center_frequency_hz",
-                                               "speed_of_sound_m_s", "frame_rate_hz",
-                                               "line_pitch_m", "start_depth_m", "lateral_m",
-                                               *PROBE_RECORD_FIELDS)]
-    names = sorted({top} | {n.split(".")[0] for n in fields if n.split(".")[0] in listing})
-    variables = _load_v5(path, names)
+    with _open_v5(path) as view:
+        found = _v5_call(path, scipy.io.whosmat, view)
+        listing = {n: (shape, cls) for n, shape, cls in found}
+        top = rf_name.split(".")[0]
+        if top not in listing:
+            raise SchemaError(f"no variable {rf_name!r} (the RF) in the file; it holds "
+                              f"{sorted(listing) or 'nothing'}: name the RF with the reader "
+                              "option rf_variable=NAME or in a sidecar", path=path)
+        fields = list(opts.variables.values()) + [variable_name(opts, n) for n in
+                                                  ("sampling_frequency_hz", "center_frequency_hz",
+                                                   "speed_of_sound_m_s", "frame_rate_hz",
+                                                   "line_pitch_m", "start_depth_m", "lateral_m",
+                                                   *PROBE_RECORD_FIELDS)]
+        names = sorted({top} | {n.split(".")[0] for n in fields if n.split(".")[0] in listing})
+        _check_v5_sizes(view, found, names, path)
+        view.seek(0)
+        variables = _v5_call(path, scipy.io.loadmat, view, variable_names=names,
+                             squeeze_me=False, struct_as_record=True, mat_dtype=False)
     rf = _v5_get(variables, rf_name)
     if not isinstance(rf, np.ndarray) or rf.dtype.names or rf.dtype == object:
         raise SchemaError(f"variable {rf_name!r} is not a numeric array (it is "
@@ -164,28 +195,42 @@ def _read_v5(path, opts):
 
 # -- v7.3 -----------------------------------------------------------------------------------
 def _h5_get(f, name, path):
-    from vibroelasto.io.hdf5 import safe_item
+    from vibroelasto.io.h5access import resolve
 
-    return safe_item(f, name.replace(".", "/"), path=path)
+    return resolve(f, name.replace(".", "/"), path=path)
 
 
-def _matlab_class(ds) -> str:
-    c = ds.attrs.get("MATLAB_class", b"")
-    return c.decode(errors="replace") if isinstance(c, bytes) else str(c)
+def _matlab_class(obj, path) -> str:
+    from vibroelasto.io.h5access import text_attr
+
+    return text_attr(obj, "MATLAB_class", path=path) or ""
 
 
 def _h5_numeric(f, name, path):
+    """The dataset of variable ``name``, checked (storage, links; real numbers), or
+    ``None`` when absent or MATLAB-empty. References (cells, struct arrays) are refused,
+    never followed."""
     import h5py
+
+    from vibroelasto.io.h5access import check_dataset, is_complex, number_attr
 
     ds = _h5_get(f, name, path)
     if ds is None:
         return None
     if not isinstance(ds, h5py.Dataset):
-        raise SchemaError(f"variable {name!r} is a {_matlab_class(ds) or 'group'}, expected "
-                          "a numeric array", path=path)
-    if int(np.asarray(ds.attrs.get("MATLAB_empty", 0)).ravel()[0]) == 1:
+        raise SchemaError(f"variable {name!r} is a {_matlab_class(ds, path) or 'group'}, "
+                          "expected a numeric array", path=path)
+    check_dataset(ds, path=path)
+    if number_attr(ds, "MATLAB_empty", path=path) == 1:
         return None
-    cls = _matlab_class(ds)
+    cls = _matlab_class(ds, path)
+    if h5py.check_dtype(ref=ds.dtype) is not None:
+        raise SchemaError(f"variable {name!r} holds object references (MATLAB class "
+                          f"{cls or 'cell'}); readers do not follow references: store it as a "
+                          "numeric array", path=path)
+    if is_complex(ds.dtype):
+        raise SchemaError(f"variable {name!r} is complex; it must be real (convert IQ to "
+                          "real RF before reading)", path=path)
     if cls in NOT_NUMERIC_CLASSES or ds.dtype.kind not in "iuf":
         raise SchemaError(f"variable {name!r} has MATLAB class {cls or ds.dtype}, expected "
                           "real numbers", path=path)
@@ -193,26 +238,31 @@ def _h5_numeric(f, name, path):
 
 
 def _h5_scalar(f, name, path):
+    from vibroelasto.io.h5access import read_array
+
     ds = _h5_numeric(f, name, path)
     if ds is None:
         return None
     if ds.size != 1:
         raise SchemaError(f"variable {name!r} has size {list(reversed(ds.shape))}, expected "
                           "a scalar", path=path)
-    return float(np.asarray(ds[()]).ravel()[0])
+    return float(read_array(ds, path=path).ravel()[0])
 
 
 def _h5_vector(f, name, path):
+    from vibroelasto.io.h5access import read_array
+
     ds = _h5_numeric(f, name, path)
     if ds is None:
         return None
     if len([n for n in ds.shape if n != 1]) > 1:
         raise SchemaError(f"variable {name!r} has size {list(reversed(ds.shape))}, expected "
                           "a vector", path=path)
-    return np.asarray(ds[()], dtype=float).ravel()
+    return np.asarray(read_array(ds, path=path), dtype=float).ravel()
 
 
 def _read_v73(path, opts):
+    from vibroelasto.io.h5access import read_array
     from vibroelasto.io.hdf5 import open_hdf5
 
     rf_name = opts.rf_variable or DEFAULT_RF_VARIABLE
@@ -225,17 +275,12 @@ def _read_v73(path, opts):
             raise SchemaError(f"no variable {rf_name!r} (the RF) in the file; it holds "
                               f"{names or 'nothing'}: name the RF with the reader option "
                               "rf_variable=NAME or in a sidecar", path=path)
-        import h5py
-
-        if isinstance(ds, h5py.Dataset) and ds.dtype.names:
-            raise SchemaError(f"variable {rf_name!r} is complex; convert IQ to real RF "
-                              "before reading", path=path)
         ds = _h5_numeric(f, rf_name, path)
         if ds is None:
             raise SchemaError(f"variable {rf_name!r} is empty", path=path)
         shape = tuple(reversed(ds.shape))   # MATLAB size
         _rf_shape_check(shape, rf_name, order, path)
-        data = ds if ds.ndim == 3 else np.asarray(ds[()])[np.newaxis]
+        data = ds if ds.ndim == 3 else read_array(ds, path=path)[np.newaxis]
         # h5py sees the axes reversed: its axis k is MATLAB axis (2 - k).
         h5_order = tuple(reversed(order))
         return _assemble(path, opts, data, h5_order, lambda n: _h5_scalar(f, n, path),

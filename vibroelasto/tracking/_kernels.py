@@ -521,6 +521,13 @@ class Workspace(NamedTuple):
     bad: np.ndarray          # (windows,) bool, flagged
     jumped: np.ndarray       # (windows,) bool, the second continuity pass
     starts: np.ndarray       # (windows,) int64, each window's start in the pre frame
+    npre: np.ndarray         # (2 RESEARCH_LINES + 1, samples) float32, lines around: pre frame
+    npost: np.ndarray        # the same lines in the post frame
+    nvalid: np.ndarray       # (2 RESEARCH_LINES + 1,) bool, the line exists
+    a2: np.ndarray           # (2 RESEARCH_LINES + 1, 2 W) float32, their zero-mean windows
+    cen: np.ndarray          # (windows,) float64, expected lags of a re-search
+    cline: np.ndarray        # (samples,) float32, a stretched post-frame line (companding)
+    rsum: np.ndarray         # (3, lags of the widest search + 1 block) float64, a re-search's sums
 
 
 @nb.njit(cache=True, inline="always")
@@ -529,14 +536,22 @@ def _workspace(cfg, n, n_win, n_taps):
     taps (every entry is written before it is read). Allocated in the kernel: LLVM then
     knows that the arrays do not overlap (each from its own allocation), which passed
     in from Python it does not (the full search 7 % slower)."""
-    n_buf = 2 * cfg.max_half + 2 + LAG_BLOCK       # lags of the widest search + 1 block
+    # lags of the widest search (the full search widened, the guided search, a
+    # re-search) + 1 block
+    n_buf = 2 * max(cfg.max_half, cfg.half, cfg.guided_half) + 2 + LAG_BLOCK
     return Workspace(
         np.empty(cfg.window, np.float32), np.empty(n, np.float32), np.empty(n, np.float32),
         np.empty(n_buf, np.float64), np.empty(2 * n_buf, np.float64),
         np.empty(n_taps, np.float64), np.empty((n_win, n_taps), np.float64),
         np.empty(n_win, np.bool_), np.empty(n_win, np.float64), np.empty(n_win, np.float64),
         np.empty(n_win, np.uint8), np.empty(n_win, np.bool_), np.empty(n_win, np.bool_),
-        np.empty(n_win, np.bool_), np.empty(n_win, np.int64))
+        np.empty(n_win, np.bool_), np.empty(n_win, np.int64),
+        np.empty((2 * RESEARCH_LINES + 1, n), np.float32),
+        np.empty((2 * RESEARCH_LINES + 1, n), np.float32),
+        np.zeros(2 * RESEARCH_LINES + 1, np.bool_),
+        np.empty((2 * RESEARCH_LINES + 1, 2 * cfg.window), np.float32),
+        np.empty(n_win, np.float64), np.empty(n, np.float32),
+        np.empty((3, n_buf), np.float64))
 
 
 @nb.njit(cache=True, inline="always")
@@ -545,7 +560,10 @@ def _borrowed_workspace(ws):
                      _borrowed(ws.buf), _borrowed(ws.eb), _borrowed(ws.vals),
                      _borrowed(ws.taps), _borrowed(ws.pend), _borrowed(ws.shift),
                      _borrowed(ws.rho), _borrowed(ws.flags), _borrowed(ws.hard),
-                     _borrowed(ws.bad), _borrowed(ws.jumped), _borrowed(ws.starts))
+                     _borrowed(ws.bad), _borrowed(ws.jumped), _borrowed(ws.starts),
+                     _borrowed(ws.npre), _borrowed(ws.npost), _borrowed(ws.nvalid),
+                     _borrowed(ws.a2), _borrowed(ws.cen), _borrowed(ws.cline),
+                     _borrowed(ws.rsum))
 
 
 @intrinsic
@@ -721,52 +739,340 @@ def _flag_outliers(cfg, ws, fallback):
     return any_bad
 
 
+# Re-search of flagged windows (:func:`_research`): the stages tried in order, each
+# (lines either side summed into the correlation, window length in windows).
+RESEARCH_STAGES = ((0, 1), (1, 1), (2, 1), (1, 2), (2, 2))
+#: Lines either side of a line that a re-search may sum over (the largest stage's).
+RESEARCH_LINES = 2
+#: Rounds of re-search per line and frame (a window accepted in one round is a
+#: neighbour the next round can centre on).
+RESEARCH_ROUNDS = 2
+#: A stage over several lines whose highest correlation is this far below ``min_rho``
+#: ends the window's re-search (the later stages, averages over more data, would not
+#: reach it).
+RESEARCH_HOPELESS = 0.25
+
+
 @nb.njit(cache=True, fastmath=FASTMATH)
-def _research(cfg, ws, pline, line, table):
-    """Windows that only the continuity test flagged, searched again within
-    ``guided_half`` lags of the median of their unflagged neighbours (the lobe continuity
-    expects; a freehand scan decorrelates enough that a side lobe one RF period away can
-    win the full search). The new estimate replaces the flagged one, unflagged, only if it
-    passes the tests every estimate passes: its peak correlation at least ``min_rho``, its
-    peak not on the edge of that search, and agreement with the neighbours within
-    ``jump``; otherwise the window stays flagged. Returns whether any window is still
-    flagged."""
-    shift, bad, hard = ws.shift, ws.bad, ws.hard
+def _load_neighbours(cfg, ws, prev, block, block16, ref, k, li):
+    """The pre and post frames of lines ``li - RESEARCH_LINES .. li + RESEARCH_LINES``
+    into ws.npre, ws.npost (float32); ws.nvalid says which lines exist."""
+    n_lines, n = prev.shape
+    use16 = block16.shape[0] > 0
+    for q in range(2 * RESEARCH_LINES + 1):
+        lq = li - RESEARCH_LINES + q
+        ok = 0 <= lq < n_lines
+        ws.nvalid[q] = ok
+        if not ok:
+            continue
+        _load_line(block, block16, k, lq, ws.npost[q])
+        if not cfg.accumulate:
+            src = ref[lq]
+            for i in range(n):
+                ws.npre[q, i] = src[i]
+        elif k == 0:
+            src = prev[lq]
+            for i in range(n):
+                ws.npre[q, i] = src[i]
+        elif use16:
+            r16 = block16[k - 1, lq]
+            for i in range(n):
+                ws.npre[q, i] = np.float32(r16[i])
+        else:
+            r32 = block[k - 1, lq]
+            for i in range(n):
+                ws.npre[q, i] = r32[i]
+
+
+@nb.njit(cache=True, fastmath=FASTMATH)
+def _add_scan_sums(a0, line, s, w, lo, nl, tmp, num, eb, sb2):
+    """Add to num[k], eb[k], sb2[k] (k < nl) the numerator sum a0 b, the energy
+    Eb = sum b^2 - (sum b)^2 / W and sum b^2 of the post-frame window at lag lo + k (the
+    blocked cross-correlation of :func:`_xcorr`; the window sums slid one sample a lag)."""
+    p0 = s + lo
+    _xcorr(a0, line, p0, nl, w, tmp)
+    t1, t2 = _window_sums(line, p0, w)
+    for k in range(nl):
+        num[k] += tmp[k]
+        eb[k] += t2 - t1 * t1 / w
+        sb2[k] += t2
+        if k + 1 < nl:
+            vin = np.float64(line[p0 + k + w])
+            vout = np.float64(line[p0 + k])
+            t1 += vin - vout
+            t2 += vin * vin - vout * vout
+
+
+@nb.njit(cache=True, fastmath=FASTMATH)
+def _research_one(cfg, ws, table, j, c, h, m):
+    """One re-search of window ``j`` about the expected lag ``c``: the zero-mean NCC
+    summed over lines ``li - h .. li + h`` (numerators and energies summed, one
+    correlation coefficient for the block), the window ``m`` windows long and centred on
+    window j's, over lags ``c +- half`` (the full search's half-range). Accepted only if
+    the highest correlation of that range is the lobe continuity expects: its refined peak
+    within ``jump`` of ``c``, inside the range, at least ``min_rho``, and no other local
+    maximum more than ``jump`` from it within RIVAL / 2 of its height (a rival lobe makes
+    the choice a guess). Returns (accepted, estimate, peak): the peak accepted, or the
+    range's highest correlation (``min_rho`` where the stage could not run)."""
+    w0 = cfg.window
+    w = w0 * m
+    n = ws.npre.shape[1]
+    s = ws.starts[j] - (w - w0) // 2
+    if s < 0 or s + w > n:
+        return False, 0.0, cfg.min_rho
+    ci = int(round(c))
+    lo = max(ci - cfg.half, -s)
+    hi = min(ci + cfg.half, n - w - s)
+    if hi - lo < 2:
+        return False, 0.0, cfg.min_rho
+    ea = 0.0
+    for q in range(RESEARCH_LINES - h, RESEARCH_LINES + h + 1):
+        if ws.nvalid[q]:
+            e, _ = _prepare(ws.npre[q], s, w, ws.a2[q])
+            ea += e
+    if ea <= 0.0:
+        return False, 0.0, cfg.min_rho
+    buf = ws.buf
+    nl = hi - lo + 1
+    num, eb, sb2 = ws.rsum[0], ws.rsum[1], ws.rsum[2]
+    for k in range(nl):
+        num[k] = 0.0
+        eb[k] = 0.0
+        sb2[k] = 0.0
+    for q in range(RESEARCH_LINES - h, RESEARCH_LINES + h + 1):
+        if ws.nvalid[q]:
+            _add_scan_sums(ws.a2[q], ws.npost[q], s, w, lo, nl, ws.eb, num, eb, sb2)
+    best = -2.0
+    bi = lo
+    for k in range(nl):
+        r = num[k] / math.sqrt(ea * eb[k]) if eb[k] > 1e-10 * sb2[k] and sb2[k] > 0.0 else 0.0
+        buf[k] = r
+        if r > best:
+            best = r
+            bi = lo + k
+    if bi == lo or bi == hi or best < cfg.min_rho:
+        return False, 0.0, best
+    half = SINC_HALF
+    if cfg.estimator == SINC and bi - half >= lo and bi + half <= hi:
+        for q in range(2 * half + 1):
+            ws.vals[q] = buf[bi - half + q - lo]
+        frac, peak = _sinc_peak(table, ws.vals, best)
+    elif cfg.estimator != NONE:
+        frac, peak = _parabolic(buf[bi - 1 - lo], best, buf[bi + 1 - lo])
+    else:
+        frac, peak = 0.0, best
+    new = bi + frac
+    if peak < cfg.min_rho or abs(new - c) > cfg.jump:
+        return False, 0.0, best
+    for lag in range(lo + 1, hi):
+        r = buf[lag - lo]
+        if (abs(lag - new) > cfg.jump and r > peak - 0.5 * RIVAL
+                and r >= buf[lag - lo - 1] and r >= buf[lag - lo + 1]):
+            return False, 0.0, best
+    return True, new, peak
+
+
+@nb.njit(cache=True, fastmath=FASTMATH)
+def _research(cfg, ws, table):
+    """Flagged windows searched again about the lag their line expects there, with more
+    data when their own window is not enough (ws.npre / ws.npost hold the frames of the
+    lines around, :func:`_load_neighbours`). A freehand scan decorrelates: a window can
+    lose its peak to a side lobe one RF period away, or fall below ``min_rho``, while the
+    tissue around it still tracks. The expected lag is the median of the window's
+    unflagged neighbours (two each side), or where fewer than two are unflagged the
+    interpolation of the line's unflagged estimates. The stages of RESEARCH_STAGES are
+    tried in order (the window alone, then summed over 3 and 5 lines, then twice as long)
+    and the first that :func:`_research_one` accepts replaces the estimate, unflagged;
+    otherwise the window stays flagged. Windows without variance and peaks on the edge of
+    the line or the largest search are not re-searched. Returns whether any window is
+    still flagged."""
+    shift, bad, flags = ws.shift, ws.bad, ws.flags
     n_win = shift.size
-    w = cfg.window
-    n = line.size
+    cen = ws.cen
+    for _ in range(RESEARCH_ROUNDS):
+        n_good = 0
+        for j in range(n_win):
+            cen[j] = shift[j]
+            n_good += not bad[j]
+        if n_good == 0:
+            break
+        _replace(cen, bad, shift)
+        changed = False
+        for j in range(n_win):
+            if not bad[j] or (flags[j] & (FLAG_ZERO_VARIANCE | FLAG_EDGE)) != 0:
+                continue
+            med, n_ref = _median_neighbours(shift, bad, j, n_win)
+            c = med if n_ref >= 2 else cen[j]
+            for h, m in RESEARCH_STAGES:
+                ok, new, peak = _research_one(cfg, ws, table, j, c, h, m)
+                if ok:
+                    shift[j] = new
+                    ws.rho[j] = peak
+                    bad[j] = False
+                    changed = True
+                    break
+                if h > 0 and peak < cfg.min_rho - RESEARCH_HOPELESS:
+                    # summed over lines the correlation is an average; more lines or
+                    # samples do not raise it by this much: a region of noise, not a
+                    # weak window (one line alone says too little to tell)
+                    break
+        if not changed:
+            break
     any_bad = False
     for j in range(n_win):
-        if not bad[j] or hard[j] or cfg.guided_half <= 0:
-            any_bad = any_bad or bad[j]
-            continue
-        med, n_ref = _median_neighbours(shift, bad, j, n_win)
-        if n_ref < 2:
-            any_bad = True
-            continue
-        s = ws.starts[j]
-        ea, raw = _prepare(pline, s, w, ws.a0)
-        lmin = -s
-        lmax = n - w - s
-        c = min(max(int(round(med)), lmin), lmax)
-        if ea <= 1e-10 * raw or raw <= 0.0:
-            any_bad = True
-            continue
-        bi, best, f2, blo, bhi = _search(ws.a0, ea, line, s, w, c, cfg.guided_half,
-                                         cfg.guided_half, lmin, lmax, ws.buf, -1.0, ws.eb)
-        if f2 != 0 or best < cfg.min_rho:
-            any_bad = True
-            continue
-        frac, peak, f3 = _refine(ws.a0, ea, line, s, w, ws.buf, blo, bhi, bi, best, lmin,
-                                 lmax, cfg.estimator, table, ws.vals)
-        new = bi + frac
-        if f3 != 0 or peak < cfg.min_rho or abs(new - med) > cfg.jump:
-            any_bad = True
-            continue
-        shift[j] = new
-        ws.rho[j] = peak
-        bad[j] = False
+        any_bad = any_bad or bad[j]
     return any_bad
+
+
+# Companding (:func:`_companded_pass`): a line and frame whose share of flagged windows
+# is still above COMPAND_TRIGGER after the re-search (or whose strain is COMPAND_STRAIN) is
+# tracked again with its post-frame line stretched by axial strains of the grid
+# +-COMPAND_STEP .. +-COMPAND_MAX (COMPAND_COARSE first, then steps about the best), and
+# the strain that flags fewest windows is kept if its first pass alone flags at most
+# COMPAND_GAIN of what stays flagged without a stretch (the strain explains the failure;
+# a decorrelated patch, which no stretch repairs, keeps the unstretched estimates).
+COMPAND_TRIGGER = 0.2
+COMPAND_STEP = 0.01
+COMPAND_MAX = 0.08
+COMPAND_GAIN = 0.5
+#: ... or whose unflagged estimates show an axial strain of at least this (the uncompanded
+#: search may then flag little yet let false peaks through).
+COMPAND_STRAIN = 0.015
+#: Frames of a line not tried again after a try that no stretch helped.
+COMPAND_WAIT = 16
+#: The strains tried first (each sign), and what the best of them must leave flagged (a
+#: share of the unstretched line's) for the grid's steps about it to be tried, up to
+#: COMPAND_REFINE steps either side.
+COMPAND_COARSE = (0.02, 0.05)
+COMPAND_COARSE_GAIN = 0.75
+COMPAND_REFINE = 2
+
+
+@nb.njit(cache=True, fastmath=FASTMATH)
+def _line_strain(ws):
+    """The median slope of the line's estimates between neighbouring windows that are both
+    unflagged (samples per sample: the axial strain); 0 where fewer than half the pairs
+    are."""
+    n_win = ws.shift.size
+    m = 0
+    for j in range(n_win - 1):
+        if not ws.bad[j] and not ws.bad[j + 1] and ws.starts[j + 1] > ws.starts[j]:
+            ws.cen[m] = (ws.shift[j + 1] - ws.shift[j]) / (ws.starts[j + 1] - ws.starts[j])
+            m += 1
+    if m < max(1, (n_win - 1) // 2):
+        return 0.0
+    return np.median(ws.cen[:m])
+
+
+@nb.njit(cache=True, fastmath=FASTMATH)
+def _compand(line, eps, out, table):
+    """``out[i] = line(i (1 + eps))``: the line stretched by the axial strain ``eps``
+    about its first sample, band-limited interpolation (the sinc table's value rows: the
+    frame's echoes below SINC_BAND cycles per sample), zero past the line's end."""
+    n = line.size
+    half = (table.shape[1] - 1) // 2
+    nph = (table.shape[0] - 1) // 2
+    for i in range(n):
+        t = i * (1.0 + eps)
+        k0 = int(math.floor(t))
+        k = int(round((t - k0 + 1.0) * nph))
+        if k > 2 * nph:
+            k = 2 * nph
+        acc = 0.0
+        for m in range(2 * half + 1):
+            q = k0 + m - half
+            if 0 <= q < n:
+                acc += table[k, m, 0] * line[q]
+        out[i] = np.float32(acc)
+
+
+@nb.njit(cache=True, fastmath=FASTMATH)
+def _line_pass(cfg, ws, pline, line, table, total_row, prior_row, base, eps):
+    """Every window of a line tracked into ``line`` (the post frame stretched by ``eps``,
+    or as it is for 0): the first pass's loop, its full search centred on the previous
+    estimate in the stretched coordinates; then the flags. Returns how many are flagged."""
+    w = cfg.window
+    n = line.size
+    ws.flags[:] = 0
+    ws.pend[:] = False
+    above_ok = False
+    above = 0.0
+    for j in range(base.size):
+        if cfg.accumulate:
+            pos = base[j] + int(round(total_row[j]))
+            s = min(max(pos, 0), n - w)
+            if s != pos:
+                ws.flags[j] = FLAG_EDGE
+        else:
+            s = base[j]
+        ws.starts[j] = s
+        zc = s + 0.5 * (w - 1)
+        c_prior = (prior_row[j] - eps * zc) / (1.0 + eps)
+        above, above_ok = _track_window(cfg, ws, pline, line, table, s, c_prior, above,
+                                        above_ok, j)
+    _finish_sinc(ws, table)
+    _flag_outliers(cfg, ws, prior_row)
+    n_bad = 0
+    for j in range(base.size):
+        n_bad += ws.bad[j]
+    return n_bad
+
+
+@nb.njit(cache=True, fastmath=FASTMATH)
+def _companded_pass(cfg, ws, pline, line, table, total_row, prior_row, base, n_left,
+                    strained):
+    """A line and frame under large strain (more than COMPAND_TRIGGER of its windows still
+    flagged): at a few per cent strain a window's echoes stretch by several samples across
+    it and the correlation at the true lag collapses. The post-frame line is stretched by
+    each strain of the grid (:func:`_compand`) and the line tracked again
+    (:func:`_line_pass`); the strain that flags fewest windows is kept if it flags at most
+    COMPAND_GAIN x ``n_left``, what the unstretched line leaves flagged (at most ``n_left``
+    where the line's estimates show the strain, ``strained``), and its estimates re-searched over the lines around
+    (their post frames stretched the same) and converted to increments in the unstretched
+    line: a window centred at ``zc`` found ``d`` further in the stretched line moved
+    ``d + eps (zc + d)``. Returns whether it was kept (ws then holds its estimates and
+    flags; otherwise ws is left for the caller to redo)."""
+    best_eps = 0.0
+    best = n_left + 1 if strained else int(COMPAND_GAIN * n_left) + 1
+    # coarse strains first; the grid's steps about the best of them only where it helps
+    # (a region of noise, which no stretch repairs, then costs four passes, not the grid)
+    coarse_eps = 0.0
+    coarse = n_left + 1
+    for mag in COMPAND_COARSE:
+        for sign in (-1.0, 1.0):
+            eps = sign * mag
+            _compand(line, eps, ws.cline, table)
+            n_bad = _line_pass(cfg, ws, pline, ws.cline, table, total_row, prior_row, base,
+                               eps)
+            if n_bad < coarse:
+                coarse, coarse_eps = n_bad, eps
+    if coarse_eps == 0.0 or (not strained and coarse > COMPAND_COARSE_GAIN * n_left):
+        return False
+    if coarse < best:
+        best, best_eps = coarse, coarse_eps
+    for q in range(-COMPAND_REFINE, COMPAND_REFINE + 1):
+        eps = round((coarse_eps + q * COMPAND_STEP) / COMPAND_STEP) * COMPAND_STEP
+        if q == 0 or eps == 0.0 or abs(eps) > COMPAND_MAX + 1e-12:
+            continue
+        _compand(line, eps, ws.cline, table)
+        n_bad = _line_pass(cfg, ws, pline, ws.cline, table, total_row, prior_row, base, eps)
+        if n_bad < best:
+            best, best_eps = n_bad, eps
+    if best_eps == 0.0:
+        return False
+    _compand(line, best_eps, ws.cline, table)
+    _line_pass(cfg, ws, pline, ws.cline, table, total_row, prior_row, base, best_eps)
+    for r in range(2 * RESEARCH_LINES + 1):
+        if ws.nvalid[r]:
+            for i in range(line.size):
+                ws.cline[i] = ws.npost[r, i]
+            _compand(ws.cline, best_eps, ws.npost[r], table)
+    _research(cfg, ws, table)
+    w = cfg.window
+    for j in range(base.size):
+        zc = ws.starts[j] + 0.5 * (w - 1)
+        ws.shift[j] = ws.shift[j] + best_eps * (zc + ws.shift[j])
+    return True
 
 
 @nb.njit(cache=True, fastmath=FASTMATH, inline="always")
@@ -805,7 +1111,7 @@ def _store(cfg, ws, total, prior, disp_out, rho_out, outlier_out, replaced_out, 
 # before); every division here is guarded or by a non-zero count.
 @nb.njit(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy")
 def track_lines(cfg, prev, block, block16, ref, base, total, prior, table, disp_out,
-                rho_out, outlier_out, replaced_out, counts, next_line):
+                rho_out, outlier_out, replaced_out, counts, wait, next_line):
     """Track lines through a block of frames, taking the next untracked line from the
     shared counter ``next_line`` (int64[1], atomically incremented) until none is left;
     run by each of the threads of :func:`track_block`.
@@ -826,7 +1132,8 @@ def track_lines(cfg, prev, block, block16, ref, base, total, prior, table, disp_
     table : the sinc table (:func:`sinc_table`).
     Outputs (frames, lines, windows): disp_out (total x axial step, float32 metres),
     rho_out (peak NCC), outlier_out, replaced_out (bool); counts (lines, 6) int64
-    accumulates COUNTS.
+    accumulates COUNTS; wait (lines,) int64, frames before each line's next companding
+    try (updated).
     """
     # every array borrowed (the caller holds them): views without reference counting
     prev, block, block16, ref = (_borrowed(prev), _borrowed(block), _borrowed(block16),
@@ -835,7 +1142,7 @@ def track_lines(cfg, prev, block, block16, ref, base, total, prior, table, disp_
         _borrowed(table)
     disp_out, rho_out = _borrowed(disp_out), _borrowed(rho_out)
     outlier_out, replaced_out = _borrowed(outlier_out), _borrowed(replaced_out)
-    counts, next_line = _borrowed(counts), _borrowed(next_line)
+    counts, next_line, wait = _borrowed(counts), _borrowed(next_line), _borrowed(wait)
     use16 = block16.shape[0] > 0
     n_frames = block16.shape[0] if use16 else block.shape[0]
     n_lines, n = prev.shape
@@ -889,7 +1196,31 @@ def track_lines(cfg, prev, block, block16, ref, base, total, prior, table, disp_
                                                 prior[li, j], above, above_ok, j)
             _finish_sinc(ws, table)
             if _flag_outliers(cfg, ws, prior[li]):
-                if _research(cfg, ws, pline, line, table) and cfg.replace:
+                _load_neighbours(cfg, ws, prev, block, block16, ref, k, li)
+                still = _research(cfg, ws, table)
+                n_left = 0
+                for j in range(n_win):
+                    n_left += ws.bad[j]
+                strained = abs(_line_strain(ws)) >= COMPAND_STRAIN
+                if (strained or n_left > COMPAND_TRIGGER * n_win) and wait[li] > 0:
+                    wait[li] -= 1
+                elif strained or n_left > COMPAND_TRIGGER * n_win:
+                    if _companded_pass(cfg, ws, pline, line, table, total[li], prior[li],
+                                       base, n_left, strained):
+                        still = False
+                        for j in range(n_win):
+                            still = still or ws.bad[j]
+                    else:
+                        # the unstretched line's estimates again (the strains tried
+                        # overwrote them); no stretch helped: the line's next
+                        # COMPAND_WAIT frames are not tried (a region of noise, which
+                        # no stretch repairs, would cost every frame the whole grid)
+                        wait[li] = COMPAND_WAIT
+                        _line_pass(cfg, ws, pline, line, table, total[li], prior[li],
+                                   base, 0.0)
+                        _load_neighbours(cfg, ws, prev, block, block16, ref, k, li)
+                        still = _research(cfg, ws, table)
+                if still and cfg.replace:
                     _replace(ws.shift, ws.bad, prior[li])
             _store(cfg, ws, total, prior, disp_out, rho_out, outlier_out, replaced_out,
                    counts, k, li)
@@ -913,7 +1244,7 @@ def _pool(n_workers: int) -> concurrent.futures.ThreadPoolExecutor:
 
 def track_block(settings: TrackSettings, n_threads: int, *, prev, block, block16, ref,
                 base, total, prior, table, disp_out, rho_out, outlier_out, replaced_out,
-                counts) -> None:
+                counts, wait) -> None:
     """Track every window of every line through a block of frames (the arguments of
     :func:`track_lines`) on ``n_threads`` threads (at most one per line).
 
@@ -927,7 +1258,7 @@ def track_block(settings: TrackSettings, n_threads: int, *, prev, block, block16
     arrays = dict(prev=prev, block=block, block16=block16, ref=ref, base=base, total=total,
                   prior=prior, table=table, disp_out=disp_out, rho_out=rho_out,
                   outlier_out=outlier_out, replaced_out=replaced_out, counts=counts,
-                  next_line=np.zeros(1, np.int64))
+                  wait=wait, next_line=np.zeros(1, np.int64))
     others = []
     if n_workers > 1:
         pool = _pool(n_workers - 1)
@@ -952,4 +1283,4 @@ def warm_up() -> None:
                 ref=pre, base=np.zeros(1, np.int64), total=np.zeros((1, 1)),
                 prior=np.zeros((1, 1)), table=sinc_table(), disp_out=f32,
                 rho_out=f32.copy(), outlier_out=b, replaced_out=b.copy(),
-                counts=np.zeros((1, len(COUNTS)), np.int64))
+                counts=np.zeros((1, len(COUNTS)), np.int64), wait=np.zeros(1, np.int64))

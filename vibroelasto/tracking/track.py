@@ -9,7 +9,8 @@ import numba
 import numpy as np
 
 import vibroelasto.tracking._kernels as K
-from vibroelasto.tracking.params import SampleGrid, TrackingParams, sample_grid
+from vibroelasto.tracking.params import (SampleGrid, TrackingParams, data_extent,
+                                         sample_grid)
 from vibroelasto.tracking.result import Displacements
 
 _TABLE = K.sinc_table()
@@ -26,11 +27,13 @@ class FrameTracker:
     """
 
     def __init__(self, params: TrackingParams, n_lines: int, n_samples: int, *,
-                 sampling_frequency_hz: float, speed_of_sound_m_s: float):
+                 sampling_frequency_hz: float, speed_of_sound_m_s: float,
+                 extent: tuple[int, int] | None = None):
         self.params = params
         self.grid: SampleGrid = sample_grid(params, n_samples,
                                             sampling_frequency_hz=sampling_frequency_hz,
-                                            speed_of_sound_m_s=speed_of_sound_m_s)
+                                            speed_of_sound_m_s=speed_of_sound_m_s,
+                                            extent=extent)
         shape = (n_lines, self.grid.n_windows)
         self.shape = shape
         self.n_lines, self.n_samples = n_lines, n_samples
@@ -38,6 +41,7 @@ class FrameTracker:
         self.prior = np.zeros(shape)          # last estimate: centre of the next search
         self._settings = self.grid.kernel_settings(params)
         self._counts = np.zeros((n_lines, len(K.COUNTS)), np.int64)
+        self._wait = np.zeros(n_lines, np.int64)   # frames before a line's next companding try
         self.prev = None
         self.ref = None
 
@@ -77,7 +81,7 @@ class FrameTracker:
                       block=block, block16=block16, ref=self.ref, base=self.grid.starts,
                       total=self.total, prior=self.prior, table=_TABLE, disp_out=disp_out,
                       rho_out=rho_out, outlier_out=outlier_out, replaced_out=replaced_out,
-                      counts=self._counts)
+                      counts=self._counts, wait=self._wait)
         last = block16[-1] if len(block16) else block[-1]
         self.prev = np.array(last, np.float32)
 
@@ -168,7 +172,7 @@ def track(rf, *, sampling_frequency_hz: float, speed_of_sound_m_s: float,
     n_frames, n_lines, n_samples = rf.shape
     tracker = FrameTracker(params, n_lines, n_samples,
                            sampling_frequency_hz=sampling_frequency_hz,
-                           speed_of_sound_m_s=speed_of_sound_m_s)
+                           speed_of_sound_m_s=speed_of_sound_m_s, extent=data_extent(rf[0]))
     blocks = ((i, rf[i:i + params.chunk_frames]) for i in range(0, n_frames,
                                                                 params.chunk_frames))
     shape = (n_lines, tracker.grid.n_windows)
@@ -210,9 +214,12 @@ def prefetch(chunks: Iterator):
 
 
 def scan_tracker(scan, params: TrackingParams) -> FrameTracker:
+    """The tracker of ``scan``, its windows inside the samples its first frame holds
+    (:func:`~vibroelasto.tracking.params.data_extent`)."""
     return FrameTracker(params, scan.n_lines, scan.n_samples,
                         sampling_frequency_hz=scan.sampling_frequency_hz,
-                        speed_of_sound_m_s=scan.speed_of_sound_m_s)
+                        speed_of_sound_m_s=scan.speed_of_sound_m_s,
+                        extent=data_extent(scan.frames(0, 1)[0]))
 
 
 def iter_track_scan(scan, params: TrackingParams = TrackingParams(), *, progress=None,
