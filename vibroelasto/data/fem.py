@@ -58,8 +58,9 @@ for a force held over the step::
     u <- u + du,   v <- 2 du / dt - v
 
 It is unconditionally stable and of second order (relative phase error
-``(omega dt)^2 / 12``: 0.8 % at ``max_frequency_hz`` with the step limit
-``dt <= 1 / (20 max_frequency_hz)``, 0.2 % at 25 Hz with 1 ms), and the matrix is
+``(omega dt)^2 / 12``: 0.2 % at 25 Hz with 1 ms; at most 3.3 % at ``max_frequency_hz``
+with the step limit ``dt <= 1 / (10 max_frequency_hz)``, and 0.8 % at half of it, the
+scans setting ``max_frequency_hz`` to twice the excitation's top), and the matrix is
 factorised once; a step is one sparse product and two triangular solves. A
 frequency-domain synthesis would be exact in time but needs one complex factorisation per
 frequency bin of the record (5000 for 10 s at 1 ms: tens of times the whole Newmark run,
@@ -92,8 +93,9 @@ DENSITY_RANGE_KG_M3 = (500.0, 3000.0)
 #: (P2: 16 nodes per wavelength, a phase error far below 1 %), and the default's.
 MIN_ELEMENTS_PER_WAVELENGTH = 8
 DEFAULT_ELEMENTS_PER_WAVELENGTH = 10
-#: Fewest force steps per period of ``max_frequency_hz`` (Newmark phase error <= 0.8 %).
-MIN_STEPS_PER_PERIOD = 20
+#: Fewest force steps per period of ``max_frequency_hz`` (Newmark phase error <= 3.3 % there,
+#: <= 0.8 % at half of it).
+MIN_STEPS_PER_PERIOD = 10
 #: Quadrature order of the element integrals (6 points per triangle).
 QUADRATURE_ORDER = 4
 #: Default margin beyond each edge of the probe face, in phantom depths, per kind of side
@@ -442,7 +444,7 @@ class FEMStepper:
         Width of the probe face, in metres.
     dt_s : float
         Step of the piecewise-constant force, in seconds; at most
-        ``1 / (20 params.max_frequency_hz)``.
+        ``1 / (10 params.max_frequency_hz)``.
     output_every : int
         Displacements are returned at steps ``0, q, 2q, ...`` (``q = output_every``): the
         state at ``t = k dt`` before the force sample ``f[k]`` acts.
