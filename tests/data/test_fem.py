@@ -152,8 +152,8 @@ def test_static_inclusion_strain_matches_eshelby(nu, e1):
     # exactly, and inside, the strain is uniform at the value of the analytic solution for
     # an infinite plate (_eshelby_strain). The 5 % of the issue covers the finite plate
     # (the inclusion's disturbance decays as (a / r)^2: 0.25 % at the edges) and the
-    # element-wise sampling of its edge (measured 1 % at 6 elements per radius, falling as
-    # they grow; docs/simulation.md). At nu = 0.4999 (lambda = 5000 G) the same error shows
+    # element-wise sampling of its edge (measured: within 1.6 % at 3-12 elements per radius;
+    # docs/simulation.md). At nu = 0.4999 (lambda = 5000 G) the same error as at 0.495 shows
     # that the P2-P0 elements do not lock.
     a, p = 5e-3, 100.0
     side = 40 * a
@@ -222,9 +222,9 @@ def test_steps_reach_the_static_solution_and_stream():
      r"inclusion 0 density_kg_m3=5000.0 must be in \[500, 3000\] kg/m\^3"),
     (lambda: FEMParams(poisson_ratio=0.5), r"poisson_ratio=0.5 must be in \[0, 0.49999\]"),
     (lambda: FEMParams(sides="periodic"), r"sides='periodic' must be one of free, roller"),
-    (lambda: FEMStepper(Phantom(), aperture_m=0.01, dt_s=2e-3, output_every=1,
+    (lambda: FEMStepper(Phantom(), aperture_m=0.01, dt_s=4e-3, output_every=1,
                         grid_depth_m=[0.0], grid_lateral_m=[0.0]),
-     r"dt_s=0.002 gives 10 steps per period at max_frequency_hz=50; need >= 20"),
+     r"dt_s=0.004 gives 5 steps per period at max_frequency_hz=50; need >= 10"),
     (lambda: FEMStepper(Phantom(), aperture_m=0.01, dt_s=1e-3, output_every=1,
                         grid_depth_m=[0.0], grid_lateral_m=[0.5]),
      r"grid_lateral_m holds 0.5, outside the domain"),
