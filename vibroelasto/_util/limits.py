@@ -25,6 +25,8 @@ LIMITS = {
                        "models are for small motion: elastography moves tissue by "
                        "micrometres to a millimetre)"),
     "scan_frames": (200_000, "frames of a simulated scan"),
+    "scan_frame_rate_hz": (20_000.0, "frames per second of a simulated scan (20 kHz: "
+                                     "plane-wave imaging's fastest)"),
     "force_steps": (20_000_000, "steps of a simulation's force (160 MB per record)"),
     "scan_lines": (1024, "A-lines of a simulated scan"),
     "phantom_depth_m": (0.25, "a phantom's depth"),

@@ -131,7 +131,7 @@ class ScanConfig:
             raise ConfigError(f"n_lines={self.n_lines} must be >= 1")
         if int(self.n_elements) < 1:
             raise ConfigError(f"n_elements={self.n_elements} must be >= 1")
-        check_ceiling("frame_rate_hz", self.frame_rate_hz, "controlsim_frequency_hz",
+        check_ceiling("frame_rate_hz", self.frame_rate_hz, "scan_frame_rate_hz",
                       fix="frames per second")
         check_ceiling("duration_s * frame_rate_hz (frames)", self.duration_s
                       * self.frame_rate_hz, "scan_frames", fix="a shorter scan")

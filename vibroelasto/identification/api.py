@@ -291,6 +291,10 @@ def _check_input(x, frame_rate_hz, params):
     check_all_finite("displacement_m", x)
     fs = check_positive("frame_rate_hz", frame_rate_hz)
     n_frames, _, n_nodes = x.shape
+    if x.size and not np.any(x[1:] != x[:1]):
+        raise InputError("the tracked motion does not change from frame to frame (a still or "
+                         "constant scan): there is nothing to identify; scan while the "
+                         "exciter vibrates the tissue")
     if n_nodes < 3:
         raise InputError(f"each line has {n_nodes} node(s), i.e. {max(n_nodes - 1, 0)} "
                          "element(s); relative stiffness needs at least 2 elements (3 tracking "

@@ -28,6 +28,9 @@ SPEED_OF_SOUND_RANGE_M_S = (1000.0, 2000.0)
 #: RF) to 10 GHz (beyond any ultrasound acquisition, acoustic microscopes included). A value
 #: outside is a unit or file error, refused at read time rather than blamed on a window.
 SAMPLING_FREQUENCY_RANGE_HZ = (1e5, 1e10)
+#: Plausible frame rates, Hz: from a frame every 1000 s to plane-wave imaging's fastest
+#: (the identification's filters and spectra grow with the rate or its inverse).
+FRAME_RATE_RANGE_HZ = (1e-3, 1e5)
 #: Largest |sample| accepted: squared and summed over a window in float32 (largest finite
 #: 3.4e38) a sample of 1e15 still leaves room for windows of 3e8 samples, while 4e34, a
 #: finite float32, overflows to inf and then NaN. No acquisition writes such values.
@@ -324,6 +327,10 @@ class RFScan:
         check_array_bytes(n_lines * n_samples * self.rf.dtype.itemsize,
                           f"one frame ({n_lines} lines x {n_samples} samples of "
                           f"{self.rf.dtype})", path=where)
+        lo, hi = FRAME_RATE_RANGE_HZ
+        check_range("frame_rate_hz", self.frame_rate_hz, lo, hi, where=where, unit="Hz",
+                    fix="the file's (or the option's) value is implausible: check its units "
+                    "(frames per second)", error=PhysicalRangeError)
         lo, hi = SPEED_OF_SOUND_RANGE_M_S
         object.__setattr__(self, "speed_of_sound_m_s", check_range(
             "speed_of_sound_m_s", self.speed_of_sound_m_s, lo, hi, where=where, unit="m/s",

@@ -16,9 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from vibroelasto.errors import SchemaError
+from vibroelasto._util.validate import check_range
+from vibroelasto.errors import PhysicalRangeError, SchemaError
 from vibroelasto.io.chunks import ChunkWriter
-from vibroelasto.io.container import PROBE_RECORD_FIELDS
+from vibroelasto.io.container import FRAME_RATE_RANGE_HZ, PROBE_RECORD_FIELDS
 from vibroelasto.io.hdf5 import (FrameBlockWriter, check_product_format, open_hdf5,
                                  provenance_attrs)
 from vibroelasto.tracking.params import TrackingParams
@@ -200,7 +201,9 @@ class DisplacementFile:
                         for k, v in f.attrs.items() if k.startswith("quality_")}
         source = f.attrs.get("source", "")
         self.source = source.decode() if isinstance(source, bytes) else str(source)
-        self.frame_rate_hz = float(f.attrs["frame_rate_hz"])
+        self.frame_rate_hz = check_range("frame_rate_hz", f.attrs["frame_rate_hz"],
+                                         *FRAME_RATE_RANGE_HZ, where=path, unit="Hz",
+                                         error=PhysicalRangeError)
         #: False where the RF did not state its frame rate (time then counts frames)
         self.frame_rate_stated = bool(f.attrs.get("frame_rate_stated", True))
         shape = (self.time_s.size, self.lateral_m.size, self.depth_m.size)
