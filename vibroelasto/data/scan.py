@@ -177,6 +177,13 @@ class ScanConfig:
             if not isinstance(fem, FEMParams):
                 raise ConfigError(f"fem must be a FEMParams, not {type(fem).__name__}")
             object.__setattr__(self, "fem", fem)
+            # the continuum's stepper needs at least 10 steps per period of its highest
+            # frequency: the force step shrinks to that where max_step_s is longer
+            object.__setattr__(self, "max_step_s", min(
+                self.max_step_s, 1.0 / (10.0 * fem.max_frequency_hz)))
+            check_ceiling("force steps (n_frames * steps_per_frame)",
+                          self.n_frames * self.steps_per_frame, "force_steps",
+                          fix="a shorter scan or a lower excitation frequency")
         elif self.fem is not None:
             raise ConfigError("fem parameters are for tissue='fem'; the chain has none")
 
