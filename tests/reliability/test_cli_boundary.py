@@ -245,15 +245,20 @@ def test_hostile_names_do_not_break_the_batch_folder(tmp_path, capsys):
 
 # -- 7. no warning reaches a user on success ---------------------------------------------
 def test_constant_scans_and_a_motionless_probe_raise_no_warning(tmp_path, capsys):
-    # the test run turns every warning into an error: the boundary would make it exit 3
+    # the test run turns every warning into an error: the boundary would make it exit 3.
+    # A scan that is all zeros or constant tracks to a motion that never changes, which
+    # the identification refuses (one line, exit 1: nothing to identify) instead of
+    # imaging noise; tracking it warns of nothing
     rf = fx.example_rf(32, 6, 1024, seed=1)
     for name, data in (("zero", np.zeros_like(rf)), ("constant", np.full_like(rf, 100))):
         path = tmp_path / f"{name}.npz"
         fx.write_npz_fixture(path, data, fx.EXAMPLE_METADATA)
         assert main(["run", str(path), "--out", str(tmp_path / name),
-                     "--set", "image.dpi=30"]) == 0, capsys.readouterr().err
-        assert (tmp_path / name / "transfer_functions.png").is_file()
-        capsys.readouterr()
+                     "--set", "image.dpi=30"]) == 1
+        err = capsys.readouterr().err
+        assert "does not change from frame to frame" in err and err.count("\n") == 1
+        assert (tmp_path / name / "displacement.h5").is_file()
+        assert not (tmp_path / name / "results.h5").exists()
     # no force: nothing moves, so no absorption to report (not a division by zero)
     assert main(["controlsim", "simulate", "--amplitude-n", "0", "--duration-s", "0.2",
                  "--json"]) == 0
