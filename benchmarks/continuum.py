@@ -3,6 +3,7 @@
 twins (``--tissue chain``, the same phantom, excitation, probe and seed).
 
     .venv/bin/python benchmarks/continuum.py [--lines 64] [--duration 2] [--method tf]
+        [--line-average N]
 
 Printed per scan: the simulation's time, the error of each truth region of the report (the
 region's median relative stiffness against its true relative modulus), the CNR (target
@@ -51,7 +52,8 @@ def scan(tmp: Path, phantom: str, tissue: str, args) -> dict:
           str(args.lines), "--seed", str(args.seed), "--out", str(rf)])
     t_sim = time.perf_counter() - t0
     out = tmp / f"{phantom}-{tissue}"
-    _run(["run", str(rf), "--out", str(out), "--set", f"identify.method={args.method}"])
+    _run(["run", str(rf), "--out", str(out), "--set", f"identify.method={args.method}",
+          "--set", f"identify.line_average={args.line_average}"])
     s = json.loads((out / "summary.json").read_text())["figures"]["truth"]
     regions = s["regions"]
     spread = lateral_spread(out / "results.h5", regions)
@@ -68,11 +70,14 @@ def main(argv=None) -> int:
     ap.add_argument("--frame-rate", type=float, default=200.0)
     ap.add_argument("--seed", type=int, default=8)
     ap.add_argument("--method", default="tf")
+    ap.add_argument("--line-average", type=int, default=0,
+                    help="identify.line_average: lines either side averaged (TF)")
     ap.add_argument("--phantoms", nargs="+", default=["three-layer", "inclusion"])
     args = ap.parse_args(argv)
     print(f"input: RF simulated by `vibroelasto simulate` ({args.lines} lines, "
           f"{args.duration:g} s at {args.frame_rate:g} frames/s, PI absorber, seed "
-          f"{args.seed}), identified by `vibroelasto run` (method {args.method})")
+          f"{args.seed}), identified by `vibroelasto run` (method {args.method}, "
+          f"line_average {args.line_average})")
     with tempfile.TemporaryDirectory() as d:
         for phantom in args.phantoms:
             for tissue in ("chain", "fem"):

@@ -83,3 +83,25 @@ def test_band_errors(layered):
         _tf(rel["stationary"], band_hz=(1.0, 150.0))
     with pytest.raises(InputError, match="holds no frequency bin"):
         _tf(rel["stationary"][:200], band_hz=(0.05, 0.2))
+
+
+def test_line_averaging_averages_the_lines_spectra_before_the_ratio():
+    # construction: every line compresses its elements in fixed shares of one total
+    # compression s(t) (white noise), d_e = c_e s; line l's shares c^(l) differ. Each line
+    # alone: H_e = c_e^(l) exactly. With line_average=1 the spectra of lines l-1..l+1 are
+    # averaged first, S_sd = mean c_e^(j) S_ss, so H_e is the mean of those lines' shares
+    # (two lines at the image's sides, three inside)
+    from vibroelasto.identification.tf import transfer_functions
+
+    rng = np.random.default_rng(71)
+    s = rng.standard_normal(2000)
+    c = rng.uniform(0.1, 0.5, (4, 3))                  # (lines, elements)
+    c /= c.sum(axis=1, keepdims=True)                  # shares of the total: sum_e c_e = 1
+    d = s[:, None, None] * c[None]                     # (frames, lines, elements)
+    # node positions from the compressions: y_0 = 0, y_{e+1} = y_e - d_e
+    x = np.concatenate([np.zeros((2000, 4, 1)), -np.cumsum(d, axis=2)], axis=2)
+    alone = transfer_functions(x, 100.0)
+    np.testing.assert_allclose(np.abs(alone.element_transfer[:, :, 5]), c, rtol=1e-9)
+    avg = transfer_functions(x, 100.0, line_average=1)
+    expect = np.stack([c[max(l - 1, 0):l + 2].mean(axis=0) for l in range(4)])
+    np.testing.assert_allclose(np.abs(avg.element_transfer[:, :, 5]), expect, rtol=1e-9)

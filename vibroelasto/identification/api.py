@@ -82,6 +82,10 @@ class IdentificationParams:
         TF band rule: the least median coherence of a bin it averages, in [0, 1].
     segment_s : float
         TF: Welch segment length, in seconds (at most half the record).
+    line_average : int
+        TF: lines either side whose spectra are averaged with each line's (a regularisation
+        across lines against the 1-D estimates' stripes; docs/identification.md, "On
+        continua"). Default 0: each line alone.
     fit_viscosity : bool
         TF: also fit the chain's frequency response (damping, mass) where coherent.
     derivative : "bandpass", "kalman", "consistent" or "thesis"
@@ -148,6 +152,7 @@ class IdentificationParams:
     max_band_hz: float = 10.0
     min_coherence: float = 0.9
     segment_s: float = 2.0
+    line_average: int = 0
     fit_viscosity: bool = False
     derivative: str = "bandpass"
     cutoff_hz: float | None = None
@@ -171,6 +176,7 @@ class IdentificationParams:
             check_integer("node_stride", self.node_stride, minimum=1)
         check_option("mass_model", self.mass_model, MASS_MODELS)
         check_integer("reference_node", self.reference_node)
+        check_integer("line_average", self.line_average, minimum=0, maximum=64)
         check_integer("max_iter", self.max_iter, minimum=1)
         check_ceiling("max_iter", self.max_iter, "identify_iterations")
         check_integer("iv_far_nodes", self.iv_far_nodes, minimum=1)
@@ -405,7 +411,9 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
         reliable = good[:, :-1] & good[:, 1:]                       # both nodes of e
     tfs = _tf.transfer_functions(x, fs, reference_node=params.reference_node,
                                  segment_s=params.segment_s,
-                                 nodes=params.method == "tf" and params.fit_viscosity)
+                                 nodes=params.method == "tf" and params.fit_viscosity,
+                                 line_average=params.line_average if params.method == "tf"
+                                 else 0)
     band = _tf.select_band(tfs, band_hz=params.band_hz, max_band_hz=params.max_band_hz,
                            min_coherence=params.min_coherence)
     ref_mask = None

@@ -37,8 +37,22 @@ def welch_segment(n_frames: int, frame_rate_hz: float, segment_s: float) -> int:
     return int(max(8, min(round(segment_s * frame_rate_hz), n_frames // 2)))
 
 
+def _across_lines(a, half: int):
+    """``a`` (n_freq, n_lines, ...) averaged over the ``2 half + 1`` lines about each line
+    (fewer at the image's sides); ``a`` itself for ``half = 0``."""
+    if half <= 0:
+        return a
+    c = np.cumsum(np.concatenate([np.zeros_like(a[:, :1]), a], axis=1), axis=1)
+    n = a.shape[1]
+    lo = np.clip(np.arange(n) - half, 0, n)
+    hi = np.clip(np.arange(n) + half + 1, 0, n)
+    shape = (1, n) + (1,) * (a.ndim - 2)
+    return (c[:, hi] - c[:, lo]) / (hi - lo).reshape(shape)
+
+
 def transfer_functions(displacement_m, frame_rate_hz: float, *, reference_node: int = 0,
-                       segment_s: float = 2.0, nodes: bool = False) -> TransferFunctions:
+                       segment_s: float = 2.0, nodes: bool = False,
+                       line_average: int = 0) -> TransferFunctions:
     """Welch transfer functions and coherences from the total compression of each line.
 
     Parameters
@@ -47,6 +61,11 @@ def transfer_functions(displacement_m, frame_rate_hz: float, *, reference_node: 
         Node displacement relative to the probe (or to anything: it cancels), metres.
     nodes : bool
         Also the node transfer functions ``s -> y_i`` (for the frequency-response fit).
+    line_average : int
+        Lines either side whose spectra (auto and cross) are averaged with each line's
+        before the ratios are formed: a regularisation across lines (stripes of the 1-D
+        estimates average out; lateral resolution falls to ``2 line_average + 1`` lines).
+        0: each line alone.
     """
     x = np.asarray(displacement_m, dtype=float)
     y = x - x[:, :, reference_node:reference_node + 1]          # y_i = x_i - x_r
@@ -54,9 +73,11 @@ def transfer_functions(displacement_m, frame_rate_hz: float, *, reference_node: 
     s = d.sum(axis=2)                                            # total compression
     nper = welch_segment(x.shape[0], frame_rate_hz, segment_s)
     kw = dict(fs=frame_rate_hz, nperseg=nper, axis=0, detrend="constant")
+    avg = lambda a: _across_lines(a, int(line_average))          # noqa: E731
     f, pss = signal.welch(s, **kw)                               # (n_freq, n_lines)
     _, psd = signal.csd(s[:, :, None], d, **kw)                  # S_sd (n_freq, L, E)
     _, pdd = signal.welch(d, **kw)
+    pss, psd, pdd = avg(pss), avg(psd), avg(pdd)
     tiny = np.finfo(float).tiny
     pss_ = np.maximum(pss, tiny)[:, :, None]
     H = psd / pss_
@@ -66,6 +87,7 @@ def transfer_functions(displacement_m, frame_rate_hz: float, *, reference_node: 
     if nodes:
         _, psy = signal.csd(s[:, :, None], y, **kw)
         _, pyy = signal.welch(y, **kw)
+        psy, pyy = avg(psy), avg(pyy)
         Hy = tr(psy / pss_)
         Cy = np.abs(psy) ** 2 / np.maximum(pss_ * pyy, tiny)
         Cy[:, :, reference_node] = 0.0                           # y_r = 0: no information
