@@ -3,7 +3,6 @@ one line on stderr, Ctrl-C always ends it with 130 and nothing half-written, hos
 configuration inputs are refused before they are read, a batch survives hostile file
 names, and no warning reaches a user on success (docs/FORMATS.md, "Exit codes",
 "Ceilings")."""
-import hashlib
 import json
 import os
 import signal
@@ -16,27 +15,13 @@ import numpy as np
 import pytest
 
 from vibroelasto import testing as fx
-from vibroelasto._util.atomic import TMP_PREFIX, atomic_path, write_text_atomic
+from vibroelasto._util.atomic import atomic_path, write_text_atomic
 from vibroelasto._util.toml import MAX_TOML_BYTES
+from tests.reliability.checks import one_line, sha, temporaries
 from vibroelasto.cli import main
 from vibroelasto.pipeline.manifest import Manifest
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def sha(path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def temporaries(folder) -> list:
-    return sorted(p.name for p in Path(folder).rglob(TMP_PREFIX + "*"))
-
-
-def one_line(err: str) -> str:
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert "Traceback" not in err
-    return lines[0]
 
 
 def run_cli(args, *, timeout=120, preexec=None, env=None):

@@ -3,7 +3,6 @@ input, a device or FIFO, a folder, a path under a file or in a read-only folder;
 temporary file belongs to the process that writes it; a full disk or a closed standard
 output ends a command with one line, nothing left behind (docs/FORMATS.md, "Output paths",
 "Temporary files", "Exit codes")."""
-import hashlib
 import os
 import signal
 import stat
@@ -16,26 +15,12 @@ import numpy as np
 import pytest
 
 from vibroelasto import testing as fx
-from vibroelasto._util import atomic, outputs
+from vibroelasto._util import outputs
 from vibroelasto._util.atomic import TMP_PREFIX, host_tag
+from tests.reliability.checks import one_line, sha, temporaries
 from vibroelasto.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def sha(path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def temporaries(folder) -> list:
-    return sorted(p.name for p in Path(folder).rglob(TMP_PREFIX + "*"))
-
-
-def one_line(err: str) -> str:
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert "Traceback" not in err
-    return lines[0]
 
 
 def run_cli(args, *, timeout=120, preexec=None, env=None, **kw):

@@ -131,16 +131,24 @@ def _check_allocated(ds: h5py.Dataset, path) -> None:
         raise SchemaError(f"{what} ({_layout_name(layout)}); {fix}", path=path)
 
 
+def _lookup(group, name: str, kind: str, *, path, required: bool, need: str):
+    """``(object, its full name)``: ``name`` resolved from ``group``; the object None when
+    absent, unless ``required`` (then a :class:`SchemaError`: the ``kind`` is missing, and
+    ``need``, the rule that asks for it)."""
+    obj = resolve(group, name, path=path)
+    where = _join(group, name.lstrip("/")) if not name.startswith("/") else name
+    if obj is None and required:
+        raise SchemaError(f"{kind} {where} is missing" + (f"; {need}" if need else ""),
+                          path=path)
+    return obj, where
+
+
 def open_dataset(group, name: str, *, path=None, required: bool = False, need: str = ""):
     """The dataset ``name`` of ``group``, resolved and checked (:func:`check_dataset`);
     ``None`` when absent, unless ``required`` (then a :class:`SchemaError` ending with
     ``need``, the rule that asks for it)."""
-    obj = resolve(group, name, path=path)
-    where = _join(group, name.lstrip("/")) if not name.startswith("/") else name
+    obj, where = _lookup(group, name, "dataset", path=path, required=required, need=need)
     if obj is None:
-        if required:
-            raise SchemaError(f"dataset {where} is missing" + (f"; {need}" if need else ""),
-                              path=path)
         return None
     if isinstance(obj, h5py.Group):
         raise SchemaError(f"{where} is a group, expected a dataset"
@@ -153,12 +161,8 @@ def open_dataset(group, name: str, *, path=None, required: bool = False, need: s
 def open_group(group, name: str, *, path=None, required: bool = False, need: str = ""):
     """The group ``name`` of ``group``, resolved; ``None`` when absent (unless
     ``required``); a dataset there is a :class:`SchemaError`."""
-    obj = resolve(group, name, path=path)
-    where = _join(group, name.lstrip("/")) if not name.startswith("/") else name
+    obj, where = _lookup(group, name, "group", path=path, required=required, need=need)
     if obj is None:
-        if required:
-            raise SchemaError(f"group {where} is missing" + (f"; {need}" if need else ""),
-                              path=path)
         return None
     if not isinstance(obj, h5py.Group):
         raise SchemaError(f"{where} is a dataset, expected a group"

@@ -1215,10 +1215,11 @@ def track_lines(cfg, prev, block, block16, ref, base, total, prior, table, disp_
                         # overwrote them); no stretch helped: the line's next
                         # COMPAND_WAIT frames are not tried (a region of noise, which
                         # no stretch repairs, would cost every frame the whole grid)
+                        # (the lines around are still as loaded: only a kept
+                        # stretch changes them)
                         wait[li] = COMPAND_WAIT
                         _line_pass(cfg, ws, pline, line, table, total[li], prior[li],
                                    base, 0.0)
-                        _load_neighbours(cfg, ws, prev, block, block16, ref, k, li)
                         still = _research(cfg, ws, table)
                 if still and cfg.replace:
                     _replace(ws.shift, ws.bad, prior[li])
