@@ -2,7 +2,7 @@
 ``vibroelasto run``, on 2-D finite-element phantoms (``--tissue fem``) beside their 1-D chain
 twins (``--tissue chain``, the same phantom, excitation, probe and seed).
 
-    .venv/bin/python benchmarks/continuum.py [--lines 64] [--duration 2] [--method tf]
+    .venv/bin/python benchmarks/continuum.py [--lines 64] [--duration 2] [--method tf|msd-iv|fem]
         [--line-average N]
 
 Printed per scan: the simulation's time, the error of each truth region of the report (the
@@ -44,6 +44,22 @@ def lateral_spread(results: Path, regions) -> list[float]:
     return out
 
 
+def centre_ratio(results: Path, phantom: str, background: float) -> float:
+    """The relative stiffness at the element nearest the first inclusion's centre over the
+    background region's estimate (NaN for a phantom without inclusions)."""
+    from vibroelasto.data.phantom import named_phantom
+
+    inc = named_phantom(phantom).inclusions
+    if not inc:
+        return float("nan")
+    with h5py.File(results, "r") as f:
+        rel = f["relative_stiffness"][...]
+        z, x = f["element_depth_m"][...], f["lateral_m"][...]
+    c = inc[0]
+    return float(rel[np.argmin(np.abs(z - c.depth_m)), np.argmin(np.abs(x - c.lateral_m))]
+                 / background)
+
+
 def scan(tmp: Path, phantom: str, tissue: str, args) -> dict:
     rf = tmp / f"{phantom}-{tissue}.h5"
     t0 = time.perf_counter()
@@ -52,13 +68,16 @@ def scan(tmp: Path, phantom: str, tissue: str, args) -> dict:
           str(args.lines), "--seed", str(args.seed), "--out", str(rf)])
     t_sim = time.perf_counter() - t0
     out = tmp / f"{phantom}-{tissue}"
+    t0 = time.perf_counter()
     _run(["run", str(rf), "--out", str(out), "--set", f"identify.method={args.method}",
           "--set", f"identify.line_average={args.line_average}"])
+    t_run = time.perf_counter() - t0
     s = json.loads((out / "summary.json").read_text())["figures"]["truth"]
     regions = s["regions"]
     spread = lateral_spread(out / "results.h5", regions)
     bg, tg = regions[s["background_region"]], regions[s["target_region"]]
-    return {"sim_s": t_sim, "regions": regions, "spread": spread, "cnr": s["cnr"],
+    centre = centre_ratio(out / "results.h5", phantom, bg["estimated"])
+    return {"sim_s": t_sim, "centre": centre, "run_s": t_run, "regions": regions, "spread": spread, "cnr": s["cnr"],
             "contrast": tg["estimated"] / bg["estimated"],
             "true_contrast": tg["true_relative_modulus"] / bg["true_relative_modulus"]}
 
@@ -86,9 +105,11 @@ def main(argv=None) -> int:
                     f"{g['true_relative_modulus']:g}x at {g['depth_range_m'][0] * 1e3:.0f}-"
                     f"{g['depth_range_m'][1] * 1e3:.0f} mm: {100 * g['relative_error']:+.1f} % "
                     f"(spread {sp:.3f})" for g, sp in zip(r["regions"], r["spread"]))
-                print(f"{phantom:12s} {tissue:5s} simulated in {r['sim_s']:5.1f} s; contrast "
-                      f"{r['contrast']:.2f} (true {r['true_contrast']:g}), CNR {r['cnr']:.2f}; "
-                      f"{regs}", flush=True)
+                centre = "" if not np.isfinite(r["centre"]) else \
+                    f", at the inclusion's centre {r['centre']:.2f}"
+                print(f"{phantom:12s} {tissue:5s} simulated in {r['sim_s']:5.1f} s, run in "
+                      f"{r['run_s']:5.1f} s; contrast {r['contrast']:.2f} (true "
+                      f"{r['true_contrast']:g}){centre}, CNR {r['cnr']:.2f}; {regs}", flush=True)
     return 0
 
 

@@ -26,13 +26,17 @@ ALLOWED = {
     "vibroelasto.io": BASE,
     "vibroelasto.tracking": BASE | {"vibroelasto.io"},
     "vibroelasto.controlsim": BASE,
-    "vibroelasto.identification": BASE | {"vibroelasto.io", "vibroelasto.tracking"},
-    "vibroelasto.data": BASE | {"vibroelasto.io", "vibroelasto.controlsim"},
+    "vibroelasto.mechanics": BASE,
+    "vibroelasto.identification": BASE | {"vibroelasto.io", "vibroelasto.tracking",
+                                          "vibroelasto.mechanics"},
+    "vibroelasto.data": BASE | {"vibroelasto.io", "vibroelasto.controlsim",
+                                "vibroelasto.mechanics"},
     "vibroelasto.evaluation": BASE,
     "vibroelasto.testing": BASE | {"vibroelasto.io"},
     "vibroelasto.pipeline": BASE | {"vibroelasto.io", "vibroelasto.tracking",
                                     "vibroelasto.identification", "vibroelasto.data",
-                                    "vibroelasto.controlsim", "vibroelasto.evaluation"},
+                                    "vibroelasto.controlsim", "vibroelasto.evaluation",
+                                    "vibroelasto.mechanics"},
 }
 ALLOWED["vibroelasto.cli"] = ALLOWED["vibroelasto.pipeline"] | {"vibroelasto.pipeline"}
 ALLOWED["vibroelasto.__main__"] = {"vibroelasto.cli"}

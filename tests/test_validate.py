@@ -20,7 +20,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "vibroelasto"
 @pytest.mark.parametrize("make", [
     lambda: IdentificationParams(min_coherence=2),       # a range check
     lambda: IdentificationParams(n_reference=0),         # an integer check
-    lambda: IdentificationParams(method="fem"),          # an option check
+    lambda: IdentificationParams(method="fem-3d"),          # an option check
     lambda: TrackingParams(overlap=1.0),
     lambda: TrackingParams(chunk_frames=2.5),
     lambda: TrackingParams(window_m=float("nan")),
@@ -36,7 +36,7 @@ def test_a_bad_parameter_is_a_configuration_error_whichever_check_finds_it(make)
 def test_the_same_exit_code_for_every_bad_parameter_value(tmp_path, capsys):
     codes = set()
     for setting in ("identify.min_coherence=2", "identify.n_reference=0",
-                    "identify.method='fem'", "track.overlap=1.0"):
+                    "identify.method='fem-3d'", "track.overlap=1.0"):
         codes.add(cli.main(["config", "--set", setting]))
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "configuration error" in err

@@ -127,7 +127,7 @@ def test_bad_input_errors(motion):
     with pytest.raises(InputError, match="at least 4"):
         run(rel[:, None, :3], depth=depth[:3], method="msd-vp")
     with pytest.raises(ConfigError, match="method="):
-        chain_params(method="fem")
+        chain_params(method="fem-3d")
 
 
 def test_results_round_trip(tmp_path, motion):

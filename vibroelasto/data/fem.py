@@ -74,13 +74,13 @@ from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from vibroelasto._util.validate import (check_integer, check_nonnegative, check_option,
                                         check_positive, check_range)
 from vibroelasto.data._fem_mesh import build_mesh, coarse_spacing
 from vibroelasto.data.phantom import Phantom
 from vibroelasto.errors import ConfigError
+from vibroelasto.mechanics import QUADRATURE_ORDER, factor as _factor, forms
 
 SIDE_CHOICES = ("free", "roller", "absorbing")
 BOTTOM_CHOICES = ("fixed", "slip")
@@ -96,8 +96,6 @@ DEFAULT_ELEMENTS_PER_WAVELENGTH = 10
 #: Fewest force steps per period of ``max_frequency_hz`` (Newmark phase error <= 3.3 % there,
 #: <= 0.8 % at half of it).
 MIN_STEPS_PER_PERIOD = 10
-#: Quadrature order of the element integrals (6 points per triangle).
-QUADRATURE_ORDER = 4
 #: Default margin beyond each edge of the probe face, in phantom depths, per kind of side
 #: (the motion under the probe within 1 % of an unbounded tissue's: benchmarks/fem_margin.py).
 MARGIN_DEPTHS = {"free": 8.0, "roller": 8.0, "absorbing": 4.0}
@@ -224,14 +222,6 @@ def _shear_speed_m_s(e, rho, nu):
     return np.sqrt(e / (2.0 * (1.0 + nu)) / rho)
 
 
-def _factor(a):
-    """Sparse LU of the symmetric ``a``: minimum degree on ``A^T + A`` with the diagonal
-    pivots kept unless they are small (always, for the positive definite Newmark and
-    static matrices). On these meshes it has half the fill of scipy's default."""
-    return spla.splu(a.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
-                     options=dict(SymmetricMode=True))
-
-
 class FEMModel:
     """The mesh and matrices of a phantom's continuum (see the module docstring).
 
@@ -291,7 +281,6 @@ class FEMModel:
     # -- assembly ------------------------------------------------------------------------
     def _assemble(self, phantom, nu):
         import skfem as fem             # here: half a second of import, for the continuum alone
-        from skfem.helpers import ddot, div, dot, sym_grad
 
         depth, half, h = float(phantom.depth_m), self.width_m / 2, self.element_size_m
         a2 = self.aperture_m / 2
@@ -317,22 +306,7 @@ class FEMModel:
         g, g_v = e / (2 * (1 + nu)), eta / (2 * (1 + nu))        # G = E / (2 (1 + nu))
         lam_over_e = nu / ((1 + nu) * (1 - 2 * nu))               # lambda = E nu / (...)
 
-        @fem.BilinearForm
-        def shear(u, v, w):                                       # 2 G eps(u):eps(v)
-            return 2.0 * w.g * ddot(sym_grad(u), sym_grad(v))
-
-        @fem.BilinearForm
-        def inertia(u, v, w):                                     # rho u.v
-            return w.rho * dot(u, v)
-
-        @fem.BilinearForm
-        def pressure_div(p, v, w):                                # p div v
-            return p * div(v)
-
-        @fem.BilinearForm
-        def compliance(p, q, w):                                  # p q / lambda
-            return p * q * w.inv
-
+        shear, inertia, pressure_div, compliance = forms()
         k = fem.asm(shear, basis, g=g)
         c = fem.asm(shear, basis, g=g_v)
         m = fem.asm(inertia, basis, rho=rho)
@@ -362,12 +336,7 @@ class FEMModel:
             xf = np.asarray(fb.global_coordinates())
             ef, _, rf = phantom.properties(xf[1], xf[0])
             cs = _shear_speed_m_s(ef, rf, nu)
-
-            @fem.BilinearForm
-            def dashpots(u, v, w):                                # rho c_s u'.v
-                return w.rho * w.cs * dot(u, v)
-
-            c = c + fem.asm(dashpots, fb, rho=rf, cs=cs)
+            c = c + fem.asm(inertia, fb, rho=rf * cs)             # dashpots rho c_s u'.v
 
         fixed = self._fixed_dofs(mesh, basis, depth, half, sides)
         free = np.setdiff1d(np.arange(basis.N), fixed)

@@ -22,7 +22,8 @@ from vibroelasto.identification.viscosity import fit_frequency_response
 from vibroelasto.io.container import PROBE_RECORD_FIELDS, check_probe_record
 from vibroelasto.tracking.result import MOTION_REFERENCES
 
-METHODS = ("tf", "msd-ls", "msd-iv", "msd-vp")
+METHODS = ("tf", "msd-ls", "msd-iv", "msd-vp", "fem")
+FEM_BOTTOMS = ("fixed", "slip")
 PROBES = ("auto", "unknown", "external", "rigid-boundary", "stationary")
 MASS_MODELS = _msd.MASS_MODELS
 TF_NODE_STRIDE = 4
@@ -35,6 +36,9 @@ NORMALISATION_REGION = (
     "elements whose two nodes were flagged by the tracker in at most max_reference_outlier "
     "of the frames (param_reference_elements lists them per line): stiffness k_e/k_ref, "
     "damping b_e/k_ref in s, mass m_e/k_ref in s^2")
+NORMALISATION_FEM = (
+    "relative modulus G/G_ref of the 2-D inversion (method fem), G_ref the median modulus "
+    "over the n_reference shallowest element rows of every line")
 
 
 @dataclass(frozen=True)
@@ -43,9 +47,14 @@ class IdentificationParams:
 
     Parameters
     ----------
-    method : "tf", "msd-ls", "msd-iv" or "msd-vp"
+    method : "tf", "msd-ls", "msd-iv", "msd-vp" or "fem"
         Transfer functions (5.2); the thesis iteration (5.1.3.1) with least squares or
-        instrumental variables; our ratio-form Levenberg-Marquardt solver.
+        instrumental variables; our ratio-form Levenberg-Marquardt solver; the 2-D
+        model-based inversion of the whole image with the continuum's finite elements
+        (:mod:`~vibroelasto.identification.inversion`; docs/identification.md, "2-D
+        inversion"), which reads every tracking window (``node_stride`` 1) and uses the
+        TF band rules (``band_hz``, ``max_band_hz``, ``min_coherence``, ``segment_s``) and
+        the reference rows (``n_reference``, ``max_reference_outlier``).
     node_stride : int or None
         Every ``node_stride``-th tracking window is a chain node (1: every window). None
         (default): 4 for ``tf`` (elements of 4 windows, 3 mm with the default 1.5 mm, 50 %
@@ -86,6 +95,20 @@ class IdentificationParams:
         TF: lines either side whose spectra are averaged with each line's (a regularisation
         across lines against the 1-D estimates' stripes; docs/identification.md, "On
         continua"). Default 0: each line alone.
+    fem_element_m : float
+        fem: leg of the mesh's right triangles, in metres (one modulus per triangle).
+    fem_regularization : float
+        fem: weight of the penalty on the differences of log modulus between neighbouring
+        elements, relative to the misfit a homogeneous tissue leaves (larger: smoother).
+    fem_pad_m : float or None
+        fem: tissue modelled beyond each side of the image, in metres (the elements there
+        are fitted with the rest; their top is free skin). None: the image's depth.
+    fem_bottom : "fixed" or "slip"
+        fem: the image's deepest row, across the whole model: its axial motion from the
+        data, and its lateral motion held ("fixed", default: deep tissue that does not
+        move sideways, or a rigid base) or free ("slip").
+    fem_max_iter : int
+        fem: most L-BFGS iterations.
     fit_viscosity : bool
         TF: also fit the chain's frequency response (damping, mass) where coherent.
     derivative : "bandpass", "kalman", "consistent" or "thesis"
@@ -153,6 +176,11 @@ class IdentificationParams:
     min_coherence: float = 0.9
     segment_s: float = 2.0
     line_average: int = 0
+    fem_element_m: float = 1e-3
+    fem_regularization: float = 1e-3
+    fem_pad_m: float | None = None
+    fem_bottom: str = "fixed"
+    fem_max_iter: int = 300
     fit_viscosity: bool = False
     derivative: str = "bandpass"
     cutoff_hz: float | None = None
@@ -179,6 +207,14 @@ class IdentificationParams:
         check_integer("line_average", self.line_average, minimum=0, maximum=64)
         check_integer("max_iter", self.max_iter, minimum=1)
         check_ceiling("max_iter", self.max_iter, "identify_iterations")
+        check_option("fem_bottom", self.fem_bottom, FEM_BOTTOMS)
+        check_integer("fem_max_iter", self.fem_max_iter, minimum=1)
+        check_ceiling("fem_max_iter", self.fem_max_iter, "identify_iterations")
+        check_range("fem_element_m", self.fem_element_m, 1e-4, 0.02, unit="m",
+                    fix="a few tracking windows: 0.5-2 mm")
+        check_range("fem_regularization", self.fem_regularization, 0.0, 1e3)
+        if self.fem_pad_m is not None:
+            check_range("fem_pad_m", self.fem_pad_m, 0.0, 0.25, unit="m")
         check_integer("iv_far_nodes", self.iv_far_nodes, minimum=1)
         check_range("iv_lag_s", self.iv_lag_s, 0.0, 1.0)
         check_range("min_coherence", self.min_coherence, 0.0, 1.0)
@@ -193,6 +229,13 @@ class IdentificationParams:
         if self.cutoff_hz is not None:
             check_range("cutoff_hz", self.cutoff_hz, 1.0, 1e5, unit="Hz",
                         fix="the derivative's low-pass corner, above the tissue's band")
+        for name in ("band_hz", "probe_band_hz"):
+            b = getattr(self, name)
+            if b is not None and not (
+                    isinstance(b, (tuple, list)) and len(b) == 2
+                    and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                            and np.isfinite(v) for v in b) and 0 <= b[0] < b[1]):
+                raise ConfigError(f"{name}={b!r} must be (lo, hi) with 0 <= lo < hi, in Hz")
         if self.derivative == "bandpass" and self.cutoff_hz is not None and \
                 self.highpass_hz >= self.cutoff_hz:
             raise ConfigError(f"highpass_hz={self.highpass_hz:g} must be below "
@@ -200,7 +243,7 @@ class IdentificationParams:
 
     @property
     def msd(self) -> bool:
-        return self.method != "tf"
+        return self.method.startswith("msd")
 
     def cutoff_for(self, frame_rate_hz: float, motion=None) -> float:
         """The derivative estimator's bandwidth at ``frame_rate_hz``, in Hz (from the
@@ -216,15 +259,13 @@ class IdentificationParams:
 
     def node_stride_for(self, window_step_m: float) -> int:
         """The node stride used on windows ``window_step_m`` apart."""
+        if self.method == "fem":
+            return 1
         if self.node_stride is not None:
             return int(self.node_stride)
         if not self.msd:
             return TF_NODE_STRIDE
         return max(1, int(np.ceil(self.msd_element_m / window_step_m - 1e-6)))
-        for name in ("band_hz", "probe_band_hz"):
-            b = getattr(self, name)
-            if b is not None and not (len(b) == 2 and 0 <= float(b[0]) < float(b[1])):
-                raise ConfigError(f"{name}={b!r} must be (lo, hi) with 0 <= lo < hi, in Hz")
 
 
 @dataclass(frozen=True)
@@ -306,7 +347,7 @@ def _check_input(x, frame_rate_hz, params):
                          "element(s); relative stiffness needs at least 2 elements (3 tracking "
                          "windows after node_stride): track with more, smaller windows or a "
                          "smaller node_stride")
-    if params.method == "tf":
+    if params.method in ("tf", "fem"):
         lo = params.band_hz[1] if params.band_hz is not None else 0.0
         if lo > fs / 2:
             raise InputError(f"band_hz upper edge {lo:g} Hz is above the Nyquist frequency "
@@ -399,7 +440,7 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
     if not 0 <= params.reference_node < n_nodes:
         raise ConfigError(f"reference_node={params.reference_node} is outside the {n_nodes} "
                           "nodes of each line")
-    reliable = None
+    reliable = good = None
     if outlier is not None:
         flags = np.asarray(outlier, dtype=bool)
         if flags.shape != x_all.shape:
@@ -409,6 +450,10 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
             np.zeros(x.shape[1:])                                  # (n_lines, n_nodes)
         good = frac <= params.max_reference_outlier
         reliable = good[:, :-1] & good[:, 1:]                       # both nodes of e
+    if params.method == "fem":
+        return _identify_fem(x, fs, node_depth, lateral_m, params, good, motion_reference,
+                             dict(parameters=dict(_param_attrs(params), node_stride_used=stride,
+                                                  motion_reference=motion_reference)))
     tfs = _tf.transfer_functions(x, fs, reference_node=params.reference_node,
                                  segment_s=params.segment_s,
                                  nodes=params.method == "tf" and params.fit_viscosity,
@@ -451,6 +496,54 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
     records = _probe_records(n_frames, probe_displacement_m, probe_acceleration_m_s2)
     return _identify_msd(x, fs, est, params, records, motion_reference, reference_node,
                          common)
+
+
+def _identify_fem(x, fs, node_depth, lateral_m, params, good, motion_reference, common):
+    """The 2-D inversion of :func:`identify_array` (``method="fem"``)."""
+    from vibroelasto.identification import inversion
+
+    n_lines = x.shape[1]
+    if motion_reference == "node":
+        raise ConfigError(
+            "method='fem' fits one 2-D field, but this motion is relative to a node of each "
+            "line (reference-node compensation), a different translation per line: identify "
+            "the tracked motion (displacement.h5) or an externally compensated one instead")
+    if lateral_m is None:
+        raise SchemaError("method='fem' needs the lines' lateral positions in metres "
+                          "(lateral_m)")
+    lateral = np.asarray(lateral_m, dtype=float)
+    if n_lines < 3 or lateral.shape != (n_lines,) or not np.all(np.diff(lateral) > 0):
+        raise InputError(f"method='fem' needs at least 3 lines at increasing lateral "
+                         f"positions; this scan has {n_lines} (lateral_m {lateral.shape}): "
+                         "use a per-line method (tf, msd-*) for a single line")
+    if not np.all(np.diff(node_depth) > 0):
+        raise SchemaError("method='fem' needs the windows' depths increasing (depth_m)")
+    data = inversion.harmonic_field(x, fs, segment_s=params.segment_s, band_hz=params.band_hz,
+                                    max_band_hz=params.max_band_hz,
+                                    min_coherence=params.min_coherence,
+                                    unreliable=None if good is None else ~good)
+    pad = float(node_depth[-1] - node_depth[0]) if params.fem_pad_m is None \
+        else params.fem_pad_m
+    fit = inversion.invert(data, node_depth, lateral, element_m=params.fem_element_m,
+                           regularization=params.fem_regularization,
+                           max_iter=params.fem_max_iter, pad_m=pad,
+                           bottom_lateral=params.fem_bottom == "fixed")
+    el_depth = 0.5 * (node_depth[:-1] + node_depth[1:])
+    g = np.exp(fit.model.element_values(fit.log_modulus, el_depth, lateral))
+    n_ref = int(min(params.n_reference, el_depth.size))
+    k_img = g / np.median(g[:n_ref])                              # (n_elements, n_lines)
+    coh = 0.5 * (data.coherence[:-1] + data.coherence[1:])
+    f = data.frequency_hz
+    parameters = dict(common["parameters"], fem_pad_used_m=pad,
+                      fem_misfit=fit.misfit, fem_iterations=fit.n_iterations,
+                      fem_converged=fit.converged, fem_message=fit.message,
+                      fem_elements=fit.model.n_elements,
+                      fem_frequencies_hz=[float(v) for v in f])
+    return IdentificationResult(
+        method="fem", relative_stiffness=k_img, coherence=coh, element_depth_m=el_depth,
+        lateral_m=lateral, node_depth_m=node_depth,
+        band_hz=np.tile([f.min(), f.max()], (n_lines, 1)),
+        normalisation=NORMALISATION_FEM, parameters=parameters)
 
 
 def _probe_records(n_frames, displacement, acceleration) -> dict:

@@ -154,10 +154,11 @@ def compensate(displacement_path, out_path, params, *, provenance: dict) -> Path
 
 def identify_input(params, compensation) -> str:
     """The product the pipeline's identify stage reads: ``compensated.h5``, except for the
-    MSD methods when the motion is compensated to a tissue node (the default
-    reference-node compensation, made for the transfer functions): they need the motion
-    relative to the probe, with its records, so they read ``displacement.h5``."""
-    if params.msd and compensation.mode == "reference-node":
+    MSD methods and the 2-D inversion when the motion is compensated to a tissue node (the
+    default reference-node compensation, made for the transfer functions): they need the
+    motion relative to the probe (with its records; for the inversion, one translation
+    common to every line), so they read ``displacement.h5``."""
+    if params.method != "tf" and compensation.mode == "reference-node":
         return "displacement.h5"
     return "compensated.h5"
 

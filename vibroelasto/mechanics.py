@@ -1,0 +1,47 @@
+"""The continuum's finite elements, shared by the simulator (:mod:`vibroelasto.data.fem`)
+and the 2-D inversion (:mod:`vibroelasto.identification.inversion`): the weak forms, the
+quadrature and the sparse factorisation (the model itself is described in data.fem).
+"""
+from __future__ import annotations
+
+import functools
+
+import scipy.sparse.linalg as spla
+
+#: Quadrature order of the element integrals (6 points per triangle).
+QUADRATURE_ORDER = 4
+
+
+@functools.lru_cache(maxsize=None)
+def forms():
+    """The weak forms of the continuum (data.fem's docstring), ``(shear, inertia,
+    pressure_div, compliance)``: ``2 G eps(u):eps(v)`` (``w.g``), ``rho u.v`` (``w.rho``),
+    ``p div v`` and ``p q / lambda`` (``w.inv = 1 / lambda``)."""
+    import skfem as fem
+    from skfem.helpers import ddot, div, dot, sym_grad
+
+    @fem.BilinearForm
+    def shear(u, v, w):                                           # 2 G eps(u):eps(v)
+        return 2.0 * w.g * ddot(sym_grad(u), sym_grad(v))
+
+    @fem.BilinearForm
+    def inertia(u, v, w):                                         # rho u.v
+        return w.rho * dot(u, v)
+
+    @fem.BilinearForm
+    def pressure_div(p, v, w):                                    # p div v
+        return p * div(v)
+
+    @fem.BilinearForm
+    def compliance(p, q, w):                                      # p q / lambda
+        return p * q * w.inv
+
+    return shear, inertia, pressure_div, compliance
+
+
+def factor(a):
+    """Sparse LU of the symmetric ``a``: minimum degree on ``A^T + A`` with the diagonal
+    pivots kept unless they are small (always, for the positive definite Newmark and
+    static matrices). On these meshes it has half the fill of scipy's default."""
+    return spla.splu(a.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
+                     options=dict(SymmetricMode=True))
