@@ -47,9 +47,10 @@ def lateral_spread(results: Path, regions) -> list[float]:
 def centre_ratio(results: Path, phantom: str, background: float) -> float:
     """The relative stiffness at the element nearest the first inclusion's centre over the
     background region's estimate (NaN for a phantom without inclusions)."""
+    from vibroelasto.data import load_phantom
     from vibroelasto.data.phantom import named_phantom
 
-    inc = named_phantom(phantom).inclusions
+    inc = (load_phantom(phantom) if phantom.endswith(".toml") else named_phantom(phantom)).inclusions
     if not inc:
         return float("nan")
     with h5py.File(results, "r") as f:
@@ -61,13 +62,14 @@ def centre_ratio(results: Path, phantom: str, background: float) -> float:
 
 
 def scan(tmp: Path, phantom: str, tissue: str, args) -> dict:
-    rf = tmp / f"{phantom}-{tissue}.h5"
+    stem = Path(phantom).stem
+    rf = tmp / f"{stem}-{tissue}.h5"
     t0 = time.perf_counter()
     _run(["simulate", "--tissue", tissue, "--phantom", phantom, "--absorber", "pi",
           "--duration", str(args.duration), "--frame-rate", str(args.frame_rate), "--lines",
           str(args.lines), "--seed", str(args.seed), "--out", str(rf)])
     t_sim = time.perf_counter() - t0
-    out = tmp / f"{phantom}-{tissue}"
+    out = tmp / f"{stem}-{tissue}"
     t0 = time.perf_counter()
     _run(["run", str(rf), "--out", str(out), "--set", f"identify.method={args.method}",
           "--set", f"identify.line_average={args.line_average}"])
@@ -91,7 +93,9 @@ def main(argv=None) -> int:
     ap.add_argument("--method", default="tf")
     ap.add_argument("--line-average", type=int, default=0,
                     help="identify.line_average: lines either side averaged (TF)")
-    ap.add_argument("--phantoms", nargs="+", default=["three-layer", "inclusion"])
+    ap.add_argument("--phantoms", nargs="+", default=["three-layer", "inclusion"],
+                    help="built-in names or phantom TOML files")
+    ap.add_argument("--tissues", nargs="+", default=["chain", "fem"], choices=("chain", "fem"))
     args = ap.parse_args(argv)
     print(f"input: RF simulated by `vibroelasto simulate` ({args.lines} lines, "
           f"{args.duration:g} s at {args.frame_rate:g} frames/s, PI absorber, seed "
@@ -99,7 +103,7 @@ def main(argv=None) -> int:
           f"line_average {args.line_average})")
     with tempfile.TemporaryDirectory() as d:
         for phantom in args.phantoms:
-            for tissue in ("chain", "fem"):
+            for tissue in args.tissues:
                 r = scan(Path(d), phantom, tissue, args)
                 regs = "; ".join(
                     f"{g['true_relative_modulus']:g}x at {g['depth_range_m'][0] * 1e3:.0f}-"
@@ -107,7 +111,7 @@ def main(argv=None) -> int:
                     f"(spread {sp:.3f})" for g, sp in zip(r["regions"], r["spread"]))
                 centre = "" if not np.isfinite(r["centre"]) else \
                     f", at the inclusion's centre {r['centre']:.2f}"
-                print(f"{phantom:12s} {tissue:5s} simulated in {r['sim_s']:5.1f} s, run in "
+                print(f"{Path(phantom).stem:12s} {tissue:5s} simulated in {r['sim_s']:5.1f} s, run in "
                       f"{r['run_s']:5.1f} s; contrast {r['contrast']:.2f} (true "
                       f"{r['true_contrast']:g}){centre}, CNR {r['cnr']:.2f}; {regs}", flush=True)
     return 0

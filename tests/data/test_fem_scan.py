@@ -96,3 +96,20 @@ def test_the_rf_moves_as_the_axial_field_minus_the_probe(fem_scan):
         truth = (np.interp(zc, zf, ax[k, :, pad + line]) - np.interp(zc, zf, ax[0, :, pad + line])
                  - (probe[k] - probe[0])) / dz
         assert abs(est - truth) < 0.1, (s, est, truth)
+
+
+def test_the_fem_presets_set_their_flags_and_later_flags_override_them(capsys):
+    from vibroelasto.cli import build_parser
+    from vibroelasto.cli.simulate import PRESETS, config_from_args
+
+    argv = ["simulate", "--preset", "fem-inclusion", "--lines", "32", "--out", "x.h5"]
+    args = build_parser(argv).parse_args(argv)
+    config = config_from_args(args)
+    assert (config.tissue, config.phantom.name, config.absorber) == ("fem", "inclusion", "pi")
+    assert (config.duration_s, config.frame_rate_hz, config.n_lines) == (2.0, 200.0, 32)
+    assert PRESETS["fem-inclusion"][1]["lines"] == 64
+    # a flag before the preset would be overwritten without a word: refused instead
+    argv = ["simulate", "--lines", "32", "--preset", "fem-inclusion", "--out", "x.h5"]
+    with pytest.raises(SystemExit) as e:
+        build_parser(argv).parse_args(argv)
+    assert e.value.code == 2 and "put --preset first" in capsys.readouterr().err

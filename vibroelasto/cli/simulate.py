@@ -1,10 +1,40 @@
 """``vibroelasto simulate``: a synthetic scan with ground truth."""
 from __future__ import annotations
 
+import argparse
 import time
 from pathlib import Path
 
 from vibroelasto.cli._common import check_out_file, print_json, seed_int
+
+#: Named bundles of flags (``--preset``), each a validation set-up of docs/simulation.md.
+PRESETS = {
+    "fem-inclusion": (
+        "the 3x inclusion phantom as a 2-D continuum under a 64-line probe (19 mm, wider "
+        "than the 12 mm inclusion), PI absorber, 2 s at 200 frames/s; identify it with "
+        "`vibroelasto run FILE --set identify.method=fem`",
+        dict(tissue="fem", phantom="inclusion", absorber="pi", duration=2.0,
+             frame_rate=200.0, lines=64)),
+    "fem-three-layer": (
+        "the three-layer phantom as a 2-D continuum, otherwise as fem-inclusion",
+        dict(tissue="fem", phantom="three-layer", absorber="pi", duration=2.0,
+             frame_rate=200.0, lines=64)),
+}
+
+
+class _Preset(argparse.Action):
+    """``--preset NAME``: set its flags; flags after it override them, a flag before it
+    that it would change is refused (it would be lost silently)."""
+
+    def __call__(self, parser, namespace, value, option_string=None):
+        _, values = PRESETS[value]
+        for key, v in values.items():
+            if getattr(namespace, key) != parser.get_default(key):
+                flag = "--" + key.replace("_", "-")
+                parser.error(f"{flag} comes before --preset {value}, which sets it: put "
+                             f"--preset first, and the flags that change it after it")
+            setattr(namespace, key, v)
+        setattr(namespace, self.dest, value)
 
 
 def register(sub) -> None:
@@ -12,8 +42,11 @@ def register(sub) -> None:
         "simulate", help="simulate a scan of a phantom with a vibrating hand-held probe",
         description="Simulate tissue motion, the hand-held probe's vibration (controlsim) and "
                     "RF speckle, and write a native rf.h5 with the full /truth group. Defaults: "
-                    "4 cm deep, 128 lines 0.3 mm apart, 5 MHz pulse (60 %% bandwidth) sampled at "
+                    "4 cm deep, 128 lines 0.3 mm apart, 5 MHz pulse (60 % bandwidth) sampled at "
                     "40 MHz, 100 frames/s, 0.5 N exciter force. See docs/simulation.md.")
+    p.add_argument("--preset", choices=tuple(PRESETS), action=_Preset, default=None,
+                   help="a named set-up, which flags after it override: " + "; ".join(
+                       f"{k}: {d}" for k, (d, _) in PRESETS.items()).replace("%", "%%"))
     p.add_argument("--phantom", default="three-layer",
                    help="homogeneous, three-layer, inclusion, or a TOML phantom file "
                         "(default three-layer)")
