@@ -44,11 +44,13 @@ def lateral_spread(results: Path, regions) -> list[float]:
     return out
 
 
-def centre_ratio(results: Path, phantom: str, background: float) -> float:
-    """The relative stiffness at the element nearest the first inclusion's centre over the
-    background region's estimate (NaN for a phantom without inclusions)."""
+def centre_ratio(results: Path, rf: Path, phantom: str, background: float) -> float:
+    """The relative stiffness at the element nearest the first inclusion's centre, scaled
+    as the report scales the image (``evaluation.best_scale``), over the background
+    region's scaled estimate (NaN for a phantom without inclusions)."""
     from vibroelasto.data import load_phantom
     from vibroelasto.data.phantom import named_phantom
+    from vibroelasto.evaluation import best_scale, find_regions
 
     inc = (load_phantom(phantom) if phantom.endswith(".toml") else named_phantom(phantom)).inclusions
     if not inc:
@@ -56,8 +58,11 @@ def centre_ratio(results: Path, phantom: str, background: float) -> float:
     with h5py.File(results, "r") as f:
         rel = f["relative_stiffness"][...]
         z, x = f["element_depth_m"][...], f["lateral_m"][...]
+    with h5py.File(rf, "r") as f:
+        truth, truth_z = f["truth/relative_modulus"][...], f["truth/depth_m"][...]
+    scale = best_scale(rel, find_regions(truth, truth_z, z))
     c = inc[0]
-    return float(rel[np.argmin(np.abs(z - c.depth_m)), np.argmin(np.abs(x - c.lateral_m))]
+    return float(scale * rel[np.argmin(np.abs(z - c.depth_m)), np.argmin(np.abs(x - c.lateral_m))]
                  / background)
 
 
@@ -78,7 +83,7 @@ def scan(tmp: Path, phantom: str, tissue: str, args) -> dict:
     regions = s["regions"]
     spread = lateral_spread(out / "results.h5", regions)
     bg, tg = regions[s["background_region"]], regions[s["target_region"]]
-    centre = centre_ratio(out / "results.h5", phantom, bg["estimated"])
+    centre = centre_ratio(out / "results.h5", rf, phantom, bg["estimated"])
     return {"sim_s": t_sim, "centre": centre, "run_s": t_run, "regions": regions, "spread": spread, "cnr": s["cnr"],
             "contrast": tg["estimated"] / bg["estimated"],
             "true_contrast": tg["true_relative_modulus"] / bg["true_relative_modulus"]}
