@@ -6,10 +6,13 @@ from __future__ import annotations
 
 import functools
 
+import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 #: Quadrature order of the element integrals (6 points per triangle).
 QUADRATURE_ORDER = 4
+#: Points located at a time by :func:`vector_probes` (bounds the memory of the location).
+PROBE_CHUNK = 256
 
 
 @functools.lru_cache(maxsize=None)
@@ -45,3 +48,17 @@ def factor(a):
     static matrices). On these meshes it has half the fill of scipy's default."""
     return spla.splu(a.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
                      options=dict(SymmetricMode=True))
+
+
+def vector_probes(basis, points):
+    """``(px, pz)``, each ``(n_points, n_dofs)`` CSR: the lateral and axial displacement
+    of a P2 vector basis at ``points`` (2, n_points) in ``(x, z)``. In chunks: skfem's
+    point location tries every point against the elements near any of them, (points x
+    candidates) at once (6656 points at once: 440 MB)."""
+    px, pz = [], []
+    for i in range(0, points.shape[1], PROBE_CHUNK):
+        p = basis.probes(points[:, i:i + PROBE_CHUNK]).tocsr()
+        n = p.shape[0] // 2                                     # rows: u_x, then u_z
+        px.append(p[:n])
+        pz.append(p[n:])
+    return sp.vstack(px).tocsr(), sp.vstack(pz).tocsr()

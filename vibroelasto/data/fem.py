@@ -80,7 +80,7 @@ from vibroelasto._util.validate import (check_integer, check_nonnegative, check_
 from vibroelasto.data._fem_mesh import build_mesh, coarse_spacing
 from vibroelasto.data.phantom import Phantom
 from vibroelasto.errors import ConfigError
-from vibroelasto.mechanics import QUADRATURE_ORDER, factor as _factor, forms
+from vibroelasto.mechanics import QUADRATURE_ORDER, factor as _factor, forms, vector_probes
 
 SIDE_CHOICES = ("free", "roller", "absorbing")
 BOTTOM_CHOICES = ("fixed", "slip")
@@ -99,8 +99,6 @@ MIN_STEPS_PER_PERIOD = 10
 #: Default margin beyond each edge of the probe face, in phantom depths, per kind of side
 #: (the motion under the probe within 1 % of an unbounded tissue's: benchmarks/fem_margin.py).
 MARGIN_DEPTHS = {"free": 8.0, "roller": 8.0, "absorbing": 4.0}
-#: Grid points located at a time (bounds the memory of the point location).
-PROBE_CHUNK = 256
 #: Half-side of the refined square around an inclusion, in radii.
 INCLUSION_ZONE = 1.25
 #: Half-width of the zone beyond each edge of the probe face meshed at ``element_size_m``,
@@ -380,15 +378,8 @@ class FEMModel:
         depth = float(self.phantom.depth_m)
         zz, xx = np.meshgrid(np.clip(z, 0.0, depth), np.clip(x, -half, half), indexing="ij")
         pts = np.vstack([xx.ravel(), zz.ravel()])
-        # in chunks: skfem's point location tries every point against the elements near
-        # any of them, (points x candidates) at once
-        pz, px = [], []
-        for i in range(0, pts.shape[1], PROBE_CHUNK):
-            p = self.basis.probes(pts[:, i:i + PROBE_CHUNK]).tocsr()[:, self.free]
-            n = p.shape[0] // 2                                 # rows: u_x, then u_z
-            pz.append(p[n:])
-            px.append(p[:n])
-        return sp.vstack(pz).tocsr(), sp.vstack(px).tocsr()
+        px, pz = vector_probes(self.basis, pts)
+        return pz[:, self.free].tocsr(), px[:, self.free].tocsr()
 
     def static(self, pressure_pa: float = 1.0) -> np.ndarray:
         """Free degrees of freedom under a constant probe pressure, in Pa (``K u = p L``)."""

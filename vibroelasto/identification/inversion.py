@@ -67,6 +67,7 @@ import scipy.sparse as sp
 from scipy import optimize, signal
 
 from vibroelasto.errors import InputError
+from vibroelasto.mechanics import PROBE_CHUNK
 
 #: Poisson's ratio of the model (the continuum simulator's default: soft tissue is nearly
 #: incompressible; G within 0.34 % of E/3).
@@ -75,6 +76,8 @@ POISSON_RATIO = 0.495
 LOG_BOUND = np.log(100.0)
 #: Growth of the elements' lateral size from one to the next beyond the image's sides.
 PAD_GROWTH = 1.3
+#: Share of the fields' energy (weighted) that the principal fields keep.
+FIELD_ENERGY = 1e-4
 #: Pixel weights are capped at this multiple of their median (a few near-noiseless pixels
 #: must not carry the fit).
 WEIGHT_CAP = 10.0
@@ -167,7 +170,7 @@ class RectangleModel:
                  bottom_lateral: bool = True):
         import skfem as fem
 
-        from vibroelasto.mechanics import QUADRATURE_ORDER, forms
+        from vibroelasto.mechanics import QUADRATURE_ORDER, forms, vector_probes
 
         z = np.asarray(depth_m, dtype=float)
         xl = np.asarray(lateral_m, dtype=float)
@@ -227,8 +230,7 @@ class RectangleModel:
         locs = np.asarray(basis.doflocs)                          # (2, N): (x, z)
         self.axial_bc_xz = locs[:, axial]
         zz, xx = np.meshgrid(z, xl, indexing="ij")
-        probes = basis.probes(np.vstack([xx.ravel(), zz.ravel()])).tocsr()
-        self.data_op = probes[probes.shape[0] // 2:]             # axial at the pixels
+        self.data_op = vector_probes(basis, np.vstack([xx.ravel(), zz.ravel()]))[1]
         f2t = np.asarray(mesh.f2t)
         inner = (f2t >= 0).all(axis=0)
         self.pairs = f2t[:, inner]                                # elements sharing an edge
@@ -276,7 +278,9 @@ class RectangleModel:
         zz, xx = np.meshgrid(depth_m, lateral_m, indexing="ij")
         z = np.clip(zz.ravel(), self.depth_m[0], self.depth_m[-1])
         x = np.clip(xx.ravel(), self.lateral_m[0], self.lateral_m[-1])
-        e = self.mesh.element_finder()(x, z)
+        find = self.mesh.element_finder()
+        e = np.concatenate([find(x[i:i + PROBE_CHUNK], z[i:i + PROBE_CHUNK])
+                            for i in range(0, x.size, PROBE_CHUNK)])   # bounded memory
         return values[e].reshape(zz.shape)
 
 
@@ -291,12 +295,32 @@ class InversionFit:
     message: str
 
 
+def principal_fields(data: HarmonicField, *, energy: float = FIELD_ENERGY) -> np.ndarray:
+    """The fields rotated onto their principal components in the weighted norm, down to
+    those that leave at most ``energy`` of the total out.
+
+    The solution is linear in each field's boundary data and the misfit is a sum over
+    fields of weighted squares, so replacing the fields ``F`` (n_fields x n_pixels) by
+    ``Q F`` with ``Q`` orthogonal leaves the misfit unchanged; with ``Q = U^T`` from the
+    SVD ``F W^1/2 = U S V^T`` the rows come in decreasing energy, and dropping those
+    beyond ``1 - energy`` of it drops what is noise (one force drives the tissue: a quasi-static field
+    per unit force has one shape, a viscous one two; measured: 2-4 components carry
+    1 - 1e-4 of 16 bins' fields) at a fraction of the solves."""
+    f = data.field.reshape(data.field.shape[0], -1)               # (n_fields, n_pixels)
+    sw = np.sqrt(data.weight.ravel())
+    u, sv, _ = np.linalg.svd(f * sw, full_matrices=False)
+    share = np.cumsum(sv ** 2) / max(float(np.sum(sv ** 2)), np.finfo(float).tiny)
+    r = min(int(np.searchsorted(share, 1.0 - energy) + 1), sv.size)
+    return (u[:, :r].T @ f).reshape((r,) + data.field.shape[1:])   # Q F, Q = U^T orthogonal
+
+
 def objective(model: RectangleModel, data: HarmonicField, regularization: float):
     """``J(theta)`` and its gradient (see the module docstring), as a function of
     ``theta`` (n_elements,) returning ``(J, dJ/dtheta)``, and the data term's function."""
-    d = data.field.reshape(data.field.shape[0], -1).T             # (n_pixels, n_fields)
+    fields = principal_fields(data)
+    d = fields.reshape(fields.shape[0], -1).T                     # (n_pixels, n_fields)
     w = data.weight.ravel()[:, None]
-    bc = model.boundary_values(data.field)
+    bc = model.boundary_values(fields)
     p_op, p_opT = model.data_op, model.data_op.T.tocsr()
     free, lap = model.free, model.laplacian
     k_loc, edofs = model.k_loc, model.edofs
@@ -314,7 +338,7 @@ def objective(model: RectangleModel, data: HarmonicField, regularization: float)
         lam = np.zeros_like(u)
         lam[free] = lu.solve((p_opT @ (w * r))[free])             # K_ff lambda = P_f^T W r
         ul, ll = u[edofs], lam[edofs]                             # (n_el, 12, n_fields)
-        grad_d = -np.exp(theta) * np.einsum("eik,eij,ejk->e", ll, k_loc, ul)
+        grad_d = -np.exp(theta) * np.sum(ll * (k_loc @ ul), axis=(1, 2))
         lt = lap @ theta
         j = scale * jd + 0.5 * regularization * float(theta @ lt)
         return j, scale * grad_d + regularization * lt
