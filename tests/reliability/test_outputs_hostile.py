@@ -227,28 +227,74 @@ def test_a_killed_writers_debris_is_removed_by_the_next_writer(tmp_path):
 FSIZE = """
 import resource, signal, sys
 signal.signal(signal.SIGXFSZ, signal.SIG_IGN)   # the write then fails with EFBIG
+resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))
 resource.setrlimit(resource.RLIMIT_FSIZE, ({limit}, {limit}))
-sys.argv = ["vibroelasto", *sys.argv[1:]]
+from vibroelasto._util.atomic import abandoned
 from vibroelasto.cli import main
-sys.exit(main())
+code = main(sys.argv[1:])
+print("HDF5 left broken:", abandoned(), flush=True)
+sys.exit(code)   # the interpreter's own exit, which frees every HDF5 object left
 """
 
+FULL_DISK = {   # command -> (arguments, the output named, whether HDF5 saw the failure)
+    "convert": (["convert", "{rf}", "{out}/rf.h5"], "{out}/rf.h5", False),
+    "track": (["track", "{rf}", "--out", "{out}/d.h5"], "{out}/d.h5", False),
+    "compensate": (["compensate", "{disp}", "--out", "{out}/c.h5"], "{out}/c.h5", False),
+    "run": (["run", "{rf}", "--out", "{out}/scan"], "{out}/scan/rf.h5", False),
+    "simulate": (["simulate", "--duration", "0.3", "--lines", "4", "--out", "{out}/s.h5"],
+                 "{out}/s.h5", False),
+    "batch": (["batch", "{rf}", "--out", "{out}/b", "--executor", "serial"],
+              "{out}/b/scan/rf.h5", False),
+    "controlsim chart": (["controlsim", "chart", "--controller", "pi", "--out",
+                          "{out}/chart.png"], "{out}/chart.png", False),
+    "controlsim simulate": (["controlsim", "simulate", "--duration-s", "0.5", "--out",
+                             "{out}/run.png"], "{out}/run.png", False),
+    # results.h5 is still written by its path (vibroelasto.identification.product): HDF5
+    # sees the failure, and the process ends without freeing that file's objects
+    "identify": (["identify", "{disp}", "--out", "{out}/r.h5"], "{out}/r.h5", True),
+}
 
-@pytest.mark.parametrize("what,args", [
-    ("HDF5 product", ["convert", "{rf}", "{out}/rf.h5"]),
-    ("PNG figure", ["controlsim", "chart", "--controller", "pi", "--out", "{out}/chart.png"]),
-])
-def test_a_full_disk_is_one_line_and_leaves_nothing(tmp_path, inputs, what, args):
+
+@pytest.fixture(scope="module")
+def products(tmp_path_factory, scan):
+    """The complete products of convert, track and identify on the module's scan."""
+    folder = tmp_path_factory.mktemp("products")
+    for argv in (["convert", scan, folder / "rf.h5"], ["track", scan, "--out", folder / "d.h5"],
+                 ["identify", folder / "d.h5", "--out", folder / "r.h5"]):
+        assert main([str(a) for a in argv]) == 0
+    return {"convert": folder / "rf.h5", "track": folder / "d.h5", "identify": folder / "r.h5"}
+
+
+@pytest.mark.parametrize("command, limit", [(c, "20kB") for c in FULL_DISK] + [
+    (c, limit) for c in ("convert", "track", "identify") for limit in ("600B", "90%")])
+def test_a_full_disk_is_one_line_and_leaves_nothing(tmp_path, inputs, products, command, limit):
+    # a file-size limit fails the write as a full disk does (EFBIG), wherever it falls: in
+    # the file's first metadata (600 B), among its chunks (20 kB), in its last flush (90 %
+    # of the complete product). HDF5 products are written through vibroelasto.io.h5write,
+    # so the library never sees the failure: it closes the file and the process ends as
+    # any other (no segmentation fault, no os._exit); results.h5 alone takes the fallback
+    limit = {"20kB": 20_000, "600B": 600}.get(limit) or int(
+        0.9 * products[command].stat().st_size)
     out = tmp_path / "out"
     out.mkdir()
-    before = sha(inputs["rf"])
-    argv = [a.format(rf=inputs["rf"], out=out) for a in args]
-    res = subprocess.run([sys.executable, "-c", FSIZE.format(limit=20000), *argv],
-                         capture_output=True, text=True, timeout=120, cwd=ROOT)
-    assert res.returncode == 1, res.stderr      # not a traceback (3), not a segfault (-11)
+    rf = tmp_path / "scan.npz"
+    rf.write_bytes(inputs["rf"].read_bytes())
+    disp = tmp_path / "d.h5"
+    disp.write_bytes(products["track"].read_bytes())
+    before = {p: sha(p) for p in (rf, disp)}
+    args, dest, broken = FULL_DISK[command]
+    argv = [a.format(rf=rf, out=out, disp=disp) for a in args]
+    res = subprocess.run([sys.executable, "-c", FSIZE.format(limit=limit), *argv],
+                         capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert res.returncode == 1, res.stderr   # not a traceback (3), not a segfault (-11)
     line = one_line(res.stderr)
-    assert f"cannot write {argv[-1]} (File too large); nothing was written" in line
-    assert os.listdir(out) == [] and sha(inputs["rf"]) == before
+    assert f"cannot write {dest.format(out=out)} (File too large); nothing was written" in line
+    assert res.stdout.strip().splitlines()[-1] == f"HDF5 left broken: {broken}"
+    left = sorted(p.name for p in out.rglob("*") if p.is_file()
+                  and p.name != ".vibroelasto-lock")
+    # (a batch records the failed scan in its index and manifest)
+    assert left == ([] if command != "batch" else ["index.html", "manifest.jsonl"])
+    assert temporaries(tmp_path) == [] and {p: sha(p) for p in (rf, disp)} == before
 
 
 def test_json_to_a_closed_pipe_or_a_full_device_ends_cleanly(tmp_path, inputs):

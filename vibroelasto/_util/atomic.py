@@ -20,6 +20,10 @@ a folder, a link) is never removed.
 
 A write that fails because the disk is full (``ENOSPC``, ``EDQUOT``, or ``EFBIG`` past a
 file-size limit) raises :class:`~vibroelasto.errors.OutputError` (exit 1) with one line.
+The HDF5 products are written so that such a failure never reaches the HDF5 library
+(:mod:`vibroelasto.io.h5write`); an HDF5 file opened by its path whose write failed is
+still held open, broken, by the library, and the process must not free it
+(:func:`abandon`).
 """
 from __future__ import annotations
 
@@ -151,6 +155,8 @@ def remove_own_temporaries() -> list[Path]:
 
 
 _H5_FILENAME = re.compile(r"filename = '([^']*)'")
+#: The C library's errno as the HDF5 library's error messages quote it.
+_H5_ERRNO = re.compile(r"errno = (\d+)")
 
 
 def _chain(exc):
@@ -179,10 +185,60 @@ def output_of(exc: BaseException):
 def abandon(exc: BaseException) -> None:
     """Keep ``exc`` alive, with every object its traceback holds, and let the process end
     without freeing them. HDF5 crashes (SIGSEGV) when it frees the objects of a file whose
-    flush failed on a full disk; so the objects of a failed write are never freed: the
-    process exits (:func:`_exit_if_abandoned`) before the interpreter would free them.
-    Nothing of the file remains on disk (its temporary file is removed)."""
+    write failed on a full disk, or closes it; so when the library still holds such a file
+    (one opened by its path rather than through :mod:`vibroelasto.io.h5write`), its
+    objects are never freed: the process exits (:func:`_exit_if_abandoned`) before the
+    interpreter would free them. Nothing of the file remains on disk (its temporary file
+    is removed, and the library's descriptor of it points at /dev/null)."""
     _ABANDONED.append(exc)
+
+
+def _descriptors_on(path: Path) -> list[int]:
+    """This process's file descriptors open on the file ``path`` (same device and inode),
+    found without asking the library that holds them (an HDF5 library whose write failed
+    crashes when asked anything)."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return []
+    try:
+        fds = [int(n) for n in os.listdir("/proc/self/fd")]
+    except OSError:   # no /proc: the low descriptors, where files are opened
+        fds = list(range(1024))
+    found = []
+    for fd in fds:
+        with contextlib.suppress(OSError):
+            other = os.fstat(fd)
+            if (other.st_dev, other.st_ino) == (st.st_dev, st.st_ino):
+                found.append(fd)
+    return found
+
+
+def _release_failed_hdf5(tmp: Path, exc: BaseException) -> None:
+    """After a failed write into ``tmp``: when the HDF5 library itself reported the
+    failure (its error text quotes the C library's errno; a file written through
+    :mod:`vibroelasto.io.h5write` never lets it see one), the library's state of that file
+    is broken: point every descriptor still open on ``tmp`` at /dev/null, so that nothing
+    more reaches the disk, and keep the failed write's objects (:func:`abandon`). The
+    library is not asked anything: it would crash."""
+    def about_tmp(text):   # a failure of this file (not, say, of the input being read)
+        names = _H5_FILENAME.findall(text)
+        return _H5_ERRNO.search(text) and (not names or any(
+            Path(n).name == tmp.name for n in names))
+
+    if not any(about_tmp(str(e)) for e in _chain(exc) if isinstance(e, (OSError,
+                                                                          RuntimeError))):
+        return
+    fds = _descriptors_on(tmp)
+    if fds:
+        with contextlib.suppress(OSError):
+            null = os.open(os.devnull, os.O_RDWR)
+            try:
+                for fd in fds:
+                    os.dup2(null, fd)
+            finally:
+                os.close(null)
+    abandon(exc)
 
 
 def abandoned() -> bool:
@@ -204,9 +260,6 @@ def _same_file(a: Path, b: Path) -> bool:
         return os.path.samefile(a, b)
     except OSError:
         return False
-
-
-_H5_ERRNO = re.compile(r"errno = (\d+)")
 
 
 def disk_full_reason(exc: BaseException) -> str | None:
@@ -273,12 +326,12 @@ def atomic_path(path, *, suffix: str | None = None):
         _LIVE.pop(tmp, None)
         _fsync_dir(folder)
     except BaseException as exc:
+        _release_failed_hdf5(tmp, exc)
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         _LIVE.pop(tmp, None)
         reason = disk_full_reason(exc)
         if reason is not None:
-            abandon(exc)
             raise OutputError(f"cannot write {dest} ({reason}); nothing was written: free "
                               "some space or choose another output") from None
         raise

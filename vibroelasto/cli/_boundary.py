@@ -29,9 +29,8 @@ import sys
 import traceback
 
 from vibroelasto._util import interrupt
-from vibroelasto._util.atomic import (abandon, disk_full_reason, output_of,
-                                      remove_own_temporaries)
-from vibroelasto.errors import ConfigError, InputError, OutputError
+from vibroelasto._util.atomic import disk_full_reason, output_of, remove_own_temporaries
+from vibroelasto.errors import ConfigError, InputError
 
 EXIT_OK, EXIT_INPUT, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 3
 EXIT_INTERRUPTED = 130          # 128 + SIGINT, what a shell reports for Ctrl-C
@@ -140,9 +139,6 @@ def exit_code(exc: BaseException, command: str) -> int:
         _say(f"{name}: error: cannot write to standard output "
              f"({exc.error.strerror or exc.error})")
         return EXIT_INPUT
-    reason = disk_full_reason(exc)
-    if reason is not None or isinstance(exc, OutputError):
-        abandon(exc)   # HDF5 must not free the objects of the file it could not flush
     if isinstance(exc, InputError):
         _say(f"{name}: error: {_one_line(exc)}")
         return EXIT_INPUT
@@ -154,6 +150,7 @@ def exit_code(exc: BaseException, command: str) -> int:
     if isinstance(exc, ImportError):
         _say(f"{name}: configuration error: {_one_line(exc)}")
         return EXIT_USAGE
+    reason = disk_full_reason(exc)
     if reason is not None:
         where = output_of(exc)
         _say(f"{name}: error: cannot write{' ' + str(where) if where else ''} ({reason}); "

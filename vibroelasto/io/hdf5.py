@@ -18,6 +18,7 @@ from vibroelasto._util.atomic import atomic_path
 from vibroelasto.errors import CorruptFileError, SchemaError
 from vibroelasto.io.guard import check_regular_file
 from vibroelasto.io.h5access import number_attr, text_attr
+from vibroelasto.io.h5write import new_hdf5
 
 
 def provenance_attrs(source=None, **extra) -> dict:
@@ -69,7 +70,10 @@ class FrameBlockWriter:
     """Base of the streaming HDF5 product writers: a context manager that writes into a
     temporary file and moves it onto ``path`` only when the block ends without an error
     and every frame was marked written. Subclasses set ``path`` and ``shape`` (frames
-    first) and implement ``_create(f)``, which lays out the new file."""
+    first) and implement ``_create(f)``, which lays out the new file. The file is written
+    through :func:`~vibroelasto.io.h5write.new_hdf5`: a write that fails (a full disk)
+    stops the writer at the next block it marks written, the temporary file is removed
+    and the failure is an :class:`~vibroelasto.errors.OutputError`."""
 
     path: Path
     shape: tuple
@@ -78,10 +82,12 @@ class FrameBlockWriter:
         self._written = np.zeros(self.shape[0], dtype=bool)
         self._ctx = atomic_path(self.path)
         tmp = self._ctx.__enter__()
+        self._h5 = new_hdf5(tmp)
         self.file = None
         try:
-            self.file = h5py.File(tmp, "w")
+            self.file, self._guard = self._h5.__enter__()
             self._create(self.file)
+            self._guard.check()
         except BaseException as exc:
             self._abort(exc)
             raise
@@ -91,6 +97,7 @@ class FrameBlockWriter:
         raise NotImplementedError
 
     def _mark_written(self, first: int, n: int) -> None:
+        self._guard.check()   # a write that failed, or a Ctrl-C during one
         self._written[first:first + n] = True
 
     def set_attributes(self, attrs: dict) -> None:
@@ -99,12 +106,14 @@ class FrameBlockWriter:
             self.file.attrs[k] = v
 
     def _abort(self, exc) -> None:
-        if self.file is not None:
-            self.file.close()
-            self.file = None
-        ctx, self._ctx = self._ctx, None
-        if ctx is not None:
-            ctx.__exit__(type(exc), exc, exc.__traceback__)
+        h5, self._h5, self.file = self._h5, None, None
+        try:
+            if h5 is not None:
+                h5.__exit__(type(exc), exc, exc.__traceback__)
+        finally:
+            ctx, self._ctx = self._ctx, None
+            if ctx is not None:
+                ctx.__exit__(type(exc), exc, exc.__traceback__)
 
     def __exit__(self, exc_type, exc, tb):
         if exc_type is None and not self._written.all():
@@ -115,8 +124,13 @@ class FrameBlockWriter:
         if exc_type is not None:
             self._abort(exc)
             return False
-        self.file.close()
-        self.file = None
+        h5, self._h5, self.file = self._h5, None, None
+        try:
+            h5.__exit__(None, None, None)   # closes the file; raises a failed write
+        except BaseException as failed:
+            ctx, self._ctx = self._ctx, None
+            ctx.__exit__(type(failed), failed, failed.__traceback__)
+            raise
         ctx, self._ctx = self._ctx, None
         ctx.__exit__(None, None, None)
         return False

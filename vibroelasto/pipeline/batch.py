@@ -28,8 +28,7 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-from vibroelasto._util.atomic import (abandon, disk_full_reason, output_of,
-                                      remove_own_temporaries)
+from vibroelasto._util.atomic import disk_full_reason, output_of, remove_own_temporaries
 from vibroelasto._util.outputs import check_output_folder, printable
 from vibroelasto.errors import ConfigError, InputError, OutputError
 from vibroelasto.pipeline.config import PipelineConfig
@@ -172,8 +171,6 @@ def process_scan(task: ScanTask) -> dict:
         record["error"] = f"InputError: {exc.filename or task.input}: no such file"
     except (InputError, ValueError, OSError, ImportError) as exc:
         reason = disk_full_reason(exc)
-        if reason is not None or isinstance(exc, OutputError):
-            abandon(exc)   # HDF5 must not free the objects of the file it could not flush
         where = output_of(exc) if reason is not None else None
         record["error"] = (f"OutputError: cannot write {where or 'a product'} ({reason})"
                            if reason is not None and not isinstance(exc, OutputError)
