@@ -82,10 +82,11 @@ def test_a_ctrl_c_a_library_swallowed_still_stops_the_command(tmp_path, scan, ca
     assert os.listdir(tmp_path) == []
 
 
-def _interrupt_when_writing(args, folder, delay_s):
+def _interrupt_when_writing(args, folder, delay_s, *, preexec=None):
     """Start ``args``, send SIGINT ``delay_s`` after its first temporary file appears."""
     proc = subprocess.Popen([sys.executable, "-m", "vibroelasto", *map(str, args)], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=preexec)
     deadline = time.monotonic() + 60
     while not temporaries(folder) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.002)
@@ -108,6 +109,13 @@ def test_ctrl_c_during_convert_ends_with_130_and_no_temporaries(tmp_path):
         assert code == 130, err
         assert "interrupted" in one_line(err)
         assert os.listdir(out) == []
+    # started with SIGINT ignored (the background of a shell without job control, or a
+    # parent that ignores it, hands it down): a SIGINT sent to the command still ends it
+    code, err = _interrupt_when_writing(["convert", big, out / "rf.h5"], out, 0.02,
+                                        preexec=lambda: signal.signal(signal.SIGINT,
+                                                                      signal.SIG_IGN))
+    assert code == 130, err
+    assert "interrupted" in one_line(err) and os.listdir(out) == []
     assert sha(big) == before
 
 
@@ -161,6 +169,49 @@ def test_oversized_or_deep_toml_is_refused(tmp_path, capsys):
         assert sha(path) == before
 
 
+def test_a_toml_file_that_is_not_utf8_is_a_configuration_error(tmp_path, capsys):
+    # as any other TOML that does not parse: the file on the command line is what has to
+    # change (it was exit 1, as if it were an input)
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(b"[track]\nwindow_m = 0.002 # \xff\n")
+    for argv in (["config", "--config", bad],
+                 ["controlsim", "range", "--controller", "pi", "--params", bad],
+                 ["simulate", "--phantom", bad, "--out", tmp_path / "s.h5"]):
+        assert main(list(map(str, argv))) == 2
+        line = one_line(capsys.readouterr().err)
+        # byte 27: after the 8 bytes of "[track]\n" and the 19 of "window_m = 0.002 # "
+        assert f"{bad}: not valid TOML (byte 27 is not UTF-8 text" in line
+    assert sorted(os.listdir(tmp_path)) == ["bad.toml"]
+
+
+WARNS = """
+import sys, warnings
+import vibroelasto.cli.info as info
+
+def noisy(args):
+    warnings.warn("a library's warning", RuntimeWarning)
+    print("done")
+    return 0
+
+info._info = noisy
+from vibroelasto.cli import main
+sys.exit(main(["info", "x.h5"]))
+"""
+
+
+def test_a_library_warning_is_shown_only_when_debugging():
+    # outside the test suite warnings are not errors: the boundary keeps them off stderr
+    # (one line or nothing); VIBROELASTO_DEBUG=1 shows them
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONWARNINGS",
+                                                           "VIBROELASTO_DEBUG")}
+    quiet = subprocess.run([sys.executable, "-c", WARNS], capture_output=True, text=True,
+                           timeout=60, cwd=ROOT, env=env)
+    assert (quiet.returncode, quiet.stdout, quiet.stderr) == (0, "done\n", "")
+    shown = subprocess.run([sys.executable, "-c", WARNS], capture_output=True, text=True,
+                           timeout=60, cwd=ROOT, env={**env, "VIBROELASTO_DEBUG": "1"})
+    assert shown.returncode == 0 and "RuntimeWarning: a library's warning" in shown.stderr
+
+
 @pytest.mark.parametrize("setting,fragment", [
     ("track.window_m=[1, 2]", "track.window_m=[1, 2] (command line) must be a number"),
     ("track.window_m=inf", "track.window_m=inf (command line) must be a finite number"),
@@ -201,6 +252,23 @@ def test_a_fifo_in_a_batch_fails_alone_without_blocking(tmp_path):
     assert summary["workers"] == cores
     assert f"workers=64 capped at {cores}" in res.stderr
     assert (tmp_path / "out" / "index.html").is_file() and temporaries(tmp_path) == []
+
+
+def test_a_batch_glob_does_not_follow_a_loop_of_folder_links(tmp_path):
+    # batch expanded a recursive glob with glob.glob, which follows links to folders: a
+    # link to the folder's parent made it walk (and grow in memory) until it was killed
+    data = tmp_path / "data"
+    (data / "sub").mkdir(parents=True)
+    for i, where in enumerate([data, data / "sub"]):
+        fx.write_npz_fixture(where / f"s{i}.npz", fx.example_rf(24, 4, 768, seed=i),
+                             fx.EXAMPLE_METADATA)
+    os.symlink("..", data / "sub" / "up")
+    os.symlink(".", data / "self")
+    res = run_cli(["batch", data / "**" / "*.npz", "--out", tmp_path / "out", "--executor",
+                   "serial", "--set", "image.dpi=30", "--json"], timeout=200)
+    assert res.returncode == 0, res.stderr
+    summary = json.loads(res.stdout)
+    assert summary["n_ok"] == 2 and summary["n_failed"] == 0
 
 
 # -- 6. batch: hostile file names -------------------------------------------------------

@@ -46,14 +46,17 @@ def _handler(signum, frame):
 
 @contextlib.contextmanager
 def sigint_handled():
-    """Within the block, SIGINT raises ``KeyboardInterrupt`` and is remembered. A SIGINT
-    that was ignored when the block began (a background job of a shell without job
-    control) stays ignored. Only in the main thread; elsewhere the block changes nothing."""
+    """Within the block, SIGINT raises ``KeyboardInterrupt`` and is remembered; also when it
+    was ignored when the block began (a process started in the background by a shell
+    without job control, or by a parent that ignores SIGINT, inherits it ignored): a
+    SIGINT sent to a command always ends it (exit code 130). A handler of the caller's own
+    (an application that embeds the toolkit) is left in place. Only in the main thread;
+    elsewhere the block changes nothing."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     previous = signal.getsignal(signal.SIGINT)
-    install = previous is signal.default_int_handler
+    install = previous in (signal.default_int_handler, signal.SIG_IGN, signal.SIG_DFL)
     if install:
         signal.signal(signal.SIGINT, _handler)
     try:

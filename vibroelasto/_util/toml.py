@@ -1,8 +1,9 @@
 """Reading the toolkit's TOML files (parameter files, phantoms, sidecars, configurations).
 
-One reader so that every TOML file fails the same way: a :class:`ConfigError` naming the
-file and the parser's line and column, or, for a file that is not UTF-8 text, a
-:class:`CorruptFileError`. What the file must hold is checked by its owner.
+One reader so that every TOML file fails the same way: a :class:`ConfigError` (exit code 2:
+a TOML file is configuration, whichever command reads it) naming the file and the parser's
+line and column, or the first byte that is not UTF-8. What the file must hold is checked by
+its owner.
 
 Before anything is read, the file must be a regular file of at most
 :data:`MAX_TOML_BYTES` (docs/FORMATS.md, "Ceilings"): a FIFO would block the command, a
@@ -18,7 +19,7 @@ import sys
 from pathlib import Path
 
 from vibroelasto._util.outputs import special_kind
-from vibroelasto.errors import ConfigError, CorruptFileError
+from vibroelasto.errors import ConfigError
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -99,8 +100,9 @@ def read_toml(path, *, what: str = "TOML file", missing: str = "", see: str = ""
         raise ConfigError(f"{path}: cannot read the {what} ({exc.strerror})") from None
     try:
         text = raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise CorruptFileError(f"is not a UTF-8 TOML {what}", path=path) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML (byte {exc.start} is not UTF-8 text: a "
+                          f"TOML {what} is UTF-8)" + (f"; see {see}" if see else "")) from None
     try:
         return parse_toml(text)
     except (TOMLDecodeError, ConfigError) as exc:

@@ -15,9 +15,10 @@ code    meaning
 141     standard output was closed by its reader (``| head``): nothing is said
 ======  ==================================================================================
 
-No traceback reaches the user unless the environment variable ``VIBROELASTO_DEBUG`` is
-set to a non-empty value other than ``0``; then the traceback is printed before the line,
-and exceptions Python could not raise (in ``__del__``, weakref callbacks) are shown too.
+No traceback or library warning reaches the user unless the environment variable
+``VIBROELASTO_DEBUG`` is set to a non-empty value other than ``0``; then the traceback is
+printed before the line, and warnings and exceptions Python could not raise (in
+``__del__``, weakref callbacks) are shown too.
 Whatever ends the command, the temporary files this process still owns are removed.
 """
 from __future__ import annotations
@@ -27,6 +28,7 @@ import errno
 import os
 import sys
 import traceback
+import warnings
 
 from vibroelasto._util import interrupt
 from vibroelasto._util.atomic import disk_full_reason, output_of, remove_own_temporaries
@@ -173,18 +175,31 @@ def exit_code(exc: BaseException, command: str) -> int:
     return EXIT_INTERNAL
 
 
+def _shown_when_debugging(show):
+    """The warning display of the boundary: a warning that a library printed (NumPy, Numba,
+    matplotlib) is shown (by ``show``) only when debugging, so that a command says one line
+    or nothing. (The test suite turns every warning into an error before it would be shown,
+    so none goes unnoticed there.)"""
+    def showwarning(message, category, filename, lineno, file=None, line=None):
+        if debugging():
+            show(message, category, filename, lineno, file, line)
+    return showwarning
+
+
 @contextlib.contextmanager
 def boundary():
-    """Install the boundary's stdout, unraisable hook and Ctrl-C handling for one command;
-    restore them and remove this process's unfinished temporary files afterwards."""
-    saved = sys.stdout, sys.unraisablehook, sys.excepthook
+    """Install the boundary's stdout, unraisable hook, warning display and Ctrl-C handling
+    for one command; restore them and remove this process's unfinished temporary files
+    afterwards."""
+    saved = sys.stdout, sys.unraisablehook, sys.excepthook, warnings.showwarning
     sys.stdout = GuardedStdout(sys.stdout)
     sys.unraisablehook, sys.excepthook = _unraisable, _excepthook
+    warnings.showwarning = _shown_when_debugging(warnings.showwarning)
     interrupt.clear()
     try:
         with interrupt.sigint_handled():
             yield
     finally:
         remove_own_temporaries()
-        sys.stdout, sys.unraisablehook, sys.excepthook = saved
+        sys.stdout, sys.unraisablehook, sys.excepthook, warnings.showwarning = saved
         interrupt.clear()

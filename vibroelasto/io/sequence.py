@@ -45,8 +45,8 @@ def is_sequence(spec) -> bool:
     return p.is_dir() or (not p.exists() and glob.has_magic(str(spec)))
 
 
-def expand_pattern(pattern) -> list[Path]:
-    """The files a glob pattern names, unsorted.
+def expand_pattern(pattern, *, folders: bool = False) -> list[Path]:
+    """The files (with ``folders``, also the folders) a glob pattern names, unsorted.
 
     As :func:`glob.glob` (``*``, ``?``, ``[...]``; hidden names only for a part that starts
     with a dot), and ``**`` as a whole part matches any number of folders, none included.
@@ -93,7 +93,7 @@ def expand_pattern(pattern) -> list[Path]:
         if not glob.has_magic(part):
             target = folder / part
             if last:
-                if target.is_file():
+                if target.is_file() or (folders and target.is_dir()):
                     found.append(prefix / part)
             elif target.is_dir() and not target.is_symlink():
                 walk(target, k + 1, prefix / part)
@@ -102,7 +102,7 @@ def expand_pattern(pattern) -> list[Path]:
             if not matches(e.name, part):
                 continue
             if last:
-                if e.is_file():
+                if e.is_file() or (folders and e.is_dir()):
                     found.append(prefix / e.name)
             elif e.is_dir(follow_symlinks=False):
                 walk(Path(e.path), k + 1, prefix / e.name)

@@ -31,6 +31,7 @@ from pathlib import Path
 from vibroelasto._util.atomic import disk_full_reason, output_of, remove_own_temporaries
 from vibroelasto._util.outputs import check_output_folder, printable
 from vibroelasto.errors import ConfigError, InputError, OutputError
+from vibroelasto.io.sequence import expand_pattern
 from vibroelasto.pipeline.config import PipelineConfig
 from vibroelasto.pipeline.hashing import code_version, config_sha256, input_sha256
 from vibroelasto.pipeline.manifest import Manifest
@@ -73,13 +74,12 @@ def expand_inputs(inputs, *, exclude=(), sequences: bool = False) -> list[Path]:
                     add(f)
         elif p.exists() or not glob.has_magic(s):
             add(p)
-        else:
-            matches = sorted(glob.glob(s, recursive=True))
+        else:   # the sequences' own walk: it never follows a loop of folder links
+            matches = sorted(expand_pattern(s, folders=sequences))
             if not matches:
                 raise ConfigError(f"pattern {s!r} matches no file")
             for m in matches:
-                if Path(m).is_file() or (sequences and Path(m).is_dir()):
-                    add(Path(m))
+                add(m)
     if not out:
         raise ConfigError(f"no input files found in {', '.join(map(str, inputs))}; give "
                           f"files, folders (with {', '.join(INPUT_SUFFIXES)} files) or globs")
