@@ -9,12 +9,62 @@ Run: .venv/bin/python benchmarks/controlsim.py
    scipy's solve_ivp (RK45, rtol 1e-8) on the PI system, which has no delay (0.5 s, scaled).
 2. The DR operational range of Tables 3.1-3.4 (scan 0.5-100 Hz every 0.25 Hz, edges bisected to
    1e-4 Hz). Target: under 2 s. Baseline: the same root count on a 0.01 Hz grid, no bisection.
+3. A 10 kHz accelerometer low-pass on an ideal actuator (issue 15: a realistic value that "must
+   work in normal memory and a few seconds"): the DR operational range, a DR tuning with its
+   range check, and a 3 s run of the four absorbers, each command in a fresh process (wall
+   time and the process's peak RSS, the interpreter and imports included). Baseline in the
+   same run: the same commands on Tables 3.1-3.4 (80 Hz low-pass, the actuator), and a process
+   that only imports the package. Before the root count stopped at a wide band where the
+   delayed term is larger than the rest (docs/controlsim.md), the range took 18-33 s and
+   1.1-1.2 GB on this 2-core machine, and the run gave NaN (the RK4 sub-step of 1e-4 s was
+   unstable at the filter's 63,000 1/s).
 """
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import time
 
 import numpy as np
+
+_WIDEBAND = ("from vibroelasto.controlsim.paramfile import parameters_from_dict as f; "
+             "P = f({'filters': {'lowpass_hz': 10000.0, 'highpass_hz': 0.5}})")
+_THESIS = "from vibroelasto.controlsim import named_parameters as f; P = f('thesis-ch3')"
+_COMMANDS = {
+    "range": "from vibroelasto.controlsim import operational_range as r; r(P, 'dr')",
+    "tune": ("from vibroelasto.controlsim.stability import check_in_range as c; "
+             "from vibroelasto.controlsim.tuning import tune_dr as t; t(P, 10.0); "
+             "c(P, 'dr', 10.0, 10.0)"),
+    "3 s run": ("from vibroelasto.controlsim import probe_motion as m; "
+                "from vibroelasto.controlsim.excitation import tone; "
+                "e = tone(10.0, duration_s=3.0); "
+                "[m(e.force_n, e.dt_s, absorber=a, params=P, tune_frequency_hz=10.0) "
+                "for a in ('none', 'passive', 'dr', 'pi')]"),
+}
+
+
+def _in_child(code: str) -> tuple[float, float]:
+    """Wall time (s) and peak RSS (MB) of ``python -c code`` in a fresh process."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode:
+        raise RuntimeError(f"the benchmark's child failed ({proc.returncode}): {code}")
+    return time.perf_counter() - t0, usage.ru_maxrss / 1024
+
+
+def wideband_lowpass() -> None:
+    t_imp, rss_imp = _in_child("import vibroelasto.controlsim.stability, "
+                               "vibroelasto.controlsim.simulate")
+    print(f"10 kHz accelerometer low-pass, ideal actuator (fresh processes; importing the "
+          f"package alone: {t_imp:.2f} s, {rss_imp:.0f} MB):")
+    for name, code in _COMMANDS.items():
+        t_w, rss_w = _in_child(f"{_WIDEBAND}; {code}")
+        t_t, rss_t = _in_child(f"{_THESIS}; {code}")
+        print(f"  {name:8s} {t_w:5.2f} s, {rss_w:4.0f} MB peak RSS; Tables 3.1-3.4 (80 Hz "
+              f"low-pass): {t_t:5.2f} s, {rss_t:4.0f} MB -> {t_w / t_t:.2f}x the time")
 
 
 def _best(fn, repeat=3):
@@ -108,6 +158,9 @@ def main() -> None:
     edges = fs[np.flatnonzero(np.diff(ok.astype(int))) + 1]
     print(f"  baseline, 0.01 Hz scan (edges to 0.01 Hz: {edges}): {t_fine:.1f} s for 0.5-100 Hz "
           f"(measured on 5-30 Hz) -> {t_fine / t_rng:.1f}x slower")
+
+    # 3. A kilohertz low-pass.
+    wideband_lowpass()
 
 
 if __name__ == "__main__":

@@ -36,6 +36,9 @@ LIMITS = {
     "controlsim_frequency_hz": (1e4, "a controlsim frequency: tuning, scan or chart edge "
                                      "(10 kHz; the absorber works at 1-100 Hz)"),
     "controlsim_branch": (50, "the delayed resonator's delay branch"),
+    "controlsim_force_n": (100.0, "a force of the controlsim models: an excitation's "
+                                  "amplitude, a Coulomb friction (hand-held devices give "
+                                  "0.01-10 N)"),
     "controlsim_grid_points": (10_000, "points of a frequency scan (about 1 ms each)"),
     "identify_iterations": (10_000, "iterations of an iterative fit"),
 }

@@ -178,7 +178,9 @@ def _range(args) -> int:
 
 def _chart(args) -> int:
     import vibroelasto.controlsim.figures as figures
+    from vibroelasto.controlsim.stability import check_scan
 
+    check_scan(args.from_hz, args.to_hz, args.grid_hz)   # as range's, also where unused
     params = _params(args)
     if args.kind == "stability":
         fn = figures.dr_chart if args.controller == "dr" else figures.pi_chart
@@ -235,6 +237,9 @@ def _simulate(args) -> int:
     from vibroelasto.controlsim.analysis import amplitude_at
     from vibroelasto.controlsim.simulate import probe_motion
 
+    if args.dr_gain_factor != 1.0 and not args.absorber_only:
+        raise ConfigError(f"--dr-gain-factor={args.dr_gain_factor:g} applies to the absorber "
+                          "alone: add --absorber-only (the combined runs use the tuned gain)")
     params = _params(args)
     if args.excitation in ("fig4.2", "fig4.4", "fig4.5"):
         return _absorber_alone_figure(args, params)

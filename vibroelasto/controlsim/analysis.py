@@ -9,7 +9,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from vibroelasto._util.validate import check_option
+from vibroelasto._util.limits import check_ceiling
+from vibroelasto._util.validate import check_nonnegative, check_option
 from vibroelasto.errors import ConfigError
 
 from .excitation import Excitation, scenario, tone
@@ -99,6 +100,8 @@ def absorption_vs_amplitude(params: SystemParams, amplitudes_n, *, frequency_hz:
     Reported against no absorber and against the same device with the controller off (passive,
     coil open; at small forces friction locks its absorber to the housing)."""
     amps = np.asarray(amplitudes_n, float)
+    check_ceiling("friction_n", check_nonnegative("friction_n", friction_n),
+                  "controlsim_force_n", fix="a force in N")
     plant = replace(params, absorber=replace(params.absorber, damping_n_s_per_m=0.0,
                                              coulomb_friction_n=float(friction_n)))
     w = 2 * math.pi * frequency_hz

@@ -24,6 +24,11 @@ class Excitation:
     dt_s: float
 
 
+#: The fewest samples per period of a sine force: the force is held constant over each
+#: sample interval, and the residual amplitude is read as the peak over one period.
+SAMPLES_PER_PERIOD = 10
+
+
 def _time(duration_s, dt_s):
     check_positive("duration_s", duration_s)
     check_positive("dt_s", dt_s)
@@ -40,8 +45,15 @@ def _sine(t, f, a, dt):
         if not np.all(np.isfinite(v)):
             raise ConfigError(f"{name}={float(np.ravel(v)[~np.isfinite(np.ravel(v))][0])!r} "
                               "must be finite")
-    check_ceiling("frequency_hz", float(np.max(np.abs(f))), "controlsim_frequency_hz",
-                  fix="a frequency in Hz")
+    f_max = float(np.max(np.abs(f)))
+    check_ceiling("frequency_hz", f_max, "controlsim_frequency_hz", fix="a frequency in Hz")
+    check_ceiling("amplitude_n", float(np.max(np.abs(a))), "controlsim_force_n",
+                  fix="a force in N")
+    if f_max * dt > 1 / SAMPLES_PER_PERIOD:   # the force is held over each sample
+        raise ConfigError(f"dt_s={dt:g} samples the {f_max:g} Hz force "
+                          f"{1 / (f_max * dt):.3g} times per period; use dt_s <= "
+                          f"{1 / (SAMPLES_PER_PERIOD * f_max):.3g} s ({SAMPLES_PER_PERIOD} "
+                          "samples per period at least)")
     phase = 2 * np.pi * np.concatenate([[0.0], np.cumsum(f[:-1]) * dt])
     return Excitation(time_s=t, force_n=a * np.sin(phase), frequency_hz=f, amplitude_n=a, dt_s=dt)
 
@@ -60,6 +72,7 @@ def frequency_step(f1_hz: float, f2_hz: float, *, step_time_s: float, amplitude_
     t = _time(duration_s, dt_s)
     check_positive("f1_hz", f1_hz)
     check_positive("f2_hz", f2_hz)
+    check_nonnegative("step_time_s", step_time_s)
     f = np.where(t < step_time_s, float(f1_hz), float(f2_hz))
     return _sine(t, f, np.full(t.size, float(amplitude_n)), dt_s)
 
@@ -69,6 +82,7 @@ def amplitude_step(frequency_hz: float, a1_n: float, a2_n: float, *, step_time_s
     """Amplitude a1 before ``step_time_s``, a2 after, at one frequency (Fig 4.10 b1)."""
     t = _time(duration_s, dt_s)
     check_positive("frequency_hz", frequency_hz)
+    check_nonnegative("step_time_s", step_time_s)
     a = np.where(t < step_time_s, float(a1_n), float(a2_n))
     return _sine(t, np.full(t.size, float(frequency_hz)), a, dt_s)
 
@@ -92,6 +106,7 @@ def amplitude_ramp(frequency_hz: float, a0_n: float, a_start_n: float, a_end_n: 
     (Fig 4.10 d1: 1 N, then 2 N rising to 8 N)."""
     t = _time(duration_s, dt_s)
     check_positive("frequency_hz", frequency_hz)
+    check_nonnegative("start_s", start_s)
     frac = np.clip((t - start_s) / max(t[-1] - start_s, dt_s), 0.0, 1.0)
     a = np.where(t < start_s, float(a0_n), a_start_n + (a_end_n - a_start_n) * frac)
     return _sine(t, np.full(t.size, float(frequency_hz)), a, dt_s)
@@ -102,6 +117,8 @@ def band_noise(*, band_hz: float, rms_n: float = 1.0, duration_s: float = 10.0,
     """Gaussian white noise low-passed to ``band_hz`` (brick-wall in the DFT), scaled to ``rms_n``."""
     t = _time(duration_s, dt_s)
     check_positive("band_hz", band_hz)
+    check_ceiling("rms_n", check_nonnegative("rms_n", rms_n), "controlsim_force_n",
+                  fix="a force in N")
     rng = np.random.default_rng(seed)
     spec = np.fft.rfft(rng.standard_normal(t.size))
     spec[np.fft.rfftfreq(t.size, dt_s) > band_hz] = 0.0

@@ -17,6 +17,7 @@ Without actuator dynamics (an ideal force actuator) ``Z = 1``, ``Kf = 1``, ``Kb 
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,7 +45,10 @@ class Polynomials:
     hp_wc: float | None  # high-pass corner in rad/s, or None (plain integrator)
 
 
+@functools.lru_cache(maxsize=64)
 def polynomials(params: SystemParams) -> Polynomials:
+    """The polynomials of ``params`` (cached: a range scan asks for them at every tuning
+    frequency; their arrays are read-only)."""
     ab, pr, act = params.absorber, params.primary, params.actuator
     a0 = np.array([ab.mass_kg, ab.damping_n_s_per_m, ab.stiffness_n_per_m])
     p = np.array([pr.mass_kg, pr.damping_n_s_per_m, pr.stiffness_n_per_m])
@@ -61,8 +65,11 @@ def polynomials(params: SystemParams) -> Polynomials:
     wlp = params.filters.lowpass_rad_s
     lp_num, lp_den = (np.array([1.0]), np.array([1.0])) if wlp is None else \
         (np.array([wlp]), np.array([1.0, wlp]))
-    return Polynomials(a0=a0, p=p, z=z, a=_trim(a), g=_trim(g), n=_trim(n), kf=kf, kb=kb,
-                       lp_num=lp_num, lp_den=lp_den, hp_wc=params.filters.highpass_rad_s)
+    arrays = dict(a0=a0, p=p, z=z, a=_trim(a), g=_trim(g), n=_trim(n), lp_num=lp_num,
+                  lp_den=lp_den)
+    for v in arrays.values():
+        v.setflags(write=False)
+    return Polynomials(kf=kf, kb=kb, hp_wc=params.filters.highpass_rad_s, **arrays)
 
 
 def _trim(c: np.ndarray) -> np.ndarray:
@@ -121,10 +128,12 @@ def dr_characteristic(polys: Polynomials, gain: float, *, combined: bool):
     Absorber: ``A (s + wlp) - Kf g wlp s^2``; combined: ``N (s + wlp) - Kf g wlp s^2 P``.
     """
     base = polys.n if combined else polys.a
-    d0 = np.polymul(base, polys.lp_den)
-    d1 = -polys.kf * gain * np.polymul(S2, polys.lp_num)
+    # products of trimmed coefficient arrays: np.convolve is np.polymul without its
+    # poly1d round trips (a range scan asks for these at every tuning frequency)
+    d0 = np.convolve(base, polys.lp_den)
+    d1 = -polys.kf * gain * np.convolve(S2, polys.lp_num)
     if combined:
-        d1 = np.polymul(d1, polys.p)
+        d1 = np.convolve(d1, polys.p)
     return _trim(d0), _trim(d1)
 
 

@@ -12,8 +12,26 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
+from vibroelasto._util.limits import check_ceiling
 from vibroelasto._util.validate import check_nonnegative, check_positive
 from vibroelasto.errors import ConfigError
+
+
+#: The magnitudes (SI units) a parameter of the models may take: far beyond any probe or
+#: hand, and small enough that the combined system's polynomials (products of up to eight
+#: parameters) never overflow.
+VALUE_RANGE = (1e-9, 1e9)
+
+
+def _value(name: str, value, *, zero: bool = False, fix: str | None = None) -> float:
+    """``value`` checked: finite, > 0 (or >= 0 with ``zero``) and, unless 0, within
+    VALUE_RANGE; a ConfigError naming the parameter otherwise."""
+    v = (check_nonnegative if zero else check_positive)(name, value, fix=fix)
+    lo, hi = VALUE_RANGE
+    if v != 0 and not lo <= v <= hi:
+        raise ConfigError(f"{name}={v:g} is outside [{lo:g}, {hi:g}], the magnitudes (SI "
+                          "units) the models compute with" + (f"; {fix}" if fix else ""))
+    return v
 
 
 @dataclass(frozen=True)
@@ -42,11 +60,11 @@ class AbsorberParams:
     friction_slope_n_s_per_m: float = 100.0
 
     def __post_init__(self):
-        check_positive("absorber.mass_kg", self.mass_kg)
-        check_positive("absorber.stiffness_n_per_m", self.stiffness_n_per_m)
-        check_nonnegative("absorber.damping_n_s_per_m", self.damping_n_s_per_m)
-        check_nonnegative("absorber.coulomb_friction_n", self.coulomb_friction_n)
-        check_positive("absorber.friction_slope_n_s_per_m", self.friction_slope_n_s_per_m)
+        _value("absorber.mass_kg", self.mass_kg)
+        _value("absorber.stiffness_n_per_m", self.stiffness_n_per_m)
+        _value("absorber.damping_n_s_per_m", self.damping_n_s_per_m, zero=True)
+        _value("absorber.coulomb_friction_n", self.coulomb_friction_n, zero=True)
+        _value("absorber.friction_slope_n_s_per_m", self.friction_slope_n_s_per_m)
 
     @property
     def natural_frequency_hz(self) -> float:
@@ -76,9 +94,9 @@ class PrimaryParams:
     damping_n_s_per_m: float = 2.0
 
     def __post_init__(self):
-        check_positive("primary.mass_kg", self.mass_kg)
-        check_positive("primary.stiffness_n_per_m", self.stiffness_n_per_m)
-        check_nonnegative("primary.damping_n_s_per_m", self.damping_n_s_per_m)
+        _value("primary.mass_kg", self.mass_kg)
+        _value("primary.stiffness_n_per_m", self.stiffness_n_per_m)
+        _value("primary.damping_n_s_per_m", self.damping_n_s_per_m, zero=True)
 
 
 @dataclass(frozen=True)
@@ -105,10 +123,10 @@ class ActuatorParams:
     back_emf_v_s_per_m: float = 5.58
 
     def __post_init__(self):
-        check_positive("actuator.resistance_ohm", self.resistance_ohm)
-        check_positive("actuator.inductance_h", self.inductance_h)
-        check_positive("actuator.force_constant_n_per_a", self.force_constant_n_per_a)
-        check_nonnegative("actuator.back_emf_v_s_per_m", self.back_emf_v_s_per_m)
+        _value("actuator.resistance_ohm", self.resistance_ohm)
+        _value("actuator.inductance_h", self.inductance_h)
+        _value("actuator.force_constant_n_per_a", self.force_constant_n_per_a)
+        _value("actuator.back_emf_v_s_per_m", self.back_emf_v_s_per_m, zero=True)
 
 
 @dataclass(frozen=True)
@@ -129,12 +147,12 @@ class FilterParams:
     highpass_hz: float | None = 0.5
 
     def __post_init__(self):
-        if self.lowpass_hz is not None:
-            check_positive("filters.lowpass_hz", self.lowpass_hz,
-                           fix="leave the key out for no low-pass filter")
-        if self.highpass_hz is not None:
-            check_positive("filters.highpass_hz", self.highpass_hz,
-                           fix="leave the key out for no high-pass filter")
+        for name, kind in (("lowpass_hz", "low-pass"), ("highpass_hz", "high-pass")):
+            value = getattr(self, name)
+            if value is not None:
+                fix = f"leave the key out for no {kind} filter"
+                check_ceiling(f"filters.{name}", _value(f"filters.{name}", value, fix=fix),
+                              "controlsim_frequency_hz", fix=fix)
 
     @property
     def lowpass_rad_s(self) -> float | None:

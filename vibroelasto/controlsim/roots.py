@@ -26,10 +26,16 @@ MAX_GRID_POINTS = 5_000_000
 
 
 def _shift_poly(c: np.ndarray, shift: float) -> np.ndarray:
-    """Coefficients of c(z + shift)."""
+    """Coefficients of c(z + shift), by Horner's scheme on polynomials:
+    ``((c0 (z + h) + c1) (z + h) + c2) ...``."""
+    c = np.asarray(c, dtype=float)
     if shift == 0:
-        return np.asarray(c, dtype=float)
-    return np.poly1d(c)(np.poly1d([1.0, shift])).coeffs.astype(float)
+        return c
+    out = c[:1].copy()
+    for ck in c[1:]:
+        out = np.convolve(out, [1.0, shift])
+        out[-1] += ck
+    return out
 
 
 def _grid(r_all: np.ndarray, w_end: float, tau: float, w_start: float = 0.0) -> np.ndarray:
@@ -159,11 +165,13 @@ def count_rhp_roots(d0, d1, tau: float = 0.0, *, shift: float = 0.0, known_roots
         if b <= a or a >= w_end:
             continue
         regions.append((kind[i0], a, min(b, w_end) if i1 < kind.size else w_end))
-    if any(k == 1 and (b - a) * tau / 0.3 > MAX_GRID_POINTS for k, a, b in regions) and any(
-            k == 2 and (b - max(a, 1.2 * rmax)) * tau >= 4 * np.pi for k, a, b in regions):
+    if any(k == 2 and (b - max(a, 1.2 * rmax)) * tau >= 4 * np.pi for k, a, b in regions):
         # |z| > 1 over a band above every resonance of D0 (where D1 / D0 varies slowly)
         # and wider than two root spacings 2 pi / tau: roots near
-        # Re s = ln|z| / tau > 0 along it, one per 2 pi / tau, too many to count
+        # Re s = ln|z| / tau > 0 along it, one per 2 pi / tau: unstable, and too many to
+        # count (their number is the band's width over 2 pi / tau; counting them one by one
+        # sampled the edge of the band at 0.3 / tau: millions of samples, seconds and
+        # gigabytes per count, for a tuning far below the range)
         return math.inf
     measured = 0.0
     for k, a, b in regions:

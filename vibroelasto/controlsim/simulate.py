@@ -17,7 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vibroelasto._util.validate import check_all_finite, check_option, check_positive
+from vibroelasto._util.limits import check_ceiling
+from vibroelasto._util.validate import (check_all_finite, check_option, check_positive,
+                                        check_range)
 from vibroelasto.errors import ConfigError
 
 import vibroelasto.controlsim._kernel as _kernel
@@ -32,6 +34,8 @@ _MODES = {"none": _kernel.MODE_NONE, "passive": _kernel.MODE_PASSIVE, "dr": _ker
 #: Largest RK4 sub-step, in s. Halving it changes a 10 s DR run by far less than 0.1 % (tested);
 #: with the Table 3.1 coil (pole at R/L = 6075 1/s) RK4 stays stable up to about 4.5e-4 s.
 DEFAULT_MAX_STEP_S = 1e-4
+#: The largest factor on the tuned DR gain (a detuning study; thesis Fig 4.2c uses 1.05).
+MAX_DR_GAIN_FACTOR = 10.0
 
 
 @dataclass(frozen=True)
@@ -140,11 +144,12 @@ def probe_motion(force_on_probe_n, dt_s, *, absorber: str = "none",
     x0[2] = float(initial_absorber_displacement_m)
     x0[3] = float(initial_absorber_velocity_m_per_s)
     check_all_finite("initial absorber state", x0)
+    check_ceiling("initial_absorber_displacement_m", x0[2], "motion_m",
+                  fix="a displacement in metres")
     if absorber == "none" and (x0[2] or x0[3]):
         raise ConfigError("an initial absorber displacement/velocity needs an absorber")
-    g_fac = float(dr_gain_factor)
-    if not math.isfinite(g_fac):
-        raise ConfigError(f"{dr_gain_factor=} must be finite")
+    g_fac = check_range("dr_gain_factor", dr_gain_factor, 0.0, MAX_DR_GAIN_FACTOR,
+                        lo_open=True, fix="a factor on the tuned gain (Fig 4.2c: 1.05)")
     params = named_parameters("thesis-ch3") if params is None else params
     if not isinstance(params, SystemParams):
         raise TypeError(f"params must be a SystemParams, not {type(params).__name__}")
@@ -171,9 +176,16 @@ def probe_motion(force_on_probe_n, dt_s, *, absorber: str = "none",
              is not None else np.array([float(tune_frequency_hz)]))
         check_in_range(params, absorber, float(f.min()), float(f.max()), branch=branch,
                        pi_method=pi_method)
-    m_sub = max(1, int(math.ceil(dt / h_max - 1e-9)))
-    h = dt / m_sub
     pars, flags = _pack(params, absorber)
+    # RK4 is stable and accurate for h |lambda| <= 1; the fastest mode (a kilohertz
+    # low-pass, the coil's R / L) can need a sub-step shorter than max_step_s
+    rate = _fastest_rate(pars, _MODES[absorber], flags, kp, ki, primary == "fixed")
+    h_max = min(h_max, 1.0 / rate) if rate > 0 else h_max
+    m_sub = max(1, int(math.ceil(dt / h_max - 1e-9)))
+    check_ceiling("integration steps (samples x sub-steps)", n * m_sub, "controlsim_steps",
+                  fix=f"a shorter run: the fastest mode of the model, {rate:.4g} 1/s, needs "
+                      f"sub-steps of {dt / m_sub:.3g} s")
+    h = dt / m_sub
     out = np.zeros((n, 6))
     _kernel.run(force, m_sub, h, pars, _MODES[absorber], *flags, gain, delay, kp, ki, out, x0,
                 primary == "fixed")
@@ -185,6 +197,23 @@ def probe_motion(force_on_probe_n, dt_s, *, absorber: str = "none",
                        current_a=out[:, 3] if has_act else np.zeros(n),
                        control_force_n=out[:, 5], friction_force_n=out[:, 4], force_n=force,
                        absorber=absorber, step_s=h, primary=primary)
+
+
+def _fastest_rate(pars, mode, flags, kp, ki, fixed) -> float:
+    """The largest |eigenvalue| (1/s) of the state equations linearised at rest, with the
+    largest PI gains of the run (the DR's delayed feedback is an input to them): the
+    kernel's own derivative, differenced along each state."""
+    has_act, has_lp, has_hp = flags
+    kp_ = float(kp[np.argmax(np.abs(kp))]) if kp.size else 0.0
+    ki_ = float(ki[np.argmax(np.abs(ki))]) if ki.size else 0.0
+    deriv = _kernel._deriv.py_func   # the Python function: nothing to compile
+    jac = np.zeros((7, 7))
+    for c in range(7):
+        x, dx = np.zeros(7), np.zeros(7)
+        x[c] = 1e-9   # the equations are linear in the state near rest (friction: its slope)
+        deriv(x, 0.0, 0.0, kp_, ki_, pars, mode, has_act, has_lp, has_hp, dx, fixed)
+        jac[:, c] = dx / 1e-9
+    return float(np.max(np.abs(np.linalg.eigvals(jac))))
 
 
 def _check_absorber_alone(params, absorber, inst_f, tune_f, branch, pi_method):

@@ -100,6 +100,19 @@ def _stable(params, controller, f, absorber_only, branch, pi_method):
     return c == 0
 
 
+def check_scan(from_hz: float, to_hz: float, grid_hz: float) -> None:
+    """Refuse a frequency scan that is not ``0 < from_hz < to_hz`` within the frequency
+    ceiling, or whose grid is not > 0 or has more points than the points ceiling."""
+    if not (math.isfinite(from_hz) and math.isfinite(to_hz) and 0 < from_hz < to_hz):
+        raise ConfigError(f"the scan from_hz={from_hz} to to_hz={to_hz} must satisfy "
+                          "0 < from_hz < to_hz")
+    if not (math.isfinite(grid_hz) and grid_hz > 0):
+        raise ConfigError(f"{grid_hz=} must be > 0")
+    check_ceiling("to_hz", to_hz, "controlsim_frequency_hz", fix="a frequency in Hz")
+    check_ceiling("(to_hz - from_hz) / grid_hz (scan points)", (to_hz - from_hz) / grid_hz,
+                  "controlsim_grid_points", fix="a coarser --grid-hz or a narrower scan")
+
+
 @functools.lru_cache(maxsize=64)
 def operational_range(params: SystemParams, controller: str, *, absorber_only: bool = False,
                       from_hz: float = 0.5, to_hz: float = 100.0, grid_hz: float = 0.25,
@@ -112,14 +125,7 @@ def operational_range(params: SystemParams, controller: str, *, absorber_only: b
     """
     if controller not in ("dr", "pi"):
         raise ConfigError(f"{controller=} must be 'dr' or 'pi'")
-    if not (math.isfinite(from_hz) and math.isfinite(to_hz) and 0 < from_hz < to_hz):
-        raise ConfigError(f"the scan from_hz={from_hz} to to_hz={to_hz} must satisfy "
-                          "0 < from_hz < to_hz")
-    if not (math.isfinite(grid_hz) and grid_hz > 0):
-        raise ConfigError(f"{grid_hz=} must be > 0")
-    check_ceiling("to_hz", to_hz, "controlsim_frequency_hz", fix="a frequency in Hz")
-    check_ceiling("(to_hz - from_hz) / grid_hz (scan points)", (to_hz - from_hz) / grid_hz,
-                  "controlsim_grid_points", fix="a coarser --grid-hz or a narrower scan")
+    check_scan(from_hz, to_hz, grid_hz)
     check_ceiling("branch", branch, "controlsim_branch")
     n = max(2, int(math.ceil((to_hz - from_hz) / grid_hz)) + 1)
     fs = np.linspace(from_hz, to_hz, n)
@@ -157,12 +163,20 @@ def operational_range(params: SystemParams, controller: str, *, absorber_only: b
 
 def check_in_range(params: SystemParams, controller: str, f_lo: float, f_hi: float, *,
                    branch: int = 1, pi_method: str = "exact") -> None:
-    """Raise ConfigError unless [f_lo, f_hi] lies in one stable interval of the combined system."""
+    """Raise ConfigError unless [f_lo, f_hi] lies in one stable interval of the combined system.
+
+    One frequency is checked by its own root count, a span by a scan of the span alone; the
+    whole operational range is scanned only to name the stable intervals in the refusal."""
+    if f_lo == f_hi:
+        if _stable(params, controller, f_lo, False, branch, pi_method):
+            return
+    else:
+        span = operational_range(params, controller, from_hz=f_lo, to_hz=f_hi, branch=branch,
+                                 pi_method=pi_method)
+        if span.stable_intervals_hz == ((float(round(f_lo, 6)), float(round(f_hi, 6))),):
+            return
     rng = operational_range(params, controller, from_hz=min(0.5, f_lo * 0.5),
                             to_hz=max(100.0, f_hi * 1.2), branch=branch, pi_method=pi_method)
-    for lo, hi in rng.stable_intervals_hz:
-        if lo <= f_lo and f_hi <= hi:
-            return
     where = ", ".join(f"{lo:.4g}-{hi:.4g} Hz" for lo, hi in rng.stable_intervals_hz) or "none"
     span = f"{f_lo:g} Hz" if f_lo == f_hi else f"{f_lo:g}-{f_hi:g} Hz"
     raise ConfigError(f"tuning frequency {span} is outside the stable range of the combined "
