@@ -121,7 +121,7 @@ def test_second_differences_on_the_step_grid_are_exact_for_a_cubic():
 
 
 def test_configuration_errors():
-    with pytest.raises(ConfigError, match=r"accelerometer_noise_m_s2=-0.1 must be >= 0"):
+    with pytest.raises(ConfigError, match=r"accelerometer_noise_m_s2=-0.1 must be in \[0, 100\]"):
         _config(accelerometer_noise_m_s2=-0.1)
     with pytest.raises(ConfigError, match="write_probe_acceleration needs the simulated probe "
                                           "motion"):
@@ -151,5 +151,5 @@ def test_simulate_command_flags(tmp_path, capsys):
         assert "probe_acceleration_m_s2" not in f and "probe_acceleration_m_s2" not in f["truth"]
     assert main(["simulate", "--out", str(tmp_path / "x.h5"), "--probe-acceleration",
                  "--accelerometer-noise", "-1"]) == 2
-    assert "accelerometer_noise_m_s2=-1.0 must be >= 0" in capsys.readouterr().err
+    assert "accelerometer_noise_m_s2=-1.0 must be in [0, 100]" in capsys.readouterr().err
     assert not (tmp_path / "x.h5").exists()

@@ -1,24 +1,33 @@
 """Ceilings on the sizes and magnitudes a parameter sets, checked before anything is
-allocated or computed (docs/FORMATS.md, "Ceilings").
+allocated or computed, and the one reader of every ceiling's environment variable
+(docs/FORMATS.md, "Ceilings").
 
 Each ceiling is far beyond any realistic value (so that no real scan meets one) and below
 what would exhaust a workstation's memory, disk or patience. A value above one is a
 configuration error (exit 2) naming the ceiling and how to raise it: the environment
 variable ``VIBROELASTO_LIMIT_<NAME>`` (``NAME`` upper case) sets a different ceiling for
-the process, for a user who really means it.
+the process, for a user who really means it. The readers' limits on what a file declares
+(:mod:`vibroelasto.io.limits`: an input error, exit 1, when a file exceeds one) are set by
+variables of the same prefix, read by the same :func:`env_override`.
 """
 from __future__ import annotations
 
 import math
 import os
 
+from vibroelasto._util.validate import shorten
 from vibroelasto.errors import ConfigError
+
+#: The prefix of every ceiling's and limit's environment variable.
+ENV_PREFIX = "VIBROELASTO_LIMIT_"
 
 #: name -> (ceiling, what it bounds and why it is enough)
 LIMITS = {
     "track_length_m": (0.05, "a tracking window, search range or jump (5 cm: deeper than "
                              "most images)"),
     "track_chunk_frames": (1024, "frames per tracking block (memory grows with it)"),
+    "ingest_chunk_frames": (1024, "frames per block read and written by ingest and convert "
+                                  "(memory grows with it)"),
     "exciter_force_n": (100.0, "the exciter's force amplitude (hand-held exciters give "
                                "0.1-10 N)"),
     "motion_m": (0.02, "the simulated probe and tissue motion (20 mm, a hand's reach; the "
@@ -44,20 +53,35 @@ LIMITS = {
 }
 
 
-def limit(name: str) -> float:
-    """The ceiling ``name`` (LIMITS), or the value of ``VIBROELASTO_LIMIT_<NAME>``."""
-    ceiling, _ = LIMITS[name]
-    env = os.environ.get(f"VIBROELASTO_LIMIT_{name.upper()}")
-    if env is None:
-        return ceiling
+def env_override(name: str, default, *, integer: bool, what: str):
+    """The ceiling (or limit) ``name`` for this process: the value of the environment
+    variable ``VIBROELASTO_LIMIT_<NAME>`` when it is set and not empty, else ``default``.
+
+    One rule for every such variable: a finite number > 0 (``2e9`` as well as
+    ``2000000000``), and a whole number below 2**63 where the ceiling counts something
+    (``integer``: bytes, frames, steps). Anything else is a :class:`ConfigError` (exit 2)
+    naming the variable and ``what`` it bounds. Read at every call, so that a caller (or a
+    test) may change it at any time.
+    """
+    var = ENV_PREFIX + name.upper()
+    text = os.environ.get(var, "").strip()
+    if not text:
+        return default
     try:
-        v = float(env)
+        v = float(text)
     except ValueError:
         v = math.nan
-    if not (math.isfinite(v) and v > 0):
-        raise ConfigError(f"VIBROELASTO_LIMIT_{name.upper()}={env[:40]!r} must be a positive "
-                          "number")
-    return v
+    if not (math.isfinite(v) and v > 0 and (not integer or (v.is_integer() and v < 2 ** 63))):
+        raise ConfigError(f"environment variable {var}={shorten(text)} must be a positive "
+                          f"{'integer' if integer else 'number'}: it sets the ceiling on "
+                          f"{what}; unset it for the default {default:,}")
+    return int(v) if integer else v
+
+
+def limit(name: str) -> float:
+    """The ceiling ``name`` (LIMITS), or the value of ``VIBROELASTO_LIMIT_<NAME>``."""
+    ceiling, why = LIMITS[name]
+    return env_override(name, ceiling, integer=isinstance(ceiling, int), what=why)
 
 
 def check_ceiling(what: str, value, name: str, *, fix: str | None = None) -> None:

@@ -22,19 +22,33 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vibroelasto._util.limits import check_ceiling
-from vibroelasto._util.validate import check_positive
+from vibroelasto._util.validate import check_finite, check_positive, check_range
 
 #: Relaxation time eta / E used when a region gives no viscosity: 2 ms, so that
 #: k / b = E / eta = 500 1/s, the ratio of thesis section 5.1.4.
 DEFAULT_RELAXATION_TIME_S = 2e-3
 
 
+#: The ranges of a region's material values: soft tissue is 0.5-100 kPa, 1-100 Pa s and
+#: about 1000 kg/m^3; the ranges reach far beyond (bone, steel) and keep the chains' and the
+#: continuum's matrices finite (a modulus of 1e308 Pa overflowed them into NaN motion).
+MATERIAL_RANGES = {"youngs_modulus_pa": (1e-3, 1e12, "Pa"),
+                   "viscosity_pa_s": (1e-9, 1e9, "Pa s"),
+                   "density_kg_m3": (1.0, 1e5, "kg/m^3")}
+
+
 def _check_region(obj, name):
-    check_positive(f"{name}.youngs_modulus_pa", obj.youngs_modulus_pa)
-    if obj.viscosity_pa_s is not None:
-        check_positive(f"{name}.viscosity_pa_s", obj.viscosity_pa_s)
-    if obj.density_kg_m3 is not None:
-        check_positive(f"{name}.density_kg_m3", obj.density_kg_m3)
+    for key, (lo, hi, unit) in MATERIAL_RANGES.items():
+        value = getattr(obj, key)
+        if value is not None:
+            check_range(f"{name}.{key}", value, lo, hi, unit=unit)
+
+
+def _check_length(name: str, value_m: float) -> None:
+    """A depth, lateral position or radius of a region: finite and within the ceiling on a
+    phantom's depth (a region beyond it lies outside any phantom)."""
+    check_ceiling(name, check_finite(name, value_m), "phantom_depth_m",
+                  fix="a length in metres")
 
 
 @dataclass(frozen=True)
@@ -63,6 +77,8 @@ class Layer:
                 and 0 <= self.top_m < self.bottom_m):
             raise ValueError(f"layer top_m={self.top_m!r}, bottom_m={self.bottom_m!r}: need "
                              "0 <= top_m < bottom_m (depths in metres)")
+        _check_length("layer top_m", self.top_m)
+        _check_length("layer bottom_m", self.bottom_m)
         _check_region(self, "layer")
 
     def contains(self, z, x):
@@ -94,6 +110,8 @@ class Inclusion:
         check_positive("inclusion.depth_m", self.depth_m)
         if not np.isfinite(self.lateral_m):
             raise ValueError(f"inclusion lateral_m={self.lateral_m!r} must be finite")
+        for key in ("radius_m", "depth_m", "lateral_m"):
+            _check_length(f"inclusion.{key}", getattr(self, key))
         _check_region(self, "inclusion")
 
     def contains(self, z, x):

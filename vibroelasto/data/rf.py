@@ -48,6 +48,11 @@ PULSE_CUTOFF = 1e-3
 BEAM_CUTOFF = 1e-2
 
 
+#: The strongest attenuation simulated (bone's); beyond it the echoes vanish within
+#: millimetres.
+MAX_ATTENUATION_DB_PER_CM_MHZ = 20.0
+
+
 @dataclass(frozen=True)
 class RFParams:
     """How the RF is formed.
@@ -122,7 +127,9 @@ class RFParams:
             raise ValueError(f"amplitudes={self.amplitudes!r} must be 'gaussian' or 'rayleigh'")
         if self.snr_db is not None:
             check_range("snr_db", self.snr_db, -20, 200, unit="dB")
-        check_nonnegative("attenuation_db_per_cm_mhz", self.attenuation_db_per_cm_mhz)
+        check_range("attenuation_db_per_cm_mhz", self.attenuation_db_per_cm_mhz, 0,
+                    MAX_ATTENUATION_DB_PER_CM_MHZ, unit="dB/cm/MHz",
+                    fix="soft tissue is about 0.5, bone about 20")
         check_nonnegative("out_of_plane_fraction", self.out_of_plane_fraction)
         check_positive("elevation_fwhm_m", self.elevation_fwhm_m)
         if self.dtype not in ("int16", "float32"):

@@ -18,12 +18,14 @@ from pathlib import Path
 import numpy as np
 
 from vibroelasto._util.limits import check_ceiling, limit
-from vibroelasto._util.validate import check_nonnegative, check_option, check_positive
+from vibroelasto._util.validate import (check_nonnegative, check_option, check_positive,
+                                        check_range)
 from vibroelasto.data.chain import ChainStepper
 from vibroelasto.data.excitation import Excitation, ForceSignal, make_force
 from vibroelasto.data.phantom import ChainParameters, Phantom, named_phantom, phantom_chains
 from vibroelasto.data.rf import RFParams, RFRenderer, make_scatterers
 from vibroelasto.errors import ConfigError
+from vibroelasto.io.container import PROBE_ACCELERATION_LIMIT_M_S2
 
 ABSORBER_CHOICES = ("none", "passive", "dr", "pi")
 TISSUE_CHOICES = ("chain", "fem")
@@ -33,6 +35,8 @@ FEM_ROWS_PER_ELEMENT = 4
 #: RMS of the accelerometer's white noise, m/s^2: a MEMS accelerometer's noise over the
 #: bandwidth of the frames.
 ACCELEROMETER_NOISE_M_S2 = 0.05
+#: The noisiest accelerometer simulated (RMS, m/s^2: 10 g); far beyond any real one.
+MAX_ACCELEROMETER_NOISE_M_S2 = 100.0
 #: Tuning frequency of an active absorber when the excitation has no single frequency.
 DEFAULT_TUNE_HZ = 10.0
 
@@ -160,9 +164,11 @@ class ScanConfig:
                 raise ConfigError(f"probe_displacement_m must be {self.n_frames} finite values "
                                   f"(one per frame), got shape {p.shape}")
             object.__setattr__(self, "probe_displacement_m", p)
-        object.__setattr__(self, "accelerometer_noise_m_s2", check_nonnegative(
-            "accelerometer_noise_m_s2", self.accelerometer_noise_m_s2,
-            fix="the RMS of the accelerometer's noise in m/s^2"))
+        object.__setattr__(self, "accelerometer_noise_m_s2", check_range(
+            "accelerometer_noise_m_s2", self.accelerometer_noise_m_s2, 0,
+            MAX_ACCELEROMETER_NOISE_M_S2, unit="m/s^2",
+            fix="the RMS of the accelerometer's noise in m/s^2 (a record beyond "
+                f"{PROBE_ACCELERATION_LIMIT_M_S2:g} m/s^2 is refused as one in other units)"))
         if self.write_probe_acceleration and self.probe_displacement_m is not None:
             raise ConfigError("write_probe_acceleration needs the simulated probe motion: a "
                               "probe_displacement_m given at the frame instants has no finer "
@@ -186,6 +192,15 @@ class ScanConfig:
                           fix="a shorter scan or a lower excitation frequency")
         elif self.fem is not None:
             raise ConfigError("fem parameters are for tissue='fem'; the chain has none")
+        elif self.excitation.kind != "array":
+            # the force is held over each step: at least 10 steps per period of the
+            # excitation's highest frequency (a 1 GHz tone sampled every millisecond was
+            # simulated as whatever it aliased to)
+            top = self.excitation.max_frequency_hz(self.frame_rate_hz)
+            object.__setattr__(self, "max_step_s", min(self.max_step_s, 1.0 / (10.0 * top)))
+            check_ceiling("force steps (n_frames * steps_per_frame)",
+                          self.n_frames * self.steps_per_frame, "force_steps",
+                          fix="a shorter scan or a lower excitation frequency")
 
     @property
     def n_frames(self) -> int:

@@ -1,12 +1,14 @@
 """Ceilings on what a reader allocates from what a file declares, checked before it inflates
-or reads anything (docs/FORMATS.md, "Limits").
+or reads anything (docs/FORMATS.md, "Ceilings", with the parameters' ceilings).
 
 A few bytes of a file can declare gigabytes: a ZIP member or a MAT-file element that
 inflates a thousandfold, an HDF5 dataset whose shape is never written, an IQ modulation
 frequency that multiplies every line. Each reader compares the declared size with the
 ceiling here and refuses the file (:class:`LimitExceededError`, an input error: exit 1)
 naming the limit and how to raise it, before it allocates. The ceilings are read from the
-environment at each check, so a caller (or a test) may change them at any time:
+environment at each check, by the reader of every ceiling's variable
+(:func:`vibroelasto._util.limits.env_override`: one rule, one message; a value that is not
+a positive integer is a configuration error, exit 2):
 
 ``VIBROELASTO_LIMIT_ARRAY_BYTES``
     Bytes of one array read into memory at once: an inflated ``.npz`` member, a MATLAB
@@ -18,12 +20,11 @@ environment at each check, so a caller (or a test) may change them at any time:
 """
 from __future__ import annotations
 
-import os
+from vibroelasto._util.limits import ENV_PREFIX, env_override
+from vibroelasto.errors import InputError
 
-from vibroelasto.errors import ConfigError, InputError
-
-ENV_MAX_ARRAY_BYTES = "VIBROELASTO_LIMIT_ARRAY_BYTES"
-ENV_MAX_UPSAMPLE = "VIBROELASTO_LIMIT_UPSAMPLE"
+ENV_MAX_ARRAY_BYTES = ENV_PREFIX + "ARRAY_BYTES"
+ENV_MAX_UPSAMPLE = ENV_PREFIX + "UPSAMPLE"
 #: Default of ``VIBROELASTO_LIMIT_ARRAY_BYTES``: 1 GiB, four times a 1000-frame scan of 128
 #: lines x 2048 int16 samples kept in memory, far beyond any probe record or axis.
 DEFAULT_MAX_ARRAY_BYTES = 1 << 30
@@ -36,29 +37,16 @@ class LimitExceededError(InputError):
     """A file declares more than a reader's ceiling allows (exit code 1)."""
 
 
-def _env_int(name: str, default: int) -> int:
-    text = os.environ.get(name, "").strip()
-    if not text:
-        return default
-    try:
-        value = float(text)           # "2e9" as well as "2000000000"
-    except ValueError:
-        value = float("nan")
-    if not (value >= 1 and value.is_integer() and value < 2 ** 63):
-        raise ConfigError(f"environment variable {name}={text!r} must be a positive "
-                          "integer")
-    value = int(value)
-    return value
-
-
 def max_array_bytes() -> int:
     """The ceiling on the bytes of one array read into memory (environment or default)."""
-    return _env_int(ENV_MAX_ARRAY_BYTES, DEFAULT_MAX_ARRAY_BYTES)
+    return env_override("array_bytes", DEFAULT_MAX_ARRAY_BYTES, integer=True,
+                        what="the bytes of one array a reader holds in memory")
 
 
 def max_upsample() -> int:
     """The ceiling on the IQ-to-RF upsampling factor (environment or default)."""
-    return _env_int(ENV_MAX_UPSAMPLE, DEFAULT_MAX_UPSAMPLE)
+    return env_override("upsample", DEFAULT_MAX_UPSAMPLE, integer=True,
+                        what="the IQ-to-RF upsampling factor")
 
 
 def _size(n: int) -> str:

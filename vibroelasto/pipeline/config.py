@@ -22,6 +22,7 @@ import math
 import typing
 from dataclasses import dataclass, field
 
+from vibroelasto._util.limits import check_ceiling
 from vibroelasto._util.toml import TOMLDecodeError, parse_toml, read_toml
 from vibroelasto._util.validate import check_integer, check_option, check_range, shorten
 from vibroelasto.errors import ConfigError
@@ -55,6 +56,7 @@ class IngestParams:
     def __post_init__(self):
         check_option("dtype", self.dtype, ("auto", "int16", "float32"))
         check_integer("chunk_frames", self.chunk_frames, minimum=1)
+        check_ceiling("chunk_frames", self.chunk_frames, "ingest_chunk_frames")
 
 
 @dataclass(frozen=True)
