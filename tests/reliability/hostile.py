@@ -153,7 +153,7 @@ def npz_bomb(path, shape=(1000, 1024, 1024), dtype="<f4"):
 
 # -- MAT v5 ---------------------------------------------------------------------------------
 MI_INT8, MI_INT32, MI_UINT32, MI_DOUBLE, MI_MATRIX, MI_COMPRESSED = 1, 5, 6, 9, 14, 15
-MX_DOUBLE_CLASS = 6
+MX_CELL_CLASS, MX_STRUCT_CLASS, MX_DOUBLE_CLASS = 1, 2, 6
 
 
 def _pad8(b: bytes) -> bytes:
@@ -194,3 +194,52 @@ def mat5_bomb(path, dims=(2048, 128, 1240), *, lie: bool = False):
     with open(path, "ab") as fh:
         fh.write(struct.pack("<2I", MI_COMPRESSED, len(data)) + data)
     return path
+
+
+def _subelement(mi_type: int, data: bytes) -> bytes:
+    return struct.pack("<2I", mi_type, len(data)) + _pad8(data)
+
+
+def mat5_matrix(mx_class: int, dims, name: str, body: bytes) -> bytes:
+    """An miMATRIX element: array flags of ``mx_class``, dimensions, name, then ``body``
+    (the real part, a cell's elements, a struct's field names and fields), its tag
+    declaring exactly what follows."""
+    content = (_subelement(MI_UINT32, struct.pack("<2I", mx_class, 0))
+               + _subelement(MI_INT32, struct.pack(f"<{len(dims)}i", *dims))
+               + _subelement(MI_INT8, name.encode()) + body)
+    return struct.pack("<2I", MI_MATRIX, len(content)) + content
+
+
+def mat5_append_compressed(path, element: bytes):
+    """Append ``element`` to the MAT v5 file ``path`` as one compressed data element."""
+    data = zlib.compress(element)
+    with open(path, "ab") as fh:
+        fh.write(struct.pack("<2I", MI_COMPRESSED, len(data)) + data)
+    return path
+
+
+def mat5_nested(path, kind: str):
+    """A MAT v5 file (metadata as plain scalars) whose ``rf``, one compressed element of a
+    few hundred bytes, hides what scipy would allocate or cannot read inside a cell or a
+    struct: a double array whose real part's tag claims 2.6 GB (``cell-lie``,
+    ``struct-lie``), or a compressed element inside the cell (``nested-compressed``)."""
+    import scipy.io
+
+    scipy.io.savemat(path, {k: np.float64(v) for k, v in META.items()}, do_compression=False)
+    claim = 2048 * 128 * 1240 * 8
+    liar = mat5_matrix(MX_DOUBLE_CLASS, (2048, 128, 1240), "",
+                       struct.pack("<2I", MI_DOUBLE, claim) + bytes(64))
+    if kind == "cell-lie":
+        element = mat5_matrix(MX_CELL_CLASS, (1, 1), "rf", liar)
+    elif kind == "struct-lie":    # one field, 'data': its name length as a small element
+        names = struct.pack("<I", 4 << 16 | MI_INT32) + struct.pack("<i", 8)
+        names += _subelement(MI_INT8, b"data\0\0\0\0")
+        element = mat5_matrix(MX_STRUCT_CLASS, (1, 1), "rf", names + liar)
+    elif kind == "nested-compressed":
+        inner = zlib.compress(mat5_matrix(MX_DOUBLE_CLASS, (64, 8, 4), "",
+                                          _subelement(MI_DOUBLE, bytes(64 * 8 * 4 * 8))))
+        element = mat5_matrix(MX_CELL_CLASS, (1, 1), "rf",
+                              struct.pack("<2I", MI_COMPRESSED, len(inner)) + _pad8(inner))
+    else:
+        raise ValueError(kind)
+    return mat5_append_compressed(path, element)

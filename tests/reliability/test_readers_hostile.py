@@ -320,6 +320,87 @@ def test_mat5_nested_tag_claiming_more_than_its_variable_allocates_nothing(tmp_p
     assert _refusal_peak(path, CorruptFileError) < 16 << 20
 
 
+@pytest.mark.parametrize("kind, match", [
+    ("cell-lie", r"variable 'rf': its real part's tag claims 2,600,468,480 bytes, but its "
+                 r"element declares 64 bytes for it"),
+    ("struct-lie", r"variable 'rf': its real part's tag claims 2,600,468,480 bytes, but its "
+                   r"element declares 64 bytes for it"),
+    ("nested-compressed", r"variable 'rf': its element 0 is of type 15, not a matrix"),
+])
+def test_mat5_tags_inside_cells_and_structs_are_checked_before_loading(tmp_path, kind, match):
+    # scipy allocates what a nested tag claims before its read fails: 2.6 GB for a
+    # compressed element of a few hundred bytes. Every tag inside the variable is held to
+    # the room its element declares, at any depth, from the headers alone
+    path = hostile.mat5_nested(tmp_path / "scan.mat", kind)
+    assert path.stat().st_size < 4096
+    with pytest.raises(CorruptFileError, match=match):
+        read_rf(path)
+    assert _refusal_peak(path, CorruptFileError) < 16 << 20
+
+
+def test_mat5_files_scipy_writes_are_read_whole(tmp_path):
+    # what MATLAB -v6 (plain) and -v7 (compressed) write, as scipy.io.savemat writes it: the
+    # RF in each numeric class, small data elements (the names, one-byte scalars), the
+    # metadata as double or integer scalars; read back sample for sample
+    import scipy.io
+
+    rf = example_rf(6, 4, 128, seed=2)                    # (frames, lines, samples)
+    for dtype in ("int8", "uint8", "int16", "uint16", "int32", "int64", "float32", "float64"):
+        data = (rf // 256 if dtype in ("int8", "uint8") else rf).astype(dtype)
+        if dtype.startswith("u"):
+            data = data - data.min()
+        for compressed in (False, True):
+            meta = {k: (np.uint16(v) if v == int(v) and 0 <= v < 2 ** 16 else np.float64(v))
+                    for k, v in META.items()}
+            path = tmp_path / f"{dtype}-{compressed}.mat"
+            scipy.io.savemat(path, {"rf": data.transpose(2, 1, 0), **meta},
+                             do_compression=compressed)
+            with read_rf(path) as s:
+                assert s.frame_rate_hz == META["frame_rate_hz"]
+                np.testing.assert_array_equal(s.frames(0, s.n_frames), data)
+
+
+def test_mat5_nested_checks_pass_what_matlab_writes(tmp_path):
+    # the nested check walks structs, cells (a struct inside one), char, sparse, complex,
+    # logical and empty arrays as scipy writes them, and refuses none
+    import scipy.io
+    import scipy.sparse
+
+    from vibroelasto.io.mat5 import Mat5View
+
+    rng = np.random.default_rng(0)
+    cell = np.empty((2, 3), dtype=object)
+    for i in range(6):
+        cell.flat[i] = rng.standard_normal((i + 1, 2))
+    cell.flat[4] = {"a": np.arange(3), "b": "text"}
+    variables = {"s": {"x": 1.0, "y": np.arange(10, dtype=np.int16), "z": {"deep": np.ones(3)}},
+                 "c": cell, "ch": "hello world", "cx": rng.standard_normal(5) * (1 + 1j),
+                 "sp": scipy.sparse.random(20, 20, density=0.1, random_state=0),
+                 "lg": np.array([True, False]), "e": np.zeros((0, 3)),
+                 "sa": np.array([(1.0, 2), (3.0, 4)], dtype=[("p", "f8"), ("q", "i4")])}
+    for compressed in (False, True):
+        path = tmp_path / f"all-{compressed}.mat"
+        scipy.io.savemat(path, variables, do_compression=compressed)
+        names = [n for n, _, _ in scipy.io.whosmat(path)]
+        with Mat5View(path) as view:
+            for k, name in enumerate(names):
+                view.check_element(k, name)
+            view.seek(0)
+            loaded = scipy.io.loadmat(view)
+        assert sorted(names) == sorted(variables)
+        np.testing.assert_array_equal(loaded["s"]["y"][0, 0].ravel(), np.arange(10))
+
+
+def test_a_mat4_file_is_named_as_such(tmp_path):
+    import scipy.io
+
+    path = tmp_path / "scan.mat"
+    scipy.io.savemat(path, {"rf": np.zeros((64, 8))}, format="4")
+    with pytest.raises(UnsupportedFormatError, match=r"is a MATLAB v4 MAT-file \(no header; "
+                                                     r"-v4\), .*save it with -v7 or -v7\.3"):
+        read_rf(path)
+
+
 def test_a_raised_ceiling_lets_the_compressed_member_through(tmp_path, monkeypatch):
     # the limit is the environment variable's: 64 frames of 8 x 4096 float32 (8 MiB)
     rf = np.zeros((64, 8, 4096), np.float32)
@@ -526,6 +607,14 @@ def test_absurd_sampling_frequency_is_blamed_on_the_file(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "sampling_frequency_hz=1e+300" in err and "window_m" not in err
     assert not (tmp_path / "d.h5").exists()
+
+
+@pytest.mark.parametrize("pitch", [1e6, 1e-9], ids=["1e6", "1e-9"])
+def test_a_line_pitch_in_other_units_is_refused(tmp_path, capsys, pitch):
+    path = native(tmp_path / "scan.h5", line_pitch_m=pitch)
+    with pytest.raises(PhysicalRangeError, match=rf"line_pitch_m={pitch!r} must be in "
+                                                 r"\[1e-06, 0\.01\] m"):
+        read_rf(path)
 
 
 def test_samples_of_4e34_are_refused_at_read_time(tmp_path, capsys):

@@ -31,6 +31,9 @@ SAMPLING_FREQUENCY_RANGE_HZ = (1e5, 1e10)
 #: Plausible frame rates, Hz: from a frame every 1000 s to plane-wave imaging's fastest
 #: (the identification's filters and spectra grow with the rate or its inverse).
 FRAME_RATE_RANGE_HZ = (1e-3, 1e5)
+#: Plausible distances between neighbouring lines, metres: 1 um (a microscope's) to 1 cm
+#: (an array's whole aperture is a few centimetres). Beyond, the value is in other units.
+LINE_PITCH_RANGE_M = (1e-6, 1e-2)
 #: Largest |sample| accepted: squared and summed over a window in float32 (largest finite
 #: 3.4e38) a sample of 1e15 still leaves room for windows of 3e8 samples, while 4e34, a
 #: finite float32, overflows to inf and then NaN. No acquisition writes such values.
@@ -331,6 +334,10 @@ class RFScan:
         check_range("frame_rate_hz", self.frame_rate_hz, lo, hi, where=where, unit="Hz",
                     fix="the file's (or the option's) value is implausible: check its units "
                     "(frames per second)", error=PhysicalRangeError)
+        lo, hi = LINE_PITCH_RANGE_M
+        check_range("line_pitch_m", self.line_pitch_m, lo, hi, where=where, unit="m",
+                    fix="the file's (or the option's) value is implausible: check its units "
+                    "(metres between neighbouring lines)", error=PhysicalRangeError)
         lo, hi = SPEED_OF_SOUND_RANGE_M_S
         object.__setattr__(self, "speed_of_sound_m_s", check_range(
             "speed_of_sound_m_s", self.speed_of_sound_m_s, lo, hi, where=where, unit="m/s",

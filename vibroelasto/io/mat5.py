@@ -23,6 +23,9 @@ from vibroelasto.errors import CorruptFileError
 
 HEADER_BYTES = 128
 MI_MATRIX, MI_COMPRESSED = 14, 15
+MX_CELL, MX_STRUCT, MX_OBJECT, MX_CHAR, MX_SPARSE = 1, 2, 3, 4, 5
+#: The deepest nesting of cells and structs read (MATLAB's own files nest a few levels).
+MAX_DEPTH = 32
 _TAG = 8
 _READ_BLOCK = 1 << 20
 
@@ -129,48 +132,94 @@ class Mat5View(io.RawIOBase):
                        "a tag; the file is damaged")
         return out
 
-    def check_numeric(self, k: int, name: str) -> None:
-        """Refuse element ``k`` (variable ``name``) when it is a numeric matrix whose real
-        part's tag claims more bytes than the element holds: :func:`scipy.io.loadmat`
-        would reserve that much memory before its read fails. Only the element's header
-        is read (and inflated)."""
+    def check_element(self, k: int, name: str) -> None:
+        """Refuse element ``k`` (variable ``name``) when a tag inside it claims more bytes
+        than the element around it holds, at any depth (the fields of a struct, the cells
+        of a cell array, a numeric array's real and imaginary parts, a sparse matrix's
+        indices): :func:`scipy.io.loadmat` would reserve that much memory before its read
+        fails. Only the headers are read (a compressed element is inflated through, never
+        held); a nesting deeper than MAX_DEPTH, or more nested elements than the element's
+        bytes can hold, is refused too."""
         seg = self._segments[1 + k]
-        end = seg.start + seg.length
         pos, self._pos = self._pos, seg.start + _TAG
         try:
-            flags = self._subelement()
-            dims = self._subelement()
-            self._subelement()                                   # the name
-            if len(flags) < 8 or not dims:
-                return
-            mx_class = struct.unpack(self._tag.format[0] + "I", flags[:4])[0] & 0xFF
-            if not 6 <= mx_class <= 15:                          # not a numeric class
-                return
-            raw = self.read(_TAG)
-            if len(raw) < _TAG:
-                return
-            mdtype, n = self._tag.unpack(raw)
-            if mdtype >> 16:                                     # small element: <= 4 bytes
-                return
-            room = end - self._pos
-            if n > room:
-                self._fail(f"variable {name!r}: its real part's tag claims {n:,} bytes, but "
-                           f"its element declares {room:,} bytes for it; the file is damaged "
-                           "or crafted")
+            self._check_matrix(seg.start + seg.length, name, 0)
         finally:
             self._pos = pos
 
-    def _subelement(self) -> bytes:
-        """The data of the sub-element at the current position (small or normal)."""
+    def _tag_at(self, end: int, what: str, name: str):
+        """``(type, n_bytes, data)`` of the sub-element at the current position, which ends
+        by ``end``; ``data`` is its bytes for a small element (in the tag), else None."""
         raw = self.read(_TAG)
         if len(raw) < _TAG:
-            return b""
+            self._fail(f"variable {name!r}: {what} is cut short; the file is truncated")
         mdtype, n = self._tag.unpack(raw)
         if mdtype >> 16:                                         # small: data in the tag
-            return raw[4:4 + (mdtype >> 16)]
+            return mdtype & 0xFFFF, mdtype >> 16, raw[4:4 + min(4, mdtype >> 16)]
+        room = end - self._pos
+        if n > room:
+            self._fail(f"variable {name!r}: {what}'s tag claims {n:,} bytes, but its element "
+                       f"declares {room:,} bytes for it; the file is damaged or crafted")
+        return mdtype, n, None
+
+    def _subelement(self, end: int, what: str, name: str) -> tuple[bytes, int]:
+        """The first bytes (at most 4096) and the size of the sub-element at the current
+        position; the position moves past it (and its padding)."""
+        _, n, small = self._tag_at(end, what, name)
+        if small is not None:
+            return small, n
         data = self.read(min(n, 4096))
-        self._pos += (n - len(data)) + (-n % 8)
-        return data
+        self._pos = min(end, self._pos + (n - len(data)) + (-n % 8))
+        return data, n
+
+    def _check_matrix(self, end: int, name: str, depth: int) -> None:
+        """Check the miMATRIX content from the current position to ``end``."""
+        if depth > MAX_DEPTH:
+            self._fail(f"variable {name!r} nests cells or structs more than {MAX_DEPTH} "
+                       "levels deep")
+        if self._pos >= end:                                     # an empty matrix
+            return
+        unpack = struct.Struct(self._tag.format[0] + "I").unpack
+        flags, _ = self._subelement(end, "its array flags", name)
+        if len(flags) < 4:
+            return                                               # scipy refuses it
+        word = unpack(flags[:4])[0]
+        mx_class, is_complex = word & 0xFF, bool(word & 0x800)
+        dims, dims_n = self._subelement(end, "its dimensions", name)
+        self._subelement(end, "its name", name)
+        if 6 <= mx_class <= 15 or mx_class in (MX_CHAR, MX_SPARSE):   # numeric parts
+            parts = (["its row indices", "its column indices"] if mx_class == MX_SPARSE
+                     else []) + ["its real part"] + (["its imaginary part"] if is_complex
+                                                     else [])
+            for what in parts:
+                if self._pos < end:
+                    self._subelement(end, what, name)
+            return
+        if mx_class not in (MX_CELL, MX_STRUCT, MX_OBJECT):
+            return                                               # scipy judges the rest
+        count = 1
+        for (d,) in struct.iter_unpack(self._tag.format[0] + "i", dims[:dims_n - dims_n % 4]):
+            count *= max(d, 0)
+        if mx_class == MX_OBJECT:
+            self._subelement(end, "its class name", name)
+        if mx_class != MX_CELL:
+            length, _ = self._subelement(end, "its field name length", name)
+            _, names_n = self._subelement(end, "its field names", name)
+            field_len = unpack(length[:4])[0] if len(length) >= 4 else 0
+            count *= names_n // field_len if field_len else 0
+        if count * _TAG > end - self._pos:
+            self._fail(f"variable {name!r} declares {count:,} nested elements, more than "
+                       f"the {end - self._pos:,} bytes of its element can hold; the file is "
+                       "damaged or crafted")
+        for i in range(count):
+            mdtype, n, _ = self._tag_at(end, f"its element {i}", name)
+            if mdtype != MI_MATRIX:
+                self._fail(f"variable {name!r}: its element {i} is of type {mdtype}, not a "
+                           "matrix (14): a compressed element inside another, or a damaged "
+                           "file")
+            inner_end = self._pos + n
+            self._check_matrix(inner_end, name, depth + 1)
+            self._pos = inner_end
 
     # -- the file interface scipy.io uses ----------------------------------------------------
     def readable(self):

@@ -16,7 +16,8 @@ import numpy as np
 from vibroelasto.errors import CorruptFileError, SchemaError
 from vibroelasto.io.container import PROBE_RECORD_FIELDS, FrameSource, RFScan
 from vibroelasto.io.limits import LimitExceededError, check_array_bytes
-from vibroelasto.io.sidecar import ReaderOptions, metadata_from_variables, variable_name
+from vibroelasto.io.sidecar import (ReaderOptions, metadata_from_variables, missing_rf,
+                                    variable_name)
 
 DEFAULT_RF_VARIABLE = "rf"
 DEFAULT_AXIS_ORDER = ("samples", "lines", "frames")   # MATLAB size order
@@ -118,8 +119,8 @@ def _check_v5_sizes(view, listing, names, path):
             n = int(np.prod(shape, dtype=np.float64)) * _CLASS_BYTES.get(cls, 1)
             check_array_bytes(max(n, element), f"variable {name!r} (size "
                               f"{' x '.join(map(str, shape))}, {cls})", path=path)
-            if hasattr(view, "check_numeric"):
-                view.check_numeric(k, name)
+            if hasattr(view, "check_element"):
+                view.check_element(k, name)
 
 
 def _v5_get(variables, name):
@@ -169,9 +170,7 @@ def _read_v5(path, opts):
         listing = {n: (shape, cls) for n, shape, cls in found}
         top = rf_name.split(".")[0]
         if top not in listing:
-            raise SchemaError(f"no variable {rf_name!r} (the RF) in the file; it holds "
-                              f"{sorted(listing) or 'nothing'}: name the RF with the reader "
-                              "option rf_variable=NAME or in a sidecar", path=path)
+            raise missing_rf(rf_name, listing, where="file", path=path)
         fields = list(opts.variables.values()) + [variable_name(opts, n) for n in
                                                   ("sampling_frequency_hz", "center_frequency_hz",
                                                    "speed_of_sound_m_s", "frame_rate_hz",
@@ -271,10 +270,8 @@ def _read_v73(path, opts):
     try:
         ds = _h5_get(f, rf_name, path)
         if ds is None:
-            names = sorted(k for k in f.keys() if not k.startswith("#"))
-            raise SchemaError(f"no variable {rf_name!r} (the RF) in the file; it holds "
-                              f"{names or 'nothing'}: name the RF with the reader option "
-                              "rf_variable=NAME or in a sidecar", path=path)
+            raise missing_rf(rf_name, [k for k in f.keys() if not k.startswith("#")],
+                             where="file", path=path)
         ds = _h5_numeric(f, rf_name, path)
         if ds is None:
             raise SchemaError(f"variable {rf_name!r} is empty", path=path)

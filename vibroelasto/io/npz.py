@@ -26,7 +26,8 @@ from vibroelasto.io.container import PROBE_RECORD_FIELDS, FrameSource, RFScan
 from vibroelasto.io.guard import check_regular_file
 from vibroelasto.io.limits import check_array_bytes
 from vibroelasto.io.matlab import AxisView
-from vibroelasto.io.sidecar import ReaderOptions, metadata_from_variables, variable_name
+from vibroelasto.io.sidecar import (ReaderOptions, metadata_from_variables, missing_rf,
+                                    variable_name)
 
 DEFAULT_RF_VARIABLE = "rf"
 DEFAULT_AXIS_ORDER = ("frames", "lines", "samples")
@@ -207,9 +208,7 @@ def read_npz(path, opts: ReaderOptions = ReaderOptions()) -> RFScan:
         rf_name = opts.rf_variable or DEFAULT_RF_VARIABLE
         order = opts.axis_order or DEFAULT_AXIS_ORDER
         if rf_name not in members:
-            raise SchemaError(f"no array {rf_name!r} (the RF) in the archive; it holds "
-                              f"{sorted(members) or 'nothing'}: name the RF with the reader "
-                              "option rf_variable=NAME or in a sidecar", path=path)
+            raise missing_rf(rf_name, members, where="archive", path=path)
         m = members[rf_name]
         if len(m.shape) != 3:
             raise SchemaError(f"array {rf_name!r} has shape {m.shape}, expected 3 axes "

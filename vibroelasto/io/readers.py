@@ -10,6 +10,7 @@ raises leaves it as one of the project's input errors (:mod:`vibroelasto.io.guar
 from __future__ import annotations
 
 import importlib
+import struct
 from pathlib import Path
 
 from vibroelasto.errors import CorruptFileError, InputError, UnsupportedFormatError
@@ -67,6 +68,21 @@ def _hdf5_kind(path: Path) -> str:
     return "mat" if suffix == ".mat" else "uff" if suffix == ".uff" else "native"
 
 
+def _looks_like_mat4(head: bytes) -> bool:
+    """Whether ``head`` opens a MATLAB v4 matrix: five int32 (type MOPT with M the byte
+    order 0 or 1, O 0, P the precision 0-5, T the matrix type 0-2; rows; columns; an
+    imaginary flag 0 or 1; the name's length with its NUL) in either byte order."""
+    if len(head) < 20:
+        return False
+    for order in "<>":
+        mopt, rows, cols, imag, namelen = struct.unpack(order + "5i", head[:20])
+        m, o, p, t = mopt // 1000, mopt // 100 % 10, mopt // 10 % 10, mopt % 10
+        if (0 <= mopt and m in (0, 1) and o == 0 and p <= 5 and t <= 2 and rows >= 0
+                and cols >= 0 and imag in (0, 1) and 1 < namelen <= 64):
+            return True
+    return False
+
+
 def detect_format(path) -> str:
     """Name of the reader for ``path``: one of :data:`FORMATS`.
 
@@ -96,6 +112,10 @@ def _detect(path: Path) -> str:
         return "ultrasonix"
     if suffix in METAIMAGE_SUFFIXES and looks_like_metaimage(head):
         return "metaimage"
+    if suffix == ".mat" and _looks_like_mat4(head):
+        raise UnsupportedFormatError("is a MATLAB v4 MAT-file (no header; -v4), which no "
+                                     "reader here reads: save it with -v7 or -v7.3",
+                                     path=path)
     if suffix in _SUFFIXES:
         what = {"native": "an HDF5 file", "uff": "an HDF5 (UFF) file",
                 "mat": "a MAT-file (no 'MATLAB 5.0' or 'MATLAB 7.3' header)",

@@ -22,6 +22,7 @@ from vibroelasto.io.container import METADATA_FIELDS, PROBE_RECORD_FIELDS, SPEED
 from vibroelasto.io.guard import not_regular
 from vibroelasto.io.limits import ENV_MAX_UPSAMPLE, max_upsample
 from vibroelasto._util.toml import read_toml
+from vibroelasto._util.validate import shorten
 
 #: Documented defaults for metadata a file may lack (reported in ``RFScan.defaults_used``).
 DEFAULTS = {
@@ -313,6 +314,18 @@ def resolve_metadata(opts: ReaderOptions, found: dict, *, where=None,
                 f"; supply it with the reader option {name}=VALUE (CLI: --option "
                 f"{name}=VALUE) or in a TOML sidecar", path=where)
     return meta, tuple(used)
+
+
+def missing_rf(rf_name: str, names, *, where: str, path) -> SchemaError:
+    """The error for a file (``where``: "archive", "file") holding no RF variable
+    ``rf_name``: the name cut short and at most 10 of the names it holds, so that a long
+    option or a file of thousands of variables still makes one short line."""
+    names = sorted(names)
+    shown = ", ".join(shorten(n) for n in names[:10]) + (
+        f" and {len(names) - 10} more" if len(names) > 10 else "")
+    return SchemaError(f"no {'array' if where == 'archive' else 'variable'} {shorten(rf_name)}"
+                       f" (the RF) in the {where}; it holds {shown or 'nothing'}: name the RF "
+                       "with the reader option rf_variable=NAME or in a sidecar", path=path)
 
 
 def variable_name(opts: ReaderOptions, field_name: str) -> str:
