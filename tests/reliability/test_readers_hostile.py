@@ -32,6 +32,7 @@ from vibroelasto.testing import (example_rf, write_mat_v73_fixture, write_npz_fi
                                  write_uff_fixture)
 
 from . import hostile
+from .checks import one_line
 from .hostile import META, RF, native
 
 PRODUCTS = ("rf.h5", "displacement.h5", "compensated.h5", "results.h5", "summary.json")
@@ -784,3 +785,71 @@ def test_a_bug_is_not_blamed_on_the_file(tmp_path, monkeypatch):
     monkeypatch.setattr(npz, "read_npz", failing)
     with pytest.raises(ImportError, match=r"install the extra"):
         read_rf(_npz(tmp_path / "scan.npz"))
+
+
+# -- 5. products read as inputs go through the same containment ------------------------------
+@pytest.fixture(scope="module")
+def tracked(tmp_path_factory):
+    """A displacement product of a small scan (a speckle scan moving a sample per frame)."""
+    folder = tmp_path_factory.mktemp("tracked")
+    write_npz_fixture(folder / "scan.npz", example_rf(16, 6, 1024, seed=1), META)
+    assert main(["track", str(folder / "scan.npz"), "--out", str(folder / "d.h5")]) == 0
+    return folder / "d.h5"
+
+
+def _edited(tmp_path, tracked, edit):
+    path = tmp_path / "d.h5"
+    path.write_bytes(tracked.read_bytes())
+    with h5py.File(path, "a") as f:
+        edit(f)
+    return path
+
+
+def _external_displacement(f, outside):
+    del f["displacement_m"]
+    f["displacement_m"] = h5py.ExternalLink(str(outside), "/rf")
+
+
+def _depth_as_group(f, outside):
+    del f["depth_m"]
+    f.create_group("depth_m")
+
+
+def _displacement_in_other_units(f, outside):
+    f["displacement_m"][5, 0, 0] = 1e30
+
+
+@pytest.mark.parametrize("edit, match", [
+    (_external_displacement, r"/displacement_m is an external link to .*secret\.h5:/rf"),
+    (_depth_as_group, r"/depth_m is a group, expected a dataset"),
+    (_displacement_in_other_units, r"displacement_m holds 1 value\(s\) beyond \+-0\.05 m in "
+                                   r"frames 0:\d+, the first at \(5, 0, 0\) \(1e\+30 m\)"),
+], ids=["external-link", "axis-as-group", "1e30-m"])
+def test_a_hostile_displacement_product_is_refused_by_identify_and_compensate(
+        tmp_path, tracked, outside, capsys, edit, match):
+    # read with plain h5py these were: data read from the outside file (exit 0), an internal
+    # error (exit 3), and a motion of 1e30 m identified (exit 0)
+    path = _edited(tmp_path, tracked, lambda f: edit(f, outside))
+    for command in ("identify", "compensate"):
+        out = tmp_path / f"{command}.h5"
+        assert main([command, str(path), "--out", str(out)]) == 1
+        line = one_line(capsys.readouterr().err)
+        assert re.search(match, line), line
+        assert str(path) in line and not out.exists()
+
+
+def test_image_with_products_missing_is_an_input_error(tmp_path, capsys):
+    results = tmp_path / "results.h5"
+    results.write_bytes(b"\x89HDF\r\n\x1a\n" + bytes(100))
+    assert main(["image", str(results), "--out", str(tmp_path / "img")]) == 1
+    assert "the image command needs rf.h5 beside it" in one_line(capsys.readouterr().err)
+    assert main(["image", str(tmp_path / "none.h5")]) == 1
+    assert "none.h5: no such file" in one_line(capsys.readouterr().err)
+    assert sorted(os.listdir(tmp_path)) == ["results.h5"]
+
+
+def test_a_long_rf_variable_name_is_echoed_cut_short(tmp_path, capsys):
+    path = _npz(tmp_path / "scan.npz")
+    assert main(["info", str(path), "--rf-variable", "x" * 100_000]) == 1
+    line = one_line(capsys.readouterr().err)
+    assert "no array 'xxxx" in line and "(100000 characters)" in line and len(line) < 400

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from vibroelasto.cli._common import (config_arguments, load_config_from_args, print_json,
                                      seed_int)
-from vibroelasto.errors import ConfigError
+from vibroelasto.errors import ConfigError, InputError
 
 
 def register(sub) -> None:
@@ -223,12 +223,13 @@ def _image(args) -> int:
     from vibroelasto.pipeline.provenance import read_provenance
 
     folder = args.results.parent
+    # missing inputs are input errors (exit 1), as a missing file of any other command
+    if not args.results.is_file():
+        raise InputError("no such file", path=args.results)
     for need in ("rf.h5", "displacement.h5"):
         if not (folder / need).is_file():
-            raise ConfigError(f"{args.results}: the image command needs {need} beside it in "
-                              f"{folder}/ (as `vibroelasto run` writes them)")
-    if not args.results.is_file():
-        raise ConfigError(f"{args.results}: no such file")
+            raise InputError(f"the image command needs {need} beside it in {folder}/ (as "
+                             "`vibroelasto run` writes them)", path=args.results)
     from vibroelasto._util.outputs import check_output_folder
     from vibroelasto.pipeline.runner import OPTIONAL_PRODUCTS, PRODUCTS
 

@@ -16,15 +16,20 @@ from pathlib import Path
 
 import numpy as np
 
-from vibroelasto._util.validate import check_range
+from vibroelasto._util.validate import check_all_finite, check_range
 from vibroelasto.errors import PhysicalRangeError, SchemaError
 from vibroelasto.io.chunks import ChunkWriter
-from vibroelasto.io.container import FRAME_RATE_RANGE_HZ, PROBE_RECORD_FIELDS
+from vibroelasto.io.container import (FRAME_RATE_RANGE_HZ, PROBE_DISPLACEMENT_LIMIT_M,
+                                      PROBE_RECORD_FIELDS)
+from vibroelasto.io.h5access import open_dataset, read_vector, real_kind, resolve
 from vibroelasto.io.hdf5 import (FrameBlockWriter, check_product_format, open_hdf5,
                                  provenance_attrs)
 from vibroelasto.tracking.params import TrackingParams
 from vibroelasto.tracking.result import MOTION_REFERENCES, Displacements
 
+#: Largest |displacement| read from a product: the probe records' limit (tissue moves by
+#: micrometres to millimetres; 5 cm is an arm's swing). Beyond, the file is damaged.
+DISPLACEMENT_LIMIT_M = PROBE_DISPLACEMENT_LIMIT_M
 FORMAT_NAME = "vibroelasto.displacement"
 FORMAT_VERSION = 1
 FIELDS = ("displacement_m", "correlation", "outlier")
@@ -174,23 +179,28 @@ class DisplacementFile:
             raise
 
     def _check(self, f) -> None:
+        # every object through the containment layer (io.h5access), as an RF file's: links
+        # resolved and kept inside the file, storage checked before it is read
         path = self.path
         check_product_format(f, FORMAT_NAME, FORMAT_VERSION, path)
-        missing = [n for n in FIELDS + AXES if n not in f]
+        missing = [n for n in FIELDS + AXES if resolve(f, n, path=path) is None]
         if missing or "frame_rate_hz" not in f.attrs:
             raise SchemaError(f"lacks {', '.join(missing or ['attribute frame_rate_hz'])}",
                               path=path)
         for n in AXES:
-            setattr(self, n, f[n][...])
+            setattr(self, n, read_vector(f, n, path=path))
         try:
             self.params = _params_from_attrs(f.attrs)
         except (TypeError, ValueError) as exc:
             raise SchemaError(f"tracking parameter attributes are invalid: {exc}",
                               path=path) from None
         for name in PROBE_RECORDS:
-            setattr(self, name, f[name][...] if name in f else None)
-        self.has_replaced = "replaced" in f
-        self.lateral_shift_m = f["lateral_shift_m"][...] if "lateral_shift_m" in f else None
+            setattr(self, name, read_vector(f, name, path=path))
+        self._ds = {n: open_dataset(f, n, path=path) for n in FIELDS + ("replaced",)}
+        for n in ("displacement_m", "correlation"):
+            real_kind(self._ds[n], path=path)
+        self.has_replaced = self._ds["replaced"] is not None
+        self.lateral_shift_m = read_vector(f, "lateral_shift_m", path=path)
         ref = f.attrs.get("motion_reference", "probe")
         self.motion_reference = ref.decode() if isinstance(ref, bytes) else str(ref)
         if self.motion_reference not in MOTION_REFERENCES:
@@ -208,10 +218,10 @@ class DisplacementFile:
         self.frame_rate_stated = bool(f.attrs.get("frame_rate_stated", True))
         shape = (self.time_s.size, self.lateral_m.size, self.depth_m.size)
         for n in FIELDS + (("replaced",) if self.has_replaced else ()):
-            if f[n].shape != shape:
-                raise SchemaError(f"/{n} has shape {f[n].shape}, expected {shape} (frames of "
-                                  "/time_s, lines of /lateral_m, windows of /depth_m)",
-                                  path=path)
+            if self._ds[n].shape != shape:
+                raise SchemaError(f"/{n} has shape {self._ds[n].shape}, expected {shape} "
+                                  "(frames of /time_s, lines of /lateral_m, windows of "
+                                  "/depth_m)", path=path)
         for n in PROBE_RECORDS:
             rec = getattr(self, n)
             if rec is not None and rec.shape != shape[:1]:
@@ -229,12 +239,22 @@ class DisplacementFile:
     def frames(self, start: int, stop: int):
         """``(displacement_m, correlation, outlier, replaced or None)`` of frames
         ``start:stop``."""
-        f = self.file
+        ds = self._ds
         sl = slice(start, stop)
-        return (f["displacement_m"][sl].astype(np.float32, copy=False),
-                f["correlation"][sl].astype(np.float32, copy=False),
-                f["outlier"][sl].astype(bool, copy=False),
-                f["replaced"][sl].astype(bool) if self.has_replaced else None)
+        disp = ds["displacement_m"][sl].astype(np.float32, copy=False)
+        check_all_finite("displacement_m", disp, where=self.path, offset=start)
+        big = np.abs(disp) > DISPLACEMENT_LIMIT_M
+        if big.any():
+            at = tuple(int(i) for i in np.argwhere(big)[0])
+            raise PhysicalRangeError(
+                f"displacement_m holds {int(big.sum())} value(s) beyond +-"
+                f"{DISPLACEMENT_LIMIT_M:g} m in frames {start}:{stop}, the first at "
+                f"{(at[0] + start,) + at[1:]} ({float(disp[at]):.4g} m): tissue moves by "
+                "micrometres to millimetres; the file is damaged or in other units",
+                path=self.path)
+        return (disp, ds["correlation"][sl].astype(np.float32, copy=False),
+                ds["outlier"][sl].astype(bool, copy=False),
+                ds["replaced"][sl].astype(bool) if self.has_replaced else None)
 
     def iter_blocks(self, n_frames: int):
         """Yield ``(first, displacement_m, correlation, outlier, replaced or None)`` per
