@@ -853,3 +853,21 @@ def test_a_long_rf_variable_name_is_echoed_cut_short(tmp_path, capsys):
     assert main(["info", str(path), "--rf-variable", "x" * 100_000]) == 1
     line = one_line(capsys.readouterr().err)
     assert "no array 'xxxx" in line and "(100000 characters)" in line and len(line) < 400
+
+
+def test_image_refuses_a_results_product_with_an_external_link(tmp_path, outside, capsys):
+    # results.h5 is read whole with plain h5py (identification.product): image walks it
+    # through the containment layer first; it used to draw what the outside file held
+    write_npz_fixture(tmp_path / "scan.npz", example_rf(32, 6, 1024, seed=1), META)
+    folder = tmp_path / "scan"
+    assert main(["run", str(tmp_path / "scan.npz"), "--out", str(folder), "--set",
+                 "image.dpi=30"]) == 0
+    capsys.readouterr()
+    with h5py.File(folder / "results.h5", "a") as f:
+        del f["coherence"]
+        f["coherence"] = h5py.ExternalLink(str(outside), "/rf")
+    out = tmp_path / "img"
+    assert main(["image", str(folder / "results.h5"), "--out", str(out)]) == 1
+    line = one_line(capsys.readouterr().err)
+    assert re.search(r"results\.h5: /coherence is an external link to .*secret\.h5:/rf", line)
+    assert not out.exists() or sorted(os.listdir(out)) == []

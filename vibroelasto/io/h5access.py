@@ -170,6 +170,31 @@ def open_group(group, name: str, *, path=None, required: bool = False, need: str
     return obj
 
 
+#: The most objects :func:`check_all` visits (a product holds a few dozen).
+MAX_OBJECTS = 100_000
+
+
+def check_all(f, *, path=None) -> None:
+    """Resolve and check every object of the open file ``f`` as :func:`open_dataset` and
+    :func:`open_group` would: for a file that another module then reads with plain h5py
+    (``results.h5``), so that no link leads out of it and no dataset reads what was never
+    stored. Each object is visited once (a hard link back to a group is no loop)."""
+    seen, todo, count = {f.id}, [f], 0
+    while todo:
+        group = todo.pop()
+        for name in group:
+            obj = resolve(group, name, path=path)
+            count += 1
+            if count > MAX_OBJECTS:
+                raise SchemaError(f"holds more than {MAX_OBJECTS:,} objects; a product holds a "
+                                  "few dozen: the file is damaged or crafted", path=path)
+            if isinstance(obj, h5py.Dataset):
+                check_dataset(obj, path=path)
+            elif isinstance(obj, h5py.Group) and obj.id not in seen:
+                seen.add(obj.id)
+                todo.append(obj)
+
+
 def members(group, *, path=None) -> dict:
     """Every member of ``group`` by name, each resolved (links checked)."""
     return {name: resolve(group, name, path=path) for name in group}
