@@ -32,6 +32,7 @@ from vibroelasto.testing import (example_rf, write_mat_v73_fixture, write_npz_fi
                                  write_uff_fixture)
 
 from . import hostile
+from .checks import one_line
 from .hostile import META, RF, native
 
 PRODUCTS = ("rf.h5", "displacement.h5", "compensated.h5", "results.h5", "summary.json")
@@ -320,6 +321,87 @@ def test_mat5_nested_tag_claiming_more_than_its_variable_allocates_nothing(tmp_p
     assert _refusal_peak(path, CorruptFileError) < 16 << 20
 
 
+@pytest.mark.parametrize("kind, match", [
+    ("cell-lie", r"variable 'rf': its real part's tag claims 2,600,468,480 bytes, but its "
+                 r"element declares 64 bytes for it"),
+    ("struct-lie", r"variable 'rf': its real part's tag claims 2,600,468,480 bytes, but its "
+                   r"element declares 64 bytes for it"),
+    ("nested-compressed", r"variable 'rf': its element 0 is of type 15, not a matrix"),
+])
+def test_mat5_tags_inside_cells_and_structs_are_checked_before_loading(tmp_path, kind, match):
+    # scipy allocates what a nested tag claims before its read fails: 2.6 GB for a
+    # compressed element of a few hundred bytes. Every tag inside the variable is held to
+    # the room its element declares, at any depth, from the headers alone
+    path = hostile.mat5_nested(tmp_path / "scan.mat", kind)
+    assert path.stat().st_size < 4096
+    with pytest.raises(CorruptFileError, match=match):
+        read_rf(path)
+    assert _refusal_peak(path, CorruptFileError) < 16 << 20
+
+
+def test_mat5_files_scipy_writes_are_read_whole(tmp_path):
+    # what MATLAB -v6 (plain) and -v7 (compressed) write, as scipy.io.savemat writes it: the
+    # RF in each numeric class, small data elements (the names, one-byte scalars), the
+    # metadata as double or integer scalars; read back sample for sample
+    import scipy.io
+
+    rf = example_rf(6, 4, 128, seed=2)                    # (frames, lines, samples)
+    for dtype in ("int8", "uint8", "int16", "uint16", "int32", "int64", "float32", "float64"):
+        data = (rf // 256 if dtype in ("int8", "uint8") else rf).astype(dtype)
+        if dtype.startswith("u"):
+            data = data - data.min()
+        for compressed in (False, True):
+            meta = {k: (np.uint16(v) if v == int(v) and 0 <= v < 2 ** 16 else np.float64(v))
+                    for k, v in META.items()}
+            path = tmp_path / f"{dtype}-{compressed}.mat"
+            scipy.io.savemat(path, {"rf": data.transpose(2, 1, 0), **meta},
+                             do_compression=compressed)
+            with read_rf(path) as s:
+                assert s.frame_rate_hz == META["frame_rate_hz"]
+                np.testing.assert_array_equal(s.frames(0, s.n_frames), data)
+
+
+def test_mat5_nested_checks_pass_what_matlab_writes(tmp_path):
+    # the nested check walks structs, cells (a struct inside one), char, sparse, complex,
+    # logical and empty arrays as scipy writes them, and refuses none
+    import scipy.io
+    import scipy.sparse
+
+    from vibroelasto.io.mat5 import Mat5View
+
+    rng = np.random.default_rng(0)
+    cell = np.empty((2, 3), dtype=object)
+    for i in range(6):
+        cell.flat[i] = rng.standard_normal((i + 1, 2))
+    cell.flat[4] = {"a": np.arange(3), "b": "text"}
+    variables = {"s": {"x": 1.0, "y": np.arange(10, dtype=np.int16), "z": {"deep": np.ones(3)}},
+                 "c": cell, "ch": "hello world", "cx": rng.standard_normal(5) * (1 + 1j),
+                 "sp": scipy.sparse.random(20, 20, density=0.1, random_state=0),
+                 "lg": np.array([True, False]), "e": np.zeros((0, 3)),
+                 "sa": np.array([(1.0, 2), (3.0, 4)], dtype=[("p", "f8"), ("q", "i4")])}
+    for compressed in (False, True):
+        path = tmp_path / f"all-{compressed}.mat"
+        scipy.io.savemat(path, variables, do_compression=compressed)
+        names = [n for n, _, _ in scipy.io.whosmat(path)]
+        with Mat5View(path) as view:
+            for k, name in enumerate(names):
+                view.check_element(k, name)
+            view.seek(0)
+            loaded = scipy.io.loadmat(view)
+        assert sorted(names) == sorted(variables)
+        np.testing.assert_array_equal(loaded["s"]["y"][0, 0].ravel(), np.arange(10))
+
+
+def test_a_mat4_file_is_named_as_such(tmp_path):
+    import scipy.io
+
+    path = tmp_path / "scan.mat"
+    scipy.io.savemat(path, {"rf": np.zeros((64, 8))}, format="4")
+    with pytest.raises(UnsupportedFormatError, match=r"is a MATLAB v4 MAT-file \(no header; "
+                                                     r"-v4\), .*save it with -v7 or -v7\.3"):
+        read_rf(path)
+
+
 def test_a_raised_ceiling_lets_the_compressed_member_through(tmp_path, monkeypatch):
     # the limit is the environment variable's: 64 frames of 8 x 4096 float32 (8 MiB)
     rf = np.zeros((64, 8, 4096), np.float32)
@@ -528,6 +610,14 @@ def test_absurd_sampling_frequency_is_blamed_on_the_file(tmp_path, capsys):
     assert not (tmp_path / "d.h5").exists()
 
 
+@pytest.mark.parametrize("pitch", [1e6, 1e-9], ids=["1e6", "1e-9"])
+def test_a_line_pitch_in_other_units_is_refused(tmp_path, capsys, pitch):
+    path = native(tmp_path / "scan.h5", line_pitch_m=pitch)
+    with pytest.raises(PhysicalRangeError, match=rf"line_pitch_m={pitch!r} must be in "
+                                                 r"\[1e-06, 0\.01\] m"):
+        read_rf(path)
+
+
 def test_samples_of_4e34_are_refused_at_read_time(tmp_path, capsys):
     (tmp_path / "in").mkdir()
     big = (example_rf(6, 8, 512, seed=3) / np.float32(32768) * np.float32(4e34))
@@ -695,3 +785,89 @@ def test_a_bug_is_not_blamed_on_the_file(tmp_path, monkeypatch):
     monkeypatch.setattr(npz, "read_npz", failing)
     with pytest.raises(ImportError, match=r"install the extra"):
         read_rf(_npz(tmp_path / "scan.npz"))
+
+
+# -- 5. products read as inputs go through the same containment ------------------------------
+@pytest.fixture(scope="module")
+def tracked(tmp_path_factory):
+    """A displacement product of a small scan (a speckle scan moving a sample per frame)."""
+    folder = tmp_path_factory.mktemp("tracked")
+    write_npz_fixture(folder / "scan.npz", example_rf(16, 6, 1024, seed=1), META)
+    assert main(["track", str(folder / "scan.npz"), "--out", str(folder / "d.h5")]) == 0
+    return folder / "d.h5"
+
+
+def _edited(tmp_path, tracked, edit):
+    path = tmp_path / "d.h5"
+    path.write_bytes(tracked.read_bytes())
+    with h5py.File(path, "a") as f:
+        edit(f)
+    return path
+
+
+def _external_displacement(f, outside):
+    del f["displacement_m"]
+    f["displacement_m"] = h5py.ExternalLink(str(outside), "/rf")
+
+
+def _depth_as_group(f, outside):
+    del f["depth_m"]
+    f.create_group("depth_m")
+
+
+def _displacement_in_other_units(f, outside):
+    f["displacement_m"][5, 0, 0] = 1e30
+
+
+@pytest.mark.parametrize("edit, match", [
+    (_external_displacement, r"/displacement_m is an external link to .*secret\.h5:/rf"),
+    (_depth_as_group, r"/depth_m is a group, expected a dataset"),
+    (_displacement_in_other_units, r"displacement_m holds 1 value\(s\) beyond \+-0\.05 m in "
+                                   r"frames 0:\d+, the first at \(5, 0, 0\) \(1e\+30 m\)"),
+], ids=["external-link", "axis-as-group", "1e30-m"])
+def test_a_hostile_displacement_product_is_refused_by_identify_and_compensate(
+        tmp_path, tracked, outside, capsys, edit, match):
+    # read with plain h5py these were: data read from the outside file (exit 0), an internal
+    # error (exit 3), and a motion of 1e30 m identified (exit 0)
+    path = _edited(tmp_path, tracked, lambda f: edit(f, outside))
+    for command in ("identify", "compensate"):
+        out = tmp_path / f"{command}.h5"
+        assert main([command, str(path), "--out", str(out)]) == 1
+        line = one_line(capsys.readouterr().err)
+        assert re.search(match, line), line
+        assert str(path) in line and not out.exists()
+
+
+def test_image_with_products_missing_is_an_input_error(tmp_path, capsys):
+    results = tmp_path / "results.h5"
+    results.write_bytes(b"\x89HDF\r\n\x1a\n" + bytes(100))
+    assert main(["image", str(results), "--out", str(tmp_path / "img")]) == 1
+    assert "the image command needs rf.h5 beside it" in one_line(capsys.readouterr().err)
+    assert main(["image", str(tmp_path / "none.h5")]) == 1
+    assert "none.h5: no such file" in one_line(capsys.readouterr().err)
+    assert sorted(os.listdir(tmp_path)) == ["results.h5"]
+
+
+def test_a_long_rf_variable_name_is_echoed_cut_short(tmp_path, capsys):
+    path = _npz(tmp_path / "scan.npz")
+    assert main(["info", str(path), "--rf-variable", "x" * 100_000]) == 1
+    line = one_line(capsys.readouterr().err)
+    assert "no array 'xxxx" in line and "(100000 characters)" in line and len(line) < 400
+
+
+def test_image_refuses_a_results_product_with_an_external_link(tmp_path, outside, capsys):
+    # results.h5 is read whole with plain h5py (identification.product): image walks it
+    # through the containment layer first; it used to draw what the outside file held
+    write_npz_fixture(tmp_path / "scan.npz", example_rf(32, 6, 1024, seed=1), META)
+    folder = tmp_path / "scan"
+    assert main(["run", str(tmp_path / "scan.npz"), "--out", str(folder), "--set",
+                 "image.dpi=30"]) == 0
+    capsys.readouterr()
+    with h5py.File(folder / "results.h5", "a") as f:
+        del f["coherence"]
+        f["coherence"] = h5py.ExternalLink(str(outside), "/rf")
+    out = tmp_path / "img"
+    assert main(["image", str(folder / "results.h5"), "--out", str(out)]) == 1
+    line = one_line(capsys.readouterr().err)
+    assert re.search(r"results\.h5: /coherence is an external link to .*secret\.h5:/rf", line)
+    assert not out.exists() or sorted(os.listdir(out)) == []

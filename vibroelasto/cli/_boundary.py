@@ -15,9 +15,10 @@ code    meaning
 141     standard output was closed by its reader (``| head``): nothing is said
 ======  ==================================================================================
 
-No traceback reaches the user unless the environment variable ``VIBROELASTO_DEBUG`` is
-set to a non-empty value other than ``0``; then the traceback is printed before the line,
-and exceptions Python could not raise (in ``__del__``, weakref callbacks) are shown too.
+No traceback or library warning reaches the user unless the environment variable
+``VIBROELASTO_DEBUG`` is set to a non-empty value other than ``0``; then the traceback is
+printed before the line, and warnings and exceptions Python could not raise (in
+``__del__``, weakref callbacks) are shown too.
 Whatever ends the command, the temporary files this process still owns are removed.
 """
 from __future__ import annotations
@@ -27,11 +28,11 @@ import errno
 import os
 import sys
 import traceback
+import warnings
 
 from vibroelasto._util import interrupt
-from vibroelasto._util.atomic import (abandon, disk_full_reason, output_of,
-                                      remove_own_temporaries)
-from vibroelasto.errors import ConfigError, InputError, OutputError
+from vibroelasto._util.atomic import disk_full_reason, output_of, remove_own_temporaries
+from vibroelasto.errors import ConfigError, InputError
 
 EXIT_OK, EXIT_INPUT, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 3
 EXIT_INTERRUPTED = 130          # 128 + SIGINT, what a shell reports for Ctrl-C
@@ -140,9 +141,6 @@ def exit_code(exc: BaseException, command: str) -> int:
         _say(f"{name}: error: cannot write to standard output "
              f"({exc.error.strerror or exc.error})")
         return EXIT_INPUT
-    reason = disk_full_reason(exc)
-    if reason is not None or isinstance(exc, OutputError):
-        abandon(exc)   # HDF5 must not free the objects of the file it could not flush
     if isinstance(exc, InputError):
         _say(f"{name}: error: {_one_line(exc)}")
         return EXIT_INPUT
@@ -154,6 +152,7 @@ def exit_code(exc: BaseException, command: str) -> int:
     if isinstance(exc, ImportError):
         _say(f"{name}: configuration error: {_one_line(exc)}")
         return EXIT_USAGE
+    reason = disk_full_reason(exc)
     if reason is not None:
         where = output_of(exc)
         _say(f"{name}: error: cannot write{' ' + str(where) if where else ''} ({reason}); "
@@ -176,18 +175,31 @@ def exit_code(exc: BaseException, command: str) -> int:
     return EXIT_INTERNAL
 
 
+def _shown_when_debugging(show):
+    """The warning display of the boundary: a warning that a library printed (NumPy, Numba,
+    matplotlib) is shown (by ``show``) only when debugging, so that a command says one line
+    or nothing. (The test suite turns every warning into an error before it would be shown,
+    so none goes unnoticed there.)"""
+    def showwarning(message, category, filename, lineno, file=None, line=None):
+        if debugging():
+            show(message, category, filename, lineno, file, line)
+    return showwarning
+
+
 @contextlib.contextmanager
 def boundary():
-    """Install the boundary's stdout, unraisable hook and Ctrl-C handling for one command;
-    restore them and remove this process's unfinished temporary files afterwards."""
-    saved = sys.stdout, sys.unraisablehook, sys.excepthook
+    """Install the boundary's stdout, unraisable hook, warning display and Ctrl-C handling
+    for one command; restore them and remove this process's unfinished temporary files
+    afterwards."""
+    saved = sys.stdout, sys.unraisablehook, sys.excepthook, warnings.showwarning
     sys.stdout = GuardedStdout(sys.stdout)
     sys.unraisablehook, sys.excepthook = _unraisable, _excepthook
+    warnings.showwarning = _shown_when_debugging(warnings.showwarning)
     interrupt.clear()
     try:
         with interrupt.sigint_handled():
             yield
     finally:
         remove_own_temporaries()
-        sys.stdout, sys.unraisablehook, sys.excepthook = saved
+        sys.stdout, sys.unraisablehook, sys.excepthook, warnings.showwarning = saved
         interrupt.clear()

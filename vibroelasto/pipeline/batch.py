@@ -28,10 +28,10 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-from vibroelasto._util.atomic import (abandon, disk_full_reason, output_of,
-                                      remove_own_temporaries)
+from vibroelasto._util.atomic import disk_full_reason, output_of, remove_own_temporaries
 from vibroelasto._util.outputs import check_output_folder, printable
 from vibroelasto.errors import ConfigError, InputError, OutputError
+from vibroelasto.io.sequence import expand_pattern
 from vibroelasto.pipeline.config import PipelineConfig
 from vibroelasto.pipeline.hashing import code_version, config_sha256, input_sha256
 from vibroelasto.pipeline.manifest import Manifest
@@ -74,13 +74,12 @@ def expand_inputs(inputs, *, exclude=(), sequences: bool = False) -> list[Path]:
                     add(f)
         elif p.exists() or not glob.has_magic(s):
             add(p)
-        else:
-            matches = sorted(glob.glob(s, recursive=True))
+        else:   # the sequences' own walk: it never follows a loop of folder links
+            matches = sorted(expand_pattern(s, folders=sequences))
             if not matches:
                 raise ConfigError(f"pattern {s!r} matches no file")
             for m in matches:
-                if Path(m).is_file() or (sequences and Path(m).is_dir()):
-                    add(Path(m))
+                add(m)
     if not out:
         raise ConfigError(f"no input files found in {', '.join(map(str, inputs))}; give "
                           f"files, folders (with {', '.join(INPUT_SUFFIXES)} files) or globs")
@@ -172,8 +171,6 @@ def process_scan(task: ScanTask) -> dict:
         record["error"] = f"InputError: {exc.filename or task.input}: no such file"
     except (InputError, ValueError, OSError, ImportError) as exc:
         reason = disk_full_reason(exc)
-        if reason is not None or isinstance(exc, OutputError):
-            abandon(exc)   # HDF5 must not free the objects of the file it could not flush
         where = output_of(exc) if reason is not None else None
         record["error"] = (f"OutputError: cannot write {where or 'a product'} ({reason})"
                            if reason is not None and not isinstance(exc, OutputError)
