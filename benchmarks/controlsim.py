@@ -14,14 +14,14 @@ Run: .venv/bin/python benchmarks/controlsim.py
    range check, and a 3 s run of the four absorbers, each command in a fresh process (wall
    time and the process's peak RSS, the interpreter and imports included). Baseline in the
    same run: the same commands on Tables 3.1-3.4 (80 Hz low-pass, the actuator), and a process
-   that only imports the package. Before the root count stopped at a wide band where the
-   delayed term is larger than the rest (docs/controlsim.md), the range took 18-33 s and
-   1.1-1.2 GB on this 2-core machine, and the run gave NaN (the RK4 sub-step of 1e-4 s was
-   unstable at the filter's 63,000 1/s).
+   that only imports the package. This section on the checkout before the root count
+   stopped at a wide band where the delayed term is larger than the rest (docs/controlsim.md)
+   printed: range 13.3 s, 1121 MB; tune 12.8 s, 1121 MB; 3 s run 13.1 s, 1171 MB (the
+   Tables 3.1-3.4 baseline 1.5-2.5 s, 135-186 MB, on the same 2-core machine), and the DR
+   run gave NaN (the RK4 sub-step of 1e-4 s was unstable at the filter's 62,832 1/s).
 """
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import time
@@ -44,15 +44,22 @@ _COMMANDS = {
 }
 
 
+_PEAK = ("\nimport resource\ntry:\n    hwm = [l for l in open('/proc/self/status') "
+         "if l.startswith('VmHWM')][0].split()[1]\nexcept OSError:\n"
+         "    hwm = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\nprint(hwm)")
+
+
 def _in_child(code: str) -> tuple[float, float]:
-    """Wall time (s) and peak RSS (MB) of ``python -c code`` in a fresh process."""
+    """Wall time (s) and peak RSS (MB) of ``python -c code`` in a fresh process. The peak
+    is the child's own (VmHWM, which its exec resets; the rusage of a child counts the
+    parent's pages it was forked with)."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-c", code])
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    if proc.returncode:
-        raise RuntimeError(f"the benchmark's child failed ({proc.returncode}): {code}")
-    return time.perf_counter() - t0, usage.ru_maxrss / 1024
+    done = subprocess.run([sys.executable, "-c", code + _PEAK], capture_output=True,
+                          text=True)
+    if done.returncode:
+        raise RuntimeError(f"the benchmark's child failed ({done.returncode}): {code}\n"
+                           f"{done.stderr}")
+    return time.perf_counter() - t0, int(done.stdout.split()[-1]) / 1024
 
 
 def wideband_lowpass() -> None:
