@@ -249,9 +249,7 @@ FULL_DISK = {   # command -> (arguments, the output named, whether HDF5 saw the 
                           "{out}/chart.png"], "{out}/chart.png", False),
     "controlsim simulate": (["controlsim", "simulate", "--duration-s", "0.5", "--out",
                              "{out}/run.png"], "{out}/run.png", False),
-    # results.h5 is still written by its path (vibroelasto.identification.product): HDF5
-    # sees the failure, and the process ends without freeing that file's objects
-    "identify": (["identify", "{disp}", "--out", "{out}/r.h5"], "{out}/r.h5", True),
+    "identify": (["identify", "{disp}", "--out", "{out}/r.h5"], "{out}/r.h5", False),
 }
 
 
@@ -272,7 +270,7 @@ def test_a_full_disk_is_one_line_and_leaves_nothing(tmp_path, inputs, products, 
     # the file's first metadata (600 B), among its chunks (20 kB), in its last flush (90 %
     # of the complete product). HDF5 products are written through vibroelasto.io.h5write,
     # so the library never sees the failure: it closes the file and the process ends as
-    # any other (no segmentation fault, no os._exit); results.h5 alone takes the fallback
+    # any other (no segmentation fault, no os._exit)
     limit = {"20kB": 20_000, "600B": 600}.get(limit) or int(
         0.9 * products[command].stat().st_size)
     out = tmp_path / "out"

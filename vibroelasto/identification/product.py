@@ -15,12 +15,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 from vibroelasto.errors import SchemaError
 from vibroelasto._util.atomic import atomic_path
 from vibroelasto.identification.api import IdentificationResult
+from vibroelasto.io.h5write import new_hdf5
 from vibroelasto.io.hdf5 import check_product_format, open_hdf5, provenance_attrs
 
 FORMAT_NAME = "vibroelasto.results"
@@ -51,7 +51,7 @@ def write_results(path, result, *, provenance: dict | None = None) -> Path:
     """Write an :class:`~vibroelasto.identification.IdentificationResult` atomically."""
     prov = provenance_attrs() if provenance is None else provenance
     with atomic_path(path) as tmp:
-        with h5py.File(tmp, "w") as f:
+        with new_hdf5(tmp) as (f, _):       # a full disk: one error, the file closed cleanly
             f.attrs["format"] = FORMAT_NAME
             f.attrs["format_version"] = FORMAT_VERSION
             f.attrs["method"] = result.method
