@@ -14,9 +14,8 @@ PITCH = 0.3e-3                                   # RFParams.line_pitch_m
 
 
 def _field(a):
-    a = np.atleast_3d(a) if a.ndim == 2 else a
-    return HarmonicField(a if a.ndim == 3 else a[None], np.ones(a.shape[-2:]),
-                         np.ones(a.shape[-2:]), np.array([0.0]))
+    """Unit-weight data of the fields ``a`` (n_fields, n_depths, n_lines)."""
+    return HarmonicField(a, np.ones(a.shape[1:]), np.ones(a.shape[1:]), np.array([0.0]))
 
 
 def test_the_adjoint_gradient_matches_central_differences():
@@ -28,7 +27,7 @@ def test_the_adjoint_gradient_matches_central_differences():
     data = HarmonicField(rng.normal(size=(2, z.size, x.size)),
                          rng.uniform(0.5, 1.5, (z.size, x.size)), np.ones((z.size, x.size)),
                          np.array([5.0]))
-    total, _ = objective(model, data, regularization=0.01)
+    total = objective(model, data, regularization=0.01)
     theta = rng.normal(scale=0.3, size=model.n_elements)
     _, grad = total(theta)
     h = 1e-6

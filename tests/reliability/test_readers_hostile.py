@@ -856,8 +856,8 @@ def test_a_long_rf_variable_name_is_echoed_cut_short(tmp_path, capsys):
 
 
 def test_image_refuses_a_results_product_with_an_external_link(tmp_path, outside, capsys):
-    # results.h5 is read whole with plain h5py (identification.product): image walks it
-    # through the containment layer first; it used to draw what the outside file held
+    # read_results walks results.h5 through the containment layer before it reads it
+    # whole (identification.product); it used to draw what the outside file held
     write_npz_fixture(tmp_path / "scan.npz", example_rf(32, 6, 1024, seed=1), META)
     folder = tmp_path / "scan"
     assert main(["run", str(tmp_path / "scan.npz"), "--out", str(folder), "--set",

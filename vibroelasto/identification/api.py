@@ -452,8 +452,8 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
         reliable = good[:, :-1] & good[:, 1:]                       # both nodes of e
     if params.method == "fem":
         return _identify_fem(x, fs, node_depth, lateral_m, params, good, motion_reference,
-                             dict(parameters=dict(_param_attrs(params), node_stride_used=stride,
-                                                  motion_reference=motion_reference)))
+                             dict(_param_attrs(params), node_stride_used=stride,
+                                  motion_reference=motion_reference))
     tfs = _tf.transfer_functions(x, fs, reference_node=params.reference_node,
                                  segment_s=params.segment_s,
                                  nodes=params.method == "tf" and params.fit_viscosity,
@@ -498,7 +498,7 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
                          common)
 
 
-def _identify_fem(x, fs, node_depth, lateral_m, params, good, motion_reference, common):
+def _identify_fem(x, fs, node_depth, lateral_m, params, good, motion_reference, parameters):
     """The 2-D inversion of :func:`identify_array` (``method="fem"``)."""
     from vibroelasto.identification import inversion
 
@@ -534,7 +534,7 @@ def _identify_fem(x, fs, node_depth, lateral_m, params, good, motion_reference, 
     k_img = g / np.median(g[:n_ref])                              # (n_elements, n_lines)
     coh = 0.5 * (data.coherence[:-1] + data.coherence[1:])
     f = data.frequency_hz
-    parameters = dict(common["parameters"], fem_pad_used_m=pad,
+    parameters = dict(parameters, fem_pad_used_m=pad,
                       fem_misfit=fit.misfit, fem_iterations=fit.n_iterations,
                       fem_converged=fit.converged, fem_message=fit.message,
                       fem_elements=fit.model.n_elements,

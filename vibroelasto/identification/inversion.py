@@ -206,38 +206,35 @@ class RectangleModel:
         self.n_dofs = basis.N
         self.mesh, self.basis = mesh, basis
         self.n_elements = ne
-        # prescribed: the axial displacement on the image's edges, and one lateral dof
-        # (the rigid lateral translation) at the node nearest the top's middle
+        # prescribed: the axial displacement on the image's top, the whole bottom (and the
+        # image's sides without a pad), the bottom's lateral displacement (held), and one
+        # lateral dof (the rigid lateral translation) at the node nearest the top's middle
         eps = 1e-9 * (z[-1] - z[0])
         inside = lambda x: (x[0] >= xl[0] - eps) & (x[0] <= xl[-1] + eps)    # noqa: E731
+        bottom = mesh.facets_satisfying(lambda x: np.abs(x[1] - z[-1]) < eps)
         edges = [mesh.facets_satisfying(lambda x: inside(x) & (np.abs(x[1] - z[0]) < eps)),
-                 mesh.facets_satisfying(lambda x: np.abs(x[1] - z[-1]) < eps)]
+                 bottom]
         if pad_m == 0:                                            # the image's sides
             edges.append(mesh.facets_satisfying(
                 lambda x: (np.abs(x[0] - xl[0]) < eps) | (np.abs(x[0] - xl[-1]) < eps)))
         axial = np.unique(np.concatenate([np.asarray(basis.get_dofs(e).all("u^2"))
                                           for e in edges]))
-        n_axial = axial.size
-        if bottom_lateral:
-            bottom_all = mesh.facets_satisfying(lambda x: np.abs(x[1] - z[-1]) < eps)
-            axial = np.concatenate([axial, np.asarray(basis.get_dofs(bottom_all).all("u^1"))])
-        self.n_axial_bc = n_axial
+        held = [np.asarray(basis.get_dofs(bottom).all("u^1"))] if bottom_lateral else []
         top_nodes = np.flatnonzero(np.isclose(mesh.p[1], z[0]))
         pin = top_nodes[np.argmin(np.abs(mesh.p[0, top_nodes] - 0.5 * (xl[0] + xl[-1])))]
-        self.axial_bc = axial
-        self.fixed = np.concatenate([axial, basis.nodal_dofs[0, [pin]]])
-        self.free = np.setdiff1d(np.arange(basis.N), self.fixed)
-        locs = np.asarray(basis.doflocs)                          # (2, N): (x, z)
-        self.axial_bc_xz = locs[:, axial]
+        #: the prescribed dofs: first the axial ones (from the data), then those held at 0
+        self.bc_dofs = np.concatenate([axial] + held + [basis.nodal_dofs[0, [pin]]])
+        self.n_axial_bc = axial.size
+        self.free = np.setdiff1d(np.arange(basis.N), self.bc_dofs)
+        self.axial_bc_xz = np.asarray(basis.doflocs)[:, axial]   # (2, n_axial): (x, z)
         zz, xx = np.meshgrid(z, xl, indexing="ij")
         self.data_op = vector_probes(basis, np.vstack([xx.ravel(), zz.ravel()]))[1]
         f2t = np.asarray(mesh.f2t)
-        inner = (f2t >= 0).all(axis=0)
-        self.pairs = f2t[:, inner]                                # elements sharing an edge
-        n = self.pairs.shape[1]
+        pairs = f2t[:, (f2t >= 0).all(axis=0)]                    # elements sharing an edge
+        n = pairs.shape[1]
         d = sp.csr_matrix((np.r_[np.ones(n), -np.ones(n)],
-                           (np.r_[np.arange(n), np.arange(n)],
-                            np.r_[self.pairs[0], self.pairs[1]])), shape=(n, ne))
+                           (np.r_[np.arange(n), np.arange(n)], np.r_[pairs[0], pairs[1]])),
+                          shape=(n, ne))
         self.laplacian = (d.T @ d).tocsr()                        # sum of squared differences
         self.depth_m, self.lateral_m = z, xl
 
@@ -247,17 +244,18 @@ class RectangleModel:
         return sp.csr_matrix((data, (self._rows, self._cols)), shape=(self.n_dofs,) * 2)
 
     def boundary_values(self, fields):
-        """Axial values at the prescribed boundary dofs, (n_bc, n_fields), from the fields
-        (n_fields, n_depths, n_lines) by bilinear interpolation."""
+        """Values at the prescribed dofs ``bc_dofs``, (n_bc, n_fields), from the fields
+        (n_fields, n_depths, n_lines): the axial ones by bilinear interpolation (beyond the
+        image, the edge line's), the held ones 0."""
         from scipy.interpolate import RegularGridInterpolator
 
         interp = RegularGridInterpolator((self.depth_m, self.lateral_m),
-                                         np.moveaxis(fields, 0, -1), bounds_error=False,
-                                         fill_value=None)
+                                         np.moveaxis(fields, 0, -1))
         x, z = self.axial_bc_xz
-        out = interp(np.column_stack([np.clip(z, self.depth_m[0], self.depth_m[-1]),
-                                      np.clip(x, self.lateral_m[0], self.lateral_m[-1])]))
-        out[self.n_axial_bc:] = 0.0                  # lateral dofs held still
+        out = np.zeros((self.bc_dofs.size, fields.shape[0]))
+        out[:self.n_axial_bc] = interp(np.column_stack([
+            np.clip(z, self.depth_m[0], self.depth_m[-1]),
+            np.clip(x, self.lateral_m[0], self.lateral_m[-1])]))
         return out
 
     def solve(self, g, bc_values):
@@ -265,12 +263,11 @@ class RectangleModel:
         data, and the factorised free block."""
         from vibroelasto.mechanics import factor
 
-        k = self.stiffness(g)
+        kf = self.stiffness(g)[self.free]                         # the free rows
         u = np.zeros((self.n_dofs, bc_values.shape[1]))
-        u[self.axial_bc] = bc_values
-        kff = k[self.free][:, self.free]
-        lu = factor(kff)
-        u[self.free] = lu.solve(-(k[self.free][:, self.axial_bc] @ bc_values))
+        u[self.bc_dofs] = bc_values
+        lu = factor(kf[:, self.free])
+        u[self.free] = lu.solve(-(kf[:, self.bc_dofs] @ bc_values))
         return u, lu
 
     def element_values(self, values, depth_m, lateral_m):
@@ -303,9 +300,10 @@ def principal_fields(data: HarmonicField, *, energy: float = FIELD_ENERGY) -> np
     fields of weighted squares, so replacing the fields ``F`` (n_fields x n_pixels) by
     ``Q F`` with ``Q`` orthogonal leaves the misfit unchanged; with ``Q = U^T`` from the
     SVD ``F W^1/2 = U S V^T`` the rows come in decreasing energy, and dropping those
-    beyond ``1 - energy`` of it drops what is noise (one force drives the tissue: a quasi-static field
-    per unit force has one shape, a viscous one two; measured: 2-4 components carry
-    1 - 1e-4 of 16 bins' fields) at a fraction of the solves."""
+    beyond ``1 - energy`` of it drops what is noise (one force drives the tissue: a
+    quasi-static field per unit force has one shape, a viscous one two; measured: 1-2
+    components carry 1 - 1e-4 of the fields of 2 to 16 bins) at a fraction of the
+    solves."""
     f = data.field.reshape(data.field.shape[0], -1)               # (n_fields, n_pixels)
     sw = np.sqrt(data.weight.ravel())
     u, sv, _ = np.linalg.svd(f * sw, full_matrices=False)
@@ -316,7 +314,7 @@ def principal_fields(data: HarmonicField, *, energy: float = FIELD_ENERGY) -> np
 
 def objective(model: RectangleModel, data: HarmonicField, regularization: float):
     """``J(theta)`` and its gradient (see the module docstring), as a function of
-    ``theta`` (n_elements,) returning ``(J, dJ/dtheta)``, and the data term's function."""
+    ``theta`` (n_elements,) returning ``(J, dJ/dtheta)``."""
     fields = principal_fields(data)
     d = fields.reshape(fields.shape[0], -1).T                     # (n_pixels, n_fields)
     w = data.weight.ravel()[:, None]
@@ -343,7 +341,7 @@ def objective(model: RectangleModel, data: HarmonicField, regularization: float)
         j = scale * jd + 0.5 * regularization * float(theta @ lt)
         return j, scale * grad_d + regularization * lt
 
-    return total, lambda theta: scale * data_term(theta)[0]
+    return total
 
 
 def invert(data: HarmonicField, depth_m, lateral_m, *, element_m: float,
@@ -351,11 +349,14 @@ def invert(data: HarmonicField, depth_m, lateral_m, *, element_m: float,
     """Fit ``log G`` per element to the harmonic field (see the module docstring);
     ``model_kw`` go to :class:`RectangleModel`."""
     model = RectangleModel(depth_m, lateral_m, element_m=element_m, **model_kw)
-    total, misfit = objective(model, data, regularization)
+    total = objective(model, data, regularization)
     bounds = [(-LOG_BOUND, LOG_BOUND)] * model.n_elements
     res = optimize.minimize(total, np.zeros(model.n_elements), jac=True,
                             method="L-BFGS-B", bounds=bounds,
                             options=dict(maxiter=int(max_iter), ftol=tol, gtol=1e-9))
+    # the data term at the solution is J less the penalty; neither changes when a constant
+    # is taken off theta (the field is scale-free, the penalty sees differences only)
     theta = res.x - res.x.mean()
-    return InversionFit(model, theta, float(misfit(theta)), int(res.nit), bool(res.success),
+    misfit = float(res.fun) - 0.5 * regularization * float(theta @ (model.laplacian @ theta))
+    return InversionFit(model, theta, misfit, int(res.nit), bool(res.success),
                         str(res.message))

@@ -20,6 +20,7 @@ import numpy as np
 from vibroelasto.errors import SchemaError
 from vibroelasto._util.atomic import atomic_path
 from vibroelasto.identification.api import IdentificationResult
+from vibroelasto.io.h5access import check_all
 from vibroelasto.io.h5write import new_hdf5
 from vibroelasto.io.hdf5 import check_product_format, open_hdf5, provenance_attrs
 
@@ -80,6 +81,7 @@ def read_results(path):
     path = Path(path)
     with open_hdf5(path, kind="a results product") as f:
         check_product_format(f, FORMAT_NAME, FORMAT_VERSION, path)
+        check_all(f, path=path)     # every link kept inside, every dataset's storage checked
         missing = [n for n in REQUIRED if n not in f]
         if missing:
             raise SchemaError(f"lacks {', '.join('/' + n for n in missing)}", path=path)

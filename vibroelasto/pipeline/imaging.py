@@ -51,8 +51,6 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
     from vibroelasto.tracking.product import read_displacement
     from vibroelasto.io.native import read_native
     from vibroelasto.identification.product import read_results
-    from vibroelasto.io.h5access import check_all
-    from vibroelasto.io.hdf5 import open_hdf5
     from vibroelasto.tracking import axial_strain
 
     out = Path(out)
@@ -85,8 +83,6 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
     except (TypeError, ValueError):
         scan_info["defaults_used"] = []
     disp = read_displacement(displacement_path)
-    with open_hdf5(results_path, kind="a results product") as f:
-        check_all(f, path=results_path)   # read whole, with plain h5py, next
     res = read_results(results_path)
 
     sf = strain_frame(disp.displacement_m, p.strain_frame)
