@@ -18,35 +18,44 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "vibroelasto"
 
 #: What each part of the package may import besides itself (docs/ARCHITECTURE.md).
-#: "vibroelasto" is the root ``__init__`` (the version string alone).
+#: "vibroelasto" is the root ``__init__`` (the version, and the top-level functions
+#: imported when first used).
 BASE = {"vibroelasto", "vibroelasto.errors", "vibroelasto._util"}
+DRAWN = BASE | {"vibroelasto.plotting"}
 ALLOWED = {
     "vibroelasto.errors": set(),
     "vibroelasto._util": {"vibroelasto.errors"},
-    "vibroelasto.io": BASE,
-    "vibroelasto.tracking": BASE | {"vibroelasto.io"},
+    "vibroelasto.plotting": BASE,
+    "vibroelasto.io": DRAWN,
+    "vibroelasto.tracking": DRAWN | {"vibroelasto.io"},
+    "vibroelasto.compensation": BASE | {"vibroelasto.io", "vibroelasto.tracking"},
     "vibroelasto.controlsim": BASE,
     "vibroelasto.mechanics": BASE,
-    "vibroelasto.identification": BASE | {"vibroelasto.io", "vibroelasto.tracking",
-                                          "vibroelasto.mechanics"},
+    "vibroelasto.identification": DRAWN | {"vibroelasto.io", "vibroelasto.tracking",
+                                           "vibroelasto.compensation",
+                                           "vibroelasto.mechanics"},
     "vibroelasto.data": BASE | {"vibroelasto.io", "vibroelasto.controlsim",
                                 "vibroelasto.mechanics"},
     "vibroelasto.evaluation": BASE,
-    "vibroelasto.testing": BASE | {"vibroelasto.io"},
-    "vibroelasto.pipeline": BASE | {"vibroelasto.io", "vibroelasto.tracking",
-                                    "vibroelasto.identification", "vibroelasto.data",
-                                    "vibroelasto.controlsim", "vibroelasto.evaluation",
-                                    "vibroelasto.mechanics"},
+    "vibroelasto.testing": BASE | {"vibroelasto.io", "vibroelasto.tracking",
+                                   "vibroelasto.data"},
+    "vibroelasto.pipeline": DRAWN | {"vibroelasto.io", "vibroelasto.tracking",
+                                     "vibroelasto.compensation",
+                                     "vibroelasto.identification", "vibroelasto.data",
+                                     "vibroelasto.controlsim", "vibroelasto.evaluation",
+                                     "vibroelasto.mechanics"},
 }
 ALLOWED["vibroelasto.cli"] = ALLOWED["vibroelasto.pipeline"] | {"vibroelasto.pipeline"}
 ALLOWED["vibroelasto.__main__"] = {"vibroelasto.cli"}
-ALLOWED["vibroelasto"] = {"vibroelasto._util"}
+ALLOWED["vibroelasto"] = {"vibroelasto._util", "vibroelasto.io", "vibroelasto.tracking",
+                          "vibroelasto.compensation", "vibroelasto.identification",
+                          "vibroelasto.data"}
 
 #: Distribution name -> the module it provides, for the runtime dependencies.
 IMPORT_NAMES = {"opencv-python-headless": "cv2", "pillow": "PIL", "scikit-fem": "skfem"}
 #: Modules a declared dependency installs with it: numba's own compiler, llvmlite, which
 #: the kernels' intrinsics use directly.
-PROVIDED_BY = {"llvmlite": "numba"}
+PROVIDED_BY = {"llvmlite": "numba", "mpl_toolkits": "matplotlib"}
 
 
 def _module_name(path: Path) -> str:

@@ -35,7 +35,7 @@ def test_a_bad_parameter_is_a_configuration_error_whichever_check_finds_it(make)
 
 def test_the_same_exit_code_for_every_bad_parameter_value(tmp_path, capsys):
     codes = set()
-    for setting in ("identify.min_coherence=2", "identify.n_reference=0",
+    for setting in ("identify.tf.min_coherence=2", "identify.tf.n_reference=0",
                     "identify.method='fem-3d'", "track.overlap=1.0"):
         codes.add(cli.main(["config", "--set", setting]))
         err = capsys.readouterr().err

@@ -1,4 +1,5 @@
-"""The errors the toolkit raises for bad input and bad configuration.
+"""The errors the toolkit raises for bad input and bad configuration, and the warning it
+gives for a setting in an earlier form.
 
 Every message names the file (where there is one), the field, the value and the rule,
 and where it can, the fix. The command line turns an :class:`InputError` (an
@@ -41,3 +42,9 @@ class OutputError(InputError):
 
 class ConfigError(ValueError):
     """A configuration or a command-line option is wrong (exit code 2)."""
+
+
+class SettingDeprecationWarning(FutureWarning):
+    """A setting written in the form of an earlier version: it is read, and the message
+    names the form to write instead. The command line prints it as one ``note:`` line on
+    stderr (other libraries' warnings only when debugging)."""

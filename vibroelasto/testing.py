@@ -323,3 +323,38 @@ def write_metaimage_fixture(path, rf, *, spacing_mm=(0.3, 0.0192), dtype: str = 
     with atomic_path(path) as tmp:
         Path(tmp).write_bytes(text + (local if data == "local" else b""))
     return path
+
+
+def small_scan(n_frames: int = 8, n_lines: int = 4, n_samples: int = 1024, *,
+               seed: int = 0):
+    """An in-memory :class:`~vibroelasto.io.RFScan` of :func:`example_rf` speckle (each
+    frame the first shifted by its index in samples, a known motion) with
+    :data:`EXAMPLE_METADATA`: the smallest scan the examples track."""
+    from vibroelasto.io.container import RFScan
+
+    return RFScan(rf=example_rf(n_frames, n_lines, n_samples, seed=seed), source="",
+                  format="array", **EXAMPLE_METADATA)
+
+
+def chain_displacements(n_lines: int = 4, *, duration_s: float = 3.0,
+                        frame_rate_hz: float = 200.0, seed: int = 0):
+    """The exact motion of the three-layer phantom's chains (10 kPa, 30 kPa from 13 to
+    27 mm, 10 kPa; :func:`~vibroelasto.data.named_phantom`) under a 5-25 Hz sweep, relative
+    to the probe, as a :class:`~vibroelasto.tracking.Displacements` that tracking without
+    error would give: one window per chain node. For examples and tests of the
+    identification."""
+    from vibroelasto.data import Excitation, ScanConfig, named_phantom, simulate_motion
+    from vibroelasto.tracking import Displacements, TrackingParams
+
+    config = ScanConfig(phantom=named_phantom("three-layer"), n_lines=n_lines,
+                        duration_s=duration_s, frame_rate_hz=frame_rate_hz, seed=seed,
+                        excitation=Excitation(sweep_s=duration_s))
+    motion = simulate_motion(config)
+    x = (motion.node_displacement_m - motion.probe_displacement_m[:, None, None])
+    x = x.astype(np.float32)
+    depth = np.asarray(motion.chains.node_depth_m, dtype=float)
+    return Displacements(displacement_m=x, correlation=np.ones_like(x),
+                         outlier=np.zeros(x.shape, bool), depth_m=depth,
+                         time_s=motion.time_s, lateral_m=config.lateral_m,
+                         frame_rate_hz=frame_rate_hz, params=TrackingParams(),
+                         probe_displacement_m=motion.probe_displacement_m)

@@ -100,14 +100,17 @@ def test_the_rf_moves_as_the_axial_field_minus_the_probe(fem_scan):
 
 def test_the_fem_presets_set_their_flags_and_later_flags_override_them(capsys):
     from vibroelasto.cli import build_parser
-    from vibroelasto.cli.simulate import PRESETS, config_from_args
+    from vibroelasto.cli.simulate import config_from_args
+    from vibroelasto.data.simulate import PRESETS, options, scan_config
 
     argv = ["simulate", "--preset", "fem-inclusion", "--lines", "32", "--out", "x.h5"]
     args = build_parser(argv).parse_args(argv)
     config = config_from_args(args)
     assert (config.tissue, config.phantom.name, config.absorber) == ("fem", "inclusion", "pi")
     assert (config.duration_s, config.frame_rate_hz, config.n_lines) == (2.0, 200.0, 32)
-    assert PRESETS["fem-inclusion"][1]["lines"] == 64
+    assert PRESETS["fem-inclusion"][1]["n_lines"] == 64
+    # the library builds the same configuration from the same preset and change
+    assert scan_config(options("fem-inclusion", n_lines=32)) == config
     # a flag before the preset would be overwritten without a word: refused instead
     argv = ["simulate", "--lines", "32", "--preset", "fem-inclusion", "--out", "x.h5"]
     with pytest.raises(SystemExit) as e:

@@ -9,13 +9,20 @@ methods use the thesis's lumped mass model (the default, consistent bar elements
 for elements that span a continuum).
 """
 from vibroelasto.identification import IdentificationParams
+from vibroelasto.identification.params import section_of
 
-PER_WINDOW = {"node_stride": 1, "max_band_hz": 5.0, "mass_model": "lumped"}
+#: The settings above, per section of the parameters.
+PER_WINDOW = {"tf": {"node_stride": 1, "max_band_hz": 5.0},
+              "msd": {"node_stride": 1, "mass_model": "lumped"}, "fem": {}}
 
 
-def chain_params(**kw) -> IdentificationParams:
-    """``IdentificationParams`` with :data:`PER_WINDOW` under ``kw``."""
-    return IdentificationParams(**{**PER_WINDOW, **kw})
+def chain_params(method: str = "tf", **kw) -> IdentificationParams:
+    """``IdentificationParams`` of ``method`` with :data:`PER_WINDOW` under ``kw``."""
+    return IdentificationParams(method=method, **{**PER_WINDOW[section_of(method)], **kw})
 
-#: The same settings as ``vibroelasto identify`` flags.
-PER_WINDOW_FLAGS = ["--node-stride", "1", "--max-band", "5", "--mass-model", "lumped"]
+
+def per_window_flags(method: str = "tf") -> list:
+    """The same settings as ``vibroelasto identify`` flags, for ``method``."""
+    if section_of(method) == "msd":
+        return ["--node-stride", "1", "--mass-model", "lumped"]
+    return ["--node-stride", "1", "--max-band", "5"]

@@ -103,14 +103,15 @@ def _scan(n_lines=6, n_frames=200, fs=100.0, seed=0):
 def test_identify_array_returns_an_image_on_the_windows_grid():
     x, fs, depth, lateral = _scan()
     res = identify_array(x, frame_rate_hz=fs, depth_m=depth, lateral_m=lateral,
-                         params=IdentificationParams(method="fem", fem_max_iter=30))
+                         params=IdentificationParams(method="fem", max_iter=30))
     assert res.method == "fem"
     assert res.relative_stiffness.shape == (depth.size - 1, lateral.size)
     np.testing.assert_allclose(res.element_depth_m, 0.5 * (depth[1:] + depth[:-1]))
     # normalised to the median of the n_reference shallowest rows
     assert np.median(res.relative_stiffness[:3]) == pytest.approx(1.0)
-    assert res.parameters["node_stride_used"] == 1
-    assert res.parameters["fem_iterations"] <= 30
+    assert res.node_stride == 1
+    assert res.n_iterations <= 30 and res.model_elements > 0 and 0 < res.misfit < 1
+    assert res.converged or res.notes                         # a stop before it is said
     assert np.all(res.coherence > 0.99)                   # noise 1e-4 of the motion
 
 
@@ -131,10 +132,10 @@ def test_identify_array_refuses_what_the_inversion_cannot_use():
 
 
 @pytest.mark.parametrize("change, match", [
-    (dict(fem_bottom="glued"), "fem_bottom"),
-    (dict(fem_element_m=1.0), "fem_element_m"),
-    (dict(fem_regularization=-1.0), "fem_regularization"),
-    (dict(fem_pad_m=10.0), "fem_pad_m"),
+    (dict(bottom="glued"), "bottom"),
+    (dict(element_m=1.0), "element_m"),
+    (dict(regularization=-1.0), "regularization"),
+    (dict(pad_m=10.0), "pad_m"),
     (dict(band_hz=(10.0, 5.0)), "band_hz"),
     (dict(band_hz=7.0), "band_hz"),
 ])

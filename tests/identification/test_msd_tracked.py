@@ -58,9 +58,9 @@ def _run(y, **kw):
 
 
 def _errors(res, c):
-    n = res.stiffness.shape[1]
-    k = np.median(res.stiffness, axis=0) / c["k_rel"][:n] - 1
-    b = np.median(res.damping, axis=0) / c["b_rel"][:n] - 1
+    n = res.stiffness.shape[0]                               # (n_elements, n_lines)
+    k = np.median(res.stiffness, axis=1) / c["k_rel"][:n] - 1
+    b = np.median(res.damping, axis=1) / c["b_rel"][:n] - 1
     return float(np.max(np.abs(k))), float(np.max(np.abs(b)))
 
 
@@ -79,7 +79,7 @@ def test_averaged_mass_matrix_is_exact_for_elements_spanning_several_masses(chai
             # a node's mass: the chain's masses of the half elements either side of it,
             # relative to k_0 (uniform masses)
             m_true = chain["m"][0] * stride / ks0
-            out[stride, model] = np.nanmedian(res.mass[0, 1:len(nodes) - 1] / m_true)
+            out[stride, model] = np.nanmedian(res.mass[1:len(nodes) - 1, 0] / m_true)
     # measured: stride 4 -0.9 / +1.0 / -0.03 %, stride 8 (two interior nodes, one on the
     # layer boundary) -1.4 / +3.3 / +0.9 % (lumped / consistent / averaged)
     assert abs(out[4, "averaged"] - 1) < 0.001 and abs(out[8, "averaged"] - 1) < 0.012, out
@@ -115,16 +115,16 @@ def test_an_accelerometer_record_is_used_as_it_is(chain):
     acc = chain["acc"] + 0.05 * rng.standard_normal(chain["acc"].shape)   # MEMS-like noise
     res = _run(y, method="msd-iv", probe_acceleration_m_s2=acc,
                probe_displacement_m=chain["probe"])
-    assert res.parameters["probe_used"] == "external"
-    assert res.parameters["probe_record_used"] == "acceleration"     # preferred when both
-    assert "accelerometer" in res.parameters["probe_reason"]
+    assert res.probe.model == "external"
+    assert res.probe.record == "acceleration"                        # preferred when both
+    assert "accelerometer" in res.probe.reason
     k_acc, b_acc = _errors(res, chain)
     assert k_acc < 0.05 and b_acc < 0.05, (k_acc, b_acc)
     # the probe acceleration the fit used is the record smoothed by the band-pass: at
     # 7.3 Hz its gain is exp(-ln2 (7.3/fc)^2 / 2) - exp(-ln2 (7.3/2)^2 / 2)
-    fc = res.parameters["cutoff_hz_used"]
+    fc = res.cutoff_hz
     gain = np.exp(-np.log(2) * (7.3 / fc) ** 2 / 2) - np.exp(-np.log(2) * (7.3 / 2) ** 2 / 2)
-    used = res.probe_acceleration[0]
+    used = res.probe_acceleration[:, 0]                              # (n_frames, n_lines)
     ok = np.isfinite(used)
     fit = np.linalg.lstsq(np.stack([np.sin(W1 * np.arange(len(used))[ok] / FS),
                                     np.cos(W1 * np.arange(len(used))[ok] / FS)], 1),
@@ -135,22 +135,20 @@ def test_an_accelerometer_record_is_used_as_it_is(chain):
 def test_the_motion_reference_decides_which_probe_models_are_valid(chain):
     y = chain["rel"][:, :2]
     node_ref = y - y[:, :, :1]
-    with pytest.raises(ConfigError, match="relative to node 0 .* accelerates"):
-        _run(node_ref, method="msd-ls", probe="external", probe_displacement_m=chain["probe"],
-             motion_reference="node")
-    with pytest.raises(ConfigError, match="relative to node 0"):
-        _run(node_ref, method="msd-ls", probe="stationary", motion_reference="node")
-    res = _run(node_ref, method="msd-ls", probe_displacement_m=chain["probe"],
-               motion_reference="node")
-    assert res.parameters["probe_used"] == "unknown"
-    assert "reference-node" in res.parameters["probe_reason"]
+    # motion relative to a tissue node: the MSD methods need the motion relative to the
+    # probe (with its records), whatever probe model is asked for
+    for probe in ("auto", "external", "stationary", "unknown", "rigid-boundary"):
+        with pytest.raises(ConfigError, match="relative to node 0 of each line .*"
+                                              "identify the tracked motion"):
+            _run(node_ref, method="msd-ls", probe=probe, probe_displacement_m=chain["probe"],
+                 motion_reference="node")
     inertial = y + chain["probe"][:, None, None]
     with pytest.raises(ConfigError, match="already relative to a reference fixed in space"):
         _run(inertial, method="msd-ls", probe="external", probe_displacement_m=chain["probe"],
              motion_reference="inertial")
     res = _run(inertial, method="msd-ls", motion_reference="inertial",
                probe_displacement_m=chain["probe"])
-    assert res.parameters["probe_used"] == "stationary"
+    assert res.probe.model == "stationary"
     # the absolute motion with a stationary probe model is the tracked motion with the
     # record: the same chain (noise-free: the same to rounding)
     ref = _run(y, method="msd-ls", probe_displacement_m=chain["probe"])

@@ -29,9 +29,9 @@ def _preset(name, seed, **kw):
 
 
 def _errors(res, truth):
-    return {"stiffness": float(np.max(np.abs(res.stiffness[0] / truth["stiffness"] - 1))),
-            "damping": float(np.max(np.abs(res.damping[0] / truth["damping"] - 1))),
-            "mass": float(np.max(np.abs(res.mass[0, 1:] / truth["mass"] - 1)))}
+    return {"stiffness": float(np.max(np.abs(res.stiffness[:, 0] / truth["stiffness"] - 1))),
+            "damping": float(np.max(np.abs(res.damping[:, 0] / truth["damping"] - 1))),
+            "mass": float(np.max(np.abs(res.mass[1:, 0] / truth["mass"] - 1)))}
 
 
 def _identify(y, fs, **kw):
@@ -56,10 +56,10 @@ def test_the_presets_probe_tone_is_found(name, tone_hz):
 def test_default_run_meets_the_targets_without_a_probe_record(name, method):
     y, fs, truth = _preset(name, seed=2)
     res = _identify(y, fs, method=method)                      # probe="auto", kalman 20 Hz
-    assert res.parameters["probe_band_source"] == "detected"
+    assert res.probe.band_source == "detected"
     e = _errors(res, truth)
     assert e["stiffness"] < 0.02 and e["damping"] < 0.10 and e["mass"] < 0.25, e
-    assert res.converged.all()
+    assert res.converged and res.line_converged.all()
 
 
 def test_stationary_probe_claims_no_band_and_is_taken_as_stationary():
@@ -70,8 +70,8 @@ def test_stationary_probe_claims_no_band_and_is_taken_as_stationary():
     # falls with depth: its common share stays below the 0.98 threshold
     assert dec.evidence["max_share_above_snr"] < 0.98 and dec.evidence["peaks"] == []
     res = _identify(y, fs, method="msd-vp")
-    assert res.parameters["probe_used"] == "stationary"
-    assert res.parameters["probe_band_source"] == "none"
+    assert res.probe.model == "stationary"
+    assert res.probe.band_source == "none"
     e = _errors(res, truth)
     assert e["stiffness"] < 0.02 and e["damping"] < 0.10 and e["mass"] < 0.25, e
     # the free model (the thesis's) on the same data: degenerate, and its own standard
@@ -120,7 +120,7 @@ def test_tone_on_a_reaction_driven_probe_is_no_worse_than_free(reaction):
     cases, truth = reaction
     y = cases["reaction + tone"]
     band = _identify(y, 500.0, method="msd-vp")
-    assert band.parameters["probe_band_source"] == "detected"
+    assert band.probe.band_source == "detected"
     free = _identify(y, 500.0, method="msd-vp", probe="unknown")
     eb, ef = _errors(band, truth), _errors(free, truth)
     for key in eb:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from tests.identification._chain import three_layer_motion
-from tests.identification._params import PER_WINDOW_FLAGS, chain_params
+from tests.identification._params import chain_params, per_window_flags
 from vibroelasto import cli
 from vibroelasto.errors import ConfigError
 from vibroelasto.identification import identify_array
@@ -62,7 +62,7 @@ def test_region_reference_survives_a_bad_shallowest_node(lines):
 def test_tracker_flags_move_the_region_below_the_flagged_node(lines):
     rel, outlier, truth = lines
     res = _id(rel, outlier)
-    refs = res.parameters["reference_elements"]
+    refs = [np.nonzero(col)[0].tolist() for col in res.reference_elements.T]   # per line
     # construction: node 0 of line BAD is flagged in 10 % > 5 % of its frames, so its
     # element 0 is not reliable; every other line's shallowest three are
     assert refs[BAD] == [1, 2, 3]
@@ -72,18 +72,19 @@ def test_tracker_flags_move_the_region_below_the_flagged_node(lines):
     # a threshold above the flagged fraction keeps element 0 in the region (and the
     # median still protects the line)
     loose = _id(rel, outlier, max_reference_outlier=0.2)
-    assert loose.parameters["reference_elements"][BAD] == [0, 1, 2]
+    assert np.nonzero(loose.reference_elements[:, BAD])[0].tolist() == [0, 1, 2]
     np.testing.assert_allclose(loose.relative_stiffness[1:, BAD], truth[1:], rtol=0.05)
     thesis = _id(rel, outlier, reference="element")
     assert "element 0" in thesis.normalisation
-    assert "reference_elements" not in thesis.parameters
+    assert thesis.reference_elements is None
 
 
 def test_every_element_flagged_falls_back_to_the_shallowest(lines):
     rel, _, _ = lines
     res = _id(rel, np.ones(rel.shape, dtype=bool), n_reference=2)
-    assert res.parameters["reference_elements"] == [[0, 1]] * LINES
-    assert res.parameters["reference_unreliable_lines"] == LINES
+    assert [np.nonzero(c)[0].tolist() for c in res.reference_elements.T] == [[0, 1]] * LINES
+    assert res.reference_unreliable_lines == LINES
+    assert f"on {LINES} of {LINES} lines no element near the probe" in res.notes[0]
 
 
 def test_reference_options_are_checked():
@@ -105,17 +106,17 @@ def test_identify_command_records_the_reference(tmp_path, lines):
     write_displacement(tmp_path / "d.h5", disp)
     for ref in ("region", "element"):
         out = tmp_path / f"{ref}.h5"
-        assert cli.main(["identify", str(tmp_path / "d.h5"), *PER_WINDOW_FLAGS, "--reference", ref,
-                         "--out", str(out)]) == 0
+        assert cli.main(["identify", str(tmp_path / "d.h5"), *per_window_flags(),
+                         "--reference", ref, "--out", str(out)]) == 0
         with h5py.File(out) as f:
-            assert f.attrs["param_reference"] == ref
+            assert json.loads(f.attrs["params"])["tf"]["reference"] == ref
             k = f["relative_stiffness"][...]
             if ref == "region":
                 assert "reference region" in f.attrs["normalisation"]
-                assert json.loads(f.attrs["param_reference_elements"])[BAD] == [1, 2, 3]
+                assert np.nonzero(f["reference_elements"][:, BAD])[0].tolist() == [1, 2, 3]
             else:
                 assert "element 0" in f.attrs["normalisation"]
-                assert "param_reference_elements" not in f.attrs
+                assert "reference_elements" not in f
         # the file's flags reach the stage: region within 5 % on the bad line, element not
         err = np.abs(k[1:, BAD] / truth[1:] - 1)
         assert (err.max() < 0.05) if ref == "region" else (err.min() > 0.05)

@@ -59,7 +59,9 @@ def test_transfer_functions_are_reported(layered):
     res = _tf(rel["stationary"])
     n_el = NODES - 1
     assert res.relative_stiffness.shape == (n_el, 1)
-    assert res.transfer_magnitude.shape == (1, n_el, res.frequency_hz.size)
+    # one axis order for every per-element array: (n_elements, n_lines, ...)
+    assert res.transfer_magnitude.shape == (n_el, 1, res.frequency_hz.size)
+    assert res.coherence_spectra.shape == res.transfer_magnitude.shape
     assert res.band_hz[0, 1] <= 5.0
     # construction: the reference signal is the sum of the element compressions, so by
     # linearity of the cross-spectrum sum_e H_e = 1 at every bin
@@ -72,7 +74,7 @@ def test_viscosity_fit_reports_what_the_data_cannot_support(layered):
     res = _tf(rel["stationary"], fit_viscosity=True)
     # with 0.3 um noise and the reference node's motion unknown per frequency, damping and
     # mass are not identifiable to 10 %: the fit says so (NaN + its relative errors)
-    assert res.relative_se["damping"].shape == (1, NODES - 1)
+    assert res.relative_se["damping"].shape == res.damping.shape == (NODES - 1, 1)
     unsupported = ~np.isfinite(res.damping)
     assert np.all(res.relative_se["damping"][unsupported] > 0.1)
 

@@ -112,12 +112,11 @@ def test_one_set_of_defaults_for_the_library_the_commands_and_the_pipeline():
 
     d = default_config()
     assert d.track == TrackingParams() and d.identify == IdentificationParams()
-    assert (d.track.replace_outliers, d.identify.node_stride, d.identify.max_band_hz) == \
-        (True, None, 10.0)
-    # node_stride None: 4 windows for tf, elements of at least msd_element_m for msd
-    assert d.identify.node_stride_for(0.75e-3) == 4
-    assert dataclasses.replace(d.identify, method="msd-ls").node_stride_for(0.75e-3) == \
-        int(np.ceil(d.identify.msd_element_m / 0.75e-3 - 1e-6))
-    assert load_config(overrides=["identify.node_stride=1"]).identify.node_stride == 1
+    assert (d.track.replace_outliers, d.identify.tf.node_stride, d.identify.msd.node_stride,
+            d.identify.tf.max_band_hz) == (True, 4, None, 10.0)
+    # msd node_stride None: elements of at least msd.element_m
+    assert d.identify.msd.node_stride_for(0.75e-3) == \
+        int(np.ceil(d.identify.msd.element_m / 0.75e-3 - 1e-6))
+    assert load_config(overrides=["identify.tf.node_stride=1"]).identify.tf.node_stride == 1
     assert load_config(overrides=["track.replace_outliers=false"]).track.replace_outliers \
         is False

@@ -1,10 +1,11 @@
-"""Images: B-mode log compression against closed forms; PNG size and provenance chunks."""
+"""Images: B-mode log compression against closed forms; true aspect; PNG size and
+provenance chunks."""
 import numpy as np
 import pytest
 from PIL import Image
 
-from vibroelasto.pipeline.figures import write_bmode, write_coherence, write_stiffness
-from vibroelasto.tracking.envelope import bmode_db
+from vibroelasto.pipeline.figures import write_image
+from vibroelasto.plotting import agg_axes, bmode_db, draw_image, figure_size_in
 
 
 def _tone(n=2048, cycles_per_sample=0.125):
@@ -39,21 +40,48 @@ def test_bmode_clips_at_the_dynamic_range():
         bmode_db(x[None, :], dynamic_range_db=0)
 
 
+def test_an_image_is_drawn_at_true_aspect():
+    # construction: 64 rows 0.5 mm apart (32 mm deep) and 16 lines 0.3 mm apart (4.8 mm
+    # wide): the drawn box must be 32 / 4.8 = 6.67 times as tall as it is wide, to the
+    # pixel rounding of a 100 dpi figure (a pixel of about 250: 0.4 %)
+    depth = (np.arange(64) + 0.5) * 0.5e-3
+    lat = (np.arange(16) - 7.5) * 0.3e-3
+    fig, ax, cax = agg_axes(depth, lat)
+    draw_image(np.ones((64, 16)), depth_m=depth, lateral_m=lat, ax=ax, cax=cax, label="x")
+    fig.canvas.draw()
+    box = ax.get_window_extent()
+    assert box.height / box.width == pytest.approx(32.0 / 4.8, rel=0.01)
+    assert ax.get_ylim() == pytest.approx((32.0, 0.0))       # depth grows downwards, in mm
+    assert ax.get_xlim() == pytest.approx((-2.4, 2.4))
+    # a wide shallow image the other way round: 40 mm wide, 10 mm deep
+    depth = (np.arange(20) + 0.5) * 0.5e-3
+    lat = (np.arange(100) - 49.5) * 0.4e-3
+    fig, ax, cax = agg_axes(depth, lat)
+    draw_image(np.ones((20, 100)), depth_m=depth, lateral_m=lat, ax=ax, cax=cax)
+    fig.canvas.draw()
+    box = ax.get_window_extent()
+    assert box.width / box.height == pytest.approx(4.0, rel=0.01)
+
+
 def test_png_size_and_provenance(tmp_path):
     depth = np.arange(64) * 0.5e-3
     lat = (np.arange(16) - 7.5) * 0.3e-3
     rng = np.random.default_rng(1)
     md = {"input_sha256": "abc", "config_sha256": "def"}
-    write_stiffness(tmp_path / "k.png", np.exp(rng.standard_normal((64, 16))), depth_m=depth,
-                    lateral_m=lat, dpi=50, metadata=md)
-    write_coherence(tmp_path / "c.png", rng.uniform(size=(64, 16)), depth_m=depth,
-                    lateral_m=lat, dpi=50, metadata=md)
-    write_bmode(tmp_path / "b.png", rng.standard_normal((16, 400)),
-                depth_m=np.arange(400) * 1.9e-5, lateral_m=lat, dpi=50, metadata=md)
-    for name in ("k.png", "c.png", "b.png"):
-        with Image.open(tmp_path / name) as im:
-            assert im.size == (320, 240)               # 6.4 x 4.8 in at 50 dpi
-            assert im.text["input_sha256"] == "abc" and im.text["config_sha256"] == "def"
+    image = np.exp(rng.standard_normal((64, 16)))
+
+    def draw(**kw):
+        return draw_image(image, depth_m=depth, lateral_m=lat, log=True, **kw)
+
+    write_image(tmp_path / "k.png", draw, depth_m=depth, lateral_m=lat, dpi=50, metadata=md)
+    (w, h), _ = figure_size_in(depth, lat)
+    with Image.open(tmp_path / "k.png") as im:
+        assert im.size == (round(w * 50), round(h * 50))   # the figure's size at 50 dpi
+        assert im.text["input_sha256"] == "abc" and im.text["config_sha256"] == "def"
+
+    def wrong(**kw):
+        return draw_image(np.zeros((16, 64)), depth_m=depth, lateral_m=lat, **kw)
+
     with pytest.raises(ValueError, match=r"expected \(n_depths=64, n_lines=16\)"):
-        write_coherence(tmp_path / "x.png", np.zeros((16, 64)), depth_m=depth, lateral_m=lat)
+        write_image(tmp_path / "x.png", wrong, depth_m=depth, lateral_m=lat)
     assert not (tmp_path / "x.png").exists()

@@ -28,10 +28,10 @@ def test_msd_identifies_the_tracked_motion_with_the_accelerometer(msd_run):
     with h5py.File(out / "results.h5") as f:
         a = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
         assert a["method"] == "msd-iv"
-        assert a["param_identified_from"] == "displacement.h5"
-        assert a["param_probe_used"] == "external"
-        assert a["param_probe_record_used"] == "acceleration"
-        assert a["param_motion_reference"] == "probe"
+        assert a["identified_from"] == "displacement.h5"
+        assert a["probe_model"] == "external"
+        assert a["probe_record"] == "acceleration"
+        assert a["motion_reference"] == "probe"
     with h5py.File(scan) as s, h5py.File(out / "compensated.h5") as c:
         # the compensated product keeps both records and says what it is relative to
         np.testing.assert_array_equal(c["probe_acceleration_m_s2"][...],
@@ -46,17 +46,23 @@ def test_msd_identifies_the_tracked_motion_with_the_accelerometer(msd_run):
     assert len(msd["damping_rse_median"]) == len(msd["element_depth_m"])
 
 
-def test_msd_on_node_referenced_motion_with_a_probe_record_is_refused(msd_run, tmp_path,
-                                                                      capsys):
+def test_msd_on_node_referenced_motion_is_refused_as_the_library_refuses_it(msd_run, tmp_path,
+                                                                         capsys):
+    # compensated.h5 holds the motion relative to node 0 of each line: the MSD methods need
+    # the motion relative to the probe, whatever probe model is asked for; the command and
+    # the library say the same (identification.api.motion_rule_error)
+    from vibroelasto.errors import ConfigError
+    from vibroelasto.identification import identify
+    from vibroelasto.tracking.product import read_displacement
+
     _, out = msd_run
-    rc = cli.main(["identify", str(out / "compensated.h5"), "--out", str(tmp_path / "r.h5"),
-                   "--method", "msd-ls", "--probe", "external"])
-    err = capsys.readouterr().err
-    assert rc == 2 and "relative to node 0" in err and "displacement.h5" in err
-    assert not (tmp_path / "r.h5").exists()
-    # auto on the same file: the probe unknown, said why
-    rc = cli.main(["identify", str(out / "compensated.h5"), "--out", str(tmp_path / "r.h5"),
-                   "--method", "msd-ls", "--json"])
-    assert rc == 0
-    with h5py.File(tmp_path / "r.h5") as f:
-        assert f.attrs["param_probe_used"] == "unknown"
+    for probe in (["--probe", "external"], []):
+        rc = cli.main(["identify", str(out / "compensated.h5"), "--out",
+                       str(tmp_path / "r.h5"), "--method", "msd-ls", *probe])
+        err = capsys.readouterr().err
+        assert rc == 2 and "relative to node 0 of each line" in err and \
+            "displacement.h5" in err
+        assert not (tmp_path / "r.h5").exists()
+    with pytest.raises(ConfigError) as exc:
+        identify(read_displacement(out / "compensated.h5"), method="msd-ls")
+    assert str(exc.value) in err

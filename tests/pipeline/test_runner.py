@@ -92,11 +92,25 @@ def test_same_input_and_config_give_identical_products(tmp_path, run_dir, small_
 
 
 def test_images_have_the_expected_size(run_dir):
+    from vibroelasto.identification.product import read_results
+    from vibroelasto.io.native import read_native
+    from vibroelasto.plotting import figure_size_in
+    from vibroelasto.tracking.product import read_displacement
+
     out, _ = run_dir
-    # figures are 6.4 x 4.8 in at dpi 60 (small_config): 384 x 288 pixels
-    for name in ("elastogram.png", "bmode.png", "strain.png", "coherence.png"):
+    # each figure is sized for its image at true aspect (plotting.figure_size_in), at dpi
+    # 60 (small_config)
+    res = read_results(out / "results.h5")
+    disp = read_displacement(out / "displacement.h5")
+    with read_native(out / "rf.h5") as scan:
+        rf_axes = (scan.depth_m, scan.lateral_positions_m)
+    extents = {"elastogram.png": (res.element_depth_m, res.lateral_m),
+               "coherence.png": (res.element_depth_m, res.lateral_m),
+               "bmode.png": rf_axes, "strain.png": (disp.depth_m, disp.lateral_m)}
+    for name, axes in extents.items():
+        (w, h), _ = figure_size_in(*axes)
         with Image.open(out / name) as im:
-            assert im.size == (384, 288), name
+            assert im.size == (round(w * 60), round(h * 60)), name
             assert im.format == "PNG"
             # not a blank image: the colours vary
             assert np.asarray(im.convert("L")).std() > 10

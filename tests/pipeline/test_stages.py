@@ -27,5 +27,5 @@ def test_streamed_compensation_equals_the_whole_array_one(tmp_path, mode):
     got, want = read_displacement(tmp_path / "c.h5"), compensate(disp, params)
     np.testing.assert_array_equal(got.displacement_m, want.displacement_m)
     np.testing.assert_array_equal(got.probe_displacement_m, want.probe_displacement_m)
-    assert (got.motion_reference, got.reference_node) == (want.motion_reference,
-                                                          want.reference_node)
+    assert (got.motion_reference, got.motion_reference_node) == \
+        (want.motion_reference, want.motion_reference_node)

@@ -104,11 +104,13 @@ def test_identification_iterations_and_filter_corners_have_bounds():
     from vibroelasto.identification import IdentificationParams
 
     with pytest.raises(ConfigError, match="max_iter=100000 exceeds the ceiling 10000"):
-        IdentificationParams(max_iter=100000)
+        IdentificationParams(method="msd-ls", max_iter=100000)
+    with pytest.raises(ConfigError, match="max_iter=100000 exceeds the ceiling 10000"):
+        IdentificationParams(method="fem", max_iter=100000)
     with pytest.raises(ConfigError, match="tol=0"):
-        IdentificationParams(tol=0.0)
+        IdentificationParams(method="msd-ls", tol=0.0)
     with pytest.raises(ConfigError, match="cutoff_hz=0.0001 must be in"):
-        IdentificationParams(cutoff_hz=1e-4)
+        IdentificationParams(method="msd-ls", cutoff_hz=1e-4)
 
 
 @pytest.mark.parametrize("text, fragment", [

@@ -215,9 +215,9 @@ def test_a_library_warning_is_shown_only_when_debugging():
 @pytest.mark.parametrize("setting,fragment", [
     ("track.window_m=[1, 2]", "track.window_m=[1, 2] (command line) must be a number"),
     ("track.window_m=inf", "track.window_m=inf (command line) must be a finite number"),
-    ("identify.tol=nan", "identify.tol=nan (command line) must be a finite number"),
-    ("identify.tol=[1e-6]", "identify.tol=[1e-06] (command line) must be a number, not an"),
-    ("identify.node_stride=1.5", "identify.node_stride=1.5 (command line) must be an integer"),
+    ("identify.msd.tol=nan", "identify.msd.tol=nan (command line) must be a finite number"),
+    ("identify.msd.tol=[1e-6]", "identify.msd.tol=[1e-06] (command line) must be a number, not an"),
+    ("identify.tf.node_stride=1.5", "identify.tf.node_stride=1.5 (command line) must be an integer"),
     ("track.chunk_frames=" + "9" * 300, "track.chunk_frames=<an integer of about 300 digits>"),
     ("track.window_m=" + "[" * 5000, "--set 'track.window_m': arrays or inline tables nested"),
     ("track." + "k" * 100_000 + "=1", "unknown key 'track.kkkk"),

@@ -144,3 +144,21 @@ def check_all_finite(name: str, array: np.ndarray, *, where=None, offset: int = 
             f"index {tuple(int(i) for i in idx)} ({a[tuple(np.subtract(idx, (offset,) + (0,) * (len(idx) - 1)))]!r}); "
             "samples must be finite: re-export the data or mask the bad frames",
             path=where)
+
+
+def with_options(params, options: dict, *, what: str):
+    """``params`` (a frozen parameter object) with the fields ``options`` names replaced,
+    validated again; a name that is not a field is a :class:`ConfigError` naming it and
+    the valid ones (``what``: whose options, for the message)."""
+    import dataclasses
+
+    if not options:
+        return params
+    fields = [f.name for f in dataclasses.fields(params) if f.init]
+    for key in options:
+        if key not in fields:
+            close = difflib.get_close_matches(key, fields, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ConfigError(f"{shorten(key)} is not an option of {what}{hint}; its "
+                              f"options: {', '.join(fields)}")
+    return dataclasses.replace(params, **options)

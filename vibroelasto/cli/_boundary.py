@@ -32,7 +32,7 @@ import warnings
 
 from vibroelasto._util import interrupt
 from vibroelasto._util.atomic import disk_full_reason, output_of, remove_own_temporaries
-from vibroelasto.errors import ConfigError, InputError
+from vibroelasto.errors import ConfigError, InputError, SettingDeprecationWarning
 
 EXIT_OK, EXIT_INPUT, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 3
 EXIT_INTERRUPTED = 130          # 128 + SIGINT, what a shell reports for Ctrl-C
@@ -176,12 +176,16 @@ def exit_code(exc: BaseException, command: str) -> int:
 
 
 def _shown_when_debugging(show):
-    """The warning display of the boundary: a warning that a library printed (NumPy, Numba,
-    matplotlib) is shown (by ``show``) only when debugging, so that a command says one line
-    or nothing. (The test suite turns every warning into an error before it would be shown,
-    so none goes unnoticed there.)"""
+    """The warning display of the boundary: a setting in an earlier form
+    (:class:`~vibroelasto.errors.SettingDeprecationWarning`) is one ``note:`` line on
+    stderr; a warning that a library printed (NumPy, Numba, matplotlib) is shown (by
+    ``show``) only when debugging, so that a command says one line or nothing. (The test
+    suite turns every warning into an error before it would be shown, so none goes
+    unnoticed there.)"""
     def showwarning(message, category, filename, lineno, file=None, line=None):
-        if debugging():
+        if issubclass(category, SettingDeprecationWarning):
+            _say(f"note: {_one_line(message)}")
+        elif debugging():
             show(message, category, filename, lineno, file, line)
     return showwarning
 

@@ -3,6 +3,7 @@ configuration flags (``--config``, ``--set``) and the reader-option flags."""
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from dataclasses import dataclass
@@ -204,7 +205,7 @@ def add_setting_flags(p, section: str, flags, defaults) -> None:
     """Add ``flags`` (:class:`SettingFlag`) to parser ``p``, their help showing the default
     of ``defaults`` (the section's parameter object) in the flag's units."""
     for f in flags:
-        d = getattr(defaults, f.key)
+        d = functools.reduce(getattr, f.key.split("."), defaults)
         shown = "unset" if d is None else (f"{d / f.scale:g}" if isinstance(d, float) else d)
         p.add_argument(f.flag, dest=f.dest, type=f.type, nargs=f.nargs, metavar=f.metavar,
                        help=f"{f.help} (default {shown}; {section}.{f.key})")

@@ -7,19 +7,13 @@ from pathlib import Path
 
 from vibroelasto.cli._common import check_out_file, print_json, seed_int
 
-#: Named bundles of flags (``--preset``), each a validation set-up of docs/simulation.md.
-PRESETS = {
-    "fem-inclusion": (
-        "the 3x inclusion phantom as a 2-D continuum under a 64-line probe (19 mm, wider "
-        "than the 12 mm inclusion), PI absorber, 2 s at 200 frames/s; identify it with "
-        "`vibroelasto run FILE --set identify.method=fem`",
-        dict(tissue="fem", phantom="inclusion", absorber="pi", duration=2.0,
-             frame_rate=200.0, lines=64)),
-    "fem-three-layer": (
-        "the three-layer phantom as a 2-D continuum, otherwise as fem-inclusion",
-        dict(tissue="fem", phantom="three-layer", absorber="pi", duration=2.0,
-             frame_rate=200.0, lines=64)),
-}
+#: The flags' destinations, by option of :class:`~vibroelasto.data.simulate.
+#: SimulationOptions` (the same name where absent).
+DEST = {"frequency_hz": "frequency", "band_high_hz": "band", "band_low_hz": "band_low",
+        "force_n": "force", "duration_s": "duration", "frame_rate_hz": "frame_rate",
+        "n_lines": "lines", "snr_db": "snr", "attenuation_db_per_cm_mhz": "attenuation",
+        "out_of_plane_fraction": "out_of_plane", "tune_hz": "tune",
+        "accelerometer_noise_m_s2": "accelerometer_noise"}
 
 
 class _Preset(argparse.Action):
@@ -27,8 +21,11 @@ class _Preset(argparse.Action):
     that it would change is refused (it would be lost silently)."""
 
     def __call__(self, parser, namespace, value, option_string=None):
+        from vibroelasto.data.simulate import PRESETS
+
         _, values = PRESETS[value]
-        for key, v in values.items():
+        for option, v in values.items():
+            key = DEST.get(option, option)
             if getattr(namespace, key) != parser.get_default(key):
                 flag = "--" + key.replace("_", "-")
                 parser.error(f"{flag} comes before --preset {value}, which sets it: put "
@@ -38,6 +35,8 @@ class _Preset(argparse.Action):
 
 
 def register(sub) -> None:
+    from vibroelasto.data.simulate import PRESETS
+
     p = sub.add_parser(
         "simulate", help="simulate a scan of a phantom with a vibrating hand-held probe",
         description="Simulate tissue motion, the hand-held probe's vibration (controlsim) and "
@@ -102,26 +101,15 @@ def register(sub) -> None:
 
 def config_from_args(args):
     """The :class:`ScanConfig` of the command's flags (a value out of range is a
-    configuration error, exit 2, raised by the parameter classes themselves)."""
-    from vibroelasto.data.excitation import Excitation
-    from vibroelasto.data.phantom import NAMED_PHANTOMS, named_phantom
-    from vibroelasto.data.phantom_toml import load_phantom
-    from vibroelasto.data.rf import RFParams
-    from vibroelasto.data.scan import ScanConfig
+    configuration error, exit 2, raised by the parameter classes themselves), built as
+    :func:`vibroelasto.simulate` builds it."""
+    import dataclasses
 
-    phantom = (named_phantom(args.phantom) if args.phantom in NAMED_PHANTOMS
-               else load_phantom(args.phantom))
-    exc = Excitation(kind=args.excitation, amplitude_n=args.force, frequency_hz=args.frequency,
-                     band_high_hz=args.band, band_low_hz=args.band_low)
-    return ScanConfig(phantom=phantom, absorber=args.absorber, excitation=exc,
-                      duration_s=args.duration, frame_rate_hz=args.frame_rate,
-                      n_lines=args.lines, seed=args.seed, absorber_tune_hz=args.tune,
-                      rf=RFParams(snr_db=args.snr, dtype=args.dtype,
-                                  attenuation_db_per_cm_mhz=args.attenuation, tgc=args.tgc,
-                                  out_of_plane_fraction=args.out_of_plane),
-                      write_probe_record=args.probe_record,
-                      write_probe_acceleration=args.probe_acceleration,
-                      accelerometer_noise_m_s2=args.accelerometer_noise, tissue=args.tissue)
+    from vibroelasto.data.simulate import SimulationOptions, scan_config
+
+    return scan_config(SimulationOptions(**{
+        f.name: getattr(args, DEST.get(f.name, f.name))
+        for f in dataclasses.fields(SimulationOptions)}))
 
 
 def _simulate(args) -> int:

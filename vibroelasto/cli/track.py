@@ -130,7 +130,7 @@ def _track(args) -> int:
         "tracking_s": elapsed,
         "frame_pairs_per_s": (report.n_frames - 1) / elapsed if elapsed else None,
         "peak_rss_mb": _peak_rss_mb(),
-        "quality": report.quality,
+        "quality": report.quality.as_dict(),
     }
     if args.json:
         print_json(summary)
@@ -142,7 +142,7 @@ def _track(args) -> int:
               f"{100 * summary['outlier_fraction']:.2f} %"
               f"{' (replaced, still flagged)' if params.replace_outliers else ''}, recovered "
               f"{100 * summary['recovered_fraction']:.2f} %")
-        q = report.quality
+        q = report.quality.as_dict()
         print(f"  quality without truth: flagged {100 * q['flagged_fraction']:.2f} %, false "
               f"peaks {100 * q['false_peak_fraction']:.2f} % of the unflagged (more than "
               f"{q['false_peak_threshold_m'] * 1e6:.0f} um, a quarter wavelength, from the "

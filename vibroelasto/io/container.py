@@ -86,6 +86,33 @@ class FrameSource:
     def __len__(self) -> int:
         return self.shape[0]
 
+    def __repr__(self) -> str:
+        where = f" of {self._where}" if self._where else ""
+        return f"<FrameSource {' x '.join(map(str, self.shape))} {self.dtype}{where}>"
+
+    def __getitem__(self, key) -> np.ndarray:
+        """``source[i]`` one frame, ``source[i:j]`` (with a step too) several, read into
+        memory (negative indices from the end)."""
+        n = self.shape[0]
+        if isinstance(key, slice):
+            start, stop, step = key.indices(n)
+            if step < 0:
+                raise IndexError("frames are read forwards: give a positive step, and "
+                                 "reverse the array read if needed")
+            return self.read(start, max(start, stop))[::step]
+        if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
+            if not -n <= key < n:
+                raise IndexError(f"frame {key} is outside the {n} frames")
+            i = int(key) % n
+            return self.read(i, i + 1)[0]
+        raise TypeError(f"frames are indexed by an integer or a slice, not "
+                        f"{type(key).__name__}")
+
+    def view(self, start: int, stop: int) -> "FrameSource":
+        """Frames ``start:stop`` as a source of their own, read on demand from this one
+        (which stays the owner of the file: closing the view releases nothing)."""
+        return _FrameRange(self, start, stop)
+
     def read(self, start: int, stop: int) -> np.ndarray:
         """Frames ``start:stop`` as an in-memory array.
 
@@ -117,6 +144,33 @@ class FrameSource:
     def in_memory(self) -> bool:
         return isinstance(self._data, np.ndarray) and not isinstance(self._data, np.memmap) \
             and self._transform is None
+
+
+class _FrameRange(FrameSource):
+    """Frames ``start:stop`` of another :class:`FrameSource`."""
+
+    def __init__(self, parent: FrameSource, start: int, stop: int):
+        self._parent, self._start = parent, int(start)
+        self._where = parent._where
+        self.shape = (int(stop) - int(start),) + tuple(parent.shape[1:])
+        self.dtype = parent.dtype
+        self._close = None
+
+    def read(self, start: int, stop: int) -> np.ndarray:
+        return self._parent.read(self._start + start, self._start + stop)
+
+    @property
+    def in_memory(self) -> bool:
+        return False
+
+
+def _frame_slice(a, start: int, stop: int):
+    """Frames ``start:stop`` of a per-frame array or :class:`FrameSource` (None stays)."""
+    if a is None:
+        return None
+    if isinstance(a, FrameSource):
+        return a.view(start, stop)
+    return np.asarray(a)[start:stop]
 
 
 def _shape(a) -> tuple:
@@ -155,6 +209,18 @@ class Truth:
     relative_modulus_depth_m: np.ndarray
     probe_acceleration_m_s2: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
+
+    def frames(self, start: int, stop: int, n_frames: int) -> "Truth":
+        """The truth of frames ``start:stop`` of a scan of ``n_frames`` (the per-frame
+        arrays sliced, the others kept)."""
+        extra = {k: _frame_slice(v, start, stop) if len(_shape(v)) >= 2 and _shape(v)[0] == n_frames
+                 else v
+                 for k, v in self.extra.items()}
+        return dataclasses.replace(
+            self, node_displacement_m=_frame_slice(self.node_displacement_m, start, stop),
+            probe_displacement_m=_frame_slice(self.probe_displacement_m, start, stop),
+            probe_acceleration_m_s2=_frame_slice(self.probe_acceleration_m_s2, start, stop),
+            extra=extra)
 
     def validate(self, n_frames: int, n_lines: int, *, where=None) -> None:
         n_nodes = np.shape(self.node_depth_m)[0]
@@ -240,9 +306,14 @@ def min_frames() -> int:
     return _MIN_FRAMES.get()
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class RFScan:
     """Beamformed RF frames and the acquisition metadata, in SI units.
+
+    ``scan[i]`` is frame i, ``(n_lines, n_samples)``, read into memory; ``scan[i:j]`` a
+    scan of frames i to j - 1 with the same metadata (its records and truth sliced), read
+    on demand from this one; :meth:`plot` draws a B-mode image. A scan opened from a file
+    holds it open until :meth:`close` (or the end of a ``with`` block).
 
     Attributes
     ----------
@@ -429,6 +500,85 @@ class RFScan:
             raise ValueError(f"{chunk_frames=} must be >= 1")
         for i in range(start, stop, chunk_frames):
             yield i, self.frames(i, min(i + chunk_frames, stop))
+
+    def __len__(self) -> int:
+        return self.n_frames
+
+    def __getitem__(self, key):
+        n = self.n_frames
+        if isinstance(key, slice):
+            start, stop, step = key.indices(n)
+            if step != 1:
+                raise IndexError(f"scan[{key.start}:{key.stop}:{key.step}]: a scan is sliced "
+                                 "without a step (its frame rate would change); read the "
+                                 "frames with scan.frames(i, j)[::k]")
+            stop = max(start, stop)
+            if stop - start < 1:
+                raise IndexError(f"scan[{key.start}:{key.stop}] holds no frame of the {n}")
+            with sequence_member():      # one frame is a scan to look at, not to track
+                return dataclasses.replace(
+                    self, rf=self.rf.view(start, stop),
+                    probe_displacement_m=_frame_slice(self.probe_displacement_m, start, stop),
+                    probe_acceleration_m_s2=_frame_slice(self.probe_acceleration_m_s2,
+                                                         start, stop),
+                    truth=None if self.truth is None else self.truth.frames(start, stop, n),
+                    sequence=(), notes=self.notes + (f"frames={start}:{stop} of {n}",))
+        if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
+            if not -n <= key < n:
+                raise IndexError(f"frame {key} is outside the {n} frames (0 to {n - 1}, or "
+                                 "negative from the end)")
+            i = int(key) % n
+            return self.frames(i, i + 1)[0]
+        raise TypeError(f"a scan is indexed by a frame number or a slice of frames, not "
+                        f"{type(key).__name__}")
+
+    def __repr__(self) -> str:
+        z = self.depth_m * 1e3
+        lat = self.lateral_positions_m * 1e3
+        width = float(np.ptp(lat)) + self.line_pitch_m * 1e3 if lat.size else 0.0
+        name = self.source.replace("\\", "/").rsplit("/", 1)[-1] if self.source else "memory"
+        if len(name) > 40:
+            name = name[:37] + "..."
+        return (f"<RFScan {self.n_frames} frames x {self.n_lines} lines x {self.n_samples} "
+                f"samples | {z[0]:.1f}-{z[-1]:.1f} mm deep, {width:.1f} mm wide | "
+                f"{self.frame_rate_hz:.4g} frames/s, {self.center_frequency_hz / 1e6:.3g} MHz "
+                f"| {self.format}: {name}>")
+
+    def plot(self, ax=None, *, frame: int = 0, dynamic_range_db: float = 50.0, cax=None,
+             title=None, **kwargs):
+        """Draw a B-mode image of one frame: the log-compressed envelope of the RF
+        (:func:`vibroelasto.plotting.bmode_db`), in dB below its brightest echo.
+
+        Parameters
+        ----------
+        ax : matplotlib Axes, optional
+            Where to draw; default a new figure (pyplot).
+        frame : int
+            The frame (negative from the end).
+        dynamic_range_db : float
+            The range shown below the brightest echo, in dB.
+        cax : matplotlib Axes, optional
+            Where to draw the colour bar; default beside ``ax``.
+        title : str, optional
+        **kwargs
+            Passed to :func:`vibroelasto.plotting.draw_image` (``cmap``).
+
+        Returns
+        -------
+        matplotlib Axes
+            Depth down and lateral position across, in mm at true aspect.
+        """
+        from vibroelasto import plotting
+
+        rf = self[frame]
+        k = int(frame) % self.n_frames
+        kw = dict(cmap="gray", vmin=-float(dynamic_range_db), vmax=0.0,
+                  label="echo amplitude (dB)")
+        kw.update(kwargs)
+        return plotting.draw_image(
+            plotting.bmode_db(rf, dynamic_range_db=dynamic_range_db), depth_m=self.depth_m,
+            lateral_m=self.lateral_positions_m, ax=ax, cax=cax,
+            title=f"B-mode, frame {k}" if title is None else title, **kw)
 
     def with_changes(self, **changes) -> "RFScan":
         """A copy with some fields replaced (validated again)."""

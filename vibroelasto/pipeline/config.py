@@ -5,7 +5,7 @@ batch flags). Sections, in pipeline order:
 
 ``ingest``      :class:`IngestParams` (here)
 ``track``       ``vibroelasto.tracking.TrackingParams``
-``compensate``  ``vibroelasto.identification.CompensationParams``
+``compensate``  ``vibroelasto.compensation.CompensationParams``
 ``identify``    ``vibroelasto.identification.IdentificationParams``
 ``image``       :class:`ImageParams` (here)
 ``batch``       :class:`BatchParams` (here; how a batch runs, never part of a product's hash)
@@ -128,7 +128,7 @@ class BatchParams:
 SECTIONS = {
     "ingest": ("vibroelasto.pipeline.config", "IngestParams"),
     "track": ("vibroelasto.tracking", "TrackingParams"),
-    "compensate": ("vibroelasto.identification", "CompensationParams"),
+    "compensate": ("vibroelasto.compensation", "CompensationParams"),
     "identify": ("vibroelasto.identification", "IdentificationParams"),
     "image": ("vibroelasto.pipeline.config", "ImageParams"),
     "batch": ("vibroelasto.pipeline.config", "BatchParams"),
@@ -310,13 +310,16 @@ def _coerce(key: str, value, default, where: str, hint=None):
     return value
 
 
-def build_section(cls, values: dict, *, prefix: str, where: str = "", base=None):
-    """Build ``cls`` from ``base`` (or its defaults) updated with ``values``.
-
-    Unknown keys raise :class:`ConfigError` naming the key; nested dataclass fields take
-    sub-tables; a ``ValueError`` from the class's own validation is re-raised as a
-    :class:`ConfigError` naming the section.
-    """
+def coerce_section(cls, values: dict, *, prefix: str, where: str = "", base=None,
+                   earlier: dict | None = None) -> dict:
+    """``values`` (a TOML table for ``cls``) as keyword arguments: each value turned into
+    its field's type (:func:`_coerce`), a nested parameter class's table into a dict of
+    its own; an unknown key is a :class:`ConfigError` naming it. A section class may
+    translate an earlier version's keys first (``cls.translate_table(values, base=,
+    earlier=, where=)``, ``earlier`` what the layers before set)."""
+    translate = getattr(cls, "translate_table", None)
+    if translate is not None:
+        values = translate(values, base=base, earlier=earlier or {}, where=where)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     try:
         hints = typing.get_type_hints(cls)
@@ -332,16 +335,46 @@ def build_section(cls, values: dict, *, prefix: str, where: str = "", base=None)
             if not isinstance(value, dict):
                 raise ConfigError(f"{full}{where} must be a table of {type(current).__name__} "
                                   "fields")
-            kwargs[key] = build_section(type(current), value, prefix=full, where=where,
-                                        base=current)
+            kwargs[key] = coerce_section(type(current), value, prefix=full, where=where,
+                                         base=current)
         else:
             kwargs[key] = _coerce(full, value, current, where, hints.get(key))
+    return kwargs
+
+
+def _merge(into: dict, values: dict) -> dict:
+    """``values`` over ``into``, nested tables merged key by key."""
+    out = dict(into)
+    for k, v in values.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) \
+            else v
+    return out
+
+
+def construct_section(cls, kwargs: dict, *, prefix: str, where: str = "", base=None):
+    """``base`` (or ``cls``'s defaults) with the coerced ``kwargs`` applied, nested
+    sections first; a ``ValueError`` from the class's own validation is re-raised as a
+    :class:`ConfigError` naming the section."""
+    base = cls() if base is None else base
+    flat = {}
+    for key, value in kwargs.items():
+        current = getattr(base, key)
+        if isinstance(value, dict) and dataclasses.is_dataclass(current) and \
+                not isinstance(current, type):
+            value = construct_section(type(current), value, prefix=f"{prefix}.{key}",
+                                      where=where, base=current)
+        flat[key] = value
     try:
-        if base is not None:
-            return dataclasses.replace(base, **kwargs)
-        return cls(**kwargs)
+        return dataclasses.replace(base, **flat)
     except (ValueError, TypeError, OverflowError) as exc:
         raise ConfigError(f"[{prefix}]{where}: {exc}") from None
+
+
+def build_section(cls, values: dict, *, prefix: str, where: str = "", base=None):
+    """Build ``cls`` from ``base`` (or its defaults) updated with ``values`` (a TOML
+    table): :func:`coerce_section`, then :func:`construct_section`."""
+    kwargs = coerce_section(cls, values, prefix=prefix, where=where, base=base)
+    return construct_section(cls, kwargs, prefix=prefix, where=where, base=base)
 
 
 def default_config() -> PipelineConfig:
@@ -396,6 +429,12 @@ def load_config(path=None, *, overrides=(), base: PipelineConfig | None = None) 
         items = overrides.items() if isinstance(overrides, dict) else \
             (parse_override(o) for o in overrides)
         layers.append((_nest(dict(items)), " (command line)"))
+    # each layer's values are checked and typed as they are read (naming their file),
+    # then every section is built once from all of them: a rule between two settings
+    # (identify.method and the section it reads) holds for the result, whichever layer
+    # set each of them
+    merged: dict = {}
+    wheres: dict = {}
     for data, where in layers:
         for name, values in data.items():
             if name not in SECTIONS:
@@ -403,8 +442,15 @@ def load_config(path=None, *, overrides=(), base: PipelineConfig | None = None) 
             if not isinstance(values, dict):
                 raise ConfigError(f"{name}{where} must be a table [{name}], not a value")
             current = config.section(name)
-            config = config.replace(**{name: build_section(
-                type(current), values, prefix=name, where=where, base=current)})
+            kwargs = coerce_section(type(current), values, prefix=name, where=where,
+                                    base=current, earlier=merged.get(name))
+            merged[name] = _merge(merged.get(name, {}), kwargs)
+            wheres.setdefault(name, []).append(where.strip())
+    for name, kwargs in merged.items():
+        where = " (" + " and ".join(w.strip("()") for w in wheres[name]) + ")"
+        config = config.replace(**{name: construct_section(
+            type(config.section(name)), kwargs, prefix=name, where=where,
+            base=config.section(name))})
     if path is not None:
         config = config.replace(source=str(path))
     return config

@@ -2,8 +2,9 @@
 
 Reads ``rf.h5`` (a B-mode frame, the probe record, the truth), ``displacement.h5`` (strain,
 tracking quality) and ``results.h5`` (the elastogram, coherence, transfer functions); the
-numerics come from the stage packages (``tracking.axial_strain``) and
-:mod:`vibroelasto.evaluation`; the drawing from :mod:`vibroelasto.pipeline.figures`.
+images are the result objects' own ``.plot()`` (:mod:`vibroelasto.plotting`), saved by
+:mod:`vibroelasto.pipeline.figures`; the figures against truth come from
+:mod:`vibroelasto.evaluation`.
 """
 from __future__ import annotations
 
@@ -16,14 +17,13 @@ import vibroelasto.pipeline.figures as draw
 from vibroelasto._util.atomic import write_text_atomic
 from vibroelasto.pipeline.manifest import json_safe
 
-def strain_frame(displacement_m: np.ndarray, requested: int) -> int:
-    """``requested``, or (-1) the frame of largest total compression: the largest
-    |median over lines of (deepest - shallowest window displacement)|."""
-    n = displacement_m.shape[0]
+
+def strain_frame(disp, requested: int) -> int:
+    """``requested`` (at most the last frame), or (-1) the frame of largest total
+    compression (:meth:`~vibroelasto.tracking.Displacements.peak_frame`)."""
     if requested >= 0:
-        return min(requested, n - 1)
-    total = np.median(displacement_m[:, :, -1] - displacement_m[:, :, 0], axis=1)
-    return int(np.argmax(np.abs(total)))
+        return min(requested, disp.n_frames - 1)
+    return disp.peak_frame()
 
 
 def _report_lines(requested, n_lines: int) -> list[int]:
@@ -51,7 +51,6 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
     from vibroelasto.tracking.product import read_displacement
     from vibroelasto.io.native import read_native
     from vibroelasto.identification.product import read_results
-    from vibroelasto.tracking import axial_strain
 
     out = Path(out)
     md = {k: str(v) for k, v in provenance.items()}
@@ -59,10 +58,17 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
     displacement_path = out / "displacement.h5" if displacement_path is None \
         else Path(displacement_path)
     results_path = out / "results.h5" if results_path is None else Path(results_path)
+    written = {}
     with read_native(rf_path) as scan:
+        # every product read (and checked) before any image is written
+        disp = read_displacement(displacement_path)
+        res = read_results(results_path)
         bf = min(p.bmode_frame, scan.n_frames - 1)
-        frame = scan.frames(bf, bf + 1)[0]
-        rf_depth_m, lateral_m = scan.depth_m, scan.lateral_positions_m
+        written["bmode.png"] = draw.write_image(
+            out / "bmode.png", lambda **kw: scan.plot(
+                frame=bf, dynamic_range_db=p.dynamic_range_db, **kw),
+            depth_m=scan.depth_m, lateral_m=scan.lateral_positions_m, dpi=p.dpi, metadata=md)
+        rf_depth_m = scan.depth_m
         probe_record = scan.probe_displacement_m
         truth = scan.truth
         truth_probe = None if truth is None else np.asarray(truth.probe_displacement_m)
@@ -82,29 +88,21 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
         scan_info["defaults_used"] = json.loads(rf_attrs.get("reader_defaults_used", "[]"))
     except (TypeError, ValueError):
         scan_info["defaults_used"] = []
-    disp = read_displacement(displacement_path)
-    res = read_results(results_path)
 
-    sf = strain_frame(disp.displacement_m, p.strain_frame)
-    strain = np.asarray(axial_strain(disp.displacement_m[sf:sf + 1], disp.depth_m,
-                                     n_windows=p.strain_windows))[0].T  # (n_windows, n_lines)
-    written = {}
-    written["bmode.png"] = draw.write_bmode(
-        out / "bmode.png", frame, depth_m=rf_depth_m, lateral_m=lateral_m,
-        dynamic_range_db=p.dynamic_range_db, title=f"B-mode, frame {bf}", dpi=p.dpi,
-        metadata=md)
-    written["strain.png"] = draw.write_strain(
-        out / "strain.png", strain, depth_m=disp.depth_m, lateral_m=disp.lateral_m,
-        title=f"axial strain at t = {disp.time_s[sf]:.2f} s (frame {sf} vs 0)",
-        dpi=p.dpi, metadata=md, edge_rows=p.strain_windows)
-    method = str(getattr(res, "method", ""))
-    written["elastogram.png"] = draw.write_stiffness(
-        out / "elastogram.png", res.relative_stiffness, depth_m=res.element_depth_m,
-        lateral_m=res.lateral_m, title=f"relative stiffness ({method})", dpi=p.dpi,
-        metadata=md)
-    written["coherence.png"] = draw.write_coherence(
-        out / "coherence.png", res.coherence, depth_m=res.element_depth_m,
-        lateral_m=res.lateral_m, dpi=p.dpi, metadata=md)
+    sf = strain_frame(disp, p.strain_frame)
+    strain = disp.strain(sf, n_windows=p.strain_windows)     # (n_windows, n_lines)
+    written["strain.png"] = draw.write_image(
+        out / "strain.png", lambda **kw: disp.plot(
+            frame=sf, n_windows=p.strain_windows, edge_rows=p.strain_windows, **kw),
+        depth_m=disp.depth_m, lateral_m=disp.lateral_m, dpi=p.dpi, metadata=md)
+    method = str(res.method)
+    extent = dict(depth_m=res.element_depth_m, lateral_m=res.lateral_m, dpi=p.dpi,
+                  metadata=md)
+    written["elastogram.png"] = draw.write_image(out / "elastogram.png", res.plot, **extent)
+    written["coherence.png"] = draw.write_image(
+        out / "coherence.png", lambda **kw: res.plot(
+            quantity="coherence", title="coherence over the identification band", **kw),
+        **extent)
 
     msd = _msd_products(out, res, p, md, written)
     lines = _report_lines(p.report_lines, len(res.lateral_m))
@@ -122,11 +120,15 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
         "coherence": _finite_stats(res.coherence),
         "tracking": {"lost_window_fraction": outlier_fraction(disp.outlier),
                      "median_correlation": float(np.median(disp.correlation[1:])),
-                     "quality": dict(disp.quality)},
-        "convergence": None if getattr(res, "converged", None) is None else {
-            "converged_lines": int(np.sum(res.converged)), "n_lines": int(np.size(res.converged)),
-            "median_iterations": None if getattr(res, "n_iterations", None) is None
-            else float(np.median(res.n_iterations))},
+                     "quality": {} if disp.quality is None else disp.quality.as_dict()},
+        "convergence": None if res.line_converged is None else {
+            "converged_lines": int(np.sum(res.line_converged)),
+            "n_lines": int(np.size(res.line_converged)),
+            "median_iterations": None if res.line_iterations is None
+            else float(np.median(res.line_iterations))},
+        "identification": {"converged": bool(res.converged),
+                           "n_iterations": int(res.n_iterations), "message": res.message,
+                           "notes": list(res.notes)},
         "strain_frame": sf,
         "msd": msd,
         "truth": None,
@@ -146,10 +148,12 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
     return summary
 
 
-def _column_stats(a) -> list:
+def _row_stats(a) -> list:
+    """The median over lines of each element (row) of an image; None where none is
+    finite."""
     a = np.asarray(a, dtype=float)
     out = []
-    for col in a.T:
+    for col in a:
         v = col[np.isfinite(col)]
         out.append(float(np.median(v)) if v.size else None)
     return out
@@ -159,38 +163,35 @@ def _msd_products(out, res, p, md, written) -> dict | None:
     """The damping and mass images of an MSD (or TF viscosity) result and its figures:
     per element the medians over lines of stiffness, damping, mass and their relative
     standard errors; the probe model and why; the lines that did not converge."""
-    if getattr(res, "damping", None) is None:
+    if res.damping is None:
         return None
-    params = dict(getattr(res, "parameters", {}) or {})
-    el_depth = np.asarray(res.element_depth_m)
-    node_depth = np.asarray(res.node_depth_m)
-    written["damping.png"] = draw.write_positive(
-        out / "damping.png", np.asarray(res.damping).T, depth_m=el_depth,
-        lateral_m=res.lateral_m, title=f"damping b / k_ref ({res.method})",
-        label="damping relative to the reference stiffness (s, log scale)", cmap="plasma",
-        dpi=p.dpi, metadata=md)
+    extent = dict(lateral_m=res.lateral_m, dpi=p.dpi, metadata=md)
+    written["damping.png"] = draw.write_image(
+        out / "damping.png", lambda **kw: res.plot(
+            quantity="damping", title=f"damping b / k_ref ({res.method})", **kw),
+        depth_m=res.element_depth_m, **extent)
     if res.mass is not None and np.isfinite(res.mass).any():
-        written["mass.png"] = draw.write_positive(
-            out / "mass.png", np.asarray(res.mass).T, depth_m=node_depth[:-1],
-            lateral_m=res.lateral_m, title=f"node mass m / k_ref ({res.method})",
-            label="mass relative to the reference stiffness (s^2, log scale)",
-            cmap="cividis", dpi=p.dpi, metadata=md)
-    rse = getattr(res, "relative_se", None) or {}
-    conv = getattr(res, "converged", None)
-    medians = {f"{key}_rse_median": None if rse.get(key) is None else _column_stats(rse[key])
+        written["mass.png"] = draw.write_image(
+            out / "mass.png", lambda **kw: res.plot(
+                quantity="mass", title=f"node mass m / k_ref ({res.method})", **kw),
+            depth_m=res.node_depth_m[:-1], **extent)
+    rse = res.relative_se or {}
+    conv = res.line_converged
+    medians = {f"{key}_rse_median": None if rse.get(key) is None else _row_stats(rse[key])
                for key in ("stiffness", "damping", "mass")}
+    probe = res.probe
     return {
-        "probe_used": params.get("probe_used"),
-        "probe_reason": params.get("probe_reason"),
-        "probe_record_used": params.get("probe_record_used"),
-        "identified_from": params.get("identified_from"),
-        "mass_model": params.get("mass_model"),
-        "element_m": params.get("element_m"),
-        "node_stride": params.get("node_stride_used"),
-        "element_depth_m": el_depth.tolist(),
-        "stiffness_median": _column_stats(res.stiffness),
-        "damping_median": _column_stats(res.damping),
-        "mass_median": _column_stats(res.mass) if res.mass is not None else None,
+        "probe_used": None if probe is None else probe.model,
+        "probe_reason": None if probe is None else probe.reason,
+        "probe_record_used": None if probe is None else probe.record,
+        "identified_from": res.identified_from or None,
+        "mass_model": res.params.msd.mass_model if res.params.msd_method else None,
+        "element_m": res.element_m,
+        "node_stride": res.node_stride,
+        "element_depth_m": np.asarray(res.element_depth_m).tolist(),
+        "stiffness_median": _row_stats(res.stiffness),
+        "damping_median": _row_stats(res.damping),
+        "mass_median": _row_stats(res.mass) if res.mass is not None else None,
         **medians,
         "lines_not_converged": [] if conv is None else
         [int(i) for i in np.nonzero(~np.asarray(conv, dtype=bool))[0]],
@@ -205,7 +206,7 @@ def _transfer_plot(out, res, lines, p, md):
         return None
     freq = np.asarray(freq)
     mag = np.asarray(mag)
-    n_el = mag.shape[1]
+    n_el = mag.shape[0]
     picks = sorted({int(round(f * (n_el - 1))) for f in (0.1, 0.5, 0.9)})
     depth_mm = np.asarray(res.element_depth_m) * 1e3
     bands = getattr(res, "band_hz", None)   # (n_lines, 2) band used on each line, or None
@@ -217,13 +218,13 @@ def _transfer_plot(out, res, lines, p, md):
             band = (float(bands[line][0]), float(bands[line][1]))
         panels.append({"x": freq, "logy": True, "band": band, "xlim": xlim,
                        "legend": line == lines[0], "ylabel": f"|H| line {line}",
-                       "curves": [(f"element at {depth_mm[e]:.1f} mm", mag[line, e])
+                       "curves": [(f"element at {depth_mm[e]:.1f} mm", mag[e, line])
                                   for e in picks]})
         if coh is not None:
             panels.append({"x": freq, "ylim": (0, 1.05), "ylabel": "coherence", "xlim": xlim,
                            "legend": False,
                            "curves": [(f"element at {depth_mm[e]:.1f} mm",
-                                       np.asarray(coh)[line, e]) for e in picks]})
+                                       np.asarray(coh)[e, line]) for e in picks]})
     panels[-1]["xlabel"] = "frequency (Hz)"
     return draw.write_curves(out / "transfer_functions.png", panels,
                              title="transfer functions and coherence of chosen lines",

@@ -49,14 +49,14 @@ class TrackReport:
     """What the track stage measured: the sample grid, the tracker's counts, the sum of
     the peak correlations of frames 1.., the time spent tracking (reading, tracking,
     writing and closing the product; start-up and compilation excluded) and the
-    truth-free quality figures (:class:`~vibroelasto.tracking.quality.QualityTally`)."""
+    truth-free quality figures (:class:`~vibroelasto.tracking.quality.TrackingQuality`)."""
     n_frames: int
     n_lines: int
     grid: object
     counts: dict
     correlation_sum: float
     tracking_s: float
-    quality: dict = dataclasses.field(default_factory=dict)
+    quality: object = None
 
     @property
     def mean_correlation(self) -> float:
@@ -66,22 +66,22 @@ class TrackReport:
 def track(scan, out_path, params, *, provenance: dict, progress=None,
           frame_rate_stated: bool = True) -> TrackReport:
     """Track an open scan into ``displacement.h5``, block by block of
-    ``params.chunk_frames`` frames (the next block is read while one is tracked).
+    ``params.chunk_frames`` frames (the next block is read while one is tracked), as
+    :func:`~vibroelasto.tracking.track_scan` does in memory.
 
     ``params`` is a :class:`~vibroelasto.tracking.TrackingParams`; ``provenance`` the
-    product's attributes. The truth-free quality figures go into the product as root
+    product's attributes. The truth-free quality figures
+    (:func:`~vibroelasto.tracking.quality.measure_quality`) go into the product as root
     attributes ``quality_<name>``, the image's lateral shift from frame 0 as
-    ``/lateral_shift_m`` (:func:`~vibroelasto.tracking.lateral.lateral_shift`).
+    ``/lateral_shift_m``.
     """
-    from vibroelasto.tracking.lateral import lateral_shift
     from vibroelasto.tracking.product import DisplacementWriter
-    from vibroelasto.tracking.quality import FALSE_PEAK_WAVELENGTHS, QualityTally, consistency
+    from vibroelasto.tracking.quality import measure_quality, quality_tally
     from vibroelasto.tracking.track import iter_track_scan, scan_tracker, warm_up, window_depth_m
 
     tracker = scan_tracker(scan, params)
     warm_up()         # loads the compiled kernels (start-up, not tracking time)
-    tally = QualityTally(FALSE_PEAK_WAVELENGTHS * scan.speed_of_sound_m_s
-                         / scan.center_frequency_hz)
+    tally = quality_tally(scan)
     t0 = time.perf_counter()
     corr_sum = 0.0
     with DisplacementWriter(out_path, n_frames=scan.n_frames,
@@ -96,15 +96,9 @@ def track(scan, out_path, params, *, provenance: dict, progress=None,
             w.write_block(first, disp, corr, out, rep)
             corr_sum += float(corr.sum(dtype="float64"))
             tally.update(first, disp, corr, out)
-        quality = tally.figures()
-        shift, peaks, stride = lateral_shift(scan)
+        quality, shift = measure_quality(scan, params, tally)
         w.write_series("lateral_shift_m", shift)
-        quality.update(lateral_shift_max_m=float(np.max(np.abs(shift))),
-                       lateral_correlation_min=float(peaks.min()) if peaks.size else 1.0,
-                       lateral_stride_frames=int(stride))
-        quality.update(consistency(scan, params,
-                                   quarter_wavelength_m=quality["false_peak_threshold_m"]))
-        w.set_attributes({f"quality_{k}": v for k, v in quality.items()})
+        w.set_attributes({f"quality_{k}": v for k, v in quality.as_dict().items()})
         if not frame_rate_stated:
             w.set_attributes({"frame_rate_stated": False})
     # frame 0 holds correlation 1 at every window: not an estimate
@@ -116,7 +110,7 @@ def track(scan, out_path, params, *, provenance: dict, progress=None,
 
 def compensate(displacement_path, out_path, params, *, provenance: dict) -> Path:
     """Write the motion of ``displacement.h5`` relative to the reference ``params`` (a
-    :class:`~vibroelasto.identification.CompensationParams`) chooses, block by block.
+    :class:`~vibroelasto.compensation.CompensationParams`) chooses, block by block.
 
     The product keeps the probe records (they still describe the probe) and says what its
     motion is relative to in the attributes ``motion_reference`` (``node`` for
@@ -124,7 +118,7 @@ def compensate(displacement_path, out_path, params, *, provenance: dict) -> Path
     ``motion_reference_node``.
     """
     from vibroelasto.errors import SchemaError
-    from vibroelasto.identification.compensate import (compensate_array, external_record,
+    from vibroelasto.compensation import (compensate_array, external_record,
                                                        motion_reference)
     from vibroelasto.tracking.product import DisplacementFile, require_frame_rate
 
@@ -140,8 +134,9 @@ def compensate(displacement_path, out_path, params, *, provenance: dict) -> Path
             record = external_record(params, src.probe_displacement_m, src.n_frames)
             params = dataclasses.replace(params, probe_displacement_m=None)
         ref, node = motion_reference(params, src.depth_m.size)
+        quality = {} if src.quality is None else src.quality.as_dict()
         attrs = {**provenance, "motion_reference": ref, "motion_reference_node": node,
-                 **{f"quality_{k}": v for k, v in src.quality.items()}}
+                 **{f"quality_{k}": v for k, v in quality.items()}}
         with src.writer(out_path, probe_displacement_m=src.probe_displacement_m,
                         probe_acceleration_m_s2=src.probe_acceleration_m_s2,
                         provenance=attrs) as w:
@@ -153,12 +148,15 @@ def compensate(displacement_path, out_path, params, *, provenance: dict) -> Path
 
 
 def identify_input(params, compensation) -> str:
-    """The product the pipeline's identify stage reads: ``compensated.h5``, except for the
-    MSD methods and the 2-D inversion when the motion is compensated to a tissue node (the
-    default reference-node compensation, made for the transfer functions): they need the
-    motion relative to the probe (with its records; for the inversion, one translation
-    common to every line), so they read ``displacement.h5``."""
-    if params.method != "tf" and compensation.mode == "reference-node":
+    """The product the pipeline's identify stage reads: ``compensated.h5``, except where
+    the method needs the tracked motion (:func:`~vibroelasto.identification.api.
+    needs_tracked_motion`: the MSD methods and the 2-D inversion) and the compensation is
+    to a tissue node (the default reference-node compensation, made for the transfer
+    functions): then ``displacement.h5``, as :func:`~vibroelasto.identification.identify`
+    takes the motion a compensated one came from."""
+    from vibroelasto.identification.api import needs_tracked_motion
+
+    if needs_tracked_motion(params) and compensation.mode == "reference-node":
         return "displacement.h5"
     return "compensated.h5"
 
@@ -166,8 +164,8 @@ def identify_input(params, compensation) -> str:
 def identify(displacement_path, out_path, params, *, provenance: dict):
     """Identify the motion of a displacement product with ``params`` (an
     :class:`~vibroelasto.identification.IdentificationParams`) and write ``results.h5``;
-    returns the :class:`~vibroelasto.identification.IdentificationResult`. Its
-    ``parameters["identified_from"]`` names the product."""
+    returns the :class:`~vibroelasto.identification.IdentificationResult`, whose
+    ``identified_from`` names the product."""
     from vibroelasto.identification import identify as identify_motion
     from vibroelasto.identification.product import write_results
     from vibroelasto.tracking.product import DisplacementFile, require_frame_rate
@@ -176,8 +174,7 @@ def identify(displacement_path, out_path, params, *, provenance: dict):
         require_frame_rate(src, displacement_path)
         motion = src.read()
     result = identify_motion(motion, params)
-    result = dataclasses.replace(result, parameters={
-        **result.parameters, "identified_from": Path(displacement_path).name})
+    result = dataclasses.replace(result, identified_from=Path(displacement_path).name)
     write_results(out_path, result, provenance=provenance)
     return result
 

@@ -4,9 +4,10 @@
 """
 from vibroelasto.tracking.params import TrackingParams
 from vibroelasto.tracking.quality import outlier_fraction
-from vibroelasto.tracking.result import Displacements
+from vibroelasto.tracking.result import Displacements, TrackingQuality
 from vibroelasto.tracking.strain import axial_strain
-from vibroelasto.tracking.track import FrameTracker, iter_track_scan, track, track_scan
+from vibroelasto.tracking.scan import track_scan
+from vibroelasto.tracking.track import FrameTracker, iter_track_scan, track
 
-__all__ = ["TrackingParams", "Displacements", "track", "track_scan", "iter_track_scan",
-           "FrameTracker", "axial_strain", "outlier_fraction"]
+__all__ = ["TrackingParams", "Displacements", "TrackingQuality", "track", "track_scan",
+           "iter_track_scan", "FrameTracker", "axial_strain", "outlier_fraction"]

@@ -25,6 +25,7 @@ from vibroelasto.io.h5access import open_dataset, read_vector, real_kind, resolv
 from vibroelasto.io.hdf5 import (FrameBlockWriter, check_product_format, open_hdf5,
                                  provenance_attrs)
 from vibroelasto.tracking.params import TrackingParams
+from vibroelasto.tracking.result import TrackingQuality
 from vibroelasto.tracking.result import MOTION_REFERENCES, Displacements
 
 #: Largest |displacement| read from a product: the probe records' limit (tissue moves by
@@ -132,7 +133,7 @@ def write_displacement(path, disp, *, provenance: dict | None = None) -> Path:
     prov = {**provenance_attrs(disp.source or None), **(provenance or {})}
     if disp.motion_reference != "probe":
         prov.update(motion_reference=disp.motion_reference,
-                    motion_reference_node=int(disp.reference_node))
+                    motion_reference_node=int(disp.motion_reference_node))
     with DisplacementWriter(path, n_frames=disp.n_frames, depth_m=disp.depth_m,
                             time_s=disp.time_s, lateral_m=disp.lateral_m,
                             frame_rate_hz=disp.frame_rate_hz, params=disp.params,
@@ -144,7 +145,10 @@ def write_displacement(path, disp, *, provenance: dict | None = None) -> Path:
             sl = slice(i, i + step)
             w.write_block(i, disp.displacement_m[sl], disp.correlation[sl], disp.outlier[sl],
                           None if disp.replaced is None else disp.replaced[sl])
-        w.set_attributes({f"quality_{k}": v for k, v in disp.quality.items()})
+        if disp.lateral_shift_m is not None:
+            w.write_series("lateral_shift_m", disp.lateral_shift_m)
+        if disp.quality is not None:
+            w.set_attributes({f"quality_{k}": v for k, v in disp.quality.as_dict().items()})
     return Path(path)
 
 
@@ -206,9 +210,10 @@ class DisplacementFile:
         if self.motion_reference not in MOTION_REFERENCES:
             raise SchemaError(f"attribute motion_reference={self.motion_reference!r} is not "
                               f"one of {', '.join(MOTION_REFERENCES)}", path=path)
-        self.reference_node = int(f.attrs.get("motion_reference_node", 0))
-        self.quality = {k[8:]: (v.item() if isinstance(v, np.generic) else v)
-                        for k, v in f.attrs.items() if k.startswith("quality_")}
+        self.motion_reference_node = int(f.attrs.get("motion_reference_node", 0))
+        figures = {k[8:]: (v.item() if isinstance(v, np.generic) else v)
+                   for k, v in f.attrs.items() if k.startswith("quality_")}
+        self.quality = TrackingQuality.from_dict(figures) if figures else None
         source = f.attrs.get("source", "")
         self.source = source.decode() if isinstance(source, bytes) else str(source)
         self.frame_rate_hz = check_range("frame_rate_hz", f.attrs["frame_rate_hz"],
@@ -273,7 +278,8 @@ class DisplacementFile:
                 probe_displacement_m=self.probe_displacement_m,
                 probe_acceleration_m_s2=self.probe_acceleration_m_s2, replaced=rep,
                 source=self.source, motion_reference=self.motion_reference,
-                reference_node=self.reference_node, quality=self.quality)
+                motion_reference_node=self.motion_reference_node, quality=self.quality,
+                lateral_shift_m=self.lateral_shift_m)
         except ValueError as exc:
             raise SchemaError(str(exc), path=self.path) from None
 

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vibroelasto.tracking.result import TrackingQuality
+
 #: A false peak: an unflagged estimate more than this many wavelengths (c / f0) from the
 #: median of the five windows around it along the line.
 FALSE_PEAK_WAVELENGTHS = 0.25
@@ -90,6 +92,28 @@ class QualityTally:
                 "false_peak_fraction": self.false_peaks / u,
                 "unflagged_mean_correlation": self.correlation_sum / u,
                 "false_peak_threshold_m": self.quarter_wavelength_m}
+
+
+def quality_tally(scan) -> QualityTally:
+    """An empty tally for ``scan`` (its false-peak threshold a quarter wavelength)."""
+    return QualityTally(FALSE_PEAK_WAVELENGTHS * scan.speed_of_sound_m_s
+                        / scan.center_frequency_hz)
+
+
+def measure_quality(scan, params, tally: QualityTally):
+    """The figures of a finished tracking run of ``scan`` (an RFScan) with ``params``:
+    the ``tally`` of its blocks, the lateral shift of the image and the forward-backward
+    consistency. Returns ``(TrackingQuality, lateral shift (n_frames,) in metres)``."""
+    from vibroelasto.tracking.lateral import lateral_shift
+
+    figures = tally.figures()
+    shift, peaks, stride = lateral_shift(scan)
+    figures.update(lateral_shift_max_m=float(np.max(np.abs(shift))),
+                   lateral_correlation_min=float(peaks.min()) if peaks.size else 1.0,
+                   lateral_stride_frames=int(stride))
+    figures.update(consistency(scan, params,
+                               quarter_wavelength_m=figures["false_peak_threshold_m"]))
+    return TrackingQuality(**figures), shift
 
 
 #: Frame pairs, evenly spread over the scan, on which :func:`consistency` runs.

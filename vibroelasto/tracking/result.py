@@ -1,7 +1,8 @@
 """The tracking product: :class:`Displacements`."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import dataclasses
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -15,6 +16,69 @@ MOTION_REFERENCES = ("probe", "node", "inertial")
 
 
 @dataclass(frozen=True)
+class TrackingQuality:
+    """Truth-free quality figures of a tracking run (the ``quality_<name>`` attributes of
+    ``displacement.h5``); a figure the run could not measure is None.
+
+    Attributes
+    ----------
+    flagged_fraction : float
+        Share of the estimates (frame 0 excluded) the tracker flagged.
+    false_peak_fraction : float
+        Share of the unflagged estimates further than ``false_peak_threshold_m`` from the
+        median of the five windows around them along the line (:func:`~vibroelasto.tracking.quality.false_peak_mask`).
+    unflagged_mean_correlation : float
+        Mean peak correlation of the unflagged estimates.
+    false_peak_threshold_m : float
+        A quarter wavelength, ``quality.FALSE_PEAK_WAVELENGTHS * c / f0``, in metres.
+    lateral_shift_max_m : float
+        Largest lateral shift of the image from frame 0, in metres
+        (:func:`~vibroelasto.tracking.lateral.lateral_shift`).
+    lateral_correlation_min : float
+        Lowest phase-correlation peak of the lateral-shift estimates.
+    lateral_stride_frames : int
+        Frames between the lateral-shift estimates.
+    forward_backward_rms_m, forward_backward_inconsistent_fraction, \
+warped_correlation_mean, consistency_pairs
+        Forward-backward consistency on frame pairs (:func:`~vibroelasto.tracking.quality.consistency`).
+    """
+    flagged_fraction: float | None = None
+    false_peak_fraction: float | None = None
+    unflagged_mean_correlation: float | None = None
+    false_peak_threshold_m: float | None = None
+    lateral_shift_max_m: float | None = None
+    lateral_correlation_min: float | None = None
+    lateral_stride_frames: int | None = None
+    forward_backward_rms_m: float | None = None
+    forward_backward_inconsistent_fraction: float | None = None
+    warped_correlation_mean: float | None = None
+    consistency_pairs: int | None = None
+
+    def as_dict(self) -> dict:
+        """The figures measured, ``{name: value}``."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if getattr(self, f.name) is not None}
+
+    @classmethod
+    def from_dict(cls, figures: dict) -> "TrackingQuality":
+        """The figures of ``figures`` this class names (others are ignored)."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in figures.items() if k in names})
+
+    def __repr__(self) -> str:
+        parts = []
+        if self.flagged_fraction is not None:
+            parts.append(f"flagged {self.flagged_fraction:.2%}")
+        if self.false_peak_fraction is not None:
+            parts.append(f"false peaks {self.false_peak_fraction:.2%}")
+        if self.forward_backward_rms_m is not None:
+            parts.append(f"forward-backward RMS {self.forward_backward_rms_m * 1e6:.3g} um")
+        if self.lateral_shift_max_m is not None:
+            parts.append(f"lateral shift up to {self.lateral_shift_max_m * 1e3:.3g} mm")
+        return f"<TrackingQuality {', '.join(parts) or 'not measured'}>"
+
+
+@dataclass(frozen=True, repr=False)
 class Displacements:
     """Axial displacement of every window of every line, accumulated from frame 0.
 
@@ -43,14 +107,22 @@ class Displacements:
     source : str, the RF file tracked.
     motion_reference : "probe", "node" or "inertial"
         What ``displacement_m`` is relative to: the probe (as tracked), node
-        ``reference_node`` of each line (reference-node compensation) or a reference fixed
-        in space (external or rigid-boundary compensation).
-    reference_node : int
+        ``motion_reference_node`` of each line (reference-node compensation) or a
+        reference fixed in space (external or rigid-boundary compensation).
+    motion_reference_node : int
         The window index of the reference node (``motion_reference="node"``).
-    quality : dict
-        Truth-free quality figures of the tracking run (``quality_<name>`` attributes of
-        displacement.h5; :class:`~vibroelasto.tracking.quality.QualityTally`), empty when
-        not recorded.
+    quality : TrackingQuality or None
+        Truth-free quality figures of the tracking run
+        (:class:`~vibroelasto.tracking.quality.TrackingQuality`; the ``quality_<name>``
+        attributes of displacement.h5); None when not measured (the array-level
+        :func:`~vibroelasto.tracking.track`).
+    lateral_shift_m : (n_frames,) or None
+        The image's lateral shift from frame 0, in metres
+        (:func:`~vibroelasto.tracking.lateral.lateral_shift`), where measured.
+    tracked : Displacements or None
+        For motion compensated in memory (:func:`vibroelasto.compensate`), the tracked
+        motion it came from (relative to the probe), which the MSD methods and ``fem``
+        identify; None otherwise.
     """
     displacement_m: np.ndarray
     correlation: np.ndarray
@@ -65,8 +137,10 @@ class Displacements:
     replaced: np.ndarray | None = None
     source: str = ""
     motion_reference: str = "probe"
-    reference_node: int = 0
-    quality: dict = field(default_factory=dict)
+    motion_reference_node: int = 0
+    quality: TrackingQuality | None = None
+    lateral_shift_m: np.ndarray | None = None
+    tracked: "Displacements | None" = None
 
     def __post_init__(self):
         shape = np.shape(self.displacement_m)
@@ -93,3 +167,90 @@ class Displacements:
     @property
     def n_windows(self) -> int:
         return self.displacement_m.shape[2]
+
+    def __repr__(self) -> str:
+        z = np.asarray(self.depth_m, dtype=float) * 1e3
+        depth = f"{z.min():.1f}-{z.max():.1f} mm" if z.size else "no depth"
+        ref = {"probe": "relative to the probe",
+               "node": f"relative to node {self.motion_reference_node}",
+               "inertial": "relative to a fixed reference"}.get(self.motion_reference,
+                                                               self.motion_reference)
+        o = np.asarray(self.outlier)
+        flagged = float(o[1:].mean()) if o.shape[0] > 1 else 0.0
+        return (f"<Displacements {self.n_frames} frames x {self.n_lines} lines x "
+                f"{self.n_windows} windows | {depth} | {ref} | flagged {flagged:.1%}>")
+
+    def strain(self, frame: int | None = None, *, n_windows: int = 5) -> np.ndarray:
+        """Axial strain accumulated from frame 0, an image ``(n_windows, n_lines)``
+        (dimensionless, + where the tissue is stretched along depth): the least-squares
+        slope over ``n_windows`` windows (:func:`~vibroelasto.tracking.axial_strain`) at
+        ``frame`` (default: the frame of largest total compression, :meth:`peak_frame`)."""
+        from vibroelasto.tracking.strain import axial_strain
+
+        k = self.peak_frame() if frame is None else self._frame(frame)
+        return np.asarray(axial_strain(self.displacement_m[k:k + 1], self.depth_m,
+                                       n_windows=n_windows))[0].T
+
+    def peak_frame(self) -> int:
+        """The frame of largest total compression: the largest |median over lines of
+        (deepest - shallowest window displacement)|."""
+        total = np.median(self.displacement_m[:, :, -1] - self.displacement_m[:, :, 0],
+                          axis=1)
+        return int(np.argmax(np.abs(total)))
+
+    def _frame(self, frame: int) -> int:
+        n = self.n_frames
+        if not isinstance(frame, (int, np.integer)) or not -n <= frame < n:
+            raise IndexError(f"frame={frame!r} is outside the {n} frames (0 to {n - 1}, or "
+                             "negative from the end)")
+        return int(frame) % n
+
+    def plot(self, ax=None, *, frame: int | None = None, quantity: str = "strain",
+             n_windows: int = 5, cax=None, title=None, **kwargs):
+        """Draw the motion at one frame as an image.
+
+        Parameters
+        ----------
+        ax : matplotlib Axes, optional
+            Where to draw; default a new figure (pyplot).
+        frame : int, optional
+            The frame (negative from the end); default the frame of largest total
+            compression (:meth:`peak_frame`).
+        quantity : "strain" or "displacement"
+            Axial strain accumulated from frame 0 (:meth:`strain`, in %), or the axial
+            displacement from frame 0 (in um, + away from the probe).
+        n_windows : int
+            ``strain``: windows in each least-squares slope.
+        cax : matplotlib Axes, optional
+            Where to draw the colour bar; default beside ``ax``.
+        title : str, optional
+        **kwargs
+            Passed to :func:`vibroelasto.plotting.draw_image` (``cmap``, ``vmin``,
+            ``vmax``).
+
+        Returns
+        -------
+        matplotlib Axes
+            Depth down and lateral position across, in mm at true aspect, with a colour
+            bar.
+        """
+        from vibroelasto import plotting
+
+        k = self.peak_frame() if frame is None else self._frame(frame)
+        t = f"t = {self.time_s[k]:.3g} s (frame {k} vs 0)"
+        if quantity == "strain":
+            image = self.strain(k, n_windows=n_windows) * 100.0
+            kw = dict(cmap="gray", robust=True, label="axial strain (%), + = extension, "
+                      "- = compression")
+            name = "axial strain"
+        elif quantity == "displacement":
+            image = np.asarray(self.displacement_m[k], dtype=float).T * 1e6
+            kw = dict(cmap="RdBu_r", symmetric=True,
+                      label="axial displacement (um), + = away from the probe")
+            name = "axial displacement"
+        else:
+            raise ValueError(f"quantity={quantity!r} must be 'strain' or 'displacement'")
+        kw.update(kwargs)
+        return plotting.draw_image(image, depth_m=self.depth_m, lateral_m=self.lateral_m,
+                                   ax=ax, cax=cax, title=f"{name} at {t}" if title is None
+                                   else title, **kw)

@@ -1,5 +1,6 @@
-"""Tracking stages: :func:`track` (an array) and :func:`track_scan` (a file-backed scan,
-streamed in blocks of frames)."""
+"""The tracker: :class:`FrameTracker` (streaming state), :func:`track` (an array) and
+:func:`iter_track_scan` (a file-backed scan, streamed in blocks of frames); the scan-level
+function with the quality figures is :func:`vibroelasto.tracking.scan.track_scan`."""
 from __future__ import annotations
 
 import concurrent.futures
@@ -123,12 +124,14 @@ def _check_rf(shape):
         raise ValueError(f"rf has {shape[0]} frame(s); tracking needs at least 2 frames")
 
 
-def _collect(parts, n_frames, shape):
+def _collect(parts, n_frames, shape, tally=None):
     disp = np.empty((n_frames,) + shape, np.float32)
     corr = np.empty((n_frames,) + shape, np.float32)
     out = np.empty((n_frames,) + shape, np.bool_)
     rep = None
     for first, d, c, o, r in parts:
+        if tally is not None:
+            tally.update(first, d, c, o)
         sl = slice(first, first + len(d))
         disp[sl], corr[sl], out[sl] = d, c, o
         if r is not None:
@@ -164,6 +167,8 @@ def track(rf, *, sampling_frequency_hz: float, speed_of_sound_m_s: float,
     Returns
     -------
     Displacements
+        Without the scan-level quality figures (``quality`` None), which need the scan's
+        metadata: :func:`track_scan` measures them.
     """
     rf = np.asarray(rf)
     _check_rf(rf.shape)
@@ -235,24 +240,6 @@ def iter_track_scan(scan, params: TrackingParams = TrackingParams(), *, progress
         for item in iter_track(prefetch(scan.iter_chunks(params.chunk_frames)), tracker):
             bar.update(len(item[1]))
             yield item
-
-
-def track_scan(scan, params: TrackingParams = TrackingParams(), *,
-               progress=None) -> Displacements:
-    """Track an :class:`~vibroelasto.io.container.RFScan`, reading its frames in blocks of
-    ``params.chunk_frames`` (the RF is never held whole in memory)."""
-    _check_rf(scan.shape)
-    tracker = scan_tracker(scan, params)
-    shape = (scan.n_lines, tracker.grid.n_windows)
-    parts = iter_track_scan(scan, params, progress=progress, tracker=tracker)
-    disp, corr, out, rep = _collect(parts, scan.n_frames, shape)
-    return Displacements(displacement_m=disp, correlation=corr, outlier=out,
-                         depth_m=window_depth_m(tracker.grid, scan.start_depth_m),
-                         time_s=scan.time_s, lateral_m=scan.lateral_positions_m,
-                         frame_rate_hz=float(scan.frame_rate_hz), params=params,
-                         probe_displacement_m=scan.probe_displacement_m,
-                         probe_acceleration_m_s2=scan.probe_acceleration_m_s2, replaced=rep,
-                         source=scan.source)
 
 
 def warm_up() -> None:

@@ -1,4 +1,5 @@
-"""Motion compensation: displacement relative to the reference the user chooses.
+"""The compensate stage: tracked motion made relative to the reference the user chooses
+(thesis 5.2.1; docs/theory.md, "Motion from a moving reference").
 
 Tracking measures every window relative to the probe, which moves. Three references:
 
@@ -18,7 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vibroelasto._util.validate import check_all_finite, check_integer, check_option
+from vibroelasto._util.validate import (check_all_finite, check_integer, check_option,
+                                        with_options)
 from vibroelasto.errors import SchemaError
 
 MODES = ("reference-node", "rigid-boundary", "external")
@@ -94,20 +96,44 @@ def compensate_array(displacement_m, params: CompensationParams = CompensationPa
 
 
 def motion_reference(params: CompensationParams, n_windows: int) -> tuple[str, int]:
-    """``(motion_reference, reference_node)`` of motion compensated with ``params``: a
+    """``(motion_reference, motion_reference_node)`` of motion compensated with ``params``: a
     node of each line for ``reference-node``, a reference fixed in space otherwise."""
     if params.mode != "reference-node":
         return "inertial", 0
     return "node", params.node_index % max(int(n_windows), 1)
 
 
-def compensate(disp, params: CompensationParams = CompensationParams()):
-    """The :class:`~vibroelasto.tracking.Displacements` twin of :func:`compensate_array`.
+def compensate(disp, params: CompensationParams | None = None, **options):
+    """Tracked motion made relative to a chosen reference.
 
-    Returns a copy whose ``displacement_m`` (float32) is relative to the chosen
-    reference, said by ``motion_reference`` and ``reference_node``. The probe records
-    are kept (they still describe the probe), as is every other field.
+    Parameters
+    ----------
+    disp : Displacements
+        Tracked motion (relative to the probe), as :func:`vibroelasto.track` returns it.
+    params : CompensationParams, optional
+        Default: the node nearest the probe (``mode="reference-node"``).
+    **options
+        Fields of :class:`CompensationParams` by name (``mode="rigid-boundary"``),
+        applied to ``params``.
+
+    Returns
+    -------
+    Displacements
+        A copy whose ``displacement_m`` (float32) is relative to the chosen reference,
+        said by ``motion_reference`` and ``motion_reference_node``; the probe records and
+        every other field are kept, and ``tracked`` is ``disp`` (the MSD methods and
+        ``fem`` identify that).
+
+    Examples
+    --------
+    >>> import vibroelasto as ve
+    >>> from vibroelasto.testing import chain_displacements
+    >>> c = ve.compensate(chain_displacements())
+    >>> c.motion_reference, float(abs(c.displacement_m[:, :, 0]).max())
+    ('node', 0.0)
     """
+    params = with_options(CompensationParams() if params is None else params, options,
+                          what="compensation (CompensationParams)")
     if disp.motion_reference != "probe":
         raise SchemaError(f"this motion is already compensated (relative to the "
                           f"{disp.motion_reference}); compensate the tracked motion "
@@ -116,4 +142,4 @@ def compensate(disp, params: CompensationParams = CompensationParams()):
                            probe_displacement_m=disp.probe_displacement_m)
     ref, node = motion_reference(params, disp.displacement_m.shape[2])
     return dataclasses.replace(disp, displacement_m=out.astype(np.float32),
-                               motion_reference=ref, reference_node=node)
+                               motion_reference=ref, motion_reference_node=node, tracked=disp)
