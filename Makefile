@@ -1,10 +1,11 @@
-# Two commands on a fresh machine: `make run` (demo end to end) and `make test` (whole suite).
+# Two commands on a fresh machine: `make run` (demo end to end) and `make test` (whole suite);
+# `make test-fast` leaves out the tests marked slow, for use while working.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test venv clean
+.PHONY: run test test-fast venv clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,6 +20,9 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
 
 clean:
 	rm -rf $(VENV) demo_output

@@ -77,7 +77,8 @@ def scan(tmp: Path, phantom: str, tissue: str, args) -> dict:
     out = tmp / f"{stem}-{tissue}"
     t0 = time.perf_counter()
     _run(["run", str(rf), "--out", str(out), "--set", f"identify.method={args.method}",
-          "--set", f"identify.line_average={args.line_average}"])
+          *(["--set", f"identify.tf.line_average={args.line_average}"]
+            if args.line_average else [])])
     t_run = time.perf_counter() - t0
     s = json.loads((out / "summary.json").read_text())["figures"]["truth"]
     regions = s["regions"]
@@ -97,7 +98,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=8)
     ap.add_argument("--method", default="tf")
     ap.add_argument("--line-average", type=int, default=0,
-                    help="identify.line_average: lines either side averaged (TF)")
+                    help="identify.tf.line_average: lines either side averaged (TF)")
     ap.add_argument("--phantoms", nargs="+", default=["three-layer", "inclusion"],
                     help="built-in names or phantom TOML files")
     ap.add_argument("--tissues", nargs="+", default=["chain", "fem"], choices=("chain", "fem"))

@@ -108,9 +108,9 @@ def part_c(seeds):
             for method in ("msd-vp", "msd-ls", "msd-iv"):
                 res = identify_array(y, frame_rate_hz=1 / cm.dt_s, depth_m=np.arange(6) * 1e-3,
                                      params=IdentificationParams(method=method))
-                e = [float(np.max(np.abs(res.stiffness[0] / truth["stiffness"] - 1))),
-                     float(np.max(np.abs(res.damping[0] / truth["damping"] - 1))),
-                     float(np.max(np.abs(res.mass[0, 1:] / truth["mass"] - 1)))]
+                e = [float(np.max(np.abs(res.stiffness[:, 0] / truth["stiffness"] - 1))),
+                     float(np.max(np.abs(res.damping[:, 0] / truth["damping"] - 1))),
+                     float(np.max(np.abs(res.mass[1:, 0] / truth["mass"] - 1)))]
                 rows.setdefault(method, []).append(e)
         print(f"  {label}: bands {sorted(set(bands))}")
         for method, vals in rows.items():
@@ -164,9 +164,9 @@ def part_b(n_lines):
         el = time.perf_counter() - t0
         base = base or el
         extra = ""
-        if res.n_iterations is not None:
-            extra = (f", median iterations {np.median(res.n_iterations):.0f}, converged "
-                     f"{int(res.converged.sum())}/{n_lines}")
+        if res.line_iterations is not None:
+            extra = (f", median iterations {np.median(res.line_iterations):.0f}, converged "
+                     f"{int(res.line_converged.sum())}/{n_lines}")
         print(f"  {label:18s} {el:7.2f} s  ({el / base:5.1f} x tf){extra}")
 
 

@@ -45,8 +45,8 @@ Stiffness: ``/relative_stiffness`` scaled once per results file by exp(median ov
 elements of all three regions and all lines of log(truth) - log(estimate)), then per region
 median(estimate) x scale / truth - 1 (truth 1 / 3 / 1). Damping: median over a region of
 ``/damping / /stiffness`` (the loss time b/k) against 2 ms, as a relative error (TF writes no
-damping by default). ``probe`` and ``element`` are ``param_probe_used`` and
-``param_element_m``; ``converged`` counts ``/converged`` lines (MSD).
+damping by default). ``probe`` is the root attribute ``probe_model``, ``element``
+the median node spacing; ``converged`` counts ``/line_converged`` lines (MSD).
 
 Run: .venv/bin/python benchmarks/independent_rf.py [--tmp DIR] [--seed N]
 (about 2 minutes on 2 cores; DIR keeps the scans and every run's products,
@@ -249,11 +249,12 @@ def errors(results: Path, s: Setup, p0_m: float) -> dict:
     with h5py.File(results, "r") as f:
         k_rel = f["relative_stiffness"][...]                  # (n_elements, n_lines)
         rest = f["node_depth_m"][...] + p0_m                  # frame 0: u = 0, probe at p0
-        tau = (f["damping"][...] / f["stiffness"][...]).T if "damping" in f else None
-        out = {"method": _attr(f, "method"), "probe": _attr(f, "param_probe_used"),
-               "element_m": _attr(f, "param_element_m"),
-               "converged": (f"{int(f['converged'][...].sum())}/{f['converged'].shape[0]}"
-                             if "converged" in f else "-")}
+        tau = f["damping"][...] / f["stiffness"][...] if "damping" in f else None
+        out = {"method": _attr(f, "method"), "probe": _attr(f, "probe_model"),
+               "element_m": float(np.median(np.diff(f["node_depth_m"][...]))),
+               "converged": (f"{int(f['line_converged'][...].sum())}/"
+                             f"{f['line_converged'].shape[0]}"
+                             if "line_converged" in f else "-")}
     top, bot = rest[:-1], rest[1:]
     regions = [(top >= lo) & (bot <= hi) for lo, hi in zip(bounds[:-1], bounds[1:])]
     truth = np.full(len(top), np.nan)

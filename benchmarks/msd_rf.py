@@ -99,11 +99,11 @@ def errors(scan, out):
     fig = json.loads((out / "summary.json").read_text())["figures"]
     k_err = [r["relative_error"] for r in fig["truth"]["regions"]]
     with h5py.File(out / "results.h5") as f, h5py.File(scan) as s:
-        params = {k[6:]: (v.decode() if isinstance(v, bytes) else v)
-                  for k, v in f.attrs.items() if k.startswith("param_")}
+        params = {k: (v.decode() if isinstance(v, bytes) else v)
+                  for k, v in f.attrs.items() if k.startswith("probe_")}
         if "damping" not in f:
             return k_err, None, params
-        tau_est = (f["damping"][...] / f["stiffness"][...]).T          # (el, lines)
+        tau_est = f["damping"][...] / f["stiffness"][...]              # (el, lines)
         el_depth = f["element_depth_m"][...]
         t = s["truth"]
         reg = find_regions(t["relative_modulus"][...], t["depth_m"][...], el_depth)
@@ -174,7 +174,7 @@ def main():
             k_err, b_err, p = errors(path, out)
             el = p.get("element_m")
             print(f"| {label} | {rec} | {method} | {pct(k_err)} | "
-                  f"{'-' if b_err is None else pct(b_err)} | {p.get('probe_used', '-')} | "
+                  f"{'-' if b_err is None else pct(b_err)} | {p.get('probe_model', '-')} | "
                   f"{'-' if el is None else f'{float(el) * 1e3:.1f} mm'} |", flush=True)
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")
 

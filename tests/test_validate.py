@@ -75,14 +75,28 @@ def test_integer_check_takes_whole_numbers_and_bounds():
         check_integer("n", 9, maximum=8)
 
 
+def _docstrings(tree) -> set:
+    """The ids of the docstring constants of a module's tree (an example there may quote a
+    message; it does not write one)."""
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) \
+                and node.body and isinstance(node.body[0], ast.Expr) \
+                and isinstance(node.body[0].value, ast.Constant):
+            out.add(id(node.body[0].value))
+    return out
+
+
 def test_no_hand_written_option_messages_in_the_package():
     # every "must be one of" message comes from check_option
     found = []
     for path in sorted(PACKAGE.rglob("*.py")):
         if path.name == "validate.py":
             continue
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        docs = _docstrings(tree)
+        for node in ast.walk(tree):
             if isinstance(node, ast.Constant) and isinstance(node.value, str) \
-                    and "must be one of" in node.value:
+                    and "must be one of" in node.value and id(node) not in docs:
                 found.append(f"{path.relative_to(PACKAGE)}:{node.lineno}")
     assert not found

@@ -40,6 +40,16 @@ class CompensationParams:
     probe_displacement_m : (n_frames,) array or None
         For ``external``: the probe record; None takes the one the displacement file
         carries.
+
+    Examples
+    --------
+    >>> from vibroelasto.compensation import CompensationParams
+    >>> CompensationParams(mode="rigid-boundary").node_index     # the deepest window
+    -1
+    >>> CompensationParams(mode="bone")
+    Traceback (most recent call last):
+    ...
+    vibroelasto.errors.ConfigError: mode='bone' must be one of reference-node, rigid-boundary, external
     """
     mode: str = "reference-node"
     node: int | None = None

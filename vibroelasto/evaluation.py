@@ -1,6 +1,6 @@
 """Elastogram quality against ground truth: regions, per-region error, CNR, SNRe.
 
-Pure functions on arrays (no other package provides them yet; EQUATIONS.md section 1):
+Pure functions on arrays (no other package provides them yet; docs/theory.md section 1):
 
 * ``SNRe = |mean(strain)| / std(strain)`` over a uniform region;
 * ``CNR = sqrt(2 (m_t - m_b)^2 / (s_t^2 + s_b^2))`` for target t and background b (means m,
@@ -195,9 +195,39 @@ def snr_e(strain) -> float:
 def elastogram_quality(relative_stiffness, element_depth_m, strain, strain_depth_m,
                        relative_modulus, modulus_depth_m) -> dict:
     """Per-region error and CNR (of log10 relative stiffness) of the elastogram, SNRe of
-    the strain image's background.
+    the strain image's background (the definitions in the module docstring).
 
-    ``strain`` may be None (no SNRe then). Returns plain floats and lists (JSON-ready).
+    Parameters
+    ----------
+    relative_stiffness : (n_elements, n_lines) array
+        The elastogram (any scale: one factor is fitted).
+    element_depth_m : (n_elements,) array
+        Its rows' depths, in metres.
+    strain, strain_depth_m : (n_windows, n_lines) array and (n_windows,), or None
+        The strain image and its depths (None: no SNRe).
+    relative_modulus, modulus_depth_m : (n_depths, n_lines) array and (n_depths,)
+        The truth's relative Young's modulus and its depths.
+
+    Returns
+    -------
+    dict
+        ``regions`` (each with ``depth_range_m``, ``true_relative_modulus``, ``estimated``,
+        ``relative_error``, ``n_pixels``), ``cnr``, ``snr_e``, ``background_region``,
+        ``target_region``: plain numbers and lists (JSON-ready).
+
+    Examples
+    --------
+    A three-layer truth (1 / 3 / 1) whose stiff layer reads 2.7, with 5 % noise:
+
+    >>> import numpy as np
+    >>> from vibroelasto.evaluation import elastogram_quality
+    >>> depth = np.arange(0.5e-3, 40e-3, 1e-3)
+    >>> truth = np.where((depth >= 13e-3) & (depth < 27e-3), 3.0, 1.0)[:, None] * np.ones(8)
+    >>> noise = np.exp(0.05 * np.random.default_rng(0).standard_normal(truth.shape))
+    >>> q = elastogram_quality(np.where(truth > 1, 2.7, 1.0) * noise, depth, None, depth,
+    ...                        truth, depth)
+    >>> [f"{r['relative_error']:+.1%}" for r in q["regions"]], round(q["cnr"], 1)
+    (['+4.0%', '-6.8%', '+2.1%'], 20.6)
     """
     reg = find_regions(relative_modulus, modulus_depth_m, element_depth_m)
     out = {"regions": region_errors(relative_stiffness, reg), "cnr": None, "snr_e": None,

@@ -184,6 +184,17 @@ def draw_image(image, *, depth_m, lateral_m, ax=None, cax=None, title: str | Non
     Returns
     -------
     matplotlib Axes
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from vibroelasto.plotting import draw_image
+    >>> depth = np.arange(40) * 1e-3                  # 40 rows, 1 mm apart
+    >>> lateral = (np.arange(20) - 9.5) * 1e-3        # 20 lines, 1 mm apart
+    >>> ax = draw_image(np.ones((40, 20)), depth_m=depth, lateral_m=lateral, log=True,
+    ...                 label="relative stiffness")
+    >>> ax.get_aspect(), [float(v) for v in ax.get_ylim()]   # 1 mm = 1 mm; depth down
+    (1.0, [39.5, -0.5])
     """
     img = np.asarray(image, dtype=float)
     depth = np.asarray(depth_m, dtype=float)
@@ -228,9 +239,10 @@ def draw_image(image, *, depth_m, lateral_m, ax=None, cax=None, title: str | Non
     ax.set_xlabel("lateral position (mm)" if known else "line")
     ax.set_ylabel("depth (mm)")
     if title:
-        width_in = ax.figure.get_figwidth() * ax.get_position().width
-        ax.set_title("\n".join(textwrap.wrap(title, max(24, int(width_in * 15)))),
-                     fontsize=9)
+        # about 13 characters of 9 pt per inch of the figure (a title may reach over the
+        # margins)
+        ax.set_title("\n".join(textwrap.wrap(title, max(30, int(ax.figure.get_figwidth()
+                                                                 * 13)))), fontsize=9)
     if cax is None:
         from mpl_toolkits.axes_grid1 import make_axes_locatable
 

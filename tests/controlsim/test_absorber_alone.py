@@ -94,7 +94,7 @@ def test_dr_retuning_15_to_7_5_hz_settles_at_the_analysed_rate():
 def test_dr_above_and_below_its_range_grows():
     # Fig 4.2c: the gain 5 % above the tuned value pushes the pair into the right half-plane;
     # Fig 4.2d: 6.5 Hz is below the absorber-alone minimum (7.01 Hz, the branch 1/2 crossing,
-    # EQUATIONS.md section 7), where branch-2 roots near +-j 2 pi 15 are unstable.
+    # docs/theory.md section 7), where branch-2 roots near +-j 2 pi 15 are unstable.
     tuned = _free(IDEAL, "dr", 10.0, 5000)
     a = np.abs(tuned.absorber_displacement_m)
     # Tuned: the pair is marginal, the last 0.1 s has the amplitude of 0.3-0.4 s (1 %).

@@ -12,8 +12,8 @@ CH4 = named_parameters("thesis-ch4")
 
 def test_passive_absorption_tables_3_2_3_3():
     fr = frequency_response(CH3, [8.77, 7.0, 11.0], absorber="passive")
-    # EQUATIONS.md re-derivation against no absorber: 31.6 / 31.8 / -12.9 % (thesis Fig 4.1:
-    # 32 / 26 / -14 %); printed to 0.1 %.
+    # docs/theory.md section 7, re-derivation against no absorber: 31.6 / 31.8 / -12.9 %
+    # (thesis Fig 4.1: 32 / 26 / -14 %); printed to 0.1 %.
     np.testing.assert_allclose(fr.absorption_vs_none_pct, [31.6, 31.8, -12.9], atol=0.06)
 
 

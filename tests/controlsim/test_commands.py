@@ -35,7 +35,7 @@ def test_range_json(capsys):
     d = _json(capsys, ["controlsim", "range", "--controller", "dr", "--params", "thesis-ch4",
                        "--from-hz", "1", "--to-hz", "30", "--json"])
     assert d["controller"] == "dr" and not d["absorber_only"]
-    # EQUATIONS.md: 3.98-10.27 Hz, edges to +-0.006 Hz (test_stability.py).
+    # docs/theory.md section 7: 3.98-10.27 Hz, edges to +-0.006 Hz (test_stability.py).
     assert d["min_hz"] == pytest.approx(3.98, abs=0.006)
     assert d["max_hz"] == pytest.approx(10.27, abs=0.006)
     assert d["stable_intervals_hz"] == [[d["min_hz"], d["max_hz"]]]

@@ -50,8 +50,8 @@ def test_tuned_controller_absorbs_and_absorber_moves_fe_over_ma_w2(absorber, par
     none = probe_motion(_tone(f), DT, absorber="none", params=params)
     xp = amplitude_at(m.probe_displacement_m, DT, 10.0, f)
     x0 = amplitude_at(none.probe_displacement_m, DT, 10.0, f)
-    # 100 % absorption in steady state (EQUATIONS.md); after 10 s the slowest transient (DR at
-    # 8 Hz on Tables 4.1-4.2) has decayed below 1 % of the bare probe's motion.
+    # 100 % absorption in steady state (docs/theory.md section 7); after 10 s the slowest
+    # transient (DR at 8 Hz on Tables 4.1-4.2) has decayed below 1 % of the bare probe's motion.
     assert xp < 0.01 * x0
     # Steady state: the absorber acts as a spring ma w^2, Xa = Fe / (ma w^2) (3.2.1).
     xa = amplitude_at(m.absorber_displacement_m, DT, 10.0, f)

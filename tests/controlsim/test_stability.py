@@ -1,4 +1,4 @@
-"""Root counts, operational ranges and tuning speed (EQUATIONS.md section 7 table)."""
+"""Root counts, operational ranges and tuning speed (docs/theory.md section 7 table)."""
 import math
 from dataclasses import replace
 
@@ -14,8 +14,8 @@ CH4 = named_parameters("thesis-ch4")
 BARE = CH3.without_actuator().without_filters()
 
 # Range edges are bisected to 1e-4 Hz; a root with real part under ROOT_SHIFT = 1e-3 1/s counts as
-# on the axis, which moves an edge by a few 1e-3 Hz. The EQUATIONS.md figures are printed to
-# 0.01 Hz, so edges are compared to +-0.006 Hz.
+# on the axis, which moves an edge by a few 1e-3 Hz. The figures of docs/theory.md, section 7,
+# are printed to 0.01 Hz, so edges are compared to +-0.006 Hz.
 EDGE = 0.006
 
 
@@ -38,7 +38,7 @@ def test_count_for_the_classic_delay_equation():
 
 def test_dr_minimum_without_actuator():
     r = operational_range(BARE, "dr", absorber_only=True, from_hz=3.0, to_hz=20.0, grid_hz=0.5)
-    # EQUATIONS.md: 7.01 Hz, g 0.152, tau 0.0584 (thesis 7 Hz, 0.15, 0.058).
+    # docs/theory.md section 7: 7.01 Hz, g 0.152, tau 0.0584 (thesis 7 Hz, 0.15, 0.058).
     assert r.min_hz == pytest.approx(7.01, abs=EDGE)
     t = tune_dr(BARE, r.min_hz)
     assert t.gain == pytest.approx(0.152, abs=5e-4)
@@ -53,7 +53,8 @@ def test_dr_absorber_range_with_actuator(zeta, lo, hi):
     p = replace(CH3, absorber=replace(ab, damping_n_s_per_m=ba)).without_filters()
     r = operational_range(p, "dr", absorber_only=True, from_hz=3.0, to_hz=100.0, grid_hz=0.5)
     assert len(r.stable_intervals_hz) == 1
-    assert r.min_hz == pytest.approx(lo, abs=EDGE)        # EQUATIONS.md: 7.80 / 7.11 / 9.46 Hz
+    # docs/theory.md section 7: 7.80 / 7.11 / 9.46 Hz
+    assert r.min_hz == pytest.approx(lo, abs=EDGE)
     if hi is not None:
         assert r.max_hz == pytest.approx(hi, abs=EDGE)    # the tau = 0 point, eq 2.16
 
@@ -61,7 +62,8 @@ def test_dr_absorber_range_with_actuator(zeta, lo, hi):
 @pytest.mark.parametrize("params, lo, hi", [(CH3, 7.67, 23.90), (CH4, 3.98, 10.27)])
 def test_dr_combined_range(params, lo, hi):
     r = operational_range(params, "dr", from_hz=1.0, to_hz=40.0)
-    # EQUATIONS.md re-derivation: 7.67-23.90 Hz (Tables 3.1-3.4), 3.98-10.27 Hz (Tables 4.1-4.2).
+    # docs/theory.md section 7, re-derivation: 7.67-23.90 Hz (Tables 3.1-3.4), 3.98-10.27 Hz
+    # (Tables 4.1-4.2).
     assert r.stable_intervals_hz == ((pytest.approx(lo, abs=EDGE), pytest.approx(hi, abs=EDGE)),)
 
 
@@ -99,15 +101,15 @@ def test_pi_settling_time_eq_3_16(f, a_per_s):
     d = pi_dominant_root(p, f)
     assert d.root.real == pytest.approx(-a, rel=1e-8)
     assert d.settling_time_s == pytest.approx(4 / a, rel=1e-8)
-    # EQUATIONS.md: 0.510 / 2.04 / 0.0051 s.
+    # docs/theory.md section 7: 0.510 / 2.04 / 0.0051 s.
     assert d.settling_time_s == pytest.approx({250.0: 0.510, 500.0: 2.04, 25.0: 0.0051}[f],
                                               rel=0.01)
 
 
 def test_dr_dominant_root_at_8_hz():
     d = dr_dominant_root(BARE, 8.0)
-    # EQUATIONS.md re-derivation: sigma = -14.8 1/s (the thesis prints 3.46; see
-    # docs/controlsim_reproduction.md). Confirmed by the argument principle.
+    # docs/theory.md section 7, re-derivation: sigma = -14.8 1/s (the thesis prints 3.46;
+    # see docs/controlsim_reproduction.md). Confirmed by the argument principle.
     assert d.confirmed
     assert d.root.real == pytest.approx(-14.84, abs=0.01)
     assert d.settling_time_s == pytest.approx(4 / 14.84, rel=1e-3)

@@ -1,4 +1,5 @@
-"""DR and PI tuning (EQUATIONS.md section 7; thesis eqs 2.8-2.9, 2.16, 2.20-2.21, 3.8-3.13)."""
+"""DR and PI tuning (docs/theory.md section 7; thesis eqs 2.8-2.9, 2.16, 2.20-2.21,
+3.8-3.13)."""
 import math
 from dataclasses import replace
 
@@ -21,8 +22,8 @@ def test_dr_at_10_hz_without_actuator_matches_eqs_2_8_2_9():
     assert t.gain == pytest.approx(math.sqrt((ba * w) ** 2 + (ma * w * w - ka) ** 2) / w ** 2,
                                    rel=1e-12)
     assert t.delay_s == pytest.approx(math.atan2(ba * w, ma * w * w - ka) / w, rel=1e-12)
-    # EQUATIONS.md table (independent re-derivation 0.01556 s, 0.0691 kg; thesis 0.0157, 0.069):
-    # to the printed digits.
+    # docs/theory.md section 7 table (independent re-derivation 0.01556 s, 0.0691 kg; thesis
+    # 0.0157, 0.069): to the printed digits.
     assert t.delay_s == pytest.approx(0.01556, abs=5e-6)
     assert t.gain == pytest.approx(0.0691, abs=5e-5)
 
@@ -53,7 +54,7 @@ def test_dr_highest_frequency_eq_2_16(zeta, printed):
                       / (act.inductance_h * ab.mass_kg))
     f_max = dr_max_frequency_hz(p)
     assert f_max == pytest.approx(w_max / (2 * math.pi), rel=1e-9)   # eq 2.16, root-finder tolerance
-    assert f_max == pytest.approx(printed, abs=0.005)                 # EQUATIONS.md table
+    assert f_max == pytest.approx(printed, abs=0.005)     # docs/theory.md section 7 table
 
 
 def test_negative_delay_is_refused_with_the_limit():

@@ -1,4 +1,4 @@
-"""Exact batched motion of MSD chains (EQUATIONS.md section 2)."""
+"""Exact batched motion of MSD chains (docs/theory.md section 2)."""
 import numpy as np
 import pytest
 import scipy.signal
@@ -25,7 +25,7 @@ def _state_space(m, b, k):
 
 def test_matrices_follow_equations_md():
     _, _, kk = chain_matrices(np.ones(3), np.ones(3), np.array([1.0, 2.0, 3.0]))
-    # rows [k1, -k1], [-k1, k1+k2, -k2], [-k2, k2+k3] (EQUATIONS.md section 2)
+    # rows [k1, -k1], [-k1, k1+k2, -k2], [-k2, k2+k3] (docs/theory.md section 2)
     np.testing.assert_array_equal(kk, [[1, -1, 0], [-1, 3, -2], [0, -2, 5]])
 
 

@@ -39,6 +39,7 @@ def test_halving_the_element_size_changes_the_field_by_less_than_1_percent():
         assert _rel_rms(both_a, both_b) < 0.01
 
 
+@pytest.mark.slow                 # over a second
 def test_laterally_uniform_layers_move_as_the_chain_with_the_confined_modulus():
     # Roller sides (u_x = 0) and a load over the whole width leave a 1-D column in uniaxial
     # *strain*: its axial modulus is the confined (P-wave) modulus
@@ -177,6 +178,7 @@ def test_static_inclusion_strain_matches_eshelby(nu, e1):
     assert exx == pytest.approx(ref_xx, rel=0.05)
 
 
+@pytest.mark.slow                 # over a second
 def test_steps_reach_the_static_solution_and_stream():
     # construction: a constant load held long after the transients have died (relaxation
     # time eta / E = 10 ms: a mode of f >= 5 Hz decays as exp(-(2 pi f)^2 tau t / 2), below

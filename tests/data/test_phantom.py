@@ -8,7 +8,7 @@ from vibroelasto.errors import ConfigError
 
 
 def test_uniform_column_matches_closed_form():
-    # k = E A / dl, m = rho A dl, b = eta A / dl (EQUATIONS.md section 2)
+    # k = E A / dl, m = rho A dl, b = eta A / dl (docs/theory.md section 2)
     ph = Phantom(depth_m=0.04, youngs_modulus_pa=20e3, viscosity_pa_s=40.0, density_kg_m3=1000)
     ch = phantom_chains(ph, [0.0], n_elements=5, column_area_m2=1e-4)
     dl = 0.008

@@ -2,7 +2,7 @@
 
 Exact zero-order-hold discretisation (``scipy.linalg.expm`` of the augmented matrix) of
 ``M a + B v + K x = u`` for an n-mass chain whose element n ties mass n to a fixed
-boundary (EQUATIONS.md section 2). Nothing here imports vibroelasto.
+boundary (docs/theory.md section 2). Nothing here imports vibroelasto.
 """
 from __future__ import annotations
 

@@ -204,3 +204,28 @@ def test_identify_command(tmp_path, motion, capsys):
                      "--out", str(tmp_path / "x.h5")]) == 1
     assert "non-finite" in capsys.readouterr().err
     assert not (tmp_path / "x.h5").exists()
+
+
+def test_a_results_product_of_format_1_is_refused_with_the_command_that_rewrites_it(
+        tmp_path, motion):
+    rel, _, _ = motion
+    res = identify_array(rel[:, None, :], frame_rate_hz=FS, depth_m=np.arange(6) * 8e-3,
+                         params=chain_params())
+    path = write_results(tmp_path / "r.h5", res)
+    with h5py.File(path, "r+") as f:
+        f.attrs["format_version"] = 1        # as an earlier vibroelasto wrote it
+    with pytest.raises(SchemaError, match=r"format_version=1 is not supported .*identify the "
+                                          r"motion again \(`vibroelasto identify` or `run`\)"):
+        read_results(path)
+
+
+def test_a_result_is_described_in_one_line_and_keeps_its_parameters(motion):
+    rel, _, _ = motion
+    res = identify_array(rel[:, None, :], frame_rate_hz=FS, depth_m=np.arange(6) * 8e-3,
+                         params=chain_params(method="msd-ls", max_iter=3))
+    # construction: 6 windows 8 mm apart, every one a node: 5 elements centred at 4-36 mm
+    assert repr(res) == "<IdentificationResult msd-ls | 5 elements x 1 lines | 4.0-36.0 mm " \
+        "| NOT converged>"
+    assert res.params.msd.max_iter == 3 and res.params.method == "msd-ls"
+    assert res.probe_model == "unknown" and "band" in res.probe.reason
+    assert res.element_m == pytest.approx(8e-3)

@@ -49,6 +49,7 @@ def _continuum_field(phantom, lines, depths):
     return uz - uz[0].mean(), lateral        # relative to the probe, near enough
 
 
+@pytest.mark.slow                 # over a second
 def test_a_3x_inclusion_is_recovered_within_15_percent_at_its_centre():
     # the goal on a noiseless static field of the continuum simulator: a 3 mm
     # inclusion three times the background at 12 mm under a 40-line probe, 2.4 cm deep

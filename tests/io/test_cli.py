@@ -115,6 +115,7 @@ def test_argparse_errors_exit_2(capsys):
     assert "--sidecar" in capsys.readouterr().out
 
 
+@pytest.mark.slow                 # over a second
 def test_real_process(tmp_path, rf, meta):
     path = fx.write_npz_fixture(tmp_path / "scan.npz", rf, meta)
     ok = subprocess.run([sys.executable, "-m", "vibroelasto", "info", str(path)],

@@ -17,6 +17,9 @@ from vibroelasto.pipeline.runner import ALL_PRODUCTS
 
 from .conftest import assert_same_products, temporaries
 
+#: Slow (process pools, a Dask cluster, a killed batch): left out of `make test-fast`.
+pytestmark = pytest.mark.slow
+
 
 def _folder_with(tmp_path, scan_file, scan_file_b, *, bad=True):
     d = tmp_path / "inputs"

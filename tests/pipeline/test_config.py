@@ -120,3 +120,58 @@ def test_one_set_of_defaults_for_the_library_the_commands_and_the_pipeline():
     assert load_config(overrides=["identify.tf.node_stride=1"]).identify.tf.node_stride == 1
     assert load_config(overrides=["track.replace_outliers=false"]).track.replace_outliers \
         is False
+
+
+def test_identify_sections_from_a_file_and_flags_are_built_once(tmp_path):
+    from vibroelasto.errors import ConfigError
+
+    p = tmp_path / "c.toml"
+    p.write_text('[identify.msd]\nprobe = "external"\nmax_iter = 20\n'
+                 '[identify.tf]\n', encoding="utf-8")
+    # the method from the command line, its options from the file: the section is built
+    # from both, after every layer is read
+    c = load_config(p, overrides=["identify.method=msd-iv"])
+    assert (c.identify.method, c.identify.msd.probe, c.identify.msd.max_iter) == \
+        ("msd-iv", "external", 20)
+    # the same file with the default method: its [identify.msd] is not read by tf, refused
+    # naming what it sets and the file
+    with pytest.raises(ConfigError, match=r"\[identify.msd\] sets probe='external', "
+                                          r"max_iter=20, but method='tf' does not read it"):
+        load_config(p)
+    with pytest.raises(ConfigError, match="unknown key 'identify.msd.probes' .*did you mean 'probe'"):
+        load_config(overrides=["identify.msd.probes=1"])
+
+
+def test_the_flat_keys_of_before_are_read_with_a_note_naming_the_new_key(tmp_path):
+    from vibroelasto.errors import SettingDeprecationWarning
+
+    p = tmp_path / "old.toml"
+    p.write_text('[identify]\nmethod = "msd-iv"\nprobe = "external"\nmsd_element_m = 0.01\n',
+                 encoding="utf-8")
+    with pytest.warns(SettingDeprecationWarning) as caught:
+        old = load_config(p)
+    texts = [str(w.message) for w in caught]
+    assert any(f"identify.probe in {p} is now identify.msd.probe" in t for t in texts)
+    assert any("identify.msd_element_m" in t and "identify.msd.element_m" in t for t in texts)
+    new = load_config(overrides={"identify.method": "msd-iv", "identify.msd.probe": "external",
+                                 "identify.msd.element_m": 0.01})
+    assert old.identify == new.identify
+    # a flat key shared by two methods goes to the section of the method in effect
+    with pytest.warns(SettingDeprecationWarning, match="identify.band_hz .* is now "
+                                                       "identify.fem.band_hz"):
+        c = load_config(overrides={"identify.method": "fem", "identify.band_hz": [4, 8]})
+    assert c.identify.fem.band_hz == (4, 8)
+
+
+def test_the_command_prints_a_deprecated_key_as_one_note(tmp_path):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "vibroelasto", "config", "--set",
+                        "identify.fem_max_iter=30", "--set", "identify.method=fem"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.splitlines() == [
+        "note: identify.fem_max_iter (command line) is now identify.fem.max_iter (section "
+        "[identify.fem]); the flat form is read until vibroelasto 0.3"]
+    assert "[identify.fem]\n" in r.stdout and "max_iter = 30" in r.stdout

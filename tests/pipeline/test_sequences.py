@@ -1,6 +1,7 @@
 """A frame sequence (one file per frame) through ``run`` and ``batch``: the same products as
 the scan in one file, and a hash over every frame file."""
 import numpy as np
+import pytest
 
 from tests.pipeline.conftest import h5_datasets
 
@@ -21,6 +22,7 @@ def _split(scan_file, folder, stop=None):
     return rf
 
 
+@pytest.mark.slow                 # over a second
 def test_run_on_a_folder_of_frame_files_tracks_the_same_motion(tmp_path, scan_file,
                                                                small_config, run_dir):
     # construction: the session's three-layer scan split into 200 one-frame .npz files (its

@@ -21,6 +21,10 @@ from tests.reliability.checks import one_line, sha, temporaries
 from vibroelasto.cli import main
 from vibroelasto.pipeline.manifest import Manifest
 
+#: Slow (most cases a command in a child process (signals, pipes, limits)):
+#: left out of `make test-fast`.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[2]
 
 

@@ -21,6 +21,7 @@ from vibroelasto.controlsim.stability import _dr_gain_delay
 WIDEBAND = parameters_from_dict({"filters": {"lowpass_hz": 10000.0, "highpass_hz": 0.5}})
 
 
+@pytest.mark.slow                 # over a second
 def test_the_dr_range_with_a_10_khz_low_pass_is_counted_in_bounded_memory():
     # Tuned below about 7 Hz, |D1 / D0| > 1 over a band far above the resonances (up to
     # 8e6 rad/s at 0.75 Hz): roots right of the line, one per 2 pi / tau along it. They

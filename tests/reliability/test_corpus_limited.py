@@ -17,6 +17,9 @@ from . import hostile
 from .checks import one_line, run_limited, sha, temporaries
 from .hostile import META, native
 
+#: Slow (every case a command in a child process under limits): left out of `make test-fast`.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[2]
 
 

@@ -8,6 +8,12 @@ import sys
 import textwrap
 from pathlib import Path
 
+import pytest
+
+#: Slow (the tracking kernel recompiled with Numba's bounds checking, about 30 s): left out
+#: of `make test-fast`.
+pytestmark = pytest.mark.slow
+
 SCRIPT = textwrap.dedent("""
     import numba
     import numpy as np

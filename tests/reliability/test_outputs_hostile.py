@@ -20,6 +20,10 @@ from vibroelasto._util.atomic import TMP_PREFIX, host_tag
 from tests.reliability.checks import one_line, sha, temporaries
 from vibroelasto.cli import main
 
+#: Slow (every case a command in a child process under a file-size limit):
+#: left out of `make test-fast`.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[2]
 
 

@@ -10,7 +10,7 @@ N = 512
 
 
 def _numpy_ncc(pre, post, s, lags):
-    # oracle: zero-mean NCC of EQUATIONS.md section 1, float64 throughout
+    # oracle: zero-mean NCC of docs/theory.md section 1, float64 throughout
     x = pre[s:s + W].astype(np.float64)
     x = x - x.mean()
     out = []

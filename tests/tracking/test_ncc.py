@@ -17,7 +17,7 @@ def _track_pair(a, b, **kw):
 
 
 def test_integer_lag_and_correlation_match_a_direct_numpy_ncc():
-    # oracle: the zero-mean NCC of EQUATIONS.md section 1 written out with numpy
+    # oracle: the zero-mean NCC of docs/theory.md section 1 written out with numpy
     rng = np.random.default_rng(5)
     a, b = shifted_pair((3, N), 3.0, rng, snr_db=15)
     r = _track_pair(a, b, subsample="none", guided=False)
@@ -50,7 +50,7 @@ def test_bias_sweep_below_limit_at_every_fractional_shift(estimator, limit):
 
 
 def test_parabolic_is_biased_towards_integers_and_sinc_is_not():
-    # EQUATIONS.md 1: parabolic bias up to about 0.01 sample at 60 % bandwidth, pulling
+    # docs/theory.md section 1: parabolic bias up to about 0.01 sample at 60 % bandwidth, pulling
     # estimates towards the nearest integer (negative below 0.5, positive above)
     rng = np.random.default_rng(2)
     a, b = shifted_pair((48, N), 0.3, rng)
@@ -61,7 +61,7 @@ def test_parabolic_is_biased_towards_integers_and_sinc_is_not():
 
 
 def _walker_trahey_samples(rho, snr):
-    # EQUATIONS.md 1 (Walker & Trahey 1995), in samples of 1 / fs
+    # docs/theory.md section 1 (Walker & Trahey 1995), in samples of 1 / fs
     t = W / FS_HZ
     var = 3 / (2 * F0_HZ ** 3 * np.pi ** 2 * t * (BANDWIDTH ** 3 + 12 * BANDWIDTH)) * (
         (1 / rho ** 2) * (1 + 1 / snr ** 2) ** 2 - 1)

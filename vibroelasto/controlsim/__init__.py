@@ -1,5 +1,5 @@
 """The hand-held probe and its active vibration absorber: models, tuning, stability,
-operational ranges and time-domain simulation (EQUATIONS.md section 7, thesis chapters 2-4).
+operational ranges and time-domain simulation (docs/theory.md section 7, thesis chapters 2-4).
 
 The data simulator calls :func:`probe_motion`::
 

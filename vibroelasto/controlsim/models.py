@@ -1,4 +1,4 @@
-"""Transfer polynomials of the absorber and the combined system (EQUATIONS.md section 7).
+"""Transfer polynomials of the absorber and the combined system (docs/theory.md section 7).
 
 Polynomials are numpy coefficient arrays, highest power first (``np.polyval`` order).
 

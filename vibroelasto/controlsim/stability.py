@@ -118,10 +118,43 @@ def operational_range(params: SystemParams, controller: str, *, absorber_only: b
                       from_hz: float = 0.5, to_hz: float = 100.0, grid_hz: float = 0.25,
                       branch: int = 1, pi_method: str = "exact",
                       tol_hz: float = 1e-4) -> OperationalRange:
-    """Stable intervals of tuning frequency in ``[from_hz, to_hz]`` (Hz).
+    """Stable intervals of tuning frequency in ``[from_hz, to_hz]`` (Hz), the operational
+    range of an active absorber (thesis 2.4, 3.2.3; docs/controlsim.md).
 
     The tuning frequencies are scanned every ``grid_hz``; an interval narrower than that may be
     missed. Each interval edge is refined to ``tol_hz`` by bisection on the root count.
+
+    Parameters
+    ----------
+    params : SystemParams
+        The probe, its absorber, actuator and filters (:func:`named_parameters`).
+    controller : "dr" or "pi"
+        The delayed resonator or the PI controller.
+    absorber_only : bool
+        The absorber alone, the primary held fixed (else the combined system).
+    from_hz, to_hz, grid_hz : float
+        The tuning frequencies scanned, in Hz.
+    branch : int
+        DR: the delay branch (1: the shortest delay).
+    pi_method : "exact" or "approximate"
+        PI: the exact filters, or the thesis's first-order approximations (eqs 3.8-3.13).
+    tol_hz : float
+        The edges' resolution, in Hz.
+
+    Returns
+    -------
+    OperationalRange
+        ``min_hz``, ``max_hz`` and the ``stable_intervals_hz``, each confirmed by a count of
+        right-half-plane roots.
+
+    Examples
+    --------
+    The DR absorber of thesis Tables 3.1-3.4 (the thesis reports 7.7-24 Hz):
+
+    >>> from vibroelasto.controlsim import named_parameters, operational_range
+    >>> r = operational_range(named_parameters("thesis-ch3"), "dr", to_hz=40.0)
+    >>> f"{r.min_hz:.2f}-{r.max_hz:.2f} Hz"
+    '7.67-23.90 Hz'
     """
     if controller not in ("dr", "pi"):
         raise ConfigError(f"{controller=} must be 'dr' or 'pi'")

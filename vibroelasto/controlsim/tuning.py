@@ -1,4 +1,4 @@
-"""Tuning the active absorber to resonate at a target frequency (EQUATIONS.md section 7).
+"""Tuning the active absorber to resonate at a target frequency (docs/theory.md section 7).
 
 Delayed resonator (DR), ``ec = g LP[xa''](t - tau)``: with ``Q(jw) = A(jw) / (Kf (jw)^2 F(jw))``,
 ``g = |Q|`` and ``tau_l = (phi(w) + 2 pi (l - 1)) / w`` where ``phi = -arg Q`` followed
@@ -98,13 +98,38 @@ def dr_max_frequency_hz(params: SystemParams, *, branch: int = 1) -> float:
 
 
 def tune_dr(params: SystemParams, frequency_hz, *, branch: int = 1) -> DRTuning:
-    """Gain and delay that place two absorber roots at +-j 2 pi f (branch ``branch``).
+    """Gain and delay that place two absorber roots at +-j 2 pi f (branch ``branch``):
+    the delayed resonator tuned to ``frequency_hz`` (docs/theory.md section 7; thesis eqs
+    2.8-2.9 without the actuator).
+
+    Parameters
+    ----------
+    params : SystemParams
+        The absorber, actuator and filters (:func:`named_parameters`).
+    frequency_hz : float or array
+        The tuning frequency, in Hz.
+    branch : int
+        The delay branch (1: the shortest delay that tunes it).
+
+    Returns
+    -------
+    DRTuning
+        ``gain`` (kg with the actuator's force sensitivity) and ``delay_s``.
 
     Raises
     ------
     ConfigError
         A frequency where the delay would have to be negative (above the branch's highest
         frequency), or a branch < 1.
+
+    Examples
+    --------
+    The absorber of thesis Tables 3.1-3.4 with its voice coil and 80 Hz low-pass:
+
+    >>> from vibroelasto.controlsim import named_parameters, tune_dr
+    >>> t = tune_dr(named_parameters("thesis-ch3"), 10.0)
+    >>> f"gain {t.gain:.3f}, delay {t.delay_s * 1e3:.2f} ms"
+    'gain 0.163, delay 18.45 ms'
     """
     if int(branch) != branch or branch < 1:
         raise ConfigError(f"{branch=} must be an integer >= 1")

@@ -1,7 +1,8 @@
 """Motion of many MSD chains at once, exact for piecewise-constant force.
 
-Each chain (EQUATIONS.md section 2) obeys ``M a + B v + K x = u``, ``u = [f(t), 0, ..., 0]``
-(the force pushes node 1, at the skin; the last element is tied to a fixed boundary).
+Each chain (docs/theory.md section 2) obeys ``M a + B v + K x = u``,
+``u = [f(t), 0, ..., 0]`` (the force pushes node 1, at the skin; the last element is tied to
+a fixed boundary).
 With the state ``s = [x, v]``::
 
     s' = A s + b f,   A = [[0, I], [-M^-1 K, -M^-1 B]],   b = [0; M^-1 e_1]
@@ -26,7 +27,7 @@ from vibroelasto._util.validate import check_positive
 
 
 def chain_matrices(mass_kg, damping_n_s_per_m, stiffness_n_per_m):
-    """``M``, ``B``, ``K`` of chains, each ``(..., n, n)`` (EQUATIONS.md section 2)."""
+    """``M``, ``B``, ``K`` of chains, each ``(..., n, n)`` (docs/theory.md section 2)."""
     m = np.asarray(mass_kg, float)
     b = np.asarray(damping_n_s_per_m, float)
     k = np.asarray(stiffness_n_per_m, float)

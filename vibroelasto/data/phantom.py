@@ -5,7 +5,7 @@ A :class:`Phantom` gives Young's modulus, viscosity and density at every point
 boundary (bone, a rigid holder) at that depth. Regions are a background, horizontal
 :class:`Layer` s and circular :class:`Inclusion` s (later ones win where they overlap).
 
-:func:`phantom_chains` turns it into one chain per A-line (EQUATIONS.md section 2):
+:func:`phantom_chains` turns it into one chain per A-line (docs/theory.md section 2):
 ``n`` nodes ``dl = depth_m / n`` apart, node 1 at the skin (depth 0), element ``i``
 spanning depths ``[(i-1) dl, i dl]`` below node ``i`` and element ``n`` tied to the fixed
 boundary at ``depth_m``. For a column of cross-section ``A``:
@@ -260,10 +260,26 @@ def named_phantom(name: str) -> Phantom:
 
     - ``homogeneous``: 4 cm of 15 kPa, 30 Pa s, 1000 kg/m^3.
     - ``three-layer``: the thesis's gelatin phantom (5.2.3): 10 kPa (gelatin is about 9 kPa,
-      EQUATIONS.md 2) with a 30 kPa middle layer from 13 to 27 mm, same density, so the
+      docs/theory.md section 2) with a 30 kPa middle layer from 13 to 27 mm, same density, so the
       layer is invisible in B-mode.
     - ``inclusion``: 15 kPa background with a 45 kPa circular inclusion of 6 mm radius
       centred at 20 mm depth, lateral 0.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`NAMED_PHANTOMS`.
+
+    Returns
+    -------
+    Phantom
+
+    Examples
+    --------
+    >>> from vibroelasto.data import named_phantom
+    >>> p = named_phantom("three-layer")
+    >>> p.youngs_modulus_pa, [(l.top_m, l.bottom_m, l.youngs_modulus_pa) for l in p.layers]
+    (10000.0, [(0.013, 0.027, 30000.0)])
     """
     if name == "homogeneous":
         return Phantom(name="homogeneous")

@@ -89,7 +89,30 @@ def phantom_from_dict(d: dict, *, path="phantom") -> Phantom:
 
 
 def load_phantom(path) -> Phantom:
-    """Read a TOML phantom file."""
+    r"""Read a TOML phantom file (docs/FORMATS.md, "Phantom file").
+
+    Parameters
+    ----------
+    path : path-like
+        The TOML file: the background's modulus, density and viscosity, its depth, and
+        ``[[layer]]`` / ``[[inclusion]]`` tables, in SI units.
+
+    Returns
+    -------
+    Phantom
+        Checked: a value outside its physical range is a configuration error naming the
+        file and the key.
+
+    Examples
+    --------
+    >>> from vibroelasto.data import load_phantom
+    >>> _ = (tmp / "soft.toml").write_text(
+    ...     'name = "soft-layer"\n[[layer]]\ntop_m = 0.01\nbottom_m = 0.02\n'
+    ...     'youngs_modulus_pa = 3000.0\n')
+    >>> p = load_phantom(tmp / "soft.toml")
+    >>> p.name, p.layers[0].youngs_modulus_pa
+    ('soft-layer', 3000.0)
+    """
     from vibroelasto._util.toml import read_toml
 
     path = Path(path)

@@ -102,6 +102,13 @@ class ScanConfig:
     fem : FEMParams or None
         The continuum's mesh and boundaries (``tissue="fem"``); default ``FEMParams`` with
         ``max_frequency_hz`` at least twice the excitation's highest frequency.
+
+    Examples
+    --------
+    >>> from vibroelasto.data import ScanConfig, named_phantom
+    >>> c = ScanConfig(phantom=named_phantom("inclusion"), n_lines=16, duration_s=1.0)
+    >>> c.n_frames, c.lateral_m.size, f"{c.image_depth_m * 1e3:.0f} mm"
+    (100, 16, '40 mm')
     """
     phantom: Phantom = field(default_factory=lambda: named_phantom("three-layer"))
     absorber: str = "none"
@@ -482,9 +489,32 @@ def _config_attrs(config: ScanConfig) -> dict:
 def simulate_scan(config: ScanConfig, out_path, *, progress=None) -> Path:
     """Simulate a scan and write it as a native RF file with the full ``/truth`` group.
 
-    Frames are simulated and written ``config.chunk_frames`` at a time. ``progress``:
-    None (a bar on a terminal), True/False, or a callable ``(n_frames_done) -> None``.
-    The file appears atomically; the same configuration and seed give the same datasets.
+    Frames are simulated and written ``config.chunk_frames`` at a time. The file appears
+    atomically; the same configuration and seed give the same datasets.
+    :func:`vibroelasto.simulate` builds the configuration from keywords and opens the file.
+
+    Parameters
+    ----------
+    config : ScanConfig
+        The phantom, probe, excitation, RF and timing.
+    out_path : path-like
+        The native RF file to write.
+    progress : None, bool or callable
+        None: a bar on a terminal; True/False; or ``progress(n_frames_done)``.
+
+    Returns
+    -------
+    Path
+        ``out_path``.
+
+    Examples
+    --------
+    >>> from vibroelasto.data import ScanConfig, simulate_scan
+    >>> from vibroelasto.io import read_native
+    >>> path = simulate_scan(ScanConfig(n_lines=4, duration_s=0.2), tmp / "s.h5")
+    >>> with read_native(path) as scan:
+    ...     scan.shape, float(scan.truth.relative_modulus.max())
+    ((20, 4, 2078), 3.0)
     """
     from vibroelasto.io.hdf5 import provenance_attrs
     from vibroelasto.io.native import NativeRFWriter

@@ -57,6 +57,16 @@ class InversionParams:
     max_reference_outlier : float
         A window flagged by the tracker in more than this fraction of the frames (after
         frame 0) is left out of the fit, in [0, 1].
+
+    Examples
+    --------
+    >>> from vibroelasto.identification import IdentificationParams
+    >>> IdentificationParams(method="fem", element_m=2e-3).fem.element_m
+    0.002
+    >>> IdentificationParams(method="fem", element_m=1.0)
+    Traceback (most recent call last):
+    ...
+    vibroelasto.errors.ConfigError: element_m=1.0 must be in [0.0001, 0.02] m; a few tracking windows: 0.5-2 mm
     """
     element_m: float = 1e-3
     regularization: float = 1e-3

@@ -97,6 +97,13 @@ class MSDParams:
         tracker's error that grows with the motion relative to the probe reaches every
         node through the probe's part of that motion (docs/identification.md); not where
         that leaves the instruments weak (a probe that moves with the tissue).
+
+    Examples
+    --------
+    >>> from vibroelasto.identification import IdentificationParams, MSDParams
+    >>> p = IdentificationParams(method="msd-vp", msd=MSDParams(probe="external"))
+    >>> p.msd.probe, p.msd.node_stride_for(0.75e-3)     # elements of at least 7.5 mm
+    ('external', 10)
     """
     node_stride: int | None = None
     element_m: float = 7.5e-3

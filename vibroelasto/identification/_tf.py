@@ -90,6 +90,17 @@ class TFParams:
     fit_viscosity : bool
         Also fit each line's chain frequency response (damping, mass) where coherent
         (:func:`~vibroelasto.identification.viscosity.fit_frequency_response`).
+
+    Examples
+    --------
+    >>> from vibroelasto.identification import IdentificationParams, TFParams
+    >>> p = IdentificationParams(tf=TFParams(band_hz=(4.0, 8.0)))
+    >>> p == IdentificationParams(band_hz=(4.0, 8.0))            # the keyword form
+    True
+    >>> TFParams(reference="node")
+    Traceback (most recent call last):
+    ...
+    vibroelasto.errors.ConfigError: reference='node' must be one of region, element
     """
     node_stride: int = 4
     relative_to_node: int = 0

@@ -156,6 +156,21 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
     Returns
     -------
     IdentificationResult
+
+    Examples
+    --------
+    The exact motion of a three-layer chain (1 / 3 / 1, the 3x layer from 13 to 27 mm) with
+    its probe record, every fourth window a node:
+
+    >>> import numpy as np
+    >>> from vibroelasto.identification import identify_array
+    >>> from vibroelasto.testing import chain_displacements
+    >>> d = chain_displacements()
+    >>> r = identify_array(d.displacement_m, frame_rate_hz=d.frame_rate_hz, depth_m=d.depth_m,
+    ...                    method="msd-iv", node_stride=4,
+    ...                    probe_displacement_m=d.probe_displacement_m)
+    >>> r.probe_model, np.round(np.median(r.stiffness, axis=1), 1)
+    ('external', array([1., 1., 1., 2., 3., 3., 2., 1., 1.]))
     """
     params = as_params(params, method, options)
     check_option("motion_reference", motion_reference, MOTION_REFERENCES)
@@ -232,14 +247,17 @@ def identify(disp, params: IdentificationParams | None = None, *, method: str | 
 
     Examples
     --------
+    >>> import numpy as np
     >>> import vibroelasto as ve
     >>> from vibroelasto.testing import chain_displacements
     >>> d = chain_displacements()          # a simulated 3-layer chain's tracked motion
     >>> r = ve.identify(ve.compensate(d))
     >>> r
-    <IdentificationResult tf | 9 elements x 4 lines | 4.0-36.0 mm | converged>
+    <IdentificationResult tf | 9 elements x 4 lines | 2.0-34.0 mm | converged>
     >>> r.relative_stiffness.shape          # (n_elements, n_lines)
     (9, 4)
+    >>> np.round(np.median(r.relative_stiffness, axis=1), 1)   # the 3x layer: 13-27 mm
+    array([1. , 1. , 1. , 1.9, 2.8, 2.8, 1.8, 0.9, 0.9])
     """
     params = as_params(params, method, options)
     notes = ()

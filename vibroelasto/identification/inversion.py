@@ -40,7 +40,7 @@ image's depth of tissue either side and the bottom held laterally, 0.05 times. A
 axial translation of the data translates the solution, so motion relative to the probe
 serves as well as absolute motion; multiplying ``G`` everywhere leaves ``u`` unchanged, so
 only relative modulus is identified, as by the per-line methods. Quasi-static: the band's
-shear wavelengths are several times the image (36 cm at 5 Hz in 15 kPa), and on the
+shear wavelengths are several times the image (36 cm at 5 Hz in 10 kPa), and on the
 inclusion phantom's noiseless harmonic field the inversion reads 2.99 at the 3x
 inclusion's centre from the static field, 2.97 at 5 Hz and 2.91 at 10 Hz.
 
@@ -132,7 +132,7 @@ def harmonic_field(x, frame_rate_hz: float, *, segment_s: float, band_hz=None,
             f"no frequency bin up to {max_band_hz:g} Hz has a median coherence of at least "
             f"{min_coherence:g} between the pixels and the lines' total compression: the "
             "scan shows no motion the force drives coherently; check the exciter, record "
-            "longer, or lower identify.min_coherence")
+            "longer, or lower identify.fem.min_coherence")
     n_avg = max(1.0, 2.0 * n_frames / nper - 1.0)               # Welch, 50 % overlap
     noise = np.maximum(puu - np.abs(pru) ** 2 / prr_, 0.0) / (prr_ * n_avg)
     var = noise[band].mean(axis=0)                              # (n_depths, n_lines)
@@ -143,7 +143,7 @@ def harmonic_field(x, frame_rate_hz: float, *, segment_s: float, band_hz=None,
     used = w > 0
     if not used.any():
         raise InputError("every pixel was flagged by the tracker in too many frames: nothing "
-                         "to fit; raise identify.max_reference_outlier or track again")
+                         "to fit; raise identify.fem.max_reference_outlier or track again")
     w = np.minimum(w / np.median(w[used]), WEIGHT_CAP)
     return HarmonicField(fields, w, coh[band].mean(axis=0), f[band])
 

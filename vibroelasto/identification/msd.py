@@ -3,7 +3,7 @@
 One chain per line: nodes 0..n-1 down the line (node 0 nearest the probe), element e
 joining nodes e and e+1. The probe (the reference every displacement is measured from)
 accelerates by an unknown ``c_j`` at every observation j. For each interior node
-i = 1..n-2 (EQUATIONS.md section 4, 0-based):
+i = 1..n-2 (docs/theory.md section 4, 0-based):
 
     m_i (a_ir + c_j) + b_{i-1}(v_i - v_{i-1}) + b_i (v_i - v_{i+1})
                      + k_{i-1}(x_i - x_{i-1}) + k_i (x_i - x_{i+1}) = 0,

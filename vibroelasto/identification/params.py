@@ -120,8 +120,8 @@ class IdentificationParams:
     Traceback (most recent call last):
     ...
     vibroelasto.errors.ConfigError: probe is an option of the MSD methods ('msd-ls', \
-'msd-iv', 'msd-vp'), not of method='tf': drop it, or choose method='msd-ls', 'msd-iv', \
-'msd-vp'
+'msd-iv', 'msd-vp'), not of method='tf': drop it, or choose method='msd-ls' or 'msd-iv' \
+or 'msd-vp'
     """
     method: str = "tf"
     tf: TFParams = field(default_factory=TFParams)

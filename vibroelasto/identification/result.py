@@ -139,6 +139,18 @@ class IdentificationResult:
         ``fem``: tissue modelled beyond each side of the image, in metres.
     identified_from : str
         The product identified (``displacement.h5`` or ``compensated.h5``), where known.
+
+    Examples
+    --------
+    >>> import vibroelasto as ve
+    >>> from vibroelasto.testing import chain_displacements
+    >>> r = ve.identify(ve.compensate(chain_displacements()))
+    >>> r
+    <IdentificationResult tf | 9 elements x 4 lines | 2.0-34.0 mm | converged>
+    >>> r.relative_stiffness.shape, r.coherence.shape, r.transfer_magnitude.shape[:2]
+    ((9, 4), (9, 4), (9, 4))
+    >>> r.params
+    IdentificationParams(method='tf')
     """
     method: str
     params: object
@@ -225,6 +237,15 @@ class IdentificationResult:
         matplotlib Axes
             Depth down and lateral position across, both in mm at true aspect, with a
             colour bar in the quantity's units.
+
+        Examples
+        --------
+        >>> import vibroelasto as ve
+        >>> from vibroelasto.testing import chain_displacements
+        >>> r = ve.identify(ve.compensate(chain_displacements()))
+        >>> ax = r.plot()
+        >>> ax.get_title(), ax.figure.axes[-1].get_ylabel()
+        ('relative stiffness (tf)', 'relative stiffness (log scale)')
         """
         from vibroelasto import plotting
 

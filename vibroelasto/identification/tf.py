@@ -1,4 +1,4 @@
-"""Transfer-function elasticity (thesis 5.2; EQUATIONS.md section 5).
+"""Transfer-function elasticity (thesis 5.2; docs/theory.md section 5).
 
 Motion is taken relative to a reference node ``r`` (default 0, nearest the probe, where
 the image is best): ``y_i = x_i - x_r``; the probe's motion cancels exactly, whatever it

@@ -315,6 +315,15 @@ class RFScan:
     on demand from this one; :meth:`plot` draws a B-mode image. A scan opened from a file
     holds it open until :meth:`close` (or the end of a ``with`` block).
 
+    Examples
+    --------
+    >>> from vibroelasto.testing import small_scan
+    >>> scan = small_scan()
+    >>> scan
+    <RFScan 8 frames x 4 lines x 1024 samples | 0.0-19.7 mm deep, 1.2 mm wide | 100 frames/s, 5 MHz | array: memory>
+    >>> scan[0].shape, scan[2:4].n_frames, f"{scan.axial_step_m * 1e6:.2f} um"
+    ((4, 1024), 2, '19.25 um')
+
     Attributes
     ----------
     rf : FrameSource
@@ -567,6 +576,13 @@ class RFScan:
         -------
         matplotlib Axes
             Depth down and lateral position across, in mm at true aspect.
+
+        Examples
+        --------
+        >>> from vibroelasto.testing import small_scan
+        >>> ax = small_scan().plot(dynamic_range_db=40)
+        >>> ax.get_xlabel(), ax.get_ylabel()
+        ('lateral position (mm)', 'depth (mm)')
         """
         from vibroelasto import plotting
 

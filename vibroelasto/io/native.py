@@ -174,10 +174,37 @@ class NativeRFWriter(FrameBlockWriter):
 
 def write_native(path, scan: RFScan, *, dtype=None, chunk_frames: int = 32,
                  provenance: dict | None = None, progress=None) -> Path:
-    """Write ``scan`` as a native RF file, atomically, reading it block by block.
+    """Write ``scan`` as a native RF file (``rf.h5``, docs/FORMATS.md), atomically,
+    reading it block by block.
 
-    ``dtype`` defaults to int16 for integer input that fits and float32 otherwise.
-    ``progress`` is a callable ``(n_frames_done) -> None`` (for a progress bar).
+    Parameters
+    ----------
+    path : path-like
+        The file to write; it appears only when every frame is written.
+    scan : RFScan
+        Any scan (:func:`~vibroelasto.io.read_rf`); its records and truth are written too.
+    dtype : "int16", "float32" or None
+        The samples' type; None: int16 for integer input that fits, else float32.
+    chunk_frames : int
+        Frames read and written at a time (memory grows with it, not with the scan).
+    provenance : dict, optional
+        Root attributes naming where the file came from (default: the scan's source).
+    progress : callable, optional
+        ``progress(n_frames_done)`` after each block (for a progress bar).
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Examples
+    --------
+    >>> from vibroelasto.io import read_native, write_native
+    >>> from vibroelasto.testing import small_scan
+    >>> path = write_native(tmp / "rf.h5", small_scan())
+    >>> with read_native(path) as scan:
+    ...     scan.shape, scan.rf.dtype
+    ((8, 4, 1024), dtype('int16'))
     """
     if dtype is None:
         kind = scan.rf.dtype

@@ -150,6 +150,25 @@ def read_rf(path, *, format: str | None = None, **options) -> RFScan:
         ``rf_variable``, ``axis_order``, ``variables``, ``scale`` (``.mat``, ``.npz``),
         ``group``, ``channel``, ``wave``, ``upsample`` (UFF). An unknown option raises
         :class:`~vibroelasto.errors.ConfigError`.
+
+    Returns
+    -------
+    RFScan
+        The scan, its frames read on demand from the file, which stays open until
+        ``scan.close()`` (or the end of a ``with`` block). A file that cannot be read is
+        an :class:`~vibroelasto.errors.InputError` naming it and the problem.
+
+    Examples
+    --------
+    >>> import vibroelasto as ve
+    >>> from vibroelasto.testing import EXAMPLE_METADATA, example_rf, write_npz_fixture
+    >>> path = write_npz_fixture(tmp / "scan.npz", example_rf(), EXAMPLE_METADATA)
+    >>> scan = ve.read_rf(path)
+    >>> scan
+    <RFScan 4 frames x 8 lines x 256 samples | 0.0-4.9 mm deep, 2.4 mm wide | 100 frames/s, 5 MHz | npz: scan.npz>
+    >>> scan[0].shape                      # frame 0: (n_lines, n_samples)
+    (8, 256)
+    >>> scan.close()
     """
     if is_sequence(path):
         return _read_sequence(path, format, options)

@@ -221,11 +221,43 @@ def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None 
               executor: str | None = None, workers: int | None = None,
               scheduler: str | None = None, force: bool = False,
               sequences: bool = False) -> BatchSummary:
-    """Run the pipeline over ``inputs`` into ``out_dir``; see the module docstring.
+    """Run the pipeline over ``inputs`` into ``out_dir``, as ``vibroelasto batch`` does
+    (see the module docstring): a folder per scan, a manifest that makes a rerun resume,
+    and a failed input reported while the others go on.
 
-    ``executor``, ``workers``, ``scheduler`` default to the configuration's ``[batch]``;
-    ``force`` reruns every scan and stage even when done; ``sequences``: each folder is
-    one scan of frame files (:func:`expand_inputs`).
+    Parameters
+    ----------
+    inputs : list of path-like
+        RF files, folders and glob patterns (:func:`expand_inputs`).
+    out_dir : path-like
+        The batch folder (created).
+    config : PipelineConfig
+        The configuration of every scan (:func:`~vibroelasto.pipeline.load_config`).
+    progress : bool, optional
+        Progress bars (default: when stderr is a terminal).
+    executor, workers, scheduler : optional
+        Default: the configuration's ``[batch]`` (``serial``, ``processes`` or ``dask``;
+        worker processes; a Dask scheduler's address).
+    force : bool
+        Rerun every scan and stage even when done.
+    sequences : bool
+        Each folder is one scan of frame files.
+
+    Returns
+    -------
+    BatchSummary
+        What ran, what failed and why, and the batch's index page.
+
+    Examples
+    --------
+    >>> from vibroelasto.data import ScanConfig, simulate_scan
+    >>> from vibroelasto.pipeline import load_config, run_batch
+    >>> scans = [simulate_scan(ScanConfig(n_lines=4, duration_s=2.0, seed=s), tmp / f"s{s}.h5")
+    ...          for s in (1, 2)]
+    >>> b = run_batch(scans, tmp / "batch", load_config(overrides=["image.dpi=30"]),
+    ...               executor="serial", progress=False)
+    >>> b.n_scans, b.n_ok, b.n_failed
+    (2, 2, 0)
     """
     from vibroelasto.pipeline.runner import folder_lock
 

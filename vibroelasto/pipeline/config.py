@@ -418,8 +418,37 @@ def _nest(dotted: dict) -> dict:
 
 def load_config(path=None, *, overrides=(), base: PipelineConfig | None = None) \
         -> PipelineConfig:
-    """Defaults (or ``base``) < TOML file ``path`` < ``overrides`` (``"sec.key=value"``
-    strings or a ``{"sec.key": value}`` dict)."""
+    """The pipeline's configuration: defaults (or ``base``) < TOML file ``path`` <
+    ``overrides``.
+
+    Parameters
+    ----------
+    path : path-like, optional
+        A TOML file of sections (``vibroelasto config --dump-defaults`` writes one).
+    overrides : list of str or dict
+        ``"SECTION.KEY=VALUE"`` strings (the value read as TOML) or a
+        ``{"SECTION.KEY": value}`` dict, as ``--set`` gives them.
+    base : PipelineConfig, optional
+        The configuration the file and overrides change (default: the defaults).
+
+    Returns
+    -------
+    PipelineConfig
+        One frozen parameter object per section; each section is built once from every
+        layer, so that a rule between two keys holds whichever layer set them. A wrong key
+        or value is a :class:`~vibroelasto.errors.ConfigError` naming it and where it was.
+
+    Examples
+    --------
+    >>> from vibroelasto.pipeline import load_config
+    >>> c = load_config(overrides=["identify.method=msd-iv", "identify.msd.probe=external"])
+    >>> c.identify
+    IdentificationParams(method='msd-iv', msd=MSDParams(probe='external'))
+    >>> load_config(overrides=["track.window=2e-3"])
+    Traceback (most recent call last):
+    ...
+    vibroelasto.errors.ConfigError: unknown key 'track.window' (command line) (did you mean 'window_m'?); valid keys: ...
+    """
     config = default_config() if base is None else base
     layers = []
     if path is not None:

@@ -173,6 +173,19 @@ def run_scan(input_path, out_dir, config: PipelineConfig | None = None, *,
     dict with ``input``, ``out``, ``input_sha256``, ``config_sha256`` (of the last stage),
     ``code_version``, ``stages`` (``{name: {"ran": bool, "elapsed_s": float}}``),
     ``outputs`` (product paths) and ``figures`` (from ``summary.json``).
+
+    Examples
+    --------
+    >>> from vibroelasto.data import ScanConfig, simulate_scan
+    >>> from vibroelasto.pipeline import load_config, run_scan
+    >>> scan = simulate_scan(ScanConfig(n_lines=4, duration_s=2.0), tmp / "scan.h5")
+    >>> config = load_config(overrides=["image.dpi=30"])
+    >>> run = run_scan(scan, tmp / "out", config, progress=False)
+    >>> [name for name, s in run["stages"].items() if s["ran"]]
+    ['ingest', 'track', 'compensate', 'identify', 'image']
+    >>> again = run_scan(scan, tmp / "out", config, progress=False)   # products current
+    >>> any(s["ran"] for s in again["stages"].values())
+    False
     """
     config = default_config() if config is None else config
     input_path = Path(input_path)

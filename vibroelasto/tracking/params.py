@@ -65,6 +65,16 @@ class TrackingParams:
         window spoils the coherence of its whole line. False keeps them as measured.
     chunk_frames : int
         Frames read from the file per block when streaming.
+
+    Examples
+    --------
+    >>> from vibroelasto.tracking import TrackingParams
+    >>> TrackingParams(window_m=2e-3).window_m
+    0.002
+    >>> TrackingParams(overlap=1.0)
+    Traceback (most recent call last):
+    ...
+    vibroelasto.errors.ConfigError: overlap=1.0 must be in [0, 1)
     """
     window_m: float = 1.5e-3
     overlap: float = 0.5

@@ -123,6 +123,15 @@ class Displacements:
         For motion compensated in memory (:func:`vibroelasto.compensate`), the tracked
         motion it came from (relative to the probe), which the MSD methods and ``fem``
         identify; None otherwise.
+
+    Examples
+    --------
+    >>> from vibroelasto.testing import chain_displacements
+    >>> d = chain_displacements()           # a three-layer chain's exact motion
+    >>> d
+    <Displacements 600 frames x 4 lines x 40 windows | 0.0-39.0 mm | relative to the probe | flagged 0.0%>
+    >>> d.peak_frame(), d.strain().shape    # (n_windows, n_lines): an image
+    (..., (40, 4))
     """
     displacement_m: np.ndarray
     correlation: np.ndarray
@@ -233,6 +242,13 @@ class Displacements:
         matplotlib Axes
             Depth down and lateral position across, in mm at true aspect, with a colour
             bar.
+
+        Examples
+        --------
+        >>> from vibroelasto.testing import chain_displacements
+        >>> ax = chain_displacements().plot(frame=100)
+        >>> " ".join(ax.get_title().split())      # wrapped to the figure's width
+        'axial strain at t = 0.5 s (frame 100 vs 0)'
         """
         from vibroelasto import plotting
 

@@ -39,11 +39,17 @@ def track_scan(scan, params: TrackingParams | None = None, *, progress=None,
 
     Examples
     --------
+    >>> import numpy as np
     >>> import vibroelasto as ve
     >>> from vibroelasto.testing import small_scan
-    >>> d = ve.track(small_scan())
-    >>> d.displacement_m.shape[:2], f"{d.quality.flagged_fraction:.1%}"
-    ((8, 4), '0.0%')
+    >>> scan = small_scan()                  # frame k: frame 0 shifted by k samples
+    >>> d = ve.track(scan)
+    >>> d
+    <Displacements 8 frames x 4 lines x 25 windows | 0.8-18.8 mm | relative to the probe | flagged 1.1%>
+    >>> round(float(np.median(d.displacement_m[7])) / scan.axial_step_m, 2)
+    7.0
+    >>> d.quality
+    <TrackingQuality flagged 1.14%, false peaks 0.00%, forward-backward RMS 0.105 um, lateral shift up to 0.00306 mm>
     """
     params = with_options(TrackingParams() if params is None else params, options,
                           what="tracking (TrackingParams)")

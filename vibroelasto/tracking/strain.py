@@ -22,6 +22,16 @@ def axial_strain(displacement_m, depth_m, *, n_windows: int = 5) -> np.ndarray:
     -------
     strain : array, same shape as ``displacement_m`` (dimensionless; positive where the
         tissue is stretched along depth). float64 for float64 input, else float32.
+
+    Examples
+    --------
+    A displacement growing 1 um per mm of depth is a strain of 1e-3 (construction):
+
+    >>> import numpy as np
+    >>> from vibroelasto.tracking import axial_strain
+    >>> depth = np.arange(10) * 1e-3
+    >>> axial_strain(1e-3 * depth, depth, n_windows=5)[:3]
+    array([0.001, 0.001, 0.001])
     """
     u = np.asarray(displacement_m)
     z = np.asarray(depth_m, dtype=np.float64)

@@ -168,7 +168,20 @@ def track(rf, *, sampling_frequency_hz: float, speed_of_sound_m_s: float,
     -------
     Displacements
         Without the scan-level quality figures (``quality`` None), which need the scan's
-        metadata: :func:`track_scan` measures them.
+        metadata: :func:`~vibroelasto.tracking.track_scan` measures them.
+
+    Examples
+    --------
+    A shift of 3 samples imposed between two frames is found (construction):
+
+    >>> import numpy as np
+    >>> from vibroelasto.testing import example_rf
+    >>> from vibroelasto.tracking import track
+    >>> rf = example_rf(n_frames=4, n_lines=2, n_samples=1024)   # frame k: shifted by k
+    >>> d = track(rf, sampling_frequency_hz=40e6, speed_of_sound_m_s=1540.0)
+    >>> step = 1540.0 / (2 * 40e6)                                 # one sample, in metres
+    >>> round(float(np.median(d.displacement_m[3])) / step, 2)
+    3.0
     """
     rf = np.asarray(rf)
     _check_rf(rf.shape)
