@@ -187,3 +187,10 @@ def test_import_is_light():
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
                          text=True).stdout.split("\n")
     assert out[0] == "[]" and out[1] == "True"
+
+
+def test_the_old_name_of_the_motion_reference_node_is_read_with_a_warning(session):
+    _, d, _ = session
+    c = ve.compensate(d)
+    with pytest.warns(FutureWarning, match="now motion_reference_node"):
+        assert c.reference_node == c.motion_reference_node == 0

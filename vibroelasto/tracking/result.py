@@ -177,6 +177,15 @@ class Displacements:
     def n_windows(self) -> int:
         return self.displacement_m.shape[2]
 
+    @property
+    def reference_node(self) -> int:
+        """Deprecated (read until vibroelasto 0.3): :attr:`motion_reference_node`."""
+        import warnings
+
+        warnings.warn("Displacements.reference_node is now motion_reference_node; the old "
+                      "name is read until vibroelasto 0.3", FutureWarning, stacklevel=2)
+        return self.motion_reference_node
+
     def __repr__(self) -> str:
         z = np.asarray(self.depth_m, dtype=float) * 1e3
         depth = f"{z.min():.1f}-{z.max():.1f} mm" if z.size else "no depth"
