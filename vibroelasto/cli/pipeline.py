@@ -122,6 +122,11 @@ def _figures_lines(fig: dict) -> list[str]:
         if bad:
             out.append(f"  lines that did not converge: {', '.join(map(str, bad[:20]))}"
                        + (" ..." if len(bad) > 20 else ""))
+    ident = fig.get("identification") or {}
+    if ident.get("message") and not ident.get("converged", True):
+        out.append(f"  identification NOT converged: {ident['message']}")
+    for note in ident.get("notes") or []:
+        out.append(f"  note: {note}")
     for d in s.get("defaults_used") or []:
         out.append(f"  default used (not in the input file): {d}")
     t = fig.get("truth")

@@ -133,8 +133,8 @@ def identify(m, params) -> IdentificationResult:
     f = data.frequency_hz
     n_lines = m.x.shape[1]
     notes = () if fit.converged else (
-        f"the inversion stopped before converging ({fit.message}) after {fit.n_iterations} "
-        "iterations: raise identify.fem.max_iter or the regularization",)
+        f"the inversion stopped after {fit.n_iterations} of at most {p.max_iter} iterations "
+        "before it converged: raise identify.fem.max_iter, or the regularization",)
     return IdentificationResult(
         method="fem", params=params, relative_stiffness=k_img, coherence=coh,
         element_depth_m=el_depth, lateral_m=lateral, node_depth_m=node_depth,

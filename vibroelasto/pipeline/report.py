@@ -83,6 +83,13 @@ def _key_figures(fig: dict) -> str:
         rows.append(("MSD lines converged (median iterations)",
                      f"{conv['converged_lines']} of {conv['n_lines']} "
                      f"({_fmt(conv['median_iterations'])})"))
+    ident = fig.get("identification") or {}
+    if ident.get("message"):
+        rows.append(("how the identification ended",
+                     ("" if ident.get("converged", True) else "NOT converged: ")
+                     + ident["message"]))
+    for note in ident.get("notes") or []:
+        rows.append(("note", note))
     return table(("quantity", "value"), rows, left_columns=2)
 
 
