@@ -1,5 +1,4 @@
 """The identify stage, compensation, results.h5 and the ``identify`` command."""
-import json
 
 import h5py
 import numpy as np

@@ -7,6 +7,7 @@ of the chain; element e joins nodes e and e + 1 and sits at the mid-depth betwee
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -276,7 +277,5 @@ def identify(disp, params: IdentificationParams | None = None, *, method: str | 
                          outlier=disp.outlier, motion_reference=disp.motion_reference,
                          motion_reference_node=disp.motion_reference_node)
     if notes:
-        import dataclasses
-
         res = dataclasses.replace(res, notes=notes + res.notes)
     return res

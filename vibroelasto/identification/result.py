@@ -79,8 +79,10 @@ class IdentificationResult:
         Stiffness (``tf``, ``msd-*``) or shear modulus (``fem``) relative to the unit
         ``normalisation`` states; NaN where not identified.
     coherence : (n_elements, n_lines)
-        Mean coherence over the band used, in [0, 1] (MSD: of the TF estimate on the same
-        motion is not computed; 1 where not applicable).
+        Mean coherence over the band used, in [0, 1], of each element's compression with
+        its line's total compression (the MSD methods report the transfer functions' on the
+        same motion; ``fem``: of each window's motion with the lines' mean total
+        compression).
     element_depth_m, lateral_m : (n_elements,), (n_lines,)
         The image's axes, in metres.
     node_depth_m : (n_elements + 1,)

@@ -7,7 +7,7 @@ from vibroelasto._util.validate import with_options
 from vibroelasto.tracking.params import TrackingParams
 from vibroelasto.tracking.quality import measure_quality, quality_tally
 from vibroelasto.tracking.result import Displacements
-from vibroelasto.tracking.track import (_check_rf, _collect, iter_track_scan, scan_tracker,
+from vibroelasto.tracking.track import (check_rf, collect, iter_track_scan, scan_tracker,
                                         window_depth_m)
 
 
@@ -53,12 +53,12 @@ def track_scan(scan, params: TrackingParams | None = None, *, progress=None,
     """
     params = with_options(TrackingParams() if params is None else params, options,
                           what="tracking (TrackingParams)")
-    _check_rf(scan.shape)
+    check_rf(scan.shape)
     tracker = scan_tracker(scan, params)
     shape = (scan.n_lines, tracker.grid.n_windows)
     tally = quality_tally(scan)
     parts = iter_track_scan(scan, params, progress=progress, tracker=tracker)
-    disp, corr, out, rep = _collect(parts, scan.n_frames, shape, tally)
+    disp, corr, out, rep = collect(parts, scan.n_frames, shape, tally)
     quality, shift = measure_quality(scan, params, tally)
     return Displacements(displacement_m=disp, correlation=corr, outlier=out,
                          depth_m=window_depth_m(tracker.grid, scan.start_depth_m),

@@ -117,14 +117,17 @@ def iter_track(blocks: Iterable[tuple[int, np.ndarray]], tracker: FrameTracker
         yield first, disp, corr, out, (rep if replace else None)
 
 
-def _check_rf(shape):
+def check_rf(shape):
+    """Refuse RF that is not ``(n_frames, n_lines, n_samples)`` with 2 frames or more."""
     if len(shape) != 3:
         raise ValueError(f"rf has shape {shape}, expected (n_frames, n_lines, n_samples)")
     if shape[0] < 2:
         raise ValueError(f"rf has {shape[0]} frame(s); tracking needs at least 2 frames")
 
 
-def _collect(parts, n_frames, shape, tally=None):
+def collect(parts, n_frames, shape, tally=None):
+    """The blocks ``parts`` of :func:`iter_track` gathered into whole arrays (each block
+    added to ``tally`` on the way)."""
     disp = np.empty((n_frames,) + shape, np.float32)
     corr = np.empty((n_frames,) + shape, np.float32)
     out = np.empty((n_frames,) + shape, np.bool_)
@@ -184,7 +187,7 @@ def track(rf, *, sampling_frequency_hz: float, speed_of_sound_m_s: float,
     3.0
     """
     rf = np.asarray(rf)
-    _check_rf(rf.shape)
+    check_rf(rf.shape)
     if not np.all(np.isfinite(rf)):
         raise ValueError("rf holds NaN or infinite samples; they must be finite")
     n_frames, n_lines, n_samples = rf.shape
@@ -194,7 +197,7 @@ def track(rf, *, sampling_frequency_hz: float, speed_of_sound_m_s: float,
     blocks = ((i, rf[i:i + params.chunk_frames]) for i in range(0, n_frames,
                                                                 params.chunk_frames))
     shape = (n_lines, tracker.grid.n_windows)
-    disp, corr, out, rep = _collect(iter_track(blocks, tracker), n_frames, shape)
+    disp, corr, out, rep = collect(iter_track(blocks, tracker), n_frames, shape)
     lat = np.zeros(n_lines) if lateral_m is None else np.asarray(lateral_m, float)
     return Displacements(displacement_m=disp, correlation=corr, outlier=out,
                          depth_m=window_depth_m(tracker.grid, start_depth_m),
