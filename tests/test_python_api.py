@@ -18,9 +18,10 @@ from vibroelasto.errors import ConfigError                   # noqa: E402
 @pytest.fixture(scope="module")
 def scan_file(tmp_path_factory):
     # a small chain scan: 8 lines, 2 s at 100 frames/s (the TF band needs two 1 s Welch
-    # segments), the three-layer phantom
+    # segments), the three-layer phantom, with an accelerometer record
     path = tmp_path_factory.mktemp("api") / "scan.h5"
-    ve.simulate(path, n_lines=8, duration_s=2.0, frame_rate_hz=100.0, seed=2).close()
+    ve.simulate(path, n_lines=8, duration_s=2.0, frame_rate_hz=100.0, seed=2,
+                probe_acceleration=True).close()
     return path
 
 
@@ -56,10 +57,8 @@ def test_frames_are_indexed_like_a_sequence(session):
     np.testing.assert_array_equal(pair.frames(), scan.frames(0, 2))
     later = scan[10:20]
     np.testing.assert_array_equal(later.frames(), scan.frames(10, 20))
-    np.testing.assert_array_equal(later.probe_acceleration_m_s2 if
-                                  later.probe_acceleration_m_s2 is not None else 0,
-                                  scan.probe_acceleration_m_s2[10:20] if
-                                  scan.probe_acceleration_m_s2 is not None else 0)
+    np.testing.assert_array_equal(later.probe_acceleration_m_s2,
+                                  scan.probe_acceleration_m_s2[10:20])
     np.testing.assert_array_equal(later.truth.probe_displacement_m,
                                   scan.truth.probe_displacement_m[10:20])
     np.testing.assert_array_equal(later.truth.node_displacement_m.read(0, 10),
@@ -147,6 +146,7 @@ def test_msd_takes_the_tracked_motion_a_compensated_one_came_from(session):
         ve.identify(bare, method="msd-ls")
 
 
+@pytest.mark.slow                 # over a second
 def test_the_library_and_the_command_give_the_same_result(session, scan_file, tmp_path):
     from vibroelasto.identification.product import read_results
 

@@ -99,18 +99,21 @@ def _new_axes(figure, depth_m, lateral_m):
     return ax, cax
 
 
-def agg_axes(depth_m, lateral_m):
-    """``(figure, image axes, colour-bar axes)`` of a figure of its own on matplotlib's
-    Agg canvas (no pyplot state: safe in worker processes and threads)."""
+def agg_figure(figsize):
+    """A figure of its own on matplotlib's Agg canvas (no pyplot state: safe in worker
+    processes and threads), ``figsize`` inches."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    def make(size):
-        fig = Figure(figsize=size)   # fixed layout: constrained layout doubles the time
-        FigureCanvasAgg(fig)
-        return fig
+    fig = Figure(figsize=figsize)   # fixed layout: constrained layout doubles the time
+    FigureCanvasAgg(fig)
+    return fig
 
-    ax, cax = _new_axes(make, depth_m, lateral_m)
+
+def agg_axes(depth_m, lateral_m):
+    """``(figure, image axes, colour-bar axes)`` of an :func:`agg_figure` sized for an
+    image at true aspect."""
+    ax, cax = _new_axes(agg_figure, depth_m, lateral_m)
     return ax.figure, ax, cax
 
 

@@ -15,15 +15,6 @@ from vibroelasto._util.atomic import atomic_path
 from vibroelasto import plotting
 
 
-def _figure(figsize=(6.4, 4.8)):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=figsize)   # fixed layout: constrained layout doubles the time
-    FigureCanvasAgg(fig)
-    return fig
-
-
 def _save(fig, path, *, dpi: int, metadata: dict | None) -> Path:
     md = {str(k): str(v) for k, v in (metadata or {}).items()}
     with atomic_path(path) as tmp:
@@ -49,7 +40,7 @@ def write_curves(path, panels, *, title: str = "", dpi: int = 100, metadata=None
     positive), ``xlim``, ``ylim``, ``band`` (an
     ``(lo, hi)`` span of x to shade), ``legend`` (bool, default True).
     """
-    fig = _figure(figsize)
+    fig = plotting.agg_figure(figsize)
     axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
     for ax, p in zip(axes, panels):
         x = np.asarray(p["x"], dtype=float)
