@@ -37,7 +37,7 @@ ENTRY_POINTS = [
     "vibroelasto.data.simulate_scan", "vibroelasto.data.named_phantom",
     "vibroelasto.data.load_phantom",
     "vibroelasto.pipeline.load_config", "vibroelasto.pipeline.run_scan",
-    "vibroelasto.pipeline.run_batch",
+    "vibroelasto.pipeline.run_batch", "vibroelasto.pipeline.identification_plan",
     "vibroelasto.evaluation.elastogram_quality", "vibroelasto.plotting.draw_image",
     "vibroelasto.controlsim.tune_dr", "vibroelasto.controlsim.operational_range",
 ]

@@ -21,6 +21,11 @@ IMAGE_IN = (4.8, 5.6)
 MARGINS_IN = (0.8, 1.25, 0.55, 0.55)
 #: The thinnest side an image is drawn with, inches (a 1 mm deep, 40 mm wide strip).
 MIN_SIDE_IN = 0.8
+#: The sign words of every image, caption and guide (docs/FORMATS.md, "Sign
+#: convention"): axial displacement is positive away from the probe (deeper); axial
+#: strain, its slope along depth, is negative where the tissue is compressed.
+DISPLACEMENT_SIGN = "+ = away from the probe"
+STRAIN_SIGN = "compression negative"
 
 
 def bmode_db(rf_frame, *, dynamic_range_db: float = 50.0) -> np.ndarray:
@@ -180,7 +185,11 @@ def draw_image(image, *, depth_m, lateral_m, ax=None, cax=None, title: str | Non
         The colour range from the 5th to the 95th percentile (of the rows ``edge_rows``
         away from the top and bottom).
     symmetric : bool
-        A colour range symmetric about 0, +- the 98th percentile of ``|image|``.
+        A colour range symmetric about 0, +- the 98th percentile of ``|image|`` (of the
+        rows ``edge_rows`` away from the top and bottom).
+    edge_rows : int
+        Rows at the top and bottom left out of the automatic colour range (where a
+        kernel runs off the image).
     note : str, optional
         A line of small text under the image.
 
@@ -223,7 +232,9 @@ def draw_image(image, *, depth_m, lateral_m, ax=None, cax=None, title: str | Non
             vmin = lo if vmin is None else vmin
             vmax = hi if vmax is None else vmax
         elif symmetric and (vmin is None or vmax is None):
-            v = img[np.isfinite(img)]
+            inner = img[edge_rows:img.shape[0] - edge_rows] \
+                if img.shape[0] > 2 * edge_rows + 2 else img
+            v = inner[np.isfinite(inner)]
             top = float(np.percentile(np.abs(v), 98)) if v.size else 1.0
             top = top if top > 0 else 1.0
             vmin, vmax = (-top if vmin is None else vmin), (top if vmax is None else vmax)

@@ -17,13 +17,17 @@ def register(sub) -> None:
                                    "displacement.h5, compensated.h5, results.h5, "
                                    "elastogram.png (and the other images), report.html and "
                                    "summary.json. A stage whose products are current (same "
-                                   "input, configuration and code) is skipped.")
+                                   "input, configuration and code) is skipped. A scan too "
+                                   "short to identify (a pair, a few frames) gets the "
+                                   "B-mode, displacement and strain images and the report, "
+                                   "and one line saying why identification was not run.")
     p.add_argument("input", type=Path, help="RF file: .h5 (native or UFF), .uff, .rf, .mat, "
                                             ".npz, .mhd/.mha; or a frame sequence, a folder "
                                             "or a quoted glob of frame files read as one "
                                             "scan in natural order")
     p.add_argument("--out", type=Path, required=True, metavar="DIR")
     p.add_argument("--force", action="store_true", help="rerun every stage")
+    _image_arguments(p)
     config_arguments(p)
     p.set_defaults(handler=_run)
 
@@ -49,6 +53,7 @@ def register(sub) -> None:
     p.add_argument("--sequences", action="store_true",
                    help="each folder given or matched by a glob is one scan: its files are "
                         "the frames of a frame sequence (natural order), e.g. 'scans/*/'")
+    _image_arguments(p)
     config_arguments(p)
     p.set_defaults(handler=_batch)
 
@@ -68,14 +73,20 @@ def register(sub) -> None:
     config_arguments(p)
     p.set_defaults(handler=_demo)
 
-    p = sub.add_parser("image", help="images and report from results.h5",
-                       description="Draw the elastogram, coherence, B-mode and strain images "
-                                   "and the report from a scan folder's products "
-                                   "(results.h5 with rf.h5 and displacement.h5 beside it).")
+    p = sub.add_parser("image", help="images and report from results.h5 or displacement.h5",
+                       description="Draw the images and the report from a scan folder's "
+                                   "products: given results.h5 (with rf.h5 and "
+                                   "displacement.h5 beside it), the elastogram, coherence, "
+                                   "B-mode, displacement and strain images; given a "
+                                   "displacement product (displacement.h5 or compensated.h5, "
+                                   "with rf.h5 beside it), the B-mode, displacement and "
+                                   "strain images.")
     p.add_argument("results", type=Path, help="results.h5 (its folder must hold rf.h5 and "
-                                              "displacement.h5)")
+                                              "displacement.h5), or displacement.h5 (its "
+                                              "folder must hold rf.h5)")
     p.add_argument("--out", type=Path, metavar="DIR",
-                   help="where the images go (default: the folder of results.h5)")
+                   help="where the images go (default: the folder of the product given)")
+    _image_arguments(p)
     config_arguments(p)
     p.set_defaults(handler=_image)
 
@@ -92,21 +103,64 @@ def register(sub) -> None:
     p.set_defaults(handler=_config)
 
 
+def _image_arguments(p) -> None:
+    """The strain image's flags (each the [image] key it sets, which they override)."""
+    p.add_argument("--strain-frames", type=int, nargs=2, metavar=("I", "J"),
+                   help="strain and displacement from frame I to frame J (default: from "
+                        "frame 0 to the frame of largest overall deformation; "
+                        "image.strain_from_frame, image.strain_frame)")
+    p.add_argument("--strain-windows", type=int, metavar="K",
+                   help="tracking windows in each least-squares strain slope, the kernel "
+                        "(default 5; image.strain_windows); the report states it in mm")
+    p.add_argument("--strain-range", type=float, metavar="PCT",
+                   help="strain colour range +-PCT %% (default: symmetric at the 98th "
+                        "percentile of |strain|; image.strain_limit_percent)")
+
+
+def _image_overrides(args) -> dict:
+    extra = {}
+    if args.strain_frames is not None:
+        extra["image.strain_from_frame"], extra["image.strain_frame"] = args.strain_frames
+        if min(args.strain_frames) < 0:
+            raise ConfigError(f"--strain-frames {args.strain_frames[0]} "
+                              f"{args.strain_frames[1]}: frames count from 0; give two "
+                              "frame indices")
+    if args.strain_windows is not None:
+        extra["image.strain_windows"] = args.strain_windows
+    if args.strain_range is not None:
+        extra["image.strain_limit_percent"] = args.strain_range
+    return extra
+
+
 def _figures_lines(fig: dict) -> list[str]:
     s, rs = fig.get("scan", {}), fig.get("relative_stiffness", {})
     tr, coh = fig.get("tracking", {}), fig.get("coherence", {})
+    ident = fig.get("identification") or {}
+    st = fig.get("strain") or {}
     out = [f"  scan: {s.get('n_frames')} frames x {s.get('n_lines')} lines x "
-           f"{s.get('n_samples')} samples, {s.get('duration_s', 0):.3g} s",
-           f"  relative stiffness ({fig.get('method')}): median {_g(rs.get('median'))} "
-           f"(5th to 95th percentile: {_g(rs.get('p5'))} to {_g(rs.get('p95'))}); "
-           f"coherence median {_g(coh.get('median'))}",
-           f"  tracking: lost windows {_pct(tr.get('lost_window_fraction'))}, median "
+           f"{s.get('n_samples')} samples, {s.get('duration_s', 0):.3g} s"]
+    if ident.get("run", True):
+        out.append(f"  relative stiffness ({fig.get('method')}): median {_g(rs.get('median'))} "
+                   f"(5th to 95th percentile: {_g(rs.get('p5'))} to {_g(rs.get('p95'))}); "
+                   f"coherence median {_g(coh.get('median'))}")
+    if st:
+        out.append(f"  axial strain, frame {st['from_frame']} to {st['to_frame']}: median "
+                   f"{_g(_x100(st.get('median')))} % (5th to 95th percentile: "
+                   f"{_g(_x100(st.get('p5')))} to {_g(_x100(st.get('p95')))} %, "
+                   f"{st.get('sign')}), kernel {st.get('kernel_windows')} windows "
+                   f"({_g(st.get('kernel_span_m', 0) * 1e3)} mm)")
+    out += [f"  tracking: lost windows {_pct(tr.get('lost_window_fraction'))}, median "
            f"correlation {_g(tr.get('median_correlation'), '.4f')}"
            + (f", false peaks {_pct(tr['quality']['false_peak_fraction'], '.2%')} of the "
               "unflagged" if (tr.get("quality") or {}).get("false_peak_fraction") is not None
               else "")
            + (f", lateral shift up to {tr['quality']['lateral_shift_max_m'] * 1e3:.2g} mm"
               if (tr.get("quality") or {}).get("lateral_shift_max_m") is not None else "")]
+    q = tr.get("quality") or {}
+    if q.get("forward_backward_rms_m") is not None:
+        out.append(f"  forward-backward RMS {q['forward_backward_rms_m'] * 1e6:.3g} um, "
+                   f"{_pct(q.get('forward_backward_inconsistent_fraction'))} beyond a quarter "
+                   "wavelength")
     conv = fig.get("convergence")
     if conv:
         out.append(f"  MSD: {conv['converged_lines']} of {conv['n_lines']} lines converged "
@@ -122,8 +176,7 @@ def _figures_lines(fig: dict) -> list[str]:
         if bad:
             out.append(f"  lines that did not converge: {', '.join(map(str, bad[:20]))}"
                        + (" ..." if len(bad) > 20 else ""))
-    ident = fig.get("identification") or {}
-    if ident.get("message") and not ident.get("converged", True):
+    if ident.get("message") and ident.get("run", True) and not ident.get("converged", True):
         out.append(f"  identification NOT converged: {ident['message']}")
     for note in ident.get("notes") or []:
         out.append(f"  note: {note}")
@@ -148,13 +201,17 @@ def _pct(v, spec=".2%"):
     return "n/a" if v is None else format(v, spec)
 
 
+def _x100(v):
+    return None if v is None else 100.0 * v
+
+
 def _run(args) -> int:
     from vibroelasto._util.outputs import check_output_folder
     from vibroelasto.pipeline.runner import ALL_PRODUCTS, OPTIONAL_PRODUCTS, run_scan
 
     check_output_folder(args.out, inputs=[args.config], products=ALL_PRODUCTS +
                         OPTIONAL_PRODUCTS)   # the input itself: run_scan checks it
-    config = load_config_from_args(args)
+    config = load_config_from_args(args, _image_overrides(args))
     t0 = time.perf_counter()
     run = run_scan(args.input, args.out, config, force=args.force, progress=args.progress)
     run["elapsed_s"] = round(time.perf_counter() - t0, 3)
@@ -162,14 +219,21 @@ def _run(args) -> int:
         print_json(run)
         return 0
     ran = [n for n, s in run["stages"].items() if s["ran"]]
-    skipped = [n for n, s in run["stages"].items() if not s["ran"]]
+    skipped = [n for n, s in run["stages"].items() if not s["ran"] and "not_run" not in s]
+    left_out = [n for n, s in run["stages"].items() if "not_run" in s]
     print(f"{args.input} -> {args.out}/ in {run['elapsed_s']:.1f} s "
           f"(ran: {', '.join(ran) or 'nothing'}"
-          f"{'; skipped, up to date: ' + ', '.join(skipped) if skipped else ''})")
+          f"{'; skipped, up to date: ' + ', '.join(skipped) if skipped else ''}"
+          f"{'; not run: ' + ', '.join(left_out) if left_out else ''})")
     for line in _figures_lines(run["figures"]):
         print(line)
-    print(f"  elastogram: {Path(args.out) / 'elastogram.png'}; report: "
-          f"{Path(args.out) / 'report.html'}")
+    out = Path(args.out)
+    if run["identification"]["run"]:
+        print(f"  elastogram: {out / 'elastogram.png'}; report: {out / 'report.html'}")
+    else:
+        print(f"  images: {out / 'bmode.png'}, {out / 'displacement.png'}, "
+              f"{out / 'strain.png'}; report: {out / 'report.html'}")
+        print(run["identification"]["message"])
     return 0
 
 
@@ -186,7 +250,7 @@ def _batch(args) -> int:
         if args.executor not in (None, "dask"):
             raise ConfigError(f"--scheduler needs --executor dask, not {args.executor}")
         extra["batch.executor"] = "dask"
-    config = load_config_from_args(args, extra)
+    config = load_config_from_args(args, {**extra, **_image_overrides(args)})
     summary = run_batch(args.inputs, args.out, config, progress=args.progress,
                         force=args.force, sequences=args.sequences)
     for note in summary.notes:
@@ -199,6 +263,8 @@ def _batch(args) -> int:
               f"done (skipped), {summary.n_failed} failed")
         for inp, err in summary.failed:
             print(f"  FAILED {inp}: {err}", file=sys.stderr)
+        for inp, why in summary.not_identified:
+            print(f"  {inp}: {why}")
         print(f"  manifest: {summary.manifest}; index: {summary.index}")
     return 1 if summary.n_failed else 0
 
@@ -231,18 +297,24 @@ def _image(args) -> int:
     # missing inputs are input errors (exit 1), as a missing file of any other command
     if not args.results.is_file():
         raise InputError("no such file", path=args.results)
-    for need in ("rf.h5", "displacement.h5"):
-        if not (folder / need).is_file():
-            raise InputError(f"the image command needs {need} beside it in {folder}/ (as "
-                             "`vibroelasto run` writes them)", path=args.results)
+    config = load_config_from_args(args, _image_overrides(args))
+
+    def beside(names):
+        for need in names:
+            if not (folder / need).is_file():
+                raise InputError(f"the image command needs {need} beside it in {folder}/ "
+                                 "(as `vibroelasto run` writes them)", path=args.results)
+
+    beside(["rf.h5"])                  # every product's images need it: before opening one
+    src = stages.image_sources(args.results, config.identify)
+    beside(src["needs"])
     from vibroelasto._util.outputs import check_output_folder
     from vibroelasto.pipeline.runner import OPTIONAL_PRODUCTS, PRODUCTS
 
     out = check_output_folder(args.out or folder,
                               inputs=[args.results, folder / "rf.h5",
-                                      folder / "displacement.h5", args.config],
+                                      src["displacement_path"], args.config],
                               products=PRODUCTS["image"] + OPTIONAL_PRODUCTS)
-    config = load_config_from_args(args)
     out.mkdir(parents=True, exist_ok=True)
     from vibroelasto.io.hdf5 import provenance_attrs
     from vibroelasto.pipeline.provenance import PROVENANCE_KEYS
@@ -252,11 +324,15 @@ def _image(args) -> int:
     prov.update(provenance_attrs(recorded.get("source", args.results), pipeline_stage="image"))
     summary = stages.image(folder, config.image, provenance=prov, config=config,
                            input_path=prov.get("source", args.results), out=out,
-                           results_path=args.results)
+                           results_path=src["results_path"],
+                           displacement_path=src["displacement_path"],
+                           not_identified=src["not_identified"])
     if args.json:
         print_json({"out": str(out), **summary})
     else:
         print(f"wrote {', '.join(summary['products'])} in {out}/")
+        if src["not_identified"]:
+            print(src["not_identified"])
     return 0
 
 

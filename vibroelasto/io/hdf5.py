@@ -46,6 +46,13 @@ def open_hdf5(path, *, kind: str = "HDF5") -> h5py.File:
             "an HDF5 file: copy it again from its source", path=path) from None
 
 
+def product_format(path) -> str | None:
+    """The root attribute ``format`` of an HDF5 file (``"vibroelasto.results"``, ...),
+    None where it has none."""
+    with open_hdf5(path, kind="a vibroelasto product") as f:
+        return text_attr(f, "format", path=path)
+
+
 def check_product_format(f, name: str, version: int, path, *, fix: str = "") -> None:
     """Raise a :class:`SchemaError` unless ``f`` is a ``name`` file of format ``version``:
     root attributes ``format``, one UTF-8 string, and ``format_version``, one integer

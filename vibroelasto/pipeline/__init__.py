@@ -8,9 +8,11 @@ the batch runner and the reports.
 from vibroelasto.pipeline.batch import BatchSummary, run_batch
 from vibroelasto.pipeline.config import (BatchParams, ImageParams, IngestParams,
                                          PipelineConfig, default_config, load_config)
+from vibroelasto.pipeline.plan import IdentificationPlan, identification_plan
 from vibroelasto.pipeline.runner import PRODUCTS, STAGES, run_scan
 from vibroelasto.pipeline.toml_out import dump_toml
 
-__all__ = ["BatchParams", "BatchSummary", "ImageParams", "IngestParams", "PipelineConfig",
+__all__ = ["BatchParams", "BatchSummary", "IdentificationPlan", "ImageParams", "IngestParams",
+           "PipelineConfig", "identification_plan",
            "PRODUCTS", "STAGES", "default_config", "dump_toml", "load_config", "run_batch",
            "run_scan"]

@@ -129,8 +129,8 @@ class ScanTask:
     force: bool = False
 
 
-def _outputs_rel(task: ScanTask) -> dict:
-    return {p: f"{task.scan}/{p}" for p in ALL_PRODUCTS}
+def _outputs_rel(task: ScanTask, names=ALL_PRODUCTS) -> dict:
+    return {p: f"{task.scan}/{p}" for p in names}
 
 
 def _done(task: ScanTask, sha: str) -> bool:
@@ -165,8 +165,8 @@ def process_scan(task: ScanTask) -> dict:
             return {**task.previous, "status": "skipped"}
         run = run_scan(task.input, task.folder, task.config, progress=task.progress,
                        input_sha256=sha, force=task.force)
-        record.update(status="ok", outputs=_outputs_rel(task), figures=run["figures"],
-                      stages=run["stages"])
+        record.update(status="ok", outputs=_outputs_rel(task, run["outputs"]),
+                      figures=run["figures"], stages=run["stages"])
     except FileNotFoundError as exc:
         record["error"] = f"InputError: {exc.filename or task.input}: no such file"
     except (InputError, ValueError, OSError, ImportError) as exc:
@@ -211,10 +211,12 @@ class BatchSummary:
     failed: tuple   # (input, error) pairs
     workers: int = 0
     notes: tuple = ()   # what the batch changed of what was asked (workers capped, ...)
+    #: (input, message) pairs: the scans imaged but too short to identify, and why
+    not_identified: tuple = ()
 
     def as_dict(self) -> dict:
-        return {k: (list(map(list, v)) if k == "failed" else list(v) if k == "notes" else v)
-                for k, v in self.__dict__.items()}
+        return {k: (list(map(list, v)) if k in ("failed", "not_identified") else list(v)
+                    if k == "notes" else v) for k, v in self.__dict__.items()}
 
 
 def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None = None,
@@ -300,7 +302,7 @@ def _run_batch_locked(inputs, out, config, *, progress, executor, workers, sched
              for p, name in zip(paths, scan_names(paths))]
     status = {t.input: (last.get(t.input) or {}) for t in tasks}
     n_ok = n_failed = n_skipped = 0
-    failed = []
+    failed, not_identified = [], []
 
     def write_index():
         entries = [{"scan": t.scan, "input": printable(t.input), "folder": t.folder,
@@ -328,6 +330,9 @@ def _run_batch_locked(inputs, out, config, *, progress, executor, workers, sched
                         n_failed += 1
                         failed.append((task.input, rec.get("error")))
                 status[task.input] = rec
+                ident = (rec.get("figures") or {}).get("identification") or {}
+                if rec["status"] == "ok" and ident.get("run") is False:
+                    not_identified.append((task.input, ident.get("message", "")))
                 bar.update(1)
                 if time.monotonic() - last_index > INDEX_EVERY_S:   # a live index, throttled
                     write_index()
@@ -343,4 +348,5 @@ def _run_batch_locked(inputs, out, config, *, progress, executor, workers, sched
     return BatchSummary(n_scans=len(tasks), n_ok=n_ok, n_failed=n_failed, n_skipped=n_skipped,
                         elapsed_s=round(time.perf_counter() - t0, 3), out=str(out),
                         manifest=str(manifest.path), index=str(index), failed=tuple(failed),
-                        workers=workers, notes=tuple(notes))
+                        workers=workers, notes=tuple(notes),
+                        not_identified=tuple(not_identified))

@@ -70,10 +70,18 @@ class ImageParams:
     bmode_frame : int
         Frame shown in the B-mode image (0 = first).
     strain_windows : int
-        K: consecutive displacement windows in each least-squares strain estimate.
+        K: consecutive displacement windows in each least-squares strain estimate (the
+        kernel; the report states its length in mm).
     strain_frame : int
-        Frame whose accumulated strain (against frame 0) is shown; -1 picks the frame of
-        largest total compression.
+        Frame whose strain (from ``strain_from_frame``) the strain and displacement images
+        show; -1 picks the frame of largest overall deformation (for a pair: frame 1).
+    strain_from_frame : int
+        Frame the strain and displacement are measured from (0 = the first: strain
+        accumulated over the scan).
+    strain_limit_percent : float
+        Colour range of the strain image, +- this axial strain in %; 0: symmetric about 0
+        at the 98th percentile of |strain| (away from the top and bottom rows the kernel
+        runs off).
     report_lines : list of int
         A-lines whose transfer functions and coherence the report plots; empty: three
         lines at a quarter, half and three quarters of the width.
@@ -84,6 +92,8 @@ class ImageParams:
     bmode_frame: int = 0
     strain_windows: int = 5
     strain_frame: int = -1
+    strain_from_frame: int = 0
+    strain_limit_percent: float = 0.0
     report_lines: tuple = ()
     dpi: int = 100
 
@@ -94,6 +104,9 @@ class ImageParams:
                       fix="a slope needs two points")
         check_integer("bmode_frame", self.bmode_frame, minimum=0)
         check_integer("strain_frame", self.strain_frame, minimum=-1, fix="-1 for automatic")
+        check_integer("strain_from_frame", self.strain_from_frame, minimum=0)
+        check_range("strain_limit_percent", self.strain_limit_percent, 0.0, 100.0,
+                    unit="%", fix="0 for automatic")
         check_integer("dpi", self.dpi, minimum=20, maximum=600)
         for i in self.report_lines:
             check_integer("report_lines[]", i, minimum=0, fix="line indices")

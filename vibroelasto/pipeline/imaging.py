@@ -18,12 +18,35 @@ from vibroelasto._util.atomic import write_text_atomic
 from vibroelasto.pipeline.manifest import json_safe
 
 
-def strain_frame(disp, requested: int) -> int:
-    """``requested`` (at most the last frame), or (-1) the frame of largest total
-    compression (:meth:`~vibroelasto.tracking.Displacements.peak_frame`)."""
-    if requested >= 0:
-        return min(requested, disp.n_frames - 1)
-    return disp.peak_frame()
+def strain_frames(disp, p) -> tuple[int, int]:
+    """``(from, to)``: the frames the strain and displacement images compare, each at most
+    the last frame; ``p.strain_frame = -1``: the frame of largest overall deformation from
+    ``p.strain_from_frame`` (:meth:`~vibroelasto.tracking.Displacements.peak_frame`)."""
+    last = disp.n_frames - 1
+    ref = min(p.strain_from_frame, last)
+    if p.strain_frame >= 0:
+        return ref, min(p.strain_frame, last)
+    return ref, disp.peak_frame(reference=ref)
+
+
+def strain_figures(disp, p, ref: int, frame: int, strain) -> dict:
+    """What the strain image shows: its frames, the kernel (windows and the depth their
+    centres span, in metres), the colour range (the limit set, or the automatic one) and
+    the sign rule."""
+    from vibroelasto.plotting import STRAIN_SIGN
+
+    k = min(int(p.strain_windows), disp.n_windows)
+    step = float(np.median(np.diff(disp.depth_m))) if disp.n_windows > 1 else 0.0
+    edge = int(p.strain_windows) // 2
+    inner = strain[edge:strain.shape[0] - edge] if strain.shape[0] > 2 * edge + 2 else strain
+    v = np.abs(np.asarray(inner, dtype=float))
+    v = v[np.isfinite(v)]
+    auto = float(np.percentile(v, 98)) * 100 if v.size else None
+    return {"from_frame": ref, "to_frame": frame, "automatic_frame": p.strain_frame < 0,
+            "kernel_windows": k, "kernel_span_m": (k - 1) * step, "window_m":
+            float(disp.params.window_m), "limit_percent": p.strain_limit_percent or auto,
+            "limit_set": bool(p.strain_limit_percent), "sign": STRAIN_SIGN,
+            **_finite_stats(strain)}
 
 
 def _report_lines(requested, n_lines: int) -> list[int]:
@@ -33,6 +56,8 @@ def _report_lines(requested, n_lines: int) -> list[int]:
 
 
 def _finite_stats(a) -> dict:
+    if a is None:
+        return {"median": None, "p5": None, "p95": None}
     v = np.asarray(a, dtype=float)
     v = v[np.isfinite(v)]
     if v.size == 0:
@@ -42,11 +67,13 @@ def _finite_stats(a) -> dict:
 
 
 def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_path=None,
-                displacement_path=None, results_path=None) -> dict:
+                displacement_path=None, results_path=None, not_identified: str = "") -> dict:
     """Write the images, ``summary.json`` and ``report.html`` of the scan folder ``out``.
 
     The products read default to ``out/rf.h5``, ``out/displacement.h5``,
-    ``out/results.h5``. Returns the summary (the key figures and the products written).
+    ``out/results.h5``; ``not_identified`` (the line saying why a scan was not identified)
+    leaves ``results.h5`` unread and its images unwritten. Returns the summary (the key
+    figures and the products written).
     """
     from vibroelasto.tracking.product import read_displacement
     from vibroelasto.io.native import read_native
@@ -62,7 +89,7 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
     with read_native(rf_path) as scan:
         # every product read (and checked) before any image is written
         disp = read_displacement(displacement_path)
-        res = read_results(results_path)
+        res = None if not_identified else read_results(results_path)
         bf = min(p.bmode_frame, scan.n_frames - 1)
         written["bmode.png"] = draw.write_image(
             out / "bmode.png", lambda **kw: scan.plot(
@@ -79,7 +106,8 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
                      "duration_s": scan.n_frames / scan.frame_rate_hz,
                      "sampling_frequency_hz": scan.sampling_frequency_hz,
                      "center_frequency_hz": scan.center_frequency_hz,
-                     "depth_range_m": [float(rf_depth_m[0]), float(rf_depth_m[-1])]}
+                     "depth_range_m": [float(rf_depth_m[0]), float(rf_depth_m[-1])],
+                     "bmode_frame": bf}
     from vibroelasto.pipeline.provenance import read_provenance
 
     rf_attrs = read_provenance(rf_path) or {}
@@ -89,51 +117,60 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
     except (TypeError, ValueError):
         scan_info["defaults_used"] = []
 
-    sf = strain_frame(disp, p.strain_frame)
-    strain = disp.strain(sf, n_windows=p.strain_windows)     # (n_windows, n_lines)
+    ref, sf = strain_frames(disp, p)
+    strain = disp.strain(sf, n_windows=p.strain_windows, reference=ref)   # (n_windows, n_lines)
+    limit = {} if not p.strain_limit_percent else \
+        {"vmin": -p.strain_limit_percent, "vmax": p.strain_limit_percent}
+    extent_d = dict(depth_m=disp.depth_m, lateral_m=disp.lateral_m, dpi=p.dpi, metadata=md)
+    written["displacement.png"] = draw.write_image(
+        out / "displacement.png", lambda **kw: disp.plot(
+            frame=sf, reference=ref, quantity="displacement", **kw), **extent_d)
     written["strain.png"] = draw.write_image(
         out / "strain.png", lambda **kw: disp.plot(
-            frame=sf, n_windows=p.strain_windows, edge_rows=p.strain_windows, **kw),
-        depth_m=disp.depth_m, lateral_m=disp.lateral_m, dpi=p.dpi, metadata=md)
-    method = str(res.method)
-    extent = dict(depth_m=res.element_depth_m, lateral_m=res.lateral_m, dpi=p.dpi,
-                  metadata=md)
-    written["elastogram.png"] = draw.write_image(out / "elastogram.png", res.plot, **extent)
-    written["coherence.png"] = draw.write_image(
-        out / "coherence.png", lambda **kw: res.plot(
-            quantity="coherence", title="coherence over the identification band", **kw),
-        **extent)
-
-    msd = _msd_products(out, res, p, md, written)
-    lines = _report_lines(p.report_lines, len(res.lateral_m))
-    tf_png = _transfer_plot(out, res, lines, p, md)
-    if tf_png is not None:
-        written["transfer_functions.png"] = tf_png
+            frame=sf, reference=ref, n_windows=p.strain_windows, **limit, **kw), **extent_d)
+    lines = _report_lines(p.report_lines, disp.n_lines if res is None else len(res.lateral_m))
+    msd = None
+    if res is not None:
+        extent = dict(depth_m=res.element_depth_m, lateral_m=res.lateral_m, dpi=p.dpi,
+                      metadata=md)
+        written["elastogram.png"] = draw.write_image(out / "elastogram.png", res.plot,
+                                                     **extent)
+        written["coherence.png"] = draw.write_image(
+            out / "coherence.png", lambda **kw: res.plot(
+                quantity="coherence", title="coherence over the identification band", **kw),
+            **extent)
+        msd = _msd_products(out, res, p, md, written)
+        tf_png = _transfer_plot(out, res, lines, p, md)
+        if tf_png is not None:
+            written["transfer_functions.png"] = tf_png
     written["probe_motion.png"] = _probe_plot(out, disp, probe_record, truth_probe, p, md)
 
     from vibroelasto.tracking import outlier_fraction
 
     figures = {
         "scan": scan_info,
-        "method": method,
-        "relative_stiffness": _finite_stats(res.relative_stiffness),
-        "coherence": _finite_stats(res.coherence),
+        "method": None if res is None else str(res.method),
+        "relative_stiffness": _finite_stats(None if res is None else res.relative_stiffness),
+        "coherence": _finite_stats(None if res is None else res.coherence),
         "tracking": {"lost_window_fraction": outlier_fraction(disp.outlier),
                      "median_correlation": float(np.median(disp.correlation[1:])),
                      "quality": {} if disp.quality is None else disp.quality.as_dict()},
-        "convergence": None if res.line_converged is None else {
+        "convergence": None if res is None or res.line_converged is None else {
             "converged_lines": int(np.sum(res.line_converged)),
             "n_lines": int(np.size(res.line_converged)),
             "median_iterations": None if res.line_iterations is None
             else float(np.median(res.line_iterations))},
-        "identification": {"converged": bool(res.converged),
-                           "n_iterations": int(res.n_iterations), "message": res.message,
-                           "notes": list(res.notes)},
+        "identification": {"run": False, "message": not_identified} if res is None else
+        {"run": True, "converged": bool(res.converged),
+         "n_iterations": int(res.n_iterations), "message": res.message,
+         "notes": list(res.notes)},
         "strain_frame": sf,
+        "strain": strain_figures(disp, p, ref, sf, strain),
+        "motion_reference": disp.motion_reference,
         "msd": msd,
         "truth": None,
     }
-    if truth_img is not None:
+    if truth_img is not None and res is not None:
         from vibroelasto.evaluation import elastogram_quality
 
         figures["truth"] = elastogram_quality(res.relative_stiffness, res.element_depth_m,

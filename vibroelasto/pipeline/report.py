@@ -8,14 +8,17 @@ from pathlib import Path
 from vibroelasto.evaluation import DEFINITIONS
 from vibroelasto.pipeline.html import esc, figure, table, write_page
 from vibroelasto.pipeline.provenance import html_meta
+from vibroelasto.plotting import DISPLACEMENT_SIGN, STRAIN_SIGN
 
 CAPTIONS = {
     "elastogram.png": "Relative stiffness (elastogram), logarithmic colour scale; depth and "
                       "lateral position in mm.",
     "bmode.png": "B-mode: log-compressed envelope of the RF (Hilbert transform), in dB below "
                  "the brightest echo.",
-    "strain.png": "Axial strain (least-squares slope of the accumulated displacement over K "
-                  "windows) at the frame of largest compression.",
+    "displacement.png": "Axial displacement (um) from one frame to another, "
+                        f"{DISPLACEMENT_SIGN}, relative to the probe.",
+    "strain.png": "Axial strain (%), the least-squares slope along depth of the axial "
+                  f"displacement from one frame to another; {STRAIN_SIGN}.",
     "coherence.png": "Coherence of each element's transfer function over the identification "
                      "band (1 = a linear, noise-free relation).",
     "transfer_functions.png": "Transfer-function magnitude and coherence of chosen lines, for "
@@ -28,6 +31,35 @@ CAPTIONS = {
                 "density x element length^2 / modulus), at the node's depth, logarithmic "
                 "colour scale.",
 }
+
+
+_RELATIVE_TO = {"probe": "relative to the probe", "node": "relative to a node of each line",
+                "inertial": "relative to a reference fixed in space"}
+
+
+def motion_captions(fig: dict) -> dict:
+    """The displacement and strain images' captions: the frames compared, the kernel in
+    mm, the colour range and the sign rule (from the summary's ``strain`` figures)."""
+    st = fig.get("strain") or {}
+    if not st:
+        return {}
+    i, j = st.get("from_frame"), st.get("to_frame")
+    which = (f"frame {j} (chosen automatically: the largest overall deformation from frame "
+             f"{i})" if st.get("automatic_frame") else f"frame {j}")
+    span = st.get("kernel_span_m")
+    kernel = (f"{st.get('kernel_windows')} windows of {_fmt(st.get('window_m', 0) * 1e3)} mm "
+              f"whose centres span {_fmt(span * 1e3)} mm" if span is not None else "")
+    lim = st.get("limit_percent")
+    rng = ("n/a" if lim is None else f"+-{_fmt(lim)} %" + (" (set)" if st.get("limit_set")
+                                                            else " (98th percentile of |strain|)"))
+    ref = _RELATIVE_TO.get(fig.get("motion_reference", "probe"), "")
+    return {
+        "displacement.png": f"Axial displacement (um) from frame {i} to {which}, {ref}; "
+                            f"{DISPLACEMENT_SIGN}.",
+        "strain.png": f"Axial strain (%) from frame {i} to {which}: the least-squares slope "
+                      f"of the axial displacement along depth over a kernel of {kernel}; "
+                      f"{STRAIN_SIGN}; colour range {rng}.",
+    }
 
 
 def _fmt(v, spec=".3g"):
@@ -49,16 +81,32 @@ def _key_figures(fig: dict) -> str:
         ("input format", s.get("input_format", "n/a")),
         ("metadata the input lacked (documented defaults used)",
          ", ".join(s.get("defaults_used") or []) or "none"),
-        ("identification method", fig.get("method") or "n/a"),
-        ("relative stiffness, median [5th, 95th percentile]",
-         f"{_fmt(rs.get('median'))} [{_fmt(rs.get('p5'))}, {_fmt(rs.get('p95'))}]"),
-        ("coherence, median [5th, 95th percentile]",
-         f"{_fmt(coh.get('median'))} [{_fmt(coh.get('p5'))}, {_fmt(coh.get('p95'))}]"),
+    ]
+    ident = fig.get("identification") or {}
+    if ident.get("run", True):
+        rows += [
+            ("identification method", fig.get("method") or "n/a"),
+            ("relative stiffness, median [5th, 95th percentile]",
+             f"{_fmt(rs.get('median'))} [{_fmt(rs.get('p5'))}, {_fmt(rs.get('p95'))}]"),
+            ("coherence, median [5th, 95th percentile]",
+             f"{_fmt(coh.get('median'))} [{_fmt(coh.get('p5'))}, {_fmt(coh.get('p95'))}]")]
+    else:
+        rows.append(("identification", ident.get("message") or "not run"))
+    st = fig.get("strain") or {}
+    if st:
+        rows.append((f"axial strain, frame {st['from_frame']} to {st['to_frame']}, median "
+                     "[5th, 95th percentile]",
+                     f"{_fmt(_pct100(st.get('median')))} [{_fmt(_pct100(st.get('p5')))}, "
+                     f"{_fmt(_pct100(st.get('p95')))}] % ({STRAIN_SIGN})"))
+    rows += [
         ("lost tracking windows", _fmt(tr.get("lost_window_fraction"), ".2%")
          if tr.get("lost_window_fraction") is not None else "n/a"),
         ("median peak correlation", _fmt(tr.get("median_correlation"), ".4f")),
     ]
     q = tr.get("quality") or {}
+    if q.get("flagged_fraction") is not None:
+        rows.append(("estimates the tracker flagged (frame 0 excluded; no truth needed)",
+                     _fmt(q["flagged_fraction"], ".2%")))
     if q.get("false_peak_fraction") is not None:
         rows.append(("false peaks among the unflagged windows (no truth needed)",
                      f"{_fmt(q['false_peak_fraction'], '.2%')} (more than "
@@ -83,14 +131,17 @@ def _key_figures(fig: dict) -> str:
         rows.append(("MSD lines converged (median iterations)",
                      f"{conv['converged_lines']} of {conv['n_lines']} "
                      f"({_fmt(conv['median_iterations'])})"))
-    ident = fig.get("identification") or {}
-    if ident.get("message"):
+    if ident.get("message") and ident.get("run", True):
         rows.append(("how the identification ended",
                      ("" if ident.get("converged", True) else "NOT converged: ")
                      + ident["message"]))
     for note in ident.get("notes") or []:
         rows.append(("note", note))
     return table(("quantity", "value"), rows, left_columns=2)
+
+
+def _pct100(v):
+    return None if v is None else 100.0 * v
 
 
 def _msd_section(msd: dict, images: dict) -> str:
@@ -156,10 +207,11 @@ def write_scan_report(path, *, summary: dict, images: dict, lines, config, input
                        f"{esc(provenance.get('created_utc', ''))} UTC</p>"),
                 ("Key figures", _key_figures(fig)
                  + f'<p class="def">{esc(DEFINITIONS["lost"])}</p>')]
-    main = [n for n in ("elastogram.png", "bmode.png", "strain.png", "coherence.png")
-            if n in images]
+    main = [n for n in ("elastogram.png", "bmode.png", "displacement.png", "strain.png",
+                        "coherence.png") if n in images]
+    captions = {**CAPTIONS, **motion_captions(fig)}
     sections.append(("Images", '<div class="figs">' + "".join(
-        figure(images[n], CAPTIONS[n]) for n in main) + "</div>"))
+        figure(images[n], captions[n]) for n in main) + "</div>"))
     if "transfer_functions.png" in images:
         sections.append((f"Transfer functions and coherence (lines {', '.join(map(str, lines))})",
                          figure(images["transfer_functions.png"],
@@ -195,15 +247,22 @@ def write_batch_index(path, entries) -> Path:
     n_failed = sum(e["status"] == "failed" for e in entries)
     for e in entries:
         rel = Path(os.path.relpath(e["folder"], folder)).as_posix() if e.get("folder") else ""
-        thumb = (f'<a href="{esc(rel)}/report.html"><img src="{esc(rel)}/elastogram.png" '
-                 f'width="200" alt="elastogram of {esc(e["scan"])}"></a>'
-                 if e["status"] == "ok" else "")
         figs = e.get("figures") or {}
+        shown = ("strain" if (figs.get("identification") or {}).get("run") is False
+                 else "elastogram")
+        thumb = (f'<a href="{esc(rel)}/report.html"><img src="{esc(rel)}/{shown}.png" '
+                 f'width="200" alt="{shown} of {esc(e["scan"])}"></a>'
+                 if e["status"] == "ok" else "")
         rs = (figs.get("relative_stiffness") or {}).get("median")
         lost = (figs.get("tracking") or {}).get("lost_window_fraction")
-        detail = (f"median relative stiffness {_fmt(rs)}, lost windows "
-                  f"{_fmt(lost, '.2%') if lost is not None else 'n/a'}"
-                  if e["status"] == "ok" else esc(e.get("error") or ""))
+        lost = f"lost windows {_fmt(lost, '.2%') if lost is not None else 'n/a'}"
+        ident = figs.get("identification") or {}
+        if e["status"] != "ok":
+            detail = esc(e.get("error") or "")
+        elif ident.get("run") is False:
+            detail = f"{lost}; {esc(ident.get('message', ''))}"
+        else:
+            detail = f"median relative stiffness {_fmt(rs)}, {lost}"
         link = (f'<a href="{esc(rel)}/report.html">{esc(e["scan"])}</a>'
                 if e["status"] == "ok" else esc(e["scan"]))
         rows.append(f'<tr><td class="l">{link}<br><small>{esc(e["input"])}</small></td>'
@@ -212,6 +271,7 @@ def write_batch_index(path, entries) -> Path:
     body = (f"<p>{len(entries)} scans: {n_ok} ok, {n_failed} failed, "
             f"{len(entries) - n_ok - n_failed} not run. The manifest is "
             "<code>manifest.jsonl</code>.</p><table><tr><th class=\"l\">scan</th>"
-            "<th class=\"l\">status</th><th>elastogram</th><th class=\"l\">figures or error"
+            "<th class=\"l\">status</th><th>elastogram (strain where not identified)</th>"
+            "<th class=\"l\">figures or error"
             "</th></tr>" + "".join(rows) + "</table>")
     return write_page(path, "vibroelasto batch", [(None, body)])

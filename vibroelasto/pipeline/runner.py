@@ -15,10 +15,17 @@ ingest         ``rf.h5`` (native RF, with the input's truth and probe record)
 track          ``displacement.h5`` (tissue motion relative to the probe)
 compensate     ``compensated.h5`` (motion relative to the chosen reference)
 identify       ``results.h5`` (relative stiffness, coherence, ...)
-image          ``elastogram.png``, ``bmode.png``, ``strain.png``, ``coherence.png``,
-               ``probe_motion.png``, ``report.html``, ``summary.json`` (and
-               ``transfer_functions.png`` for the transfer-function method)
+image          ``elastogram.png``, ``bmode.png``, ``displacement.png``, ``strain.png``,
+               ``coherence.png``, ``probe_motion.png``, ``report.html``,
+               ``summary.json`` (and ``transfer_functions.png`` for the
+               transfer-function method)
 =============  ==========================================================
+
+A scan too short for its identification method (a pair, a few frames:
+:func:`~vibroelasto.pipeline.plan.identification_plan`) is ingested, tracked and imaged;
+compensate and identify are not run (their products, and the elastogram and coherence
+images, are not written; those an earlier run left in the folder are removed), and the run's
+``identification`` says why.
 """
 from __future__ import annotations
 
@@ -42,12 +49,17 @@ PRODUCTS = {
     "track": ("displacement.h5",),
     "compensate": ("compensated.h5",),
     "identify": ("results.h5",),
-    "image": ("elastogram.png", "bmode.png", "strain.png", "coherence.png", "probe_motion.png",
-              "report.html", "summary.json"),
+    "image": ("elastogram.png", "bmode.png", "displacement.png", "strain.png", "coherence.png",
+              "probe_motion.png", "report.html", "summary.json"),
 }
 ALL_PRODUCTS = tuple(p for s in STAGES for p in PRODUCTS[s])
 #: Products the image stage writes for some methods only (MSD, transfer functions).
 OPTIONAL_PRODUCTS = ("transfer_functions.png", "damping.png", "mass.png")
+#: The stages left out when a scan is too short to identify, and the products that then
+#: exist for no scan (the image stage's come from results.h5).
+IDENTIFICATION_STAGES = ("compensate", "identify")
+IDENTIFICATION_PRODUCTS = ("compensated.h5", "results.h5", "elastogram.png", "coherence.png") \
+    + OPTIONAL_PRODUCTS
 
 
 def params(config: PipelineConfig, section: str):
@@ -86,7 +98,7 @@ def stage_identify(ctx, key: StageKey) -> None:
 
 def stage_image(ctx, key: StageKey) -> None:
     stages.image(ctx.out, params(ctx.config, "image"), provenance=key.attrs(),
-                 config=ctx.config, input_path=ctx.input)
+                 config=ctx.config, input_path=ctx.input, plan=ctx.plan)
 
 
 STAGE_FUNCTIONS = {"ingest": stage_ingest, "track": stage_track,
@@ -97,6 +109,7 @@ STAGE_FUNCTIONS = {"ingest": stage_ingest, "track": stage_track,
 class _Context:
     def __init__(self, input_path, out, config, progress):
         self.input, self.out, self.config, self.progress = input_path, out, config, progress
+        self.plan = None    # the identification plan, once the motion is tracked
 
 
 def remove_stale_temporaries(folder, *, keep=()) -> list[Path]:
@@ -138,6 +151,8 @@ def stage_is_current(out, stage: str, key: StageKey) -> bool:
     stage also the optional ones its ``summary.json`` lists, such as the transfer plot)."""
     out = Path(out)
     names = list(PRODUCTS[stage])
+    if stage == "image":   # the identification's images where summary.json lists them
+        names = [n for n in names if n not in IDENTIFICATION_PRODUCTS]
     if stage == "image" and (out / "summary.json").is_file():
         try:
             names += json.loads((out / "summary.json").read_text(encoding="utf-8")).get(
@@ -171,8 +186,11 @@ def run_scan(input_path, out_dir, config: PipelineConfig | None = None, *,
     Returns
     -------
     dict with ``input``, ``out``, ``input_sha256``, ``config_sha256`` (of the last stage),
-    ``code_version``, ``stages`` (``{name: {"ran": bool, "elapsed_s": float}}``),
-    ``outputs`` (product paths) and ``figures`` (from ``summary.json``).
+    ``code_version``, ``stages`` (``{name: {"ran": bool, "elapsed_s": float}}``; a stage
+    left out for a scan too short to identify adds ``"not_run": reason``),
+    ``identification`` (``{"run": bool, "message": str}``: the one line saying why it was
+    not run, "" when it ran), ``outputs`` (the products written) and ``figures`` (from
+    ``summary.json``).
 
     Examples
     --------
@@ -210,6 +228,14 @@ def _run_locked(input_path, out, config, *, force, progress, input_sha256) -> di
     stages = {}
     key = None
     for name in STAGES:
+        if name == IDENTIFICATION_STAGES[0]:
+            ctx.plan = stages_plan(out / "displacement.h5", config)
+            if not ctx.plan.run:   # an earlier run's (another input or configuration)
+                for p in IDENTIFICATION_PRODUCTS:
+                    (out / p).unlink(missing_ok=True)
+        if name in IDENTIFICATION_STAGES and not ctx.plan.run:
+            stages[name] = {"ran": False, "elapsed_s": 0.0, "not_run": ctx.plan.reason}
+            continue
         key = StageKey.for_stage(config, name, input_sha256=sha, source=input_path)
         upstream_ran = any(s["ran"] for s in stages.values())
         if not force and not upstream_ran and stage_is_current(out, name, key):
@@ -219,7 +245,18 @@ def _run_locked(input_path, out, config, *, force, progress, input_sha256) -> di
         STAGE_FUNCTIONS[name](ctx, key)
         stages[name] = {"ran": True, "elapsed_s": round(time.perf_counter() - t0, 4)}
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    written = [p for s in STAGES for p in PRODUCTS[s]
+               if p not in IDENTIFICATION_PRODUCTS or ctx.plan.run]
+    written += [p for p in summary.get("products", []) if p not in written]
     return {"input": str(input_path), "out": str(out), "input_sha256": sha,
             "config_sha256": key.config_sha256, "code_version": key.code_version,
-            "stages": stages, "outputs": {p: str(out / p) for p in ALL_PRODUCTS},
+            "stages": stages,
+            "identification": {"run": ctx.plan.run, "message": ctx.plan.message},
+            "outputs": {p: str(out / p) for p in written},
             "figures": summary.get("figures", {})}
+
+
+def stages_plan(displacement_path, config: PipelineConfig):
+    """The :func:`~vibroelasto.pipeline.plan.identification_plan` of a tracked scan with
+    ``config``'s identification."""
+    return stages.identification_plan(displacement_path, params(config, "identify"))

@@ -161,6 +161,17 @@ def identify_input(params, compensation) -> str:
     return "compensated.h5"
 
 
+def identification_plan(displacement_path, params):
+    """Whether the motion of a displacement product is long enough to identify with
+    ``params`` (:func:`vibroelasto.pipeline.plan.identification_plan`, from its frames and
+    frame rate)."""
+    from vibroelasto.pipeline.plan import identification_plan as plan
+    from vibroelasto.tracking.product import DisplacementFile
+
+    with DisplacementFile(displacement_path) as src:
+        return plan(src.n_frames, frame_rate_hz=src.frame_rate_hz, params=params)
+
+
 def identify(displacement_path, out_path, params, *, provenance: dict):
     """Identify the motion of a displacement product with ``params`` (an
     :class:`~vibroelasto.identification.IdentificationParams`) and write ``results.h5``;
@@ -179,16 +190,57 @@ def identify(displacement_path, out_path, params, *, provenance: dict):
     return result
 
 
+def image_sources(path, identify_params=None) -> dict:
+    """What the image stage reads, given one product (as ``vibroelasto image`` is):
+    ``results.h5`` with ``rf.h5`` and ``displacement.h5`` beside it, or a displacement
+    product (``displacement.h5``, ``compensated.h5``) with ``rf.h5`` beside it, whose
+    images are the B-mode, displacement and strain alone. Returns the keywords of
+    :func:`image` (``results_path``, ``displacement_path``, ``not_identified``) and
+    ``needs``, the files that must lie beside ``path``; an input error for any other
+    file."""
+    from vibroelasto.errors import InputError
+    from vibroelasto.identification.product import FORMAT_NAME as RESULTS
+    from vibroelasto.io.hdf5 import product_format
+    from vibroelasto.tracking.product import FORMAT_NAME as DISPLACEMENT
+
+    path = Path(path)
+    fmt = product_format(path)
+    if fmt == RESULTS:
+        return {"results_path": path, "displacement_path": path.parent / "displacement.h5",
+                "not_identified": "", "needs": ("rf.h5", "displacement.h5")}
+    if fmt == DISPLACEMENT:
+        plan = identification_plan(path, identify_params)
+        why = plan.message or ("no elastogram: the input is a displacement product; give "
+                               "results.h5 for the elastogram and coherence images")
+        return {"results_path": None, "displacement_path": path, "not_identified": why,
+                "needs": ("rf.h5",)}
+    raise InputError(f"root attribute format={fmt!r}: the image command takes results.h5 "
+                     f"(format {RESULTS!r}) or a displacement product such as displacement.h5 "
+                     f"(format {DISPLACEMENT!r}), from a scan folder that `vibroelasto run` "
+                     "wrote", path=path)
+
+
 def image(folder, params, *, provenance: dict, config=None, input_path=None, out=None,
-          results_path=None) -> dict:
+          results_path=None, displacement_path=None, plan=None,
+          not_identified: str = "") -> dict:
     """Images, ``summary.json`` and ``report.html`` from a scan folder's products
     (``rf.h5``, ``displacement.h5``, ``results.h5``); ``params`` is an
-    :class:`~vibroelasto.pipeline.config.ImageParams`. Returns the summary."""
+    :class:`~vibroelasto.pipeline.config.ImageParams`. Returns the summary.
+
+    Without identification (``plan`` an :class:`~vibroelasto.pipeline.plan.
+    IdentificationPlan` that does not run, or ``not_identified`` a reason), ``results.h5``
+    is not read: the images are the B-mode, displacement and strain, and the report says
+    why there is no elastogram.
+    """
     from vibroelasto.pipeline.imaging import render_scan
 
     folder = Path(folder)
+    if plan is not None and not plan.run:
+        not_identified = plan.message
     return render_scan(folder if out is None else Path(out), params, provenance=provenance,
                        config=config, input_path=input_path, rf_path=folder / "rf.h5",
-                       displacement_path=folder / "displacement.h5",
-                       results_path=folder / "results.h5" if results_path is None
-                       else results_path)
+                       displacement_path=folder / "displacement.h5"
+                       if displacement_path is None else displacement_path,
+                       results_path=None if not_identified else
+                       folder / "results.h5" if results_path is None else results_path,
+                       not_identified=not_identified)

@@ -198,23 +198,30 @@ class Displacements:
         return (f"<Displacements {self.n_frames} frames x {self.n_lines} lines x "
                 f"{self.n_windows} windows | {depth} | {ref} | flagged {flagged:.1%}>")
 
-    def strain(self, frame: int | None = None, *, n_windows: int = 5) -> np.ndarray:
-        """Axial strain accumulated from frame 0, an image ``(n_windows, n_lines)``
-        (dimensionless, + where the tissue is stretched along depth): the least-squares
-        slope over ``n_windows`` windows (:func:`~vibroelasto.tracking.axial_strain`) at
-        ``frame`` (default: the frame of largest total compression, :meth:`peak_frame`)."""
+    def strain(self, frame: int | None = None, *, n_windows: int = 5,
+               reference: int = 0) -> np.ndarray:
+        """Axial strain from frame ``reference`` to ``frame``, an image
+        ``(n_windows, n_lines)``, dimensionless, compression negative
+        (:data:`vibroelasto.plotting.STRAIN_SIGN`): the least-squares slope over
+        ``n_windows`` windows (:func:`~vibroelasto.tracking.axial_strain`) of the
+        displacement of ``frame`` less that of ``reference`` (both accumulated from frame 0,
+        on frame 0's depths). Default ``frame``: the frame of largest overall deformation
+        from ``reference`` (:meth:`peak_frame`)."""
         from vibroelasto.tracking.strain import axial_strain
 
-        k = self.peak_frame() if frame is None else self._frame(frame)
-        return np.asarray(axial_strain(self.displacement_m[k:k + 1], self.depth_m,
-                                       n_windows=n_windows))[0].T
+        r = self._frame(reference)
+        k = self.peak_frame(reference=r) if frame is None else self._frame(frame)
+        u = self.displacement_m[k] - self.displacement_m[r]       # (n_lines, n_windows)
+        return np.asarray(axial_strain(u[None], self.depth_m, n_windows=n_windows))[0].T
 
-    def peak_frame(self) -> int:
-        """The frame of largest total compression: the largest |median over lines of
-        (deepest - shallowest window displacement)|."""
+    def peak_frame(self, *, reference: int = 0) -> int:
+        """The frame of largest overall deformation from frame ``reference``: the largest
+        |median over lines of (deepest - shallowest window displacement)|, each less its
+        value at ``reference`` (compression or extension)."""
         total = np.median(self.displacement_m[:, :, -1] - self.displacement_m[:, :, 0],
                           axis=1)
-        return int(np.argmax(np.abs(total)))
+        r = self._frame(reference)
+        return int(np.argmax(np.abs(total - total[r])))
 
     def _frame(self, frame: int) -> int:
         n = self.n_frames
@@ -224,27 +231,31 @@ class Displacements:
         return int(frame) % n
 
     def plot(self, ax=None, *, frame: int | None = None, quantity: str = "strain",
-             n_windows: int = 5, cax=None, title=None, **kwargs):
-        """Draw the motion at one frame as an image.
+             n_windows: int = 5, reference: int = 0, cax=None, title=None, **kwargs):
+        """Draw the motion from one frame to another as an image.
 
         Parameters
         ----------
         ax : matplotlib Axes, optional
             Where to draw; default a new figure (pyplot).
         frame : int, optional
-            The frame (negative from the end); default the frame of largest total
-            compression (:meth:`peak_frame`).
+            The frame (negative from the end); default the frame of largest overall
+            deformation from ``reference`` (:meth:`peak_frame`).
         quantity : "strain" or "displacement"
-            Axial strain accumulated from frame 0 (:meth:`strain`, in %), or the axial
-            displacement from frame 0 (in um, + away from the probe).
+            Axial strain from ``reference`` to ``frame`` (:meth:`strain`, in %,
+            compression negative), or the axial displacement from ``reference`` to
+            ``frame`` (in um, + away from the probe); both on a colour range symmetric
+            about 0 unless ``vmin``, ``vmax`` are given.
         n_windows : int
             ``strain``: windows in each least-squares slope.
+        reference : int
+            The frame the motion is measured from (default 0).
         cax : matplotlib Axes, optional
             Where to draw the colour bar; default beside ``ax``.
         title : str, optional
         **kwargs
             Passed to :func:`vibroelasto.plotting.draw_image` (``cmap``, ``vmin``,
-            ``vmax``).
+            ``vmax``, ``edge_rows``).
 
         Returns
         -------
@@ -257,25 +268,28 @@ class Displacements:
         >>> from vibroelasto.testing import chain_displacements
         >>> ax = chain_displacements().plot(frame=100)
         >>> " ".join(ax.get_title().split())      # wrapped to the figure's width
-        'axial strain at t = 0.5 s (frame 100 vs 0)'
+        'axial strain from frame 0 to frame 100 (t = 0 to 0.5 s)'
         """
         from vibroelasto import plotting
 
-        k = self.peak_frame() if frame is None else self._frame(frame)
-        t = f"t = {self.time_s[k]:.3g} s (frame {k} vs 0)"
+        r = self._frame(reference)
+        k = self.peak_frame(reference=r) if frame is None else self._frame(frame)
+        t = (f"from frame {r} to frame {k} (t = {self.time_s[r]:.3g} to "
+             f"{self.time_s[k]:.3g} s)")
         if quantity == "strain":
-            image = self.strain(k, n_windows=n_windows) * 100.0
-            kw = dict(cmap="gray", robust=True, label="axial strain (%), + = extension, "
-                      "- = compression")
+            image = self.strain(k, n_windows=n_windows, reference=r) * 100.0
+            kw = dict(cmap="RdBu_r", symmetric=True, edge_rows=n_windows // 2,
+                      label=f"axial strain (%), {plotting.STRAIN_SIGN}")
             name = "axial strain"
         elif quantity == "displacement":
-            image = np.asarray(self.displacement_m[k], dtype=float).T * 1e6
+            image = (np.asarray(self.displacement_m[k], dtype=float)
+                     - np.asarray(self.displacement_m[r], dtype=float)).T * 1e6
             kw = dict(cmap="RdBu_r", symmetric=True,
-                      label="axial displacement (um), + = away from the probe")
+                      label=f"axial displacement (um), {plotting.DISPLACEMENT_SIGN}")
             name = "axial displacement"
         else:
             raise ValueError(f"quantity={quantity!r} must be 'strain' or 'displacement'")
         kw.update(kwargs)
         return plotting.draw_image(image, depth_m=self.depth_m, lateral_m=self.lateral_m,
-                                   ax=ax, cax=cax, title=f"{name} at {t}" if title is None
+                                   ax=ax, cax=cax, title=f"{name} {t}" if title is None
                                    else title, **kw)
