@@ -100,7 +100,8 @@ def test_missing_metadata_names_the_variable(tmp_path, ramp, meta):
     del meta["frame_rate_hz"]
     scipy.io.savemat(path, {"rf": np.transpose(ramp, (2, 1, 0)), **_mat_meta(meta)})
     with pytest.raises(SchemaError, match="frame_rate_hz is missing \\(no scalar variable "
-                                          "'frame_rate_hz'.*--option frame_rate_hz=VALUE"):
+                                          "'frame_rate_hz' in the file; give --frame-rate "
+                                          "HZ\\).*--option NAME=VALUE"):
         read_rf(path)
 
 

@@ -89,7 +89,7 @@ def test_header_checks(tmp_path, ramp, field, kw, match):
 
 def test_zero_frame_rate_must_be_supplied(tmp_path, ramp):
     path = _pack(tmp_path / "scan.rf", ramp, dr=0)
-    with pytest.raises(SchemaError, match=r"frame_rate_hz is missing \(header dr=0\)"):
+    with pytest.raises(SchemaError, match=r"frame_rate_hz is missing \(header dr=0; give --frame-rate HZ\)"):
         read_rf(path)
     with read_rf(path, frame_rate_hz=12.5) as s:
         assert s.frame_rate_hz == 12.5

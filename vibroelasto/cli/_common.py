@@ -98,33 +98,36 @@ def load_config_from_args(args, extra=None):
     return load_config(args.config, overrides=overrides)
 
 
-#: Convenience flags for the metadata reader options: (flag, option, metavar).
-_METADATA_FLAGS = (
-    ("--sampling-frequency", "sampling_frequency_hz", "HZ"),
-    ("--center-frequency", "center_frequency_hz", "HZ"),
-    ("--speed-of-sound", "speed_of_sound_m_s", "M_PER_S"),
-    ("--frame-rate", "frame_rate_hz", "HZ"),
-    ("--line-pitch", "line_pitch_m", "M"),
-    ("--start-depth", "start_depth_m", "M"),
-)
+#: Flags of earlier versions that gave a length in metres: flag -> (field, the flag now).
+_METRE_FLAGS = {"--line-pitch": ("line_pitch_m", "--line-pitch-mm"),
+                "--start-depth": ("start_depth_m", "--start-depth-mm")}
 
 
 def add_reader_arguments(p) -> None:
-    """The reader-option flags of every command that reads an RF input."""
+    """The reader-option flags of every command that reads an RF input (``info``,
+    ``convert``, ``track``, ``run``, ``batch``): one definition, so that each takes the
+    same ones. The metadata flags are those of
+    :data:`vibroelasto.io.sidecar.FIELD_FLAGS` (lengths in mm, the rest SI)."""
     from vibroelasto.io.readers import FORMATS
+    from vibroelasto.io.sidecar import FIELD_FLAGS
 
-    g = p.add_argument_group("reader options (docs/FORMATS.md, 'Reader options'; SI units)")
+    g = p.add_argument_group("reader options (docs/FORMATS.md, 'Reader options'; lengths "
+                             "in mm, everything else in SI units)")
     g.add_argument("--format", choices=FORMATS, help="skip format detection")
     g.add_argument("--sidecar", type=Path, metavar="FILE.toml",
                    help="reader options from a TOML file (default: INPUT with suffix .toml, "
                         "if present)")
     g.add_argument("--option", "-O", action="append", default=[], metavar="KEY=VALUE",
-                   help="a reader option, repeatable; tables with a dot, e.g. "
+                   help="a reader option in SI units, repeatable; tables with a dot, e.g. "
                         "variables.sampling_frequency_hz=fs or scale.sampling_frequency_hz=1e6")
     g.add_argument("--rf-variable", metavar="NAME", help="variable holding the RF (.mat, .npz)")
-    for flag, option, metavar in _METADATA_FLAGS:
+    for option, (flag, metavar, scale) in FIELD_FLAGS.items():
+        unit = "mm" if scale == 1e-3 else metavar.replace("_PER_", "/").lower()
         g.add_argument(flag, type=float, dest=option, metavar=metavar,
-                       help=f"set {option}")
+                       help=f"set {option}, in {unit}")
+    for flag, (option, now) in _METRE_FLAGS.items():
+        g.add_argument(flag, type=float, dest=f"{option}_metres", metavar="M",
+                       help=f"deprecated: {now} (this one takes metres)")
 
 
 def _value(text: str):
@@ -156,12 +159,43 @@ def reader_options(args) -> dict:
         opts["sidecar"] = args.sidecar
     if args.rf_variable is not None:
         opts["rf_variable"] = args.rf_variable
-    for _, option, _ in _METADATA_FLAGS:
-        if getattr(args, option) is not None:
-            opts[option] = getattr(args, option)
+    from vibroelasto.io.sidecar import FIELD_FLAGS
+
+    for option, (flag, _, scale) in FIELD_FLAGS.items():
+        if getattr(args, option, None) is not None:
+            opts[option] = getattr(args, option) * scale
+    for flag, (option, now) in _METRE_FLAGS.items():
+        value = getattr(args, f"{option}_metres", None)
+        if value is None:
+            continue
+        if getattr(args, option, None) is not None:
+            raise ConfigError(f"{flag} and {now} both set {option}: give {now} alone")
+        import warnings
+
+        from vibroelasto.errors import SettingDeprecationWarning
+
+        warnings.warn(f"{flag} {value:g} (metres) is read as {now} {value * 1e3:g}; "
+                      f"{flag} goes in a later release (lengths on the command line are in "
+                      "mm, flags named -mm)", SettingDeprecationWarning, stacklevel=2)
+        opts[option] = value
     if args.format is not None:
         opts["format"] = args.format
     return opts
+
+
+def reader_overrides(args) -> dict:
+    """The reader-option flags as configuration settings (``ingest.format``,
+    ``ingest.reader.KEY``), for the commands that read through the pipeline's ingest
+    stage (``run``, ``batch``), so that they enter the configuration's hash."""
+    out = {}
+    for key, value in reader_options(args).items():
+        if key == "format":
+            out["ingest.format"] = value
+        elif isinstance(value, dict):
+            out.update({f"ingest.reader.{key}.{k}": v for k, v in value.items()})
+        else:
+            out[f"ingest.reader.{key}"] = str(value) if isinstance(value, Path) else value
+    return out
 
 
 def open_input(path, args, *, options: dict | None = None):
@@ -195,6 +229,7 @@ class SettingFlag:
     scale: float = 1.0          # flag units -> SI (1e-3 for a flag in mm)
     nargs: int | None = None
     metavar: str | tuple | None = None
+    deprecated: str = ""        # the flag that replaces this one (a length in metres)
 
     @property
     def dest(self) -> str:
@@ -205,6 +240,10 @@ def add_setting_flags(p, section: str, flags, defaults) -> None:
     """Add ``flags`` (:class:`SettingFlag`) to parser ``p``, their help showing the default
     of ``defaults`` (the section's parameter object) in the flag's units."""
     for f in flags:
+        if f.deprecated:
+            p.add_argument(f.flag, dest=f.dest, type=f.type, nargs=f.nargs, metavar=f.metavar,
+                           help=f"deprecated: {f.deprecated} (this one takes metres)")
+            continue
         d = functools.reduce(getattr, f.key.split("."), defaults)
         shown = "unset" if d is None else (f"{d / f.scale:g}" if isinstance(d, float) else d)
         p.add_argument(f.flag, dest=f.dest, type=f.type, nargs=f.nargs, metavar=f.metavar,
@@ -216,6 +255,18 @@ def setting_overrides(args, section: str, flags) -> dict:
     out = {}
     for f in flags:
         value = getattr(args, f.dest)
+        if value is not None and f.deprecated:
+            import warnings
+
+            from vibroelasto.errors import SettingDeprecationWarning
+
+            if getattr(args, f.deprecated.lstrip("-").replace("-", "_")) is not None:
+                raise ConfigError(f"{f.flag} and {f.deprecated} both set {section}.{f.key}: "
+                                  f"give {f.deprecated} alone")
+            warnings.warn(f"{f.flag} {value:g} (metres) is read as {f.deprecated} "
+                          f"{value * 1e3:g}; {f.flag} goes in a later release (lengths on "
+                          "the command line are in mm, flags named -mm)",
+                          SettingDeprecationWarning, stacklevel=2)
         if value is not None:
             # scaled only where the flag has other units (an integer stays an integer)
             si = (lambda v: v * f.scale) if f.scale != 1.0 else (lambda v: v)

@@ -19,9 +19,11 @@ from vibroelasto.identification.params import METHODS, IdentificationParams, rou
 FLAGS = (
     SettingFlag("--node-stride", "tf.node_stride", "tf, msd: every N-th tracking window "
                 "is a chain node (tf default 4; msd default: the elements of at least "
-                "--msd-element)", type=int, metavar="N"),
-    SettingFlag("--msd-element", "msd.element_m", "msd: shortest element when "
-                "--node-stride is not given, metres", metavar="M"),
+                "--msd-element-mm)", type=int, metavar="N"),
+    SettingFlag("--msd-element-mm", "msd.element_m", "msd: shortest element when "
+                "--node-stride is not given, mm", scale=1e-3, metavar="MM"),
+    SettingFlag("--msd-element", "msd.element_m", "msd: shortest element, metres",
+                metavar="M", deprecated="--msd-element-mm"),
     SettingFlag("--band", "tf.band_hz", "tf, fem: low band for stiffness (default: "
                 "coherent bins up to --max-band)", nargs=2, metavar=("LO_HZ", "HI_HZ")),
     SettingFlag("--max-band", "tf.max_band_hz", "tf, fem: highest frequency of the band "

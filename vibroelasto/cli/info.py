@@ -5,7 +5,8 @@ import sys
 from pathlib import Path
 
 from vibroelasto.cli._common import (add_reader_arguments, check_out_file, config_arguments,
-                                     load_config_from_args, open_input, open_scan, print_json)
+                                     load_config_from_args, open_input, open_scan, print_json,
+                                     reader_options)
 
 
 #: ``info`` reads every frame of a file whose samples take at most this many bytes (a few
@@ -26,6 +27,10 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="machine-readable summary on stdout")
     p.add_argument("--verify", action="store_true",
                    help="also read every frame (checksums, finite samples); slow on big files")
+    p.add_argument("--sidecar-template", type=Path, metavar="FILE.toml",
+                   help="write a TOML sidecar with every metadata field the reader needs: "
+                        "those the file holds filled in, those it lacks as commented lines "
+                        "to fill in (docs/FORMATS.md, 'TOML sidecar')")
     add_reader_arguments(p)
     p.set_defaults(handler=_info)
 
@@ -87,7 +92,35 @@ def _print_summary(s: dict) -> None:
         print(f"  files: {first['file']} ... {last['file']}")
 
 
+def _write_template(args) -> int:
+    from vibroelasto._util.atomic import write_text_atomic
+    from vibroelasto.io.sidecar import (MISSING, missing_allowed, sidecar_path,
+                                        sidecar_template)
+
+    beside = sidecar_path(args.file)    # a sidecar found beside the input is read: an input
+    check_out_file(args, args.file, beside, path=args.sidecar_template,
+                   flag="--sidecar-template", example="scan.toml")
+    options = reader_options(args)
+    with missing_allowed(), open_input(args.file, args, options=options) as scan:
+        text = sidecar_template(scan, given=options)
+        missing = [u.split("=")[0] for u in scan.defaults_used if u.endswith("=" + MISSING)]
+        defaults = [u for u in scan.defaults_used if not u.endswith("=" + MISSING)]
+    write_text_atomic(args.sidecar_template, text)
+    if args.json:
+        print_json({"file": str(args.file), "sidecar_template": str(args.sidecar_template),
+                    "missing": missing, "defaults_used": defaults})
+    else:
+        print(f"wrote {args.sidecar_template}: "
+              + (f"{len(missing)} field{'s' if len(missing) > 1 else ''} to fill in "
+                 f"({', '.join(missing)})" if missing else "nothing missing")
+              + (f"; {len(defaults)} from defaults, commented" if defaults else "")
+              + f"; then: vibroelasto info {args.file} --sidecar {args.sidecar_template}")
+    return 0
+
+
 def _info(args) -> int:
+    if args.sidecar_template is not None:
+        return _write_template(args)
     with open_input(args.file, args) as scan:
         n_bytes = scan.n_frames * scan.n_lines * scan.n_samples * scan.rf.dtype.itemsize
         check_all = args.verify or n_bytes <= FULL_CHECK_BYTES

@@ -5,7 +5,8 @@ import sys
 import time
 from pathlib import Path
 
-from vibroelasto.cli._common import (config_arguments, load_config_from_args, print_json,
+from vibroelasto.cli._common import (add_reader_arguments, config_arguments,
+                                     load_config_from_args, print_json, reader_overrides,
                                      seed_int)
 from vibroelasto.errors import ConfigError, InputError
 
@@ -25,6 +26,7 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, required=True, metavar="DIR")
     p.add_argument("--force", action="store_true", help="rerun every stage")
     config_arguments(p)
+    add_reader_arguments(p)
     p.set_defaults(handler=_run)
 
     p = sub.add_parser("batch", help="the pipeline over many scans (resumable)",
@@ -50,6 +52,7 @@ def register(sub) -> None:
                    help="each folder given or matched by a glob is one scan: its files are "
                         "the frames of a frame sequence (natural order), e.g. 'scans/*/'")
     config_arguments(p)
+    add_reader_arguments(p)
     p.set_defaults(handler=_batch)
 
     p = sub.add_parser("demo", help="simulate the three-layer phantom and run the pipeline",
@@ -152,9 +155,9 @@ def _run(args) -> int:
     from vibroelasto._util.outputs import check_output_folder
     from vibroelasto.pipeline.runner import ALL_PRODUCTS, OPTIONAL_PRODUCTS, run_scan
 
-    check_output_folder(args.out, inputs=[args.config], products=ALL_PRODUCTS +
-                        OPTIONAL_PRODUCTS)   # the input itself: run_scan checks it
-    config = load_config_from_args(args)
+    check_output_folder(args.out, inputs=[args.config, args.sidecar],
+                        products=ALL_PRODUCTS + OPTIONAL_PRODUCTS)  # the input: run_scan
+    config = load_config_from_args(args, reader_overrides(args))
     t0 = time.perf_counter()
     run = run_scan(args.input, args.out, config, force=args.force, progress=args.progress)
     run["elapsed_s"] = round(time.perf_counter() - t0, 3)
@@ -176,7 +179,7 @@ def _run(args) -> int:
 def _batch(args) -> int:
     from vibroelasto.pipeline.batch import run_batch
 
-    extra = {}
+    extra = reader_overrides(args)
     if args.executor:
         extra["batch.executor"] = args.executor
     if args.workers is not None:

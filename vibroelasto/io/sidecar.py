@@ -276,6 +276,57 @@ def unstated_allowed(names=UNSTATED_FIELDS):
         _UNSTATED.reset(token)
 
 
+#: The command-line flag that supplies each metadata field: (flag, metavar, the factor
+#: from the flag's unit to SI). Lengths on the command line are in millimetres and their
+#: flags say so (``-mm``); every other quantity is in SI units. ``cli/_common.py`` builds
+#: the reader flags from this table, and the messages below name the same flags.
+FIELD_FLAGS = {
+    "sampling_frequency_hz": ("--sampling-frequency", "HZ", 1.0),
+    "center_frequency_hz": ("--center-frequency", "HZ", 1.0),
+    "speed_of_sound_m_s": ("--speed-of-sound", "M_PER_S", 1.0),
+    "frame_rate_hz": ("--frame-rate", "HZ", 1.0),
+    "line_pitch_m": ("--line-pitch-mm", "MM", 1e-3),
+    "start_depth_m": ("--start-depth-mm", "MM", 1e-3),
+}
+
+#: While writing a sidecar template (``info --sidecar-template``): a missing field gets a
+#: placeholder and ``name=missing`` in ``defaults_used`` instead of an error.
+_PLACEHOLDERS = contextvars.ContextVar("vibroelasto_placeholders", default=False)
+MISSING = "missing"
+
+
+@contextlib.contextmanager
+def missing_allowed():
+    """While reading a file to list what it lacks: every missing metadata field gets a
+    placeholder value (checked by nothing downstream: the scan is not for processing) and
+    is listed as ``name=missing`` in ``defaults_used``."""
+    token = _PLACEHOLDERS.set(True)
+    try:
+        yield
+    finally:
+        _PLACEHOLDERS.reset(token)
+
+
+#: Placeholders that pass the scan's checks (sampling 40 MHz, centre a tenth of it).
+_PLACEHOLDER_VALUES = {"sampling_frequency_hz": 4.0e7, "center_frequency_hz": None,
+                       "frame_rate_hz": 1.0}
+
+
+def missing_fields_message(missing: dict) -> str:
+    """One line naming every missing field (``missing``: name -> where the file would hold
+    it, or None), each with the flag that supplies it."""
+    parts = []
+    for name, hint in missing.items():
+        flag, metavar, _ = FIELD_FLAGS[name]
+        parts.append(f"{name} is missing ({hint + '; ' if hint else ''}give {flag} {metavar})")
+    how = ("the flags set the reader options of the same names (--option NAME=VALUE in SI "
+           "units, or [ingest.reader] in a configuration); or write them in a TOML sidecar: "
+           "`vibroelasto info FILE --sidecar-template FILE.toml` writes one to fill in")
+    if len(parts) == 1:
+        return f"{parts[0]}; {how}"
+    return f"{len(parts)} metadata fields are missing: {', '.join(parts)}; {how}"
+
+
 def resolve_metadata(opts: ReaderOptions, found: dict, *, where=None,
                      hints: dict | None = None) -> tuple[dict, tuple]:
     """The six metadata fields: option, else the file's value (scaled), else a default.
@@ -292,8 +343,13 @@ def resolve_metadata(opts: ReaderOptions, found: dict, *, where=None,
     -------
     metadata, defaults_used
         ``defaults_used`` lists ``"name=value"`` for each documented default applied.
+
+    Raises
+    ------
+    SchemaError
+        Naming every field that is missing at once, each with the flag that supplies it.
     """
-    meta, used = {}, []
+    meta, used, missing = {}, [], {}
     for name in METADATA_FIELDS:
         if name in opts.values:
             meta[name] = opts.values[name]
@@ -308,11 +364,15 @@ def resolve_metadata(opts: ReaderOptions, found: dict, *, where=None,
                           if name == "center_frequency_hz" else 1.0)
             used.append(f"{name}=unstated")
         else:
-            hint = (hints or {}).get(name)
-            raise SchemaError(
-                f"{name} is missing" + (f" ({hint})" if hint else "") +
-                f"; supply it with the reader option {name}=VALUE (CLI: --option "
-                f"{name}=VALUE) or in a TOML sidecar", path=where)
+            missing[name] = (hints or {}).get(name)
+    if missing and _PLACEHOLDERS.get():
+        for name in missing:
+            value = _PLACEHOLDER_VALUES[name]
+            meta[name] = meta["sampling_frequency_hz"] / 10.0 if value is None else value
+            used.append(f"{name}={MISSING}")
+        missing = {}
+    if missing:
+        raise SchemaError(missing_fields_message(missing), path=where)
     return meta, tuple(used)
 
 
@@ -351,3 +411,63 @@ def metadata_from_variables(opts: ReaderOptions, lookup, *, where=None,
 
         found["line_pitch_m"] = float(np.abs(np.diff(lateral_m)).mean())
     return resolve_metadata(opts, found, where=where, hints=hints)
+
+
+#: What each metadata field is, for the comments of a sidecar template.
+FIELD_MEANINGS = {
+    "sampling_frequency_hz": "axial (fast-time) sampling frequency, Hz",
+    "center_frequency_hz": "transmit centre frequency, Hz",
+    "speed_of_sound_m_s": "speed of sound assumed in beamforming, m/s",
+    "frame_rate_hz": "frames per second, Hz",
+    "line_pitch_m": "distance between neighbouring A-lines, metres",
+    "start_depth_m": "depth of sample 0, metres",
+}
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def sidecar_template(scan, *, given=()) -> str:
+    """The text of a TOML sidecar (docs/FORMATS.md, "TOML sidecar") for the file ``scan``
+    was read from: every metadata field the reader needs, those the file (or the options
+    ``given``) supplied filled in, those it lacks (``name=missing`` in
+    ``scan.defaults_used``, read within :func:`missing_allowed`) and those a default
+    supplied as commented lines to fill in. Values in SI units.
+
+    Examples
+    --------
+    >>> from vibroelasto.io.sidecar import sidecar_template
+    >>> from vibroelasto.testing import small_scan
+    >>> print(sidecar_template(small_scan()).splitlines()[-1])
+    start_depth_m = 0.0  # depth of sample 0, metres (from the file)
+    """
+    used = {u.split("=", 1)[0]: u.split("=", 1)[1] for u in scan.defaults_used}
+    name = Path(scan.source).name if scan.source else "the input"
+    lines = [f"# Reader options for {name} (docs/FORMATS.md, 'TOML sidecar'), in SI units.",
+             "# Fill in each line marked MISSING and remove its leading '#'. Saved beside the",
+             f"# input as {Path(name).with_suffix('.toml').name} it is read without --sidecar;"
+             " options on the",
+             "# command line win over it, it wins over the file.", ""]
+    n_missing = 0
+    for field_name in METADATA_FIELDS:
+        meaning = FIELD_MEANINGS[field_name]
+        flag = FIELD_FLAGS[field_name][0]
+        state = used.get(field_name)
+        if state == MISSING:
+            n_missing += 1
+            lines.append(f"# {field_name} =   # MISSING: {meaning} (or {flag})")
+        elif state is not None and _is_number(state):
+            lines.append(f"# {field_name} = {float(state)!r}  # {meaning} (the reader's "
+                         "default: not in the file; uncomment to change)")
+        else:
+            value = float(getattr(scan, field_name))
+            origin = "given as an option" if field_name in given else "from the file"
+            lines.append(f"{field_name} = {value!r}  # {meaning} ({origin})")
+    if n_missing:
+        lines.insert(4, f"# {n_missing} field{'s' if n_missing > 1 else ''} missing.")
+    return "\n".join(lines) + "\n"
