@@ -86,7 +86,8 @@ def _print_summary(s: dict) -> None:
     for d in s["defaults_used"]:
         print(f"  default used (not in the file): {d}")
     for n in s["notes"]:
-        print(f"  note: {n}")
+        print(f"  warning: {n.split('=', 1)[1]}" if n.startswith("geometry=") else
+              f"  note: {n}")
     if len(s["sequence"]) > 1:
         first, last = s["sequence"][0], s["sequence"][-1]
         print(f"  files: {first['file']} ... {last['file']}")

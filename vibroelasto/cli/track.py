@@ -110,6 +110,9 @@ def _track(args) -> int:
         for note in scan.defaults_used:
             if "estimated" in note or "not stated" in note:
                 print(f"{args.rf_file}: {note}", file=sys.stderr)
+        for note in scan.notes:
+            if note.startswith("geometry="):
+                print(f"{args.rf_file}: warning: {note.split('=', 1)[1]}", file=sys.stderr)
         report = stages.track(scan, args.out, params,
                               provenance=provenance_attrs(printable(scan.source)),
                               progress=args.progress,

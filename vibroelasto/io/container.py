@@ -617,6 +617,35 @@ METADATA_FIELDS = ("sampling_frequency_hz", "center_frequency_hz", "speed_of_sou
                    "frame_rate_hz", "line_pitch_m", "start_depth_m")
 
 
+#: The widest aperture of a linear probe, metres, and the shortest depth range of a scan:
+#: a geometry beyond them that comes from a default is named (:func:`geometry_notes`).
+MAX_APERTURE_M = 60e-3
+MIN_AXIAL_EXTENT_M = 10e-3
+
+
+def geometry_notes(scan: "RFScan") -> tuple:
+    """``geometry=...`` notes for a geometry no probe has that a default made: an aperture
+    over :data:`MAX_APERTURE_M` from the default line pitch, an axial extent under
+    :data:`MIN_AXIAL_EXTENT_M` with the default speed of sound. Each says which flag
+    gives the real value."""
+    defaults = {u.split("=", 1)[0]: u.split("=", 1)[1] for u in scan.defaults_used}
+    notes = []
+    width_m = scan.n_lines * scan.line_pitch_m
+    if "line_pitch_m" in defaults and width_m > MAX_APERTURE_M:
+        notes.append(f"geometry=lateral extent {width_m * 1e3:.1f} mm ({scan.n_lines} lines) "
+                     f"from the default line pitch {scan.line_pitch_m * 1e3:g} mm is wider "
+                     f"than any linear probe ({MAX_APERTURE_M * 1e3:.0f} mm): give "
+                     "--line-pitch-mm")
+    depth_m = scan.n_samples * scan.axial_step_m
+    if "speed_of_sound_m_s" in defaults and depth_m < MIN_AXIAL_EXTENT_M:
+        notes.append(f"geometry=axial extent {depth_m * 1e3:.2g} mm ({scan.n_samples} samples "
+                     f"at {scan.sampling_frequency_hz / 1e6:g} MHz with the default speed "
+                     f"of sound {scan.speed_of_sound_m_s:g} m/s) is shorter than any scan "
+                     f"({MIN_AXIAL_EXTENT_M * 1e3:.0f} mm): check --sampling-frequency (Hz) "
+                     "and give --speed-of-sound")
+    return tuple(notes)
+
+
 def estimate_center_frequency_hz(frame, sampling_frequency_hz: float) -> float:
     """The power-weighted mean frequency of a frame's lines ``(n_lines, n_samples)``, Hz:
     ``sum f P(f) / sum P(f)`` of the periodograms (each line's mean removed), summed over

@@ -23,6 +23,25 @@ DEFAULT_RF_VARIABLE = "rf"
 DEFAULT_AXIS_ORDER = ("samples", "lines", "frames")   # MATLAB size order
 MAT73_TEXT = b"MATLAB 7.3 MAT-file"
 NOT_NUMERIC_CLASSES = ("char", "logical", "cell", "struct", "function_handle")
+#: Structs in which scanners' exports keep the acquisition settings (a Siemens-style
+#: ``FileHeader``), read without the user naming them.
+HEADER_STRUCTS = ("FileHeader", "Header", "header")
+#: Field names of a header struct for each metadata field, compared lower-case without
+#: underscores (``SamplingRate``, ``sampling_rate`` and ``samplingrate`` alike).
+HEADER_FIELDS = {
+    "sampling_frequency_hz": ("samplingrate", "samplingfrequency", "samplerate", "fs",
+                              "rfsamplingrate", "rfsamplingfrequency"),
+    "center_frequency_hz": ("centerfrequency", "centrefrequency", "transmitfrequency",
+                            "txfrequency", "fc", "f0"),
+    "frame_rate_hz": ("framerate", "fps"),
+    "speed_of_sound_m_s": ("soundspeed", "speedofsound", "c", "c0"),
+    "line_pitch_m": ("linepitch", "linespacing"),
+}
+#: A header frequency below this is in MHz (no RF is sampled, and no transducer transmits,
+#: below 10 kHz); a header line pitch above this is in mm (no array's lines are a
+#: centimetre apart: vibroelasto.io.container.LINE_PITCH_RANGE_M).
+MHZ_BELOW_HZ = 1e4
+MM_ABOVE_M = 1e-2
 
 
 class AxisView:
@@ -70,13 +89,41 @@ def _rf_shape_check(shape, name, order, path):
                           f"[{' x '.join('n_' + a for a in order)}]", path=path)
 
 
-def _assemble(path, opts, rf_data, order, lookup, array_lookup, fmt_close=None) -> RFScan:
+def header_metadata(struct: str, fields: dict) -> tuple[dict, list]:
+    """The metadata a header struct holds: ``fields`` maps each of its field names to a
+    real scalar (or None); returns ``(field -> SI value, notes)``, the notes saying where
+    each value came from and in which unit it was read (:data:`MHZ_BELOW_HZ`,
+    :data:`MM_ABOVE_M`)."""
+    by_key = {k.lower().replace("_", ""): k for k in fields}
+    found, notes = {}, []
+    for name, keys in HEADER_FIELDS.items():
+        key = next((by_key[k] for k in keys if k in by_key and fields[by_key[k]] is not None),
+                   None)
+        if key is None:
+            continue
+        value, unit = float(fields[key]), ""
+        if name.endswith("_hz") and name != "frame_rate_hz" and 0 < value < MHZ_BELOW_HZ:
+            value, unit = value * 1e6, " (read as MHz)"
+        elif name == "line_pitch_m" and value > MM_ABOVE_M:
+            value, unit = value * 1e-3, " (read as mm)"
+        found[name] = value
+        notes.append(f"{name}={value:g} from {struct}.{key} = {float(fields[key]):g}{unit}")
+    return found, notes
+
+
+def _assemble(path, opts, rf_data, order, lookup, array_lookup, fmt_close=None,
+              header=None) -> RFScan:
     lateral = array_lookup(variable_name(opts, "lateral_m"))
     records = {name: array_lookup(variable_name(opts, name)) for name in PROBE_RECORD_FIELDS}
-    meta, used = metadata_from_variables(opts, lookup, where=path, lateral_m=lateral)
+    found, notes = header or ({}, [])
+    meta, used = metadata_from_variables(opts, lookup, where=path, lateral_m=lateral,
+                                         header=found)
+    # a note for each header value that was used (not one a variable or option gave)
+    notes = [n for n in notes if meta[n.split("=")[0]] == found[n.split("=")[0]]]
     view = AxisView(rf_data, _perm(order))
     return RFScan(rf=FrameSource(view, close=fmt_close, where=path), lateral_m=lateral,
-                  **records, source=str(path), format="mat", defaults_used=used, **meta)
+                  **records, source=str(path), format="mat", defaults_used=used,
+                  notes=tuple(notes), **meta)
 
 
 # -- v5 -------------------------------------------------------------------------------------
@@ -176,7 +223,8 @@ def _read_v5(path, opts):
                                                    "speed_of_sound_m_s", "frame_rate_hz",
                                                    "line_pitch_m", "start_depth_m", "lateral_m",
                                                    *PROBE_RECORD_FIELDS)]
-        names = sorted({top} | {n.split(".")[0] for n in fields if n.split(".")[0] in listing})
+        names = sorted({top} | {n.split(".")[0] for n in fields if n.split(".")[0] in listing}
+                       | {h for h in HEADER_STRUCTS if h in listing})
         _check_v5_sizes(view, found, names, path)
         view.seek(0)
         variables = _v5_call(path, scipy.io.loadmat, view, variable_names=names,
@@ -189,7 +237,22 @@ def _read_v5(path, opts):
     if rf.ndim == 2:
         rf = rf.reshape(rf.shape + (1,))
     return _assemble(path, opts, rf, order, lambda n: _v5_scalar(variables, n, path),
-                     lambda n: _v5_vector(variables, n, path))
+                     lambda n: _v5_vector(variables, n, path), header=_v5_header(variables))
+
+
+def _v5_header(variables):
+    """The metadata of the first header struct (:data:`HEADER_STRUCTS`) of a v5 file."""
+    for struct in HEADER_STRUCTS:
+        value = variables.get(struct)
+        if isinstance(value, np.ndarray) and value.dtype.names and value.size == 1:
+            rec = value.ravel()[0]
+            fields = {}
+            for key in value.dtype.names:
+                v = np.asarray(rec[key])
+                fields[key] = (float(v.ravel()[0]) if v.size == 1 and v.dtype.kind in "iuf"
+                               else None)
+            return header_metadata(struct, fields)
+    return None
 
 
 # -- v7.3 -----------------------------------------------------------------------------------
@@ -260,6 +323,25 @@ def _h5_vector(f, name, path):
     return np.asarray(read_array(ds, path=path), dtype=float).ravel()
 
 
+def _h5_header(f, path):
+    """The metadata of the first header struct (:data:`HEADER_STRUCTS`) of a v7.3 file
+    (a group of scalar datasets; anything else in it is passed over)."""
+    import h5py
+
+    for struct in HEADER_STRUCTS:
+        group = _h5_get(f, struct, path)
+        if not isinstance(group, h5py.Group):
+            continue
+        fields = {}
+        for key in group.keys():
+            try:
+                fields[key] = _h5_scalar(f, f"{struct}.{key}", path)
+            except SchemaError:      # a string, an array: not a metadata scalar
+                fields[key] = None
+        return header_metadata(struct, fields)
+    return None
+
+
 def _read_v73(path, opts):
     from vibroelasto.io.h5access import read_array
     from vibroelasto.io.hdf5 import open_hdf5
@@ -281,7 +363,8 @@ def _read_v73(path, opts):
         # h5py sees the axes reversed: its axis k is MATLAB axis (2 - k).
         h5_order = tuple(reversed(order))
         return _assemble(path, opts, data, h5_order, lambda n: _h5_scalar(f, n, path),
-                         lambda n: _h5_vector(f, n, path), fmt_close=f.close)
+                         lambda n: _h5_vector(f, n, path), fmt_close=f.close,
+                         header=_h5_header(f, path))
     except BaseException:
         f.close()
         raise

@@ -371,6 +371,28 @@ def frame_timing(timestamps_s, *, where=None) -> tuple[float | None, str | None]
     return 1.0 / median, note
 
 
+def is_placeholder_spacing(spacing_mm) -> bool:
+    """Whether an ``ElementSpacing`` is the placeholder ``1 1 [1]`` (lateral and axial
+    spacing both exactly 1 mm), which no RF recording has."""
+    return spacing_mm is not None and tuple(spacing_mm[:2]) == (1.0, 1.0)
+
+
+def lists_frames(path) -> tuple:
+    """The data files a ``.mhd`` header names when it names several (``LIST`` or a
+    pattern): a sequence header; ``()`` for any other file or header."""
+    try:
+        fields, after, _ = _read_text_header(Path(path))
+        words = fields["ElementDataFile"].split()
+        if words[0] == "LIST":
+            return tuple(line.strip() for line in after if line.strip())
+        if "%" in words[0] and len(words) >= 3:
+            step = int(words[3]) if len(words) > 3 else 1
+            return tuple(words[0] % i for i in range(int(words[1]), int(words[2]) + 1, step))
+    except (InputError, ValueError, TypeError, KeyError, IndexError, OSError):
+        pass
+    return ()
+
+
 @dataclass(frozen=True)
 class MetaImagePart:
     """A MetaImage file opened but not yet a scan (a sequence joins several)."""
@@ -395,7 +417,20 @@ def open_part(path, opts: ReaderOptions = ReaderOptions()) -> MetaImagePart:
     frames = MetaFrames(hdr, chunks, flip_lines=flip_lines, flip_samples=flip_samples)
     notes = [n for n in (orient_note,) if n]
     found = dict.fromkeys(METADATA_FIELDS)
-    if hdr.spacing_mm is not None:
+    hints = {"sampling_frequency_hz": "no ElementSpacing in the header",
+             "center_frequency_hz": "MetaImage headers do not hold it",
+             "frame_rate_hz": "no Seq_FrameNNNN_Timestamp fields in the header"}
+    if is_placeholder_spacing(hdr.spacing_mm):
+        # 1 mm between samples would be RF sampled at 770 kHz: no scan is; it is the
+        # value ITK writes when it knows none (a single frame sent over OpenIGTLink)
+        shown = hdr.fields["ElementSpacing"]
+        hints["sampling_frequency_hz"] = (f"ElementSpacing = {shown} in the header is a "
+                                          "placeholder, not the sample spacing")
+        if not {"sampling_frequency_hz", "line_pitch_m"} <= set(opts.values):
+            notes.append(f"spacing=ElementSpacing = {shown} is a placeholder (not read: an "
+                         "axial step of 1 mm would be sampling at 770 kHz); give "
+                         "--sampling-frequency and --line-pitch-mm")
+    elif hdr.spacing_mm is not None:
         c = opts.values.get("speed_of_sound_m_s", DEFAULTS["speed_of_sound_m_s"])
         found["line_pitch_m"] = hdr.spacing_mm[0] * MM
         found["sampling_frequency_hz"] = c / (2.0 * hdr.spacing_mm[1] * MM)  # fs = c / (2 dz)
@@ -405,9 +440,6 @@ def open_part(path, opts: ReaderOptions = ReaderOptions()) -> MetaImagePart:
         notes.append(timing_note)
     if hdr.frame_status:
         notes.append("frame_status=" + ", ".join(f"{n}:{s}" for n, s in hdr.frame_status))
-    hints = {"sampling_frequency_hz": "no ElementSpacing in the header",
-             "center_frequency_hz": "MetaImage headers do not hold it",
-             "frame_rate_hz": "no Seq_FrameNNNN_Timestamp fields in the header"}
     return MetaImagePart(hdr, frames, found, hints, tuple(notes))
 
 

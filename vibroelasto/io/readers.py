@@ -171,10 +171,19 @@ def read_rf(path, *, format: str | None = None, **options) -> RFScan:
     >>> scan.close()
     """
     if is_sequence(path):
-        return _read_sequence(path, format, options)
+        return _with_geometry_notes(_read_sequence(path, format, options))
     path = Path(path)
     fmt, opts = _resolve(path, format, options)
-    return _read_file(path, fmt, opts)
+    return _with_geometry_notes(_read_file(path, fmt, opts))
+
+
+def _with_geometry_notes(scan: RFScan) -> RFScan:
+    """The scan with a note for a geometry no probe has that a default made
+    (:func:`~vibroelasto.io.container.geometry_notes`)."""
+    from vibroelasto.io.container import geometry_notes
+
+    notes = geometry_notes(scan)
+    return scan.with_changes(notes=scan.notes + notes) if notes else scan
 
 
 def _resolve(path: Path, format, options):

@@ -136,6 +136,7 @@ def members(spec, suffixes) -> list[Path]:
         if not files:
             raise InputError(f"the folder holds no RF file (suffixes {', '.join(suffixes)})",
                              path=folder)
+        _one_or_the_other(folder, files)
         files = _distinct(files, folder)
     else:
         files = sorted(expand_pattern(spec), key=natural_key)
@@ -145,6 +146,26 @@ def members(spec, suffixes) -> list[Path]:
     if not files:
         raise InputError("an empty list of files is not a sequence")
     return files
+
+
+def _one_or_the_other(folder: Path, files: list[Path]) -> None:
+    """Refuse a folder holding a MetaImage sequence header (one that lists its frame files)
+    beside the frames' own headers: read together they would be every frame twice."""
+    from vibroelasto.io.metaimage import lists_frames
+
+    headers = [f for f in files if f.suffix.lower() == ".mhd"]
+    for h in headers:
+        listed = lists_frames(h)
+        if not listed:
+            continue
+        others = [f for f in files if f != h]
+        if others:
+            raise InputError(
+                f"the folder holds both {h.name} (a header listing {len(listed)} frame "
+                f"files) and {len(others)} other RF file(s) ({others[0].name} ...), which "
+                f"would be read twice: pass one or the other, {h} alone or the frames as a "
+                f"quoted glob ('{folder / (others[0].stem.rstrip('0123456789') + '*')}"
+                f"{others[0].suffix}')", path=folder)
 
 
 class _Joined:

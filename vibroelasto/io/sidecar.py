@@ -394,17 +394,23 @@ def variable_name(opts: ReaderOptions, field_name: str) -> str:
 
 
 def metadata_from_variables(opts: ReaderOptions, lookup, *, where=None,
-                            lateral_m=None) -> tuple[dict, tuple]:
+                            lateral_m=None, header=None) -> tuple[dict, tuple]:
     """Resolve the metadata of a file of named variables (``.mat``, ``.npz``).
 
     ``lookup(name)`` returns the scalar variable ``name`` as a float, or ``None`` when
     the file lacks it. Without a line pitch, ``lateral_m`` (if given) supplies the mean
-    spacing of the lines.
+    spacing of the lines. ``header`` (field -> value in SI units) holds what a vendor's
+    header struct gave, used where the file has no variable of the field's name (and the
+    options name none).
     """
     found, hints = {}, {}
     for name in METADATA_FIELDS:
         var = variable_name(opts, name)
         found[name] = lookup(var)
+        if found[name] is None and header and name not in opts.variables:
+            found[name] = header.get(name)
+            if found[name] is not None and name in opts.scale:
+                found[name] /= opts.scale[name]     # already SI: the scale is not for it
         hints[name] = f"no scalar variable {var!r} in the file"
     if found["line_pitch_m"] is None and lateral_m is not None and len(lateral_m) > 1:
         import numpy as np

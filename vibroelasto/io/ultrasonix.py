@@ -31,6 +31,11 @@ TAG_SIZE = 4
 SAMPLE_DTYPE = np.dtype("<i2")
 #: Ultrasonix data type codes that hold RF (udtRF = 16).
 RF_TYPES = {16: "RF"}
+#: Probes by the header's ``probe`` code: (name, elements, element pitch in metres). From
+#: the Ultrasonix SDK's probe table (probes.xml) as the MUSiiC toolkit (Johns Hopkins)
+#: restates it for the L14-5/38: code 2, 128 elements, pitch 300 um. Only codes whose
+#: geometry is documented are here; any other leaves the line pitch to the options.
+PROBES = {2: ("L14-5/38", 128, 300e-6)}
 
 
 @dataclass(frozen=True)
@@ -95,9 +100,12 @@ def read_header(path) -> SonixHeader:
 def read_ultrasonix(path, opts: ReaderOptions = ReaderOptions()) -> RFScan:
     """Open an Ultrasonix ``.rf`` file as an :class:`RFScan` (memory-mapped).
 
-    The header lacks the speed of sound and the line pitch: they come from the options
-    or the documented defaults (reported in ``defaults_used``). ``txf``, ``sf`` and
-    ``dr`` are read in Hz, Hz and frames/s; a zero there must be supplied as an option.
+    The header lacks the speed of sound: it comes from the options or the documented
+    default (reported in ``defaults_used``). ``txf``, ``sf`` and ``dr`` are read in Hz,
+    Hz and frames/s; a zero there must be supplied as an option. The line pitch comes
+    from the probe code and the line density: for a probe of :data:`PROBES`, ``ld`` lines
+    span its aperture, so the lines are ``elements x pitch / ld`` apart (the header's
+    own description of ``ld``); for another probe code it is an option or the default.
     """
     path = Path(path)
     hdr = read_header(path)
@@ -120,9 +128,30 @@ def read_ultrasonix(path, opts: ReaderOptions = ReaderOptions()) -> RFScan:
     found = {"sampling_frequency_hz": hdr.sf if hdr.sf > 0 else None,
              "center_frequency_hz": hdr.txf if hdr.txf > 0 else None,
              "frame_rate_hz": hdr.dr if hdr.dr > 0 else None}
+    found["line_pitch_m"], notes = probe_line_pitch(hdr)
     meta, used = resolve_metadata(opts, found, where=path, hints={
         "sampling_frequency_hz": f"header sf={hdr.sf}",
         "center_frequency_hz": f"header txf={hdr.txf}",
         "frame_rate_hz": f"header dr={hdr.dr}"})
     return RFScan(rf=FrameSource(data, transform=np.array), source=str(path),
-                  format="ultrasonix", defaults_used=used, **meta)
+                  format="ultrasonix", defaults_used=used, notes=notes, **meta)
+
+
+def probe_line_pitch(hdr: SonixHeader) -> tuple[float | None, tuple]:
+    """The line pitch a header's probe code and line density give (None where the probe
+    is not in :data:`PROBES` or ``ld`` is not positive), with a note saying how."""
+    probe = PROBES.get(hdr.probe)
+    if probe is None and hdr.probe == 0:     # no probe code written
+        return None, ()
+    if probe is None:
+        return None, (f"probe={hdr.probe} (a probe code whose geometry this reader does not "
+                      f"know; line density ld={hdr.ld}): the line pitch is not read from "
+                      "the header",)
+    name, n_elements, pitch_m = probe
+    if hdr.ld <= 0:
+        return None, (f"probe={hdr.probe} ({name}), but line density ld={hdr.ld}: the line "
+                      "pitch is not read from the header",)
+    line_pitch_m = n_elements * pitch_m / hdr.ld    # ld lines across the whole aperture
+    return line_pitch_m, (f"line_pitch_m={line_pitch_m:g} from the header: probe="
+                          f"{hdr.probe} ({name}, {n_elements} elements {pitch_m * 1e3:g} mm "
+                          f"apart) with line density ld={hdr.ld}",)
