@@ -272,3 +272,27 @@ def setting_overrides(args, section: str, flags) -> dict:
             si = (lambda v: v * f.scale) if f.scale != 1.0 else (lambda v: v)
             out[f"{section}.{f.key}"] = [si(v) for v in value] if f.nargs else si(value)
     return out
+
+
+#: The crop flags of the commands that ingest (``convert``, ``track``, ``run``, ``batch``):
+#: shorthands for ``ingest.depth_range_m`` (in mm, as every length on the command line)
+#: and ``ingest.lines``.
+CROP_FLAGS = (
+    SettingFlag("--depth-range-mm", "depth_range_m", "keep the samples from depth A to B, mm",
+                scale=1e-3, nargs=2, metavar=("A", "B")),
+    SettingFlag("--lines", "lines", "keep lines I to J - 1 (0-based)", type=int, nargs=2,
+                metavar=("I", "J")),
+)
+
+
+def add_crop_arguments(p) -> None:
+    """``--depth-range-mm A B`` and ``--lines I J``: the crop at ingest."""
+    from vibroelasto.pipeline.config import IngestParams
+
+    g = p.add_argument_group("crop at ingest (what every product then holds)")
+    add_setting_flags(g, "ingest", CROP_FLAGS, IngestParams())
+
+
+def crop_overrides(args) -> dict:
+    """``ingest.depth_range_m`` and ``ingest.lines`` from the crop flags given."""
+    return setting_overrides(args, "ingest", CROP_FLAGS)

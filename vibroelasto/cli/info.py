@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from vibroelasto.cli._common import (add_reader_arguments, check_out_file, config_arguments,
+from vibroelasto.cli._common import (add_crop_arguments, add_reader_arguments, crop_overrides, check_out_file, config_arguments,
                                      load_config_from_args, open_input, open_scan, print_json,
                                      reader_options)
 
@@ -43,6 +43,7 @@ def register(sub) -> None:
     p.add_argument("output", type=Path)
     config_arguments(p)
     add_reader_arguments(p)
+    add_crop_arguments(p)
     p.set_defaults(handler=_convert)
 
 
@@ -149,7 +150,7 @@ def _convert(args) -> int:
     from vibroelasto.pipeline import stages
 
     check_out_file(args, args.input, path=args.output, flag="output", example="rf.h5")
-    config = load_config_from_args(args)
+    config = load_config_from_args(args, crop_overrides(args))
     with open_scan(args.input, args, config) as scan:
         try:
             stages.ingest(scan, args.output, config.ingest,
@@ -159,7 +160,7 @@ def _convert(args) -> int:
             reason = disk_full_reason(exc) or exc.strerror or exc
             raise InputError(f"cannot write {args.output} ({reason}); nothing was written",
                              path=args.input) from None
-        s = summary(scan)
+        s = summary(config.ingest.crop(scan))
     s["output"] = str(args.output)
     if args.json:
         print_json(s)
@@ -168,4 +169,7 @@ def _convert(args) -> int:
               f"{s['n_samples']} samples) from {args.input} [{s['format']}]", file=sys.stdout)
         for d in s["defaults_used"]:
             print(f"  default used (not in the file): {d}")
+        for n in s["notes"]:
+            if n.startswith("crop="):
+                print(f"  cropped to {n.split('=', 1)[1]}")
     return 0

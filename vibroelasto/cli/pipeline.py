@@ -5,8 +5,8 @@ import sys
 import time
 from pathlib import Path
 
-from vibroelasto.cli._common import (add_reader_arguments, config_arguments,
-                                     load_config_from_args, print_json, reader_overrides,
+from vibroelasto.cli._common import (add_crop_arguments, add_reader_arguments,
+                                     config_arguments, crop_overrides, load_config_from_args, print_json, reader_overrides,
                                      seed_int)
 from vibroelasto.errors import ConfigError, InputError
 
@@ -27,6 +27,7 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true", help="rerun every stage")
     config_arguments(p)
     add_reader_arguments(p)
+    add_crop_arguments(p)
     p.set_defaults(handler=_run)
 
     p = sub.add_parser("batch", help="the pipeline over many scans (resumable)",
@@ -53,6 +54,7 @@ def register(sub) -> None:
                         "the frames of a frame sequence (natural order), e.g. 'scans/*/'")
     config_arguments(p)
     add_reader_arguments(p)
+    add_crop_arguments(p)
     p.set_defaults(handler=_batch)
 
     p = sub.add_parser("demo", help="simulate the three-layer phantom and run the pipeline",
@@ -157,7 +159,7 @@ def _run(args) -> int:
 
     check_output_folder(args.out, inputs=[args.config, args.sidecar],
                         products=ALL_PRODUCTS + OPTIONAL_PRODUCTS)  # the input: run_scan
-    config = load_config_from_args(args, reader_overrides(args))
+    config = load_config_from_args(args, {**reader_overrides(args), **crop_overrides(args)})
     t0 = time.perf_counter()
     run = run_scan(args.input, args.out, config, force=args.force, progress=args.progress)
     run["elapsed_s"] = round(time.perf_counter() - t0, 3)
@@ -179,7 +181,7 @@ def _run(args) -> int:
 def _batch(args) -> int:
     from vibroelasto.pipeline.batch import run_batch
 
-    extra = reader_overrides(args)
+    extra = {**reader_overrides(args), **crop_overrides(args)}
     if args.executor:
         extra["batch.executor"] = args.executor
     if args.workers is not None:

@@ -6,7 +6,8 @@ import resource
 import sys
 from pathlib import Path
 
-from vibroelasto.cli._common import (SettingFlag, add_reader_arguments, add_setting_flags,
+from vibroelasto.cli._common import (SettingFlag, add_crop_arguments, add_reader_arguments,
+                                     add_setting_flags, crop_overrides,
                                      check_out_file, config_arguments, load_config_from_args,
                                      open_scan, print_json, setting_overrides)
 
@@ -59,6 +60,7 @@ def register(sub) -> None:
                         "track.replace_outliers)")
     config_arguments(p)
     add_reader_arguments(p)
+    add_crop_arguments(p)
     p.set_defaults(handler=_track)
 
 
@@ -99,14 +101,14 @@ def _track(args) -> int:
     from vibroelasto.io.sidecar import unstated_allowed
 
     check_out_file(args, args.rf_file, example="displacement.h5")
-    config = load_config_from_args(args, track_overrides(args))
+    config = load_config_from_args(args, {**track_overrides(args), **crop_overrides(args)})
     params = config.track
     # the displacement needs neither the centre frequency nor the frame rate: a file that
     # does not state them is tracked (the one estimated, the other counting frames)
     with unstated_allowed():
         opened = open_scan(args.rf_file, args, config)
     with opened as raw:
-        scan = settle_unstated(raw)
+        scan = config.ingest.crop(settle_unstated(raw))
         for note in scan.defaults_used:
             if "estimated" in note or "not stated" in note:
                 print(f"{args.rf_file}: {note}", file=sys.stderr)

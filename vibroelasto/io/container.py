@@ -247,6 +247,23 @@ class Truth:
                               f"n_lines={n_lines}) with n_depths = len(depth_m)", path=where)
 
 
+def _truth_lines(truth: Truth, l0: int, l1: int) -> Truth:
+    """The truth of lines ``l0:l1``: the per-line arrays cut along their line axis."""
+    node = truth.node_displacement_m
+    if isinstance(node, FrameSource):
+        node = FrameSource(node, transform=lambda b: np.ascontiguousarray(b[:, l0:l1]),
+                           shape=(node.shape[0], l1 - l0) + tuple(node.shape[2:]),
+                           dtype=node.dtype)
+    else:
+        node = np.asarray(node)[:, l0:l1]
+    return dataclasses.replace(
+        truth, node_displacement_m=node,
+        mass_kg=np.asarray(truth.mass_kg)[l0:l1],
+        damping_n_s_per_m=np.asarray(truth.damping_n_s_per_m)[l0:l1],
+        stiffness_n_per_m=np.asarray(truth.stiffness_n_per_m)[l0:l1],
+        relative_modulus=np.asarray(truth.relative_modulus)[:, l0:l1])
+
+
 def check_samples(block: np.ndarray, *, where=None, offset: int = 0) -> None:
     """Refuse RF samples that are not finite or beyond :data:`RF_SAMPLE_LIMIT` in
     magnitude, naming the first one (frame index counted from ``offset``)."""
@@ -595,6 +612,77 @@ class RFScan:
             plotting.bmode_db(rf, dynamic_range_db=dynamic_range_db), depth_m=self.depth_m,
             lateral_m=self.lateral_positions_m, ax=ax, cax=cax,
             title=f"B-mode, frame {k}" if title is None else title, **kw)
+
+    def crop(self, *, depth_range_m=None, lines=None) -> "RFScan":
+        """The scan cut to a depth range and a range of lines, read on demand from this one.
+
+        Parameters
+        ----------
+        depth_range_m : (float, float), optional
+            Depths from and to, in metres: the samples whose depth lies in ``[from, to]``
+            are kept; the range must lie within the data's depths.
+        lines : (int, int), optional
+            Lines ``i`` to ``j - 1`` (0-based, ``j`` excluded, as a slice), within the
+            data's lines.
+
+        Returns
+        -------
+        RFScan
+            Its start depth, lateral positions, probe records and truth follow the cut;
+            ``notes`` records it as ``crop=...``. A range outside the data is a
+            :class:`~vibroelasto.errors.ConfigError` naming the valid one.
+
+        Examples
+        --------
+        >>> from vibroelasto.testing import small_scan
+        >>> scan = small_scan()
+        >>> c = scan.crop(depth_range_m=(5e-3, 15e-3), lines=(1, 3))
+        >>> c.shape, f"{c.start_depth_m * 1e3:.3f} mm"
+        ((8, 2, 520), '5.005 mm')
+        """
+        n_lines, n_samples = self.n_lines, self.n_samples
+        s0, s1, l0, l1 = 0, n_samples, 0, n_lines
+        said = []
+        if depth_range_m is not None:
+            a, b = (float(v) for v in depth_range_m)
+            z = self.depth_m
+            half = self.axial_step_m / 2
+            if not (a < b and z[0] - half <= a and b <= z[-1] + half):
+                raise ConfigError(
+                    f"depth range {a * 1e3:g}-{b * 1e3:g} mm (--depth-range-mm, "
+                    f"ingest.depth_range_m) is outside the data: give a range from, to "
+                    f"within {z[0] * 1e3:.4g}-{z[-1] * 1e3:.4g} mm (from below to)")
+            s0 = int(np.ceil((a - z[0]) / self.axial_step_m - 1e-9))
+            s1 = int(np.floor((b - z[0]) / self.axial_step_m + 1e-9)) + 1
+            s0, s1 = max(s0, 0), min(s1, n_samples)
+            if s1 - s0 < 2:
+                raise ConfigError(f"depth range {a * 1e3:g}-{b * 1e3:g} mm holds {s1 - s0} "
+                                  f"sample(s) (one every {self.axial_step_m * 1e3:.3g} mm); "
+                                  "a scan needs at least 2: widen it")
+            said.append(f"depth {z[s0] * 1e3:.4g}-{z[s1 - 1] * 1e3:.4g} mm (samples "
+                        f"{s0}:{s1} of {n_samples})")
+        if lines is not None:
+            i, j = lines
+            if isinstance(i, bool) or isinstance(j, bool) or int(i) != i or int(j) != j \
+                    or not 0 <= i < j <= n_lines:
+                raise ConfigError(f"lines {i} {j} (--lines, ingest.lines) are outside the "
+                                  f"data: give I J with 0 <= I < J <= {n_lines} (lines I to "
+                                  f"J - 1 of the {n_lines})")
+            l0, l1 = int(i), int(j)
+            said.append(f"lines {l0}:{l1} of {n_lines}")
+        if not said:
+            return self
+        cut = (slice(None), slice(l0, l1), slice(s0, s1))
+        rf = FrameSource(self.rf, transform=lambda block: np.ascontiguousarray(block[cut]),
+                         shape=(self.n_frames, l1 - l0, s1 - s0), dtype=self.rf.dtype,
+                         where=self.source or None)
+        truth = self.truth
+        if truth is not None and (l0, l1) != (0, n_lines):
+            truth = _truth_lines(truth, l0, l1)
+        return dataclasses.replace(
+            self, rf=rf, start_depth_m=float(self.depth_m[s0]),
+            lateral_m=np.array(self.lateral_positions_m[l0:l1]), truth=truth,
+            notes=self.notes + ("crop=" + ", ".join(said),))
 
     def with_changes(self, **changes) -> "RFScan":
         """A copy with some fields replaced (validated again)."""

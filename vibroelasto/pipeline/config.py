@@ -47,16 +47,47 @@ class IngestParams:
     reader : dict
         Options passed to the input format's reader (``read_rf(path, **reader)``), for
         example metadata a file lacks: ``frame_rate_hz = 500.0``. Empty: none.
+    depth_range_m : list of 2 floats
+        Keep only the samples from this depth to that one, in metres (``--depth-range-mm``);
+        within the data's depths. Empty: every sample.
+    lines : list of 2 ints
+        Keep only lines ``I`` to ``J - 1`` (0-based, ``--lines I J``). Empty: every line.
     """
     format: str = ""
     dtype: str = "auto"
     chunk_frames: int = 32
     reader: dict = field(default_factory=dict)
+    depth_range_m: tuple = ()
+    lines: tuple = ()
 
     def __post_init__(self):
         check_option("dtype", self.dtype, ("auto", "int16", "float32"))
         check_integer("chunk_frames", self.chunk_frames, minimum=1)
         check_ceiling("chunk_frames", self.chunk_frames, "ingest_chunk_frames")
+        if self.depth_range_m:
+            if len(self.depth_range_m) != 2 or any(isinstance(v, (bool, str))
+                                                   for v in self.depth_range_m):
+                raise ConfigError(f"depth_range_m={list(self.depth_range_m)} must be two "
+                                  "depths [from, to] in metres (or empty: every sample)")
+            a, b = self.depth_range_m
+            if not 0 <= a < b:
+                raise ConfigError(f"depth_range_m={list(self.depth_range_m)} must go from a "
+                                  "depth >= 0 to a deeper one")
+        if self.lines:
+            if len(self.lines) != 2:
+                raise ConfigError(f"lines={list(self.lines)} must be two line indices [I, J] "
+                                  "(lines I to J - 1), or empty: every line")
+            for v in self.lines:
+                check_integer("lines[]", v, minimum=0, fix="line indices from 0")
+            if self.lines[0] >= self.lines[1]:
+                raise ConfigError(f"lines={list(self.lines)} must have I < J (lines I to "
+                                  "J - 1)")
+
+    def crop(self, scan):
+        """``scan`` cut to :attr:`depth_range_m` and :attr:`lines` (as it is, when both
+        are empty): :meth:`~vibroelasto.io.RFScan.crop`."""
+        return scan.crop(depth_range_m=self.depth_range_m or None,
+                         lines=self.lines or None)
 
 
 @dataclass(frozen=True)

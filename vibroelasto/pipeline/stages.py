@@ -27,15 +27,19 @@ from vibroelasto._util.progress import progress_bar
 def ingest(scan, out_path, params, *, provenance: dict, progress=None) -> Path:
     """Write an open :class:`~vibroelasto.io.RFScan` as the native ``rf.h5``.
 
-    ``params`` is an :class:`~vibroelasto.pipeline.config.IngestParams` (its ``dtype`` and
-    ``chunk_frames``; the reader options were used to open ``scan``); ``provenance`` the
-    product's attributes, completed here with the input format and the reader defaults
-    the file needed.
+    ``params`` is an :class:`~vibroelasto.pipeline.config.IngestParams` (its ``dtype``,
+    ``chunk_frames`` and crop, ``depth_range_m`` and ``lines``; the reader options were
+    used to open ``scan``); ``provenance`` the product's attributes, completed here with
+    the input format, the reader defaults the file needed and the crop (``crop``).
     """
     from vibroelasto.io.native import write_native
 
+    scan = params.crop(scan)   # the cropped scan is what every product holds
     prov = {**provenance, "input_format": scan.format,
             "reader_defaults_used": json.dumps(list(scan.defaults_used))}
+    crop = [n for n in scan.notes if n.startswith("crop=")]
+    if crop:
+        prov["crop"] = crop[-1].split("=", 1)[1]
     with progress_bar(total=scan.n_frames, desc="ingest", unit="frame",
                       enabled=progress) as bar:
         return write_native(out_path, scan,
