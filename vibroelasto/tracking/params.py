@@ -11,6 +11,8 @@ from vibroelasto.errors import ConfigError
 from vibroelasto.tracking._kernels import ESTIMATORS, SINC_HALF, TrackSettings
 
 MODES = ("accumulate", "reference")
+#: When the regularised estimator (``tracking._regularised``) redoes a line and frame.
+REGULARISATIONS = ("auto", "always", "off")
 #: Samples left free at each end of a line (the band-limited estimator's half-width + 1).
 EDGE_SAMPLES = SINC_HALF + 1
 
@@ -65,6 +67,16 @@ class TrackingParams:
         window spoils the coherence of its whole line. False keeps them as measured.
     chunk_frames : int
         Frames read from the file per block when streaming.
+    regularisation : str
+        The regularised estimator for large strain (dynamic programming along the line over
+        displacement and local stretch, :mod:`~vibroelasto.tracking._regularised`):
+        ``"auto"`` redoes a line and frame with it where the search flags more than 10 %
+        of its windows, and keeps it where it flags at most half as many windows;
+        ``"always"`` does so on every line and frame (slow); ``"off"``: the search alone.
+    lateral : bool
+        Also estimate the lateral displacement of every window (sub-pitch, by NCC of the
+        window over its neighbouring lines; :mod:`~vibroelasto.tracking.lateral_motion`),
+        ``Displacements.lateral_displacement_m``. Off by default (its cost).
 
     Examples
     --------
@@ -89,6 +101,8 @@ class TrackingParams:
     jump_m: float = 50e-6
     replace_outliers: bool = True
     chunk_frames: int = 16
+    regularisation: str = "auto"
+    lateral: bool = False
 
     def __post_init__(self):
         for name in ("window_m", "search_m", "max_search_m", "guided_m", "jump_m"):
@@ -107,11 +121,12 @@ class TrackingParams:
                               "(60 um by default); widen max_search_m or narrow guided_m")
         for name in ("recovery_correlation", "min_correlation"):
             check_range(name, getattr(self, name), 0.0, 1.0)
-        for name in ("guided", "replace_outliers"):
+        for name in ("guided", "replace_outliers", "lateral"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ConfigError(f"{name}={getattr(self, name)!r} must be true or false")
         check_option("subsample", self.subsample, ESTIMATORS)
         check_option("mode", self.mode, MODES)
+        check_option("regularisation", self.regularisation, REGULARISATIONS)
         check_integer("chunk_frames", self.chunk_frames, minimum=1)
         check_ceiling("chunk_frames", self.chunk_frames, "track_chunk_frames")
 

@@ -10,6 +10,7 @@ import numba
 import numpy as np
 
 import vibroelasto.tracking._kernels as K
+import vibroelasto.tracking._regularised as R
 from vibroelasto.tracking.params import (SampleGrid, TrackingParams, data_extent,
                                          sample_grid)
 from vibroelasto.tracking.result import Displacements
@@ -43,14 +44,18 @@ class FrameTracker:
         self._settings = self.grid.kernel_settings(params)
         self._counts = np.zeros((n_lines, len(K.COUNTS)), np.int64)
         self._wait = np.zeros(n_lines, np.int64)   # frames before a line's next companding try
+        self.regularised = 0        # line-frames whose regularised estimates were kept
         self.prev = None
         self.ref = None
 
     @property
     def counts(self) -> dict:
         """Totals so far: estimates, recovered (guided search redone in full), expanded
-        (search range widened), edge, zero_variance, outliers."""
-        return dict(zip(K.COUNTS, (int(v) for v in self._counts.sum(axis=0))))
+        (search range widened), edge, zero_variance, outliers; regularised (line-frames
+        whose regularised estimates replaced the search's)."""
+        out = dict(zip(K.COUNTS, (int(v) for v in self._counts.sum(axis=0))))
+        out["regularised"] = self.regularised
+        return out
 
     def start(self, frame0: np.ndarray) -> None:
         self.prev = np.ascontiguousarray(frame0, dtype=np.float32)
@@ -74,9 +79,35 @@ class FrameTracker:
         """Track the frames of ``block`` (n, n_lines, n_samples), the next ones in order,
         into the given (n, n_lines, n_windows) arrays. int16 blocks are converted line by
         line inside the kernel; other types are converted to float32 first."""
-        block16, block = _kernel_blocks(block, self.shape[0], self.n_samples)
-        if len(block) == 0 and len(block16) == 0:
+        block = np.asarray(block)
+        if len(block) == 0:
             return
+        how = self.params.regularisation
+        saved = (self.total.copy(), self.prior.copy(), self._wait.copy(),
+                 self._counts.copy(), self.prev)
+        self._search(block, disp_out, rho_out, outlier_out, replaced_out)
+        if how == "off" or not (how == "always" or any(
+                R.needs_regularising(o).any() for o in outlier_out)):
+            return
+        # lines to redo: the search again frame by frame from the block's start (in
+        # accumulate mode a frame's windows sit where the frames before put them), each
+        # frame's lines that need it redone before the next frame
+        (self.total, self.prior, self._wait, self._counts, self.prev) = saved
+        for k in range(len(block)):
+            before, pre = self.total.copy(), (self.prev if self.params.mode == "accumulate"
+                                               else self.ref)
+            outs = (disp_out[k:k + 1], rho_out[k:k + 1], outlier_out[k:k + 1],
+                    replaced_out[k:k + 1])
+            self._search(block[k:k + 1], *outs)
+            need = (np.ones(self.n_lines, bool) if how == "always" else
+                    R.needs_regularising(outlier_out[k]))
+            for li in np.flatnonzero(need):
+                self._regularise(li, pre, np.asarray(block[k], np.float32), before,
+                                 *(o[0] for o in outs))
+
+    def _search(self, block, disp_out, rho_out, outlier_out, replaced_out) -> None:
+        """The NCC search (the Numba kernel) over ``block``; ``self.prev`` its last frame."""
+        block16, block = _kernel_blocks(block, self.shape[0], self.n_samples)
         # as many kernel threads as Numba threads (numba.set_num_threads)
         K.track_block(self._settings, numba.get_num_threads(), prev=self.prev,
                       block=block, block16=block16, ref=self.ref, base=self.grid.starts,
@@ -85,6 +116,50 @@ class FrameTracker:
                       counts=self._counts, wait=self._wait)
         last = block16[-1] if len(block16) else block[-1]
         self.prev = np.array(last, np.float32)
+
+    def _increment(self, disp_frame, before):
+        """The frame's estimates in samples: increments from the previous frame
+        (accumulate) or displacements from frame 0 (reference)."""
+        d = np.asarray(disp_frame, np.float64) / self.grid.axial_step_m
+        return d - before if self.params.mode == "accumulate" else d
+
+    def _regularise(self, li, pre, post, before, disp, rho, outlier, replaced) -> None:
+        """Line ``li`` of one frame by the regularised estimator (``pre`` the frame it is
+        tracked from, ``post`` the frame, ``before`` the totals before the frame, the
+        other arguments the frame's outputs); kept where it flags at most ``R.KEEP_GAIN``
+        of the windows the search flagged (the strain explains the failure; a patch of
+        noise, which no path repairs, keeps the search's estimates)."""
+        g, p = self.grid, self.params
+        acc = p.mode == "accumulate"
+        if acc:
+            pos = g.starts + np.rint(before[li]).astype(np.int64)
+            starts = np.clip(pos, 0, self.n_samples - g.window)
+        else:
+            pos = starts = g.starts
+        inc = self._increment(disp[li], before[li])
+        lines = slice(max(0, li - 1), li + 2)
+        # the first window's band: the search's estimate there +- the full search's range
+        shift, r, bad = R.regularise_line(pre[lines], post[lines], starts, window=g.window,
+                                          step=g.step, centre=inc[0], half=g.half,
+                                          min_rho=p.min_correlation, jump=g.jump,
+                                          centre_line=li - lines.start)
+        bad |= pos != starts                      # the window's tissue has left the line
+        if bad.sum() > R.KEEP_GAIN * outlier[li].sum():
+            return
+        if p.replace_outliers and bad.any():
+            good = np.flatnonzero(~bad)
+            if good.size:
+                shift[bad] = np.interp(np.flatnonzero(bad), good, shift[good])
+            else:
+                shift[bad] = (self.total[li] - before[li] if acc else self.total[li])[bad]
+        self._counts[li, K.COUNTS.index("outliers")] += int(bad.sum()) - int(outlier[li].sum())
+        self.regularised += 1
+        self.total[li] = before[li] + shift if acc else shift
+        self.prior[li] = shift
+        disp[li] = (self.total[li] * g.axial_step_m).astype(np.float32)
+        rho[li] = r
+        outlier[li] = bad
+        replaced[li] = p.replace_outliers & bad
 
 
 def _kernel_blocks(block, n_lines, n_samples):
