@@ -3,8 +3,8 @@ and reader.
 
 Schema (see docs/FORMATS.md, "Displacement product"): ``/displacement_m``,
 ``/correlation`` and ``/outlier`` ``(n_frames, n_lines, n_windows)``, ``/depth_m``,
-``/time_s``, ``/lateral_m``, optional ``/probe_displacement_m``, ``/probe_acceleration_m_s2``
-and ``/replaced``; root attributes ``format = "vibroelasto.displacement"``,
+``/time_s``, ``/lateral_m``, optional ``/probe_displacement_m``, ``/probe_acceleration_m_s2``,
+``/replaced`` and ``/lateral_displacement_m``; root attributes ``format = "vibroelasto.displacement"``,
 ``format_version``, ``frame_rate_hz``, the tracking parameters as ``tracking_<name>``, the
 provenance attributes and, for compensated motion, ``motion_reference`` (+
 ``motion_reference_node``).
@@ -94,8 +94,9 @@ class DisplacementWriter(FrameBlockWriter):
             f.create_dataset(name, data=rec, fletcher32=True, chunks=True)
 
     def write_block(self, first: int, displacement_m, correlation, outlier,
-                    replaced=None) -> None:
-        """Write frames ``first : first + len(displacement_m)``."""
+                    replaced=None, lateral_displacement_m=None) -> None:
+        """Write frames ``first : first + len(displacement_m)`` (``lateral_displacement_m``
+        optional, in every block or none)."""
         n = len(displacement_m)
         if first < 0 or first + n > self.shape[0]:
             raise ValueError(f"block of {n} frames at frame {first} does not fit "
@@ -109,6 +110,15 @@ class DisplacementWriter(FrameBlockWriter):
                     "replaced", shape=self.shape, dtype="bool",
                     chunks=self.ds["outlier"].chunks, fletcher32=True)
             self._write("replaced", first, np.asarray(replaced, bool))
+        if lateral_displacement_m is not None:
+            if "lateral_displacement_m" not in self.ds:
+                ds = self.ds["lateral_displacement_m"] = self.file.create_dataset(
+                    "lateral_displacement_m", shape=self.shape, dtype="float32",
+                    chunks=self.ds["displacement_m"].chunks, fletcher32=True)
+                ds.attrs["units"] = "m"
+                ds.attrs["axes"] = "frame, line, window"
+            self._write("lateral_displacement_m", first,
+                        np.asarray(lateral_displacement_m, np.float32))
         self._mark_written(first, n)
 
     def write_series(self, name: str, values) -> None:
@@ -144,7 +154,9 @@ def write_displacement(path, disp, *, provenance: dict | None = None) -> Path:
         for i in range(0, disp.n_frames, step):
             sl = slice(i, i + step)
             w.write_block(i, disp.displacement_m[sl], disp.correlation[sl], disp.outlier[sl],
-                          None if disp.replaced is None else disp.replaced[sl])
+                          None if disp.replaced is None else disp.replaced[sl],
+                          None if disp.lateral_displacement_m is None
+                          else disp.lateral_displacement_m[sl])
         if disp.lateral_shift_m is not None:
             w.write_series("lateral_shift_m", disp.lateral_shift_m)
         if disp.quality is not None:
@@ -170,7 +182,8 @@ class DisplacementFile:
     Use as a context manager: ``with DisplacementFile(path) as src:``; then ``src.depth_m``,
     ``time_s``, ``lateral_m``, ``frame_rate_hz``, ``params``, ``probe_displacement_m``,
     ``probe_acceleration_m_s2`` (None when absent), ``source``, ``n_frames``,
-    ``has_replaced`` describe the product and :meth:`iter_blocks` yields its frames.
+    ``has_replaced``, ``has_lateral`` describe the product (:meth:`lateral` reads
+    ``/lateral_displacement_m``) and :meth:`iter_blocks` yields its frames.
     """
 
     def __init__(self, path):
@@ -200,10 +213,13 @@ class DisplacementFile:
                               path=path) from None
         for name in PROBE_RECORDS:
             setattr(self, name, read_vector(f, name, path=path))
-        self._ds = {n: open_dataset(f, n, path=path) for n in FIELDS + ("replaced",)}
-        for n in ("displacement_m", "correlation"):
-            real_kind(self._ds[n], path=path)
+        self._ds = {n: open_dataset(f, n, path=path)
+                    for n in FIELDS + ("replaced", "lateral_displacement_m")}
         self.has_replaced = self._ds["replaced"] is not None
+        self.has_lateral = self._ds["lateral_displacement_m"] is not None
+        for n in ("displacement_m", "correlation") + (
+                ("lateral_displacement_m",) if self.has_lateral else ()):
+            real_kind(self._ds[n], path=path)
         self.lateral_shift_m = read_vector(f, "lateral_shift_m", path=path)
         ref = f.attrs.get("motion_reference", "probe")
         self.motion_reference = ref.decode() if isinstance(ref, bytes) else str(ref)
@@ -222,7 +238,8 @@ class DisplacementFile:
         #: False where the RF did not state its frame rate (time then counts frames)
         self.frame_rate_stated = bool(f.attrs.get("frame_rate_stated", True))
         shape = (self.time_s.size, self.lateral_m.size, self.depth_m.size)
-        for n in FIELDS + (("replaced",) if self.has_replaced else ()):
+        for n in FIELDS + (("replaced",) if self.has_replaced else ()) + (
+                ("lateral_displacement_m",) if self.has_lateral else ()):
             if self._ds[n].shape != shape:
                 raise SchemaError(f"/{n} has shape {self._ds[n].shape}, expected {shape} "
                                   "(frames of /time_s, lines of /lateral_m, windows of "
@@ -261,6 +278,21 @@ class DisplacementFile:
                 ds["outlier"][sl].astype(bool, copy=False),
                 ds["replaced"][sl].astype(bool) if self.has_replaced else None)
 
+    def lateral(self, start: int, stop: int):
+        """``/lateral_displacement_m`` of frames ``start:stop`` (metres), or None where the
+        product has none; checked as ``displacement_m`` is."""
+        if not self.has_lateral:
+            return None
+        lat = self._ds["lateral_displacement_m"][start:stop].astype(np.float32, copy=False)
+        check_all_finite("lateral_displacement_m", lat, where=self.path, offset=start)
+        big = np.abs(lat) > DISPLACEMENT_LIMIT_M
+        if big.any():
+            raise PhysicalRangeError(
+                f"lateral_displacement_m holds {int(big.sum())} value(s) beyond +-"
+                f"{DISPLACEMENT_LIMIT_M:g} m in frames {start}:{stop}: the file is damaged "
+                "or in other units", path=self.path)
+        return lat
+
     def iter_blocks(self, n_frames: int):
         """Yield ``(first, displacement_m, correlation, outlier, replaced or None)`` per
         block of ``n_frames`` frames."""
@@ -279,7 +311,8 @@ class DisplacementFile:
                 probe_acceleration_m_s2=self.probe_acceleration_m_s2, replaced=rep,
                 source=self.source, motion_reference=self.motion_reference,
                 motion_reference_node=self.motion_reference_node, quality=self.quality,
-                lateral_shift_m=self.lateral_shift_m)
+                lateral_shift_m=self.lateral_shift_m,
+                lateral_displacement_m=self.lateral(0, self.n_frames))
         except ValueError as exc:
             raise SchemaError(str(exc), path=self.path) from None
 

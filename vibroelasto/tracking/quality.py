@@ -145,7 +145,7 @@ def consistency(scan, params, *, quarter_wavelength_m: float,
 
     n = scan.n_frames - 1
     firsts = np.unique(np.linspace(0, n - 1, min(n_pairs, n)).round().astype(int))
-    p = dataclasses.replace(params, mode="reference", replace_outliers=False)
+    p = dataclasses.replace(params, mode="reference", replace_outliers=False, lateral=False)
     kw = dict(sampling_frequency_hz=scan.sampling_frequency_hz,
               speed_of_sound_m_s=scan.speed_of_sound_m_s, params=p)
     dz = scan.speed_of_sound_m_s / (2.0 * scan.sampling_frequency_hz)

@@ -119,6 +119,10 @@ class Displacements:
     lateral_shift_m : (n_frames,) or None
         The image's lateral shift from frame 0, in metres
         (:func:`~vibroelasto.tracking.lateral.lateral_shift`), where measured.
+    lateral_displacement_m : (n_frames, n_lines, n_windows) float32 or None
+        Lateral displacement of the tissue in each window from frame 0, in metres, + towards
+        larger line index (sub-pitch NCC across lines,
+        :mod:`~vibroelasto.tracking.lateral_motion`), where ``params.lateral`` asked for it.
     tracked : Displacements or None
         For motion compensated in memory (:func:`vibroelasto.compensate`), the tracked
         motion it came from (relative to the probe), which the MSD methods and ``fem``
@@ -150,13 +154,16 @@ class Displacements:
     quality: TrackingQuality | None = None
     lateral_shift_m: np.ndarray | None = None
     tracked: "Displacements | None" = None
+    lateral_displacement_m: np.ndarray | None = None
 
     def __post_init__(self):
         shape = np.shape(self.displacement_m)
         if len(shape) != 3:
             raise ValueError(f"displacement_m has shape {shape}, expected (n_frames, n_lines, "
                              "n_windows)")
-        for name in ("correlation", "outlier"):
+        for name in ("correlation", "outlier", "lateral_displacement_m"):
+            if name == "lateral_displacement_m" and self.lateral_displacement_m is None:
+                continue
             if np.shape(getattr(self, name)) != shape:
                 raise ValueError(f"{name} has shape {np.shape(getattr(self, name))}, expected "
                                  f"{shape} like displacement_m")

@@ -7,8 +7,8 @@ from vibroelasto._util.validate import with_options
 from vibroelasto.tracking.params import TrackingParams
 from vibroelasto.tracking.quality import measure_quality, quality_tally
 from vibroelasto.tracking.result import Displacements
-from vibroelasto.tracking.track import (check_rf, collect, iter_track_scan, scan_tracker,
-                                        window_depth_m)
+from vibroelasto.tracking.track import (check_rf, collect, iter_track_scan, lateral_for,
+                                        scan_tracker, window_depth_m)
 
 
 def track_scan(scan, params: TrackingParams | None = None, *, progress=None,
@@ -60,7 +60,9 @@ def track_scan(scan, params: TrackingParams | None = None, *, progress=None,
     parts = iter_track_scan(scan, params, progress=progress, tracker=tracker)
     disp, corr, out, rep = collect(parts, scan.n_frames, shape, tally)
     quality, shift = measure_quality(scan, params, tally)
-    return Displacements(displacement_m=disp, correlation=corr, outlier=out,
+    lateral = (lateral_for(scan, disp, tracker.grid, params, float(scan.line_pitch_m))
+               if params.lateral else None)
+    return Displacements(lateral_displacement_m=lateral, displacement_m=disp, correlation=corr, outlier=out,
                          depth_m=window_depth_m(tracker.grid, scan.start_depth_m),
                          time_s=scan.time_s, lateral_m=scan.lateral_positions_m,
                          frame_rate_hz=float(scan.frame_rate_hz), params=params,

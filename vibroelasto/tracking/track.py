@@ -221,7 +221,8 @@ def collect(parts, n_frames, shape, tally=None):
 def track(rf, *, sampling_frequency_hz: float, speed_of_sound_m_s: float,
           params: TrackingParams = TrackingParams(),
           start_depth_m: float = 0.0, frame_rate_hz: float = 1.0, lateral_m=None,
-          probe_displacement_m=None, probe_acceleration_m_s2=None) -> Displacements:
+          probe_displacement_m=None, probe_acceleration_m_s2=None,
+          line_pitch_m: float | None = None) -> Displacements:
     """Track the axial displacement of every window of every A-line.
 
     Parameters
@@ -241,6 +242,9 @@ def track(rf, *, sampling_frequency_hz: float, speed_of_sound_m_s: float,
         Lateral line positions, metres; default 0, 1, 2, ... x nothing (zeros).
     probe_displacement_m, probe_acceleration_m_s2 : (n_frames,) arrays, optional
         The scan's external probe records (metres; m/s^2), carried into the result.
+    line_pitch_m : float, optional
+        Distance between neighbouring lines, in metres, for ``params.lateral`` (default:
+        the spacing of ``lateral_m``).
 
     Returns
     -------
@@ -274,12 +278,33 @@ def track(rf, *, sampling_frequency_hz: float, speed_of_sound_m_s: float,
     shape = (n_lines, tracker.grid.n_windows)
     disp, corr, out, rep = collect(iter_track(blocks, tracker), n_frames, shape)
     lat = np.zeros(n_lines) if lateral_m is None else np.asarray(lateral_m, float)
+    lateral = None
+    if params.lateral:
+        if line_pitch_m is None:
+            steps = np.diff(lat)
+            if n_lines < 2 or not np.all(steps > 0):
+                raise ValueError("lateral=True needs the line pitch: pass line_pitch_m "
+                                 "(metres) or lateral_m (increasing line positions)")
+            line_pitch_m = float(np.median(steps))
+        lateral = lateral_for(rf, disp, tracker.grid, params, line_pitch_m)
     return Displacements(displacement_m=disp, correlation=corr, outlier=out,
+                         lateral_displacement_m=lateral,
                          depth_m=window_depth_m(tracker.grid, start_depth_m),
                          time_s=np.arange(n_frames) / float(frame_rate_hz), lateral_m=lat,
                          frame_rate_hz=float(frame_rate_hz), params=params,
                          probe_displacement_m=probe_displacement_m,
                          probe_acceleration_m_s2=probe_acceleration_m_s2, replaced=rep)
+
+
+def lateral_for(rf, displacement_m, grid: SampleGrid, params: TrackingParams,
+                line_pitch_m: float) -> np.ndarray:
+    """The lateral displacement of the windows tracked into ``displacement_m`` (``rf`` an
+    array or an RFScan), :func:`~vibroelasto.tracking.lateral_motion.lateral_displacement`."""
+    from vibroelasto.tracking.lateral_motion import lateral_displacement
+
+    return lateral_displacement(rf, displacement_m, starts=grid.starts, window=grid.window,
+                                axial_step_m=grid.axial_step_m, line_pitch_m=line_pitch_m,
+                                mode=params.mode)
 
 
 def window_depth_m(grid: SampleGrid, start_depth_m: float) -> np.ndarray:
