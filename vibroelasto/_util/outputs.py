@@ -13,6 +13,7 @@ that fails later (a full disk) is an :class:`~vibroelasto.errors.OutputError` (e
 """
 from __future__ import annotations
 
+import fnmatch
 import glob
 import itertools
 import os
@@ -38,21 +39,6 @@ def special_kind(mode: int) -> str | None:
         if test(mode):
             return name
     return "a special file"
-
-
-def same_file(a, b) -> bool:
-    """Whether ``a`` and ``b`` name the same file: equal once resolved, or the same inode
-    (a hard link, a symbolic link)."""
-    a, b = Path(a), Path(b)
-    try:
-        if a.resolve() == b.resolve():
-            return True
-    except (OSError, RuntimeError):
-        pass
-    try:
-        return os.path.samefile(a, b)
-    except (OSError, ValueError):
-        return False
 
 
 def _nearest_existing(path: Path) -> Path:
@@ -85,20 +71,70 @@ def _read_only(p: Path) -> bool:
         return False
 
 
-def _inputs(inputs) -> list[Path]:
-    return [Path(i) for i in inputs if i is not None and str(i) != ""]
+def _inputs(inputs) -> list[tuple[Path, str]]:
+    """``(path, what it is)`` of each input: a path alone is "the input PATH"; a pair
+    ``(path, role)`` names its role ("a data file of the input s.mhd", ...)."""
+    out = []
+    for i in inputs:
+        path, role = i if isinstance(i, tuple) else (i, None)
+        if path is None or str(path) == "":
+            continue
+        out.append((Path(path), role or f"the input {path}"))
+    return out
 
 
-def check_output_file(path, *, inputs=(), flag: str = "--out", example: str = "") -> Path:
+class _Identity:
+    """A path's identities (the resolved path; the device and inode when it exists), so
+    that a list of thousands of inputs is compared with one output in one pass."""
+
+    def __init__(self, path):
+        try:
+            self.real = os.path.realpath(path)
+        except (OSError, ValueError):
+            self.real = None
+        try:
+            st = os.stat(path)
+            self.inode = (st.st_dev, st.st_ino)
+        except (OSError, ValueError):
+            self.inode = None
+
+    def same(self, other: "_Identity") -> bool:
+        return (self.real is not None and self.real == other.real) or \
+            (self.inode is not None and self.inode == other.inode)
+
+
+def _joins_input(path: Path, folders, patterns) -> str | None:
+    """The input folder or pattern a new file ``path`` would join, or None."""
+    parent = os.path.realpath(path.parent if str(path.parent) else ".")
+    for folder in folders:
+        if os.path.realpath(folder) == parent:
+            return f"inside the input folder {folder}"
+    for pattern in patterns:
+        if fnmatch.fnmatch(os.path.abspath(path), os.path.abspath(pattern)):
+            return f"matched by the input pattern {pattern!r}"
+    return None
+
+
+def check_output_file(path, *, inputs=(), input_folders=(), input_patterns=(),
+                      flag: str = "--out", example: str = "") -> Path:
     """Refuse an output file path that breaks the rules of the module docstring; returns
-    it as a :class:`~pathlib.Path`. ``inputs``: the files the command reads (a name that is
-    not an existing file is ignored); ``example``: a file name to suggest for a folder."""
+    it as a :class:`~pathlib.Path`. ``inputs``: the files the command reads, each a path
+    or ``(path, role)`` (every file an input consists of:
+    :func:`vibroelasto.io.inputs.input_files`; a name that is not an existing file is
+    ignored); ``input_folders`` and ``input_patterns``: folders and glob patterns whose
+    files are an input (a file written there would join it); ``example``: a file name to
+    suggest for a folder."""
     path = Path(path)
     what = f"{flag} {path}" if flag else str(path)
-    for inp in _inputs(inputs):
-        if os.path.lexists(inp) and same_file(path, inp):
-            raise ConfigError(f"{what} is the input {inp}: writing it would replace the "
+    out = _Identity(path)
+    for inp, role in _inputs(inputs):
+        if os.path.lexists(inp) and out.same(_Identity(inp)):
+            raise ConfigError(f"{what} is {printable(role)}: writing it would replace the "
                               "input; choose another output path")
+    joins = _joins_input(path, input_folders, input_patterns)
+    if joins is not None:
+        raise ConfigError(f"{what} is {printable(joins)}: the output would become part of "
+                          "the input; choose an output path outside it")
     try:
         st = os.stat(path)
     except FileNotFoundError:
@@ -133,25 +169,24 @@ def check_output_folder(folder, *, inputs=(), products=(), flag: str = "--out") 
     reason = writable_folder(folder)
     if reason is not None:
         raise ConfigError(f"{what}: {reason}; choose another output folder")
-    for inp in _inputs(inputs):
+    real_folder = os.path.realpath(folder)
+    written = [(name, _Identity(folder / name)) for name in products]
+    for inp, role in _inputs(inputs):
         if glob.has_magic(str(inp)):   # a frame sequence as a glob: its folder is input
             inp = Path(*[p for p in itertools.takewhile(
                 lambda part: not glob.has_magic(part), inp.parts)] or ["."])
         if not os.path.lexists(inp):
             continue
         if inp.is_dir():
-            try:
-                inside = folder.resolve() == inp.resolve() or inp.resolve() in \
-                    folder.resolve().parents
-            except (OSError, RuntimeError):
-                inside = False
-            if inside:
-                raise ConfigError(f"{what} is inside the input folder {inp}: the products "
-                                  "would join the input; choose a folder outside it")
+            real = os.path.realpath(inp)
+            if real_folder == real or real_folder.startswith(real.rstrip(os.sep) + os.sep):
+                raise ConfigError(f"{what} is inside the input folder {printable(inp)}: the "
+                                  "products would join the input; choose a folder outside it")
             continue
-        for name in products:
-            if same_file(inp, folder / name):
-                raise ConfigError(f"the input {inp} is the {name} this command writes "
-                                  f"into {folder}: it would be overwritten; move the input or "
-                                  f"choose another {flag or 'folder'}")
+        ident = _Identity(inp)
+        for name, target in written:
+            if ident.same(target):
+                raise ConfigError(f"{printable(role)} is the {name} this command writes "
+                                  f"into {printable(folder)}: it would be overwritten; move "
+                                  f"the input or choose another {flag or 'folder'}")
     return folder

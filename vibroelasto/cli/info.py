@@ -96,11 +96,9 @@ def _print_summary(s: dict) -> None:
 
 def _write_template(args) -> int:
     from vibroelasto._util.atomic import write_text_atomic
-    from vibroelasto.io.sidecar import (MISSING, missing_allowed, sidecar_path,
-                                        sidecar_template)
+    from vibroelasto.io.sidecar import MISSING, missing_allowed, sidecar_template
 
-    beside = sidecar_path(args.file)    # a sidecar found beside the input is read: an input
-    check_out_file(args, args.file, beside, path=args.sidecar_template,
+    check_out_file(args, rf=args.file, path=args.sidecar_template,
                    flag="--sidecar-template", example="scan.toml")
     options = reader_options(args)
     with missing_allowed(), open_input(args.file, args, options=options) as scan:
@@ -149,7 +147,7 @@ def _convert(args) -> int:
     from vibroelasto.io.hdf5 import provenance_attrs
     from vibroelasto.pipeline import stages
 
-    check_out_file(args, args.input, path=args.output, flag="output", example="rf.h5")
+    check_out_file(args, rf=args.input, path=args.output, flag="output", example="rf.h5")
     config = load_config_from_args(args, crop_overrides(args))
     with open_scan(args.input, args, config) as scan:
         try:

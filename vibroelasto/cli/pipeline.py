@@ -6,7 +6,7 @@ import time
 from pathlib import Path
 
 from vibroelasto.cli._common import (add_crop_arguments, add_reader_arguments,
-                                     config_arguments, crop_overrides, load_config_from_args,
+                                     check_out_folder, config_arguments, crop_overrides, load_config_from_args,
                                      print_json, reader_overrides, seed_int)
 from vibroelasto.errors import ConfigError, InputError
 
@@ -211,11 +211,9 @@ def _x100(v):
 
 
 def _run(args) -> int:
-    from vibroelasto._util.outputs import check_output_folder
     from vibroelasto.pipeline.runner import ALL_PRODUCTS, OPTIONAL_PRODUCTS, run_scan
 
-    check_output_folder(args.out, inputs=[args.config, args.sidecar],
-                        products=ALL_PRODUCTS + OPTIONAL_PRODUCTS)  # the input: run_scan
+    check_out_folder(args, rf=args.input, products=ALL_PRODUCTS + OPTIONAL_PRODUCTS)
     config = load_config_from_args(args, {**reader_overrides(args), **crop_overrides(args),
                                           **_image_overrides(args)})
     t0 = time.perf_counter()

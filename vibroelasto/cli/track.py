@@ -100,7 +100,7 @@ def _track(args) -> int:
     from vibroelasto.io.container import settle_unstated
     from vibroelasto.io.sidecar import unstated_allowed
 
-    check_out_file(args, args.rf_file, example="displacement.h5")
+    check_out_file(args, rf=args.rf_file, example="displacement.h5")
     config = load_config_from_args(args, {**track_overrides(args), **crop_overrides(args)})
     params = config.track
     # the displacement needs neither the centre frequency nor the frame rate: a file that

@@ -41,6 +41,8 @@ _READERS = {
 _SUFFIXES = {".h5": "native", ".hdf5": "native", ".hdf": "native", ".uff": "uff",
              ".rf": "ultrasonix", ".mat": "mat", ".npz": "npz",
              ".mhd": "metaimage", ".mha": "metaimage"}
+#: Every suffix a reader knows (the files a folder sequence is made of).
+SUFFIXES = tuple(_SUFFIXES)
 
 
 def _head(path: Path, n: int = 1024 + 8) -> bytes:
@@ -220,7 +222,7 @@ def _read_sequence(spec, format, options) -> RFScan:
     from vibroelasto.io.metaimage import open_part
 
     with reader_errors(spec, "listing the files of the frame sequence"):
-        files = sequence_members(spec, tuple(_SUFFIXES))
+        files = sequence_members(spec, SUFFIXES)
     source = (str(spec) if not isinstance(spec, (list, tuple)) else
               f"{files[0]} (+{len(files) - 1} files)" if len(files) > 1 else str(files[0]))
     opened, first_opts = [], None

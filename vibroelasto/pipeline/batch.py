@@ -86,6 +86,23 @@ def expand_inputs(inputs, *, exclude=(), sequences: bool = False) -> list[Path]:
     return out
 
 
+def input_folders(inputs, *, sequences: bool = False) -> list[Path]:
+    """The folders whose files are the batch's inputs, which the batch folder may not lie
+    inside: every folder given (its files are read recursively; with ``sequences`` it is a
+    sequence), a recursive glob's (``**``) leading folders, and with ``sequences`` every
+    folder a glob matches."""
+    folders = []
+    for item in map(str, inputs):
+        if os.path.isdir(item):
+            folders.append(Path(item))
+        elif glob.has_magic(item) and not os.path.exists(item):
+            if "**" in Path(item).parts:
+                folders.append(item)      # the output rule takes the pattern's folder
+            if sequences:
+                folders += [m for m in expand_pattern(item, folders=True) if m.is_dir()]
+    return folders
+
+
 #: Names the batch folder itself uses: no scan folder may take them.
 RESERVED_NAMES = ("index.html", "manifest.jsonl", ".vibroelasto-lock")
 
@@ -266,7 +283,7 @@ def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None 
     from vibroelasto.pipeline.executors import default_workers
 
     t0 = time.perf_counter()
-    out = check_output_folder(out_dir)
+    out = check_output_folder(out_dir, inputs=input_folders(inputs, sequences=sequences))
     out.mkdir(parents=True, exist_ok=True)
     b = config.batch
     executor = b.executor if executor is None else executor
