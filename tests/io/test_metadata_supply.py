@@ -82,7 +82,7 @@ def test_sidecar_template_refuses_the_input_and_its_sidecar(tmp_path, capsys):
     side = tmp_path / "scan.toml"
     side.write_text("frame_rate_hz = 50.0\n")
     assert cli.main(["info", str(path), "--sidecar-template", str(side)]) == 2
-    assert "is the input" in capsys.readouterr().err
+    assert f"is the sidecar read beside the input {path}" in capsys.readouterr().err
     assert side.read_text() == "frame_rate_hz = 50.0\n"
 
 

@@ -12,8 +12,11 @@ a positive integer is a configuration error, exit 2):
 
 ``VIBROELASTO_LIMIT_ARRAY_BYTES``
     Bytes of one array read into memory at once: an inflated ``.npz`` member, a MATLAB
-    v5 variable, the compressed data of a MetaImage file, a whole HDF5 dataset that is
-    not frames (a probe record, an axis, a truth array), one frame. Default 1 GiB.
+    v5 variable, the compressed data of a MetaImage file (all its data files
+    together), a whole HDF5 dataset that is not frames (a probe record, an axis, a truth array), one frame. Default 1 GiB.
+``VIBROELASTO_LIMIT_HEADER_BYTES``
+    Bytes of a text header (a MetaImage header with the names of its ``LIST``), read
+    before anything else. Default 64 MiB.
 ``VIBROELASTO_LIMIT_UPSAMPLE``
     Largest IQ-to-RF upsampling factor (UFF), from the file's modulation frequency or the
     ``upsample`` option. Default 32.
@@ -25,6 +28,10 @@ from vibroelasto.errors import InputError
 
 ENV_MAX_ARRAY_BYTES = ENV_PREFIX + "ARRAY_BYTES"
 ENV_MAX_UPSAMPLE = ENV_PREFIX + "UPSAMPLE"
+ENV_MAX_HEADER_BYTES = ENV_PREFIX + "HEADER_BYTES"
+#: Default of ``VIBROELASTO_LIMIT_HEADER_BYTES``: 64 MiB, the header of a PLUS sequence of
+#: about 100,000 frames with a few per-frame fields each.
+DEFAULT_MAX_HEADER_BYTES = 64 << 20
 #: Default of ``VIBROELASTO_LIMIT_ARRAY_BYTES``: 1 GiB, four times a 1000-frame scan of 128
 #: lines x 2048 int16 samples kept in memory, far beyond any probe record or axis.
 DEFAULT_MAX_ARRAY_BYTES = 1 << 30
@@ -41,6 +48,12 @@ def max_array_bytes() -> int:
     """The ceiling on the bytes of one array read into memory (environment or default)."""
     return env_override("array_bytes", DEFAULT_MAX_ARRAY_BYTES, integer=True,
                         what="the bytes of one array a reader holds in memory")
+
+
+def max_header_bytes() -> int:
+    """The ceiling on the bytes of a text header (environment or default)."""
+    return env_override("header_bytes", DEFAULT_MAX_HEADER_BYTES, integer=True,
+                        what="the bytes of a text header a reader reads")
 
 
 def max_upsample() -> int:

@@ -24,10 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
+from vibroelasto._util.validate import shorten
 from vibroelasto.errors import CorruptFileError, InputError, SchemaError
 from vibroelasto.io.container import METADATA_FIELDS, FrameSource, RFScan
 from vibroelasto.io.guard import check_regular_file, not_regular
-from vibroelasto.io.limits import check_array_bytes
+from vibroelasto.io.limits import LimitExceededError, check_array_bytes, max_header_bytes
 from vibroelasto.io.sidecar import DEFAULTS, ReaderOptions, check_inside_folder, resolve_metadata
 
 SUFFIXES = (".mhd", ".mha")
@@ -39,8 +40,9 @@ MET_TYPES = {"MET_CHAR": "i1", "MET_UCHAR": "u1", "MET_SHORT": "i2", "MET_USHORT
 MM = 1e-3                      # ElementSpacing is in millimetres (PLUS's unit)
 #: A frame interval further than this fraction from the median makes the timing non-uniform.
 TIMING_TOLERANCE = 0.1
-MAX_HEADER_LINES = 1_000_000   # a header longer than this is not a MetaImage header
-_LINE = re.compile(r"^\s*([A-Za-z_][\w]*)\s*=\s*(.*?)\s*$")
+_KEY = re.compile(r"[A-Za-z_]\w*")
+#: Compressed data are read and inflated this many bytes at a time.
+INFLATE_BLOCK_BYTES = 1 << 20
 _TIMESTAMP = re.compile(r"^Seq_Frame(\d+)_Timestamp$")
 _STATUS = re.compile(r"^Seq_Frame(\d+)_ImageStatus$")
 
@@ -48,7 +50,29 @@ _STATUS = re.compile(r"^Seq_Frame(\d+)_ImageStatus$")
 def looks_like_metaimage(head: bytes) -> bool:
     """Whether ``head`` (the first bytes of a file) starts with a ``Key = Value`` line."""
     first = head.lstrip().split(b"\n", 1)[0].decode("ascii", errors="replace")
-    return _LINE.match(first) is not None
+    return _key_value(first) is not None
+
+
+def _key_value(text: str):
+    """``(key, value)`` of a ``Key = Value`` line (both stripped), or None: split at the
+    first ``=``, in time linear in the line's length (a regular expression with a lazy
+    value and trailing blanks is quadratic on a line of blanks)."""
+    key, eq, value = text.partition("=")
+    key = key.strip()
+    if not eq or _KEY.fullmatch(key) is None:
+        return None
+    return key, value.strip()
+
+
+def _echo(text: str) -> str:
+    """A header value as a message shows it: cut short, control characters escaped."""
+    return shorten(text)
+
+
+def _name(text: str) -> str:
+    """A file name as a message shows it: as written when short and printable, else as
+    :func:`_echo` does."""
+    return text if text.isprintable() and len(text) <= 80 else shorten(text)
 
 
 @dataclass(frozen=True)
@@ -91,15 +115,15 @@ def _bool(fields, key, path, default=False) -> bool:
         return True
     if v.lower() in ("false", "0"):
         return False
-    raise SchemaError(f"header {key} = {v!r} must be True or False", path=path)
+    raise SchemaError(f"header {key} = {_echo(v)} must be True or False", path=path)
 
 
 def _ints(fields, key, path) -> list[int]:
     try:
         return [int(x) for x in fields[key].split()]
     except ValueError:
-        raise SchemaError(f"header {key} = {fields[key]!r} must be integers", path=path) \
-            from None
+        raise SchemaError(f"header {key} = {_echo(fields[key])} must be integers",
+                          path=path) from None
 
 
 def _int(fields, key, path, default: int) -> int:
@@ -108,75 +132,138 @@ def _int(fields, key, path, default: int) -> int:
         return default
     values = _ints(fields, key, path)
     if len(values) != 1:
-        raise SchemaError(f"header {key} = {fields[key]!r} must be one integer", path=path)
+        raise SchemaError(f"header {key} = {_echo(fields[key])} must be one integer",
+                          path=path)
     return values[0]
 
 
 def _read_text_header(path: Path):
-    """The ``Key = Value`` fields up to ``ElementDataFile``, the lines after it, and the
-    byte offset just past the ``ElementDataFile`` line."""
+    """The ``Key = Value`` fields up to ``ElementDataFile``, the lines after it (the names of
+    a ``LIST``; nothing is read after any other value), and the byte offset just past the
+    ``ElementDataFile`` line. The header (with a ``LIST``'s names) may take at most
+    :func:`~vibroelasto.io.limits.max_header_bytes` bytes; text is UTF-8 (a name is decoded
+    as written)."""
     fields, offset = {}, 0
+    limit = max_header_bytes()
     check_regular_file(path)
     with open(path, "rb") as fh:
-        for _ in range(MAX_HEADER_LINES):
-            raw = fh.readline()
+        while True:
+            raw = fh.readline(limit - offset + 1)
             if not raw:
                 break
             offset += len(raw)
-            text = raw.decode("latin-1").strip()
+            if offset > limit:
+                _header_too_long(path, limit)
+            text = _decode(raw, path).strip()
             if not text:
                 continue
-            m = _LINE.match(text)
-            if m is None:
-                raise CorruptFileError(f"header line {text[:60]!r} is not 'Key = Value'; "
+            kv = _key_value(text)
+            if kv is None:
+                raise CorruptFileError(f"header line {_echo(text[:60])} is not 'Key = Value'; "
                                        "not a MetaImage header, or one damaged", path=path)
-            fields[m.group(1)] = m.group(2)
-            if m.group(1) == "ElementDataFile":
-                if not m.group(2).split():
+            fields[kv[0]] = kv[1]
+            if kv[0] == "ElementDataFile":
+                words = kv[1].split()
+                if not words:
                     raise SchemaError("ElementDataFile is empty: it must name the data (a "
                                       "file, a %d pattern, LIST or LOCAL)", path=path)
-                rest = b"" if m.group(2).split()[0] == "LOCAL" else fh.read()
-                return fields, rest.decode("latin-1").splitlines(), offset
+                rest = b""
+                if words[0] == "LIST":
+                    rest = fh.read(limit - offset + 1)
+                    if offset + len(rest) > limit:
+                        _header_too_long(path, limit)
+                return fields, _decode(rest, path).splitlines(), offset
     raise SchemaError("has no ElementDataFile line (the header's last line, naming the "
                       "data); the header is incomplete", path=path)
 
 
+def _header_too_long(path: Path, limit: int):
+    from vibroelasto.io.limits import ENV_MAX_HEADER_BYTES
+
+    raise LimitExceededError(
+        f"the MetaImage header (with the names a LIST gives) is longer than the limit "
+        f"{ENV_MAX_HEADER_BYTES}={limit:,} bytes; refused before reading further. If the "
+        f"file is genuine, raise the limit (environment variable {ENV_MAX_HEADER_BYTES}"
+        "=BYTES)", path=path)
+
+
+def _decode(raw: bytes, path: Path) -> str:
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise SchemaError(f"header holds bytes that are not UTF-8 text ({exc.reason} at byte "
+                          f"{exc.start} of a line); a MetaImage header is text", path=path) \
+            from None
+
+
+def _pattern_range(path: Path, value: str, words: list) -> range:
+    try:
+        start, stop = int(words[1]), int(words[2])
+        step = int(words[3]) if len(words) > 3 else 1
+        if step == 0:
+            raise ValueError
+        return range(start, stop + 1, step)
+    except ValueError:
+        raise SchemaError(f"ElementDataFile = {_echo(value)} must be PATTERN START STOP "
+                          "[STEP] of integers, STEP not 0, with a printf pattern such as "
+                          "name%03d.raw", path=path) from None
+
+
+def _pattern_names(path: Path, value: str, words: list, n_files: int) -> list:
+    """The names a pattern gives, counted against DimSize before any is built."""
+    numbers = _pattern_range(path, value, words)
+    if len(numbers) != n_files:
+        raise SchemaError(f"ElementDataFile = {_echo(value)} names {len(numbers):,} files, "
+                          f"DimSize implies {n_files:,} frames (one file per frame)",
+                          path=path)
+    try:
+        return [words[0] % i for i in numbers]
+    except (ValueError, TypeError, OverflowError):
+        raise SchemaError(f"ElementDataFile = {_echo(value)}: {_echo(words[0])} is not a "
+                          "printf pattern of one integer such as name%03d.raw", path=path) \
+            from None
+
+
 def _data_files(path: Path, value: str, after: list, n_files: int) -> tuple:
-    """The data files an ``ElementDataFile`` value names, checked to lie in the folder."""
+    """The data files an ``ElementDataFile`` value names, counted against DimSize before
+    any name is built, each named once and beside the header (what the text says; the
+    files themselves are checked as they are opened, :func:`open_part`)."""
     words = value.split()
     if words[0] == "LIST":
-        names = [line.strip() for line in after if line.strip()]
         if len(words) > 1 and words[1].upper() not in ("2D",):
-            raise SchemaError(f"ElementDataFile = {value!r}: only LIST or LIST 2D (one frame "
-                              "per file) is read", path=path)
+            raise SchemaError(f"ElementDataFile = {_echo(value)}: only LIST or LIST 2D (one "
+                              "frame per file) is read", path=path)
+        names = [line.strip() for line in after if line.strip()]
         if len(names) != n_files:
-            raise SchemaError(f"ElementDataFile = LIST names {len(names)} files, DimSize "
-                              f"implies {n_files} frames (one file per frame)", path=path)
+            raise SchemaError(f"ElementDataFile = LIST names {len(names):,} files, DimSize "
+                              f"implies {n_files:,} frames (one file per frame)", path=path)
     elif "%" in words[0] and len(words) >= 3:
-        try:
-            start, stop = int(words[1]), int(words[2])
-            step = int(words[3]) if len(words) > 3 else 1
-            names = [words[0] % i for i in range(start, stop + 1, step)]
-        except (ValueError, TypeError):
-            raise SchemaError(f"ElementDataFile = {value!r} must be PATTERN START STOP "
-                              "[STEP] with a printf pattern such as name%03d.raw", path=path) \
-                from None
-        if len(names) != n_files:
-            raise SchemaError(f"ElementDataFile = {value!r} names {len(names)} files, "
-                              f"DimSize implies {n_files} frames (one file per frame)",
-                              path=path)
+        names = _pattern_names(path, value, words, n_files)
     else:
         names = [value]
-    files = []
-    for name in names:
-        f = path.parent / name
+    named = {}
+    for k, name in enumerate(names):   # first what the text says: no file is looked at
+        if name in named:
+            raise SchemaError(f"ElementDataFile names the data file {_name(name)} twice "
+                              f"(frames {named[name]} and {k}); each frame is a file of its "
+                              "own, named once", path=path)
+        named[name] = k
         if Path(name).is_absolute() or ".." in Path(name).parts:
-            raise InputError(f"data file {name!r} lies outside the header's folder "
+            raise InputError(f"data file {_name(name)} lies outside the header's folder "
                              f"{path.parent}; readers read nothing outside the input's "
                              "folder: move the data beside the header", path=path)
-        check_inside_folder(f, folder=path.parent, what=f"data file {name}")
-        files.append(f)
-    return tuple(files)
+    return tuple(path.parent / name for name in names)
+
+
+def _contained(hdr: MetaHeader, f: Path, k: int, seen: dict) -> None:
+    """Refuse data file ``f`` (the ``k``-th) when it is a link out of the header's folder or
+    another name of a file seen before (``seen``: resolved path -> index)."""
+    real = check_inside_folder(f, folder=hdr.path.parent, what=f"data file {f.name}")
+    if real in seen:   # two names of one file (a link, ./a.raw and a.raw)
+        raise SchemaError(f"ElementDataFile names one file twice: {_name(f.name)} (file {k}) "
+                          f"is {_name(hdr.data_files[seen[real]].name)} (file {seen[real]}); "
+                          "each frame is a file of its own, named once", path=hdr.path)
+    seen[real] = k
 
 
 def _timestamps(fields, n_frames):
@@ -197,13 +284,15 @@ def read_header(path) -> MetaHeader:
     for key in ("NDims", "DimSize", "ElementType"):
         if key not in fields:
             raise SchemaError(f"header has no {key}", path=path)
-    ndims = _ints(fields, "NDims", path)[0]
+    ndims = _int(fields, "NDims", path, 0)
     dims = _ints(fields, "DimSize", path)
     if ndims not in (2, 3) or len(dims) != ndims:
-        raise SchemaError(f"header NDims = {ndims}, DimSize = {fields['DimSize']!r}: expected "
+        raise SchemaError(f"header NDims = {_echo(fields['NDims'])}, DimSize = "
+                          f"{_echo(fields['DimSize'])}: expected "
                           "2 or 3 dimensions, DimSize = lines samples [frames]", path=path)
     if min(dims) < 1:
-        raise SchemaError(f"header DimSize = {fields['DimSize']!r} must be >= 1 each", path=path)
+        raise SchemaError(f"header DimSize = {_echo(fields['DimSize'])} must be >= 1 each",
+                          path=path)
     n_lines, n_samples = dims[0], dims[1]
     n_frames = dims[2] if ndims == 3 else 1
     channels = _int(fields, "ElementNumberOfChannels", path, 1)
@@ -212,7 +301,7 @@ def read_header(path) -> MetaHeader:
                           "(one channel) is read", path=path)
     etype = fields["ElementType"]
     if etype not in MET_TYPES:
-        raise SchemaError(f"header ElementType = {etype!r} is not a known type; known: "
+        raise SchemaError(f"header ElementType = {_echo(etype)} is not a known type; known: "
                           f"{', '.join(MET_TYPES)}", path=path)
     msb = _bool(fields, "ElementByteOrderMSB", path,
                 _bool(fields, "BinaryDataByteOrderMSB", path))
@@ -229,10 +318,10 @@ def read_header(path) -> MetaHeader:
         try:
             spacing = tuple(float(x) for x in fields["ElementSpacing"].split())
         except ValueError:
-            raise SchemaError(f"header ElementSpacing = {fields['ElementSpacing']!r} must be "
+            raise SchemaError(f"header ElementSpacing = {_echo(fields['ElementSpacing'])} must be "
                               "numbers", path=path) from None
         if len(spacing) < 2 or not all(np.isfinite(spacing[:2])) or min(spacing[:2]) <= 0:
-            raise SchemaError(f"header ElementSpacing = {fields['ElementSpacing']!r} must "
+            raise SchemaError(f"header ElementSpacing = {_echo(fields['ElementSpacing'])} must "
                               "hold the lateral and axial spacing (mm), both finite and > 0",
                               path=path)
     status = tuple(sorted((int(m.group(1)), v) for k, v in fields.items()
@@ -258,23 +347,13 @@ def _chunk(hdr: MetaHeader, path: Path, n_frames: int, first_frame: int, *,
     size = path.stat().st_size
     need = n_frames * hdr.frame_bytes
     if hdr.compressed:
-        check_array_bytes(need, f"the compressed data of {what} ({hdr.n_lines} lines x "
-                          f"{hdr.n_samples} samples of {hdr.fields['ElementType']} per frame)",
-                          path=path)
         start = offset if offset is not None else max(hdr.header_size, 0)
         n_comp = _int(hdr.fields, "CompressedDataSize", hdr.path, 0) if offset is not None \
             or len(hdr.data_files) == 1 else 0
         with open(path, "rb") as fh:
             fh.seek(start)
-            comp = fh.read(n_comp if n_comp > 0 else -1)
-        try:
-            # never inflate past what the header declares (a bomb stops one byte beyond)
-            d = zlib.decompressobj()
-            raw = d.decompress(comp, need + 1)
-        except zlib.error as exc:
-            raise CorruptFileError(f"compressed data of {what} cannot be inflated ({exc}); "
-                                   "the file is truncated or damaged", path=path) from None
-        if len(raw) == need and not d.eof:
+            raw, ended = _inflate(fh, need, n_comp if n_comp > 0 else None, what, path)
+        if len(raw) == need and not ended:
             raise CorruptFileError(f"compressed data of {what} end before their zlib end "
                                    "marker; the file is truncated or damaged", path=path)
         if len(raw) != need:
@@ -285,8 +364,13 @@ def _chunk(hdr: MetaHeader, path: Path, n_frames: int, first_frame: int, *,
                                    "frame)", path=path)
         data = np.frombuffer(raw, dtype=hdr.dtype).reshape(n_frames, hdr.n_samples, hdr.n_lines)
         return DataChunk(path, 0, n_frames, data)
+    if hdr.header_size < -1:
+        raise SchemaError(f"header HeaderSize = {hdr.header_size} must be >= 0 (bytes before "
+                          "the data) or -1 (the data end the file)", path=hdr.path)
     if offset is None:
         offset = size - need if hdr.header_size == -1 else hdr.header_size
+    if size < need and hdr.header_size == -1:
+        offset = 0     # a file shorter than its data: said below as truncated
     if offset < 0 or size != offset + need:
         raise CorruptFileError(
             f"data file is {size} bytes, but {what} of {hdr.n_lines} lines x {hdr.n_samples} "
@@ -296,6 +380,32 @@ def _chunk(hdr: MetaHeader, path: Path, n_frames: int, first_frame: int, *,
             + f"; the file is {'truncated' if size < offset + need else 'longer than the header says'}"
             " or the header (DimSize, ElementType) is wrong", path=path)
     return DataChunk(path, offset, n_frames)
+
+
+def _inflate(fh, need: int, n_comp: int | None, what: str, path: Path):
+    """Inflate the zlib stream read from ``fh`` (at most ``n_comp`` bytes of it when given)
+    a block at a time, never past ``need + 1`` bytes out (a bomb stops one byte beyond what
+    the header declares; a huge file holding a short stream is not read whole).
+    ``(bytes, whether the stream ended)``."""
+    d = zlib.decompressobj()
+    out, have, left = [], 0, n_comp
+    try:
+        while have <= need and not d.eof:
+            block = fh.read(INFLATE_BLOCK_BYTES if left is None else
+                            min(INFLATE_BLOCK_BYTES, left))
+            if not block:
+                break
+            if left is not None:
+                left -= len(block)
+            while block and have <= need and not d.eof:
+                piece = d.decompress(block, need + 1 - have)
+                out.append(piece)
+                have += len(piece)
+                block = d.unconsumed_tail
+    except zlib.error as exc:
+        raise CorruptFileError(f"compressed data of {what} cannot be inflated ({exc}); "
+                               "the file is truncated or damaged", path=path) from None
+    return b"".join(out), d.eof
 
 
 class MetaFrames:
@@ -381,13 +491,10 @@ def lists_frames(path) -> tuple:
     """The data files a ``.mhd`` header names when it names several (``LIST`` or a
     pattern): a sequence header; ``()`` for any other file or header."""
     try:
-        fields, after, _ = _read_text_header(Path(path))
+        fields, _, _ = _read_text_header(Path(path))
         words = fields["ElementDataFile"].split()
-        if words[0] == "LIST":
-            return tuple(line.strip() for line in after if line.strip())
-        if "%" in words[0] and len(words) >= 3:
-            step = int(words[3]) if len(words) > 3 else 1
-            return tuple(words[0] % i for i in range(int(words[1]), int(words[2]) + 1, step))
+        if words[0] == "LIST" or ("%" in words[0] and len(words) >= 3):
+            return tuple(f.name for f in read_header(path).data_files)
     except (InputError, ValueError, TypeError, KeyError, IndexError, OSError):
         pass
     return ()
@@ -408,9 +515,18 @@ def open_part(path, opts: ReaderOptions = ReaderOptions()) -> MetaImagePart:
     compressed data), with the metadata its header holds."""
     path = Path(path)
     hdr = read_header(path)
+    if hdr.compressed:   # every data file is inflated into memory: their sum is held
+        check_array_bytes(hdr.n_frames * hdr.frame_bytes,
+                          f"the compressed data of {hdr.n_frames} frames ({hdr.n_lines} lines x "
+                          f"{hdr.n_samples} samples of {hdr.fields['ElementType']} per frame"
+                          + (f", in {len(hdr.data_files)} files" if len(hdr.data_files) > 1
+                             else "") + ")", path=path)
     if hdr.data_files:
         per_file = hdr.n_frames // len(hdr.data_files)
-        chunks = [_chunk(hdr, f, per_file, i * per_file) for i, f in enumerate(hdr.data_files)]
+        chunks, seen = [], {}
+        for i, f in enumerate(hdr.data_files):    # one at a time: the first fault said at once
+            _contained(hdr, f, i, seen)
+            chunks.append(_chunk(hdr, f, per_file, i * per_file))
     else:
         chunks = [_chunk(hdr, path, hdr.n_frames, 0, offset=hdr.local_offset)]
     flip_lines, flip_samples, orient_note = orientation_flips(hdr.orientation)
