@@ -50,6 +50,8 @@ LIMITS = {
                                   "0.01-10 N)"),
     "controlsim_grid_points": (10_000, "points of a frequency scan (about 1 ms each)"),
     "identify_iterations": (10_000, "iterations of an iterative fit"),
+    "fem_elements": (200_000, "elements of the simulated continuum (about 800,000 "
+                              "unknowns; its factorisation takes about a GB)"),
 }
 
 

@@ -26,6 +26,32 @@ def coarse_spacing(h, far, *, near_fraction):
     return options[int(np.argmin(cost))][0]
 
 
+def _intervals(breaks, h) -> int:
+    """How many parts :func:`_axis_nodes` cuts ``breaks`` into at spacing ``h`` (nothing
+    allocated)."""
+    b = np.unique(np.asarray(breaks, float))
+    b = b[np.concatenate([[True], np.diff(b) > 1e-9 * (b[-1] - b[0])])]
+    return int(sum(max(1, int(np.ceil((hi - lo) / h - 1e-9))) for lo, hi in zip(b[:-1], b[1:])))
+
+
+def estimated_elements(*, depth, half_width, x_breaks, z_breaks, coarse, zones) -> int:
+    """An upper estimate of the triangles :func:`build_mesh` makes, from the sizes alone
+    (nothing allocated): the tensor mesh's ``2 nx nz``, and in each zone its area over
+    ``l^2 / 2`` (a right triangle of legs ``l``), ``l`` the coarse spacing halved until it
+    is at most the zone's size; overlapping zones are counted twice."""
+    nx = _intervals(list(x_breaks) + [-half_width, half_width], coarse)
+    nz = _intervals(list(z_breaks) + [0.0, depth], coarse)
+    n = 2.0 * nx * nz
+    for x0, x1, z0, z1, size in zones:
+        if size >= coarse:
+            continue
+        area = max(0.0, min(x1, half_width) - max(x0, -half_width)) * \
+            max(0.0, min(z1, depth) - max(z0, 0.0))
+        leg = coarse / 2.0 ** np.ceil(np.log2(coarse / size) - 1e-9)
+        n += 2.0 * area / leg ** 2
+    return int(min(n, 2.0 ** 62))
+
+
 def build_mesh(*, depth, half_width, x_breaks, z_breaks, coarse, zones):
     """A conforming triangle mesh: a tensor mesh of spacing ``coarse`` through the breaks
     (the probe face's edges, the layers' faces), its elements halved (red-green-blue

@@ -77,7 +77,8 @@ import scipy.sparse as sp
 
 from vibroelasto._util.validate import (check_integer, check_nonnegative, check_option,
                                         check_positive, check_range)
-from vibroelasto.data._fem_mesh import build_mesh, coarse_spacing
+from vibroelasto._util.limits import LIMITS, limit
+from vibroelasto.data._fem_mesh import build_mesh, coarse_spacing, estimated_elements
 from vibroelasto.data.phantom import Phantom
 from vibroelasto.errors import ConfigError
 from vibroelasto.mechanics import QUADRATURE_ORDER, factor as _factor, forms, vector_probes
@@ -274,12 +275,11 @@ class FEMModel:
         self.face_element_size_m = min(float(h), a / 4)
         self.inclusion_element_size_m = tuple(min(h, c.radius_m / params.elements_per_radius)
                                               for c in phantom.inclusions)
+        self._check_size(phantom, c_min)
         self._assemble(phantom, nu)
 
-    # -- assembly ------------------------------------------------------------------------
-    def _assemble(self, phantom, nu):
-        import skfem as fem             # here: half a second of import, for the continuum alone
-
+    def _mesh_plan(self, phantom):
+        """The mesh's outline: depth, half-width, breaks, coarse spacing and zones."""
         depth, half, h = float(phantom.depth_m), self.width_m / 2, self.element_size_m
         a2 = self.aperture_m / 2
         # the near field of the probe (its static field decays over about one depth beyond
@@ -293,8 +293,42 @@ class FEMModel:
             zones.append((c.lateral_m - r, c.lateral_m + r, c.depth_m - r, c.depth_m + r, size))
         z_breaks = [z for lay in phantom.layers for z in (lay.top_m, lay.bottom_m)
                     if 0 < z < depth]                                # layer faces on edges
-        mesh = build_mesh(depth=depth, half_width=half, x_breaks=[-a2, a2], z_breaks=z_breaks,
-                          coarse=self.coarse_element_size_m, zones=zones)
+        return dict(depth=depth, half_width=half, x_breaks=[-a2, a2], z_breaks=z_breaks,
+                    coarse=self.coarse_element_size_m, zones=zones)
+
+    def _check_size(self, phantom, c_min) -> None:
+        """Refuse, before any mesh is built, a continuum whose elements exceed the ceiling
+        ``fem_elements`` (memory and time grow with them), naming what sets their number."""
+        n = estimated_elements(**self._mesh_plan(phantom))
+        self.estimated_elements = n
+        ceiling = limit("fem_elements")
+        if n <= ceiling:
+            return
+        e_min = min(e for _, e, _, _ in _regions(phantom))
+        causes = [f"element_size_m={self.element_size_m:.3g} (c_s={c_min:.3g} m/s in the "
+                  f"softest region, E={e_min:.4g} Pa, at max_frequency_hz="
+                  f"{self.params.max_frequency_hz:g}; depth_m={float(phantom.depth_m):g}, "
+                  f"width {self.width_m:.3g} m)"]
+        if phantom.layers:
+            causes.append(f"{len(phantom.layers)} layer(s), each face a row of the mesh")
+        if phantom.inclusions:
+            causes.append(f"{len(phantom.inclusions)} inclusion(s) of "
+                          f"{min(c.radius_m for c in phantom.inclusions):.3g} m radius and "
+                          f"more, each meshed at radius / {self.params.elements_per_radius:g}")
+        raise ConfigError(
+            f"the continuum needs about {n:,} elements ({4 * n:,} unknowns), more than the "
+            f"ceiling {ceiling:,} on {LIMITS['fem_elements'][1]}; set by "
+            + "; ".join(causes) + ": stiffen the softest region, lower the highest frequency, "
+            "narrow or shallow the domain, or use fewer regions (set "
+            "VIBROELASTO_LIMIT_FEM_ELEMENTS to raise the ceiling)")
+
+    # -- assembly ------------------------------------------------------------------------
+    def _assemble(self, phantom, nu):
+        import skfem as fem             # here: half a second of import, for the continuum alone
+
+        depth, half = float(phantom.depth_m), self.width_m / 2
+        a2 = self.aperture_m / 2
+        mesh = build_mesh(**self._mesh_plan(phantom))
         basis = fem.Basis(mesh, fem.ElementVector(fem.ElementTriP2()), intorder=QUADRATURE_ORDER)
         basis0 = basis.with_element(fem.ElementTriP0())
         self.mesh, self.basis = mesh, basis
