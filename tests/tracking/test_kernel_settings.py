@@ -48,3 +48,13 @@ def test_a_guided_range_wider_than_the_largest_search_is_refused():
     # wider than the full search's largest range is also no guide: refused, naming both
     with pytest.raises(ConfigError, match="guided_m=0.002.*max_search_m=0.0015"):
         TrackingParams(guided_m=2e-3)
+
+
+def test_the_parameters_restate_the_kernels_constants():
+    # params.py restates them so that parameters load without Numba; they must agree
+    from vibroelasto.tracking import params
+
+    assert params.ESTIMATORS == tuple(K.ESTIMATORS)
+    assert [K.ESTIMATORS[name] for name in params.ESTIMATORS] == [K.NONE, K.PARABOLIC,
+                                                                  K.COSINE, K.SINC]
+    assert params.SINC_HALF == K.SINC_HALF

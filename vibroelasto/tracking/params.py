@@ -2,13 +2,25 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from vibroelasto._util.limits import check_ceiling
 from vibroelasto._util.validate import check_integer, check_option, check_positive, check_range
 from vibroelasto.errors import ConfigError
-from vibroelasto.tracking._kernels import ESTIMATORS, SINC_HALF, TrackSettings
+
+if TYPE_CHECKING:
+    from vibroelasto.tracking._kernels import TrackSettings
+
+# The kernel's own constants, restated so that parameters (and every command's --help)
+# load without Numba; tests/tracking/test_params.py holds them equal to the kernel's.
+# (They are not imported into the kernel from here: Numba's cache of a kernel goes stale
+# only when the kernel's own file changes.)
+#: The sub-sample estimators, in the order of the kernel's codes (``_kernels.ESTIMATORS``).
+ESTIMATORS = ("none", "parabolic", "cosine", "sinc")
+#: Half-width in lags of the band-limited estimator (``_kernels.SINC_HALF``).
+SINC_HALF = 3
 
 MODES = ("accumulate", "reference")
 #: When the regularised estimator (``tracking._regularised``) redoes a line and frame.
@@ -151,12 +163,14 @@ class SampleGrid:
     def kernel_settings(self, params: TrackingParams) -> TrackSettings:
         """The tracking kernel's scalars for this grid and ``params``, each of the type
         its field states (so that every tracker uses the one compiled kernel)."""
+        from vibroelasto.tracking._kernels import ESTIMATORS as CODES, TrackSettings
+
         return TrackSettings(
             window=int(self.window), half=int(self.half), max_half=int(self.max_half),
             guided_half=int(self.guided_half),
             recovery_rho=float(params.recovery_correlation),
             min_rho=float(params.min_correlation), jump=float(self.jump),
-            axial_step_m=float(self.axial_step_m), estimator=int(ESTIMATORS[params.subsample]),
+            axial_step_m=float(self.axial_step_m), estimator=int(CODES[params.subsample]),
             accumulate=params.mode == "accumulate", replace=bool(params.replace_outliers))
 
 

@@ -4,18 +4,26 @@ function with the quality figures is :func:`vibroelasto.tracking.scan.track_scan
 from __future__ import annotations
 
 import concurrent.futures
+import functools
 from typing import Iterable, Iterator
 
-import numba
 import numpy as np
 
-import vibroelasto.tracking._kernels as K
-import vibroelasto.tracking._regularised as R
 from vibroelasto.tracking.params import (SampleGrid, TrackingParams, data_extent,
                                          sample_grid)
 from vibroelasto.tracking.result import Displacements
 
-_TABLE = K.sinc_table()
+# Numba and the kernels (``_kernels``, ``_regularised``) are imported where a tracker first
+# runs them, so that importing this package (a command's --help, a notebook reading a
+# product) loads neither.
+
+
+@functools.cache
+def _table() -> np.ndarray:
+    """The band-limited estimator's interpolation table (``_kernels.sinc_table``)."""
+    import vibroelasto.tracking._kernels as K
+
+    return K.sinc_table()
 
 
 class FrameTracker:
@@ -42,6 +50,8 @@ class FrameTracker:
         self.total = np.zeros(shape)          # samples, from frame 0
         self.prior = np.zeros(shape)          # last estimate: centre of the next search
         self._settings = self.grid.kernel_settings(params)
+        import vibroelasto.tracking._kernels as K
+
         self._counts = np.zeros((n_lines, len(K.COUNTS)), np.int64)
         self._wait = np.zeros(n_lines, np.int64)   # frames before a line's next companding try
         self.regularised = 0        # line-frames whose regularised estimates were kept
@@ -53,6 +63,8 @@ class FrameTracker:
         """Totals so far: estimates, recovered (guided search redone in full), expanded
         (search range widened), edge, zero_variance, outliers; regularised (line-frames
         whose regularised estimates replaced the search's)."""
+        import vibroelasto.tracking._kernels as K
+
         out = dict(zip(K.COUNTS, (int(v) for v in self._counts.sum(axis=0))))
         out["regularised"] = self.regularised
         return out
@@ -82,6 +94,8 @@ class FrameTracker:
         block = np.asarray(block)
         if len(block) == 0:
             return
+        import vibroelasto.tracking._regularised as R
+
         how = self.params.regularisation
         saved = (self.total.copy(), self.prior.copy(), self._wait.copy(),
                  self._counts.copy(), self.prev)
@@ -107,11 +121,15 @@ class FrameTracker:
 
     def _search(self, block, disp_out, rho_out, outlier_out, replaced_out) -> None:
         """The NCC search (the Numba kernel) over ``block``; ``self.prev`` its last frame."""
+        import numba
+
+        import vibroelasto.tracking._kernels as K
+
         block16, block = _kernel_blocks(block, self.shape[0], self.n_samples)
         # as many kernel threads as Numba threads (numba.set_num_threads)
         K.track_block(self._settings, numba.get_num_threads(), prev=self.prev,
                       block=block, block16=block16, ref=self.ref, base=self.grid.starts,
-                      total=self.total, prior=self.prior, table=_TABLE, disp_out=disp_out,
+                      total=self.total, prior=self.prior, table=_table(), disp_out=disp_out,
                       rho_out=rho_out, outlier_out=outlier_out, replaced_out=replaced_out,
                       counts=self._counts, wait=self._wait)
         last = block16[-1] if len(block16) else block[-1]
@@ -129,6 +147,9 @@ class FrameTracker:
         other arguments the frame's outputs); kept where it flags at most ``R.KEEP_GAIN``
         of the windows the search flagged (the strain explains the failure; a patch of
         noise, which no path repairs, keeps the search's estimates)."""
+        import vibroelasto.tracking._kernels as K
+        import vibroelasto.tracking._regularised as R
+
         g, p = self.grid, self.params
         acc = p.mode == "accumulate"
         if acc:
@@ -361,4 +382,6 @@ def iter_track_scan(scan, params: TrackingParams = TrackingParams(), *, progress
 def warm_up() -> None:
     """Load the compiled tracking kernel (compiled once on the first run after an install,
     then read from Numba's on-disk cache), so that a timed run measures tracking alone."""
+    import vibroelasto.tracking._kernels as K
+
     K.warm_up()
