@@ -31,9 +31,11 @@ EXIT_INTERRUPTED = 130   # as vibroelasto.cli._boundary.EXIT_INTERRUPTED
 
 
 def build_parser(argv=None):
-    """The parser (a :class:`~vibroelasto.cli._common.Parser`); with ``argv`` naming a
-    known command, only that command's module is imported (``--help`` and unknown
-    commands import them all)."""
+    """The parser (a :class:`~vibroelasto.cli._common.Parser`). With ``argv`` naming a
+    known command, only that command is registered in full; with ``argv`` naming none
+    (``--help``, ``--version``, an unknown command) every command is listed by its
+    ``HELP`` line alone, without its arguments, so that no stage is imported; with no
+    ``argv``, every command in full."""
     import importlib
 
     from vibroelasto._util.version import __version__
@@ -45,8 +47,13 @@ def build_parser(argv=None):
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     sub.required = True
     first = next((a for a in (argv or ()) if not a.startswith("-")), None)
-    modules = [m for m, names in COMMAND_MODULES.items() if first in names] or COMMAND_MODULES
-    for name in modules:
+    modules = [m for m, names in COMMAND_MODULES.items() if first in names]
+    if not modules and argv is not None:   # the list of commands, nothing more
+        for name in COMMAND_MODULES:
+            for command, line in importlib.import_module(name).HELP.items():
+                sub.add_parser(command, help=line)
+        return parser
+    for name in modules or COMMAND_MODULES:
         importlib.import_module(name).register(sub)
     return parser
 

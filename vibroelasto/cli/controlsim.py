@@ -4,17 +4,18 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import numpy as np
-
 from vibroelasto.cli._common import check_out_file, print_json, seed_int
 from vibroelasto.errors import ConfigError
 
 _PARAMS_HELP = ("parameter set: a TOML file (docs/FORMATS.md, 'controlsim parameter files') or "
                 "a named set: thesis-ch3 (Tables 3.1-3.4, default) or thesis-ch4 (Tables 4.1-4.2)")
 
+#: The command's line in the top-level --help.
+HELP = {"controlsim": "hand-held probe absorber: tuning, ranges, charts, runs"}
+
 
 def register(sub) -> None:
-    p = sub.add_parser("controlsim", help="hand-held probe absorber: tuning, ranges, charts, runs",
+    p = sub.add_parser("controlsim", help=HELP["controlsim"],
                        description="The hand-held probe and its active vibration absorber "
                                    "(delayed resonator or PI): tuning, operational frequency "
                                    "range, stability charts and time-domain simulation.")
@@ -187,6 +188,8 @@ def _chart(args) -> int:
         rng = fn(params, args.out, from_hz=args.from_hz, to_hz=args.to_hz)
         obj = {"png": str(args.out), "kind": "stability", **rng}
     else:
+        import numpy as np
+
         from vibroelasto.controlsim.analysis import absorption_vs_amplitude
 
         amps = np.linspace(0.1, 1.0, 10)
@@ -345,6 +348,8 @@ def _simulate_absorber_only(args, params, exc, t_read) -> int:
 
 
 def _absorber_alone_figure(args, params) -> int:
+    import numpy as np
+
     from vibroelasto.controlsim.absorber_alone import absorber_alone_runs
 
     if not args.absorber_only:

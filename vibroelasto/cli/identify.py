@@ -4,15 +4,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from vibroelasto.cli._common import (SettingFlag, add_setting_flags, check_out_file,
                                      config_arguments, load_config_from_args, print_json)
 from vibroelasto.errors import ConfigError
-from vibroelasto.identification._msd import MASS_MODELS, PROBES
-from vibroelasto.identification._tf import REFERENCES
-from vibroelasto.identification.derivatives import ESTIMATORS
-from vibroelasto.identification.params import METHODS, IdentificationParams, route
+
+# The identification package (SciPy) and NumPy are imported where a command uses them, so
+# that the top-level --help, which reads HELP alone, stays light.
+
+#: Each command's line in the top-level --help.
+HELP = {"identify": "relative stiffness (and MSD parameters) from displacement.h5",
+        "compensate": "motion relative to a chosen reference (compensated.h5)"}
 
 #: Shorthands for [identify.*] options, each put into the section of the method in effect
 #: (a flag of another method is refused, naming it); the defaults shown are the schema's.
@@ -54,9 +55,14 @@ CHOICES = (("reference", "reference"), ("viscosity", "fit_viscosity"),
 
 
 def register(sub) -> None:
+    from vibroelasto.identification._msd import MASS_MODELS, PROBES
+    from vibroelasto.identification._tf import REFERENCES
+    from vibroelasto.identification.derivatives import ESTIMATORS
+    from vibroelasto.identification.params import METHODS, IdentificationParams
+
     d = IdentificationParams()
     p = sub.add_parser(
-        "identify", help="relative stiffness (and MSD parameters) from displacement.h5",
+        "identify", help=HELP["identify"],
         description="Identify the tissue chain of every line from a displacement product: "
                     "transfer-function elasticity (tf), mass-spring-damper identification "
                     "from a moving reference (msd-ls, msd-iv: the thesis iteration by least "
@@ -100,7 +106,7 @@ def register(sub) -> None:
     p.set_defaults(handler=_identify)
 
     p = sub.add_parser(
-        "compensate", help="motion relative to a chosen reference (compensated.h5)",
+        "compensate", help=HELP["compensate"],
         description="Write the motion of a displacement product relative to the reference "
                     "the [compensate] settings choose: the node nearest the probe "
                     "(reference-node, the default), a node fixed in space (rigid-boundary) "
@@ -127,6 +133,8 @@ def identify_overrides(args) -> dict:
     extra = {} if args.method is None else {"identify.method": args.method}
     if not given:
         return extra
+    from vibroelasto.identification.params import route
+
     method = args.method or load_config_from_args(args).identify.method
     for flag, (option, value) in given.items():
         try:
@@ -158,6 +166,8 @@ def _compensate(args) -> int:
 
 
 def _identify(args) -> int:
+    import numpy as np
+
     from vibroelasto._util.outputs import printable
     from vibroelasto.io.hdf5 import provenance_attrs
     from vibroelasto.pipeline import stages
@@ -203,10 +213,14 @@ def _identify(args) -> int:
 
 
 def _nanmed(a):
+    import numpy as np
+
     a = np.asarray(a, float)
     return float(np.nanmedian(a)) if np.isfinite(a).any() else float("nan")
 
 
 def _nanq(a, q):
+    import numpy as np
+
     a = np.asarray(a, float)
     return float(np.nanpercentile(a, q)) if np.isfinite(a).any() else float("nan")

@@ -15,8 +15,13 @@ from vibroelasto.cli._common import (add_crop_arguments, add_reader_arguments, c
 FULL_CHECK_BYTES = 256 << 20
 
 
+#: Each command's line in the top-level --help.
+HELP = {"info": "what an RF file holds, validated",
+        "convert": "any supported RF file to the native rf.h5"}
+
+
 def register(sub) -> None:
-    p = sub.add_parser("info", help="what an RF file holds, validated",
+    p = sub.add_parser("info", help=HELP["info"],
                        description="Open an RF file of any supported format, validate it and "
                                    "print its shape and acquisition metadata. Every frame is "
                                    "read and checked when the samples take at most "
@@ -34,7 +39,7 @@ def register(sub) -> None:
     add_reader_arguments(p)
     p.set_defaults(handler=_info)
 
-    p = sub.add_parser("convert", help="any supported RF file to the native rf.h5",
+    p = sub.add_parser("convert", help=HELP["convert"],
                        description="Convert an RF file of any supported format to the native "
                                    "HDF5 format, atomically (nothing is left on failure): the "
                                    "pipeline's ingest stage, with its [ingest] settings "

@@ -11,8 +11,16 @@ from vibroelasto.cli._common import (add_crop_arguments, add_reader_arguments,
 from vibroelasto.errors import ConfigError, InputError
 
 
+#: Each command's line in the top-level --help.
+HELP = {"run": "the whole pipeline on one scan",
+        "batch": "the pipeline over many scans (resumable)",
+        "demo": "simulate the three-layer phantom and run the pipeline",
+        "image": "images and report from results.h5 or displacement.h5",
+        "config": "print the default or the effective configuration"}
+
+
 def register(sub) -> None:
-    p = sub.add_parser("run", help="the whole pipeline on one scan",
+    p = sub.add_parser("run", help=HELP["run"],
                        description="Ingest, track, compensate, identify and image one RF file "
                                    "(any supported format). Writes DIR/rf.h5, "
                                    "displacement.h5, compensated.h5, results.h5, "
@@ -34,7 +42,7 @@ def register(sub) -> None:
     add_crop_arguments(p)
     p.set_defaults(handler=_run)
 
-    p = sub.add_parser("batch", help="the pipeline over many scans (resumable)",
+    p = sub.add_parser("batch", help=HELP["batch"],
                        description="Run the pipeline over files, folders and glob patterns, "
                                    "one task per scan, each into DIR/<scan>/. "
                                    "DIR/manifest.jsonl records every attempt; a rerun skips "
@@ -62,7 +70,7 @@ def register(sub) -> None:
     add_crop_arguments(p)
     p.set_defaults(handler=_batch)
 
-    p = sub.add_parser("demo", help="simulate the three-layer phantom and run the pipeline",
+    p = sub.add_parser("demo", help=HELP["demo"],
                        description="Simulate the default three-layer phantom (a stiff layer "
                                    "between two soft ones) scanned with the hand-held probe "
                                    "and the PI vibration absorber, then run the whole "
@@ -78,7 +86,7 @@ def register(sub) -> None:
     config_arguments(p)
     p.set_defaults(handler=_demo)
 
-    p = sub.add_parser("image", help="images and report from results.h5 or displacement.h5",
+    p = sub.add_parser("image", help=HELP["image"],
                        description="Draw the images and the report from a scan folder's "
                                    "products: given results.h5 (with rf.h5 and "
                                    "displacement.h5 beside it), the elastogram, coherence, "
@@ -95,7 +103,7 @@ def register(sub) -> None:
     config_arguments(p)
     p.set_defaults(handler=_image)
 
-    p = sub.add_parser("config", help="print the default or the effective configuration",
+    p = sub.add_parser("config", help=HELP["config"],
                        description="Print the pipeline configuration as TOML: the defaults "
                                    "(--dump-defaults), or those of --config FILE with --set "
                                    "overrides applied, validated.")

@@ -34,11 +34,15 @@ class _Preset(argparse.Action):
         setattr(namespace, self.dest, value)
 
 
+#: Each command's line in the top-level --help.
+HELP = {"simulate": "simulate a scan of a phantom with a vibrating hand-held probe"}
+
+
 def register(sub) -> None:
     from vibroelasto.data.simulate import PRESETS
 
     p = sub.add_parser(
-        "simulate", help="simulate a scan of a phantom with a vibrating hand-held probe",
+        "simulate", help=HELP["simulate"],
         description="Simulate tissue motion, the hand-held probe's vibration (controlsim) and "
                     "RF speckle, and write a native rf.h5 with the full /truth group. Defaults: "
                     "4 cm deep, 128 lines 0.3 mm apart, 5 MHz pulse (60 % bandwidth) sampled at "

@@ -30,12 +30,16 @@ FLAGS = (
 )
 
 
+#: Each command's line in the top-level --help.
+HELP = {"track": "axial displacement of every window of every line (displacement.h5)"}
+
+
 def register(sub) -> None:
     from vibroelasto.tracking.params import ESTIMATORS, MODES, TrackingParams
 
     d = TrackingParams()
     p = sub.add_parser(
-        "track", help="axial displacement of every window of every line (displacement.h5)",
+        "track", help=HELP["track"],
         description="Track the axial displacement of every window of every A-line of an RF "
                     "file (any supported format) with windowed normalized cross-correlation "
                     "and write displacement.h5 (displacement relative to frame 0, positive "
