@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from vibroelasto._util.blas import single_blas_thread
 from vibroelasto._util.validate import check_positive
 
 
@@ -64,18 +65,26 @@ def discretize(mass_kg, damping_n_s_per_m, stiffness_n_per_m, dt_s: float):
                                 np.atleast_2d(stiffness_n_per_m))
     n_lines, n = m.shape
     s = 2 * n
-    ad = np.empty((n_lines, s, s))
-    bd = np.empty((n_lines, s))
-    for i in range(n_lines):  # one small expm per line, once
-        big = np.zeros((s + 1, s + 1))
-        big[:n, n:s] = np.eye(n)
-        big[n:s, :n] = -kk[i] / m[i][:, None]
-        big[n:s, n:s] = -bb[i] / m[i][:, None]
-        big[n, s] = 1.0 / m[i, 0]
-        e = scipy.linalg.expm(big * dt)
-        ad[i] = e[:s, :s]
-        bd[i] = e[:s, s]
-    return ad, bd
+    # one small expm per distinct chain (a layered phantom's lines are all one chain, an
+    # inclusion's a few dozen), each line then a copy of its chain's: the same numbers as
+    # one expm per line, since equal inputs give equal outputs
+    rows = np.concatenate([m, np.atleast_2d(np.asarray(damping_n_s_per_m, float)),
+                           np.atleast_2d(np.asarray(stiffness_n_per_m, float))], axis=1)
+    _, first, chain_of = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+    ad = np.empty((first.size, s, s))
+    bd = np.empty((first.size, s))
+    with single_blas_thread():   # small products: threads only wait on each other
+        for j, i in enumerate(first):
+            big = np.zeros((s + 1, s + 1))
+            big[:n, n:s] = np.eye(n)
+            big[n:s, :n] = -kk[i] / m[i][:, None]
+            big[n:s, n:s] = -bb[i] / m[i][:, None]
+            big[n, s] = 1.0 / m[i, 0]
+            e = scipy.linalg.expm(big * dt)
+            ad[j] = e[:s, :s]
+            bd[j] = e[:s, s]
+    chain_of = chain_of.reshape(n_lines)
+    return ad[chain_of], bd[chain_of]
 
 
 class ChainStepper:
