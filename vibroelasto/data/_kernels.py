@@ -21,17 +21,22 @@ def _echo_delay(depth, start_depth, dz, table_os, half_taps):
 
 @numba.njit(cache=True)
 def _add_echo(acc, a, t1, lo):
-    """``acc[lo + j] += a t1[j]`` for the taps ``j`` that fall inside ``acc``."""
-    n_samples = acc.shape[0]
+    """``acc[n_taps + lo + j] += a t1[j]`` for every tap ``j``: ``acc`` holds the line's
+    samples with a margin of ``n_taps = t1.size`` either side (:func:`_line_buffer`), so
+    that an echo whose taps overlap the line needs no clipping (a loop of fixed length,
+    which vectorizes); an echo wholly outside the line is skipped."""
     n_taps = t1.shape[0]
-    j0 = 0
-    j1 = n_taps
-    if lo < 0:
-        j0 = -lo
-    if lo + n_taps > n_samples:
-        j1 = n_samples - lo
-    for j in range(j0, j1):
-        acc[lo + j] += a * t1[j]
+    if lo <= -n_taps or lo >= acc.shape[0] - 2 * n_taps:
+        return
+    o = lo + n_taps
+    for j in range(n_taps):
+        acc[o + j] += a * t1[j]
+
+
+@numba.njit(cache=True)
+def _line_buffer(n_samples, n_taps):
+    """A zeroed accumulator for one line and its margins (:func:`_add_echo`)."""
+    return np.zeros(n_samples + 2 * n_taps)
 
 
 @numba.njit(parallel=True, cache=True, fastmath=False)
@@ -50,13 +55,14 @@ def render_columns(z_rest, amp, y_elev, col_line, disp, probe, y_probe, elev_k, 
     """
     n_frames, n_cols, n_samples = out.shape
     n_scat = z_rest.shape[1]
+    n_taps = table.shape[1]
     boundary = n_nodes * dl
     for job in numba.prange(n_frames * n_cols):
         f = job // n_cols
         c = job % n_cols
         line = col_line[c]
         buf = out[f, c]
-        acc = np.zeros(n_samples)
+        acc = _line_buffer(n_samples, n_taps)
         p = probe[f]
         yp = y_probe[f]
         for s in range(n_scat):
@@ -78,7 +84,7 @@ def render_columns(z_rest, amp, y_elev, col_line, disp, probe, y_probe, elev_k, 
             lo, iph = _echo_delay(depth, start_depth, dz, table_os, half_taps)
             _add_echo(acc, a, table[iph], lo)
         for n in range(n_samples):
-            buf[n] = acc[n]
+            buf[n] = acc[n_taps + n]
 
 
 @numba.njit(cache=True)
@@ -126,6 +132,7 @@ def render_field_lines(z_rest, x_rest, amp, y_elev, uz, ux, z0, dgz, x0, dgx, bo
     """
     n_frames, n_lines, n_samples = out.shape
     n_cols, n_scat = z_rest.shape
+    n_taps = table.shape[1]
     nz = uz.shape[1]
     nx = uz.shape[2]
     base = np.empty((n_frames, n_cols, n_scat), np.int64)
@@ -171,7 +178,7 @@ def render_field_lines(z_rest, x_rest, amp, y_elev, uz, ux, z0, dgz, x0, dgx, bo
         f = job // n_lines
         l = job % n_lines
         xl = line_x[l]
-        acc = np.zeros(n_samples)
+        acc = _line_buffer(n_samples, n_taps)
         for c in range(n_cols):
             if x_hi[f, c] < xl - reach or x_lo[f, c] > xl + reach:
                 continue
@@ -183,7 +190,7 @@ def render_field_lines(z_rest, x_rest, amp, y_elev, uz, ux, z0, dgz, x0, dgx, bo
                 _add_echo(acc, a, table[phase[f, c, s]], base[f, c, s])
         o = out[f, l]
         for n in range(n_samples):
-            o[n] = acc[n]
+            o[n] = acc[n_taps + n]
 
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
