@@ -14,6 +14,9 @@ Before and after: ``--against DIR`` measures the speed (and end to end) of this 
 and of the checkout DIR (e.g. a worktree of the revision before a change), each round in
 fresh processes, alternating (this, DIR, this, DIR, ...): on a shared machine the two
 then see the same load; best and median over the rounds are printed for each.
+Memory: a numpy copy of 64 frames (GB/s, read + write) measured beside, and the rate it
+would allow if a pair cost only the read of its new frame: how far from the bandwidth
+limit the tracker runs.
 Accuracy: the bias of each sub-sample estimator over fractional shifts 0..1 sample, and
 the jitter against the Walker-Trahey bound.
 """
@@ -166,6 +169,35 @@ def rate_blocks(fn, block, min_s):
 PERIOD = 100      # frames: 3 periods of 15 Hz at 500 frames/s, so frame 100 = frame 0
 
 
+def copy_bandwidth(frames, min_s=1.0):
+    """(best, median) GB/s of a numpy copy of 64 frames (64 MiB of float32, more than the
+    caches hold): bytes read plus bytes written per second, the memory-bandwidth limit of
+    this machine as one thread of numpy sees it."""
+    src = np.concatenate([frames] * (-(-64 // len(frames))))[:64]
+    dst = np.empty_like(src)
+    np.copyto(dst, src)
+    rates, t_start = [], time.perf_counter()
+    while True:
+        t0 = time.perf_counter()
+        np.copyto(dst, src)
+        rates.append(2 * src.nbytes / (time.perf_counter() - t0) / 1e9)
+        if time.perf_counter() - t_start >= min_s and len(rates) >= 3:
+            return max(rates), float(np.median(rates))
+
+
+def memory_line(res, frames) -> str:
+    """The tracker's rates against the memory bound: each pair must at least read its new
+    frame (the previous one is the last pair's) and write its outputs."""
+    pair_bytes = frames[0].nbytes
+    best, med = res["copy_gbs"]
+    bound = best * 1e9 / pair_bytes
+    parts = [f"{name} {res[name][0] * pair_bytes / 1e9:.2f} GB/s ({res[name][0] / bound:.1%})"
+             for name in ("guided", "full") if name in res]
+    return (f"  memory: numpy copy {best:.1f} GB/s ({med:.1f}); one {pair_bytes / 2**20:.0f} MiB "
+            f"frame read per pair bounds the rate at {bound:.0f} pairs/s; the tracker reads "
+            + ", ".join(parts))
+
+
 def speed(args, frames):
     import numba
 
@@ -179,6 +211,7 @@ def speed(args, frames):
         numba.set_num_threads(1)         # one thread: the per-core rate
         res[name + "_1thread"] = rate_blocks(tracker_fn(guided, frames), 16, short)
         numba.set_num_threads(threads)
+    res["copy_gbs"] = copy_bandwidth(frames, short)
     print("speed, 128 lines x 2048 samples float32, 64-sample windows, 50 % overlap, frame "
           "pairs/s in memory, best (median) over groups of pairs:")
     print(f"  numpy einsum full +-16   {res['numpy'][0]:8.1f} ({res['numpy'][1]:.1f})")
@@ -188,6 +221,7 @@ def speed(args, frames):
         print(f"  vibroelasto {lab:13s}{b:8.1f} ({m:.1f})   best x{b / res['numpy'][0]:.1f} "
               f"numpy, x{b / res['opencv'][0]:.1f} OpenCV; median x{m / res['numpy'][1]:.1f} "
               f"numpy; 1 thread {res[name + '_1thread'][0]:.1f} ({res[name + '_1thread'][1]:.1f})")
+    print(memory_line(res, frames))
     print(f"  (numba threads: {numba.get_num_threads()}, load average "
           f"{os.getloadavg()[0]:.2f} at the end)")
     return res
@@ -321,6 +355,7 @@ def speed_json(args):
            for name, guided in (("full", False), ("guided", True))}
     # the numpy baseline: the same in both checkouts, so it shows the load of the round
     res["numpy"] = rate(lambda a, b: numpy_pair(a, b, 16), frames, short, group=3)
+    res["copy_gbs"] = copy_bandwidth(frames, short)
     if not args.skip_e2e:
         import contextlib
         import io
@@ -354,7 +389,7 @@ def against(args):
           f"{os.getloadavg()[0]:.2f} at the end):")
     for label, root in roots.items():
         parts = []
-        for key in ("guided", "full", "e2e_guided", "e2e_full", "numpy"):
+        for key in ("guided", "full", "e2e_guided", "e2e_full", "numpy", "copy_gbs"):
             if key not in runs[label][0]:
                 continue
             v = [r[key] for r in runs[label]]
@@ -362,6 +397,12 @@ def against(args):
             med = float(np.median([x[1] if isinstance(x, list) else x for x in v]))
             parts.append(f"{key} {best:.0f} ({med:.0f})")
         print(f"  {label:7s} {root}: " + ", ".join(parts))
+        ratio = {k: float(np.median([r[k][1] / r["numpy"][1] for r in runs[label]]))
+                 for k in ("guided", "full")}
+        print(f"          median of the rounds' median ratios to numpy: guided "
+              f"x{ratio['guided']:.1f}, full x{ratio['full']:.1f}")
+    last = runs["this"][-1]
+    print(memory_line(last, moving_frames(1, np.random.default_rng(0))))
 
 
 def main():
