@@ -25,6 +25,8 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 from numba.np.arrayobj import populate_array
 
+from vibroelasto._util.blas import single_blas_thread
+
 @intrinsic
 def _prefetch(typingctx, arr, idx):
     """Hint the CPU to bring ``arr[idx]`` into the caches (LLVM's prefetch, read, high
@@ -100,10 +102,11 @@ def sinc_table(half: int = SINC_HALF, phases: int = SINC_PHASES,
     a = np.vstack([e.real, e.imag])
     t = -1.0 + np.arange(2 * phases + 1) / phases
     out = []
-    for q in range(4):
-        y = (2j * np.pi * f[:, None]) ** q * np.exp(2j * np.pi * f[:, None] * t[None, :])
-        w, *_ = np.linalg.lstsq(a, np.vstack([y.real, y.imag]), rcond=None)
-        out.append(w.T)
+    with single_blas_thread():   # small problems: threaded, they took 0.3 s, not 3 ms
+        for q in range(4):
+            y = (2j * np.pi * f[:, None]) ** q * np.exp(2j * np.pi * f[:, None] * t[None, :])
+            w, *_ = np.linalg.lstsq(a, np.vstack([y.real, y.imag]), rcond=None)
+            out.append(w.T)
     return np.ascontiguousarray(np.stack(out, axis=-1), dtype=np.float64)
 
 
