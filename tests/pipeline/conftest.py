@@ -55,8 +55,8 @@ def h5_datasets(path) -> dict:
     return out
 
 
-def assert_same_products(a: Path, b: Path, names=("rf.h5", "displacement.h5",
-                                                  "compensated.h5", "results.h5")) -> None:
+def assert_same_products(a: Path, b: Path, names=("displacement.h5", "compensated.h5",
+                                                  "results.h5")) -> None:
     """Every dataset of every HDF5 product equal, bit for bit (NaN equal to NaN)."""
     for name in names:
         da, db = h5_datasets(Path(a) / name), h5_datasets(Path(b) / name)

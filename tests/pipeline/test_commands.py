@@ -69,7 +69,8 @@ def test_demo_small(tmp_path, capsys):
 
 def test_single_stage_commands_write_the_pipelines_products(tmp_path, run_dir, capsys):
     # the stage commands run the pipeline's stage functions with the same defaults: chained
-    # by hand on the run's input they give its products bit for bit
+    # by hand on the run's input they give its products bit for bit (the run read its
+    # native input in place: the copy `convert` makes is tracked to the same motion)
     from tests.pipeline.conftest import assert_same_products
 
     out, run = run_dir
@@ -86,7 +87,7 @@ def test_single_stage_commands_write_the_pipelines_products(tmp_path, run_dir, c
 def test_stage_commands_take_the_configuration(tmp_path, run_dir, capsys):
     # a flag and its --set are the same setting; a bad value is exit 2, one line
     out, run = run_dir
-    rf = out / "rf.h5"
+    rf = run["input"]        # a native input: the run read it in place
     assert main(["track", str(rf), "--out", str(tmp_path / "a.h5"), "--window-mm", "2",
                  "--json"]) == 0
     a = json.loads(capsys.readouterr().out)

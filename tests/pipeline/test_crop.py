@@ -63,7 +63,11 @@ def test_track_tracks_the_cropped_lines(tmp_path, scan_file):
     assert cli.main(["track", str(path), "--out", str(out), "--lines", "1", "4",
                      "--depth-range-mm", "1", "8", "--no-progress", "--json"]) == 0
     with h5py.File(out) as f:
-        lateral, depth = f["lateral_m"][:], f["depth_m"][:]
+        lateral, depth, crop = f["lateral_m"][:], f["depth_m"][:], f.attrs["crop"]
+    # the crop recorded as rf.h5 records it: samples whose depth lies in [1, 8] mm
+    s0, s1 = int(np.ceil(1e-3 / DZ_M)), int(np.floor(8e-3 / DZ_M)) + 1
+    assert crop == (f"depth {s0 * DZ_M * 1e3:.4g}-{(s1 - 1) * DZ_M * 1e3:.4g} "
+                    f"mm (samples {s0}:{s1} of 512), lines 1:4 of 8")
     # lines 1 to 3 at their places in the 8 (centred, 0.3 mm apart); windows within 1-8 mm
     np.testing.assert_allclose(lateral, (np.arange(1, 4) - 3.5) * 3e-4)
     assert 1e-3 <= depth.min() and depth.max() <= 8e-3

@@ -1,4 +1,5 @@
-"""Batch inputs: files, folders, globs; scan folder names."""
+"""Batch inputs: files, folders, globs; scan folder names; what run says of an input."""
+import json
 from pathlib import Path
 
 import pytest
@@ -49,3 +50,23 @@ def test_scan_names_are_unique():
     names = scan_names(paths)
     assert len(set(names)) == 3 and names[2] == "other"
     assert all(n.startswith("scan-") for n in names[:2])
+
+
+def test_run_prints_the_readers_geometry_warnings_as_track_does(tmp_path, capsys):
+    # 256 lines x the default 0.3 mm pitch = 76.8 mm, wider than any linear probe (60 mm):
+    # the reader's warning (io.container.geometry_notes), on stderr, on every run (the
+    # second one skips ingest and reads the warning rf.h5 recorded)
+    from vibroelasto import testing as fx
+    from vibroelasto.cli import main
+
+    rf = fx.example_rf(n_frames=2, n_lines=256, n_samples=640)     # 12.3 mm deep
+    path = fx.write_ultrasonix_fixture(tmp_path / "x.rf", rf, fx.EXAMPLE_METADATA, probe=9,
+                                       line_density=256)
+    warning = (f"{path}: warning: lateral extent 76.8 mm (256 lines) from the default line "
+               "pitch 0.3 mm is wider than any linear probe (60 mm): give --line-pitch-mm")
+    argv = ["run", str(path), "--out", str(tmp_path / "D"), "--set", "image.dpi=20"]
+    for _ in range(2):
+        assert main(argv) == 0
+        assert warning in capsys.readouterr().err.splitlines()
+    assert main([*argv, "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["warnings"] == [warning.split("warning: ")[1]]

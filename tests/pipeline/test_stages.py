@@ -29,3 +29,34 @@ def test_streamed_compensation_equals_the_whole_array_one(tmp_path, mode):
     np.testing.assert_array_equal(got.probe_displacement_m, want.probe_displacement_m)
     assert (got.motion_reference, got.motion_reference_node) == \
         (want.motion_reference, want.motion_reference_node)
+
+
+def test_the_track_stage_writes_the_lateral_displacement_and_compensate_keeps_it(tmp_path):
+    # construction: speckle slid 0.25 pitch per frame over 5 frames (0 to 1 pitch), tracked
+    # in blocks of 2 frames (blocks meet inside the slide); the oracle is the whole-array
+    # tracker's lateral displacement (tracking.track), which the streamed stage must equal
+    from tests.tracking.speckle import C_M_S, FS_HZ, GEOMETRY, ScattererPhantom, slide
+    from vibroelasto.io import RFScan, read_native, write_native
+    from vibroelasto.tracking import track
+
+    rng = np.random.default_rng(3)
+    ph = ScattererPhantom(12, 768, rng)
+    rf = np.stack([ph.frame(slide(0.25 * k * ph.pitch_m), rng=rng, snr_db=30)
+                   for k in range(5)]).astype(np.float32)
+    meta = {"sampling_frequency_hz": FS_HZ, "center_frequency_hz": 5e6,
+            "speed_of_sound_m_s": C_M_S, "frame_rate_hz": 100.0,
+            "line_pitch_m": ph.pitch_m, "start_depth_m": 0.0}
+    write_native(tmp_path / "rf.h5", RFScan(rf=rf, source="", format="array", **meta))
+    params = TrackingParams(lateral=True, chunk_frames=2)
+    with read_native(tmp_path / "rf.h5") as scan:
+        stages.track(scan, tmp_path / "d.h5", params, provenance={}, progress=False)
+    got = read_displacement(tmp_path / "d.h5").lateral_displacement_m
+    want = track(rf, **GEOMETRY, params=params, line_pitch_m=ph.pitch_m,
+                 frame_rate_hz=100.0).lateral_displacement_m
+    np.testing.assert_array_equal(got, want)
+    # and it is the slide: the last frame 1 pitch across, the interior lines within 0.1
+    assert abs(float(np.median(got[4, 2:-2])) / ph.pitch_m - 1.0) < 0.1
+    stages.compensate(tmp_path / "d.h5", tmp_path / "c.h5",
+                      CompensationParams(mode="rigid-boundary"), provenance={})
+    np.testing.assert_array_equal(read_displacement(tmp_path / "c.h5").lateral_displacement_m,
+                                  got)

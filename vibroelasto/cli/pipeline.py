@@ -14,7 +14,8 @@ from vibroelasto.errors import ConfigError, InputError
 def register(sub) -> None:
     p = sub.add_parser("run", help="the whole pipeline on one scan",
                        description="Ingest, track, compensate, identify and image one RF file "
-                                   "(any supported format). Writes DIR/rf.h5, "
+                                   "(any supported format). Writes DIR/rf.h5 (not for a "
+                                   "native input, which is read in place), "
                                    "displacement.h5, compensated.h5, results.h5, "
                                    "elastogram.png (and the other images), report.html and "
                                    "summary.json. A stage whose products are current (same "
@@ -80,8 +81,9 @@ def register(sub) -> None:
 
     p = sub.add_parser("image", help="images and report from results.h5 or displacement.h5",
                        description="Draw the images and the report from a scan folder's "
-                                   "products: given results.h5 (with rf.h5 and "
-                                   "displacement.h5 beside it), the elastogram, coherence, "
+                                   "products: given results.h5 (with rf.h5, or the native "
+                                   "input the run read in place, and displacement.h5 "
+                                   "beside it), the elastogram, coherence, "
                                    "B-mode, displacement and strain images; given a "
                                    "displacement product (displacement.h5 or compensated.h5, "
                                    "with rf.h5 beside it), the B-mode, displacement and "
@@ -210,6 +212,26 @@ def _x100(v):
     return None if v is None else 100.0 * v
 
 
+def stages_line(run: dict) -> str:
+    """What ran and what was skipped, and why, of a :func:`run_scan` summary: ``ran:
+    track, ...; skipped, up to date: ...; read in place: ingest; not run: ...``."""
+    st = run["stages"]
+    ran = [n for n, s in st.items() if s["ran"]]
+    in_place = [n for n, s in st.items() if "in_place" in s]
+    left_out = [n for n, s in st.items() if "not_run" in s]
+    skipped = [n for n, s in st.items() if not s["ran"] and n not in in_place + left_out]
+    return (f"ran: {', '.join(ran) or 'nothing'}"
+            f"{'; skipped, up to date: ' + ', '.join(skipped) if skipped else ''}"
+            f"{'; read in place (native input, no rf.h5): ' + ', '.join(in_place) if in_place else ''}"
+            f"{'; not run: ' + ', '.join(left_out) if left_out else ''}")
+
+
+def print_warnings(run: dict) -> None:
+    """The reader's geometry warnings, one line each on stderr, as ``track`` prints them."""
+    for w in run.get("warnings") or []:
+        print(f"{run['input']}: warning: {w}", file=sys.stderr)
+
+
 def _run(args) -> int:
     from vibroelasto._util.outputs import check_output_folder
     from vibroelasto.pipeline.runner import ALL_PRODUCTS, OPTIONAL_PRODUCTS, run_scan
@@ -221,16 +243,11 @@ def _run(args) -> int:
     t0 = time.perf_counter()
     run = run_scan(args.input, args.out, config, force=args.force, progress=args.progress)
     run["elapsed_s"] = round(time.perf_counter() - t0, 3)
+    print_warnings(run)
     if args.json:
         print_json(run)
         return 0
-    ran = [n for n, s in run["stages"].items() if s["ran"]]
-    skipped = [n for n, s in run["stages"].items() if not s["ran"] and "not_run" not in s]
-    left_out = [n for n, s in run["stages"].items() if "not_run" in s]
-    print(f"{args.input} -> {args.out}/ in {run['elapsed_s']:.1f} s "
-          f"(ran: {', '.join(ran) or 'nothing'}"
-          f"{'; skipped, up to date: ' + ', '.join(skipped) if skipped else ''}"
-          f"{'; not run: ' + ', '.join(left_out) if left_out else ''})")
+    print(f"{args.input} -> {args.out}/ in {run['elapsed_s']:.1f} s ({stages_line(run)})")
     for line in _figures_lines(run["figures"]):
         print(line)
     out = Path(args.out)
@@ -311,14 +328,16 @@ def _image(args) -> int:
                 raise InputError(f"the image command needs {need} beside it in {folder}/ "
                                  "(as `vibroelasto run` writes them)", path=args.results)
 
-    beside(["rf.h5"])                  # every product's images need it: before opening one
+    # every product's images need the RF (rf.h5, or the native input the run read in
+    # place): before opening one
+    rf = stages.scan_rf_file(folder, args.results)
     src = stages.image_sources(args.results, config.identify)
-    beside(src["needs"])
+    beside([n for n in src["needs"] if n != "rf.h5"])
     from vibroelasto._util.outputs import check_output_folder
     from vibroelasto.pipeline.runner import OPTIONAL_PRODUCTS, PRODUCTS
 
     out = check_output_folder(args.out or folder,
-                              inputs=[args.results, folder / "rf.h5",
+                              inputs=[args.results, rf,
                                       src["displacement_path"], args.config],
                               products=PRODUCTS["image"] + OPTIONAL_PRODUCTS)
     out.mkdir(parents=True, exist_ok=True)
@@ -331,7 +350,7 @@ def _image(args) -> int:
     summary = stages.image(folder, config.image, provenance=prov, config=config,
                            input_path=prov.get("source", args.results), out=out,
                            results_path=src["results_path"],
-                           displacement_path=src["displacement_path"],
+                           displacement_path=src["displacement_path"], rf_path=rf,
                            not_identified=src["not_identified"])
     if args.json:
         print_json({"out": str(out), **summary})

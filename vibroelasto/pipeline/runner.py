@@ -11,7 +11,9 @@ the products, nor the folder inside the input (docs/FORMATS.md, "Output paths").
 Products in the scan folder:
 
 =============  ==========================================================
-ingest         ``rf.h5`` (native RF, with the input's truth and probe record)
+ingest         ``rf.h5`` (native RF, with the input's truth and probe record);
+               none for a native input that is already valid: the stages
+               read it in place, and their products name it (``rf_file``)
 track          ``displacement.h5`` (tissue motion relative to the probe)
 compensate     ``compensated.h5`` (motion relative to the chosen reference)
 identify       ``results.h5`` (relative stiffness, coherence, ...)
@@ -68,37 +70,48 @@ def params(config: PipelineConfig, section: str):
 
 
 # -- the stages (pipeline/stages.py): each reads the previous product and writes its own --
-def stage_ingest(ctx, key: StageKey) -> None:
+def stage_ingest(ctx, key: StageKey) -> bool:
+    """Write ``rf.h5``, or, for a native input that is already valid
+    (:func:`~vibroelasto.pipeline.stages.reads_in_place`), write nothing and have the
+    next stages read the input itself (an ``rf.h5`` an earlier run left is removed).
+    Returns whether ``rf.h5`` was written."""
     from vibroelasto.io.readers import read_rf
 
     p = params(ctx.config, "ingest")
     with read_rf(ctx.input, format=p.format or None, **p.reader) as scan:
+        ctx.warnings = stages.geometry_warnings(scan)
+        if stages.reads_in_place(ctx.input, scan, p):
+            (ctx.out / "rf.h5").unlink(missing_ok=True)
+            ctx.rf_path = ctx.input.resolve()
+            return False
         stages.ingest(scan, ctx.out / "rf.h5", p, provenance=key.attrs(),
                       progress=ctx.progress)
+    return True
 
 
 def stage_track(ctx, key: StageKey) -> None:
     from vibroelasto.io.native import read_native
 
-    with read_native(ctx.out / "rf.h5") as scan:
+    with read_native(ctx.rf_path) as scan:
         stages.track(scan, ctx.out / "displacement.h5", params(ctx.config, "track"),
-                     provenance=key.attrs(), progress=ctx.progress)
+                     provenance=ctx.attrs(key), progress=ctx.progress)
 
 
 def stage_compensate(ctx, key: StageKey) -> None:
     stages.compensate(ctx.out / "displacement.h5", ctx.out / "compensated.h5",
-                      params(ctx.config, "compensate"), provenance=key.attrs())
+                      params(ctx.config, "compensate"), provenance=ctx.attrs(key))
 
 
 def stage_identify(ctx, key: StageKey) -> None:
     p = params(ctx.config, "identify")
     stages.identify(ctx.out / stages.identify_input(p, params(ctx.config, "compensate")),
-                    ctx.out / "results.h5", p, provenance=key.attrs())
+                    ctx.out / "results.h5", p, provenance=ctx.attrs(key))
 
 
 def stage_image(ctx, key: StageKey) -> None:
-    stages.image(ctx.out, params(ctx.config, "image"), provenance=key.attrs(),
-                 config=ctx.config, input_path=ctx.input, plan=ctx.plan)
+    stages.image(ctx.out, params(ctx.config, "image"), provenance=ctx.attrs(key),
+                 config=ctx.config, input_path=ctx.input, plan=ctx.plan,
+                 rf_path=ctx.rf_path)
 
 
 STAGE_FUNCTIONS = {"ingest": stage_ingest, "track": stage_track,
@@ -110,6 +123,17 @@ class _Context:
     def __init__(self, input_path, out, config, progress):
         self.input, self.out, self.config, self.progress = input_path, out, config, progress
         self.plan = None    # the identification plan, once the motion is tracked
+        self.rf_path = out / "rf.h5"   # or the native input, read in place
+        self.warnings = []             # the reader's geometry warnings
+
+    @property
+    def in_place(self) -> bool:
+        return self.rf_path != self.out / "rf.h5"
+
+    def attrs(self, key: StageKey) -> dict:
+        """The provenance of a product after ingest: the key's, and ``rf_file``, the RF
+        file the stages read (``rf.h5``, or the native input's absolute path)."""
+        return {**key.attrs(), "rf_file": str(self.rf_path) if self.in_place else "rf.h5"}
 
 
 def remove_stale_temporaries(folder, *, keep=()) -> list[Path]:
@@ -187,7 +211,10 @@ def run_scan(input_path, out_dir, config: PipelineConfig | None = None, *,
     -------
     dict with ``input``, ``out``, ``input_sha256``, ``config_sha256`` (of the last stage),
     ``code_version``, ``stages`` (``{name: {"ran": bool, "elapsed_s": float}}``; a stage
-    left out for a scan too short to identify adds ``"not_run": reason``),
+    left out for a scan too short to identify adds ``"not_run": reason``, an ingest that
+    read a native input in place ``"in_place": reason``), ``rf_file`` (the RF file the
+    stages read: ``out/rf.h5`` or the native input), ``warnings`` (the reader's geometry
+    warnings, one line each),
     ``identification`` (``{"run": bool, "message": str}``: the one line saying why it was
     not run, "" when it ran), ``outputs`` (the products written) and ``figures`` (from
     ``summary.json``).
@@ -199,8 +226,10 @@ def run_scan(input_path, out_dir, config: PipelineConfig | None = None, *,
     >>> scan = simulate_scan(ScanConfig(n_lines=4, duration_s=2.0), tmp / "scan.h5")
     >>> config = load_config(overrides=["image.dpi=30"])
     >>> run = run_scan(scan, tmp / "out", config, progress=False)
-    >>> [name for name, s in run["stages"].items() if s["ran"]]
-    ['ingest', 'track', 'compensate', 'identify', 'image']
+    >>> [name for name, s in run["stages"].items() if s["ran"]]   # a native scan: read in place
+    ['track', 'compensate', 'identify', 'image']
+    >>> run["stages"]["ingest"]["in_place"]
+    'native input, read in place (no rf.h5 written)'
     >>> again = run_scan(scan, tmp / "out", config, progress=False)   # products current
     >>> any(s["ran"] for s in again["stages"].values())
     False
@@ -240,20 +269,38 @@ def _run_locked(input_path, out, config, *, force, progress, input_sha256) -> di
         upstream_ran = any(s["ran"] for s in stages.values())
         if not force and not upstream_ran and stage_is_current(out, name, key):
             stages[name] = {"ran": False, "elapsed_s": 0.0}
+            if name == "ingest":   # the warnings the reader gave when rf.h5 was written
+                ctx.warnings = recorded_warnings(out / "rf.h5")
             continue
         t0 = time.perf_counter()
-        STAGE_FUNCTIONS[name](ctx, key)
-        stages[name] = {"ran": True, "elapsed_s": round(time.perf_counter() - t0, 4)}
+        ran = STAGE_FUNCTIONS[name](ctx, key) is not False
+        stages[name] = {"ran": ran, "elapsed_s": round(time.perf_counter() - t0, 4)}
+        if not ran:
+            stages[name]["in_place"] = IN_PLACE
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     written = [p for s in STAGES for p in PRODUCTS[s]
-               if p not in IDENTIFICATION_PRODUCTS or ctx.plan.run]
+               if (p not in IDENTIFICATION_PRODUCTS or ctx.plan.run)
+               and not (p == "rf.h5" and ctx.in_place)]
     written += [p for p in summary.get("products", []) if p not in written]
     return {"input": str(input_path), "out": str(out), "input_sha256": sha,
             "config_sha256": key.config_sha256, "code_version": key.code_version,
-            "stages": stages,
+            "stages": stages, "rf_file": str(ctx.rf_path), "warnings": list(ctx.warnings),
             "identification": {"run": ctx.plan.run, "message": ctx.plan.message},
             "outputs": {p: str(out / p) for p in written},
             "figures": summary.get("figures", {})}
+
+
+#: What a run says of an ingest that wrote no rf.h5.
+IN_PLACE = "native input, read in place (no rf.h5 written)"
+
+
+def recorded_warnings(rf_path) -> list[str]:
+    """The geometry warnings an ``rf.h5`` records (``geometry_warnings``), or none."""
+    try:
+        return [str(w) for w in json.loads((read_provenance(rf_path) or {}).get(
+            "geometry_warnings", "[]"))]
+    except (TypeError, ValueError):
+        return []
 
 
 def stages_plan(displacement_path, config: PipelineConfig):

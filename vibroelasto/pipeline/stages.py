@@ -30,22 +30,48 @@ def ingest(scan, out_path, params, *, provenance: dict, progress=None) -> Path:
     ``params`` is an :class:`~vibroelasto.pipeline.config.IngestParams` (its ``dtype``,
     ``chunk_frames`` and crop, ``depth_range_m`` and ``lines``; the reader options were
     used to open ``scan``); ``provenance`` the product's attributes, completed here with
-    the input format, the reader defaults the file needed and the crop (``crop``).
+    the input format, the reader defaults the file needed, the crop (``crop``) and the
+    reader's geometry warnings (``geometry_warnings``, a JSON list).
     """
     from vibroelasto.io.native import write_native
 
     scan = params.crop(scan)   # the cropped scan is what every product holds
     prov = {**provenance, "input_format": scan.format,
-            "reader_defaults_used": json.dumps(list(scan.defaults_used))}
-    crop = [n for n in scan.notes if n.startswith("crop=")]
-    if crop:
-        prov["crop"] = crop[-1].split("=", 1)[1]
+            "reader_defaults_used": json.dumps(list(scan.defaults_used)), **crop_attrs(scan),
+            "geometry_warnings": json.dumps(geometry_warnings(scan))}
     with progress_bar(total=scan.n_frames, desc="ingest", unit="frame",
                       enabled=progress) as bar:
         return write_native(out_path, scan,
                             dtype=None if params.dtype == "auto" else params.dtype,
                             chunk_frames=params.chunk_frames, provenance=prov,
                             progress=bar.update)
+
+
+def reads_in_place(input_path, scan, params) -> bool:
+    """Whether the pipeline reads ``scan`` (opened from ``input_path`` with ``params``, an
+    :class:`~vibroelasto.pipeline.config.IngestParams`) where it is, writing no ``rf.h5``:
+    a native RF file (one file, not a frame sequence) opened without reader options or
+    defaults, not cropped and kept in its sample type, whose copy would hold the same
+    frames and metadata (docs/FORMATS.md, "Pipeline products")."""
+    from vibroelasto.io.sequence import is_sequence
+
+    return (scan.format == "native" and not is_sequence(input_path) and not params.reader
+            and not scan.defaults_used and not params.depth_range_m and not params.lines
+            and params.dtype in ("auto", str(scan.rf.dtype)))
+
+
+def geometry_warnings(scan) -> list[str]:
+    """The reader's warnings about a geometry no probe has that a default made
+    (:func:`~vibroelasto.io.container.geometry_notes`), each one line."""
+    return [n.split("=", 1)[1] for n in scan.notes if n.startswith("geometry=")]
+
+
+def crop_attrs(scan) -> dict:
+    """``{"crop": ...}`` for a scan cropped at reading (the last ``crop=`` note of
+    :meth:`~vibroelasto.io.RFScan.crop`), else ``{}``: the attribute every product of a
+    cropped scan records (docs/FORMATS.md, "Cropping at ingest")."""
+    crop = [n for n in scan.notes if n.startswith("crop=")]
+    return {"crop": crop[-1].split("=", 1)[1]} if crop else {}
 
 
 @dataclass(frozen=True)
@@ -74,30 +100,35 @@ def track(scan, out_path, params, *, provenance: dict, progress=None,
     :func:`~vibroelasto.tracking.track_scan` does in memory.
 
     ``params`` is a :class:`~vibroelasto.tracking.TrackingParams`; ``provenance`` the
-    product's attributes. The truth-free quality figures
-    (:func:`~vibroelasto.tracking.quality.measure_quality`) go into the product as root
-    attributes ``quality_<name>``, the image's lateral shift from frame 0 as
-    ``/lateral_shift_m``.
+    product's attributes (completed with ``crop`` for a scan cropped at reading). The
+    truth-free quality figures (:func:`~vibroelasto.tracking.quality.measure_quality`) go
+    into the product as root attributes ``quality_<name>``, the image's lateral shift from
+    frame 0 as ``/lateral_shift_m``; with ``params.lateral`` the lateral displacement of
+    every window as ``/lateral_displacement_m``, block by block as the axial one.
     """
     from vibroelasto.tracking.product import DisplacementWriter
     from vibroelasto.tracking.quality import measure_quality, quality_tally
-    from vibroelasto.tracking.track import iter_track_scan, scan_tracker, warm_up, window_depth_m
+    from vibroelasto.tracking.track import (iter_track_scan, lateral_stream, scan_tracker,
+                                            warm_up, window_depth_m)
 
     tracker = scan_tracker(scan, params)
     warm_up()         # loads the compiled kernels (start-up, not tracking time)
     tally = quality_tally(scan)
     t0 = time.perf_counter()
     corr_sum = 0.0
+    lateral = (lateral_stream(scan, tracker.grid, params, float(scan.line_pitch_m))
+               if params.lateral else None)
     with DisplacementWriter(out_path, n_frames=scan.n_frames,
                             depth_m=window_depth_m(tracker.grid, scan.start_depth_m),
                             time_s=scan.time_s, lateral_m=scan.lateral_positions_m,
                             frame_rate_hz=scan.frame_rate_hz, params=params,
                             probe_displacement_m=scan.probe_displacement_m,
                             probe_acceleration_m_s2=scan.probe_acceleration_m_s2,
-                            provenance=provenance) as w:
+                            provenance={**provenance, **crop_attrs(scan)}) as w:
         for first, disp, corr, out, rep in iter_track_scan(scan, params, progress=progress,
                                                            tracker=tracker):
-            w.write_block(first, disp, corr, out, rep)
+            w.write_block(first, disp, corr, out, rep,
+                          None if lateral is None else lateral.block(first, disp))
             corr_sum += float(corr.sum(dtype="float64"))
             tally.update(first, disp, corr, out)
         quality, shift = measure_quality(scan, params, tally)
@@ -116,8 +147,9 @@ def compensate(displacement_path, out_path, params, *, provenance: dict) -> Path
     """Write the motion of ``displacement.h5`` relative to the reference ``params`` (a
     :class:`~vibroelasto.compensation.CompensationParams`) chooses, block by block.
 
-    The product keeps the probe records (they still describe the probe) and says what its
-    motion is relative to in the attributes ``motion_reference`` (``node`` for
+    The product keeps the probe records (they still describe the probe) and the lateral
+    displacement where the tracking measured it (as tracked: the compensation is axial),
+    and says what its motion is relative to in the attributes ``motion_reference`` (``node`` for
     reference-node, ``inertial`` for rigid-boundary and external) and
     ``motion_reference_node``.
     """
@@ -147,7 +179,8 @@ def compensate(displacement_path, out_path, params, *, provenance: dict) -> Path
             for first, disp, corr, out, rep in src.iter_blocks(w.chunk_frames):
                 rec = None if record is None else record[first:first + len(disp)]
                 rel = compensate_array(disp, params, probe_displacement_m=rec)
-                w.write_block(first, rel.astype(np.float32), corr, out, rep)
+                w.write_block(first, rel.astype(np.float32), corr, out, rep,
+                              src.lateral(first, first + len(disp)))
     return Path(out_path)
 
 
@@ -194,6 +227,35 @@ def identify(displacement_path, out_path, params, *, provenance: dict):
     return result
 
 
+def scan_rf_file(folder, product) -> Path:
+    """The RF file whose B-mode the images of a scan folder show: ``folder/rf.h5``, or,
+    where the pipeline read a native input in place (no ``rf.h5``), the file the product's
+    provenance names (``rf_file``), found and still the same (its SHA-256 the product's
+    ``input_sha256``); an input error saying what to do otherwise."""
+    from vibroelasto.errors import InputError
+    from vibroelasto.pipeline.hashing import input_sha256
+    from vibroelasto.pipeline.provenance import read_provenance
+
+    folder, product = Path(folder), Path(product)
+    if (folder / "rf.h5").is_file():
+        return folder / "rf.h5"
+    recorded = read_provenance(product) or {}
+    rf = str(recorded.get("rf_file", ""))
+    if not rf or rf == "rf.h5":
+        raise InputError(f"the image command needs rf.h5 beside it in {folder}/ (as "
+                         "`vibroelasto run` writes them)", path=product)
+    rf = Path(rf)
+    if not rf.is_file():
+        raise InputError(f"the scan's RF file {rf}, which `vibroelasto run` read in place "
+                         "(a native input is not copied into rf.h5), is not there: put it "
+                         "back, or rerun `vibroelasto run` on it", path=product)
+    if input_sha256(rf) != str(recorded.get("input_sha256", "")):
+        raise InputError(f"the scan's RF file {rf} has changed since this product was "
+                         "written (its SHA-256 is not the product's input_sha256): rerun "
+                         "`vibroelasto run` on it", path=product)
+    return rf
+
+
 def image_sources(path, identify_params=None) -> dict:
     """What the image stage reads, given one product (as ``vibroelasto image`` is):
     ``results.h5`` with ``rf.h5`` and ``displacement.h5`` beside it, or a displacement
@@ -225,11 +287,12 @@ def image_sources(path, identify_params=None) -> dict:
 
 
 def image(folder, params, *, provenance: dict, config=None, input_path=None, out=None,
-          results_path=None, displacement_path=None, plan=None,
+          results_path=None, displacement_path=None, plan=None, rf_path=None,
           not_identified: str = "") -> dict:
     """Images, ``summary.json`` and ``report.html`` from a scan folder's products
-    (``rf.h5``, ``displacement.h5``, ``results.h5``); ``params`` is an
-    :class:`~vibroelasto.pipeline.config.ImageParams`. Returns the summary.
+    (``rf.h5``, or ``rf_path``: the native input read in place; ``displacement.h5``,
+    ``results.h5``); ``params`` is an :class:`~vibroelasto.pipeline.config.ImageParams`.
+    Returns the summary.
 
     Without identification (``plan`` an :class:`~vibroelasto.pipeline.plan.
     IdentificationPlan` that does not run, or ``not_identified`` a reason), ``results.h5``
@@ -242,7 +305,8 @@ def image(folder, params, *, provenance: dict, config=None, input_path=None, out
     if plan is not None and not plan.run:
         not_identified = plan.message
     return render_scan(folder if out is None else Path(out), params, provenance=provenance,
-                       config=config, input_path=input_path, rf_path=folder / "rf.h5",
+                       config=config, input_path=input_path,
+                       rf_path=folder / "rf.h5" if rf_path is None else rf_path,
                        displacement_path=folder / "displacement.h5"
                        if displacement_path is None else displacement_path,
                        results_path=None if not_identified else

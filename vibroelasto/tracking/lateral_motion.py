@@ -107,35 +107,67 @@ def lateral_displacement(rf, displacement_m, *, starts, window: int, axial_step_
     tracking mode (``"accumulate"``: frame to frame, windows where their tissue is;
     ``"reference"``: every frame against frame 0). A window whose increment cannot be
     estimated (its best lag the last one searched) takes the median increment of its
-    line, or 0.
+    line, or 0. :class:`LateralStream` gives the same numbers block by block of frames.
 
     Measured on speckle slid by known fractions of the pitch:
     ``tests/tracking/test_lateral_motion.py``.
     """
-    frame = ((lambda k: np.ascontiguousarray(rf.frames(k, k + 1)[0], np.float32))
-             if hasattr(rf, "frames") else
-             (lambda k: np.ascontiguousarray(np.asarray(rf[k]), np.float32)))
-    disp = np.asarray(displacement_m, np.float64) / axial_step_m       # samples
-    n_frames, n_lines, _ = disp.shape
-    base = np.broadcast_to(np.asarray(starts, np.int64), (n_lines, len(starts)))
-    out = np.zeros(disp.shape)
-    inc = np.empty(disp.shape[1:])
-    ref = pre = frame(0)
-    n = ref.shape[1]
-    for k in range(1, n_frames):
-        post = frame(k)
-        if mode == "accumulate":
-            pos = base + np.rint(disp[k - 1]).astype(np.int64)
-            axial = disp[k] - disp[k - 1]
-        else:
-            pre, pos, axial = ref, base.copy(), disp[k]
-        pos = np.clip(pos, 0, n - window)
-        pair_lateral(pre, post, np.ascontiguousarray(pos), np.ascontiguousarray(axial),
-                     int(window), LINES // 2, MAX_LAG, AXIAL_SLACK, inc)
-        bad = ~np.isfinite(inc)
-        if bad.any():
-            med = np.nanmedian(np.where(bad.all(axis=1, keepdims=True), 0.0, inc), axis=1)
-            inc = np.where(bad, med[:, None], inc)
-        out[k] = (out[k - 1] if mode == "accumulate" else 0.0) + inc
-        pre = post
-    return (out * line_pitch_m).astype(np.float32)
+    stream = LateralStream(rf, starts=starts, window=window, axial_step_m=axial_step_m,
+                           line_pitch_m=line_pitch_m, mode=mode)
+    return stream.block(0, displacement_m)
+
+
+class LateralStream:
+    """:func:`lateral_displacement` block by block of frames, in order: ``block(first,
+    displacement_m)`` takes the axial displacement of frames ``first : first + len(..)``
+    (the blocks the tracker yields) and returns their lateral displacement, in metres;
+    it keeps the previous frame and its displacement between blocks, so the RF is read
+    once more, frame by frame, and memory stays that of one block."""
+
+    def __init__(self, rf, *, starts, window: int, axial_step_m: float,
+                 line_pitch_m: float, mode: str = "accumulate"):
+        self._frame = ((lambda k: np.ascontiguousarray(rf.frames(k, k + 1)[0], np.float32))
+                       if hasattr(rf, "frames") else
+                       (lambda k: np.ascontiguousarray(np.asarray(rf[k]), np.float32)))
+        self.starts = np.asarray(starts, np.int64)
+        self.window, self.mode = int(window), mode
+        self.axial_step_m, self.line_pitch_m = float(axial_step_m), float(line_pitch_m)
+        self._next = 0            # the next frame expected
+        self._ref = self._pre = None
+        self._disp_prev = None    # samples, frame _next - 1
+        self._out_prev = None     # lines, frame _next - 1
+
+    def block(self, first: int, displacement_m) -> np.ndarray:
+        if first != self._next:
+            raise ValueError(f"block at frame {first}: LateralStream takes the frames in "
+                             f"order, frame {self._next} next")
+        disp = np.asarray(displacement_m, np.float64) / self.axial_step_m       # samples
+        n, n_lines, _ = disp.shape
+        base = np.broadcast_to(self.starts, (n_lines, len(self.starts)))
+        out = np.zeros(disp.shape)
+        inc = np.empty(disp.shape[1:])
+        for i in range(n):
+            k = first + i
+            if k == 0:
+                self._ref = self._pre = self._frame(0)
+                self._disp_prev, self._out_prev = disp[0], out[0]
+                continue
+            post = self._frame(k)
+            ns = post.shape[1]
+            if self.mode == "accumulate":
+                pre = self._pre
+                pos = base + np.rint(self._disp_prev).astype(np.int64)
+                axial = disp[i] - self._disp_prev
+            else:
+                pre, pos, axial = self._ref, base.copy(), disp[i]
+            pos = np.clip(pos, 0, ns - self.window)
+            pair_lateral(pre, post, np.ascontiguousarray(pos), np.ascontiguousarray(axial),
+                         self.window, LINES // 2, MAX_LAG, AXIAL_SLACK, inc)
+            bad = ~np.isfinite(inc)
+            if bad.any():
+                med = np.nanmedian(np.where(bad.all(axis=1, keepdims=True), 0.0, inc), axis=1)
+                inc = np.where(bad, med[:, None], inc)
+            out[i] = (self._out_prev if self.mode == "accumulate" else 0.0) + inc
+            self._pre, self._disp_prev, self._out_prev = post, disp[i], out[i]
+        self._next = first + n
+        return (out * self.line_pitch_m).astype(np.float32)

@@ -307,6 +307,16 @@ def lateral_for(rf, displacement_m, grid: SampleGrid, params: TrackingParams,
                                 mode=params.mode)
 
 
+def lateral_stream(rf, grid: SampleGrid, params: TrackingParams, line_pitch_m: float):
+    """:func:`lateral_for` block by block of the tracked frames
+    (:class:`~vibroelasto.tracking.lateral_motion.LateralStream`), for a streamed scan."""
+    from vibroelasto.tracking.lateral_motion import LateralStream
+
+    return LateralStream(rf, starts=grid.starts, window=grid.window,
+                         axial_step_m=grid.axial_step_m, line_pitch_m=line_pitch_m,
+                         mode=params.mode)
+
+
 def window_depth_m(grid: SampleGrid, start_depth_m: float) -> np.ndarray:
     """Depth of each window centre in frame 0, in metres."""
     # centre of window j: start_depth + (start_j + (W - 1) / 2) c / (2 fs)
