@@ -3,6 +3,8 @@ import json
 import shutil
 import tomllib
 
+import pytest
+
 from vibroelasto.cli import main
 from vibroelasto.pipeline.config import default_config, load_config
 
@@ -57,6 +59,7 @@ def test_config_unknown_key_exits_2(capsys):
     assert "unknown key 'identify.no_such_key'" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_demo_small(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--lines", "6", "--duration", "1.5",
@@ -65,6 +68,30 @@ def test_demo_small(tmp_path, capsys):
     assert f"elastogram: {out / 'elastogram.png'}" in text
     assert "three-layer phantom, absorber pi, 6 lines, 1.5 s" in text
     assert (out / "report.html").is_file() and (out / "simulated_scan.h5").is_file()
+    assert not (out / "rf.h5").exists()          # the native scan is read in place
+    # the same settings again: the scan and every product reused, nothing rewritten
+    mtimes = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+    assert main(["demo", "--out", str(out), "--lines", "6", "--duration", "1.5",
+                 "--set", "image.dpi=40"]) == 0
+    text = capsys.readouterr().out
+    assert f"reused {out / 'simulated_scan.h5'}" in text
+    assert ("(ran: nothing; skipped, up to date: track, compensate, identify, image; read "
+            "in place (native input, no rf.h5): ingest)") in text
+    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == mtimes
+
+
+@pytest.mark.slow
+def test_demo_with_other_settings_simulates_again(tmp_path, capsys):
+    out = tmp_path / "demo"
+    argv = ["demo", "--out", str(out), "--lines", "4", "--duration", "1.5",
+            "--set", "image.dpi=30", "--json"]
+    assert main(argv) == 0
+    assert json.loads(capsys.readouterr().out)["simulated"] is True
+    assert main([*argv, "--seed", "2"]) == 0       # another scan: simulated, every stage run
+    run = json.loads(capsys.readouterr().out)
+    assert run["simulated"] is True
+    assert all(run["run"]["stages"][s]["ran"] for s in ("track", "compensate", "identify",
+                                                         "image"))
 
 
 def test_single_stage_commands_write_the_pipelines_products(tmp_path, run_dir, capsys):

@@ -67,7 +67,9 @@ def register(sub) -> None:
                        description="Simulate the default three-layer phantom (a stiff layer "
                                    "between two soft ones) scanned with the hand-held probe "
                                    "and the PI vibration absorber, then run the whole "
-                                   "pipeline on it.")
+                                   "pipeline on it. Run again with the same settings, it "
+                                   "reuses the simulated scan and every current product, "
+                                   "and says which stages it skipped.")
     p.add_argument("--out", type=Path, default=Path("demo_output"), metavar="DIR")
     p.add_argument("--absorber", choices=("none", "passive", "dr", "pi"), default="pi")
     p.add_argument("--seed", type=seed_int, default=1)
@@ -303,8 +305,13 @@ def _demo(args) -> int:
     if args.json:
         print_json(out)
         return 0
-    print(f"simulated {out['scan_file']} ({out['scan_description']}) in "
-          f"{out['simulate_s']:.1f} s; pipeline in {out['pipeline_s']:.1f} s")
+    if out["simulated"]:
+        print(f"simulated {out['scan_file']} ({out['scan_description']}) in "
+              f"{out['simulate_s']:.1f} s; pipeline in {out['pipeline_s']:.1f} s "
+              f"({stages_line(out['run'])})")
+    else:
+        print(f"reused {out['scan_file']} ({out['scan_description']}; the same settings and "
+              f"code); pipeline in {out['pipeline_s']:.1f} s ({stages_line(out['run'])})")
     for line in _figures_lines(out["run"]["figures"]):
         print(line)
     print(f"elastogram: {out['elastogram']}")

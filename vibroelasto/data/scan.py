@@ -486,7 +486,8 @@ def _config_attrs(config: ScanConfig) -> dict:
     }
 
 
-def simulate_scan(config: ScanConfig, out_path, *, progress=None) -> Path:
+def simulate_scan(config: ScanConfig, out_path, *, progress=None,
+                  provenance: dict | None = None) -> Path:
     """Simulate a scan and write it as a native RF file with the full ``/truth`` group.
 
     Frames are simulated and written ``config.chunk_frames`` at a time. The file appears
@@ -501,6 +502,9 @@ def simulate_scan(config: ScanConfig, out_path, *, progress=None) -> Path:
         The native RF file to write.
     progress : None, bool or callable
         None: a bar on a terminal; True/False; or ``progress(n_frames_done)``.
+    provenance : dict, optional
+        Further root attributes (strings), e.g. the key by which ``vibroelasto demo``
+        recognises its own scan.
 
     Returns
     -------
@@ -535,7 +539,7 @@ def simulate_scan(config: ScanConfig, out_path, *, progress=None) -> Path:
             "speed_of_sound_m_s": rfp.speed_of_sound_m_s, "frame_rate_hz": c.frame_rate_hz,
             "line_pitch_m": rfp.line_pitch_m, "start_depth_m": rfp.start_depth_m}
     prov = provenance_attrs(f"vibroelasto simulate phantom={c.phantom.name}",
-                            simulator="vibroelasto.data.simulate_scan")
+                            simulator="vibroelasto.data.simulate_scan", **(provenance or {}))
     ch = sim.chains
     mod_depth = np.arange(0.0, c.phantom.depth_m, 0.25e-3)
     callback = progress if callable(progress) else None

@@ -8,15 +8,23 @@ of the probe (``/probe_acceleration_m_s2``, 0.05 m/s^2 of noise), which the MSD 
 as the probe's acceleration: an accelerometer is the realistic sensor on a hand-held probe
 (the thesis's probe already carries one, on its absorber mass, for the absorber's
 feedback: 2.2.3, Fig. 3.1); the transfer functions do not use it.
+
+A second demo into the same folder with the same settings reuses the simulated scan (its
+root attribute ``demo_key`` is the SHA-256 of the scan's configuration and the code
+version) and, through the pipeline's provenance, every product, so it rewrites nothing.
 """
 from __future__ import annotations
 
+import hashlib
+import sys
 import time
 from pathlib import Path
 
 DEMO_SCAN = "simulated_scan.h5"
 DEMO = {"phantom": "three-layer", "duration_s": 3.0, "frame_rate_hz": 200.0, "n_lines": 64,
         "write_probe_acceleration": True}
+#: The simulated scan's root attribute that says which settings and code made it.
+KEY_ATTR = "demo_key"
 
 
 def demo_scan_config(*, absorber: str = "pi", seed: int = 1, **changes):
@@ -32,11 +40,33 @@ def demo_scan_config(*, absorber: str = "pi", seed: int = 1, **changes):
                       excitation=kw.pop("excitation", Excitation(sweep_s=duration)), **kw)
 
 
+def demo_key(scan_config) -> str:
+    """Hex SHA-256 of a scan configuration (its ``repr``, every field, arrays printed in
+    full at round-trip precision) and the code version
+    (:func:`~vibroelasto.pipeline.hashing.code_version`): the same key, the same scan."""
+    import numpy as np
+
+    from vibroelasto.pipeline.hashing import code_version
+
+    with np.printoptions(threshold=sys.maxsize, floatmode="unique"):
+        text = repr(scan_config)
+    return hashlib.sha256(f"{text}\0{code_version()}".encode()).hexdigest()
+
+
+def recorded_key(path) -> str | None:
+    """The ``demo_key`` a simulated scan records, or None (absent, unreadable)."""
+    from vibroelasto.pipeline.provenance import read_provenance
+
+    return (read_provenance(path) or {}).get(KEY_ATTR)
+
+
 def run_demo(out, config=None, *, absorber: str = "pi", seed: int = 1,
              progress: bool | None = None, **changes) -> dict:
     """Simulate the demo scan into ``out/simulated_scan.h5`` and run the pipeline into
     ``out``; ``changes`` override :data:`DEMO` (``n_lines``, ``duration_s``, ...).
-    Returns timings, the run summary and where the elastogram is."""
+    A scan there from the same settings and code is reused (``simulated`` False), and
+    the pipeline skips every stage whose products are current. Returns timings, the run
+    summary and where the elastogram is."""
     from vibroelasto._util.outputs import check_output_folder
     from vibroelasto.data import simulate_scan
     from vibroelasto.pipeline.runner import run_scan
@@ -45,13 +75,18 @@ def run_demo(out, config=None, *, absorber: str = "pi", seed: int = 1,
     out.mkdir(parents=True, exist_ok=True)
     sc = demo_scan_config(absorber=absorber, seed=seed, **changes)
     t0 = time.perf_counter()
-    scan_file = simulate_scan(sc, out / DEMO_SCAN, progress=progress)
+    key = demo_key(sc)
+    scan_file = out / DEMO_SCAN
+    simulated = recorded_key(scan_file) != key
+    if simulated:
+        scan_file = simulate_scan(sc, scan_file, progress=progress,
+                                  provenance={KEY_ATTR: key})
     t1 = time.perf_counter()
     run = run_scan(scan_file, out, config, progress=progress)
     t2 = time.perf_counter()
     desc = (f"{sc.phantom.name} phantom, absorber {absorber}, {sc.n_lines} lines, "
             f"{sc.duration_s:g} s at {sc.frame_rate_hz:g} frames/s")
-    return {"scan_file": str(scan_file), "scan_description": desc,
+    return {"scan_file": str(scan_file), "scan_description": desc, "simulated": simulated,
             "simulate_s": round(t1 - t0, 3), "pipeline_s": round(t2 - t1, 3),
             "elastogram": str(out / "elastogram.png"), "report": str(out / "report.html"),
             "run": run}
