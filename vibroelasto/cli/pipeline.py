@@ -243,7 +243,8 @@ def _run(args) -> int:
     config = load_config_from_args(args, {**reader_overrides(args), **crop_overrides(args),
                                           **_image_overrides(args)})
     t0 = time.perf_counter()
-    run = run_scan(args.input, args.out, config, force=args.force, progress=args.progress)
+    run = run_scan(args.input, args.out, config, force=args.force,
+                   progress=False if args.json else args.progress)
     run["elapsed_s"] = round(time.perf_counter() - t0, 3)
     print_warnings(run)
     if args.json:
@@ -276,7 +277,8 @@ def _batch(args) -> int:
             raise ConfigError(f"--scheduler needs --executor dask, not {args.executor}")
         extra["batch.executor"] = "dask"
     config = load_config_from_args(args, {**extra, **_image_overrides(args)})
-    summary = run_batch(args.inputs, args.out, config, progress=args.progress,
+    summary = run_batch(args.inputs, args.out, config,
+                        progress=False if args.json else args.progress,
                         force=args.force, sequences=args.sequences)
     for note in summary.notes:
         print(f"vibroelasto batch: note: {note}", file=sys.stderr)
@@ -301,7 +303,7 @@ def _demo(args) -> int:
     changes = {k: v for k, v in (("n_lines", args.lines), ("duration_s", args.duration))
                if v is not None}
     out = run_demo(args.out, config, absorber=args.absorber, seed=args.seed,
-                   progress=args.progress, **changes)
+                   progress=False if args.json else args.progress, **changes)
     if args.json:
         print_json(out)
         return 0

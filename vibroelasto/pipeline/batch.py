@@ -23,6 +23,7 @@ import datetime as _dt
 import glob
 import hashlib
 import os
+import sys
 import time
 import traceback
 from dataclasses import dataclass
@@ -151,7 +152,8 @@ def process_scan(task: ScanTask) -> dict:
     ``status`` is ``ok``, ``failed`` (with ``error``) or ``skipped`` (already done; a
     skipped scan adds no manifest record).
     """
-    from vibroelasto.pipeline.runner import run_scan
+    from vibroelasto._util.progress import StageProgress
+    from vibroelasto.pipeline.runner import STAGES, run_scan
 
     started, t0 = _now(), time.perf_counter()
     record = {"input": task.input, "scan": task.scan, "input_sha256": None,
@@ -163,7 +165,10 @@ def process_scan(task: ScanTask) -> dict:
         record["input_sha256"] = sha
         if not task.force and _done(task, sha):
             return {**task.previous, "status": "skipped"}
-        run = run_scan(task.input, task.folder, task.config, progress=task.progress,
+        # the scan's stages on the batch's display (a serial batch, on a terminal)
+        display = StageProgress(STAGES, enabled=True, prefix=f"{task.scan}: ") \
+            if task.progress else False
+        run = run_scan(task.input, task.folder, task.config, progress=display,
                        input_sha256=sha, force=task.force)
         record.update(status="ok", outputs=_outputs_rel(task, run["outputs"]),
                       figures=run["figures"], stages=run["stages"])
@@ -236,7 +241,9 @@ def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None 
     config : PipelineConfig
         The configuration of every scan (:func:`~vibroelasto.pipeline.load_config`).
     progress : bool, optional
-        Progress bars (default: when stderr is a terminal).
+        The batch's bar (default: when stdout and stderr are terminals), and per scan: in
+        a serial batch the run's display (``scan: [k/5] stage`` bars), else one line of
+        each stage's time as each scan finishes.
     executor, workers, scheduler : optional
         Default: the configuration's ``[batch]`` (``serial``, ``processes`` or ``dask``;
         worker processes; a Dask scheduler's address).
@@ -287,8 +294,9 @@ def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None 
 
 def _run_batch_locked(inputs, out, config, *, progress, executor, workers, scheduler, force,
                       t0, sequences, notes=()) -> BatchSummary:
-    from vibroelasto._util.progress import progress_bar
+    from vibroelasto._util.progress import progress_bar, progress_enabled
     from vibroelasto.pipeline.executors import run_tasks
+    from vibroelasto.pipeline.runner import stage_times_line
     from vibroelasto.pipeline.report import write_batch_index
     from vibroelasto.pipeline.runner import remove_stale_temporaries
 
@@ -296,9 +304,11 @@ def _run_batch_locked(inputs, out, config, *, progress, executor, workers, sched
     remove_stale_temporaries(out, keep=paths)   # an index.html a killed batch was writing
     manifest = Manifest(out)
     last = manifest.last_by_input()
+    shown = progress_enabled(progress)
+    in_process = shown and executor == "serial"   # the scans' own displays
     tasks = [ScanTask(input=str(p), scan=name, folder=str(out / name),
                       batch_folder=str(out), config=config, previous=last.get(str(p)),
-                      force=force)
+                      force=force, progress=in_process)
              for p, name in zip(paths, scan_names(paths))]
     status = {t.input: (last.get(t.input) or {}) for t in tasks}
     n_ok = n_failed = n_skipped = 0
@@ -316,9 +326,10 @@ def _run_batch_locked(inputs, out, config, *, progress, executor, workers, sched
                         scheduler=scheduler)
     try:
         with progress_bar(total=len(tasks), desc="batch", unit="scan",
-                          enabled=progress) as bar:
+                          enabled=shown) as bar:
             for task, rec in results:
-                if rec.get("status") == "skipped":
+                done_before = rec.get("status") == "skipped"
+                if done_before:
                     n_skipped += 1
                     rec = {**rec, "status": "ok"}
                 else:
@@ -330,6 +341,9 @@ def _run_batch_locked(inputs, out, config, *, progress, executor, workers, sched
                         n_failed += 1
                         failed.append((task.input, rec.get("error")))
                 status[task.input] = rec
+                if shown and not in_process and not done_before and rec.get("stages"):
+                    bar.write(f"{task.scan}: {stage_times_line(rec['stages'])}",
+                              file=sys.stderr)
                 ident = (rec.get("figures") or {}).get("identification") or {}
                 if rec["status"] == "ok" and ident.get("run") is False:
                     not_identified.append((task.input, ident.get("message", "")))

@@ -99,19 +99,21 @@ def stage_track(ctx, key: StageKey) -> None:
 
 def stage_compensate(ctx, key: StageKey) -> None:
     stages.compensate(ctx.out / "displacement.h5", ctx.out / "compensated.h5",
-                      params(ctx.config, "compensate"), provenance=ctx.attrs(key))
+                      params(ctx.config, "compensate"), provenance=ctx.attrs(key),
+                      progress=ctx.progress)
 
 
 def stage_identify(ctx, key: StageKey) -> None:
     p = params(ctx.config, "identify")
     stages.identify(ctx.out / stages.identify_input(p, params(ctx.config, "compensate")),
-                    ctx.out / "results.h5", p, provenance=ctx.attrs(key))
+                    ctx.out / "results.h5", p, provenance=ctx.attrs(key),
+                    progress=ctx.progress)
 
 
 def stage_image(ctx, key: StageKey) -> None:
     stages.image(ctx.out, params(ctx.config, "image"), provenance=ctx.attrs(key),
                  config=ctx.config, input_path=ctx.input, plan=ctx.plan,
-                 rf_path=ctx.rf_path)
+                 rf_path=ctx.rf_path, progress=ctx.progress)
 
 
 STAGE_FUNCTIONS = {"ingest": stage_ingest, "track": stage_track,
@@ -202,8 +204,13 @@ def run_scan(input_path, out_dir, config: PipelineConfig | None = None, *,
         Default: every section at its defaults.
     force : bool
         Run every stage even when its products are current.
-    progress : bool, optional
-        Progress bars (default: when stderr is a terminal).
+    progress : bool or StageProgress, optional
+        One progress display for the run (default: when stdout and stderr are
+        terminals): each stage that runs shows ``[k/5] name`` with a bar (and an ETA where
+        the stage counts its work: frames, or the identification's steps), and a closing
+        line gives each stage's time (:func:`stage_times_line`). A
+        :class:`~vibroelasto._util.progress.StageProgress` is used as given (a batch's,
+        naming the scan).
     input_sha256 : str, optional
         The input's hash when the caller has it already.
 
@@ -253,7 +260,11 @@ def _run_locked(input_path, out, config, *, force, progress, input_sha256) -> di
         sha = input_sha256 or input_content_sha256(input_path)
     except OSError as exc:
         raise InputError(f"cannot be read ({exc.strerror})", path=input_path) from None
-    ctx = _Context(input_path, out, config, progress)
+    from vibroelasto._util.progress import StageProgress
+
+    display = progress if isinstance(progress, StageProgress) else \
+        StageProgress(STAGES, enabled=progress)
+    ctx = _Context(input_path, out, config, display)
     stages = {}
     key = None
     for name in STAGES:
@@ -277,6 +288,7 @@ def _run_locked(input_path, out, config, *, force, progress, input_sha256) -> di
         stages[name] = {"ran": ran, "elapsed_s": round(time.perf_counter() - t0, 4)}
         if not ran:
             stages[name]["in_place"] = IN_PLACE
+    display.write(display.prefix + stage_times_line(stages))
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     written = [p for s in STAGES for p in PRODUCTS[s]
                if (p not in IDENTIFICATION_PRODUCTS or ctx.plan.run)
@@ -288,6 +300,19 @@ def _run_locked(input_path, out, config, *, force, progress, input_sha256) -> di
             "identification": {"run": ctx.plan.run, "message": ctx.plan.message},
             "outputs": {p: str(out / p) for p in written},
             "figures": summary.get("figures", {})}
+
+
+def stage_times_line(stages: dict) -> str:
+    """The closing line of a run's progress: each stage's time, or why it took none
+    (``track 3.2 s, compensate 0.4 s, ...; skipped, up to date: ...``)."""
+    ran = [f"{n} {s['elapsed_s']:.1f} s" for n, s in stages.items() if s["ran"]]
+    others = {"read in place": [n for n, s in stages.items() if "in_place" in s],
+              "not run": [n for n, s in stages.items() if "not_run" in s]}
+    others["skipped, up to date"] = [n for n, s in stages.items() if not s["ran"] and not any(
+        n in v for v in others.values())]
+    total = sum(s["elapsed_s"] for s in stages.values())
+    return "; ".join([f"stages: {', '.join(ran) or 'none ran'} (total {total:.1f} s)"]
+                     + [f"{k}: {', '.join(v)}" for k, v in others.items() if v])
 
 
 #: What a run says of an ingest that wrote no rf.h5.

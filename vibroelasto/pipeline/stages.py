@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vibroelasto._util.progress import progress_bar
+from vibroelasto._util.progress import progress_bar, step_callback
 
 
 def ingest(scan, out_path, params, *, provenance: dict, progress=None) -> Path:
@@ -143,7 +143,8 @@ def track(scan, out_path, params, *, provenance: dict, progress=None,
                        tracking_s=time.perf_counter() - t0, quality=quality)
 
 
-def compensate(displacement_path, out_path, params, *, provenance: dict) -> Path:
+def compensate(displacement_path, out_path, params, *, provenance: dict,
+               progress=None) -> Path:
     """Write the motion of ``displacement.h5`` relative to the reference ``params`` (a
     :class:`~vibroelasto.compensation.CompensationParams`) chooses, block by block.
 
@@ -175,8 +176,11 @@ def compensate(displacement_path, out_path, params, *, provenance: dict) -> Path
                  **{f"quality_{k}": v for k, v in quality.items()}}
         with src.writer(out_path, probe_displacement_m=src.probe_displacement_m,
                         probe_acceleration_m_s2=src.probe_acceleration_m_s2,
-                        provenance=attrs) as w:
+                        provenance=attrs) as w, \
+                progress_bar(total=src.n_frames, desc="compensate", unit="frame",
+                             enabled=progress) as bar:
             for first, disp, corr, out, rep in src.iter_blocks(w.chunk_frames):
+                bar.update(len(disp))
                 rec = None if record is None else record[first:first + len(disp)]
                 rel = compensate_array(disp, params, probe_displacement_m=rec)
                 w.write_block(first, rel.astype(np.float32), corr, out, rep,
@@ -209,11 +213,27 @@ def identification_plan(displacement_path, params):
         return plan(src.n_frames, frame_rate_hz=src.frame_rate_hz, params=params)
 
 
-def identify(displacement_path, out_path, params, *, provenance: dict):
+def accepts_keyword(function, name: str) -> bool:
+    """Whether ``function`` takes the keyword ``name`` (by name, not through ``**``)."""
+    import inspect
+
+    try:
+        return name in inspect.signature(function).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+def identify(displacement_path, out_path, params, *, provenance: dict, progress=None):
     """Identify the motion of a displacement product with ``params`` (an
     :class:`~vibroelasto.identification.IdentificationParams`) and write ``results.h5``;
     returns the :class:`~vibroelasto.identification.IdentificationResult`, whose
-    ``identified_from`` names the product."""
+    ``identified_from`` names the product.
+
+    ``progress`` (as for the other stages: None, a bool or a run's
+    :class:`~vibroelasto._util.progress.StageProgress`) shows a bar while the method runs;
+    where the identification function takes a ``progress`` keyword, it is given a
+    ``progress(step, n_steps)`` callable that moves the bar (with an ETA), else the bar
+    shows the time spent."""
     from vibroelasto.identification import identify as identify_motion
     from vibroelasto.identification.product import write_results
     from vibroelasto.tracking.product import DisplacementFile, require_frame_rate
@@ -221,7 +241,10 @@ def identify(displacement_path, out_path, params, *, provenance: dict):
     with DisplacementFile(displacement_path) as src:
         require_frame_rate(src, displacement_path)
         motion = src.read()
-    result = identify_motion(motion, params)
+    with progress_bar(desc="identify", unit="step", enabled=progress) as bar:
+        kw = {"progress": step_callback(bar)} \
+            if not bar.disable and accepts_keyword(identify_motion, "progress") else {}
+        result = identify_motion(motion, params, **kw)
     result = dataclasses.replace(result, identified_from=Path(displacement_path).name)
     write_results(out_path, result, provenance=provenance)
     return result
@@ -288,7 +311,7 @@ def image_sources(path, identify_params=None) -> dict:
 
 def image(folder, params, *, provenance: dict, config=None, input_path=None, out=None,
           results_path=None, displacement_path=None, plan=None, rf_path=None,
-          not_identified: str = "") -> dict:
+          not_identified: str = "", progress=None) -> dict:
     """Images, ``summary.json`` and ``report.html`` from a scan folder's products
     (``rf.h5``, or ``rf_path``: the native input read in place; ``displacement.h5``,
     ``results.h5``); ``params`` is an :class:`~vibroelasto.pipeline.config.ImageParams`.
@@ -304,11 +327,13 @@ def image(folder, params, *, provenance: dict, config=None, input_path=None, out
     folder = Path(folder)
     if plan is not None and not plan.run:
         not_identified = plan.message
-    return render_scan(folder if out is None else Path(out), params, provenance=provenance,
-                       config=config, input_path=input_path,
-                       rf_path=folder / "rf.h5" if rf_path is None else rf_path,
-                       displacement_path=folder / "displacement.h5"
-                       if displacement_path is None else displacement_path,
-                       results_path=None if not_identified else
-                       folder / "results.h5" if results_path is None else results_path,
-                       not_identified=not_identified)
+    with progress_bar(desc="image", unit="image", enabled=progress):
+        return render_scan(
+            folder if out is None else Path(out), params, provenance=provenance,
+            config=config, input_path=input_path,
+            rf_path=folder / "rf.h5" if rf_path is None else rf_path,
+            displacement_path=folder / "displacement.h5"
+            if displacement_path is None else displacement_path,
+            results_path=None if not_identified else
+            folder / "results.h5" if results_path is None else results_path,
+            not_identified=not_identified)
