@@ -90,7 +90,15 @@ def _run(test: doctest.DocTest) -> None:
     assert runner.failures == 0, "".join(out)
 
 
-@pytest.mark.parametrize("name", ENTRY_POINTS)
+#: Entry points whose examples run a whole pipeline or identification (over 5 s each,
+#: measured with --durations on this 2-core machine: run_batch 12.9 s, identify_array
+#: 6.7 s, run_scan 5.6 s): left out of `make test-fast`, run by `make test`.
+SLOW_EXAMPLES = {"vibroelasto.pipeline.run_batch", "vibroelasto.identification.identify_array",
+                 "vibroelasto.pipeline.run_scan"}
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow)
+                                  if n in SLOW_EXAMPLES else n for n in ENTRY_POINTS])
 def test_an_entry_points_examples_run(name, namespace):
     obj = _resolve(name)
     tests = [t for t in doctest.DocTestFinder(recurse=False).find(obj, name, globs=namespace)
@@ -107,6 +115,7 @@ def _readme_python() -> str:
     return m.group(1)
 
 
+@pytest.mark.slow      # a simulated scan through the pipeline: 11 s
 def test_the_readme_quick_start_runs(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     block = _readme_python()

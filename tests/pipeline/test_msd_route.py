@@ -9,6 +9,9 @@ import pytest
 from tests.pipeline.conftest import simulate_small
 from vibroelasto import cli
 
+#: The module's run (a simulated scan through the pipeline with msd-iv) takes 9 s.
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def msd_run(tmp_path_factory):
