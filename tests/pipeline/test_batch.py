@@ -13,7 +13,10 @@ from PIL import Image
 
 from vibroelasto.cli import main
 from vibroelasto.pipeline.manifest import Manifest
-from vibroelasto.pipeline.runner import ALL_PRODUCTS
+from vibroelasto.pipeline.runner import ALL_PRODUCTS as _ALL
+
+#: A valid native scan is read in place: every product but rf.h5 (docs/FORMATS.md).
+ALL_PRODUCTS = tuple(p for p in _ALL if p != "rf.h5")
 
 from .conftest import assert_same_products, temporaries
 
