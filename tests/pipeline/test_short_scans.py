@@ -115,7 +115,8 @@ def test_a_sequence_strain_frames_rerun_and_stale_products(tmp_path, capsys):
     assert not any(s["ran"] for s in run["stages"].values())
     assert run["stages"]["identify"]["not_run"].startswith("6 frames")
     assert run["identification"]["run"] is False
-    assert sorted(run["outputs"]) == sorted(["rf.h5", "displacement.h5", "bmode.png",
+    # a valid native scan is read in place: no rf.h5
+    assert sorted(run["outputs"]) == sorted(["displacement.h5", "bmode.png",
                                              "displacement.png", "strain.png",
                                              "probe_motion.png", "report.html",
                                              "summary.json"])
