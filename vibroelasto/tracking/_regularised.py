@@ -144,6 +144,20 @@ def _rho_lines(pres, fines, s, w, up, centre, e, a2):
 
 
 @nb.njit(cache=True)
+def _centred(pre, s, w, a):
+    """The window ``pre[s:s + w]`` less its mean, into ``a``; returns its energy."""
+    m = 0.0
+    for i in range(w):
+        m += pre[s + i]
+    m /= w
+    ea = 0.0
+    for i in range(w):
+        a[i] = pre[s + i] - m
+        ea += a[i] * a[i]
+    return ea
+
+
+@nb.njit(cache=True)
 def dp_line(pres, fines, centre_line, up, starts, w, lo0, hi0, strains, max_step, lam,
             margin, min_rho, jump, rival_half, shift, rho, bad):
     """One line: writes ``shift`` (samples, the displacement of each window), ``rho`` (its
@@ -164,14 +178,7 @@ def dp_line(pres, fines, centre_line, up, starts, w, lo0, hi0, strains, max_step
     a = np.empty(w, np.float64)
     for j in range(n_win):
         s = starts[j]
-        m = 0.0
-        for i in range(w):
-            m += pre[s + i]
-        m /= w
-        ea = 0.0
-        for i in range(w):
-            a[i] = pre[s + i] - m
-            ea += a[i] * a[i]
+        ea = _centred(pre, s, w, a)
         zero[j] = ea <= 1e-12
         zc = s + 0.5 * (w - 1)
         if j == 0:
@@ -238,14 +245,7 @@ def dp_line(pres, fines, centre_line, up, starts, w, lo0, hi0, strains, max_step
         # the first window's band is the only one with fixed ends (the others widen)
         edge[j] = j == 0 and (d == lo0 or d == hi0)
         s = starts[j]
-        m = 0.0
-        for i in range(w):
-            m += pre[s + i]
-        m /= w
-        ea = 0.0
-        for i in range(w):
-            a[i] = pre[s + i] - m
-            ea += a[i] * a[i]
+        ea = _centred(pre, s, w, a)
         if zero[j]:
             shift[j] = d
             rho[j] = 0.0
