@@ -2,7 +2,11 @@
 
 :func:`check_regular_file` runs before any reader opens a path, so that a FIFO (which would
 block ``open`` until a writer comes), a device such as ``/dev/null`` or a folder gets a
-message saying what it is. :func:`reader_errors` wraps every reader call in
+message saying what it is. :func:`open_regular` opens a file for reading without ever
+blocking (``O_NONBLOCK``) and checks by descriptor what was opened: a regular file, and
+where the caller holds the identity taken when the input was checked
+(:func:`file_identity`), that very file, so that a link or a FIFO swapped in after the
+check is refused, never read. :func:`reader_errors` wraps every reader call in
 :func:`vibroelasto.io.readers.read_rf` (and each frame read,
 :meth:`vibroelasto.io.container.FrameSource.read`): any exception a reader or a library
 under it raises (``OSError``, ``KeyError``, ``zlib.error``, ``struct.error``,
@@ -63,6 +67,57 @@ def check_regular_file(path, *, what: str = "input", error=CorruptFileError) -> 
     if issubclass(error, InputError):
         raise error(msg, path=path)
     raise error(f"{path}: {msg}")
+
+
+def file_identity(st: os.stat_result) -> tuple:
+    """What names one file whatever its path: (device, inode)."""
+    return (st.st_dev, st.st_ino)
+
+
+SWAPPED = ("was replaced after the input was opened (now another file, a link to one or "
+            "a pipe); nothing of it is read: leave the input unchanged while it is read")
+
+
+@contextlib.contextmanager
+def open_regular(path, *, identity: tuple | None = None, what: str = "input",
+                 error=CorruptFileError):
+    """A binary file object of ``path`` opened without blocking and checked by descriptor.
+
+    The open never waits (``O_NONBLOCK``: a FIFO opens at once and is then refused), and
+    ``os.fstat`` of the descriptor must show a regular file; with ``identity`` (what
+    :func:`file_identity` gave when the input was checked) it must also be that file, so
+    that a symbolic link, another file or a pipe put in its place since is refused before
+    a byte is read. The file is closed when the block ends.
+    """
+    path = Path(path)
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError:
+        check_regular_file(path, what=what, error=error)   # says what the path is
+        raise
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            kind = next((name for test, name in _KINDS if test(st.st_mode)),
+                        "not a regular file")
+            msg = (f"the {what} {SWAPPED}" if identity is not None else
+                   f"the {what} is {kind}, not a regular file; readers open regular files "
+                   "only")
+            raise error(msg, path=path) if issubclass(error, InputError) else \
+                error(f"{path}: {msg}")
+        if identity is not None and file_identity(st) != tuple(identity):
+            msg = f"the {what} {SWAPPED}"
+            raise error(msg, path=path) if issubclass(error, InputError) else \
+                error(f"{path}: {msg}")
+        if hasattr(os, "set_blocking"):
+            os.set_blocking(fd, True)
+        fh = os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+    with fh:
+        yield fh
 
 
 _FIX_CORRUPT = ("the file is truncated, damaged or not what its name says: copy it again "

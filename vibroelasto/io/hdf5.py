@@ -8,6 +8,7 @@ schemas (``tracking.product``, ``identification.product``) import it; it imports
 from __future__ import annotations
 
 import datetime as _dt
+import os
 from pathlib import Path
 
 import h5py
@@ -16,7 +17,7 @@ import numpy as np
 from vibroelasto._util.version import __version__
 from vibroelasto._util.atomic import atomic_path
 from vibroelasto.errors import CorruptFileError, SchemaError
-from vibroelasto.io.guard import check_regular_file
+from vibroelasto.io.guard import SWAPPED, check_regular_file, file_identity
 from vibroelasto.io.h5access import number_attr, text_attr
 from vibroelasto.io.h5write import new_hdf5
 
@@ -36,14 +37,19 @@ def open_hdf5(path, *, kind: str = "HDF5") -> h5py.File:
     """Open an HDF5 file read-only, turning h5py's OSError into a :class:`CorruptFileError`
     (a path that is not a regular file is refused before it is opened)."""
     path = Path(path)
-    check_regular_file(path)
+    identity = file_identity(os.stat(check_regular_file(path)))
     try:
-        return h5py.File(path, "r")
+        f = h5py.File(path, "r")
     except OSError as exc:
         reason = str(exc).split("(", 1)[-1].rstrip(")") if "(" in str(exc) else str(exc)
         raise CorruptFileError(
             f"cannot be opened as {kind} ({reason}); the file is truncated, damaged or not "
             "an HDF5 file: copy it again from its source", path=path) from None
+    # the file is held open and read through this descriptor: it must be the one checked
+    if file_identity(os.fstat(f.id.get_vfd_handle())) != identity:
+        f.close()
+        raise CorruptFileError(f"the input {SWAPPED}", path=path)
+    return f
 
 
 def product_format(path) -> str | None:

@@ -17,6 +17,7 @@ nearest the probe) by flipping the lines (``U``) or the samples (``N``).
 """
 from __future__ import annotations
 
+import os
 import re
 import zlib
 from dataclasses import dataclass
@@ -27,7 +28,7 @@ import numpy as np
 from vibroelasto._util.validate import shorten
 from vibroelasto.errors import CorruptFileError, InputError, SchemaError
 from vibroelasto.io.container import METADATA_FIELDS, FrameSource, RFScan
-from vibroelasto.io.guard import check_regular_file, not_regular
+from vibroelasto.io.guard import file_identity, not_regular, open_regular
 from vibroelasto.io.limits import LimitExceededError, check_array_bytes, max_header_bytes
 from vibroelasto.io.sidecar import DEFAULTS, ReaderOptions, check_inside_folder, resolve_metadata
 
@@ -82,6 +83,7 @@ class DataChunk:
     offset: int              # byte offset of the data (uncompressed files)
     n_frames: int
     data: np.ndarray | None = None   # decompressed frames (compressed files), disk layout
+    identity: tuple | None = None    # (device, inode) when opened: each read checks it
 
 
 @dataclass(frozen=True)
@@ -145,8 +147,7 @@ def _read_text_header(path: Path):
     as written)."""
     fields, offset = {}, 0
     limit = max_header_bytes()
-    check_regular_file(path)
-    with open(path, "rb") as fh:
+    with open_regular(path) as fh:
         while True:
             raw = fh.readline(limit - offset + 1)
             if not raw:
@@ -344,15 +345,17 @@ def _chunk(hdr: MetaHeader, path: Path, n_frames: int, first_frame: int, *,
         raise CorruptFileError(f"data file {path.name} ({what}) named by {hdr.path.name} "
                                + ("does not exist" if kind == "missing" else
                                   f"is {kind}, not a regular file"), path=path)
-    size = path.stat().st_size
     need = n_frames * hdr.frame_bytes
-    if hdr.compressed:
-        start = offset if offset is not None else max(hdr.header_size, 0)
-        n_comp = _int(hdr.fields, "CompressedDataSize", hdr.path, 0) if offset is not None \
-            or len(hdr.data_files) == 1 else 0
-        with open(path, "rb") as fh:
+    with open_regular(path, what=f"data file {path.name}") as fh:
+        st = os.fstat(fh.fileno())
+        size, identity = st.st_size, file_identity(st)
+        if hdr.compressed:
+            start = offset if offset is not None else max(hdr.header_size, 0)
+            n_comp = _int(hdr.fields, "CompressedDataSize", hdr.path, 0) \
+                if offset is not None or len(hdr.data_files) == 1 else 0
             fh.seek(start)
             raw, ended = _inflate(fh, need, n_comp if n_comp > 0 else None, what, path)
+    if hdr.compressed:
         if len(raw) == need and not ended:
             raise CorruptFileError(f"compressed data of {what} end before their zlib end "
                                    "marker; the file is truncated or damaged", path=path)
@@ -379,7 +382,7 @@ def _chunk(hdr: MetaHeader, path: Path, n_frames: int, first_frame: int, *,
             + (f" (= {offset + need})" if offset > 0 else "")
             + f"; the file is {'truncated' if size < offset + need else 'longer than the header says'}"
             " or the header (DimSize, ElementType) is wrong", path=path)
-    return DataChunk(path, offset, n_frames)
+    return DataChunk(path, offset, n_frames, identity=identity)
 
 
 def _inflate(fh, need: int, n_comp: int | None, what: str, path: Path):
@@ -430,8 +433,11 @@ class MetaFrames:
                     block = c.data[lo - first:hi - first]
                 else:
                     count = (hi - lo) * self.hdr.n_lines * self.hdr.n_samples
-                    block = np.fromfile(c.path, dtype=self.hdr.dtype, count=count,
-                                        offset=c.offset + (lo - first) * self.hdr.frame_bytes)
+                    # reopened by descriptor and checked to be the file opened at first
+                    with open_regular(c.path, identity=c.identity,
+                                      what=f"data file {c.path.name}") as fh:
+                        fh.seek(c.offset + (lo - first) * self.hdr.frame_bytes)
+                        block = np.fromfile(fh, dtype=self.hdr.dtype, count=count)
                     if block.size != count:
                         raise OSError(f"{c.path}: {block.size} of {count} samples read")
                     block = block.reshape(hi - lo, self.hdr.n_samples, self.hdr.n_lines)

@@ -14,6 +14,7 @@ refused (never unpickled).
 """
 from __future__ import annotations
 
+import os
 import struct
 import zipfile
 import zlib
@@ -23,7 +24,7 @@ import numpy as np
 
 from vibroelasto.errors import CorruptFileError, InputError, SchemaError, UnsupportedFormatError
 from vibroelasto.io.container import PROBE_RECORD_FIELDS, FrameSource, RFScan
-from vibroelasto.io.guard import check_regular_file
+from vibroelasto.io.guard import SWAPPED, check_regular_file, file_identity
 from vibroelasto.io.limits import check_array_bytes
 from vibroelasto.io.matlab import AxisView
 from vibroelasto.io.sidecar import (ReaderOptions, metadata_from_variables, missing_rf,
@@ -114,15 +115,15 @@ class _Member:
             return
         offset = self._data_offset()
         crc, left = 0, self.info.compress_size
-        with open(self.path, "rb") as fh:
-            fh.seek(offset)
-            while left > 0:
-                block = fh.read(min(_CRC_BLOCK, left))
-                if not block:
-                    raise CorruptFileError(f"array {self.name!r} is truncated ({left:,} bytes "
-                                           "missing)", path=self.path)
-                crc = zlib.crc32(block, crc)
-                left -= len(block)
+        # through the archive's own descriptor, opened and checked once (never by path)
+        while left > 0:
+            block = os.pread(self.zf.fp.fileno(), min(_CRC_BLOCK, left), offset)
+            if not block:
+                raise CorruptFileError(f"array {self.name!r} is truncated ({left:,} bytes "
+                                       "missing)", path=self.path)
+            offset += len(block)
+            crc = zlib.crc32(block, crc)
+            left -= len(block)
         if crc != self.info.CRC:
             raise CorruptFileError(f"array {self.name!r} fails its ZIP CRC-32 check (stored "
                                    f"{self.info.CRC:08x}, computed {crc:08x}): the archive is "
@@ -131,9 +132,7 @@ class _Member:
 
     def _data_offset(self) -> int:
         """Where the member's bytes start in the file (after its local header)."""
-        with open(self.path, "rb") as fh:
-            fh.seek(self.info.header_offset)
-            raw = fh.read(_LOCAL_HEADER.size)
+        raw = os.pread(self.zf.fp.fileno(), _LOCAL_HEADER.size, self.info.header_offset)
         if len(raw) < _LOCAL_HEADER.size or raw[:4] != b"PK\x03\x04":
             raise CorruptFileError(f"the ZIP entry of {self.name!r} is damaged", path=self.path)
         fields = _LOCAL_HEADER.unpack(raw)
@@ -144,18 +143,23 @@ class _Member:
         if not self.shape or 0 in self.shape:
             with self.zf.open(self.info) as fp:
                 return np.lib.format.read_array(fp, allow_pickle=False)
-        return np.memmap(self.path, dtype=self.dtype, mode="r", shape=self.shape,
+        return np.memmap(self.zf.fp, dtype=self.dtype, mode="r", shape=self.shape,
                          offset=self._data_offset() + self.header_size,
                          order="F" if self.fortran_order else "C")
 
 
 def _open(path: Path):
-    check_regular_file(path)
+    st = os.stat(check_regular_file(path))
     try:
         zf = zipfile.ZipFile(path)
     except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
         raise CorruptFileError(f"cannot be opened as a .npz (ZIP) archive ({exc}); the file "
                                "is truncated or damaged", path=path) from None
+    # the archive is held open and every member read through its descriptor: it must be
+    # the file checked above, not a link or another file put in its place since
+    if file_identity(os.fstat(zf.fp.fileno())) != file_identity(st):
+        zf.close()
+        raise CorruptFileError(f"the input {SWAPPED}", path=path)
     try:
         members = {}
         for info in zf.infolist():

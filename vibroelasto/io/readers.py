@@ -15,7 +15,7 @@ from pathlib import Path
 
 from vibroelasto.errors import CorruptFileError, InputError, UnsupportedFormatError
 from vibroelasto.io.container import RFScan
-from vibroelasto.io.guard import check_regular_file, reader_errors
+from vibroelasto.io.guard import check_regular_file, open_regular, reader_errors
 from vibroelasto.io.metaimage import SUFFIXES as METAIMAGE_SUFFIXES
 from vibroelasto.io.metaimage import looks_like_metaimage
 from vibroelasto.io.sequence import is_sequence, join as join_sequence
@@ -46,9 +46,8 @@ SUFFIXES = tuple(_SUFFIXES)
 
 
 def _head(path: Path, n: int = 1024 + 8) -> bytes:
-    check_regular_file(path)
     try:
-        with open(path, "rb") as fh:
+        with open_regular(path) as fh:
             return fh.read(n)
     except OSError as exc:
         raise InputError(f"cannot be read ({exc.strerror})", path=path) from None

@@ -12,6 +12,7 @@ is rejected. The samples are memory-mapped, so a file of any size opens at once.
 """
 from __future__ import annotations
 
+import os
 import struct
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,7 +21,7 @@ import numpy as np
 
 from vibroelasto.errors import CorruptFileError, SchemaError
 from vibroelasto.io.container import FrameSource, RFScan
-from vibroelasto.io.guard import check_regular_file
+from vibroelasto.io.guard import check_regular_file, file_identity, open_regular
 from vibroelasto.io.sidecar import ReaderOptions, resolve_metadata
 
 HEADER_FIELDS = ("type", "frames", "w", "h", "ss", "ul_x", "ul_y", "ur_x", "ur_y", "br_x",
@@ -108,18 +109,20 @@ def read_ultrasonix(path, opts: ReaderOptions = ReaderOptions()) -> RFScan:
     own description of ``ld``); for another probe code it is an option or the default.
     """
     path = Path(path)
+    identity = file_identity(os.stat(check_regular_file(path)))
     hdr = read_header(path)
-    size = path.stat().st_size
     untagged, tagged = hdr.sizes()
-    if size == untagged:
-        mm = np.memmap(path, dtype=SAMPLE_DTYPE, mode="r", offset=HEADER_SIZE,
-                       shape=(hdr.frames, hdr.w, hdr.h))
-        data = mm
-    elif size == tagged:
-        rec = np.dtype([("tag", "<i4"), ("rf", SAMPLE_DTYPE, (hdr.w, hdr.h))])
-        mm = np.memmap(path, dtype=rec, mode="r", offset=HEADER_SIZE, shape=(hdr.frames,))
-        data = mm["rf"]
-    else:
+    # the samples are mapped from a descriptor checked to be the file whose header was read
+    with open_regular(path, identity=identity) as fh:
+        size = os.fstat(fh.fileno()).st_size
+        if size == untagged:
+            data = np.memmap(fh, dtype=SAMPLE_DTYPE, mode="r", offset=HEADER_SIZE,
+                             shape=(hdr.frames, hdr.w, hdr.h))
+        elif size == tagged:
+            rec = np.dtype([("tag", "<i4"), ("rf", SAMPLE_DTYPE, (hdr.w, hdr.h))])
+            data = np.memmap(fh, dtype=rec, mode="r", offset=HEADER_SIZE,
+                             shape=(hdr.frames,))["rf"]
+    if size not in (untagged, tagged):
         raise CorruptFileError(
             f"is {size} bytes but its header (frames={hdr.frames}, w={hdr.w} lines, "
             f"h={hdr.h} samples) implies {untagged} bytes (untagged frames) or {tagged} "
