@@ -149,7 +149,7 @@ def _one_line_error(err, command):
 def test_cli_exit_1_and_nothing_left(tmp_path, case, capsys):
     path, _, match = _make(tmp_path, case)
     before = listing(path.parent)
-    assert cli.main(["info", str(path)]) == 1
+    assert cli.main(["info", "--verify", str(path)]) == 1   # --verify: the samples too
     out, err = capsys.readouterr()
     _one_line_error(err, "info")
     assert out == ""
@@ -162,20 +162,11 @@ def test_cli_exit_1_and_nothing_left(tmp_path, case, capsys):
     assert listing(path.parent) == before         # nothing added beside the input
 
 
-def test_nan_in_a_middle_frame(tmp_path, capsys, monkeypatch):
-    from vibroelasto.cli import info as commands
-
+def test_nan_in_a_middle_frame(tmp_path, capsys):
     x = RF.astype(np.float32)
     x[2, 1, 5] = np.inf
     path = _native(tmp_path / "scan.h5", x)
-    assert cli.main(["info", str(path)]) == 1          # a small file: every frame is read
-    _, err = capsys.readouterr()
-    _one_line_error(err, "info")
-    assert "(2, 1, 5)" in err
-    # a file above the full-check size gets the spot check of frames 0 and 3 only,
-    # and --verify still reads every frame
-    monkeypatch.setattr(commands, "FULL_CHECK_BYTES", 0)
-    assert cli.main(["info", str(path)]) == 0
+    assert cli.main(["info", str(path)]) == 0          # headers only: no sample is read
     capsys.readouterr()
     assert cli.main(["info", "--verify", str(path)]) == 1
     _, err = capsys.readouterr()

@@ -46,7 +46,7 @@ def test_a_metaimage_member_swapped_after_opening_is_never_read(tmp_path, how):
     out.mkdir()
     with read_rf(seq, **OPTS) as scan:
         _swap(seq / "f2.mha", how, outside)
-        with pytest.raises(CorruptFileError, match=r"f2\.mha.*was replaced after the input "
+        with pytest.raises(CorruptFileError, match=r"f2\.mha.*was replaced after the scan "
                                                    r"was opened.*nothing of it is read"):
             write_native(out / "rf.h5", scan)
     assert sorted(os.listdir(out)) == [] and temporaries(tmp_path) == []
@@ -59,8 +59,10 @@ def test_a_metaimage_member_left_alone_reads_as_written(tmp_path):
         np.testing.assert_array_equal(scan.frames(0, 3), RF.astype("<f4"))
 
 
-def test_a_held_member_swapped_after_opening_keeps_its_own_frames(tmp_path):
-    # .npz members stay open: a link swapped in later is not what is read
+@pytest.mark.parametrize("how", ["link", "fifo"])
+def test_a_reopened_member_swapped_after_opening_is_refused(tmp_path, how):
+    # a sequence holds one member file open at a time: the others are opened again when
+    # their frames are read, and must be the files first opened
     seq = tmp_path / "seq"
     seq.mkdir()
     rf = fx.example_rf(4, 8, 64, seed=7)
@@ -69,5 +71,8 @@ def test_a_held_member_swapped_after_opening_keeps_its_own_frames(tmp_path):
     outside = fx.write_npz_fixture(tmp_path / "outside.npz", rf[:2] * 0 + 1,
                                    fx.EXAMPLE_METADATA)
     with read_rf(seq) as scan:
-        _swap(seq / "f1.npz", "link", outside)
-        np.testing.assert_array_equal(scan.frames(0, 4), rf)
+        np.testing.assert_array_equal(scan.frames(0, 2), rf[:2])
+        _swap(seq / "f1.npz", how, outside)
+        with pytest.raises(CorruptFileError, match=r"f1\.npz.*was replaced after the scan "
+                                                   r"was opened"):
+            scan.frames(2, 4)

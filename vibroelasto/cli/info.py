@@ -9,10 +9,8 @@ from vibroelasto.cli._common import (add_crop_arguments, add_reader_arguments, c
                                      reader_options)
 
 
-#: ``info`` reads every frame of a file whose samples take at most this many bytes (a few
-#: tenths of a second); a bigger file gets a spot check of its first and last frames, so
-#: that opening a multi-GB scan stays instant (``--verify`` reads everything).
-FULL_CHECK_BYTES = 256 << 20
+#: Frames read at a time by ``info --verify`` (the samples are streamed, never held whole).
+VERIFY_CHUNK_FRAMES = 16
 
 
 #: Each command's line in the top-level --help.
@@ -23,15 +21,15 @@ HELP = {"info": "what an RF file holds, validated",
 def register(sub) -> None:
     p = sub.add_parser("info", help=HELP["info"],
                        description="Open an RF file of any supported format, validate it and "
-                                   "print its shape and acquisition metadata. Every frame is "
-                                   "read and checked when the samples take at most "
-                                   f"{FULL_CHECK_BYTES >> 20} MiB; beyond that only the first "
-                                   "and last frames, unless --verify is given.")
+                                   "print its shape and acquisition metadata, from its headers "
+                                   "alone (no sample is read); --verify also reads every "
+                                   "frame, a block at a time.")
     p.add_argument("file", type=Path, help="an RF file, or a frame sequence: a folder, a "
                    "quoted glob ('dir/*.mhd') of files read as one scan in natural order")
     p.add_argument("--json", action="store_true", help="machine-readable summary on stdout")
     p.add_argument("--verify", action="store_true",
-                   help="also read every frame (checksums, finite samples); slow on big files")
+                   help="also read every frame, a block at a time (checksums, finite "
+                        "samples); as long as reading the whole file")
     p.add_argument("--sidecar-template", type=Path, metavar="FILE.toml",
                    help="write a TOML sidecar with every metadata field the reader needs: "
                         "those the file holds filled in, those it lacks as commented lines "
@@ -127,17 +125,12 @@ def _info(args) -> int:
     if args.sidecar_template is not None:
         return _write_template(args)
     with open_input(args.file, args) as scan:
-        n_bytes = scan.n_frames * scan.n_lines * scan.n_samples * scan.rf.dtype.itemsize
-        check_all = args.verify or n_bytes <= FULL_CHECK_BYTES
-        if check_all:
-            for _ in scan.iter_chunks(16):
+        if args.verify:
+            for _ in scan.iter_chunks(VERIFY_CHUNK_FRAMES):
                 pass
-        else:  # a cheap spot check: the first and the last frame
-            scan.frames(0, 1)
-            scan.frames(scan.n_frames - 1, scan.n_frames)
         s = summary(scan)
-    s["verified"] = bool(check_all)
-    s["checked_frames"] = "all" if check_all else "first and last"
+    s["verified"] = bool(args.verify)
+    s["checked_frames"] = "all" if args.verify else "none"
     if args.json:
         print_json(s)
     else:

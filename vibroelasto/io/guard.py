@@ -18,6 +18,7 @@ a fix, so that no traceback escapes a reader. A reader's own ``InputError`` or
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import errno
 import os
 import stat
@@ -51,10 +52,31 @@ def not_regular(path) -> str | None:
     return next((name for test, name in _KINDS if test(mode)), "not a regular file")
 
 
+#: The files a reopen must find as they were first opened: path text -> (device, inode).
+_EXPECTED: contextvars.ContextVar = contextvars.ContextVar("expected_files", default=None)
+
+
+@contextlib.contextmanager
+def expect_file(path, identity: tuple):
+    """While the block runs, :func:`check_regular_file` of ``path`` (which every reader
+    calls before it opens its file, and whose ``stat`` the readers compare with their open
+    descriptor) also requires the file ``identity`` names: a reopened file must be the one
+    opened first."""
+    token = _EXPECTED.set({**(_EXPECTED.get() or {}), str(Path(path)): tuple(identity)})
+    try:
+        yield
+    finally:
+        _EXPECTED.reset(token)
+
+
 def check_regular_file(path, *, what: str = "input", error=CorruptFileError) -> Path:
-    """Refuse ``path`` unless it is a regular file (or a link to one), before it is opened."""
+    """Refuse ``path`` unless it is a regular file (or a link to one), before it is opened
+    (and, inside :func:`expect_file`, unless it is still the file first opened)."""
     path = Path(path)
     kind = not_regular(path)
+    expected = (_EXPECTED.get() or {}).get(str(path))
+    if expected is not None and (kind is not None or file_identity(os.stat(path)) != expected):
+        raise CorruptFileError(f"the {what} {SWAPPED}", path=path)
     if kind is None:
         return path
     if kind == "missing":
@@ -74,7 +96,7 @@ def file_identity(st: os.stat_result) -> tuple:
     return (st.st_dev, st.st_ino)
 
 
-SWAPPED = ("was replaced after the input was opened (now another file, a link to one or "
+SWAPPED = ("was replaced after the scan was opened (now another file, a link to one or "
             "a pipe); nothing of it is read: leave the input unchanged while it is read")
 
 

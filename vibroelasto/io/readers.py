@@ -214,6 +214,30 @@ def _read_file(path: Path, fmt: str, opts) -> RFScan:
     return scan
 
 
+def _member(path: Path, fmt: str, opts) -> RFScan:
+    """A file of a sequence read for its metadata and records, then closed: its frames are
+    a :class:`~vibroelasto.io.sequence.MemberSource`, the file opened again (and checked to
+    be the same file, :func:`~vibroelasto.io.guard.expect_file`) when they are read."""
+    import os
+
+    from vibroelasto.io.container import sequence_member
+    from vibroelasto.io.guard import expect_file, file_identity
+    from vibroelasto.io.sequence import MemberSource
+
+    identity = file_identity(os.stat(path))
+    with expect_file(path, identity):
+        scan = _read_file(path, fmt, opts)
+    shape, dtype = scan.rf.shape, scan.rf.dtype
+    scan.close()
+
+    def reopen() -> RFScan:
+        with expect_file(path, identity), sequence_member():
+            return _read_file(path, fmt, opts)
+
+    return scan.with_changes(rf=MemberSource(reopen, shape=shape, dtype=dtype, where=path),
+                             truth=None)
+
+
 def _read_sequence(spec, format, options) -> RFScan:
     """A frame sequence (docs/FORMATS.md, "Frame sequences") as one scan: each file opened
     as it would be alone (MetaImage files as parts, so that one frame is enough)."""
@@ -234,7 +258,7 @@ def _read_sequence(spec, format, options) -> RFScan:
                     with reader_errors(f, "reading it as a MetaImage file"):
                         opened.append((f, open_part(f, opts)))
                 else:
-                    opened.append((f, _read_file(f, fmt, opts)))
+                    opened.append((f, _member(f, fmt, opts)))
         with reader_errors(source, "joining the files of the sequence"):
             return join_sequence(source, opened, first_opts)
     except BaseException:

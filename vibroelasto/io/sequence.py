@@ -168,14 +168,50 @@ def _one_or_the_other(folder: Path, files: list[Path]) -> None:
                 f"{others[0].suffix}')", path=folder)
 
 
+class MemberSource(FrameSource):
+    """The frames of one file of a sequence, its file open only while they are read.
+
+    ``opener()`` opens the file again as an :class:`RFScan` (checked to be the file first
+    opened); :meth:`release` closes it. A sequence of thousands of files thus holds one
+    open at a time, not all of them (open-file limits, and the memory each open file
+    costs)."""
+
+    def __init__(self, opener, *, shape, dtype, where):
+        super().__init__(np.empty((0,) + tuple(shape[1:])), shape=shape, dtype=dtype,
+                         where=where)
+        self._opener, self._scan = opener, None
+
+    def read(self, start: int, stop: int) -> np.ndarray:
+        if self._scan is None:
+            scan = self._opener()
+            if tuple(scan.rf.shape) != self.shape:
+                scan.close()
+                raise SchemaError(f"has {' x '.join(map(str, scan.rf.shape))} frames x lines "
+                                  f"x samples now, {' x '.join(map(str, self.shape))} when "
+                                  "the sequence was opened: the file changed while it was "
+                                  "read", path=self._where)
+            self._scan = scan
+        return self._scan.rf.read(start, stop)
+
+    def release(self) -> None:
+        if self._scan is not None:
+            scan, self._scan = self._scan, None
+            scan.close()
+
+    def close(self) -> None:
+        self.release()
+
+
 class _Joined:
-    """Frames of several :class:`FrameSource` objects one after another."""
+    """Frames of several :class:`FrameSource` objects one after another (of the members
+    whose file is opened on demand, one held open at a time)."""
 
     def __init__(self, sources):
         self.sources = list(sources)
         first = self.sources[0].shape
         self.shape = (sum(s.shape[0] for s in self.sources),) + tuple(first[1:])
         self.dtype = np.result_type(*(s.dtype for s in self.sources))
+        self._held = None
 
     def __getitem__(self, index):
         start, stop, _ = index.indices(self.shape[0])
@@ -183,7 +219,12 @@ class _Joined:
         for s in self.sources:
             lo, hi = max(start, first), min(stop, first + s.shape[0])
             if lo < hi:
+                if self._held is not None and self._held is not s:
+                    self._held.release()
+                    self._held = None
                 out.append(s.read(lo - first, hi - first).astype(self.dtype, copy=False))
+                if isinstance(s, MemberSource):
+                    self._held = s
             first += s.shape[0]
         return np.concatenate(out) if out else np.empty((0,) + self.shape[1:], self.dtype)
 
