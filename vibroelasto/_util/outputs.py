@@ -13,6 +13,7 @@ that fails later (a full disk) is an :class:`~vibroelasto.errors.OutputError` (e
 """
 from __future__ import annotations
 
+import contextlib
 import fnmatch
 import glob
 import itertools
@@ -190,3 +191,29 @@ def check_output_folder(folder, *, inputs=(), products=(), flag: str = "--out") 
                                   f"into {printable(folder)}: it would be overwritten; move "
                                   f"the input or choose another {flag or 'folder'}")
     return folder
+
+
+@contextlib.contextmanager
+def output_folder(folder: Path, *, leftovers=()):
+    """Create ``folder`` (and its missing parents) for the block; when the block fails, the
+    folders made here are removed again if they hold nothing but ``leftovers`` (names of
+    the command's own bookkeeping, such as its lock file), so that a refused command
+    leaves no empty output folder behind (a folder that was there stays)."""
+    folder = Path(folder)
+    made, p = [], folder
+    while not p.exists() and p != p.parent:
+        made.append(p)
+        p = p.parent
+    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        yield folder
+    except BaseException:
+        if made and folder.is_dir() and {q.name for q in folder.iterdir()} <= set(leftovers):
+            for name in leftovers:
+                (folder / name).unlink(missing_ok=True)
+        for p in made:                  # deepest first; stops at the first non-empty
+            try:
+                p.rmdir()
+            except OSError:
+                break
+        raise

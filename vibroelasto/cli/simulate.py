@@ -94,9 +94,10 @@ def register(sub) -> None:
                    help="also write an accelerometer record /probe_acceleration_m_s2: the "
                         "probe's acceleration at the frame instants plus white noise of RMS "
                         "--accelerometer-noise (the noise-free one goes to /truth)")
-    p.add_argument("--accelerometer-noise", type=float, default=0.05, metavar="M_S2",
+    p.add_argument("--accelerometer-noise", type=float, default=None, metavar="M_S2",
                    help="RMS of the accelerometer's white noise, m/s^2 (default 0.05, a MEMS "
-                        "accelerometer over the frames' bandwidth)")
+                        "accelerometer over the frames' bandwidth); only with "
+                        "--probe-acceleration")
     p.add_argument("--seed", type=seed_int, default=0, metavar="N", help="random seed (default 0)")
     p.add_argument("--out", type=Path, required=True, help="output rf.h5")
     p.add_argument("--json", action="store_true", help="machine-readable summary on stdout")

@@ -70,8 +70,9 @@ class SimulationOptions:
     probe_acceleration : bool
         Also write an accelerometer record ``/probe_acceleration_m_s2`` (the noise-free
         one goes to ``/truth``).
-    accelerometer_noise_m_s2 : float
-        RMS of the accelerometer's white noise, in m/s^2.
+    accelerometer_noise_m_s2 : float, optional
+        RMS of the accelerometer's white noise, in m/s^2 (default 0.05); only with
+        ``probe_acceleration`` (given without it, it would do nothing: refused).
     seed : int
         Seeds every random stream of the simulation.
     """
@@ -94,7 +95,7 @@ class SimulationOptions:
     dtype: str = "int16"
     probe_record: bool = False
     probe_acceleration: bool = False
-    accelerometer_noise_m_s2: float = 0.05
+    accelerometer_noise_m_s2: float | None = None
     seed: int = 0
 
 
@@ -119,7 +120,16 @@ def scan_config(opts: SimulationOptions):
     from vibroelasto.data.rf import RFParams
     from vibroelasto.data.scan import ScanConfig
 
+    from vibroelasto.data.scan import ACCELEROMETER_NOISE_M_S2
+
     o = opts
+    if o.accelerometer_noise_m_s2 is not None and not o.probe_acceleration:
+        raise ConfigError(f"accelerometer_noise_m_s2={o.accelerometer_noise_m_s2!r} (the "
+                          "command's --accelerometer-noise) does nothing without an "
+                          "accelerometer record: add probe_acceleration=True "
+                          "(--probe-acceleration), or drop it")
+    noise = ACCELEROMETER_NOISE_M_S2 if o.accelerometer_noise_m_s2 is None \
+        else o.accelerometer_noise_m_s2
     if isinstance(o.phantom, Phantom):
         phantom = o.phantom
     elif isinstance(o.phantom, (str, Path)) and str(o.phantom) in NAMED_PHANTOMS:
@@ -139,7 +149,7 @@ def scan_config(opts: SimulationOptions):
                                   tgc=o.tgc, out_of_plane_fraction=o.out_of_plane_fraction),
                       write_probe_record=o.probe_record,
                       write_probe_acceleration=o.probe_acceleration,
-                      accelerometer_noise_m_s2=o.accelerometer_noise_m_s2, tissue=o.tissue)
+                      accelerometer_noise_m_s2=noise, tissue=o.tissue)
 
 
 def simulate(out_path, *, preset: str | None = None, progress=None, **changes):

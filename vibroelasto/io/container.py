@@ -283,6 +283,16 @@ def check_samples(block: np.ndarray, *, where=None, offset: int = 0) -> None:
             "the file is damaged or in the wrong units; rescale it", path=where)
 
 
+def _beyond(value: float, limit: float) -> str:
+    """``value`` with the fewest significant digits (at least 6) that still show it beyond
+    ``limit``: 2000.0001 is said so, not rounded to the limit it exceeds."""
+    for digits in range(6, 18):
+        text = f"{value:.{digits}g}"
+        if abs(float(text)) > limit:
+            return text
+    return repr(value)
+
+
 def check_probe_record(name, values, n_frames, where=None) -> np.ndarray:
     """An external probe record (``name`` one of :data:`PROBE_RECORD_FIELDS`) checked:
     ``(n_frames,)``, finite, within its plausible range (:data:`_PROBE_RECORD_RULES`)."""
@@ -297,7 +307,8 @@ def check_probe_record(name, values, n_frames, where=None) -> np.ndarray:
     check_all_finite(name, p, where=where)
     i = int(np.argmax(np.abs(p))) if p.size else 0
     if p.size and abs(p[i]) > limit:
-        raise PhysicalRangeError(f"{name}[{i}]={p[i]:g} {unit} must be within +-{limit:g} "
+        shown = _beyond(float(p[i]), limit)
+        raise PhysicalRangeError(f"{name}[{i}]={shown} {unit} must be within +-{limit:g} "
                                  f"{unit} (a hand-held probe); {fix}", path=where)
     return p
 

@@ -235,12 +235,14 @@ def read_array(ds: h5py.Dataset, *, path=None, real: bool = True,
     return np.asarray(ds[()])
 
 
-def read_vector(group, name: str, *, path=None) -> np.ndarray | None:
-    """A real vector (one axis longer than 1 at most, not a scalar) as float64, or None."""
+def read_vector(group, name: str, *, path=None, one_axis: bool = False) -> np.ndarray | None:
+    """A real vector (one axis longer than 1 at most, not a scalar) as float64, or None;
+    with ``one_axis`` a dataset of exactly one axis (a record of shape ``(n_frames,)``, as
+    the other readers require: ``(n, 1)`` and ``(1, n)`` are refused)."""
     ds = open_dataset(group, name, path=path)
     if ds is None:
         return None
-    if ds.ndim == 0 or len([n for n in ds.shape if n != 1]) > 1:
+    if ds.ndim == 0 or len([n for n in ds.shape if n != 1]) > 1 or (one_axis and ds.ndim != 1):
         raise SchemaError(f"dataset {ds.name} has shape {ds.shape}, expected a vector",
                           path=path)
     return np.asarray(read_array(ds, path=path), dtype=np.float64).ravel()

@@ -16,8 +16,8 @@ import numpy as np
 from vibroelasto.errors import CorruptFileError, SchemaError
 from vibroelasto.io.container import PROBE_RECORD_FIELDS, FrameSource, RFScan
 from vibroelasto.io.limits import LimitExceededError, check_array_bytes
-from vibroelasto.io.sidecar import (ReaderOptions, metadata_from_variables, missing_rf,
-                                    variable_name)
+from vibroelasto.io.sidecar import (ReaderOptions, check_mapped, metadata_from_variables,
+                                    missing_rf, variable_name)
 
 DEFAULT_RF_VARIABLE = "rf"
 DEFAULT_AXIS_ORDER = ("samples", "lines", "frames")   # MATLAB size order
@@ -113,8 +113,11 @@ def header_metadata(struct: str, fields: dict) -> tuple[dict, list]:
 
 def _assemble(path, opts, rf_data, order, lookup, array_lookup, fmt_close=None,
               header=None) -> RFScan:
-    lateral = array_lookup(variable_name(opts, "lateral_m"))
-    records = {name: array_lookup(variable_name(opts, name)) for name in PROBE_RECORD_FIELDS}
+    def array(name):
+        return check_mapped(opts, name, array_lookup(variable_name(opts, name)), path=path)
+
+    lateral = array("lateral_m")
+    records = {name: array(name) for name in PROBE_RECORD_FIELDS}
     found, notes = header or ({}, [])
     meta, used = metadata_from_variables(opts, lookup, where=path, lateral_m=lateral,
                                          header=found)

@@ -65,7 +65,8 @@ def read_native(path) -> RFScan:
         meta = {name: _attr(f, name, path) for name in REQUIRED_ATTRS}
         start = number_attr(f, "start_depth_m", path=path)
         meta["start_depth_m"] = 0.0 if start is None else start
-        records = {name: read_vector(f, name, path=path) for name in PROBE_RECORD_FIELDS}
+        records = {name: read_vector(f, name, path=path, one_axis=True)
+                   for name in PROBE_RECORD_FIELDS}
         lateral = read_vector(f, "lateral_m", path=path)
         truth = open_group(f, "truth", path=path,
                            need="/truth holds the ground-truth datasets of a simulated scan")

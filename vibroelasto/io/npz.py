@@ -27,8 +27,8 @@ from vibroelasto.io.container import PROBE_RECORD_FIELDS, FrameSource, RFScan
 from vibroelasto.io.guard import SWAPPED, check_regular_file, file_identity
 from vibroelasto.io.limits import check_array_bytes
 from vibroelasto.io.matlab import AxisView
-from vibroelasto.io.sidecar import (ReaderOptions, metadata_from_variables, missing_rf,
-                                    variable_name)
+from vibroelasto.io.sidecar import (ReaderOptions, check_mapped, metadata_from_variables,
+                                    missing_rf, variable_name)
 
 DEFAULT_RF_VARIABLE = "rf"
 DEFAULT_AXIS_ORDER = ("frames", "lines", "samples")
@@ -224,9 +224,12 @@ def read_npz(path, opts: ReaderOptions = ReaderOptions()) -> RFScan:
         else:                   # inflated whole at the first read: refused now if too big
             check_array_bytes(m.nbytes, f"array {rf_name!r} (compressed, shape {m.shape} "
                               f"{m.dtype}, inflated whole at the first read)", path=path)
-        lateral = _vector(members, variable_name(opts, "lateral_m"), path)
-        records = {name: _vector(members, variable_name(opts, name), path)
-                   for name in PROBE_RECORD_FIELDS}
+        def array(name):
+            return check_mapped(opts, name, _vector(members, variable_name(opts, name), path),
+                                path=path)
+
+        lateral = array("lateral_m")
+        records = {name: array(name) for name in PROBE_RECORD_FIELDS}
         meta, used = metadata_from_variables(opts, lambda n: _scalar(members, n, path),
                                              where=path, lateral_m=lateral)
         order = list(order)

@@ -178,15 +178,30 @@ def _variable_name(name, value, source) -> str:
     return value
 
 
-def _check_keys(fmt: str, options: dict, source: str) -> None:
-    allowed = set(METADATA_FIELDS) | FORMAT_OPTIONS[fmt] | {"sidecar"}
+def _check_keys(fmt: str | None, options: dict, source: str) -> None:
+    """Refuse an option no reader of ``fmt`` (None: of any format) knows."""
+    own = FORMAT_OPTIONS[fmt] if fmt is not None else set().union(*FORMAT_OPTIONS.values())
+    allowed = set(METADATA_FIELDS) | own | {"sidecar"}
     for key in options:
         if key not in allowed:
             other = sorted(f for f, opts in FORMAT_OPTIONS.items() if key in opts)
             hint = (f"; {key!r} applies to {', '.join(other)} files" if other else "")
             where = f" in {source}" if source.startswith("sidecar") else ""
-            raise ConfigError(f"unknown reader option {key!r}{where} for a {fmt} file; "
-                              f"known: {', '.join(sorted(allowed))}{hint}")
+            kind = f"a {fmt} file" if fmt is not None else "any format"
+            raise ConfigError(f"unknown reader option {shorten(str(key))}{where} for "
+                              f"{kind}; known: {', '.join(sorted(allowed))}{hint}")
+
+
+def check_reader_options(options: dict, fmt: str | None = None) -> None:
+    """Validate reader options before any file is known (``[ingest] reader``, ``config``)
+    by the rules :func:`resolve_options` applies when the file is read: the keys some
+    reader (of ``fmt``, when given) knows, and every value (a NaN frequency, an unknown
+    variable field, ...), each a :class:`~vibroelasto.errors.ConfigError`."""
+    if fmt is not None and fmt not in FORMAT_OPTIONS:
+        return                     # the format's own check names it
+    _check_keys(fmt, options, "the call")
+    options = {k: v for k, v in options.items() if k != "sidecar"}
+    _options_from(options, dict.fromkeys(options, "reader option"), None)
 
 
 def resolve_options(fmt: str, path, options: dict) -> ReaderOptions:
@@ -211,6 +226,12 @@ def resolve_options(fmt: str, path, options: dict) -> ReaderOptions:
     merged = {**side_data, **options}
     source = {k: ("reader option" if k in options else f"sidecar {side_path}") for k in merged}
     # (``source`` names where a bad value came from, for the messages)
+    return _options_from(merged, source, side_path)
+
+
+def _options_from(merged: dict, source: dict, side_path) -> ReaderOptions:
+    """The :class:`ReaderOptions` of validated ``merged`` options (``source``: where each
+    came from, for the messages)."""
     kw = {"sidecar": side_path}
     kw["values"] = {k: _number(k, merged[k], source[k]) for k in METADATA_FIELDS if k in merged}
     if "rf_variable" in merged:
@@ -393,6 +414,17 @@ def variable_name(opts: ReaderOptions, field_name: str) -> str:
     return opts.variables.get(field_name, field_name)
 
 
+def check_mapped(opts: ReaderOptions, field_name: str, value, *, path):
+    """``value`` (what the file holds for ``field_name``), refused when it is absent but
+    the options map the field to a variable by name: a mapping is never ignored."""
+    if value is None and field_name in opts.variables:
+        name = shorten(opts.variables[field_name])
+        raise SchemaError(f"variables.{field_name}={name}: the file has no variable {name} "
+                          f"(for {field_name}); name one it holds (vibroelasto info lists "
+                          "what a file holds), or drop the mapping", path=path)
+    return value
+
+
 def metadata_from_variables(opts: ReaderOptions, lookup, *, where=None,
                             lateral_m=None, header=None) -> tuple[dict, tuple]:
     """Resolve the metadata of a file of named variables (``.mat``, ``.npz``).
@@ -406,7 +438,7 @@ def metadata_from_variables(opts: ReaderOptions, lookup, *, where=None,
     found, hints = {}, {}
     for name in METADATA_FIELDS:
         var = variable_name(opts, name)
-        found[name] = lookup(var)
+        found[name] = check_mapped(opts, name, lookup(var), path=where)
         if found[name] is None and header and name not in opts.variables:
             found[name] = header.get(name)
             if found[name] is not None and name in opts.scale:

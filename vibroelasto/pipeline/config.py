@@ -64,6 +64,12 @@ class IngestParams:
         check_option("dtype", self.dtype, ("auto", "int16", "float32"))
         check_integer("chunk_frames", self.chunk_frames, minimum=1)
         check_ceiling("chunk_frames", self.chunk_frames, "ingest_chunk_frames")
+        if not isinstance(self.reader, dict):
+            raise ConfigError(f"reader={self.reader!r} must be a table of reader options "
+                              "(reader = {frame_rate_hz = 500.0}), or empty")
+        from vibroelasto.io.sidecar import check_reader_options
+
+        check_reader_options(self.reader, self.format or None)   # as run applies them
         if self.depth_range_m:
             if len(self.depth_range_m) != 2 or any(isinstance(v, (bool, str))
                                                    for v in self.depth_range_m):

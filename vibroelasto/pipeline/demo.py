@@ -67,13 +67,18 @@ def run_demo(out, config=None, *, absorber: str = "pi", seed: int = 1,
     A scan there from the same settings and code is reused (``simulated`` False), and
     the pipeline skips every stage whose products are current. Returns timings, the run
     summary and where the elastogram is."""
-    from vibroelasto._util.outputs import check_output_folder
+    from vibroelasto._util.outputs import check_output_folder, output_folder
+
+    out = check_output_folder(out)   # before the simulation, not after it
+    sc = demo_scan_config(absorber=absorber, seed=seed, **changes)
+    with output_folder(out):
+        return _run_demo(out, sc, config, absorber=absorber, progress=progress)
+
+
+def _run_demo(out, sc, config, *, absorber, progress) -> dict:
     from vibroelasto.data import simulate_scan
     from vibroelasto.pipeline.runner import run_scan
 
-    out = check_output_folder(out)   # before the simulation, not after it
-    out.mkdir(parents=True, exist_ok=True)
-    sc = demo_scan_config(absorber=absorber, seed=seed, **changes)
     t0 = time.perf_counter()
     key = demo_key(sc)
     scan_file = out / DEMO_SCAN

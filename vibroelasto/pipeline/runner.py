@@ -38,7 +38,7 @@ from pathlib import Path
 
 from vibroelasto.errors import ConfigError, InputError
 from vibroelasto._util.atomic import remove_stale_temporaries as _remove_stale
-from vibroelasto._util.outputs import check_output_folder
+from vibroelasto._util.outputs import check_output_folder, output_folder
 import vibroelasto.pipeline.stages as stages
 from vibroelasto.pipeline.config import PipelineConfig, default_config
 from vibroelasto.io.sequence import is_sequence
@@ -245,11 +245,10 @@ def run_scan(input_path, out_dir, config: PipelineConfig | None = None, *,
     input_path = Path(input_path)
     out = check_output_folder(out_dir, inputs=[input_path],
                               products=ALL_PRODUCTS + OPTIONAL_PRODUCTS + (LOCK_NAME,))
-    out.mkdir(parents=True, exist_ok=True)
     if not input_path.is_file() and not is_sequence(input_path):
         raise InputError("no such file" if not input_path.exists() else "is not a file",
                          path=input_path)
-    with folder_lock(out):
+    with output_folder(out, leftovers=(LOCK_NAME,)), folder_lock(out):
         return _run_locked(input_path, out, config, force=force, progress=progress,
                            input_sha256=input_sha256)
 
