@@ -1,5 +1,6 @@
 """MATLAB .mat v5 (scipy.io.savemat) and v7.3 (h5py-built), options and sidecars."""
 import os
+import struct
 
 import h5py
 import numpy as np
@@ -164,3 +165,59 @@ def test_truncated_v5(tmp_path, rf, meta):
     with pytest.raises(InputError, match="truncated|damaged"):
         with read_rf(path) as s:
             s.frames()
+
+
+# -- a big-endian v5 file, built byte by byte -----------------------------------------------
+# scipy.io.savemat writes little-endian only. The layout (MATLAB "MAT-File Format", level 5):
+# a 128-byte header (116 bytes of text, 8 of subsystem offset, version 0x0100 and the
+# endian indicator, "MI" when the file is big-endian), then one miMATRIX element per
+# variable: array flags, dimensions, name, real part, each a tag (type, bytes) padded to 8.
+MI_INT8, MI_INT16, MI_INT32, MI_UINT32, MI_DOUBLE, MI_MATRIX = 1, 3, 5, 6, 9, 14
+MX_DOUBLE, MX_INT16 = 6, 10
+
+
+def _element(mdtype: int, data: bytes) -> bytes:
+    return struct.pack(">II", mdtype, len(data)) + data + b"\0" * (-len(data) % 8)
+
+
+def _be_matrix(name: str, array: np.ndarray) -> bytes:
+    mi, mx, fmt = {np.dtype(np.int16): (MI_INT16, MX_INT16, ">i2"),
+                   np.dtype(np.float64): (MI_DOUBLE, MX_DOUBLE, ">f8")}[array.dtype]
+    dims = array.shape if array.ndim >= 2 else (1, array.size)
+    body = (_element(MI_UINT32, struct.pack(">II", mx, 0))
+            + _element(MI_INT32, struct.pack(f">{len(dims)}i", *dims))
+            + _element(MI_INT8, name.encode("ascii"))
+            + _element(mi, np.asarray(array, dtype=fmt).tobytes(order="F")))
+    return _element(MI_MATRIX, body)
+
+
+def write_big_endian_v5(path, variables: dict):
+    text = b"MATLAB 5.0 MAT-file, big-endian, built by a test".ljust(116, b" ")
+    head = text + b"\0" * 8 + struct.pack(">H", 0x0100) + b"MI"
+    path.write_bytes(head + b"".join(_be_matrix(k, np.asarray(v)) for k, v in
+                                     variables.items()))
+    return path
+
+
+def test_a_big_endian_v5_file_reads_as_written(tmp_path, ramp, meta):
+    # MATLAB order [n_samples x n_lines x n_frames] as in test_v5_savemat_defaults; the
+    # ramp's values tell each sample's position, so a byte-swapped or mis-ordered read fails
+    rf = np.transpose(ramp, (2, 1, 0))
+    path = write_big_endian_v5(tmp_path / "be.mat", {
+        "rf": rf, **{k: np.array([[v]], dtype=np.float64) for k, v in _mat_meta(meta).items()}})
+    assert path.read_bytes()[126:128] == b"MI"
+    # an independent reader of the same bytes (scipy's own) sees the construction
+    np.testing.assert_array_equal(scipy.io.loadmat(path)["rf"], rf)
+    with read_rf(path) as s:
+        assert s.shape == ramp.shape
+        np.testing.assert_array_equal(s.frames(), ramp)
+        assert s.metadata() == meta
+
+
+def test_a_big_endian_v5_tag_past_the_end_is_truncation(tmp_path, ramp, meta):
+    path = write_big_endian_v5(tmp_path / "be.mat", {"rf": np.transpose(ramp, (2, 1, 0))})
+    raw = path.read_bytes()
+    path.write_bytes(raw[:-64])          # the last 64 bytes of the only element cut off
+    with pytest.raises(InputError, match=r"data element 0 \(at byte 128\) declares "
+                                         r"[\d,]+ bytes but the file ends .* truncated"):
+        read_rf(path)

@@ -9,8 +9,11 @@ code    meaning
         could not be written (:class:`~vibroelasto.errors.OutputError`: a full disk), a
         file-system error, out of memory; or, for ``batch``, some scans failed
 2       a usage or configuration error (:class:`~vibroelasto.errors.ConfigError`, a
-        parameter's ``ValueError``, a missing optional dependency, an output path refused)
-3       an internal error: a bug; the line says so and asks for a report
+        parameter's ``ValueError`` (one the toolkit's own code raises), a missing optional
+        dependency, an output path refused)
+3       an internal error: a bug; the line says so and asks for a report (a ``ValueError``
+        from inside NumPy, SciPy or any other library, or from a call the toolkit made
+        that it did not check first, is a bug too: nothing validated the value)
 130     interrupted (Ctrl-C, SIGINT); finished outputs are kept, partial ones removed
 141     standard output was closed by its reader (``| head``): nothing is said
 ======  ==================================================================================
@@ -24,6 +27,7 @@ Whatever ends the command, the temporary files this process still owns are remov
 from __future__ import annotations
 
 import contextlib
+import dis
 import errno
 import os
 import sys
@@ -117,6 +121,28 @@ def _excepthook(exc_type, exc, tb) -> None:
         sys.__excepthook__(exc_type, exc, tb)
 
 
+_PACKAGE = os.path.dirname(os.path.dirname(os.path.abspath(__file__))) + os.sep
+
+
+def raised_by_the_toolkit(exc: BaseException) -> bool:
+    """Whether ``exc`` was raised by a ``raise`` statement of the toolkit's own code (a
+    parameter's validation), not inside a library (NumPy's broadcasting, an index out of
+    range) nor by a built-in call the toolkit made (``int("x")``, ``np.zeros(-1)``): the
+    innermost frame of its traceback is in the package and stops at a ``raise``."""
+    tb = exc.__traceback__
+    if tb is None:
+        return True             # built and handed over, never raised: the toolkit's own
+    while tb.tb_next is not None:
+        tb = tb.tb_next
+    code = tb.tb_frame.f_code
+    if not os.path.abspath(code.co_filename).startswith(_PACKAGE):
+        return False
+    for ins in dis.get_instructions(code):
+        if ins.offset == tb.tb_lasti:
+            return ins.opname in ("RAISE_VARARGS", "RERAISE")
+    return False
+
+
 def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 
@@ -144,9 +170,11 @@ def exit_code(exc: BaseException, command: str) -> int:
     if isinstance(exc, InputError):
         _say(f"{name}: error: {_one_line(exc)}")
         return EXIT_INPUT
-    if isinstance(exc, (ConfigError, ValueError)):
+    if isinstance(exc, ConfigError) or (isinstance(exc, ValueError)
+                                        and raised_by_the_toolkit(exc)):
         # Parameter objects validate with ValueError (house style); from the command line
         # such a value came from a flag or a configuration file, so it is a usage error.
+        # A ValueError from inside a library is not a judged value: it falls to a bug.
         _say(f"{name}: configuration error: {_one_line(exc)}")
         return EXIT_USAGE
     if isinstance(exc, ImportError):

@@ -113,3 +113,32 @@ def identification_plan(n_frames: int, *, frame_rate_hz: float, params=None
                 f"{tail}")
         return IdentificationPlan(True, method, n, need)
     return IdentificationPlan(True, method, n, MIN_FRAMES_SPECTRA)
+
+
+def check_node_stride(params, n_windows: int) -> None:
+    """Refuse a ``node_stride`` set larger than the tracked column allows: every
+    ``node_stride``-th window is a node, and every method needs 3 nodes (2 elements) per
+    line. With enough windows but too large a stride, the setting is wrong, not the file
+    (a :class:`~vibroelasto.errors.ConfigError`, exit 2); too few windows whatever the
+    stride is the method's own input error."""
+    from vibroelasto.errors import ConfigError
+    from vibroelasto.identification.params import section_of
+
+    if params is None:
+        return
+    name = section_of(params.method)
+    if name == "tf":
+        stride, key = params.tf.node_stride, "identify.tf.node_stride"
+    elif name == "msd":
+        stride, key = params.msd.node_stride, "identify.msd.node_stride"
+    else:
+        return
+    if stride is None or n_windows < 3:
+        return
+    nodes = len(range(0, n_windows, int(stride)))
+    if nodes < 3:
+        most = (n_windows - 1) // 2
+        raise ConfigError(
+            f"{key}={stride} leaves {nodes} node(s) per line on {n_windows} tracking "
+            f"windows, and identification needs at least 3 (2 elements): set node_stride "
+            f"to at most {most} (--node-stride {most})")

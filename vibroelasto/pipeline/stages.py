@@ -236,11 +236,13 @@ def identify(displacement_path, out_path, params, *, provenance: dict, progress=
     shows the time spent."""
     from vibroelasto.identification import identify as identify_motion
     from vibroelasto.identification.product import write_results
+    from vibroelasto.pipeline.plan import check_node_stride
     from vibroelasto.tracking.product import DisplacementFile, require_frame_rate
 
     with DisplacementFile(displacement_path) as src:
         require_frame_rate(src, displacement_path)
         motion = src.read()
+    check_node_stride(params, motion.displacement_m.shape[2])
     with progress_bar(desc="identify", unit="step", enabled=progress) as bar:
         kw = {"progress": step_callback(bar)} \
             if not bar.disable and accepts_keyword(identify_motion, "progress") else {}
