@@ -30,6 +30,19 @@ def printable(path) -> str:
     return os.fsencode(str(path)).decode("utf-8", "backslashreplace")
 
 
+#: Control characters (C0 but line feed and tab, DEL, C1): a file name holding ESC
+#: sequences would recolour, move the cursor in or retitle the user's terminal.
+_CONTROLS = {c: f"\\x{c:02x}" for c in [*range(0x20), *range(0x7f, 0xa0)]
+             if chr(c) not in "\n\t"}
+
+
+def escape_controls(text: str) -> str:
+    """``text`` with every control character but line feed and tab written as ``\\xNN``
+    (the one escaping of what a command says, on stdout and on stderr alike: the
+    command line's standard output and its one-line messages use it)."""
+    return text.translate(_CONTROLS) if not text.isprintable() else text
+
+
 def special_kind(mode: int) -> str | None:
     """What a non-regular, non-folder file is ("a character device", ...), or None for a
     regular file or a folder."""

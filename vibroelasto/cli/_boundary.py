@@ -36,6 +36,7 @@ import warnings
 
 from vibroelasto._util import interrupt
 from vibroelasto._util.atomic import disk_full_reason, output_of, remove_own_temporaries
+from vibroelasto._util.outputs import escape_controls
 from vibroelasto.errors import ConfigError, InputError, SettingDeprecationWarning
 
 EXIT_OK, EXIT_INPUT, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 3
@@ -58,14 +59,16 @@ class StdoutError(BaseException):
 
 
 class GuardedStdout:
-    """Standard output whose write errors become :class:`StdoutError`, and whose text
-    that the stream's encoding cannot hold (a file name that is not UTF-8) is written
-    with backslash escapes instead of stopping the command."""
+    """Standard output whose write errors become :class:`StdoutError`, whose control
+    characters are escaped (:func:`escape_controls`: a member name printed by ``info``),
+    and whose text that the stream's encoding cannot hold (a file name that is not UTF-8)
+    is written with backslash escapes instead of stopping the command."""
 
     def __init__(self, stream):
         self._stream = stream
 
     def write(self, text):
+        text = escape_controls(text)
         try:
             try:
                 return self._stream.write(text)
@@ -88,7 +91,7 @@ class GuardedStdout:
 def _say(line: str) -> None:
     """One line on stderr; a stderr that cannot take it is left alone."""
     with contextlib.suppress(OSError, ValueError):
-        print(line, file=sys.stderr)
+        print(escape_controls(_one_line(line)), file=sys.stderr)
         sys.stderr.flush()
 
 

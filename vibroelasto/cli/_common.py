@@ -47,8 +47,10 @@ def seed_int(text: str) -> int:
 
 def print_json(obj) -> None:
     """Print a JSON summary on stdout (the ``--json`` output of every command)."""
-    json.dump(obj, sys.stdout, indent=2, sort_keys=False, default=_json_default)
-    sys.stdout.write("\n")
+    # ensure_ascii escapes every control character but DEL, which the standard output
+    # would write as \x7f (not JSON): written as JSON writes the others
+    text = json.dumps(obj, indent=2, sort_keys=False, default=_json_default)
+    sys.stdout.write(text.replace("\x7f", "\\u007f") + "\n")
 
 
 def _json_default(o):

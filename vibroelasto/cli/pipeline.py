@@ -5,6 +5,7 @@ import sys
 import time
 from pathlib import Path
 
+from vibroelasto._util.outputs import escape_controls
 from vibroelasto.cli._common import (add_crop_arguments, add_reader_arguments,
                                      check_out_folder, config_arguments, crop_overrides, load_config_from_args,
                                      print_json, reader_overrides, seed_int)
@@ -239,7 +240,7 @@ def stages_line(run: dict) -> str:
 def print_warnings(run: dict) -> None:
     """The reader's geometry warnings, one line each on stderr, as ``track`` prints them."""
     for w in run.get("warnings") or []:
-        print(f"{run['input']}: warning: {w}", file=sys.stderr)
+        print(escape_controls(f"{run['input']}: warning: {w}"), file=sys.stderr)
 
 
 def _run(args) -> int:
@@ -287,7 +288,7 @@ def _batch(args) -> int:
                         progress=False if args.json else args.progress,
                         force=args.force, sequences=args.sequences)
     for note in summary.notes:
-        print(f"vibroelasto batch: note: {note}", file=sys.stderr)
+        print(escape_controls(f"vibroelasto batch: note: {note}"), file=sys.stderr)
     if args.json:
         print_json(summary.as_dict())
     else:
@@ -295,7 +296,7 @@ def _batch(args) -> int:
               f"{summary.elapsed_s:.1f} s: {summary.n_ok} ok, {summary.n_skipped} already "
               f"done (skipped), {summary.n_failed} failed")
         for inp, err in summary.failed:
-            print(f"  FAILED {inp}: {err}", file=sys.stderr)
+            print(escape_controls(f"  FAILED {inp}: {err}"), file=sys.stderr)
         for inp, why in summary.not_identified:
             print(f"  {inp}: {why}")
         print(f"  manifest: {summary.manifest}; index: {summary.index}")

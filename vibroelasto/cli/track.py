@@ -6,6 +6,7 @@ import resource
 import sys
 from pathlib import Path
 
+from vibroelasto._util.outputs import escape_controls
 from vibroelasto.cli._common import (SettingFlag, add_crop_arguments, add_reader_arguments,
                                      add_setting_flags, crop_overrides,
                                      check_out_file, config_arguments, load_config_from_args,
@@ -115,10 +116,11 @@ def _track(args) -> int:
         scan = config.ingest.crop(settle_unstated(raw))
         for note in scan.defaults_used:
             if "estimated" in note or "not stated" in note:
-                print(f"{args.rf_file}: {note}", file=sys.stderr)
+                print(escape_controls(f"{args.rf_file}: {note}"), file=sys.stderr)
         for note in scan.notes:
             if note.startswith("geometry="):
-                print(f"{args.rf_file}: warning: {note.split('=', 1)[1]}", file=sys.stderr)
+                print(escape_controls(f"{args.rf_file}: warning: {note.split('=', 1)[1]}"),
+                      file=sys.stderr)
         report = stages.track(scan, args.out, params,
                               provenance=provenance_attrs(printable(scan.source)),
                               progress=args.progress,

@@ -44,8 +44,9 @@ TIMING_TOLERANCE = 0.1
 _KEY = re.compile(r"[A-Za-z_]\w*")
 #: Compressed data are read and inflated this many bytes at a time.
 INFLATE_BLOCK_BYTES = 1 << 20
-_TIMESTAMP = re.compile(r"^Seq_Frame(\d+)_Timestamp$")
-_STATUS = re.compile(r"^Seq_Frame(\d+)_ImageStatus$")
+# (a frame number of more digits than any count of frames is no frame's key)
+_TIMESTAMP = re.compile(r"^Seq_Frame(\d{1,18})_Timestamp$")
+_STATUS = re.compile(r"^Seq_Frame(\d{1,18})_ImageStatus$")
 
 
 def looks_like_metaimage(head: bytes) -> bool:
@@ -120,12 +121,27 @@ def _bool(fields, key, path, default=False) -> bool:
     raise SchemaError(f"header {key} = {_echo(v)} must be True or False", path=path)
 
 
+def _too_long(words) -> str:
+    """Why a word that looks like an integer is not read as one: more digits than Python
+    converts (its int-digit limit, 4300 by default), or "" when no word is."""
+    import sys
+
+    limit = sys.get_int_max_str_digits()
+    for w in words:
+        digits = w.lstrip("+-").replace("_", "")
+        if limit and len(digits) > limit and digits.isdigit():
+            return (f": a number of {len(digits):,} digits, longer than the {limit:,} digits "
+                    "an integer may have (Python's int-digit limit)")
+    return ""
+
+
 def _ints(fields, key, path) -> list[int]:
+    words = fields[key].split()
     try:
-        return [int(x) for x in fields[key].split()]
+        return [int(x) for x in words]
     except ValueError:
-        raise SchemaError(f"header {key} = {_echo(fields[key])} must be integers",
-                          path=path) from None
+        raise SchemaError(f"header {key} = {_echo(fields[key])} must be integers"
+                          f"{_too_long(words)}", path=path) from None
 
 
 def _int(fields, key, path, default: int) -> int:
@@ -207,7 +223,7 @@ def _pattern_range(path: Path, value: str, words: list) -> range:
     except ValueError:
         raise SchemaError(f"ElementDataFile = {_echo(value)} must be PATTERN START STOP "
                           "[STEP] of integers, STEP not 0, with a printf pattern such as "
-                          "name%03d.raw", path=path) from None
+                          f"name%03d.raw{_too_long(words[1:4])}", path=path) from None
 
 
 def _pattern_names(path: Path, value: str, words: list, n_files: int) -> list:

@@ -4,7 +4,7 @@ A sequence is a folder (its files with a known RF suffix, not recursively, hidde
 left out), a glob pattern (``**`` for any depth of folders; its wildcards never enter a
 symbolic link to a folder, so a loop of links cannot make it endless), or a list of files; each file is of any supported format and
 holds one or more frames (MetaImage files may hold one; the other formats at least two,
-as alone). The files must agree on the lines and samples per frame and on every metadata
+as alone), but MetaImage files with no other format. The files must agree on the lines and samples per frame and on every metadata
 value they hold; the first disagreement is one :class:`~vibroelasto.errors.SchemaError`
 naming the file and the frame. :func:`~vibroelasto.io.readers.read_rf` opens each file
 and calls :func:`join` here.
@@ -239,6 +239,23 @@ def _agree(a, b) -> bool:
     return math.isclose(a, b, rel_tol=METADATA_RTOL, abs_tol=0.0)
 
 
+def _one_kind_of_geometry(opened) -> None:
+    """Refuse MetaImage files mixed with files of another format: a MetaImage header holds
+    the sample spacing in mm (a sampling frequency only through an assumed speed of
+    sound) and no centre frequency, the others hold frequencies, so their metadata cannot
+    be held to agree."""
+    meta = [p for p, item in opened if isinstance(item, MetaImagePart)]
+    other = [(p, item) for p, item in opened if not isinstance(item, MetaImagePart)]
+    if meta and other:
+        path, item = other[0]
+        raise SchemaError(
+            f"a MetaImage file among {item.format} files ({path} ...): a MetaImage header "
+            "holds the sample spacing in mm, not the sampling and centre frequencies the "
+            f"{item.format} files hold, so the sequence's metadata cannot be checked to agree; "
+            "read the MetaImage files as a sequence of their own, or convert them first "
+            "(vibroelasto convert)", path=meta[0])
+
+
 def join(source: str, opened, opts) -> RFScan:
     """One scan from the opened files of a sequence.
 
@@ -246,6 +263,7 @@ def join(source: str, opened, opts) -> RFScan:
     :class:`~vibroelasto.io.metaimage.MetaImagePart` or an :class:`RFScan`; ``opts`` the
     reader options of the first file (they resolve the sequence's metadata).
     """
+    _one_kind_of_geometry(opened)
     parts = []
     for path, item in opened:
         if isinstance(item, MetaImagePart):

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from vibroelasto._util.atomic import disk_full_reason, output_of, remove_own_temporaries
-from vibroelasto._util.outputs import check_output_folder, printable
+from vibroelasto._util.outputs import check_output_folder, escape_controls, printable
 from vibroelasto.errors import ConfigError, InputError, OutputError
 from vibroelasto.io.sequence import expand_pattern
 from vibroelasto.pipeline.config import PipelineConfig
@@ -52,7 +52,8 @@ def expand_inputs(inputs, *, exclude=(), sequences: bool = False) -> list[Path]:
     """Files, folders (their files with a known RF suffix, recursively) and glob patterns,
     in the order given, each file once. A name that is none of these is kept, so that the
     batch reports it as a failed scan. With ``sequences`` every folder given or matched is
-    one scan, its files the frames of a frame sequence (docs/FORMATS.md)."""
+    one scan, its files the frames of a frame sequence (docs/FORMATS.md); the files a glob
+    matches beside those folders are left out (none is a sequence)."""
     exclude = {Path(e).resolve() for e in exclude}
     seen, out = set(), []
 
@@ -79,6 +80,14 @@ def expand_inputs(inputs, *, exclude=(), sequences: bool = False) -> list[Path]:
             matches = sorted(expand_pattern(s, folders=sequences))
             if not matches:
                 raise ConfigError(f"pattern {s!r} matches no file")
+            if sequences:   # only folders are sequences: a loose file beside them is none
+                folders = [m for m in matches if m.is_dir()]
+                if not folders:
+                    raise ConfigError(
+                        f"pattern {s!r} matches {len(matches)} file(s) and no folder: with "
+                        "--sequences each folder is one scan; leave out --sequences to run "
+                        "each file as a scan")
+                matches = folders
             for m in matches:
                 add(m)
     if not out:
@@ -291,6 +300,8 @@ def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None 
 
     t0 = time.perf_counter()
     out = check_output_folder(out_dir, inputs=input_folders(inputs, sequences=sequences))
+    # inputs that name no scan are refused before the output folder is made
+    paths = expand_inputs(inputs, exclude=[out], sequences=sequences)
     out.mkdir(parents=True, exist_ok=True)
     b = config.batch
     executor = b.executor if executor is None else executor
@@ -304,12 +315,12 @@ def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None 
                      "each)")
         workers = cores
     with folder_lock(out, what="a batch"):
-        return _run_batch_locked(inputs, out, config, progress=progress, executor=executor,
+        return _run_batch_locked(paths, out, config, progress=progress, executor=executor,
                                  workers=workers, scheduler=scheduler, force=force, t0=t0,
                                  sequences=sequences, notes=tuple(notes))
 
 
-def _run_batch_locked(inputs, out, config, *, progress, executor, workers, scheduler, force,
+def _run_batch_locked(paths, out, config, *, progress, executor, workers, scheduler, force,
                       t0, sequences, notes=()) -> BatchSummary:
     from vibroelasto._util.progress import progress_bar, progress_enabled
     from vibroelasto.pipeline.executors import run_tasks
@@ -317,7 +328,6 @@ def _run_batch_locked(inputs, out, config, *, progress, executor, workers, sched
     from vibroelasto.pipeline.report import write_batch_index
     from vibroelasto.pipeline.runner import remove_stale_temporaries
 
-    paths = expand_inputs(inputs, exclude=[out], sequences=sequences)
     remove_stale_temporaries(out, keep=paths)   # an index.html a killed batch was writing
     manifest = Manifest(out)
     last = manifest.last_by_input()
@@ -359,7 +369,7 @@ def _run_batch_locked(inputs, out, config, *, progress, executor, workers, sched
                         failed.append((task.input, rec.get("error")))
                 status[task.input] = rec
                 if shown and not in_process and not done_before and rec.get("stages"):
-                    bar.write(f"{task.scan}: {stage_times_line(rec['stages'])}",
+                    bar.write(escape_controls(f"{task.scan}: {stage_times_line(rec['stages'])}"),
                               file=sys.stderr)
                 ident = (rec.get("figures") or {}).get("identification") or {}
                 if rec["status"] == "ok" and ident.get("run") is False:
