@@ -40,6 +40,11 @@ class OutputError(InputError):
     Nothing half-written is left."""
 
 
+class OutOfMemoryError(MemoryError):
+    """A computation needed more memory than the machine has; the message says which and
+    what setting to change (the command line: exit code 1, "out of memory: ...")."""
+
+
 class ConfigError(ValueError):
     """A configuration or a command-line option is wrong (exit code 2)."""
 

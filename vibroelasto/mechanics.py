@@ -4,7 +4,11 @@ quadrature and the sparse factorisation (the model itself is described in data.f
 """
 from __future__ import annotations
 
+import contextlib
 import functools
+import logging
+import os
+import tempfile
 
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -42,12 +46,52 @@ def forms():
     return shear, inertia, pressure_div, compliance
 
 
-def factor(a):
+@contextlib.contextmanager
+def c_library_quiet():
+    """What C libraries print to file descriptor 2 (SuperLU's "malloc fails for local
+    dworkptr[]."), and scikit-fem's logged warnings ("Unable to calculate global DOF
+    locations.", which it logs when an allocation fails and goes on), kept from the user:
+    descriptor 2 points at a temporary file meanwhile; the failure itself is raised."""
+    log = logging.getLogger("skfem")
+    level, log.level = log.level, logging.CRITICAL
+    try:
+        with tempfile.TemporaryFile() as sink:
+            saved = os.dup(2)
+            try:
+                os.dup2(sink.fileno(), 2)
+                yield
+            finally:
+                os.dup2(saved, 2)
+                os.close(saved)
+    finally:
+        log.setLevel(level)
+
+
+def out_of_memory(what: str, n_unknowns: int, fix: str):
+    """The one line for a continuum computation that ran out of memory."""
+    from vibroelasto.errors import OutOfMemoryError
+
+    return OutOfMemoryError(f"{what} over {n_unknowns:,} unknowns needs more memory than "
+                            f"this machine has: {fix}")
+
+
+def factor(a, *, fix: str = "use fewer elements"):
     """Sparse LU of the symmetric ``a``: minimum degree on ``A^T + A`` with the diagonal
     pivots kept unless they are small (always, for the positive definite Newmark and
-    static matrices). On these meshes it has half the fill of scipy's default."""
-    return spla.splu(a.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
-                     options=dict(SymmetricMode=True))
+    static matrices). On these meshes it has half the fill of scipy's default. Nothing
+    SuperLU prints reaches the user; running out of memory is one
+    :class:`~vibroelasto.errors.OutOfMemoryError` saying ``fix``."""
+    a = a.tocsc()
+    try:
+        with c_library_quiet():
+            return spla.splu(a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
+                             options=dict(SymmetricMode=True))
+    except MemoryError:
+        raise out_of_memory("the sparse factorisation", a.shape[0], fix) from None
+    except RuntimeError as exc:
+        if "malloc" not in str(exc) and "memory" not in str(exc):
+            raise
+        raise out_of_memory("the sparse factorisation", a.shape[0], fix) from None
 
 
 def vector_probes(basis, points):

@@ -4,12 +4,14 @@ the sizes alone and held against the ceiling ``fem_elements`` before any mesh is
 setting beyond it is exit 2 naming what sets the size (docs/FORMATS.md, "Ceilings")."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
 from vibroelasto.data.fem import FEMModel, FEMParams
 from vibroelasto.data.phantom import Layer, Phantom, named_phantom
+from vibroelasto.cli import main
 from vibroelasto.errors import ConfigError
 
 from .checks import one_line, run_limited, temporaries
@@ -66,3 +68,57 @@ def test_simulate_with_thin_layers_exits_2_under_limits(tmp_path):
     assert "390 layer(s), each face a row of the mesh" in line
     assert sorted(p.name for p in tmp_path.iterdir()) == ["thin.toml"]
     assert temporaries(tmp_path) == []
+
+
+def test_steps_times_unknowns_is_refused_before_any_mesh(tmp_path, monkeypatch, capsys):
+    # a 100 Hz tone: max_frequency_hz = 2 x 100 = 200 Hz, a step of 1 / (10 x 200) = 0.5 ms,
+    # 100 s / 0.5 ms = 200,000 steps over about 273,000 estimated unknowns: 5.5e10 > 1e10
+    from vibroelasto.data.fem import FEMModel
+
+    def no_mesh(*a, **kw):
+        raise AssertionError("a mesh was built")
+
+    monkeypatch.setattr(FEMModel, "_assemble", no_mesh)
+    out = tmp_path / "x.h5"
+    assert main(["simulate", "--tissue", "fem", "--phantom", "three-layer", "--excitation",
+                 "tone", "--frequency", "100", "--duration", "100", "--out", str(out)]) == 2
+    line = one_line(capsys.readouterr().err)
+    assert "the continuum needs 200,000 time steps of 0.0005 s (at least 10 per period of " \
+           "max_frequency_hz=200" in line
+    assert "more than the ceiling 1e+10 on time steps x unknowns" in line
+    assert "VIBROELASTO_LIMIT_FEM_STEP_UNKNOWNS" in line
+    assert os.listdir(tmp_path) == []
+
+
+def test_what_superlu_prints_never_reaches_the_user(monkeypatch, capfd):
+    import scipy.sparse as sp
+
+    from vibroelasto import mechanics
+    from vibroelasto.errors import OutOfMemoryError
+
+    def failing(*a, **kw):          # as SuperLU does: a line on descriptor 2, then a failure
+        os.write(2, b"malloc fails for local dworkptr[].\n")
+        raise MemoryError
+
+    monkeypatch.setattr(mechanics.spla, "splu", failing)
+    with pytest.raises(OutOfMemoryError, match=r"the sparse factorisation over 3 unknowns "
+                                                r"needs more memory than this machine has: "
+                                                r"use fewer elements"):
+        mechanics.factor(sp.eye(3, format="csr"))
+    assert capfd.readouterr().err == ""
+
+
+def test_out_of_memory_in_the_continuum_names_its_size_not_chunk_frames(monkeypatch, capsys,
+                                                                       tmp_path):
+    from vibroelasto.data.fem import FEMModel
+
+    def oom(*a, **kw):
+        raise MemoryError
+
+    monkeypatch.setattr(FEMModel, "_assemble", oom)
+    assert main(["simulate", "--tissue", "fem", "--duration", "1", "--out",
+                 str(tmp_path / "x.h5")]) == 1
+    line = one_line(capsys.readouterr().err)
+    assert line.startswith("vibroelasto simulate: error: out of memory: building the "
+                           "continuum over ")
+    assert "chunk_frames" not in line and "use fewer elements" in line

@@ -52,6 +52,10 @@ LIMITS = {
     "identify_iterations": (10_000, "iterations of an iterative fit"),
     "fem_elements": (200_000, "elements of the simulated continuum (about 800,000 "
                               "unknowns; its factorisation takes about a GB)"),
+    "fem_step_unknowns": (10_000_000_000, "time steps x unknowns of the simulated "
+                                          "continuum (each step is a solve over every "
+                                          "unknown, about 150 ns each: 1e10 is about half "
+                                          "an hour)"),
 }
 
 

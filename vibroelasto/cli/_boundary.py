@@ -37,7 +37,8 @@ import warnings
 from vibroelasto._util import interrupt
 from vibroelasto._util.atomic import disk_full_reason, output_of, remove_own_temporaries
 from vibroelasto._util.outputs import escape_controls
-from vibroelasto.errors import ConfigError, InputError, SettingDeprecationWarning
+from vibroelasto.errors import (ConfigError, InputError, OutOfMemoryError,
+                                SettingDeprecationWarning)
 
 EXIT_OK, EXIT_INPUT, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 3
 EXIT_INTERRUPTED = 130          # 128 + SIGINT, what a shell reports for Ctrl-C
@@ -193,6 +194,9 @@ def exit_code(exc: BaseException, command: str) -> int:
         where = exc.filename or ""
         _say(f"{name}: error: {where}{': ' if where else ''}"
              f"{_one_line(exc.strerror or exc)}")
+        return EXIT_INPUT
+    if isinstance(exc, OutOfMemoryError):       # it says what ran out and what to change
+        _say(f"{name}: error: out of memory: {_one_line(exc)}")
         return EXIT_INPUT
     if isinstance(exc, MemoryError):
         _say(f"{name}: error: out of memory: the input or the settings need more memory "

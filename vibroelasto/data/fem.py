@@ -80,8 +80,9 @@ from vibroelasto._util.validate import (check_integer, check_nonnegative, check_
 from vibroelasto._util.limits import LIMITS, limit
 from vibroelasto.data._fem_mesh import build_mesh, coarse_spacing, estimated_elements
 from vibroelasto.data.phantom import Phantom
-from vibroelasto.errors import ConfigError
-from vibroelasto.mechanics import QUADRATURE_ORDER, factor as _factor, forms, vector_probes
+from vibroelasto.errors import ConfigError, OutOfMemoryError
+from vibroelasto.mechanics import (QUADRATURE_ORDER, c_library_quiet, factor as _factor,
+                                   forms, out_of_memory, vector_probes)
 
 SIDE_CHOICES = ("free", "roller", "absorbing")
 BOTTOM_CHOICES = ("fixed", "slip")
@@ -97,6 +98,10 @@ DEFAULT_ELEMENTS_PER_WAVELENGTH = 10
 #: Fewest force steps per period of ``max_frequency_hz`` (Newmark phase error <= 3.3 % there,
 #: <= 0.8 % at half of it).
 MIN_STEPS_PER_PERIOD = 10
+#: What to change when the continuum runs out of memory (its size, not chunk_frames).
+FEM_MEMORY_FIX = ("use fewer elements (stiffen the softest region, lower the excitation's "
+                  "highest frequency, fewer or larger regions) or lower "
+                  "VIBROELASTO_LIMIT_FEM_ELEMENTS so that such a setting is refused up front")
 #: Default margin beyond each edge of the probe face, in phantom depths, per kind of side
 #: (the motion under the probe within 1 % of an unbounded tissue's: benchmarks/fem_margin.py).
 MARGIN_DEPTHS = {"free": 8.0, "roller": 8.0, "absorbing": 4.0}
@@ -240,7 +245,8 @@ class FEMModel:
     load : (n_free,) load vector of a unit pressure (1 Pa) on the probe face.
     """
 
-    def __init__(self, phantom: Phantom, *, aperture_m: float, params: FEMParams = FEMParams()):
+    def __init__(self, phantom: Phantom, *, aperture_m: float, params: FEMParams = FEMParams(),
+                 n_steps: int | None = None, dt_s: float | None = None):
         if not isinstance(phantom, Phantom):
             raise TypeError(f"phantom must be a Phantom, not {type(phantom).__name__}")
         if not isinstance(params, FEMParams):
@@ -276,7 +282,15 @@ class FEMModel:
         self.inclusion_element_size_m = tuple(min(h, c.radius_m / params.elements_per_radius)
                                               for c in phantom.inclusions)
         self._check_size(phantom, c_min)
-        self._assemble(phantom, nu)
+        if n_steps is not None:
+            self._check_steps(n_steps, dt_s)
+        try:
+            self._assemble(phantom, nu)
+        except MemoryError as exc:
+            if isinstance(exc, OutOfMemoryError):
+                raise
+            raise out_of_memory("building the continuum", 4 * self.estimated_elements,
+                                FEM_MEMORY_FIX) from None
 
     def _mesh_plan(self, phantom):
         """The mesh's outline: depth, half-width, breaks, coarse spacing and zones."""
@@ -322,6 +336,25 @@ class FEMModel:
             "narrow or shallow the domain, or use fewer regions (set "
             "VIBROELASTO_LIMIT_FEM_ELEMENTS to raise the ceiling)")
 
+    def _check_steps(self, n_steps: int, dt_s) -> None:
+        """Refuse, before any mesh is built, ``n_steps`` time steps over the continuum's
+        estimated unknowns beyond the ceiling ``fem_step_unknowns`` (each step is a solve
+        over every unknown), naming the step the highest frequency implies."""
+        unknowns = 4 * self.estimated_elements
+        work, ceiling = n_steps * unknowns, limit("fem_step_unknowns")
+        if work <= ceiling:
+            return
+        f = self.params.max_frequency_hz
+        raise ConfigError(
+            f"the continuum needs {n_steps:,} time steps of {dt_s:.3g} s (at least "
+            f"{MIN_STEPS_PER_PERIOD} per period of max_frequency_hz={f:g}; a simulated scan "
+            f"sets it to twice the excitation's highest frequency, at least 50 Hz) over "
+            f"about {unknowns:,} unknowns: {float(work):.3g} step-unknowns, more than the "
+            f"ceiling {ceiling:.3g} on {LIMITS['fem_step_unknowns'][1]}: lower the "
+            "excitation's highest frequency (a tone or noise band of tens of Hz), shorten "
+            "the scan, or use fewer elements (set VIBROELASTO_LIMIT_FEM_STEP_UNKNOWNS to "
+            "raise the ceiling)")
+
     # -- assembly ------------------------------------------------------------------------
     def _assemble(self, phantom, nu):
         import skfem as fem             # here: half a second of import, for the continuum alone
@@ -329,7 +362,11 @@ class FEMModel:
         depth, half = float(phantom.depth_m), self.width_m / 2
         a2 = self.aperture_m / 2
         mesh = build_mesh(**self._mesh_plan(phantom))
-        basis = fem.Basis(mesh, fem.ElementVector(fem.ElementTriP2()), intorder=QUADRATURE_ORDER)
+        with c_library_quiet():
+            basis = fem.Basis(mesh, fem.ElementVector(fem.ElementTriP2()),
+                              intorder=QUADRATURE_ORDER)
+        if getattr(basis, "doflocs", None) is None:      # skfem logs its MemoryError, goes on
+            raise MemoryError("the degree-of-freedom locations")
         basis0 = basis.with_element(fem.ElementTriP0())
         self.mesh, self.basis = mesh, basis
 
@@ -450,13 +487,16 @@ class FEMStepper:
         None (default): :meth:`advance` takes the probe pressure in Pa. Given: it takes the
         exciter's total force in N and pushes with ``F / force_area_m2``, as
         :class:`ScanConfig` spreads it.
+    n_steps : int or None
+        The steps the caller will advance in all: given, steps x unknowns is held against
+        the ceiling ``fem_step_unknowns`` before the mesh is built.
 
     Call :meth:`advance` with consecutive stretches of the load; the state carries over.
     """
 
     def __init__(self, phantom: Phantom, *, aperture_m: float, dt_s: float, output_every: int,
                  grid_depth_m, grid_lateral_m, params: FEMParams = FEMParams(),
-                 force_area_m2: float | None = None):
+                 force_area_m2: float | None = None, n_steps: int | None = None):
         if not isinstance(params, FEMParams):
             raise TypeError(f"params must be FEMParams, not {type(params).__name__}")
         self.dt_s = dt = check_positive("dt_s", dt_s)
@@ -469,13 +509,14 @@ class FEMStepper:
         self.q = check_integer("output_every", output_every, minimum=1)
         self.scale = 1.0 if force_area_m2 is None else \
             1.0 / check_positive("force_area_m2", force_area_m2)
-        self.model = model = FEMModel(phantom, aperture_m=aperture_m, params=params)
+        self.model = model = FEMModel(phantom, aperture_m=aperture_m, params=params,
+                                      n_steps=n_steps, dt_s=dt)
         self.grid_depth_m = np.atleast_1d(np.asarray(grid_depth_m, float))
         self.grid_lateral_m = np.atleast_1d(np.asarray(grid_lateral_m, float))
         self.pz, self.px = model.grid_operator(self.grid_depth_m, self.grid_lateral_m)
         m, c, k = model.mass, model.damping, model.stiffness
         # (M + dt/2 C + dt^2/4 K) du = [dt M, -dt^2/2 K] [v; u] + dt^2/2 f L
-        self._lu = _factor(m + (dt / 2) * c + (dt * dt / 4) * k)
+        self._lu = _factor(m + (dt / 2) * c + (dt * dt / 4) * k, fix=FEM_MEMORY_FIX)
         self._rhs = sp.hstack([dt * m, -(dt * dt / 2) * k]).tocsr()
         self._load = (dt * dt / 2) * model.load
         n = model.free.size

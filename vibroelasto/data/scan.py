@@ -392,18 +392,7 @@ class _Simulation:
         self.chains = phantom_chains(c.phantom, c.lateral_m, n_elements=c.n_elements,
                                      column_area_m2=c.column_area_m2)
         q = c.steps_per_frame
-        self.force = make_force(c.excitation, c.n_frames * q, c.dt_s, rng=self.rng_exc)
-        if c.probe_displacement_m is not None:
-            self.probe_frames = c.probe_displacement_m
-            self.absorber_frames = np.zeros(c.n_frames)
-            self.probe_acceleration_frames = None
-        else:
-            probe, absorber = probe_motion_for(c, self.force)
-            check_motion("the probe", probe, c)
-            self.probe_frames = probe[::q].copy()
-            self.absorber_frames = absorber[::q].copy()
-            self.probe_acceleration_frames = probe_acceleration_at_frames(probe, c.dt_s, q)
-        self.column_force_n = self.force.force_n * (c.column_area_m2 / c.force_area_m2)
+        # the continuum first: its ceilings are held before the force is made
         if c.tissue == "fem":
             from vibroelasto.data.fem import FEMStepper
             from vibroelasto.data.rf import beam_weights, line_lateral_m
@@ -418,10 +407,23 @@ class _Simulation:
                                       dt_s=c.dt_s, output_every=q,
                                       grid_depth_m=self.field_depth_m,
                                       grid_lateral_m=self.field_lateral_m, params=c.fem,
-                                      force_area_m2=c.force_area_m2)
+                                      force_area_m2=c.force_area_m2,
+                                      n_steps=c.n_frames * c.steps_per_frame)
         else:
             self.stepper = ChainStepper(self.chains.mass_kg, self.chains.damping_n_s_per_m,
                                         self.chains.stiffness_n_per_m, c.dt_s, output_every=q)
+        self.force = make_force(c.excitation, c.n_frames * q, c.dt_s, rng=self.rng_exc)
+        if c.probe_displacement_m is not None:
+            self.probe_frames = c.probe_displacement_m
+            self.absorber_frames = np.zeros(c.n_frames)
+            self.probe_acceleration_frames = None
+        else:
+            probe, absorber = probe_motion_for(c, self.force)
+            check_motion("the probe", probe, c)
+            self.probe_frames = probe[::q].copy()
+            self.absorber_frames = absorber[::q].copy()
+            self.probe_acceleration_frames = probe_acceleration_at_frames(probe, c.dt_s, q)
+        self.column_force_n = self.force.force_n * (c.column_area_m2 / c.force_area_m2)
 
     def accelerometer_record(self) -> np.ndarray:
         """``/probe_acceleration_m_s2``: the true acceleration plus white noise of RMS
