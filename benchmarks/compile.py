@@ -42,7 +42,7 @@ KERNELS = {
     "probe motion (controlsim._kernel.run)": (
         "vibroelasto.controlsim.simulate",
         "M.probe_motion(np.zeros(200), 1e-3, absorber='pi', tune_frequency_hz=10.0)"),
-    "checksum (io.chunks._fletcher32)": (
+    "checksum (io._fletcher.fletcher32_bytes)": (
         "vibroelasto.io.chunks", "M.fletcher32(np.arange(64, dtype=np.uint8))"),
     "RF synthesis (data._kernels: render_columns, mix_lines)": (
         "vibroelasto.data.simulate",

@@ -31,7 +31,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
 
 from vibroelasto._util.validate import check_option, check_positive
 from vibroelasto.errors import ConfigError
@@ -100,6 +99,8 @@ class ThesisFilter(DerivativeEstimator):
         if self.cutoff_hz >= fs / 2:
             raise ValueError(f"cutoff_hz={self.cutoff_hz} must be below the Nyquist "
                              f"frequency {fs / 2:g} Hz")
+        from scipy import signal
+
         w = 2 * math.pi * self.cutoff_hz
         den = np.polymul([1.0, w], [1.0, w])                  # (s + a)^2
         # H_v(s) = s a^2 / (s + a)^2, H_a(s) = s^2 a^2 / (s + a)^2, discretised by Tustin
@@ -233,6 +234,8 @@ class BandpassFilter(DerivativeEstimator):
 
 def _convolve(x, kernel):
     """``y[n] = sum_k kernel[k] x[n - k + half]`` along axis 0, 'same' length."""
+    from scipy import signal
+
     return signal.oaconvolve(x, kernel.reshape((-1,) + (1,) * (x.ndim - 1)), mode="same",
                              axes=0)
 

@@ -36,7 +36,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import signal
 
 
 @dataclass(frozen=True)
@@ -73,6 +72,8 @@ def common_mode_spectrum(y, frame_rate_hz, *, segment_s=None):
     Returns ``(f_hz, P, s2, share, nperseg)``: the common power and per-node incoherent
     power (m^2/Hz, summed over lines) and the common share, per Welch bin.
     """
+    from scipy import signal
+
     y = np.asarray(y, dtype=float)
     n_frames, n_lines, n = y.shape
     T = n_frames / frame_rate_hz

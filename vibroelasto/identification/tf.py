@@ -19,7 +19,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
 
 
 @dataclass(frozen=True)
@@ -67,6 +66,8 @@ def transfer_functions(displacement_m, frame_rate_hz: float, *, reference_node: 
         estimates average out; lateral resolution falls to ``2 line_average + 1`` lines).
         0: each line alone.
     """
+    from scipy import signal
+
     x = np.asarray(displacement_m, dtype=float)
     y = x - x[:, :, reference_node:reference_node + 1]          # y_i = x_i - x_r
     d = y[:, :, :-1] - y[:, :, 1:]                              # d_e = y_e - y_{e+1}
