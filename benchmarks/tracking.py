@@ -204,7 +204,12 @@ def speed(args, frames):
     res = {}
     short = 1.0 if args.quick else 3.0
     res["numpy"] = rate(lambda a, b: numpy_pair(a, b, 16), frames, short, group=3)
-    res["opencv"] = rate(lambda a, b: opencv_pair(a, b, 16), frames, short, group=1)
+    import importlib.util
+
+    # OpenCV is the bench extra's; without it the numpy baseline stands alone (said so)
+    has_cv2 = importlib.util.find_spec("cv2") is not None
+    if has_cv2:
+        res["opencv"] = rate(lambda a, b: opencv_pair(a, b, 16), frames, short, group=1)
     for name, guided in (("full", False), ("guided", True)):
         res[name] = rate_blocks(tracker_fn(guided, frames), 16, short)
         threads = numba.get_num_threads()
@@ -215,11 +220,16 @@ def speed(args, frames):
     print("speed, 128 lines x 2048 samples float32, 64-sample windows, 50 % overlap, frame "
           "pairs/s in memory, best (median) over groups of pairs:")
     print(f"  numpy einsum full +-16   {res['numpy'][0]:8.1f} ({res['numpy'][1]:.1f})")
-    print(f"  OpenCV per window +-16   {res['opencv'][0]:8.1f} ({res['opencv'][1]:.1f})")
+    if has_cv2:
+        print(f"  OpenCV per window +-16   {res['opencv'][0]:8.1f} ({res['opencv'][1]:.1f})")
+    else:
+        print("  OpenCV per window +-16   not measured: cv2 is not installed "
+              "(pip install -e '.[bench]')")
     for name, lab in (("full", "full search +-16"), ("guided", "guided +-3")):
         b, m = res[name]
         print(f"  vibroelasto {lab:13s}{b:8.1f} ({m:.1f})   best x{b / res['numpy'][0]:.1f} "
-              f"numpy, x{b / res['opencv'][0]:.1f} OpenCV; median x{m / res['numpy'][1]:.1f} "
+              + (f"numpy, x{b / res['opencv'][0]:.1f} OpenCV; " if has_cv2 else "numpy; ")
+              + f"median x{m / res['numpy'][1]:.1f} "
               f"numpy; 1 thread {res[name + '_1thread'][0]:.1f} ({res[name + '_1thread'][1]:.1f})")
     print(memory_line(res, frames))
     print(f"  (numba threads: {numba.get_num_threads()}, load average "
