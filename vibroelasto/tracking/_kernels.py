@@ -116,7 +116,8 @@ RIVAL = 0.1
 
 # Floating-point licence for every kernel: reassociation (so the dot products vectorize)
 # and contraction to FMA, but no assumption that values are finite. The helpers of the
-# window loop are inlined into the kernel at Numba IR level (no calls per window).
+# window loop are inlined into it at Numba IR level (no calls per window); the loop itself
+# (_line_pass) is inlined by LLVM (see there).
 FASTMATH = {"reassoc", "contract", "nsz", "arcp"}
 
 # The normalisation runs over the lags in whole blocks of this many (one vector).
@@ -964,7 +965,19 @@ def _line_strain(ws):
             m += 1
     if m < max(1, (n_win - 1) // 2):
         return 0.0
-    return np.median(ws.cen[:m])
+    # the median by insertion sort of the few slopes in place (ws.cen is scratch): what
+    # np.median returns, without its selection routines to compile (1.3 s of the kernel's)
+    v = ws.cen
+    for i in range(1, m):
+        x = v[i]
+        q = i - 1
+        while q >= 0 and v[q] > x:
+            v[q + 1] = v[q]
+            q -= 1
+        v[q + 1] = x
+    if m % 2:
+        return v[m // 2]
+    return (v[m // 2 - 1] + v[m // 2]) / 2
 
 
 @nb.njit(cache=True, fastmath=FASTMATH)
@@ -989,18 +1002,49 @@ def _compand(line, eps, out, table):
         out[i] = np.float32(acc)
 
 
-@nb.njit(cache=True, fastmath=FASTMATH)
-def _line_pass(cfg, ws, pline, line, table, total_row, prior_row, base, eps):
+# The window loop exists once, here: the first pass of every line and frame and each
+# companded pass run it. Numba compiles it once and LLVM inlines it into its callers
+# (forceinline, the ``alwaysinline`` attribute), so the kernel has no call per line and
+# keeps the speed of a loop written in it (benchmarks/tracking.py --against the kernel
+# before: the same rates, 10.3x / 7.5x against 10.2x / 7.5x numpy, load 2-3). Inlined at
+# Numba's IR level instead, as _track_window was into both track_lines and _line_pass, the
+# loop was copied, typed and lowered twice: Numba's IR copy alone (copy.deepcopy of every
+# block with the whole scope, quadratic in the function's size) was a third of the cold
+# compilation. Called without any inlining, the loop ran at 0.6x (the workspace's arrays
+# come in as arguments LLVM cannot prove apart).
+#
+# Cold compilation of track_lines (benchmarks/compile.py, an empty cache): 35.6 and 47.3 s
+# before, 30.0 and 19.6 s after, alternating in the same minutes (load 3.5-4.2); three
+# causes measured with Numba's compile events (per-function inclusive times): the loop
+# compiled twice (above); _companded_pass compiled twice, the second time for an argument
+# typed Literal[int](0) (n_left started as a literal: about 8 s); np.median in
+# _line_strain (1.3 s, now an insertion sort). Every kernel has one signature.
+@nb.njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+def _line_pass(cfg, ws, pline, line, table, total_row, prior_row, base, eps, nx16, nx32):
     """Every window of a line tracked into ``line`` (the post frame stretched by ``eps``,
     or as it is for 0): the first pass's loop, its full search centred on the previous
-    estimate in the stretched coordinates; then the flags. Returns how many are flagged."""
+    estimate in the stretched coordinates; then the flags. Returns how many are flagged.
+
+    The next frame's line (``nx16`` if it has samples, else ``nx32``; both empty: none)
+    is brought into the cache while this one is tracked, a share of it per window."""
     w = cfg.window
     n = line.size
+    n_win = base.size
+    use16 = nx16.size > 0
+    pf = use16 or nx32.size > 0
+    pf_share = (n + n_win - 1) // n_win              # samples prefetched per window
+    pf_stride = 32 if use16 else 16                  # samples per 64-byte cache line
     ws.flags[:] = 0
     ws.pend[:] = False
     above_ok = False
     above = 0.0
-    for j in range(base.size):
+    for j in range(n_win):
+        if pf:
+            for q in range(j * pf_share, min((j + 1) * pf_share, n), pf_stride):
+                if use16:
+                    _prefetch(nx16, q)
+                else:
+                    _prefetch(nx32, q)
         if cfg.accumulate:
             pos = base[j] + int(round(total_row[j]))
             s = min(max(pos, 0), n - w)
@@ -1035,6 +1079,8 @@ def _companded_pass(cfg, ws, pline, line, table, total_row, prior_row, base, n_l
     line: a window centred at ``zc`` found ``d`` further in the stretched line moved
     ``d + eps (zc + d)``. Returns whether it was kept (ws then holds its estimates and
     flags; otherwise ws is left for the caller to redo)."""
+    no16 = np.empty(0, np.int16)         # no prefetch: nothing of the next frame
+    no32 = np.empty(0, np.float32)
     best_eps = 0.0
     best = n_left + 1 if strained else int(COMPAND_GAIN * n_left) + 1
     # coarse strains first; the grid's steps about the best of them only where it helps
@@ -1046,7 +1092,7 @@ def _companded_pass(cfg, ws, pline, line, table, total_row, prior_row, base, n_l
             eps = sign * mag
             _compand(line, eps, ws.cline, table)
             n_bad = _line_pass(cfg, ws, pline, ws.cline, table, total_row, prior_row, base,
-                               eps)
+                               eps, no16, no32)
             if n_bad < coarse:
                 coarse, coarse_eps = n_bad, eps
     if coarse_eps == 0.0 or (not strained and coarse > COMPAND_COARSE_GAIN * n_left):
@@ -1058,13 +1104,15 @@ def _companded_pass(cfg, ws, pline, line, table, total_row, prior_row, base, n_l
         if q == 0 or eps == 0.0 or abs(eps) > COMPAND_MAX + 1e-12:
             continue
         _compand(line, eps, ws.cline, table)
-        n_bad = _line_pass(cfg, ws, pline, ws.cline, table, total_row, prior_row, base, eps)
+        n_bad = _line_pass(cfg, ws, pline, ws.cline, table, total_row, prior_row, base, eps,
+                           no16, no32)
         if n_bad < best:
             best, best_eps = n_bad, eps
     if best_eps == 0.0:
         return False
     _compand(line, best_eps, ws.cline, table)
-    _line_pass(cfg, ws, pline, ws.cline, table, total_row, prior_row, base, best_eps)
+    _line_pass(cfg, ws, pline, ws.cline, table, total_row, prior_row, base, best_eps,
+               no16, no32)
     for r in range(2 * RESEARCH_LINES + 1):
         if ws.nvalid[r]:
             for i in range(line.size):
@@ -1152,9 +1200,6 @@ def track_lines(cfg, prev, block, block16, ref, base, total, prior, table, disp_
     n_win = base.size
     scratch = _workspace(cfg, n, n_win, table.shape[1])
     ws = _borrowed_workspace(scratch)
-    w = cfg.window
-    pf_share = (n + n_win - 1) // n_win              # samples prefetched per window
-    pf_stride = 32 if use16 else 16                  # samples per 64-byte cache line
     no16 = np.empty(0, np.int16)
     no32 = np.empty(0, np.float32)
     # the line's pre and post frames, in float32 (swapped from frame to frame)
@@ -1172,36 +1217,16 @@ def track_lines(cfg, prev, block, block16, ref, base, total, prior, table, disp_
             _load_line(block, block16, k, li, line)
             # the line of the next frame is brought into the cache while this one is
             # tracked, a share of it per window (its copy above then finds it there)
-            kn = min(k + 1, n_frames - 1)
-            nx16 = block16[kn, li] if use16 else no16
-            nx32 = no32 if use16 else block[kn, li]
-            pf = k + 1 < n_frames
-            ws.flags[:] = 0
-            ws.pend[:] = False
-            above_ok = False
-            above = 0.0
-            for j in range(n_win):
-                if pf:
-                    for q in range(j * pf_share, min((j + 1) * pf_share, n), pf_stride):
-                        if use16:
-                            _prefetch(nx16, q)
-                        else:
-                            _prefetch(nx32, q)
-                if cfg.accumulate:
-                    pos = base[j] + int(round(total[li, j]))
-                    s = min(max(pos, 0), n - w)
-                    if s != pos:
-                        ws.flags[j] = FLAG_EDGE      # the window's tissue has left the line
-                else:
-                    s = base[j]
-                ws.starts[j] = s
-                above, above_ok = _track_window(cfg, ws, pline, line, table, s,
-                                                prior[li, j], above, above_ok, j)
-            _finish_sinc(ws, table)
-            if _flag_outliers(cfg, ws, prior[li]):
+            last = k + 1 == n_frames
+            nx16 = block16[k + 1, li] if use16 and not last else no16
+            nx32 = block[k + 1, li] if not use16 and not last else no32
+            if _line_pass(cfg, ws, pline, line, table, total[li], prior[li], base, 0.0,
+                          nx16, nx32):
                 _load_neighbours(cfg, ws, prev, block, block16, ref, k, li)
                 still = _research(cfg, ws, table)
-                n_left = 0
+                # int64 from the start: a literal 0 here had Numba compile the whole of
+                # _companded_pass a second time, for an argument typed Literal[int](0)
+                n_left = np.int64(0)
                 for j in range(n_win):
                     n_left += ws.bad[j]
                 strained = abs(_line_strain(ws)) >= COMPAND_STRAIN
@@ -1222,7 +1247,7 @@ def track_lines(cfg, prev, block, block16, ref, base, total, prior, table, disp_
                         # stretch changes them)
                         wait[li] = COMPAND_WAIT
                         _line_pass(cfg, ws, pline, line, table, total[li], prior[li],
-                                   base, 0.0)
+                                   base, 0.0, no16, no32)
                         still = _research(cfg, ws, table)
                 if still and cfg.replace:
                     _replace(ws.shift, ws.bad, prior[li])
