@@ -1002,23 +1002,24 @@ def _compand(line, eps, out, table):
         out[i] = np.float32(acc)
 
 
-# The window loop exists once, here: the first pass of every line and frame and each
-# companded pass run it. Numba compiles it once and LLVM inlines it into its callers
-# (forceinline, the ``alwaysinline`` attribute), so the kernel has no call per line and
-# keeps the speed of a loop written in it (benchmarks/tracking.py --against the kernel
-# before: the same rates, 10.3x / 7.5x against 10.2x / 7.5x numpy, load 2-3). Inlined at
-# Numba's IR level instead, as _track_window was into both track_lines and _line_pass, the
-# loop was copied, typed and lowered twice: Numba's IR copy alone (copy.deepcopy of every
-# block with the whole scope, quadratic in the function's size) was a third of the cold
-# compilation. Called without any inlining, the loop ran at 0.6x (the workspace's arrays
-# come in as arguments LLVM cannot prove apart).
+# The window loop exists once, here: the first pass of every line and frame runs it inlined
+# into track_lines, the rare passes (each strain the companding tries; the line again when
+# none helped) through _line_pass_called. Numba compiles it once and LLVM inlines it
+# (forceinline, the ``alwaysinline`` attribute): no call per line, and the speed of a loop
+# written in track_lines (benchmarks/tracking.py --against the kernel before, in memory:
+# guided 10.3x / full 7.5x numpy against 10.2x / 7.5x, load 2-3; the estimates are the
+# same bit for bit). Called without inlining it ran at 0.6-0.8x (the workspace's arrays
+# come in as arguments that LLVM cannot prove apart).
 #
-# Cold compilation of track_lines (benchmarks/compile.py, an empty cache): 35.6 and 47.3 s
-# before, 30.0 and 19.6 s after, alternating in the same minutes (load 3.5-4.2); three
-# causes measured with Numba's compile events (per-function inclusive times): the loop
-# compiled twice (above); _companded_pass compiled twice, the second time for an argument
-# typed Literal[int](0) (n_left started as a literal: about 8 s); np.median in
-# _line_strain (1.3 s, now an insertion sort). Every kernel has one signature.
+# Measured with Numba's compile events (inclusive time per function), the cold compile of
+# track_lines went to: the loop inlined at Numba's IR level into both track_lines and the
+# old _line_pass (the IR copied, typed and lowered twice; the copy alone, copy.deepcopy of
+# every block with the whole scope, quadratic in the function's size, was a third of the
+# time under cProfile); _companded_pass compiled twice, the second time for an argument
+# typed Literal[int](0) (n_left started as a literal 0: about 8 s); np.median in
+# _line_strain (1.3 s, now an insertion sort). Every kernel now has one signature. Cold
+# compile (an empty NUMBA_CACHE_DIR, alternating in the same minutes, load 3.5-4.2):
+# 35.6 and 47.3 s before, 20.3 and 18.6 s after.
 @nb.njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
 def _line_pass(cfg, ws, pline, line, table, total_row, prior_row, base, eps, nx16, nx32):
     """Every window of a line tracked into ``line`` (the post frame stretched by ``eps``,
@@ -1065,6 +1066,19 @@ def _line_pass(cfg, ws, pline, line, table, total_row, prior_row, base, eps, nx1
     return n_bad
 
 
+@nb.njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def _line_pass_called(cfg, ws, pline, line, table, total_row, prior_row, base, eps):
+    """:func:`_line_pass` without the prefetch, called: the rare path's passes (each
+    strain the companding tries, and the line again when none helped) share this one
+    inlined copy of the window loop instead of one each (4 more copies of it for LLVM to
+    optimise, about 4 s of the cold compilation); a call per line costs nothing measurable,
+    and _companded_pass receives the workspace as an argument either way."""
+    no16 = np.empty(0, np.int16)
+    no32 = np.empty(0, np.float32)
+    return _line_pass(cfg, ws, pline, line, table, total_row, prior_row, base, eps, no16,
+                      no32)
+
+
 @nb.njit(cache=True, fastmath=FASTMATH)
 def _companded_pass(cfg, ws, pline, line, table, total_row, prior_row, base, n_left,
                     strained):
@@ -1079,8 +1093,6 @@ def _companded_pass(cfg, ws, pline, line, table, total_row, prior_row, base, n_l
     line: a window centred at ``zc`` found ``d`` further in the stretched line moved
     ``d + eps (zc + d)``. Returns whether it was kept (ws then holds its estimates and
     flags; otherwise ws is left for the caller to redo)."""
-    no16 = np.empty(0, np.int16)         # no prefetch: nothing of the next frame
-    no32 = np.empty(0, np.float32)
     best_eps = 0.0
     best = n_left + 1 if strained else int(COMPAND_GAIN * n_left) + 1
     # coarse strains first; the grid's steps about the best of them only where it helps
@@ -1091,8 +1103,8 @@ def _companded_pass(cfg, ws, pline, line, table, total_row, prior_row, base, n_l
         for sign in (-1.0, 1.0):
             eps = sign * mag
             _compand(line, eps, ws.cline, table)
-            n_bad = _line_pass(cfg, ws, pline, ws.cline, table, total_row, prior_row, base,
-                               eps, no16, no32)
+            n_bad = _line_pass_called(cfg, ws, pline, ws.cline, table, total_row,
+                                      prior_row, base, eps)
             if n_bad < coarse:
                 coarse, coarse_eps = n_bad, eps
     if coarse_eps == 0.0 or (not strained and coarse > COMPAND_COARSE_GAIN * n_left):
@@ -1104,15 +1116,14 @@ def _companded_pass(cfg, ws, pline, line, table, total_row, prior_row, base, n_l
         if q == 0 or eps == 0.0 or abs(eps) > COMPAND_MAX + 1e-12:
             continue
         _compand(line, eps, ws.cline, table)
-        n_bad = _line_pass(cfg, ws, pline, ws.cline, table, total_row, prior_row, base, eps,
-                           no16, no32)
+        n_bad = _line_pass_called(cfg, ws, pline, ws.cline, table, total_row, prior_row,
+                                  base, eps)
         if n_bad < best:
             best, best_eps = n_bad, eps
     if best_eps == 0.0:
         return False
     _compand(line, best_eps, ws.cline, table)
-    _line_pass(cfg, ws, pline, ws.cline, table, total_row, prior_row, base, best_eps,
-               no16, no32)
+    _line_pass_called(cfg, ws, pline, ws.cline, table, total_row, prior_row, base, best_eps)
     for r in range(2 * RESEARCH_LINES + 1):
         if ws.nvalid[r]:
             for i in range(line.size):
@@ -1246,8 +1257,8 @@ def track_lines(cfg, prev, block, block16, ref, base, total, prior, table, disp_
                         # (the lines around are still as loaded: only a kept
                         # stretch changes them)
                         wait[li] = COMPAND_WAIT
-                        _line_pass(cfg, ws, pline, line, table, total[li], prior[li],
-                                   base, 0.0, no16, no32)
+                        _line_pass_called(cfg, ws, pline, line, table, total[li],
+                                          prior[li], base, 0.0)
                         still = _research(cfg, ws, table)
                 if still and cfg.replace:
                     _replace(ws.shift, ws.bad, prior[li])
