@@ -15,40 +15,48 @@ from vibroelasto.errors import InputError, SchemaError
 from vibroelasto.identification._tf import check_band_rules
 from vibroelasto.identification.result import IdentificationResult
 
-BOTTOMS = ("fixed", "slip")
 NORMALISATION = ("relative modulus G/G_ref of the 2-D inversion (method fem), G_ref the "
                  "median modulus over the n_reference shallowest element rows of every line")
+LATERAL_EDGES = ("incompressible", "fitted")
 
 
 @dataclass(frozen=True)
 class InversionParams:
-    """Options of method ``fem``, the 2-D inversion (section ``[identify.fem]``).
+    """Options of method ``fem``, the dynamic 2-D inversion (section ``[identify.fem]``;
+    the model: :mod:`vibroelasto.identification.inversion`).
 
     It reads every tracking window (a node stride of 1).
 
     Parameters
     ----------
     element_m : float
-        Leg of the mesh's right triangles, in metres (one modulus per triangle).
-    regularization : float
+        Side of the square cells with one shear modulus and one viscosity each, in
+        metres.
+    regularization : float or None
         Weight of the penalty on the differences of log modulus between neighbouring
-        elements, relative to the misfit a homogeneous tissue leaves (larger: smoother).
-    pad_m : float or None
-        Tissue modelled beyond each side of the image, in metres (the elements there are
-        fitted with the rest; their top is free skin). None: the image's depth.
-    bottom : "fixed" or "slip"
-        The image's deepest row, across the whole model: its axial motion from the data,
-        and its lateral motion held ("fixed", default: deep tissue that does not move
-        sideways, or a rigid base) or free ("slip").
+        cells, relative to the data term at the noise level; None (default): chosen per
+        scan by the discrepancy principle from the tracker's noise.
+    knot_m : float
+        Spacing of the knots of the lateral motion on the image's edges (not tracked;
+        fitted with the moduli), in metres.
+    lateral_edges : "incompressible" or "fitted"
+        The lateral motion on the edges: the one incompressibility implies from the
+        axial motion, with fitted corrections (default), or fitted freely.
+    density_kg_m3 : float
+        Density of the tissue, kg/m^3 (the inertia's scale).
+    poisson_ratio : float
+        Poisson's ratio of the model (soft tissue: nearly 0.5).
     max_iter : int
-        Most L-BFGS iterations.
+        Most L-BFGS iterations of the last fit.
     band_hz : (lo, hi) or None
-        The frequencies whose harmonic fields are fitted, in Hz; None picks the Welch bins
-        up to ``max_band_hz`` whose median coherence is at least ``min_coherence``.
+        The frequencies whose harmonic fields may be fitted, in Hz; None: above 0 and up to
+        ``max_band_hz``.
     max_band_hz : float
-        Band rule: the highest frequency it may pick, in Hz.
+        The highest frequency picked, in Hz.
     min_coherence : float
-        Band rule: the least median coherence of a frequency it picks, in [0, 1].
+        The least median coherence of a frequency picked, in [0, 1].
+    max_frequencies : int
+        The most frequencies fitted (the strongest coherent bins, distinct tones).
     segment_s : float
         Welch segment length of the harmonic fields, in seconds (at most half the record).
     n_reference : int
@@ -61,34 +69,42 @@ class InversionParams:
     Examples
     --------
     >>> from vibroelasto.identification import IdentificationParams
-    >>> IdentificationParams(method="fem", element_m=2e-3).fem.element_m
-    0.002
+    >>> IdentificationParams(method="fem", element_m=3e-3).fem.element_m
+    0.003
     >>> IdentificationParams(method="fem", element_m=1.0)
     Traceback (most recent call last):
     ...
-    vibroelasto.errors.ConfigError: element_m=1.0 must be in [0.0001, 0.02] m; a few tracking windows: 0.5-2 mm
+    vibroelasto.errors.ConfigError: element_m=1.0 must be in [0.0005, 0.02] m; a few tracking windows: 1-4 mm
     """
-    element_m: float = 1e-3
-    regularization: float = 1e-3
-    pad_m: float | None = None
-    bottom: str = "fixed"
-    max_iter: int = 300
+    element_m: float = 2e-3
+    regularization: float | None = None
+    knot_m: float = 4e-3
+    lateral_edges: str = "incompressible"
+    density_kg_m3: float = 1000.0
+    poisson_ratio: float = 0.4999
+    max_iter: int = 60
     band_hz: tuple | None = None
-    max_band_hz: float = 10.0
+    max_band_hz: float = 30.0
     min_coherence: float = 0.9
-    segment_s: float = 2.0
+    max_frequencies: int = 4
+    segment_s: float = 1.0
     n_reference: int = 3
     max_reference_outlier: float = 0.05
 
     def __post_init__(self):
-        check_option("bottom", self.bottom, BOTTOMS)
+        check_option("lateral_edges", self.lateral_edges, LATERAL_EDGES)
         check_integer("max_iter", self.max_iter, minimum=1)
         check_ceiling("max_iter", self.max_iter, "identify_iterations")
-        check_range("element_m", self.element_m, 1e-4, 0.02, unit="m",
-                    fix="a few tracking windows: 0.5-2 mm")
-        check_range("regularization", self.regularization, 0.0, 1e3)
-        if self.pad_m is not None:
-            check_range("pad_m", self.pad_m, 0.0, 0.25, unit="m")
+        check_integer("max_frequencies", self.max_frequencies, minimum=1)
+        check_range("max_frequencies", self.max_frequencies, 1, 16)
+        check_range("element_m", self.element_m, 5e-4, 0.02, unit="m",
+                    fix="a few tracking windows: 1-4 mm")
+        check_range("knot_m", self.knot_m, 1e-3, 0.05, unit="m")
+        check_range("density_kg_m3", self.density_kg_m3, 500.0, 2000.0, unit="kg/m^3",
+                    fix="tissue is about 1000 kg/m^3")
+        check_range("poisson_ratio", self.poisson_ratio, 0.45, 0.49999)
+        if self.regularization is not None:
+            check_range("regularization", self.regularization, 0.0, 1e3)
         check_band_rules(self)
 
 
@@ -109,36 +125,69 @@ def check_motion(m) -> None:
         raise SchemaError("method='fem' needs the windows' depths increasing (depth_m)")
 
 
-def identify(m, params) -> IdentificationResult:
+def identify(m, params, progress=None) -> IdentificationResult:
     """Method ``fem`` on the prepared motion ``m`` (:class:`~vibroelasto.identification.
-    api.Motion`)."""
+    api.Motion`); ``progress(step, n_steps)`` after each fit of the regularisation's
+    choice."""
     from vibroelasto.identification import inversion
 
     p = params.fem
     check_motion(m)
     node_depth, lateral = m.node_depth_m, m.given_lateral_m
+    probe = _probe_displacement(m)
     data = inversion.harmonic_field(m.x, m.frame_rate_hz, segment_s=p.segment_s,
                                     band_hz=p.band_hz, max_band_hz=p.max_band_hz,
                                     min_coherence=p.min_coherence,
-                                    unreliable=None if m.good is None else ~m.good)
-    pad = float(node_depth[-1] - node_depth[0]) if p.pad_m is None else p.pad_m
+                                    max_frequencies=p.max_frequencies,
+                                    unreliable=None if m.good is None else ~m.good,
+                                    probe_displacement_m=probe)
     fit = inversion.invert(data, node_depth, lateral, element_m=p.element_m,
-                           regularization=p.regularization, max_iter=p.max_iter, pad_m=pad,
-                           bottom_lateral=p.bottom == "fixed")
+                           knot_m=p.knot_m, density_kg_m3=p.density_kg_m3,
+                           regularization=p.regularization, max_iter=p.max_iter,
+                           lateral_edges=p.lateral_edges, poisson_ratio=p.poisson_ratio,
+                           progress=progress)
     el_depth = m.element_depth_m
-    g = np.exp(fit.model.element_values(fit.log_modulus, el_depth, lateral))
+    g = np.exp(fit.model.cell_values(fit.log_modulus, el_depth, lateral))
+    eta = np.exp(fit.model.cell_values(fit.log_viscosity, el_depth, lateral))
     n_ref = int(min(p.n_reference, el_depth.size))
     k_img = g / np.median(g[:n_ref])                              # (n_elements, n_lines)
     coh = 0.5 * (data.coherence[:-1] + data.coherence[1:])
     f = data.frequency_hz
     n_lines = m.x.shape[1]
-    notes = () if fit.converged else (
-        f"the inversion stopped after {fit.n_iterations} of at most {p.max_iter} iterations "
-        "before it converged: raise identify.fem.max_iter, or the regularization",)
+    notes = []
+    if not fit.converged:
+        notes.append(f"the inversion stopped after {fit.n_iterations} iterations before it "
+                     "converged: raise identify.fem.max_iter, or the regularization")
+    scale = "inertia" if fit.scale_identified else "none"
+    if scale == "none":
+        notes.append(
+            f"the absolute scale is not identified (its standard error from inertia is "
+            f"{fit.scale_error:.2g} in log, over {inversion.SCALE_TOLERANCE / 2:.2g}): the "
+            "moduli are relative only; a scan with more of the band's high frequencies, or "
+            "deeper, carries more inertia")
+    youngs = 2 * (1 + p.poisson_ratio) * g if scale != "none" else None
     return IdentificationResult(
         method="fem", params=params, relative_stiffness=k_img, coherence=coh,
         element_depth_m=el_depth, lateral_m=lateral, node_depth_m=node_depth,
         band_hz=np.tile([f.min(), f.max()], (n_lines, 1)), normalisation=NORMALISATION,
         converged=fit.converged, n_iterations=fit.n_iterations, message=fit.message,
-        notes=notes, node_stride=m.node_stride, motion_reference=m.motion_reference,
-        frequency_hz=f, misfit=fit.misfit, model_elements=fit.model.n_elements, pad_m=pad)
+        notes=tuple(notes), node_stride=m.node_stride, motion_reference=m.motion_reference,
+        frequency_hz=f, misfit=fit.misfit, model_elements=int(fit.model.edofs.shape[0]),
+        youngs_modulus_pa=youngs, shear_viscosity_pa_s=eta if scale != "none" else None,
+        density_kg_m3=p.density_kg_m3, scale_source=scale,
+        regularization=fit.regularization, scale_error=fit.scale_error)
+
+
+def _probe_displacement(m):
+    """The probe's displacement record (+ into the tissue) where one was given: the
+    displacement, or the acceleration integrated twice in the frequency domain."""
+    rec = m.records
+    if "probe_displacement_m" in rec:
+        return rec["probe_displacement_m"]
+    if "probe_acceleration_m_s2" in rec:
+        a = np.asarray(rec["probe_acceleration_m_s2"], dtype=float)
+        spec = np.fft.rfft(a - a.mean())
+        w = 2 * np.pi * np.fft.rfftfreq(a.size, 1.0 / m.frame_rate_hz)
+        w[0] = np.inf
+        return np.fft.irfft(-spec / w ** 2, n=a.size)
+    return None

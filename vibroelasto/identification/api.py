@@ -120,7 +120,7 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
                    params: IdentificationParams | None = None, method: str | None = None,
                    probe_displacement_m=None, probe_acceleration_m_s2=None, outlier=None,
                    motion_reference: str = "probe", motion_reference_node: int = 0,
-                   **options) -> IdentificationResult:
+                   progress=None, **options) -> IdentificationResult:
     """Identify every line of ``displacement_m`` ``(n_frames, n_lines, n_windows)``.
 
     Parameters
@@ -151,6 +151,8 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
         methods and ``fem`` refuse "node" (:func:`motion_rule_error`).
     motion_reference_node : int
         The window the motion is relative to (``motion_reference="node"``).
+    progress : callable, optional
+        ``progress(step, n_steps)``, called as a long method (``fem``) goes on.
     **options
         Options of the method by name (:class:`IdentificationParams`).
 
@@ -210,14 +212,14 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
                given_lateral_m=given, good=good, reliable=reliable, records=records,
                motion_reference=motion_reference, node_stride=stride)
     if params.method == "fem":
-        return _fem.identify(m, params)
+        return _fem.identify(m, params, progress=progress)
     if params.method == "tf":
         return _tf.identify(m, params)
     return _msd.identify(m, params, est)
 
 
 def identify(disp, params: IdentificationParams | None = None, *, method: str | None = None,
-             **options) -> IdentificationResult:
+             progress=None, **options) -> IdentificationResult:
     """Identify the tissue from tracked (or compensated) motion.
 
     Parameters
@@ -229,6 +231,8 @@ def identify(disp, params: IdentificationParams | None = None, *, method: str | 
         Default: the defaults (method ``tf``), with ``method`` and ``options`` applied.
     method : str, optional
         ``tf``, ``msd-ls``, ``msd-iv``, ``msd-vp`` or ``fem``.
+    progress : callable, optional
+        ``progress(step, n_steps)``, called as a long method (``fem``) goes on.
     **options
         Options of the method by name (``probe="external"``, ``band_hz=(4, 10)``); an
         option of another method is refused, naming it.
@@ -275,7 +279,8 @@ def identify(disp, params: IdentificationParams | None = None, *, method: str | 
                          probe_displacement_m=disp.probe_displacement_m,
                          probe_acceleration_m_s2=disp.probe_acceleration_m_s2,
                          outlier=disp.outlier, motion_reference=disp.motion_reference,
-                         motion_reference_node=disp.motion_reference_node)
+                         motion_reference_node=disp.motion_reference_node,
+                         progress=progress)
     if notes:
         res = dataclasses.replace(res, notes=notes + res.notes)
     return res

@@ -27,21 +27,24 @@ FORMAT_VERSION = 2
 REQUIRED = ("relative_stiffness", "coherence", "element_depth_m", "lateral_m")
 OPTIONAL = ("node_depth_m", "band_hz", "mass", "damping", "stiffness", "probe_acceleration",
             "line_converged", "line_iterations", "frequency_hz", "transfer_magnitude",
-            "coherence_spectra", "reference_elements")
+            "coherence_spectra", "reference_elements", "youngs_modulus_pa",
+            "shear_viscosity_pa_s")
 BOOLEAN = ("line_converged", "reference_elements")
 GROUPS = ("history", "relative_se")
 #: Scalar diagnostics stored as root attributes of the same name (None: not written).
 SCALARS = ("converged", "n_iterations", "message", "node_stride", "motion_reference",
            "identified_from", "cutoff_hz", "instruments", "reference_unreliable_lines",
-           "misfit", "model_elements", "pad_m")
+           "misfit", "model_elements", "pad_m", "density_kg_m3", "scale_source",
+           "regularization", "scale_error")
 UNITS = {"relative_stiffness": "1 (k_e / k_ref)", "coherence": "1", "element_depth_m": "m",
          "lateral_m": "m", "node_depth_m": "m", "band_hz": "Hz",
          "mass": "s^2 (m / k_ref)", "damping": "s (b / k_ref)", "stiffness": "1 (k / k_ref)",
          "probe_acceleration": "m/s^2", "frequency_hz": "Hz", "transfer_magnitude": "1",
-         "coherence_spectra": "1"}
+         "coherence_spectra": "1", "youngs_modulus_pa": "Pa", "shear_viscosity_pa_s": "Pa s"}
 AXES = {"relative_stiffness": "element, line", "coherence": "element, line",
         "mass": "element, line", "damping": "element, line", "stiffness": "element, line",
         "reference_elements": "element, line", "probe_acceleration": "frame, line",
+        "youngs_modulus_pa": "element, line", "shear_viscosity_pa_s": "element, line",
         "transfer_magnitude": "element, line, frequency",
         "coherence_spectra": "element, line, frequency", "band_hz": "line, (lo, hi)"}
 FIX_V1 = ("it was written by an earlier vibroelasto (per-element arrays (n_lines, "

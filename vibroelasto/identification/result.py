@@ -134,11 +134,23 @@ class IdentificationResult:
     reference_unreliable_lines : int or None
         ``tf``: lines whose reference region has no well-tracked element.
     misfit : float or None
-        ``fem``: the data term at the solution, relative to a homogeneous medium's.
+        ``fem``: the data term at the solution over the number of data (about 1 when the
+        model fits within the tracker's noise).
     model_elements : int or None
         ``fem``: triangles in the inversion's mesh.
     pad_m : float or None
-        ``fem``: tissue modelled beyond each side of the image, in metres.
+        Not used since 0.2 (``fem`` models the image alone); read from older files.
+    youngs_modulus_pa, shear_viscosity_pa_s : (n_elements, n_lines) or None
+        ``fem``: Young's modulus (``E = 2 (1 + nu) G``) in Pa and shear viscosity in Pa s,
+        where the data fix the scale (``scale_source``); None otherwise.
+    density_kg_m3 : float or None
+        ``fem``: the density the inertia was computed with.
+    scale_source : "inertia", "force" or "none"
+        ``fem``: what fixed the absolute scale of the moduli ("none": relative only).
+    regularization : float or None
+        ``fem``: the regularisation the discrepancy principle chose (or the one given).
+    scale_error : float or None
+        ``fem``: the standard error of log(scale) from the fit's curvature.
     identified_from : str
         The product identified (``displacement.h5`` or ``compensated.h5``), where known.
 
@@ -188,6 +200,12 @@ class IdentificationResult:
     misfit: float | None = None
     model_elements: int | None = None
     pad_m: float | None = None
+    youngs_modulus_pa: np.ndarray | None = None
+    shear_viscosity_pa_s: np.ndarray | None = None
+    density_kg_m3: float | None = None
+    scale_source: str | None = None
+    regularization: float | None = None
+    scale_error: float | None = None
     identified_from: str = ""
 
     @property
@@ -225,8 +243,10 @@ class IdentificationResult:
         ax : matplotlib Axes, optional
             Where to draw; default a new figure (pyplot).
         quantity : str
-            ``relative_stiffness`` (log colour scale), ``coherence`` (0 to 1), or for
-            the MSD methods ``stiffness``, ``damping``, ``mass`` (log scale).
+            ``relative_stiffness`` (log colour scale), ``coherence`` (0 to 1), for
+            the MSD methods ``stiffness``, ``damping``, ``mass`` (log scale), for ``fem``
+            where the scale is identified ``youngs_modulus_pa`` (drawn in kPa) and
+            ``shear_viscosity_pa_s``.
         cax : matplotlib Axes, optional
             Where to draw the colour bar; default beside ``ax``.
         title : str, optional
@@ -257,7 +277,8 @@ class IdentificationResult:
         image = getattr(self, quantity)
         if image is None:
             raise ValueError(f"quantity={quantity!r}: this {self.method} result has none "
-                             "(the MSD methods, or tf with fit_viscosity, identify it)")
+                             "(the MSD methods, or tf with fit_viscosity, identify it; fem "
+                             "the absolute moduli where the data fix their scale)")
         label, log, cmap = spec
         depth = self.node_depth_m[:-1] if quantity == "mass" else self.element_depth_m
         kw = dict(cmap=cmap, log=log)
@@ -265,7 +286,7 @@ class IdentificationResult:
             kw.update(vmin=0.0, vmax=1.0)
         kw.update(kwargs)
         return plotting.draw_image(
-            image, depth_m=depth, lateral_m=self.lateral_m, ax=ax, cax=cax, label=label,
+            image * _SHOWN.get(quantity, 1.0), depth_m=depth, lateral_m=self.lateral_m, ax=ax, cax=cax, label=label,
             title=f"{quantity.replace('_', ' ')} ({self.method})" if title is None else title,
             **kw)
 
@@ -277,4 +298,8 @@ _QUANTITIES = {
     "stiffness": ("stiffness relative to the reference (log scale)", True, "viridis"),
     "damping": ("damping relative to the reference stiffness (s, log scale)", True, "plasma"),
     "mass": ("mass relative to the reference stiffness (s^2, log scale)", True, "cividis"),
+    "youngs_modulus_pa": ("Young's modulus (kPa, log scale)", True, "viridis"),
+    "shear_viscosity_pa_s": ("shear viscosity (Pa s, log scale)", True, "plasma"),
 }
+#: Factor from a quantity's stored unit to the one its image shows.
+_SHOWN = {"youngs_modulus_pa": 1e-3}

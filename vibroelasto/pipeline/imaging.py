@@ -133,8 +133,15 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
     if res is not None:
         extent = dict(depth_m=res.element_depth_m, lateral_m=res.lateral_m, dpi=p.dpi,
                       metadata=md)
-        written["elastogram.png"] = draw.write_image(out / "elastogram.png", res.plot,
-                                                     **extent)
+        absolute = getattr(res, "youngs_modulus_pa", None) is not None
+        written["elastogram.png"] = draw.write_image(
+            out / "elastogram.png", lambda **kw: res.plot(
+                quantity="youngs_modulus_pa" if absolute else "relative_stiffness", **kw),
+            **extent)
+        if absolute and res.shear_viscosity_pa_s is not None:
+            written["viscosity.png"] = draw.write_image(
+                out / "viscosity.png", lambda **kw: res.plot(
+                    quantity="shear_viscosity_pa_s", **kw), **extent)
         written["coherence.png"] = draw.write_image(
             out / "coherence.png", lambda **kw: res.plot(
                 quantity="coherence", title="coherence over the identification band", **kw),
