@@ -1,169 +1,153 @@
-"""The dynamic 2-D inversion (identification.inversion, ``method="fem"``): its gradient, the
-closed forms its model must reproduce, and the moduli it recovers from a continuum computed
-by another discretisation (tests/identification/_q1_continuum.py: Q1-P0 quadrilaterals
-assembled in numpy, nothing shared with the inversion's quadratic triangles)."""
+"""The 2-D model-based inversion (identification.inversion, ``method="fem"``): its gradient,
+its invariances, and the moduli it recovers from a continuum it does not model exactly."""
 import numpy as np
 import pytest
 
+from vibroelasto.data.fem import FEMModel, FEMParams
+from vibroelasto.data.phantom import Inclusion, Phantom
 from vibroelasto.errors import ConfigError, InputError, SchemaError
 from vibroelasto.identification import IdentificationParams, identify_array
-from vibroelasto.identification.inversion import (ContinuumModel, HarmonicField, Problem,
-                                                  harmonic_field, invert)
+from vibroelasto.identification.inversion import (HarmonicField, RectangleModel, invert,
+                                                  objective)
 
-from . import _q1_continuum as q1
-
-
-def _model(depth, lateral, **kw):
-    kw = {"element_m": 2e-3, "knot_m": 4e-3, "density_kg_m3": 1000.0, **kw}
-    return ContinuumModel(depth, lateral, **kw)
+PITCH = 0.3e-3                                   # RFParams.line_pitch_m
 
 
-@pytest.mark.parametrize("probe", [None, np.array([0.3 + 0.1j, -0.2j])])
-def test_the_adjoint_gradient_matches_central_differences(probe):
-    # construction: the data term on a small model at random moduli against random data, the
-    # lateral edges and the probe eliminated; the adjoint's gradient against central
-    # differences, for log G and log eta, with the probe recorded and unknown
-    rng = np.random.default_rng(1)
-    z, x = np.linspace(1e-3, 9e-3, 9), np.linspace(-4e-3, 4e-3, 9)
-    m = _model(z, x)
-    f = rng.normal(size=(2, 9, 9)) + 1j * rng.normal(size=(2, 9, 9))
-    data = HarmonicField(f, rng.uniform(0.5, 1.5, (2, 9, 9)), np.ones((9, 9)),
-                         np.array([10.0, 25.0]), probe)
-    pb = Problem(m, data)
-    th = np.log(300) + rng.normal(scale=0.3, size=m.n_cells)
-    ph = np.log(0.5) + rng.normal(scale=0.3, size=m.n_cells)
-    ev = pb.evaluate(th, ph)
+def _field(a):
+    """Unit-weight data of the fields ``a`` (n_fields, n_depths, n_lines)."""
+    return HarmonicField(a, np.ones(a.shape[1:]), np.ones(a.shape[1:]), np.array([0.0]))
+
+
+def test_the_adjoint_gradient_matches_central_differences():
+    # construction: J on a small model at a random log-modulus against random data; the
+    # adjoint's gradient against (J(t + h e_i) - J(t - h e_i)) / 2h on 12 elements
+    rng = np.random.default_rng(5)
+    z, x = np.linspace(1e-3, 6e-3, 6), np.linspace(-2e-3, 2e-3, 5)
+    model = RectangleModel(z, x, element_m=1.5e-3, pad_m=2e-3)
+    data = HarmonicField(rng.normal(size=(2, z.size, x.size)),
+                         rng.uniform(0.5, 1.5, (z.size, x.size)), np.ones((z.size, x.size)),
+                         np.array([5.0]))
+    total = objective(model, data, regularization=0.01)
+    theta = rng.normal(scale=0.3, size=model.n_elements)
+    _, grad = total(theta)
     h = 1e-6
-    for i in rng.choice(m.n_cells, 4, replace=False):
-        e = np.zeros_like(th)
+    for i in rng.choice(model.n_elements, 12, replace=False):
+        e = np.zeros_like(theta)
         e[i] = h
-        for grad, shift in ((ev.grad_theta, (e, 0 * e)), (ev.grad_phi, (0 * e, e))):
-            up = pb.evaluate(th + shift[0], ph + shift[1], gradient=False).chi2
-            dn = pb.evaluate(th - shift[0], ph - shift[1], gradient=False).chi2
-            # 1e-3: the eliminated unknowns are solved by normal equations (their
-            # optimum, on which the partial gradient rests, to about 1e-4)
-            assert (up - dn) / (2 * h) == pytest.approx(grad[i], rel=1e-3,
-                                                        abs=1e-4 * np.abs(grad).max())
+        fd = (total(theta + e)[0] - total(theta - e)[0]) / (2 * h)
+        assert fd == pytest.approx(grad[i], rel=1e-5, abs=1e-9 * np.abs(grad).max())
 
 
-def test_a_3x_circular_inclusion_strains_half_the_far_field_as_eshelby_says():
-    # closed form: in an infinite incompressible plane-strain medium under a uniform far
-    # field, the strain inside a circular inclusion of shear modulus ratio r is uniform and
-    # 2 / (1 + r) of the far field's (Eshelby's cylinder, nu = 1/2): 0.5 for r = 3. The
-    # model's static field on a block 20 radii wide, its edges in pure shear
-    # (u_z = eps z, u_x = -eps x)
-    d = np.linspace(-0.03, 0.03, 61)
-    m = _model(d, d, element_m=1e-3)
-    cz = np.repeat(m.cell_depth_m, m.shape[1])
-    cx = np.tile(m.cell_lateral_m, m.shape[0])
-    radius = 3e-3
-    g = np.where(cx ** 2 + cz ** 2 < radius ** 2, 3.0, 1.0) * 1e3
-    eps = 1e-3
-    u = m.solve(g, 0 * g, 1e-6, eps * m.axial_bc_xz[1], -eps * m.lateral_bc_xz[0])
-    pz = m.basis.probes(np.array([[0.0, 0.0], [-0.5e-3, 0.5e-3]]))   # (x, z) at the centre
-    uz = (pz @ u).real[2:]
-    assert (uz[1] - uz[0]) / 1e-3 / eps == pytest.approx(0.5, abs=0.03)
+def _continuum_field(phantom, lines, depths):
+    # the static field of the simulator's own domain (an aperture-wide pressure on a
+    # half-space 8 depths beyond each side, fixed bottom): what the inversion does not
+    # model (its domain is the image plus one image depth either side)
+    lateral = (np.arange(lines) - (lines - 1) / 2) * PITCH
+    m = FEMModel(phantom, aperture_m=lines * PITCH, params=FEMParams())
+    pz, _ = m.grid_operator(depths, lateral)
+    uz = (pz @ m.static()).reshape(depths.size, lateral.size)
+    return uz - uz[0].mean(), lateral        # relative to the probe, near enough
 
 
-def test_a_plane_shear_wave_gives_kelvin_voigts_complex_modulus():
-    # closed form: a shear wave polarised along depth and travelling across the lines,
-    # u_z = exp(-i k x) with k = w sqrt(rho / (G + i w eta)), solves the model in a
-    # homogeneous Kelvin-Voigt medium (div u = 0, no lateral motion); the inversion of that
-    # field at 20 and 30 Hz, weighted as 0.1 % noise, recovers G and says the scale is
-    # identified (inertia; at 1 % noise over this 2 cm it says it is not). Over
-    # 0.35 wavelength the wave loses 5 % of its amplitude to eta: eta comes within a
-    # factor of 2 (measured 3.1 for 2; the fit's weakest part, see the module docstring)
-    g, eta, rho = 3e3, 2.0, 1000.0
-    freqs = np.array([20.0, 30.0])
-    w = 2 * np.pi * freqs
-    k = w * np.sqrt(rho / (g + 1j * w * eta))
-    z, x = np.linspace(1e-3, 21e-3, 21), np.linspace(-10e-3, 10e-3, 41)
-    field = np.exp(-1j * k[:, None, None] * x[None, None, :]) * np.ones((1, z.size, 1))
-    data = HarmonicField(field, np.full(field.shape, 1e6), np.ones(field.shape[1:]), freqs,
-                         np.zeros(2, complex))
-    fit = invert(data, z, x, element_m=2.5e-3, knot_m=5e-3, density_kg_m3=rho,
-                 regularization=1e-2, max_iter=60)
-    assert np.median(np.exp(fit.log_modulus)) == pytest.approx(g, rel=0.03)
-    assert 0.5 * eta < np.median(np.exp(fit.log_viscosity)) < 2 * eta
-    assert fit.scale_identified
+@pytest.mark.slow                 # over a second
+def test_a_3x_inclusion_is_recovered_within_15_percent_at_its_centre():
+    # the issue's goal on a noiseless static field of the continuum simulator: a 3 mm
+    # inclusion three times the background at 12 mm under a 40-line probe, 2.4 cm deep
+    ph = Phantom(name="inc", youngs_modulus_pa=15e3, depth_m=0.024,
+                 inclusions=(Inclusion(depth_m=0.012, lateral_m=0.0, radius_m=0.003,
+                                       youngs_modulus_pa=45e3),))
+    depths = np.arange(0.8e-3, 0.0235, 0.75e-3)
+    uz, lateral = _continuum_field(ph, 40, depths)
+    fit = invert(_field(uz[None]), depths, lateral, element_m=1e-3, regularization=1e-3,
+                 max_iter=300, pad_m=depths[-1] - depths[0])
+    g = np.exp(fit.model.element_values(fit.log_modulus, depths, lateral))
+    truth = ph.relative_modulus(depths, lateral)
+    g /= np.median(g[truth == 1])
+    centre = g[np.argmin(np.abs(depths - 0.012)), lateral.size // 2]
+    assert centre == pytest.approx(3.0, rel=0.15)
+    # the background away from the inclusion (2 radii) and from the prescribed top and
+    # bottom rows (3 mm, where the moduli are least determined: 0.55-0.85 there)
+    far = (np.hypot(depths[:, None] - 0.012, lateral[None, :]) > 0.006) \
+        & (depths[:, None] > 0.004) & (depths[:, None] < 0.020)
+    assert np.percentile(np.abs(np.log(g[far])), 90) < np.log(1.2)
 
 
-def _q1_field(modulus, freqs, depth, lateral, *, noise=0.01, seed=0):
-    f, z, x = q1.solve(modulus, freqs, h_m=1e-3)
-    d = q1.sample(f, z, x, depth, lateral)
-    rng = np.random.default_rng(seed)
-    sd = noise * np.sqrt(np.mean(np.abs(d) ** 2, axis=(1, 2)))[:, None, None]
-    d = d + sd * (rng.normal(size=d.shape) + 1j * rng.normal(size=d.shape)) / np.sqrt(2)
-    return HarmonicField(d, np.broadcast_to(1 / sd ** 2, d.shape).copy(),
-                         np.ones(d.shape[1:]), freqs, np.ones(freqs.size, complex))
-
-
-@pytest.mark.slow                 # about a minute
-def test_a_3x_inclusion_in_an_independent_continuum_is_recovered_in_kpa():
-    # the issue's target on the Q1 continuum: a bonded probe 38 mm wide moving on a block
-    # 10 cm wide and 7 cm deep (E = 10 kPa, eta = 2 Pa s; a 6 mm inclusion 3x at 20 mm), its
-    # motion relative to the probe at 5, 15 and 25 Hz on 64 lines x 40 depths with 1 % noise
-    freqs = np.array([5.0, 15.0, 25.0])
-    depth, lateral = np.linspace(1e-3, 40e-3, 40), (np.arange(64) - 31.5) * 0.6e-3
-    data = _q1_field(q1.inclusion(), freqs, depth, lateral)
-    fit = invert(data, depth, lateral, element_m=2.5e-3, knot_m=4e-3, density_kg_m3=1000.0,
-                 regularization=None, max_iter=60, poisson_ratio=q1.NU)
-    g = np.exp(fit.log_modulus).reshape(fit.model.shape)
-    cz, cx = np.meshgrid(fit.model.cell_depth_m, fit.model.cell_lateral_m, indexing="ij")
-    r2 = cx ** 2 + (cz - 0.02) ** 2
-    inside, out = r2 <= 0.005 ** 2, r2 >= 0.009 ** 2
-    contrast = np.median(g[inside]) / np.median(g[out])
-    below = np.median(g[out & (cz > 0.028)]) / np.median(g[out & (cz < 0.012)])
-    assert contrast == pytest.approx(3.0, rel=0.15)
-    assert below == pytest.approx(1.0, abs=0.15)
-    assert fit.scale_identified
-    assert 3 * np.median(g[out]) == pytest.approx(10e3, rel=0.15)        # E = 3 G
-
-
-def _motion(field, freqs, fs, n_frames):
-    """Time series (n_frames, n_lines, n_depths) of harmonic fields (n_freq, n_depths,
-    n_lines), each tone of unit reference."""
-    t = np.arange(n_frames) / fs
-    x = sum((f[None] * np.exp(2j * np.pi * fr * t)[:, None, None]).real
-            for f, fr in zip(field, freqs))
-    return 1e-5 * x.transpose(0, 2, 1)
-
-
-def test_harmonic_field_picks_the_excitation_tones_and_their_phasors():
-    # construction: two tones (6 and 14 Hz, on Welch bins of 1 s at 200 frames/s) of known
-    # fields; the picked frequencies are the tones and the transfer functions from the
-    # lines' total compression are the fields' ratios to it
+def test_translation_and_amplitude_of_the_data_do_not_change_the_moduli():
+    # construction: a uniform axial translation of the boundary data translates the
+    # quasi-static solution, and the data term is normalised by the homogeneous one's,
+    # so 3 u + 1e-5 m gives the same log-modulus as u
     rng = np.random.default_rng(2)
-    freqs = np.array([6.0, 14.0])
-    shape = (2, 12, 8)
-    field = np.cumsum(rng.normal(size=shape) + 1j * rng.normal(size=shape), axis=1)
-    x = _motion(field, freqs, 200.0, 800)
-    data = harmonic_field(x, 200.0, segment_s=1.0, min_coherence=0.5)
-    assert list(data.frequency_hz) == [6.0, 14.0]
-    ref = (field[:, 0, :] - field[:, -1, :]).mean(axis=1)
-    np.testing.assert_allclose(data.field, field / ref[:, None, None], rtol=1e-6, atol=1e-9)
+    z, x = np.linspace(1e-3, 8e-3, 8), np.linspace(-3e-3, 3e-3, 7)
+    zz, xx = np.meshgrid(z, x, indexing="ij")
+    u = 1e-5 * (zz / z[-1]) ** 1.5 * (1 + 0.2 * np.cos(xx / 3e-3)) \
+        + 1e-8 * rng.normal(size=zz.shape)
+    kw = dict(element_m=2e-3, regularization=1e-2, max_iter=200, pad_m=3e-3)
+    a = invert(_field(u[None]), z, x, **kw)
+    b = invert(_field(3 * u[None] + 1e-5), z, x, **kw)
+    np.testing.assert_allclose(b.log_modulus, a.log_modulus, atol=1e-4)
+
+
+def _scan(n_lines=6, n_frames=200, fs=100.0, seed=0):
+    # a driven, slightly inhomogeneous axial field: every pixel a scaled copy of one
+    # 5-25 Hz force, plus tracking noise
+    rng = np.random.default_rng(seed)
+    t = np.arange(n_frames) / fs
+    drive = sum(np.sin(2 * np.pi * f * t + rng.uniform(0, 6)) for f in range(5, 26))
+    depth = np.arange(12) * 0.75e-3 + 1e-3
+    lateral = (np.arange(n_lines) - (n_lines - 1) / 2) * PITCH
+    shape = (depth[None, :] / depth[-1]) * (1 + 0.05 * lateral[:, None] / PITCH)
+    x = 1e-5 * drive[:, None, None] * shape[None] + 1e-9 * rng.normal(size=(n_frames,
+                                                                        n_lines, depth.size))
+    return x, fs, depth, lateral
+
+
+def test_identify_array_returns_an_image_on_the_windows_grid():
+    x, fs, depth, lateral = _scan()
+    res = identify_array(x, frame_rate_hz=fs, depth_m=depth, lateral_m=lateral,
+                         params=IdentificationParams(method="fem", max_iter=30))
+    assert res.method == "fem"
+    assert res.relative_stiffness.shape == (depth.size - 1, lateral.size)
+    np.testing.assert_allclose(res.element_depth_m, 0.5 * (depth[1:] + depth[:-1]))
+    # normalised to the median of the n_reference shallowest rows
+    assert np.median(res.relative_stiffness[:3]) == pytest.approx(1.0)
+    assert res.node_stride == 1
+    assert res.n_iterations <= 30 and res.model_elements > 0 and 0 < res.misfit < 1
+    assert res.converged or res.notes                         # a stop before it is said
+    assert np.all(res.coherence > 0.99)                   # noise 1e-4 of the motion
 
 
 def test_identify_array_refuses_what_the_inversion_cannot_use():
-    x = np.zeros((40, 2, 8))
-    x[:, :, 1:] = np.sin(np.arange(40) / 3)[:, None, None] * np.arange(1, 8)
-    depth = np.arange(8) * 1e-3
+    x, fs, depth, lateral = _scan()
+    p = IdentificationParams(method="fem")
+    with pytest.raises(ConfigError, match="reference-node compensation"):
+        identify_array(x, frame_rate_hz=fs, depth_m=depth, lateral_m=lateral, params=p,
+                       motion_reference="node")
+    with pytest.raises(SchemaError, match="lateral positions in metres"):
+        identify_array(x, frame_rate_hz=fs, depth_m=depth, params=p)
     with pytest.raises(InputError, match="at least 3 lines"):
-        identify_array(x, frame_rate_hz=50.0, depth_m=depth, lateral_m=[0.0, 1e-3],
-                       method="fem")
-    with pytest.raises(SchemaError, match="lateral positions"):
-        identify_array(np.tile(x, (1, 2, 1)), frame_rate_hz=50.0, depth_m=depth,
-                       method="fem")
+        identify_array(x[:, :2], frame_rate_hz=fs, depth_m=depth, lateral_m=lateral[:2],
+                       params=p)
+    with pytest.raises(InputError, match="no frequency bin"):
+        still = np.random.default_rng(1).normal(size=x.shape) * 1e-6   # noise only
+        identify_array(still, frame_rate_hz=fs, depth_m=depth, lateral_m=lateral, params=p)
 
 
-@pytest.mark.parametrize("change,match", [
-    (dict(lateral_edges="glued"), "lateral_edges"),
-    (dict(element_m=1e-5), "element_m"),
+@pytest.mark.parametrize("change, match", [
+    (dict(bottom="glued"), "bottom"),
+    (dict(element_m=1.0), "element_m"),
     (dict(regularization=-1.0), "regularization"),
-    (dict(density_kg_m3=10.0), "density_kg_m3"),
-    (dict(poisson_ratio=0.5), "poisson_ratio"),
-    (dict(pad_m=0.01), "quasi-static"),
+    (dict(pad_m=10.0), "pad_m"),
+    (dict(band_hz=(10.0, 5.0)), "band_hz"),
+    (dict(band_hz=7.0), "band_hz"),
 ])
 def test_bad_inversion_settings_are_configuration_errors(change, match):
     with pytest.raises(ConfigError, match=match):
         IdentificationParams(method="fem", **change)
+
+
+def test_the_pipeline_gives_the_inversion_the_motion_relative_to_the_probe():
+    from vibroelasto.pipeline.config import load_config
+    from vibroelasto.pipeline.stages import identify_input
+
+    cfg = load_config(overrides={"identify.method": "fem"})
+    assert identify_input(cfg.identify, cfg.compensate) == "displacement.h5"

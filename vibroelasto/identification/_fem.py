@@ -1,7 +1,10 @@
 """Method ``fem``: the 2-D model-based inversion of the whole image (docs/theory.md,
 "2-D inversion"; docs/identification.md, "2-D inversion"): its options
-(:class:`InversionParams`) and its driver. The model, the harmonic fields and the fit are in
-:mod:`vibroelasto.identification.inversion`.
+(:class:`InversionParams`) and its drivers, one per model: ``model="margins"`` (default),
+the quasi-static continuum with modelled margins (:mod:`vibroelasto.identification.
+inversion`), and ``model="image"``, the dynamic viscoelastic continuum of the image alone,
+its edges from the measured motion, in Pa where inertia fixes the scale
+(:mod:`vibroelasto.identification.continuum`).
 """
 from __future__ import annotations
 
@@ -15,49 +18,70 @@ from vibroelasto.errors import InputError, SchemaError
 from vibroelasto.identification._tf import check_band_rules
 from vibroelasto.identification.result import IdentificationResult
 
+BOTTOMS = ("fixed", "slip")
+MODELS = ("margins", "image")
+LATERAL_EDGES = ("incompressible", "fitted")
 NORMALISATION = ("relative modulus G/G_ref of the 2-D inversion (method fem), G_ref the "
                  "median modulus over the n_reference shallowest element rows of every line")
-LATERAL_EDGES = ("incompressible", "fitted")
+#: The defaults of the options each model reads differently (None in InversionParams).
+MODEL_DEFAULTS = {
+    "margins": dict(element_m=1e-3, regularization=1e-3, max_iter=300, max_band_hz=10.0,
+                    segment_s=2.0),
+    "image": dict(element_m=2e-3, regularization=None, max_iter=60, max_band_hz=30.0,
+                  segment_s=1.0),
+}
 
 
 @dataclass(frozen=True)
 class InversionParams:
-    """Options of method ``fem``, the dynamic 2-D inversion (section ``[identify.fem]``;
-    the model: :mod:`vibroelasto.identification.inversion`).
+    """Options of method ``fem``, the 2-D inversion (section ``[identify.fem]``).
 
-    It reads every tracking window (a node stride of 1).
+    It reads every tracking window (a node stride of 1). Options left None take the
+    model's default (``MODEL_DEFAULTS``).
 
     Parameters
     ----------
-    element_m : float
-        Side of the square cells with one shear modulus and one viscosity each, in
-        metres.
+    model : "margins" or "image"
+        ``margins`` (default): quasi-static, the image plus modelled tissue beyond its sides
+        and a held bottom; relative moduli. ``image``: dynamic (inertia, Kelvin-Voigt
+        viscosity) on the image alone, its edges from the measured motion; Young's
+        modulus in Pa and shear viscosity in Pa s where inertia fixes the scale. Which
+        fits which data: docs/identification.md, "2-D inversion".
+    element_m : float or None
+        Size of the cells with one modulus each, in metres (margins: legs of right
+        triangles, 1 mm; image: squares, 2 mm).
     regularization : float or None
         Weight of the penalty on the differences of log modulus between neighbouring
-        cells, relative to the data term at the noise level; None (default): chosen per
-        scan by the discrepancy principle from the tracker's noise.
+        cells (larger: smoother); margins: relative to the misfit a homogeneous tissue
+        leaves (1e-3); image: relative to the data term at the noise level, None choosing
+        it per scan by the discrepancy principle.
+    pad_m : float or None
+        margins: tissue modelled beyond each side of the image, in metres (the elements
+        there are fitted with the rest; their top is free skin). None: the image's depth.
+    bottom : "fixed" or "slip"
+        margins: the image's deepest row, across the whole model: its axial motion from the
+        data, and its lateral motion held ("fixed") or free ("slip").
     knot_m : float
-        Spacing of the knots of the lateral motion on the image's edges (not tracked;
-        fitted with the moduli), in metres.
+        image: spacing of the knots of the lateral motion on the image's edges, metres.
     lateral_edges : "incompressible" or "fitted"
-        The lateral motion on the edges: the one incompressibility implies from the
-        axial motion, with fitted corrections (default), or fitted freely.
+        image: the lateral motion on the edges, from the axial motion by
+        incompressibility with fitted corrections (default), or fitted freely.
     density_kg_m3 : float
-        Density of the tissue, kg/m^3 (the inertia's scale).
+        image: density of the tissue, kg/m^3 (the inertia's scale).
     poisson_ratio : float
-        Poisson's ratio of the model (soft tissue: nearly 0.5).
-    max_iter : int
-        Most L-BFGS iterations of the last fit.
-    band_hz : (lo, hi) or None
-        The frequencies whose harmonic fields may be fitted, in Hz; None: above 0 and up to
-        ``max_band_hz``.
-    max_band_hz : float
-        The highest frequency picked, in Hz.
-    min_coherence : float
-        The least median coherence of a frequency picked, in [0, 1].
+        image: Poisson's ratio of the model (tissue: nearly 0.5; the simulator's: 0.495).
     max_frequencies : int
-        The most frequencies fitted (the strongest coherent bins, distinct tones).
-    segment_s : float
+        image: the most frequencies fitted (the strongest coherent bins).
+    max_iter : int or None
+        Most L-BFGS iterations (image: of the last fit of the regularisation's choice).
+    band_hz : (lo, hi) or None
+        The frequencies whose harmonic fields are fitted, in Hz; None picks the Welch bins
+        up to ``max_band_hz`` whose median coherence is at least ``min_coherence``.
+    max_band_hz : float or None
+        Band rule: the highest frequency it may pick, in Hz (margins 10, image 30).
+    min_coherence : float
+        Band rule: the least median coherence of a frequency it picks, in [0, 1].
+    segment_s : float or None
         Welch segment length of the harmonic fields, in seconds (at most half the record).
     n_reference : int
         The shallowest element rows of every line whose median modulus is the unit of
@@ -69,43 +93,67 @@ class InversionParams:
     Examples
     --------
     >>> from vibroelasto.identification import IdentificationParams
-    >>> IdentificationParams(method="fem", element_m=3e-3).fem.element_m
-    0.003
+    >>> IdentificationParams(method="fem", element_m=2e-3).fem.element_m
+    0.002
+    >>> IdentificationParams(method="fem", model="image").fem.setting("element_m")
+    0.002
     >>> IdentificationParams(method="fem", element_m=1.0)
     Traceback (most recent call last):
     ...
-    vibroelasto.errors.ConfigError: element_m=1.0 must be in [0.0005, 0.02] m; a few tracking windows: 1-4 mm
+    vibroelasto.errors.ConfigError: element_m=1.0 must be in [0.0001, 0.02] m; a few tracking windows: 0.5-2 mm
     """
-    element_m: float = 2e-3
+    model: str = "margins"
+    element_m: float | None = None
     regularization: float | None = None
+    pad_m: float | None = None
+    bottom: str = "fixed"
     knot_m: float = 4e-3
     lateral_edges: str = "incompressible"
     density_kg_m3: float = 1000.0
     poisson_ratio: float = 0.4999
-    max_iter: int = 60
-    band_hz: tuple | None = None
-    max_band_hz: float = 30.0
-    min_coherence: float = 0.9
     max_frequencies: int = 4
-    segment_s: float = 1.0
+    max_iter: int | None = None
+    band_hz: tuple | None = None
+    max_band_hz: float | None = None
+    min_coherence: float = 0.9
+    segment_s: float | None = None
     n_reference: int = 3
     max_reference_outlier: float = 0.05
 
+    def setting(self, name: str):
+        """The option ``name`` in effect: as given, or the model's default where None."""
+        value = getattr(self, name)
+        return MODEL_DEFAULTS[self.model].get(name) if value is None else value
+
     def __post_init__(self):
+        check_option("model", self.model, MODELS)
+        check_option("bottom", self.bottom, BOTTOMS)
         check_option("lateral_edges", self.lateral_edges, LATERAL_EDGES)
-        check_integer("max_iter", self.max_iter, minimum=1)
-        check_ceiling("max_iter", self.max_iter, "identify_iterations")
+        check_integer("max_iter", self.setting("max_iter"), minimum=1)
+        check_ceiling("max_iter", self.setting("max_iter"), "identify_iterations")
         check_integer("max_frequencies", self.max_frequencies, minimum=1)
         check_range("max_frequencies", self.max_frequencies, 1, 16)
-        check_range("element_m", self.element_m, 5e-4, 0.02, unit="m",
-                    fix="a few tracking windows: 1-4 mm")
+        check_range("element_m", self.setting("element_m"), 1e-4, 0.02, unit="m",
+                    fix="a few tracking windows: 0.5-2 mm")
+        if self.regularization is not None:
+            check_range("regularization", self.regularization, 0.0, 1e3)
+        if self.pad_m is not None:
+            check_range("pad_m", self.pad_m, 0.0, 0.25, unit="m")
         check_range("knot_m", self.knot_m, 1e-3, 0.05, unit="m")
         check_range("density_kg_m3", self.density_kg_m3, 500.0, 2000.0, unit="kg/m^3",
                     fix="tissue is about 1000 kg/m^3")
         check_range("poisson_ratio", self.poisson_ratio, 0.45, 0.49999)
-        if self.regularization is not None:
-            check_range("regularization", self.regularization, 0.0, 1e3)
-        check_band_rules(self)
+        check_band_rules(_Resolved(self))
+
+
+class _Resolved:
+    """``p`` with its model's defaults in place of None (for the shared band checks)."""
+
+    def __init__(self, p):
+        self._p = p
+
+    def __getattr__(self, name):
+        return self._p.setting(name)
 
 
 def check_motion(m) -> None:
@@ -127,23 +175,70 @@ def check_motion(m) -> None:
 
 def identify(m, params, progress=None) -> IdentificationResult:
     """Method ``fem`` on the prepared motion ``m`` (:class:`~vibroelasto.identification.
-    api.Motion`); ``progress(step, n_steps)`` after each fit of the regularisation's
-    choice."""
+    api.Motion`), by the model ``params.fem.model``; ``progress(step, n_steps)`` as the
+    dynamic model's fits go on."""
+    if params.fem.model == "image":
+        return _identify_image(m, params, progress)
+    return _identify_margins(m, params)
+
+
+def _identify_margins(m, params) -> IdentificationResult:
+    """``model="margins"`` on the prepared motion ``m``."""
     from vibroelasto.identification import inversion
 
     p = params.fem
     check_motion(m)
     node_depth, lateral = m.node_depth_m, m.given_lateral_m
+    data = inversion.harmonic_field(m.x, m.frame_rate_hz, segment_s=p.setting("segment_s"),
+                                    band_hz=p.band_hz,
+                                    max_band_hz=p.setting("max_band_hz"),
+                                    min_coherence=p.min_coherence,
+                                    unreliable=None if m.good is None else ~m.good)
+    pad = float(node_depth[-1] - node_depth[0]) if p.pad_m is None else p.pad_m
+    fit = inversion.invert(data, node_depth, lateral, element_m=p.setting("element_m"),
+                           regularization=p.setting("regularization"),
+                           max_iter=p.setting("max_iter"), pad_m=pad,
+                           bottom_lateral=p.bottom == "fixed")
+    el_depth = m.element_depth_m
+    g = np.exp(fit.model.element_values(fit.log_modulus, el_depth, lateral))
+    n_ref = int(min(p.n_reference, el_depth.size))
+    k_img = g / np.median(g[:n_ref])                              # (n_elements, n_lines)
+    coh = 0.5 * (data.coherence[:-1] + data.coherence[1:])
+    f = data.frequency_hz
+    n_lines = m.x.shape[1]
+    notes = () if fit.converged else (
+        f"the inversion stopped after {fit.n_iterations} of at most {p.setting('max_iter')} "
+        "iterations "
+        "before it converged: raise identify.fem.max_iter, or the regularization",)
+    return IdentificationResult(
+        method="fem", params=params, relative_stiffness=k_img, coherence=coh,
+        element_depth_m=el_depth, lateral_m=lateral, node_depth_m=node_depth,
+        band_hz=np.tile([f.min(), f.max()], (n_lines, 1)), normalisation=NORMALISATION,
+        converged=fit.converged, n_iterations=fit.n_iterations, message=fit.message,
+        notes=notes, node_stride=m.node_stride, motion_reference=m.motion_reference,
+        frequency_hz=f, misfit=fit.misfit, model_elements=fit.model.n_elements, pad_m=pad)
+
+
+def _identify_image(m, params, progress=None) -> IdentificationResult:
+    """``model="image"`` on the prepared motion ``m``; ``progress(step, n_steps)`` after
+    each fit of the regularisation's choice."""
+    from vibroelasto.identification import continuum as inversion
+
+    p = params.fem
+    check_motion(m)
+    node_depth, lateral = m.node_depth_m, m.given_lateral_m
     probe = _probe_displacement(m)
-    data = inversion.harmonic_field(m.x, m.frame_rate_hz, segment_s=p.segment_s,
-                                    band_hz=p.band_hz, max_band_hz=p.max_band_hz,
+    data = inversion.harmonic_field(m.x, m.frame_rate_hz, segment_s=p.setting("segment_s"),
+                                    band_hz=p.band_hz,
+                                    max_band_hz=p.setting("max_band_hz"),
                                     min_coherence=p.min_coherence,
                                     max_frequencies=p.max_frequencies,
                                     unreliable=None if m.good is None else ~m.good,
                                     probe_displacement_m=probe)
-    fit = inversion.invert(data, node_depth, lateral, element_m=p.element_m,
+    fit = inversion.invert(data, node_depth, lateral, element_m=p.setting("element_m"),
                            knot_m=p.knot_m, density_kg_m3=p.density_kg_m3,
-                           regularization=p.regularization, max_iter=p.max_iter,
+                           regularization=p.setting("regularization"),
+                           max_iter=p.setting("max_iter"),
                            lateral_edges=p.lateral_edges, poisson_ratio=p.poisson_ratio,
                            progress=progress)
     el_depth = m.element_depth_m

@@ -131,7 +131,8 @@ def check_input(x, fs: float, p) -> None:
         raise InputError(f"band_hz upper edge {hi:g} Hz is above the Nyquist frequency "
                          f"{fs / 2:g} Hz of frame_rate_hz={fs:g}: record at least "
                          f"{2 * hi:g} frames/s or lower the band")
-    nper = _spectra.welch_segment(n_frames, fs, p.segment_s)
+    segment = p.setting("segment_s") if hasattr(p, "setting") else p.segment_s   # fem: per model
+    nper = _spectra.welch_segment(n_frames, fs, segment)
     if n_frames < 16:
         raise InputError(f"{n_frames} frames are too few for transfer functions: need at "
                          "least 16 (two Welch segments of 8)")

@@ -36,14 +36,9 @@ _READERS = {"tf": "method 'tf'", "msd": "the MSD methods ('msd-ls', 'msd-iv', 'm
 #: Names of earlier versions that changed: old -> (section, new name).
 RENAMED = {"fem_element_m": ("fem", "element_m"),
            "fem_regularization": ("fem", "regularization"),
+           "fem_pad_m": ("fem", "pad_m"), "fem_bottom": ("fem", "bottom"),
            "fem_max_iter": ("fem", "max_iter"), "msd_element_m": ("msd", "element_m"),
            "reference_node": ("tf", "relative_to_node")}
-
-
-#: Options removed, with why: a ConfigError names the reason instead of "not an option".
-REMOVED = {k: ("an option of the quasi-static 2-D inversion, removed in 0.2: the dynamic "
-               "inversion models the image alone, its edges from the measured motion; drop it")
-           for k in ("pad_m", "bottom", "fem_pad_m", "fem_bottom")}
 
 
 def _options(section: str) -> tuple:
@@ -73,8 +68,6 @@ def route(method: str, key: str, *, where: str = "") -> tuple:
         return sec, new
     if key in _options(own):
         return own, key
-    if key in REMOVED:
-        raise ConfigError(f"{key} is {REMOVED[key]}")
     others = [s for s in SECTION_CLASSES if s != own and key in _options(s)]
     if others:
         raise _foreign(method, key, others, where)

@@ -1,0 +1,169 @@
+"""The dynamic 2-D inversion (identification.continuum, ``method="fem"``, ``model="image"``): its gradient, the
+closed forms its model must reproduce, and the moduli it recovers from a continuum computed
+by another discretisation (tests/identification/_q1_continuum.py: Q1-P0 quadrilaterals
+assembled in numpy, nothing shared with the inversion's quadratic triangles)."""
+import numpy as np
+import pytest
+
+from vibroelasto.errors import ConfigError, InputError, SchemaError
+from vibroelasto.identification import IdentificationParams, identify_array
+from vibroelasto.identification.continuum import (ContinuumModel, HarmonicField, Problem,
+                                                  harmonic_field, invert)
+
+from . import _q1_continuum as q1
+
+
+def _model(depth, lateral, **kw):
+    kw = {"element_m": 2e-3, "knot_m": 4e-3, "density_kg_m3": 1000.0, **kw}
+    return ContinuumModel(depth, lateral, **kw)
+
+
+@pytest.mark.parametrize("probe", [None, np.array([0.3 + 0.1j, -0.2j])])
+def test_the_adjoint_gradient_matches_central_differences(probe):
+    # construction: the data term on a small model at random moduli against random data, the
+    # lateral edges and the probe eliminated; the adjoint's gradient against central
+    # differences, for log G and log eta, with the probe recorded and unknown
+    rng = np.random.default_rng(1)
+    z, x = np.linspace(1e-3, 9e-3, 9), np.linspace(-4e-3, 4e-3, 9)
+    m = _model(z, x)
+    f = rng.normal(size=(2, 9, 9)) + 1j * rng.normal(size=(2, 9, 9))
+    data = HarmonicField(f, rng.uniform(0.5, 1.5, (2, 9, 9)), np.ones((9, 9)),
+                         np.array([10.0, 25.0]), probe)
+    pb = Problem(m, data)
+    th = np.log(300) + rng.normal(scale=0.3, size=m.n_cells)
+    ph = np.log(0.5) + rng.normal(scale=0.3, size=m.n_cells)
+    ev = pb.evaluate(th, ph)
+    h = 1e-6
+    for i in rng.choice(m.n_cells, 4, replace=False):
+        e = np.zeros_like(th)
+        e[i] = h
+        for grad, shift in ((ev.grad_theta, (e, 0 * e)), (ev.grad_phi, (0 * e, e))):
+            up = pb.evaluate(th + shift[0], ph + shift[1], gradient=False).chi2
+            dn = pb.evaluate(th - shift[0], ph - shift[1], gradient=False).chi2
+            # 1e-3: the eliminated unknowns are solved by normal equations (their
+            # optimum, on which the partial gradient rests, to about 1e-4)
+            assert (up - dn) / (2 * h) == pytest.approx(grad[i], rel=1e-3,
+                                                        abs=1e-4 * np.abs(grad).max())
+
+
+def test_a_3x_circular_inclusion_strains_half_the_far_field_as_eshelby_says():
+    # closed form: in an infinite incompressible plane-strain medium under a uniform far
+    # field, the strain inside a circular inclusion of shear modulus ratio r is uniform and
+    # 2 / (1 + r) of the far field's (Eshelby's cylinder, nu = 1/2): 0.5 for r = 3. The
+    # model's static field on a block 20 radii wide, its edges in pure shear
+    # (u_z = eps z, u_x = -eps x)
+    d = np.linspace(-0.03, 0.03, 61)
+    m = _model(d, d, element_m=1e-3)
+    cz = np.repeat(m.cell_depth_m, m.shape[1])
+    cx = np.tile(m.cell_lateral_m, m.shape[0])
+    radius = 3e-3
+    g = np.where(cx ** 2 + cz ** 2 < radius ** 2, 3.0, 1.0) * 1e3
+    eps = 1e-3
+    u = m.solve(g, 0 * g, 1e-6, eps * m.axial_bc_xz[1], -eps * m.lateral_bc_xz[0])
+    pz = m.basis.probes(np.array([[0.0, 0.0], [-0.5e-3, 0.5e-3]]))   # (x, z) at the centre
+    uz = (pz @ u).real[2:]
+    assert (uz[1] - uz[0]) / 1e-3 / eps == pytest.approx(0.5, abs=0.03)
+
+
+def test_a_plane_shear_wave_gives_kelvin_voigts_complex_modulus():
+    # closed form: a shear wave polarised along depth and travelling across the lines,
+    # u_z = exp(-i k x) with k = w sqrt(rho / (G + i w eta)), solves the model in a
+    # homogeneous Kelvin-Voigt medium (div u = 0, no lateral motion); the inversion of that
+    # field at 20 and 30 Hz, weighted as 0.1 % noise, recovers G and says the scale is
+    # identified (inertia; at 1 % noise over this 2 cm it says it is not). Over
+    # 0.35 wavelength the wave loses 5 % of its amplitude to eta: eta comes within a
+    # factor of 2 (measured 3.1 for 2; the fit's weakest part, see the module docstring)
+    g, eta, rho = 3e3, 2.0, 1000.0
+    freqs = np.array([20.0, 30.0])
+    w = 2 * np.pi * freqs
+    k = w * np.sqrt(rho / (g + 1j * w * eta))
+    z, x = np.linspace(1e-3, 21e-3, 21), np.linspace(-10e-3, 10e-3, 41)
+    field = np.exp(-1j * k[:, None, None] * x[None, None, :]) * np.ones((1, z.size, 1))
+    data = HarmonicField(field, np.full(field.shape, 1e6), np.ones(field.shape[1:]), freqs,
+                         np.zeros(2, complex))
+    fit = invert(data, z, x, element_m=2.5e-3, knot_m=5e-3, density_kg_m3=rho,
+                 regularization=1e-2, max_iter=60)
+    assert np.median(np.exp(fit.log_modulus)) == pytest.approx(g, rel=0.03)
+    assert 0.5 * eta < np.median(np.exp(fit.log_viscosity)) < 2 * eta
+    assert fit.scale_identified
+
+
+def _q1_field(modulus, freqs, depth, lateral, *, noise=0.01, seed=0):
+    f, z, x = q1.solve(modulus, freqs, h_m=1e-3)
+    d = q1.sample(f, z, x, depth, lateral)
+    rng = np.random.default_rng(seed)
+    sd = noise * np.sqrt(np.mean(np.abs(d) ** 2, axis=(1, 2)))[:, None, None]
+    d = d + sd * (rng.normal(size=d.shape) + 1j * rng.normal(size=d.shape)) / np.sqrt(2)
+    return HarmonicField(d, np.broadcast_to(1 / sd ** 2, d.shape).copy(),
+                         np.ones(d.shape[1:]), freqs, np.ones(freqs.size, complex))
+
+
+@pytest.mark.slow                 # about a minute
+def test_a_3x_inclusion_in_an_independent_continuum_is_recovered_in_kpa():
+    # the issue's target on the Q1 continuum: a bonded probe 38 mm wide moving on a block
+    # 10 cm wide and 7 cm deep (E = 10 kPa, eta = 2 Pa s; a 6 mm inclusion 3x at 20 mm), its
+    # motion relative to the probe at 5, 15 and 25 Hz on 64 lines x 40 depths with 1 % noise
+    freqs = np.array([5.0, 15.0, 25.0])
+    depth, lateral = np.linspace(1e-3, 40e-3, 40), (np.arange(64) - 31.5) * 0.6e-3
+    data = _q1_field(q1.inclusion(), freqs, depth, lateral)
+    fit = invert(data, depth, lateral, element_m=2.5e-3, knot_m=4e-3, density_kg_m3=1000.0,
+                 regularization=None, max_iter=60, poisson_ratio=q1.NU)
+    g = np.exp(fit.log_modulus).reshape(fit.model.shape)
+    cz, cx = np.meshgrid(fit.model.cell_depth_m, fit.model.cell_lateral_m, indexing="ij")
+    r2 = cx ** 2 + (cz - 0.02) ** 2
+    inside, out = r2 <= 0.005 ** 2, r2 >= 0.009 ** 2
+    contrast = np.median(g[inside]) / np.median(g[out])
+    below = np.median(g[out & (cz > 0.028)]) / np.median(g[out & (cz < 0.012)])
+    assert contrast == pytest.approx(3.0, rel=0.15)
+    assert below == pytest.approx(1.0, abs=0.15)
+    assert fit.scale_identified
+    assert 3 * np.median(g[out]) == pytest.approx(10e3, rel=0.15)        # E = 3 G
+
+
+def _motion(field, freqs, fs, n_frames):
+    """Time series (n_frames, n_lines, n_depths) of harmonic fields (n_freq, n_depths,
+    n_lines), each tone of unit reference."""
+    t = np.arange(n_frames) / fs
+    x = sum((f[None] * np.exp(2j * np.pi * fr * t)[:, None, None]).real
+            for f, fr in zip(field, freqs))
+    return 1e-5 * x.transpose(0, 2, 1)
+
+
+def test_harmonic_field_picks_the_excitation_tones_and_their_phasors():
+    # construction: two tones (6 and 14 Hz, on Welch bins of 1 s at 200 frames/s) of known
+    # fields; the picked frequencies are the tones and the transfer functions from the
+    # lines' total compression are the fields' ratios to it
+    rng = np.random.default_rng(2)
+    freqs = np.array([6.0, 14.0])
+    shape = (2, 12, 8)
+    field = np.cumsum(rng.normal(size=shape) + 1j * rng.normal(size=shape), axis=1)
+    x = _motion(field, freqs, 200.0, 800)
+    data = harmonic_field(x, 200.0, segment_s=1.0, min_coherence=0.5)
+    assert list(data.frequency_hz) == [6.0, 14.0]
+    ref = (field[:, 0, :] - field[:, -1, :]).mean(axis=1)
+    np.testing.assert_allclose(data.field, field / ref[:, None, None], rtol=1e-6, atol=1e-9)
+
+
+def test_identify_array_refuses_what_the_inversion_cannot_use():
+    x = np.zeros((40, 2, 8))
+    x[:, :, 1:] = np.sin(np.arange(40) / 3)[:, None, None] * np.arange(1, 8)
+    depth = np.arange(8) * 1e-3
+    with pytest.raises(InputError, match="at least 3 lines"):
+        identify_array(x, frame_rate_hz=50.0, depth_m=depth, lateral_m=[0.0, 1e-3],
+                       method="fem", model="image")
+    with pytest.raises(SchemaError, match="lateral positions"):
+        identify_array(np.tile(x, (1, 2, 1)), frame_rate_hz=50.0, depth_m=depth,
+                       method="fem", model="image")
+
+
+@pytest.mark.parametrize("change,match", [
+    (dict(lateral_edges="glued"), "lateral_edges"),
+    (dict(element_m=1e-5), "element_m"),
+    (dict(regularization=-1.0), "regularization"),
+    (dict(density_kg_m3=10.0), "density_kg_m3"),
+    (dict(poisson_ratio=0.5), "poisson_ratio"),
+    (dict(model="dynamic"), "model"),
+])
+def test_bad_inversion_settings_are_configuration_errors(change, match):
+    with pytest.raises(ConfigError, match=match):
+        IdentificationParams(method="fem", **{"model": "image", **change})
