@@ -23,6 +23,8 @@ MODELS = ("margins", "image")
 LATERAL_EDGES = ("incompressible", "fitted")
 NORMALISATION = ("relative modulus G/G_ref of the 2-D inversion (method fem), G_ref the "
                  "median modulus over the n_reference shallowest element rows of every line")
+NORMALISATION_IMAGE = ("relative modulus G/G_ref of the 2-D inversion (method fem, model "
+                       "image), G_ref the median modulus over the image")
 #: The defaults of the options each model reads differently (None in InversionParams).
 MODEL_DEFAULTS = {
     "margins": dict(element_m=1e-3, regularization=1e-3, max_iter=300, max_band_hz=10.0,
@@ -244,8 +246,9 @@ def _identify_image(m, params, progress=None) -> IdentificationResult:
     el_depth = m.element_depth_m
     g = np.exp(fit.model.cell_values(fit.log_modulus, el_depth, lateral))
     eta = np.exp(fit.model.cell_values(fit.log_viscosity, el_depth, lateral))
-    n_ref = int(min(p.n_reference, el_depth.size))
-    k_img = g / np.median(g[:n_ref])                              # (n_elements, n_lines)
+    # the unit: the image's median (its shallowest rows, the margins model's unit, are
+    # the edge the measured motion prescribes, where the cells are least constrained)
+    k_img = g / np.median(g)                                      # (n_elements, n_lines)
     coh = 0.5 * (data.coherence[:-1] + data.coherence[1:])
     f = data.frequency_hz
     n_lines = m.x.shape[1]
@@ -264,7 +267,7 @@ def _identify_image(m, params, progress=None) -> IdentificationResult:
     return IdentificationResult(
         method="fem", params=params, relative_stiffness=k_img, coherence=coh,
         element_depth_m=el_depth, lateral_m=lateral, node_depth_m=node_depth,
-        band_hz=np.tile([f.min(), f.max()], (n_lines, 1)), normalisation=NORMALISATION,
+        band_hz=np.tile([f.min(), f.max()], (n_lines, 1)), normalisation=NORMALISATION_IMAGE,
         converged=fit.converged, n_iterations=fit.n_iterations, message=fit.message,
         notes=tuple(notes), node_stride=m.node_stride, motion_reference=m.motion_reference,
         frequency_hz=f, misfit=fit.misfit, model_elements=int(fit.model.edofs.shape[0]),

@@ -31,20 +31,34 @@ the element pressure eliminated (:mod:`vibroelasto.mechanics`, as the simulator)
 
 Boundaries: the domain is the image itself (first to last window, first to last line)
 and nothing is assumed of the tissue outside it (as MRE's subzone inversions do): the
-axial motion on all four edges is the measured motion (bilinear between pixels); the
-lateral motion on the edges, which the tracker does not measure, is unknown and fitted
-with the moduli, as a smooth function along the perimeter (linear between knots every
-``knot_m``); so is ``a`` where the probe's motion was not recorded. For given moduli the
-field is linear in those unknowns, so they are eliminated by weighted least squares at
-each evaluation (variable projection: the gradient with respect to the moduli at the
-eliminated optimum is the partial one). A bonded face, a slipping face or anything
-between is then one of the fields the model can take: the data decide it.
+axial motion on all four edges is the measured motion (bilinear between pixels). The
+lateral motion on the edges, which the tracker does not measure, is the one
+incompressibility implies (:func:`lateral_from_axial`: ``du_x/dx = -du_z/dz``, integrated
+from the middle line), plus the middle line's own lateral motion (linear between knots
+every ``knot_m`` of depth) and corrections along the perimeter (knots every ``knot_m``),
+both unknown, with Gaussian priors of ``CENTRE_PRIOR`` and ``LATERAL_PRIOR`` times the
+implied motion's RMS; so is ``a`` where the probe's motion was not recorded. For given
+moduli the field is linear in those unknowns, so they are eliminated by (ridge) weighted
+least squares at each evaluation (variable projection: the gradient with respect to the
+moduli at the eliminated optimum is the partial one, the prior being part of the
+eliminated objective). ``lateral_edges="fitted"`` frees the lateral motion on the edges
+altogether; ``pad_m`` replaces the measured sides by modelled tissue (free outer sides
+and skin) with the top and bottom still measured.
 
-Why not the quasi-static model with modelled margins (this method before 0.2): on a
-continuum computed by another discretisation (tests/identification/_q1_continuum.py) it
-read the background below a 3x inclusion at a third of the background above it, because
-its fixed bottom an image depth down and its free margins are not the tissue's; with the
-measured edges nothing has to be assumed about the outside.
+Why the priors: the lateral edges are the weak point. With the exact lateral motion on
+the edges a three-layer block (1 / 3 / 1, tests/identification/_q1_continuum.py) is
+recovered (1.15 / 3.08 / 0.99); with it free, or with the middle line's motion free, a
+near-flat medium fits the same data as well as the truth (its data term 1.067 per datum
+against the truth's 1.10) and the layer is lost (1 / 1.2 / 1); with both priors at 5 %,
+0.98 / 2.74 / 0.77. Sideways motion of the whole image beyond those priors (a probe
+sliding while it vibrates) is what the model cannot follow.
+
+Why not the quasi-static model with modelled margins (``model="margins"``, the default):
+on the same continuum at 5 Hz it reads the three layers 1 / 0.91 / 0.16 and the left half
+of each at half the right, because its held bottom and free margins are not the tissue's;
+with the measured edges nothing has to be assumed about the outside. Measured-edge models
+cannot see what crosses the edges: on a 9.6 mm wide image of a 12 mm inclusion the
+inclusion is in the prescribed motion, not in the fit; there the margins model wins.
 
 Unknowns: ``theta_c = log G_c`` and ``phi_c = log eta_c``. Objective::
 
@@ -102,9 +116,14 @@ STEP_ITER = 30
 ETA_REG = 10.0
 #: Largest relative error (2 standard errors, on log scale) at which the scale is reported.
 SCALE_TOLERANCE = np.log(1.15)
+#: Growth of the cells' lateral size from one to the next beyond the image's sides.
+PAD_GROWTH = 1.3
 #: Prior standard deviation of the corrections to the lateral motion on the edges that
 #: incompressibility implies, relative to that motion's RMS.
-LATERAL_PRIOR = 0.1
+LATERAL_PRIOR = 0.02
+#: Prior standard deviation of the middle line's lateral motion (relative to the same RMS;
+#: None: free).
+CENTRE_PRIOR = 0.02
 #: Bounds of log(eta / Pa s): tissue's shear viscosity is of order 0.1-10 Pa s.
 VISCOSITY_BOUNDS = (np.log(1e-3), np.log(1e3))
 #: Starting moduli of the homogeneous search (G, Pa) and its loss tangent at 15 Hz.
@@ -228,7 +247,7 @@ class ContinuumModel:
 
     def __init__(self, depth_m, lateral_m, *, element_m: float, knot_m: float,
                  density_kg_m3: float, lateral_edges: str = "incompressible",
-                 poisson_ratio: float = 0.4999):
+                 poisson_ratio: float = 0.4999, pad_m: float = 0.0):
         import skfem as fem
 
         from vibroelasto.mechanics import QUADRATURE_ORDER, forms, vector_probes
@@ -238,6 +257,16 @@ class ContinuumModel:
         nz = max(2, int(round((z[-1] - z[0]) / element_m)))
         nx = max(2, int(round((xl[-1] - xl[0]) / element_m)))
         xn, zn = np.linspace(xl[0], xl[-1], nx + 1), np.linspace(z[0], z[-1], nz + 1)
+        if pad_m > 0:             # tissue beside the image, in cells growing outwards
+            h, reach, steps = xn[1] - xn[0], 0.0, []
+            while reach < pad_m * (1 - 1e-9):
+                h *= PAD_GROWTH
+                reach += h
+                steps.append(reach)
+            st = np.asarray(steps)
+            xn = np.concatenate([xl[0] - st[::-1], xn, xl[-1] + st])
+            nx = xn.size - 1
+        self.pad_m = float(pad_m)
         mesh = fem.MeshTri.init_tensor(xn, zn)
         basis = fem.Basis(mesh, fem.ElementVector(fem.ElementTriP2()), intorder=QUADRATURE_ORDER)
         basis0 = basis.with_element(fem.ElementTriP0())
@@ -263,8 +292,16 @@ class ContinuumModel:
         self.n_cells = nz * nx
         self.cell_depth_m = 0.5 * (zn[1:] + zn[:-1])
         self.cell_lateral_m = 0.5 * (xn[1:] + xn[:-1])
-        # boundaries: every edge dof prescribed; axial from the data, lateral from knots
-        edge = mesh.boundary_facets()
+        # boundaries: without a pad every edge prescribed, axial from the data, lateral
+        # from knots; with one the image's top and the whole bottom (the pads' top is free
+        # skin, their outer sides free)
+        if pad_m > 0:
+            tol = 1e-9 * (z[-1] - z[0])
+            edge = mesh.facets_satisfying(
+                lambda p: ((np.abs(p[1] - z[0]) < tol) & (p[0] >= xl[0] - tol)
+                           & (p[0] <= xl[-1] + tol)) | (np.abs(p[1] - z[-1]) < tol))
+        else:
+            edge = mesh.boundary_facets()
         axial = np.asarray(basis.get_dofs(edge).all("u^2"))
         lateral = np.asarray(basis.get_dofs(edge).all("u^1"))
         self.axial_bc, self.lateral_bc = axial, lateral
@@ -274,16 +311,27 @@ class ContinuumModel:
         self.axial_bc_xz = locs[:, axial]
         self.lateral_bc_xz = locs[:, lateral]
         self.lateral_edges = lateral_edges
-        if lateral_edges == "fitted":
-            self.lateral_knots = _perimeter_hats(locs[:, lateral], xl[0], xl[-1], z[0], z[-1],
-                                                 knot_m)
+        lx, lz = locs[:, lateral]
+        if pad_m > 0:             # top and bottom: a constant each (free), corrections in x
+            on_top = np.abs(lz - z[0]) < 0.5 * (z[-1] - z[0])
+            bottom = _x_hats(lx, xn[0], xn[-1], knot_m) * (~on_top)[:, None]
+            knots = np.linspace(xn[0], xn[-1], bottom.shape[1])
+            beside = (knots < xl[0]) | (knots > xl[-1])   # under the pads: nothing implied
+            free_cols = np.hstack([np.column_stack([on_top, ~on_top]).astype(float),
+                                   bottom[:, beside]])
+            corr = np.hstack([_x_hats(lx, xl[0], xl[-1], knot_m) * on_top[:, None],
+                              bottom[:, ~beside]])
+            if lateral_edges == "fitted":
+                free_cols, corr = np.hstack([free_cols, corr]), corr[:, :0]
+        elif lateral_edges == "fitted":
+            free_cols = _perimeter_hats(locs[:, lateral], xl[0], xl[-1], z[0], z[-1], knot_m)
+            corr = free_cols[:, :0]
         else:       # the centre line's motion, free; corrections along the perimeter
-            self.lateral_knots = np.hstack([
-                _depth_hats(locs[1, lateral], z[0], z[-1], knot_m),
-                _perimeter_hats(locs[:, lateral], xl[0], xl[-1], z[0], z[-1], knot_m)])
-        #: columns of lateral_knots that are penalised (corrections to the implied motion)
-        self.n_free_knots = (self.lateral_knots.shape[1] if lateral_edges == "fitted" else
-                             _depth_hats(np.zeros(1), z[0], z[-1], knot_m).shape[1])
+            free_cols = _depth_hats(lz, z[0], z[-1], knot_m)
+            corr = _perimeter_hats(locs[:, lateral], xl[0], xl[-1], z[0], z[-1], knot_m)
+        self.lateral_knots = np.hstack([free_cols, corr])
+        #: columns of lateral_knots that are free (the rest: corrections, with a prior)
+        self.n_free_knots = free_cols.shape[1]
         zz, xx = np.meshgrid(z, xl, indexing="ij")
         self.data_op = vector_probes(basis, np.vstack([xx.ravel(), zz.ravel()]))[1]
         self.data_op_free = self.data_op[:, self.free].tocsr()
@@ -396,6 +444,12 @@ def _perimeter_hats(xz, x0, x1, z0, z1, knot_m):
     return out
 
 
+def _x_hats(x, x0, x1, knot_m):
+    """Linear hat functions of lateral position at knots every ``knot_m`` (at least 2)
+    from ``x0`` to ``x1``, evaluated at ``x``: (n, n_knots)."""
+    return _depth_hats(x, x0, x1, knot_m)
+
+
 def _depth_hats(z, z0, z1, knot_m):
     """Linear hat functions of depth at knots every ``knot_m`` from ``z0`` to ``z1``,
     evaluated at the depths ``z``: (n, n_knots)."""
@@ -465,8 +519,11 @@ class Problem:
         for lat in self.lat:
             p = np.zeros(n_c)
             if model.lateral_edges != "fitted":
-                sd = LATERAL_PRIOR * max(float(np.sqrt(np.mean(np.abs(lat) ** 2))), 1e-300)
-                p[model.n_free_knots:model.lateral_knots.shape[1]] = 1.0 / sd ** 2
+                rms = max(float(np.sqrt(np.mean(np.abs(lat) ** 2))), 1e-300)
+                p[model.n_free_knots:model.lateral_knots.shape[1]] = \
+                    1.0 / (LATERAL_PRIOR * rms) ** 2
+                if CENTRE_PRIOR is not None:          # the middle line's own motion: small
+                    p[:model.n_free_knots] = 1.0 / (CENTRE_PRIOR * rms) ** 2
             self.prior.append(p)
         self.omega = 2 * np.pi * np.asarray(data.frequency_hz, dtype=float)
 
