@@ -1,7 +1,10 @@
 """Method ``fem``: the 2-D model-based inversion of the whole image (docs/theory.md,
 "2-D inversion"; docs/identification.md, "2-D inversion"): its options
-(:class:`InversionParams`) and its driver. The model, the harmonic fields and the fit are in
-:mod:`vibroelasto.identification.inversion`.
+(:class:`InversionParams`) and its drivers, one per model: ``model="margins"`` (default),
+the quasi-static continuum with modelled margins (:mod:`vibroelasto.identification.
+inversion`), and ``model="image"``, the dynamic viscoelastic continuum of the image alone,
+its edges from the measured motion, in Pa where inertia fixes the scale
+(:mod:`vibroelasto.identification.continuum`).
 """
 from __future__ import annotations
 
@@ -16,40 +19,71 @@ from vibroelasto.identification._tf import check_band_rules
 from vibroelasto.identification.result import IdentificationResult
 
 BOTTOMS = ("fixed", "slip")
+MODELS = ("margins", "image")
+LATERAL_EDGES = ("incompressible", "fitted")
 NORMALISATION = ("relative modulus G/G_ref of the 2-D inversion (method fem), G_ref the "
                  "median modulus over the n_reference shallowest element rows of every line")
+NORMALISATION_IMAGE = ("relative modulus G/G_ref of the 2-D inversion (method fem, model "
+                       "image), G_ref the median modulus over the image")
+#: The defaults of the options each model reads differently (None in InversionParams).
+MODEL_DEFAULTS = {
+    "margins": dict(element_m=1e-3, regularization=1e-3, max_iter=300, max_band_hz=10.0,
+                    segment_s=2.0),
+    "image": dict(element_m=2e-3, regularization=None, max_iter=60, max_band_hz=30.0,
+                  segment_s=1.0),
+}
 
 
 @dataclass(frozen=True)
 class InversionParams:
     """Options of method ``fem``, the 2-D inversion (section ``[identify.fem]``).
 
-    It reads every tracking window (a node stride of 1).
+    It reads every tracking window (a node stride of 1). Options left None take the
+    model's default (``MODEL_DEFAULTS``).
 
     Parameters
     ----------
-    element_m : float
-        Leg of the mesh's right triangles, in metres (one modulus per triangle).
-    regularization : float
+    model : "margins" or "image"
+        ``margins`` (default): quasi-static, the image plus modelled tissue beyond its sides
+        and a held bottom; relative moduli. ``image``: dynamic (inertia, Kelvin-Voigt
+        viscosity) on the image alone, its edges from the measured motion; Young's
+        modulus in Pa and shear viscosity in Pa s where inertia fixes the scale. Which
+        fits which data: docs/identification.md, "2-D inversion".
+    element_m : float or None
+        Size of the cells with one modulus each, in metres (margins: legs of right
+        triangles, 1 mm; image: squares, 2 mm).
+    regularization : float or None
         Weight of the penalty on the differences of log modulus between neighbouring
-        elements, relative to the misfit a homogeneous tissue leaves (larger: smoother).
+        cells (larger: smoother); margins: relative to the misfit a homogeneous tissue
+        leaves (1e-3); image: relative to the data term at the noise level, None choosing
+        it per scan by the discrepancy principle.
     pad_m : float or None
-        Tissue modelled beyond each side of the image, in metres (the elements there are
-        fitted with the rest; their top is free skin). None: the image's depth.
+        margins: tissue modelled beyond each side of the image, in metres (the elements
+        there are fitted with the rest; their top is free skin). None: the image's depth.
     bottom : "fixed" or "slip"
-        The image's deepest row, across the whole model: its axial motion from the data,
-        and its lateral motion held ("fixed", default: deep tissue that does not move
-        sideways, or a rigid base) or free ("slip").
-    max_iter : int
-        Most L-BFGS iterations.
+        margins: the image's deepest row, across the whole model: its axial motion from the
+        data, and its lateral motion held ("fixed") or free ("slip").
+    knot_m : float
+        image: spacing of the knots of the lateral motion on the image's edges, metres.
+    lateral_edges : "incompressible" or "fitted"
+        image: the lateral motion on the edges, from the axial motion by
+        incompressibility with fitted corrections (default), or fitted freely.
+    density_kg_m3 : float
+        image: density of the tissue, kg/m^3 (the inertia's scale).
+    poisson_ratio : float
+        image: Poisson's ratio of the model (tissue: nearly 0.5; the simulator's: 0.495).
+    max_frequencies : int
+        image: the most frequencies fitted (the strongest coherent bins).
+    max_iter : int or None
+        Most L-BFGS iterations (image: of the last fit of the regularisation's choice).
     band_hz : (lo, hi) or None
         The frequencies whose harmonic fields are fitted, in Hz; None picks the Welch bins
         up to ``max_band_hz`` whose median coherence is at least ``min_coherence``.
-    max_band_hz : float
-        Band rule: the highest frequency it may pick, in Hz.
+    max_band_hz : float or None
+        Band rule: the highest frequency it may pick, in Hz (margins 10, image 30).
     min_coherence : float
         Band rule: the least median coherence of a frequency it picks, in [0, 1].
-    segment_s : float
+    segment_s : float or None
         Welch segment length of the harmonic fields, in seconds (at most half the record).
     n_reference : int
         The shallowest element rows of every line whose median modulus is the unit of
@@ -63,33 +97,65 @@ class InversionParams:
     >>> from vibroelasto.identification import IdentificationParams
     >>> IdentificationParams(method="fem", element_m=2e-3).fem.element_m
     0.002
+    >>> IdentificationParams(method="fem", model="image").fem.setting("element_m")
+    0.002
     >>> IdentificationParams(method="fem", element_m=1.0)
     Traceback (most recent call last):
     ...
     vibroelasto.errors.ConfigError: element_m=1.0 must be in [0.0001, 0.02] m; a few tracking windows: 0.5-2 mm
     """
-    element_m: float = 1e-3
-    regularization: float = 1e-3
+    model: str = "margins"
+    element_m: float | None = None
+    regularization: float | None = None
     pad_m: float | None = None
     bottom: str = "fixed"
-    max_iter: int = 300
+    knot_m: float = 4e-3
+    lateral_edges: str = "incompressible"
+    density_kg_m3: float = 1000.0
+    poisson_ratio: float = 0.4999
+    max_frequencies: int = 4
+    max_iter: int | None = None
     band_hz: tuple | None = None
-    max_band_hz: float = 10.0
+    max_band_hz: float | None = None
     min_coherence: float = 0.9
-    segment_s: float = 2.0
+    segment_s: float | None = None
     n_reference: int = 3
     max_reference_outlier: float = 0.05
 
+    def setting(self, name: str):
+        """The option ``name`` in effect: as given, or the model's default where None."""
+        value = getattr(self, name)
+        return MODEL_DEFAULTS[self.model].get(name) if value is None else value
+
     def __post_init__(self):
+        check_option("model", self.model, MODELS)
         check_option("bottom", self.bottom, BOTTOMS)
-        check_integer("max_iter", self.max_iter, minimum=1)
-        check_ceiling("max_iter", self.max_iter, "identify_iterations")
-        check_range("element_m", self.element_m, 1e-4, 0.02, unit="m",
+        check_option("lateral_edges", self.lateral_edges, LATERAL_EDGES)
+        check_integer("max_iter", self.setting("max_iter"), minimum=1)
+        check_ceiling("max_iter", self.setting("max_iter"), "identify_iterations")
+        check_integer("max_frequencies", self.max_frequencies, minimum=1)
+        check_range("max_frequencies", self.max_frequencies, 1, 16)
+        check_range("element_m", self.setting("element_m"), 1e-4, 0.02, unit="m",
                     fix="a few tracking windows: 0.5-2 mm")
-        check_range("regularization", self.regularization, 0.0, 1e3)
+        if self.regularization is not None:
+            check_range("regularization", self.regularization, 0.0, 1e3)
         if self.pad_m is not None:
             check_range("pad_m", self.pad_m, 0.0, 0.25, unit="m")
-        check_band_rules(self)
+        check_range("knot_m", self.knot_m, 1e-3, 0.05, unit="m")
+        check_range("density_kg_m3", self.density_kg_m3, 500.0, 2000.0, unit="kg/m^3",
+                    fix="tissue is about 1000 kg/m^3")
+        check_range("poisson_ratio", self.poisson_ratio, 0.45, 0.49999)
+        check_band_rules(_Resolved(self))
+
+
+class _Resolved:
+    """``p`` with its model's defaults in place of None (for the shared band checks)."""
+
+    def __init__(self, p):
+        self._p = p
+
+    def __getattr__(self, name):
+        return self._p.setting(name)
 
 
 def check_motion(m) -> None:
@@ -109,21 +175,31 @@ def check_motion(m) -> None:
         raise SchemaError("method='fem' needs the windows' depths increasing (depth_m)")
 
 
-def identify(m, params) -> IdentificationResult:
+def identify(m, params, progress=None) -> IdentificationResult:
     """Method ``fem`` on the prepared motion ``m`` (:class:`~vibroelasto.identification.
-    api.Motion`)."""
+    api.Motion`), by the model ``params.fem.model``; ``progress(step, n_steps)`` as the
+    dynamic model's fits go on."""
+    if params.fem.model == "image":
+        return _identify_image(m, params, progress)
+    return _identify_margins(m, params)
+
+
+def _identify_margins(m, params) -> IdentificationResult:
+    """``model="margins"`` on the prepared motion ``m``."""
     from vibroelasto.identification import inversion
 
     p = params.fem
     check_motion(m)
     node_depth, lateral = m.node_depth_m, m.given_lateral_m
-    data = inversion.harmonic_field(m.x, m.frame_rate_hz, segment_s=p.segment_s,
-                                    band_hz=p.band_hz, max_band_hz=p.max_band_hz,
+    data = inversion.harmonic_field(m.x, m.frame_rate_hz, segment_s=p.setting("segment_s"),
+                                    band_hz=p.band_hz,
+                                    max_band_hz=p.setting("max_band_hz"),
                                     min_coherence=p.min_coherence,
                                     unreliable=None if m.good is None else ~m.good)
     pad = float(node_depth[-1] - node_depth[0]) if p.pad_m is None else p.pad_m
-    fit = inversion.invert(data, node_depth, lateral, element_m=p.element_m,
-                           regularization=p.regularization, max_iter=p.max_iter, pad_m=pad,
+    fit = inversion.invert(data, node_depth, lateral, element_m=p.setting("element_m"),
+                           regularization=p.setting("regularization"),
+                           max_iter=p.setting("max_iter"), pad_m=pad,
                            bottom_lateral=p.bottom == "fixed")
     el_depth = m.element_depth_m
     g = np.exp(fit.model.element_values(fit.log_modulus, el_depth, lateral))
@@ -133,7 +209,8 @@ def identify(m, params) -> IdentificationResult:
     f = data.frequency_hz
     n_lines = m.x.shape[1]
     notes = () if fit.converged else (
-        f"the inversion stopped after {fit.n_iterations} of at most {p.max_iter} iterations "
+        f"the inversion stopped after {fit.n_iterations} of at most {p.setting('max_iter')} "
+        "iterations "
         "before it converged: raise identify.fem.max_iter, or the regularization",)
     return IdentificationResult(
         method="fem", params=params, relative_stiffness=k_img, coherence=coh,
@@ -142,3 +219,73 @@ def identify(m, params) -> IdentificationResult:
         converged=fit.converged, n_iterations=fit.n_iterations, message=fit.message,
         notes=notes, node_stride=m.node_stride, motion_reference=m.motion_reference,
         frequency_hz=f, misfit=fit.misfit, model_elements=fit.model.n_elements, pad_m=pad)
+
+
+def _identify_image(m, params, progress=None) -> IdentificationResult:
+    """``model="image"`` on the prepared motion ``m``; ``progress(step, n_steps)`` after
+    each fit of the regularisation's choice."""
+    from vibroelasto.identification import continuum as inversion
+
+    p = params.fem
+    check_motion(m)
+    node_depth, lateral = m.node_depth_m, m.given_lateral_m
+    probe = _probe_displacement(m)
+    data = inversion.harmonic_field(m.x, m.frame_rate_hz, segment_s=p.setting("segment_s"),
+                                    band_hz=p.band_hz,
+                                    max_band_hz=p.setting("max_band_hz"),
+                                    min_coherence=p.min_coherence,
+                                    max_frequencies=p.max_frequencies,
+                                    unreliable=None if m.good is None else ~m.good,
+                                    probe_displacement_m=probe)
+    fit = inversion.invert(data, node_depth, lateral, element_m=p.setting("element_m"),
+                           knot_m=p.knot_m, density_kg_m3=p.density_kg_m3,
+                           regularization=p.setting("regularization"),
+                           max_iter=p.setting("max_iter"),
+                           lateral_edges=p.lateral_edges, poisson_ratio=p.poisson_ratio,
+                           progress=progress)
+    el_depth = m.element_depth_m
+    g = np.exp(fit.model.cell_values(fit.log_modulus, el_depth, lateral))
+    eta = np.exp(fit.model.cell_values(fit.log_viscosity, el_depth, lateral))
+    # the unit: the image's median (its shallowest rows, the margins model's unit, are
+    # the edge the measured motion prescribes, where the cells are least constrained)
+    k_img = g / np.median(g)                                      # (n_elements, n_lines)
+    coh = 0.5 * (data.coherence[:-1] + data.coherence[1:])
+    f = data.frequency_hz
+    n_lines = m.x.shape[1]
+    notes = []
+    if not fit.converged:
+        notes.append(f"the inversion stopped after {fit.n_iterations} iterations before it "
+                     "converged: raise identify.fem.max_iter, or the regularization")
+    scale = "inertia" if fit.scale_identified else "none"
+    if scale == "none":
+        notes.append(
+            f"the absolute scale is not identified (its standard error from inertia is "
+            f"{fit.scale_error:.2g} in log, over {inversion.SCALE_TOLERANCE / 2:.2g}): the "
+            "moduli are relative only; a scan with more of the band's high frequencies, or "
+            "deeper, carries more inertia")
+    youngs = 2 * (1 + p.poisson_ratio) * g if scale != "none" else None
+    return IdentificationResult(
+        method="fem", params=params, relative_stiffness=k_img, coherence=coh,
+        element_depth_m=el_depth, lateral_m=lateral, node_depth_m=node_depth,
+        band_hz=np.tile([f.min(), f.max()], (n_lines, 1)), normalisation=NORMALISATION_IMAGE,
+        converged=fit.converged, n_iterations=fit.n_iterations, message=fit.message,
+        notes=tuple(notes), node_stride=m.node_stride, motion_reference=m.motion_reference,
+        frequency_hz=f, misfit=fit.misfit, model_elements=int(fit.model.edofs.shape[0]),
+        youngs_modulus_pa=youngs, shear_viscosity_pa_s=eta if scale != "none" else None,
+        density_kg_m3=p.density_kg_m3, scale_source=scale,
+        regularization=fit.regularization, scale_error=fit.scale_error)
+
+
+def _probe_displacement(m):
+    """The probe's displacement record (+ into the tissue) where one was given: the
+    displacement, or the acceleration integrated twice in the frequency domain."""
+    rec = m.records
+    if "probe_displacement_m" in rec:
+        return rec["probe_displacement_m"]
+    if "probe_acceleration_m_s2" in rec:
+        a = np.asarray(rec["probe_acceleration_m_s2"], dtype=float)
+        spec = np.fft.rfft(a - a.mean())
+        w = 2 * np.pi * np.fft.rfftfreq(a.size, 1.0 / m.frame_rate_hz)
+        w[0] = np.inf
+        return np.fft.irfft(-spec / w ** 2, n=a.size)
+    return None
