@@ -673,6 +673,7 @@ def invert(data: HarmonicField, depth_m, lateral_m, *, element_m: float, knot_m:
            tol: float = 1e-6, progress=None, start_pa=None, **model_kw) -> InversionFit:
     """Fit ``log G`` and ``log eta`` per cell to the harmonic fields (see the module
     docstring). ``regularization`` None: chosen by the discrepancy principle.
+    ``start_pa``: the homogeneous shear modulus to start from (None: the best fitting).
     ``progress(step, n_steps)`` is called after each fit."""
     model = ContinuumModel(depth_m, lateral_m, element_m=element_m, knot_m=knot_m,
                            density_kg_m3=density_kg_m3, **model_kw)
