@@ -191,20 +191,13 @@ def harmonic_field(x, frame_rate_hz: float, *, segment_s: float, band_hz=None,
     bool: pixels that get no weight. ``probe_displacement_m`` (n_frames,): the probe's
     recorded motion, + into the tissue.
     """
-    from vibroelasto.identification.tf import welch_segment
+    from vibroelasto.identification.inversion import reference_spectra
 
     x = np.asarray(x, dtype=float)
-    n_frames = x.shape[0]
-    r = (x[:, :, 0] - x[:, :, -1]).mean(axis=1)                 # total compression, mean
-    nper = welch_segment(n_frames, frame_rate_hz, segment_s)
-    kw = dict(fs=frame_rate_hz, nperseg=nper, axis=0, detrend="constant")
-    u = x.transpose(0, 2, 1)                                    # (n_frames, n_depths, n_lines)
-    f, prr = signal.welch(r, **kw)
-    _, pru = signal.csd(r[:, None, None], u, **kw)              # (n_freq, n_depths, n_lines)
-    _, puu = signal.welch(u, **kw)
+    sp_ = reference_spectra(x, frame_rate_hz, segment_s)
+    f, prr, pru, coh, r, kw = sp_.f, sp_.prr, sp_.pru, sp_.coherence, sp_.r, sp_.kw
     tiny = np.finfo(float).tiny
     prr_ = np.maximum(prr, tiny)[:, None, None]
-    coh = np.clip(np.abs(pru) ** 2 / np.maximum(prr_ * puu, tiny), 0.0, 1.0)
     med = np.median(coh.reshape(coh.shape[0], -1), axis=1)
     lo, hi = (0.0, max_band_hz) if band_hz is None else band_hz
     bins = _pick_bins(np.where(f >= lo, f, -1.0), prr, med, max_band_hz=hi,

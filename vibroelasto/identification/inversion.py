@@ -98,6 +98,39 @@ class HarmonicField:
     frequency_hz: np.ndarray
 
 
+@dataclass(frozen=True)
+class ReferenceSpectra:
+    """Welch spectra of the motion ``x`` (n_frames, n_lines, n_depths) against the mean
+    over lines of the total compressions ``r``: ``f``, ``prr`` (n_freq,), ``pru``, ``puu``
+    and ``coherence`` (n_freq, n_depths, n_lines), the segment ``nper`` in frames and the
+    Welch keywords ``kw`` (for further spectra against ``r``)."""
+    f: np.ndarray
+    prr: np.ndarray
+    pru: np.ndarray
+    puu: np.ndarray
+    coherence: np.ndarray
+    nper: int
+    r: np.ndarray
+    kw: dict
+
+
+def reference_spectra(x, frame_rate_hz: float, segment_s: float) -> ReferenceSpectra:
+    """The spectra both 2-D models read (:class:`ReferenceSpectra`)."""
+    from vibroelasto.identification.tf import welch_segment
+
+    r = (x[:, :, 0] - x[:, :, -1]).mean(axis=1)                 # total compression, mean
+    nper = welch_segment(x.shape[0], frame_rate_hz, segment_s)
+    kw = dict(fs=frame_rate_hz, nperseg=nper, axis=0, detrend="constant")
+    u = x.transpose(0, 2, 1)                                    # (n_frames, n_depths, n_lines)
+    f, prr = signal.welch(r, **kw)
+    _, pru = signal.csd(r[:, None, None], u, **kw)              # (n_freq, n_depths, n_lines)
+    _, puu = signal.welch(u, **kw)
+    tiny = np.finfo(float).tiny
+    prr_ = np.maximum(prr, tiny)[:, None, None]
+    coh = np.clip(np.abs(pru) ** 2 / np.maximum(prr_ * puu, tiny), 0.0, 1.0)
+    return ReferenceSpectra(f, prr, pru, puu, coh, nper, r, kw)
+
+
 def harmonic_field(x, frame_rate_hz: float, *, segment_s: float, band_hz=None,
                    max_band_hz: float = 10.0, min_coherence: float = 0.9,
                    unreliable=None) -> HarmonicField:
@@ -107,21 +140,13 @@ def harmonic_field(x, frame_rate_hz: float, *, segment_s: float, band_hz=None,
     median coherence over the pixels is at least ``min_coherence``. ``unreliable``
     (n_lines, n_depths) bool: pixels that get no weight.
     """
-    from vibroelasto.identification.tf import welch_segment
-
     x = np.asarray(x, dtype=float)
     n_frames = x.shape[0]
-    r = (x[:, :, 0] - x[:, :, -1]).mean(axis=1)                 # total compression, mean
-    nper = welch_segment(n_frames, frame_rate_hz, segment_s)
-    kw = dict(fs=frame_rate_hz, nperseg=nper, axis=0, detrend="constant")
-    u = x.transpose(0, 2, 1)                                    # (n_frames, n_depths, n_lines)
-    f, prr = signal.welch(r, **kw)
-    _, pru = signal.csd(r[:, None, None], u, **kw)              # (n_freq, n_depths, n_lines)
-    _, puu = signal.welch(u, **kw)
+    sp_ = reference_spectra(x, frame_rate_hz, segment_s)
+    f, prr, pru, puu, coh, nper = sp_.f, sp_.prr, sp_.pru, sp_.puu, sp_.coherence, sp_.nper
     tiny = np.finfo(float).tiny
     prr_ = np.maximum(prr, tiny)[:, None, None]
     h = pru / prr_
-    coh = np.clip(np.abs(pru) ** 2 / np.maximum(prr_ * puu, tiny), 0.0, 1.0)
     if band_hz is not None:
         band = (f >= band_hz[0]) & (f <= band_hz[1]) & (f > 0)
     else:
