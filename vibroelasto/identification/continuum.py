@@ -95,11 +95,6 @@ from scipy import optimize, signal
 
 from vibroelasto.errors import InputError
 
-#: Poisson's ratio of the model (soft tissue is nearly incompressible; ``E = 2.99 G``).
-POISSON_RATIO = 0.495
-#: Pixel weights are capped at this multiple of their median (a few near-noiseless pixels
-#: must not carry the fit).
-WEIGHT_CAP = 10.0
 #: The least power of the reference at a picked frequency, relative to the strongest.
 MIN_POWER = 1e-2
 #: Bounds of log(G / G_start) and log(eta / eta_start): a factor of 100 either way.
