@@ -18,7 +18,8 @@ than ``max_reference_outlier`` of the frames get no weight. (The Welch residual,
 counted the motion other sources drive as noise, a thousand times the tracker's jitter.)
 
 Model, at each angular frequency ``w``: plane strain, nearly incompressible (Poisson's
-ratio 0.495), Kelvin-Voigt::
+ratio ``poisson_ratio``, default 0.4999: it must be the tissue's, see docs/identification.md),
+Kelvin-Voigt::
 
     -w^2 rho (u + a e_z) - div sigma(u) = 0,
     sigma = 2 G* eps(u) + lambda* tr(eps(u)) I,   G* = G + i w eta,
