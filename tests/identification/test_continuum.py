@@ -98,6 +98,17 @@ def _q1_field(modulus, freqs, depth, lateral, *, noise=0.01, seed=0):
                          np.ones(d.shape[1:]), freqs, np.ones(freqs.size, complex))
 
 
+def _invert_q1(modulus):
+    """The fit of the Q1 continuum's fields at 5, 11, 18 and 25 Hz on 128 lines x 80
+    depths with 1 % noise, and its shear moduli (n_depth_cells, n_lateral_cells)."""
+    freqs = np.array([5.0, 11.0, 18.0, 25.0])
+    depth, lateral = np.linspace(1e-3, 40e-3, 80), (np.arange(128) - 63.5) * 0.3e-3
+    data = _q1_field(modulus, freqs, depth, lateral)
+    fit = invert(data, depth, lateral, element_m=2e-3, knot_m=4e-3, density_kg_m3=1000.0,
+                 regularization=None, max_iter=60, poisson_ratio=q1.NU)
+    return fit, np.exp(fit.log_modulus).reshape(fit.model.shape)
+
+
 @pytest.mark.slow                 # a minute or two
 def test_a_3x_inclusion_in_an_independent_continuum_is_recovered():
     # the issue's target on the Q1 continuum: a bonded probe 38 mm wide moving on a block
@@ -105,12 +116,7 @@ def test_a_3x_inclusion_in_an_independent_continuum_is_recovered():
     # motion relative to the probe at 5, 11, 18 and 25 Hz on 128 lines x 80 depths with 1 %
     # noise. (On 64 lines x 40 depths at 5, 15, 25 Hz the same noise leaves 1.5: a quarter
     # of the data, and the discrepancy principle smooths more.)
-    freqs = np.array([5.0, 11.0, 18.0, 25.0])
-    depth, lateral = np.linspace(1e-3, 40e-3, 80), (np.arange(128) - 63.5) * 0.3e-3
-    data = _q1_field(q1.inclusion(), freqs, depth, lateral)
-    fit = invert(data, depth, lateral, element_m=2e-3, knot_m=4e-3, density_kg_m3=1000.0,
-                 regularization=None, max_iter=60, poisson_ratio=q1.NU)
-    g = np.exp(fit.log_modulus).reshape(fit.model.shape)
+    fit, g = _invert_q1(q1.inclusion())
     cz, cx = np.meshgrid(fit.model.cell_depth_m, fit.model.cell_lateral_m, indexing="ij")
     r2 = cx ** 2 + (cz - 0.02) ** 2
     inside, out = r2 <= 0.005 ** 2, r2 >= 0.009 ** 2
@@ -129,12 +135,7 @@ def test_three_layers_in_an_independent_continuum_are_each_within_ten_percent():
     # above: each layer's median (away from its faces by a cell) within 10 % of the truth,
     # relative to the top layer's, and the left and right halves within 10 % of each other
     # (the truth is symmetric)
-    freqs = np.array([5.0, 11.0, 18.0, 25.0])
-    depth, lateral = np.linspace(1e-3, 40e-3, 80), (np.arange(128) - 63.5) * 0.3e-3
-    data = _q1_field(q1.layers(), freqs, depth, lateral)
-    fit = invert(data, depth, lateral, element_m=2e-3, knot_m=4e-3, density_kg_m3=1000.0,
-                 regularization=None, max_iter=60, poisson_ratio=q1.NU)
-    g = np.exp(fit.log_modulus).reshape(fit.model.shape)
+    fit, g = _invert_q1(q1.layers())
     cz = fit.model.cell_depth_m
     half = g.shape[1] // 2
     medians = []

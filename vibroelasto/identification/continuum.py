@@ -303,12 +303,12 @@ class ContinuumModel:
         lx, lz = locs[:, lateral]
         if pad_m > 0:             # top and bottom: a constant each (free), corrections in x
             on_top = np.abs(lz - z[0]) < 0.5 * (z[-1] - z[0])
-            bottom = _x_hats(lx, xn[0], xn[-1], knot_m) * (~on_top)[:, None]
+            bottom = _hats(lx, xn[0], xn[-1], knot_m) * (~on_top)[:, None]
             knots = np.linspace(xn[0], xn[-1], bottom.shape[1])
             beside = (knots < xl[0]) | (knots > xl[-1])   # under the pads: nothing implied
             free_cols = np.hstack([np.column_stack([on_top, ~on_top]).astype(float),
                                    bottom[:, beside]])
-            corr = np.hstack([_x_hats(lx, xl[0], xl[-1], knot_m) * on_top[:, None],
+            corr = np.hstack([_hats(lx, xl[0], xl[-1], knot_m) * on_top[:, None],
                               bottom[:, ~beside]])
             if lateral_edges == "fitted":
                 free_cols, corr = np.hstack([free_cols, corr]), corr[:, :0]
@@ -316,7 +316,7 @@ class ContinuumModel:
             free_cols = _perimeter_hats(locs[:, lateral], xl[0], xl[-1], z[0], z[-1], knot_m)
             corr = free_cols[:, :0]
         else:       # the centre line's motion, free; corrections along the perimeter
-            free_cols = _depth_hats(lz, z[0], z[-1], knot_m)
+            free_cols = _hats(lz, z[0], z[-1], knot_m)
             corr = _perimeter_hats(locs[:, lateral], xl[0], xl[-1], z[0], z[-1], knot_m)
         self.lateral_knots = np.hstack([free_cols, corr])
         #: columns of lateral_knots that are free (the rest: corrections, with a prior)
@@ -433,15 +433,9 @@ def _perimeter_hats(xz, x0, x1, z0, z1, knot_m):
     return out
 
 
-def _x_hats(x, x0, x1, knot_m):
-    """Linear hat functions of lateral position at knots every ``knot_m`` (at least 2)
-    from ``x0`` to ``x1``, evaluated at ``x``: (n, n_knots)."""
-    return _depth_hats(x, x0, x1, knot_m)
-
-
-def _depth_hats(z, z0, z1, knot_m):
-    """Linear hat functions of depth at knots every ``knot_m`` from ``z0`` to ``z1``,
-    evaluated at the depths ``z``: (n, n_knots)."""
+def _hats(z, z0, z1, knot_m):
+    """Linear hat functions of one coordinate (depth or lateral position) at knots every
+    ``knot_m`` (at least 2) from ``z0`` to ``z1``, evaluated at ``z``: (n, n_knots)."""
     n = max(2, int(round((z1 - z0) / knot_m)) + 1)
     t = np.clip((np.asarray(z) - z0) / (z1 - z0), 0.0, 1.0) * (n - 1)
     k0 = np.minimum(np.floor(t).astype(int), n - 2)
@@ -659,15 +653,14 @@ def scale_error(problem, theta, phi, step=0.05) -> float:
 
 def invert(data: HarmonicField, depth_m, lateral_m, *, element_m: float, knot_m: float,
            density_kg_m3: float, regularization: float | None, max_iter: int,
-           tol: float = 1e-6, progress=None, start_pa=None, **model_kw) -> InversionFit:
+           tol: float = 1e-6, progress=None, **model_kw) -> InversionFit:
     """Fit ``log G`` and ``log eta`` per cell to the harmonic fields (see the module
     docstring). ``regularization`` None: chosen by the discrepancy principle.
-    ``start_pa``: the homogeneous shear modulus to start from (None: the best fitting).
     ``progress(step, n_steps)`` is called after each fit."""
     model = ContinuumModel(depth_m, lateral_m, element_m=element_m, knot_m=knot_m,
                            density_kg_m3=density_kg_m3, **model_kw)
     problem = Problem(model, data)
-    t0 = homogeneous_start(problem) if start_pa is None else np.log(start_pa)
+    t0 = homogeneous_start(problem)
     p0 = t0 + np.log(START_LOSS / (2 * np.pi * 15.0))
     n = model.n_cells
     x = np.r_[np.full(n, t0), np.full(n, p0)]
