@@ -159,19 +159,51 @@ def _motion(field, freqs, fs, n_frames):
     return 1e-5 * x.transpose(0, 2, 1)
 
 
-def test_harmonic_field_picks_the_excitation_tones_and_their_phasors():
-    # construction: two tones (6 and 14 Hz, on Welch bins of 1 s at 200 frames/s) of known
-    # fields; the picked frequencies are the tones and the transfer functions from the
-    # lines' total compression are the fields' ratios to it
+def test_harmonic_field_reads_tones_off_the_welch_bins_at_their_own_frequencies():
+    # construction: two tones (6.3 and 14.7 Hz: between the 1 Hz bins of 1 s Welch segments)
+    # of known fields, the second with no total compression at all (a reference dividing the
+    # field would vanish there); the tones are found to 1e-4 Hz and every pixel's phasor
+    # (metres, no reference) is the construction's to 1e-4 (the frequencies' residual error
+    # over the 4 s record)
     rng = np.random.default_rng(2)
-    freqs = np.array([6.0, 14.0])
+    freqs = np.array([6.3, 14.7])
     shape = (2, 12, 8)
     field = np.cumsum(rng.normal(size=shape) + 1j * rng.normal(size=shape), axis=1)
+    field[1] -= np.linspace(0, 1, 12)[:, None] * (field[1, -1] - field[1, 0])   # no compression
     x = _motion(field, freqs, 200.0, 800)
     data = harmonic_field(x, 200.0, segment_s=1.0, min_coherence=0.5)
-    assert list(data.frequency_hz) == [6.0, 14.0]
-    ref = (field[:, 0, :] - field[:, -1, :]).mean(axis=1)
-    np.testing.assert_allclose(data.field, field / ref[:, None, None], rtol=1e-6, atol=1e-9)
+    assert data.estimate == "tones"
+    np.testing.assert_allclose(data.frequency_hz, freqs, atol=1e-4)
+    np.testing.assert_allclose(data.field, 1e-5 * field, rtol=1e-4, atol=1e-10)
+
+
+def test_harmonic_field_reads_a_chirp_by_welch_transfer_functions():
+    # construction: one field driven by a 5-25 Hz chirp (no line spectrum); the transfer
+    # functions from the lines' total compression are the field's ratio to it at every bin
+    from scipy.signal import chirp
+    rng = np.random.default_rng(3)
+    field = np.cumsum(rng.normal(size=(12, 8)), axis=0)          # real: in phase everywhere
+    t = np.arange(2000) / 200.0
+    x = 1e-5 * chirp(t, 5, t[-1], 25)[:, None, None] * field.T[None]
+    data = harmonic_field(x, 200.0, segment_s=1.0, min_coherence=0.5)
+    assert data.estimate == "welch"
+    ref = (field[0] - field[-1]).mean()
+    np.testing.assert_allclose(data.field, np.broadcast_to(field / ref, data.field.shape),
+                               rtol=1e-6, atol=1e-9)
+
+
+def test_pixel_noise_reads_white_noise_on_a_smooth_field():
+    # construction: a smooth field (a quadratic in depth and across lines: no second
+    # difference left but a constant, 1e-3 of the noise) plus complex white noise of
+    # variance 4e-4; the estimate within 10 % at every pixel's patch on average
+    from vibroelasto.identification.continuum import pixel_noise
+    rng = np.random.default_rng(4)
+    z, x = np.meshgrid(np.linspace(0, 1, 60), np.linspace(-1, 1, 40), indexing="ij")
+    smooth = (1 + 0.5j) * (z ** 2 + 0.3 * x * z)
+    noise = 0.02 / np.sqrt(2) * (rng.normal(size=z.shape) + 1j * rng.normal(size=z.shape))
+    v = pixel_noise(smooth + noise)
+    assert v.shape == z.shape
+    assert np.mean(v) == pytest.approx(4e-4, rel=0.1)
 
 
 def test_identify_array_refuses_what_the_inversion_cannot_use():

@@ -259,10 +259,9 @@ def _identify_image(m, params, progress=None) -> IdentificationResult:
     scale = "inertia" if fit.scale_identified else "none"
     if scale == "none":
         notes.append(
-            f"the absolute scale is not identified (its standard error from inertia is "
-            f"{fit.scale_error:.2g} in log, over {inversion.SCALE_TOLERANCE / 2:.2g}): the "
-            "moduli are relative only; a scan with more of the band's high frequencies, or "
-            "deeper, carries more inertia")
+            f"the absolute scale is not identified ({fit.scale_reason}): the moduli are "
+            "relative only; a scan with more of the band's high frequencies, or deeper, "
+            "carries more inertia")
     youngs = 2 * (1 + p.poisson_ratio) * g if scale != "none" else None
     return IdentificationResult(
         method="fem", params=params, relative_stiffness=k_img, coherence=coh,

@@ -7,15 +7,19 @@ under a bonded face nearly incompressible tissue cannot expand sideways, so its 
 grows with depth. This method fits the whole image at once, frequency by frequency, with
 the equations of motion of the continuum, inertia included.
 
-Data. For each pixel (tracking window ``i`` of line ``l``) the transfer function from one
-reference signal ``r(t)`` to the pixel's axial motion relative to the probe,
-``d_il(f) = S_{r u_il}(f) / S_rr(f)`` (Welch), ``r`` the mean over lines of the total
-compressions, at the frequencies the data carry (:func:`harmonic_field`: the strongest
-coherent bins up to ``max_band_hz``). Each frequency's pixel noise (:func:`pixel_noise`,
-from the field's 5-point Laplacian) weights its pixels; pixels the tracker flagged in more
-than ``max_reference_outlier`` of the frames get no weight. (The Welch residual,
-``S_uu - |S_ru|^2 / S_rr``, is no noise estimate here: on the project's FEM scans it
-counted the motion other sources drive as noise, a thousand times the tracker's jitter.)
+Data. For each pixel (tracking window ``i`` of line ``l``) its axial motion relative to
+the probe at each of a few frequencies the excitation carries (:func:`harmonic_field`):
+an excitation of tones read at the tones' own frequencies, each pixel's phasor in metres
+by least squares over the whole record (:func:`tone_field`); any other excitation (a
+chirp, noise) as Welch transfer functions ``S_{r u_il}(f) / S_rr(f)`` from ``r``, the mean
+over lines of the total compressions, at its strongest coherent bins (:func:`welch_field`).
+Each pixel's error (:func:`pixel_noise`, from the field's second differences along depth,
+over a patch about the pixel) weights it; pixels the tracker flagged in more than
+``max_reference_outlier`` of the frames get no weight. (A temporal residual is no estimate
+of the error that matters: on the independent continuum of benchmarks/continuum_rf.py the
+error that stays the same in every frame is 30-100 times the tracker's jitter; on the
+project's FEM scans the Welch residual counted motion other sources drive, a thousand
+times the jitter.)
 
 Model, at each angular frequency ``w``: plane strain, nearly incompressible (Poisson's
 ratio ``poisson_ratio``, default 0.4999: it must be the tissue's, see docs/identification.md),
@@ -80,13 +84,14 @@ reaches the noise level (1, within ``DISCREPANCY``) or ``REG_MIN``; ``alpha_eta`
 ``ETA_REG`` times ``alpha`` (the viscosity is the weaker part of the field).
 
 Scale. Multiplying ``G*`` everywhere by ``s`` changes the field only through inertia, by
-``w^2 rho L^2 / |G*|``. The fit's curvature along ``log s`` (the data term's second
-difference, in units of the noise) gives the standard error of the scale; the moduli are
-reported in Pa (``scale_source = "inertia"``) when twice that error is below
-``SCALE_TOLERANCE``, and stay relative (``"none"``) otherwise.
+``w^2 rho L^2 / |G*|``. The moduli are reported in Pa (``scale_source = "inertia"``) only
+where the data term, frequency by frequency, fixes ``log s`` consistently
+(:func:`check_scale`), and stay relative (``"none"``) otherwise, with the reason.
+
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,6 +103,11 @@ from vibroelasto.errors import InputError
 
 #: The least power of the reference at a picked frequency, relative to the strongest.
 MIN_POWER = 1e-2
+#: The patch (depths, lines) over which each pixel's error is averaged (pixel_noise).
+NOISE_PATCH = (5, 9)
+#: The excitation is read as tones when least-squares sinusoids at its periodogram's peaks
+#: leave at most this fraction of the reference's variance in the band.
+TONE_RESIDUAL = 0.02
 #: Bounds of log(G / G_start) and log(eta / eta_start): a factor of 100 either way.
 LOG_BOUND = np.log(100.0)
 #: Discrepancy principle: first regularisation, factor between steps, smallest.
@@ -135,43 +145,45 @@ class HarmonicField:
     per unit reference; ``weight`` (n_freq, n_depths, n_lines) the inverse noise
     variance (0: not used); ``coherence`` (n_depths, n_lines) mean over the frequencies;
     ``frequency_hz`` (n_freq,); ``probe`` (n_freq,) complex the probe's displacement per
-    unit reference, + into the tissue, or None where it was not recorded.
+    unit reference, + into the tissue, or None where it was not recorded; ``estimate``
+    how the fields were read (``"tones"``: least squares at the excitation's tones;
+    ``"welch"``: transfer functions at Welch bins).
     """
     field: np.ndarray
     weight: np.ndarray
     coherence: np.ndarray
     frequency_hz: np.ndarray
     probe: np.ndarray | None = None
+    estimate: str = "welch"
 
 
-def pixel_noise(field) -> float:
-    """The variance of one pixel's noise in a harmonic field (n_depths, n_lines) complex,
-    from the 5-point Laplacian, which takes out the smooth field the tissue moves with and
-    leaves 20 times the variance of white noise; robustly, from the median of its squared
-    magnitude (exponential for complex Gaussian noise: median = mean ln 2). It measures
-    the tracker's jitter, not motion the reference does not explain (which a Welch
-    residual would count as noise)."""
-    lap = (field[1:-1, 1:-1] * 4 - field[:-2, 1:-1] - field[2:, 1:-1]
-           - field[1:-1, :-2] - field[1:-1, 2:])
-    if lap.size == 0:
-        return float(np.mean(np.abs(field) ** 2)) * 1e-4
-    # |lap|^2 of complex white noise (variance s2 = E|n|^2) is exponential with mean 20 s2:
-    # its median is 20 s2 ln 2
-    return float(np.median(np.abs(lap) ** 2) / (20.0 * np.log(2.0)))
+def pixel_noise(field):
+    """The variance of each pixel's error in a harmonic field (n_depths, n_lines) complex
+    (an array of that shape), from the field's second differences along depth, which take
+    out the smooth field the tissue moves with and leave 6 times the variance of an error
+    uncorrelated from window to window: their mean square over ``NOISE_PATCH`` pixels
+    about each pixel, over 6.
 
+    What it measures is spatial: the tracker's jitter, and the error that stays the same in
+    every frame (a window's echoes weight its scatterers' motion unevenly, so each window
+    reads the motion a little off its centre: on the independent continuum of
+    benchmarks/continuum_rf.py, 30-100 times the jitter at 5-25 Hz), which no temporal
+    residual sees. Along depth only: neighbouring lines share their beam's scatterers (their
+    errors correlate by 0.6-0.7 there, 0.1 between neighbouring windows of a line), and a
+    Laplacian across lines read 3 to 6 times too little error. Local, not one figure per
+    field: the error is heavy-tailed and uneven (2-3 times the mean on the outermost lines
+    at 18-25 Hz), and a median over the field read 1.4-2.7 times too little."""
+    from scipy.ndimage import uniform_filter
 
-def _pick_bins(f, prr, med_coh, *, max_band_hz, min_coherence, max_frequencies):
-    """The strongest coherent bins, at least two apart (distinct tones), lowest first."""
-    ok = np.flatnonzero((f > 0) & (f <= max_band_hz) & (med_coh >= min_coherence))
-    if ok.size:                   # the excitation's, not leakage: within 1/MIN_POWER of the peak
-        ok = ok[prr[ok] >= MIN_POWER * prr[ok].max()]
-    chosen = []
-    for i in ok[np.argsort(prr[ok])[::-1]]:
-        if all(abs(int(i) - j) >= 2 for j in chosen):
-            chosen.append(int(i))
-        if len(chosen) == max_frequencies:
-            break
-    return np.sort(np.asarray(chosen, dtype=int))
+    field = np.asarray(field)
+    if field.shape[0] < 3:
+        return np.full(field.shape, float(np.mean(np.abs(field) ** 2)) * 1e-4)
+    d2 = np.abs(field[:-2] - 2 * field[1:-1] + field[2:]) ** 2 / 6.0
+    d2 = np.concatenate([d2[:1], d2, d2[-1:]])                  # the edge rows: their neighbour's
+    local = uniform_filter(d2, size=NOISE_PATCH, mode="nearest")
+    # never below a quarter of the field's typical error (a patch that happens to be smooth
+    # is not a pixel many times better than its neighbours)
+    return np.maximum(local, 0.25 * float(np.median(d2)) / np.log(2.0))
 
 
 def harmonic_field(x, frame_rate_hz: float, *, segment_s: float, band_hz=None,
@@ -181,42 +193,199 @@ def harmonic_field(x, frame_rate_hz: float, *, segment_s: float, band_hz=None,
     """The data of the inversion from the motion ``x`` (n_frames, n_lines, n_depths),
     relative to the probe.
 
-    The frequencies: the ``max_frequencies`` strongest bins (of the reference's power) in
+    An excitation of a few tones (a line spectrum: :func:`find_tones`) is read at the
+    tones' own frequencies (:func:`tone_field`); any other (a chirp, noise) by Welch
+    transfer functions at its bins (:func:`welch_field`). The frequencies: at most
+    ``max_frequencies`` (the strongest, spread over the band when there are more) in
     ``band_hz`` if given, else above 0 and up to ``max_band_hz``, whose median coherence
     over the pixels is at least ``min_coherence``. ``unreliable`` (n_lines, n_depths)
     bool: pixels that get no weight. ``probe_displacement_m`` (n_frames,): the probe's
     recorded motion, + into the tissue.
     """
+    x = np.asarray(x, dtype=float)
+    lo, hi = (0.0, max_band_hz) if band_hz is None else band_hz
+    n_lines, n_depths = x.shape[1:]
+    pick = np.ix_(np.arange(x.shape[0]), np.unique(np.linspace(0, n_lines - 1, 16).astype(int)),
+                  np.unique(np.linspace(0, n_depths - 1, 16).astype(int)))
+    tones = find_tones(x[pick].reshape(x.shape[0], -1), frame_rate_hz, band_hz=(lo, hi))
+    kw = dict(segment_s=segment_s, band_hz=(lo, hi), min_coherence=min_coherence,
+              max_frequencies=max_frequencies, probe_displacement_m=probe_displacement_m)
+    if tones is not None:
+        data = tone_field(x, frame_rate_hz, tones, **kw)
+    else:
+        data = welch_field(x, frame_rate_hz, **kw)
+    if unreliable is not None:
+        w = data.weight.copy()
+        w[:, np.asarray(unreliable, dtype=bool).T] = 0.0
+        data = dataclasses.replace(data, weight=w)
+    if not (data.weight > 0).any():
+        raise InputError("every pixel was flagged by the tracker in too many frames: nothing "
+                         "to fit; raise identify.fem.max_reference_outlier or track again")
+    return data
+
+
+def _no_band(lo, hi, min_coherence):
+    return InputError(
+        f"no frequency in {lo:g}-{hi:g} Hz has a median coherence of at least "
+        f"{min_coherence:g} between the pixels and the lines' total compression: the "
+        "scan shows no motion the force drives coherently; check the exciter, record "
+        "longer, or lower identify.fem.min_coherence")
+
+
+def _spread(order_by_power, freqs, k):
+    """At most ``k`` of the candidates ``order_by_power`` (indices, strongest first): all
+    when there are ``k`` or fewer, else ``k`` evenly spread in frequency over them."""
+    if len(order_by_power) <= k:
+        return np.sort(np.asarray(order_by_power, dtype=int))
+    by_f = np.asarray(order_by_power)[np.argsort(freqs[order_by_power])]
+    return np.sort(by_f[np.round(np.linspace(0, by_f.size - 1, k)).astype(int)])
+
+
+def welch_field(x, frame_rate_hz, *, segment_s, band_hz, min_coherence, max_frequencies,
+                probe_displacement_m=None) -> HarmonicField:
+    """Welch transfer functions from the reference at its strongest coherent bins, at
+    least two apart, the noise of each from its field's Laplacian (:func:`pixel_noise`)."""
     from vibroelasto.identification.inversion import reference_spectra
 
-    x = np.asarray(x, dtype=float)
     sp_ = reference_spectra(x, frame_rate_hz, segment_s)
     f, prr, pru, coh, r, kw = sp_.f, sp_.prr, sp_.pru, sp_.coherence, sp_.r, sp_.kw
     tiny = np.finfo(float).tiny
-    prr_ = np.maximum(prr, tiny)[:, None, None]
     med = np.median(coh.reshape(coh.shape[0], -1), axis=1)
-    lo, hi = (0.0, max_band_hz) if band_hz is None else band_hz
-    bins = _pick_bins(np.where(f >= lo, f, -1.0), prr, med, max_band_hz=hi,
-                      min_coherence=min_coherence, max_frequencies=max_frequencies)
-    if bins.size == 0:
-        raise InputError(
-            f"no frequency bin in {lo:g}-{hi:g} Hz has a median coherence of at least "
-            f"{min_coherence:g} between the pixels and the lines' total compression: the "
-            "scan shows no motion the force drives coherently; check the exciter, record "
-            "longer, or lower identify.fem.min_coherence")
-    h = pru[bins] / prr_[bins]
-    var = np.array([pixel_noise(hk) for hk in h])               # (n_freq,)
-    w = np.broadcast_to((1.0 / np.maximum(var, tiny))[:, None, None], h.shape).copy()
-    if unreliable is not None:
-        w[:, np.asarray(unreliable, dtype=bool).T] = 0.0
-    if not (w > 0).any():
-        raise InputError("every pixel was flagged by the tracker in too many frames: nothing "
-                         "to fit; raise identify.fem.max_reference_outlier or track again")
+    lo, hi = band_hz
+    ok = np.flatnonzero((f > 0) & (f >= lo) & (f <= hi) & (med >= min_coherence))
+    if ok.size:                   # the excitation's, not leakage: within 1/MIN_POWER of the peak
+        ok = ok[prr[ok] >= MIN_POWER * prr[ok].max()]
+    chosen = []
+    for i in ok[np.argsort(prr[ok])[::-1]]:
+        if all(abs(int(i) - j) >= 2 for j in chosen):
+            chosen.append(int(i))
+    if not chosen:
+        raise _no_band(lo, hi, min_coherence)
+    bins = _spread(chosen, f, max_frequencies)
+    h = pru[bins] / np.maximum(prr, tiny)[bins, None, None]
+    w = 1.0 / np.maximum(np.array([pixel_noise(hk) for hk in h]), tiny)
     probe = None
     if probe_displacement_m is not None:
         _, pra = signal.csd(r, np.asarray(probe_displacement_m, dtype=float), **kw)
         probe = pra[bins] / prr[bins]
-    return HarmonicField(h, w, coh[bins].mean(axis=0), f[bins], probe)
+    return HarmonicField(h, w, coh[bins].mean(axis=0), f[bins], probe, "welch")
+
+
+def find_tones(u, frame_rate_hz, *, band_hz, max_tones: int = 16):
+    """The frequencies (Hz) of the tones the motion ``u`` (n_frames, n_series) is made of,
+    or None where it is not a line spectrum.
+
+    Peaks of the series' summed Hann periodogram (zero-padded 8 times: each peak at the
+    maximum of its lobe to a sixteenth of a resolution) in ``band_hz`` within
+    ``1 / MIN_POWER`` of the strongest, at least two resolutions (2 / duration) apart
+    (a tone may vanish from one series, the total compression at a resonance say, never
+    from all); the motion is made of tones when least-squares sinusoids at those
+    frequencies (with a mean and a trend) leave at most ``TONE_RESIDUAL`` of its power in
+    the band."""
+    u = np.asarray(u, dtype=float)
+    n = u.shape[0]
+    dur = n / frame_rate_hz
+    t = np.arange(n) / frame_rate_hz
+    pad = 8 * int(2 ** np.ceil(np.log2(n)))
+    win = np.hanning(n)[:, None]
+    f = np.fft.rfftfreq(pad, 1.0 / frame_rate_hz)
+    lo, hi = band_hz
+    inband = (f > max(lo, 1.5 / dur)) & (f <= hi)
+
+    def band(v):
+        return float(np.sum(np.abs(np.fft.rfft((v - v.mean(axis=0)) * win, pad,
+                                               axis=0)[inband]) ** 2))
+
+    spec = np.sum(np.abs(np.fft.rfft((u - u.mean(axis=0)) * win, pad, axis=0)) ** 2, axis=1)
+    if not inband.any() or spec[inband].max() <= 0:
+        return None
+    peaks, _ = signal.find_peaks(np.where(inband, spec, 0.0))
+    peaks = peaks[spec[peaks] >= MIN_POWER * spec[inband].max()]
+    chosen = []
+    for i in peaks[np.argsort(spec[peaks])[::-1]]:
+        if all(abs(f[i] - f[j]) >= 2.0 / dur for j in chosen):
+            chosen.append(int(i))
+        if len(chosen) == max_tones:
+            break
+    if not chosen:
+        return None
+    # the peak of each lobe between its samples: a parabola through the log powers (the
+    # Hann lobe is nearly Gaussian, so this is accurate to a small part of a sample)
+    ls = np.log(np.maximum(spec, np.finfo(float).tiny))
+    i = np.asarray(chosen)
+    den = ls[i - 1] - 2 * ls[i] + ls[i + 1]
+    off = np.where(den < 0, 0.5 * (ls[i - 1] - ls[i + 1]) / np.where(den < 0, den, -1.0), 0.0)
+    freqs = np.sort(f[i] + np.clip(off, -0.5, 0.5) * (f[1] - f[0]))
+    a = _tone_basis(t, freqs)
+    coef, *_ = np.linalg.lstsq(a, u, rcond=None)
+    # the power within the band (the drift and hand motion below it are not the excitation)
+    if band(u - a @ coef) > TONE_RESIDUAL * band(u):
+        return None
+    return freqs
+
+
+def _tone_basis(t, freqs):
+    """Columns 1, t, cos(w_k t), sin(w_k t) for each tone."""
+    w = 2 * np.pi * np.asarray(freqs)[None, :]
+    tt = (t - t.mean())[:, None]
+    return np.hstack([np.ones_like(tt), tt / max(float(np.ptp(t)), 1e-300),
+                      np.cos(w * t[:, None]), np.sin(w * t[:, None])])
+
+
+def tone_field(x, frame_rate_hz, tones, *, segment_s, band_hz, min_coherence,
+               max_frequencies, probe_displacement_m=None) -> HarmonicField:
+    """Every pixel's phasor (metres) at each tone of ``tones`` (Hz), by least squares over
+    the whole record (all tones, a mean and a trend at once). No reference divides it (a
+    tone's field is linear in its own edges and probe motion, read in the same units; a
+    reference can vanish at a tone, as the total compression does at a resonance).
+
+    The noise of a pixel's phasor at a tone is its residual's own: the residual's Welch
+    density ``S`` (one-sided, segments of ``segment_s``) about the tone (the bins within
+    two Welch resolutions), so that ``var = 2 S fs / n`` for ``n`` frames: the tracker's
+    jitter, at that pixel and that frequency. The coherence of a tone at a pixel is its
+    power over its power plus the residual's in one Welch bin, as the Welch coherence of a
+    segment would be. The strongest tone (summed over the pixels) sets ``MIN_POWER``."""
+    n = x.shape[0]
+    t = np.arange(n) / frame_rate_hz
+    a = _tone_basis(t, tones)
+    k = len(tones)
+    u = x.transpose(0, 2, 1).reshape(n, -1)                     # (n_frames, n_pix)
+    pinv = np.linalg.pinv(a)
+    cu = pinv @ u                                               # (2 + 2k, n_pix)
+    phasor = lambda c: c[2:2 + k] - 1j * c[2 + k:]              # noqa: E731  a cos + b sin
+    ru = phasor(cu)                                             # (k, n_pix)
+    resid = u - a @ cu
+    from vibroelasto.identification.tf import welch_segment
+
+    nper = welch_segment(n, frame_rate_hz, segment_s)
+    fw, s_res = signal.welch(resid, fs=frame_rate_hz, nperseg=nper, axis=0,
+                             detrend="constant")                # (n_bins, n_pix)
+    df = fw[1] - fw[0]
+    tiny = np.finfo(float).tiny
+    s_at = np.stack([np.mean(s_res[np.abs(fw - f0) <= 2 * df + 1e-9], axis=0)
+                     for f0 in tones])                          # (k, n_pix)
+    h = ru
+    var = 2.0 * s_at * frame_rate_hz / n
+    power = np.abs(ru) ** 2 / 2.0
+    coh = power / np.maximum(power + s_at * df, tiny)           # (k, n_pix)
+    med = np.median(coh, axis=1)
+    strength = np.sum(np.abs(ru) ** 2, axis=1)
+    ok = np.flatnonzero((med >= min_coherence) & (strength >= MIN_POWER * strength.max()))
+    if ok.size == 0:
+        raise _no_band(*band_hz, min_coherence)
+    sel = _spread(ok[np.argsort(strength[ok])[::-1]], np.asarray(tones), max_frequencies)
+    shape = (sel.size, x.shape[2], x.shape[1])
+    # each pixel's error: the field's spatial error (pixel_noise, which the temporal
+    # residual cannot see), or the pixel's own jitter where that is larger
+    spatial = np.array([pixel_noise(hk) for hk in h[sel].reshape(shape)])
+    v = np.maximum(var[sel].reshape(shape), spatial)
+    w = 1.0 / np.maximum(v, tiny)
+    probe = None
+    if probe_displacement_m is not None:
+        probe = phasor(pinv @ np.asarray(probe_displacement_m, dtype=float))[sel]
+    return HarmonicField(h[sel].reshape(shape), w.reshape(shape),
+                         coh[sel].mean(axis=0).reshape(shape[1:]),
+                         np.asarray(tones, dtype=float)[sel], probe, "tones")
 
 
 class ContinuumModel:
@@ -480,6 +649,7 @@ class Evaluation:
     grad_theta: np.ndarray
     grad_phi: np.ndarray
     n_data: int
+    chi2_by_frequency: tuple = ()
 
 
 class Problem:
@@ -517,6 +687,7 @@ class Problem:
         gt = np.zeros(m.n_cells)
         gp = np.zeros(m.n_cells)
         hats = m.lateral_knots
+        by_f = []
         for k, w in enumerate(self.omega):
             gstar = g + 1j * w * eta
             a_ff, a_fp = m.blocks(gstar, w)
@@ -546,7 +717,9 @@ class Problem:
             r = pred[:, 0] + pred[:, 1:] @ c - self.d[k]
             # the prior on the corrections is part of the eliminated objective, so that
             # the partial gradient below is its gradient (variable projection)
-            chi2 += float(np.sum(wk * np.abs(r) ** 2) + np.sum(self.prior[k] * np.abs(c) ** 2))
+            ck = float(np.sum(wk * np.abs(r) ** 2) + np.sum(self.prior[k] * np.abs(c) ** 2))
+            chi2 += ck
+            by_f.append(ck)
             if not gradient:
                 continue
             u = np.zeros(m.n_dofs, dtype=complex)
@@ -560,7 +733,7 @@ class Problem:
             de = 2.0 * w * z.imag                                 # dchi2 / deta_e
             gt += np.bincount(m.cell, g * dg, minlength=m.n_cells)
             gp += np.bincount(m.cell, eta * de, minlength=m.n_cells)
-        return Evaluation(chi2, gt, gp, self.n_data)
+        return Evaluation(chi2, gt, gp, self.n_data, tuple(by_f))
 
 
 def _weighted_lstsq(a, b, prior):
@@ -586,6 +759,8 @@ class InversionFit:
     converged: bool
     message: str
     alphas: tuple = ()             # (alpha, misfit) of each step of the choice
+    scale_reason: str = ""         # why the scale is not identified ("" when it is)
+    estimate: str = "welch"        # how the harmonic fields were read (HarmonicField)
 
 
 def _fit(problem, x0, alpha, bounds, max_iter, tol):
@@ -643,12 +818,63 @@ def _rescaled(problem, x, bounds):
     return x
 
 
-def scale_error(problem, theta, phi, step=0.05) -> float:
-    """Standard error of log(scale) (G* multiplied everywhere) from the curvature of the
-    data term (in units of the noise: a sum of weighted squares)."""
-    c = [problem.evaluate(theta + s, phi + s, gradient=False).chi2 for s in (-step, 0.0, step)]
-    curv = (c[0] + c[2] - 2 * c[1]) / step ** 2
-    return float(np.sqrt(2.0 / curv)) if curv > 0 else float("inf")
+@dataclass(frozen=True)
+class ScaleCheck:
+    """Whether the fit fixes the moduli's absolute scale (:func:`check_scale`)."""
+    error: float                   # standard error of log(scale)
+    identified: bool
+    by_frequency: tuple            # (frequency Hz, optimum of log(scale), its error) each
+    reason: str                    # why not identified ("" when identified)
+
+
+def check_scale(problem, theta, phi, step=0.1) -> ScaleCheck:
+    """Whether the data fix the scale of ``G*`` (multiplied everywhere, the structure held).
+
+    From the data term's second difference along ``log s`` each frequency gives its own
+    optimum and standard error (in units of the noise), and all together one. The scale is
+    identified when every frequency's curvature is positive, every frequency's optimum
+    agrees with the joint one within ``SCALE_TOLERANCE`` plus two of its errors, the
+    joint optimum is within ``SCALE_TOLERANCE`` of the fit's scale, and twice the error,
+    inflated by the misfit's square root, is within ``SCALE_TOLERANCE``. The structure
+    held fixed makes the curvature alone overconfident: on the independent continuum
+    (benchmarks/continuum_rf.py, a 3x inclusion at 10 kPa) a fit at 7.7 times the true
+    scale had a curvature error of 0.06, while its 25 Hz data term curved downwards and
+    the others pointed away by 0.1-1.0; the true structure's frequencies agreed (18 and
+    25 Hz within 0.01 of each other, 5 and 12 Hz within their errors)."""
+    c = np.array([problem.evaluate(theta + s, phi + s, gradient=False).chi2_by_frequency
+                  for s in (-step, 0.0, step)])                  # (3, n_freq)
+    freqs = problem.data.frequency_hz
+
+    def opt(e):
+        curv = (e[0] + e[2] - 2 * e[1]) / step ** 2
+        if curv <= 0:
+            return np.nan, np.inf
+        return float(-(e[2] - e[0]) / (2 * step) / curv), float(np.sqrt(2.0 / curv))
+
+    per = [opt(c[:, k]) for k in range(c.shape[1])]
+    s_all, e_all = opt(c.sum(axis=1))
+    misfit = float(c[1].sum()) / problem.n_data
+    err = e_all * np.sqrt(max(misfit, 1.0))
+    by_f = tuple((float(f), s_k, e_k) for f, (s_k, e_k) in zip(freqs, per))
+    reason = ""
+    bad = [f for f, s_k, _ in by_f if not np.isfinite(s_k)]
+    if not np.isfinite(s_all):
+        reason = "the data term does not curve upwards along the scale"
+    elif bad:
+        reason = (f"the data term at {', '.join(f'{f:.3g}' for f in bad)} Hz does not curve "
+                  "upwards along the scale")
+    else:
+        off = [(f, s_k) for f, s_k, e_k in by_f
+               if abs(s_k - s_all) > SCALE_TOLERANCE + 2 * e_k]
+        if off:
+            reason = ("the frequencies disagree on the scale (optimum of log scale "
+                      + ", ".join(f"{s_k:+.2f} at {f:.3g} Hz" for f, s_k, _ in by_f) + ")")
+        elif abs(s_all) > SCALE_TOLERANCE:
+            reason = f"the fit's scale is {s_all:+.2f} in log from the data term's optimum"
+        elif 2 * err > SCALE_TOLERANCE:
+            reason = (f"its standard error from inertia is {err:.2g} in log, over "
+                      f"{SCALE_TOLERANCE / 2:.2g}")
+    return ScaleCheck(float(err), not reason, by_f, reason)
 
 
 def invert(data: HarmonicField, depth_m, lateral_m, *, element_m: float, knot_m: float,
@@ -686,7 +912,7 @@ def invert(data: HarmonicField, depth_m, lateral_m, *, element_m: float, knot_m:
                 len(history) > 1 and chi > (1.0 - REG_GAIN) * history[-2][1]):
             break
     theta, phi = x[:n], x[n:]
-    err = scale_error(problem, theta, phi)
-    return InversionFit(model, theta, phi, history[-1][1], history[-1][0], err,
-                        bool(2 * err <= SCALE_TOLERANCE), nit, bool(res.success),
-                        str(res.message), tuple(history))
+    scale = check_scale(problem, theta, phi)
+    return InversionFit(model, theta, phi, history[-1][1], history[-1][0], scale.error,
+                        scale.identified, nit, bool(res.success), str(res.message),
+                        tuple(history), scale.reason, data.estimate)
