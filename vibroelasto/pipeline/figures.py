@@ -38,7 +38,8 @@ def write_curves(path, panels, *, title: str = "", dpi: int = 100, metadata=None
     ``panels``: list of dicts with ``x`` (array), ``curves`` (list of ``(label, y)``),
     ``xlabel``, ``ylabel`` and optional ``logy`` (bool; a linear axis when no value is
     positive), ``xlim``, ``ylim``, ``band`` (an
-    ``(lo, hi)`` span of x to shade), ``legend`` (bool, default True).
+    ``(lo, hi)`` span of x to shade), ``legend`` (True: always, even for one curve;
+    False: never; default: where there are several curves or a band).
     """
     fig = plotting.agg_figure(figsize)
     axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
@@ -57,7 +58,8 @@ def write_curves(path, panels, *, title: str = "", dpi: int = 100, metadata=None
         ax.grid(True, linewidth=0.3)
         if p.get("xlim") is not None:
             ax.set_xlim(*p["xlim"])
-        if p.get("legend", True) and (len(p["curves"]) > 1 or p.get("band") is not None):
+        legend = p.get("legend")
+        if legend or (legend is None and (len(p["curves"]) > 1 or p.get("band") is not None)):
             ax.legend(fontsize=7, loc="best", framealpha=0.7)
     axes[-1].set_xlabel(panels[-1].get("xlabel", ""))
     if title:

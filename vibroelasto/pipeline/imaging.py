@@ -49,6 +49,21 @@ def strain_figures(disp, p, ref: int, frame: int, strain) -> dict:
             **_finite_stats(strain)}
 
 
+def displacement_figures(disp, ref: int, frame: int) -> dict:
+    """What the displacement image shows: its frames, what the motion is relative to
+    (``motion_reference`` of the product, the window and its depth in frame 0 for a
+    reference node, and the caption's words, :attr:`~vibroelasto.tracking.Displacements.
+    relative_to`) and the statistics of the image, in metres, + away from the probe."""
+    node = disp.motion_reference == "node"
+    window = int(disp.motion_reference_node) if node else None
+    depth = float(disp.depth_m[window]) if node and 0 <= window < disp.n_windows else None
+    image = np.asarray(disp.displacement_m[frame], dtype=float) \
+        - np.asarray(disp.displacement_m[ref], dtype=float)
+    return {"from_frame": ref, "to_frame": frame, "motion_reference": disp.motion_reference,
+            "reference_window": window, "reference_depth_m": depth,
+            "relative_to": disp.relative_to, **_finite_stats(image)}
+
+
 def _report_lines(requested, n_lines: int) -> list[int]:
     if requested:
         return sorted({min(int(i), n_lines - 1) for i in requested})
@@ -173,6 +188,7 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
          "notes": list(res.notes)},
         "strain_frame": sf,
         "strain": strain_figures(disp, p, ref, sf, strain),
+        "displacement": displacement_figures(disp, ref, sf),
         "motion_reference": disp.motion_reference,
         "msd": msd,
         "truth": None,
@@ -283,10 +299,13 @@ def _probe_plot(out, disp, probe_record, truth_probe, p, md):
     if truth_probe is not None:
         curves.append(("true probe displacement (simulation)", truth_probe * 1e3))
     deep = np.median(disp.displacement_m[:, :, -1], axis=1) * 1e3
-    curves.append(("deepest window relative to the probe, sign reversed "
-                   "(= probe motion if the far end is fixed)", -deep))
+    if disp.motion_reference == "probe":
+        curves.append(("deepest window relative to the probe, sign reversed "
+                       "(= probe motion if the far end is fixed)", -deep))
+    else:   # compensated motion: the deepest window's is no estimate of the probe's
+        curves.append((f"deepest window {disp.relative_to}, sign reversed", -deep))
     return draw.write_curves(
         out / "probe_motion.png",
         [{"x": t, "curves": curves, "ylabel": "axial displacement (mm)",
-          "xlabel": "time (s)"}],
+          "xlabel": "time (s)", "legend": True}],
         title="probe motion (+ = into the tissue)", dpi=p.dpi, metadata=md)

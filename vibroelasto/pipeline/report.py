@@ -33,13 +33,10 @@ CAPTIONS = {
 }
 
 
-_RELATIVE_TO = {"probe": "relative to the probe", "node": "relative to a node of each line",
-                "inertial": "relative to a reference fixed in space"}
-
-
 def motion_captions(fig: dict) -> dict:
-    """The displacement and strain images' captions: the frames compared, the kernel in
-    mm, the colour range and the sign rule (from the summary's ``strain`` figures)."""
+    """The displacement and strain images' captions: the frames compared, what the
+    displacement is relative to, the kernel in mm, the colour range and the sign rule
+    (from the summary's ``strain`` and ``displacement`` figures)."""
     st = fig.get("strain") or {}
     if not st:
         return {}
@@ -52,7 +49,8 @@ def motion_captions(fig: dict) -> dict:
     lim = st.get("limit_percent")
     rng = ("n/a" if lim is None else f"+-{_fmt(lim)} %" + (" (set)" if st.get("limit_set")
                                                             else " (98th percentile of |strain|)"))
-    ref = _RELATIVE_TO.get(fig.get("motion_reference", "probe"), "")
+    # what the motion is relative to, in the words of Displacements.relative_to
+    ref = (fig.get("displacement") or {}).get("relative_to") or "reference not recorded"
     return {
         "displacement.png": f"Axial displacement (um) from frame {i} to {which}, {ref}; "
                             f"{DISPLACEMENT_SIGN}.",

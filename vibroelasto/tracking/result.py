@@ -193,6 +193,22 @@ class Displacements:
                       "name is read until vibroelasto 0.3", FutureWarning, stacklevel=2)
         return self.motion_reference_node
 
+    @property
+    def relative_to(self) -> str:
+        """What :attr:`displacement_m` is relative to, in words, as every image caption says
+        it: ``"relative to the probe"`` (tracked), ``"relative to the window at 4.6 mm"``
+        (reference-node compensation: that window's depth in frame 0, in mm) or
+        ``"relative to a reference fixed in space"`` (rigid-boundary or external
+        compensation)."""
+        if self.motion_reference == "node":
+            node = int(self.motion_reference_node)
+            if 0 <= node < self.n_windows:
+                return f"relative to the window at {float(self.depth_m[node]) * 1e3:.1f} mm"
+            return f"relative to window {node}"
+        return {"probe": "relative to the probe",
+                "inertial": "relative to a reference fixed in space"}.get(
+                    self.motion_reference, f"relative to {self.motion_reference}")
+
     def __repr__(self) -> str:
         z = np.asarray(self.depth_m, dtype=float) * 1e3
         depth = f"{z.min():.1f}-{z.max():.1f} mm" if z.size else "no depth"
@@ -251,8 +267,9 @@ class Displacements:
         quantity : "strain" or "displacement"
             Axial strain from ``reference`` to ``frame`` (:meth:`strain`, in %,
             compression negative), or the axial displacement from ``reference`` to
-            ``frame`` (in um, + away from the probe); both on a colour range symmetric
-            about 0 unless ``vmin``, ``vmax`` are given.
+            ``frame`` (in um, + away from the probe; the title says what it is relative
+            to, :attr:`relative_to`); both on a colour range symmetric about 0 unless
+            ``vmin``, ``vmax`` are given.
         n_windows : int
             ``strain``: windows in each least-squares slope.
         reference : int
@@ -293,7 +310,7 @@ class Displacements:
                      - np.asarray(self.displacement_m[r], dtype=float)).T * 1e6
             kw = dict(cmap="RdBu_r", symmetric=True,
                       label=f"axial displacement (um), {plotting.DISPLACEMENT_SIGN}")
-            name = "axial displacement"
+            name = f"axial displacement {self.relative_to},"
         else:
             raise ValueError(f"quantity={quantity!r} must be 'strain' or 'displacement'")
         kw.update(kwargs)
