@@ -211,3 +211,16 @@ def test_the_forearm_sequence(tmp_path, capsys):
     assert _lines(capsys.readouterr().out)[-1].startswith("identification not run: 6 frames")
     assert (out / "bmode.png").is_file() and (out / "strain.png").is_file()
     assert _summary(out)["figures"]["strain"]["median"] < 0
+
+
+def test_a_demo_too_short_to_identify_names_no_elastogram(tmp_path, capsys):
+    # 0.05 s at 200 frames/s: 10 frames, under the 16 every method needs; the demo prints
+    # why, and no path of an elastogram it did not write
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--duration", "0.05", "--lines", "4",
+                 "--no-progress", "--set", "image.dpi=40"]) == 0
+    text = _lines(capsys.readouterr().out)
+    assert text[-2].startswith("identification not run: 10 frames, transfer functions")
+    assert not any(x.startswith("elastogram:") for x in text)
+    assert not (out / "elastogram.png").exists()
+    assert _summary(out)["figures"]["motion_reference"] == "probe"

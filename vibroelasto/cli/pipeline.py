@@ -323,7 +323,10 @@ def _demo(args) -> int:
               f"code); pipeline in {out['pipeline_s']:.1f} s ({stages_line(out['run'])})")
     for line in _figures_lines(out["run"]["figures"]):
         print(line)
-    print(f"elastogram: {out['elastogram']}")
+    if out["elastogram"] is None:   # too short to identify: no elastogram was written
+        print(out["run"]["identification"]["message"])
+    else:
+        print(f"elastogram: {out['elastogram']}")
     print(f"report:     {out['report']}  (open it in a browser)")
     return 0
 

@@ -66,7 +66,8 @@ def run_demo(out, config=None, *, absorber: str = "pi", seed: int = 1,
     ``out``; ``changes`` override :data:`DEMO` (``n_lines``, ``duration_s``, ...).
     A scan there from the same settings and code is reused (``simulated`` False), and
     the pipeline skips every stage whose products are current. Returns timings, the run
-    summary and where the elastogram is."""
+    summary and where the elastogram is (None for a scan too short to identify, which has
+    none)."""
     from vibroelasto._util.outputs import check_output_folder, output_folder
 
     out = check_output_folder(out)   # before the simulation, not after it
@@ -93,5 +94,6 @@ def _run_demo(out, sc, config, *, absorber, progress) -> dict:
             f"{sc.duration_s:g} s at {sc.frame_rate_hz:g} frames/s")
     return {"scan_file": str(scan_file), "scan_description": desc, "simulated": simulated,
             "simulate_s": round(t1 - t0, 3), "pipeline_s": round(t2 - t1, 3),
-            "elastogram": str(out / "elastogram.png"), "report": str(out / "report.html"),
+            "elastogram": str(out / "elastogram.png") if run["identification"]["run"]
+            else None, "report": str(out / "report.html"),
             "run": run}
