@@ -81,36 +81,17 @@ def check_out_file(args, *inputs, rf=None, example: str = "", flag: str = "--out
                    path=None):
     """Refuse the command's output file before any work starts (the rules of
     :mod:`vibroelasto._util.outputs`): ``inputs`` are the files it reads, ``rf`` its RF
-    input (every file that consists of: :func:`vibroelasto.io.inputs.input_files`); its
-    ``--config`` and ``--sidecar`` (where it has them) count as inputs too."""
+    input (every file that consists of: :func:`vibroelasto.io.inputs.check_rf_output_file`);
+    its ``--config`` and ``--sidecar`` (where it has them) count as inputs too."""
     from vibroelasto._util.outputs import check_output_file
 
-    extra = [getattr(args, name, None) for name in ("config", "sidecar")]
-    folders, patterns = (), ()
-    if rf is not None:
-        from vibroelasto.io.inputs import input_files
+    inputs = [*inputs, *(getattr(args, name, None) for name in ("config", "sidecar"))]
+    path = args.out if path is None else path
+    if rf is None:
+        return check_output_file(path, inputs=inputs, flag=flag, example=example)
+    from vibroelasto.io.inputs import check_rf_output_file
 
-        found = input_files(rf)
-        inputs = (*inputs, *found.files)
-        folders, patterns = found.folders, found.patterns
-    return check_output_file(args.out if path is None else path, inputs=[*inputs, *extra],
-                             input_folders=folders, input_patterns=patterns,
-                             flag=flag, example=example)
-
-
-def check_out_folder(args, *inputs, rf=None, products=()):
-    """Refuse the command's output folder ``args.out`` before any work starts (the rules of
-    :mod:`vibroelasto._util.outputs`), with every file of the RF input ``rf`` among its
-    inputs, and its ``--config`` and ``--sidecar``."""
-    from vibroelasto._util.outputs import check_output_folder
-
-    extra = [getattr(args, name, None) for name in ("config", "sidecar")]
-    if rf is not None:
-        from vibroelasto.io.inputs import input_files
-
-        found = input_files(rf)
-        inputs = (*inputs, rf, *found.folders, *found.files)
-    return check_output_folder(args.out, inputs=[*inputs, *extra], products=products)
+    return check_rf_output_file(path, rf, inputs=inputs, flag=flag, example=example)
 
 
 def load_config_from_args(args, extra=None):

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from vibroelasto._util.outputs import escape_controls
 from vibroelasto.cli._common import (add_crop_arguments, add_reader_arguments,
-                                     check_out_folder, config_arguments, crop_overrides, load_config_from_args,
+                                     config_arguments, crop_overrides, load_config_from_args,
                                      print_json, reader_overrides, seed_int)
 from vibroelasto.errors import ConfigError, InputError
 
@@ -244,9 +244,10 @@ def print_warnings(run: dict) -> None:
 
 
 def _run(args) -> int:
-    from vibroelasto.pipeline.runner import ALL_PRODUCTS, OPTIONAL_PRODUCTS, run_scan
+    from vibroelasto.pipeline.runner import run_scan
 
-    check_out_folder(args, rf=args.input, products=ALL_PRODUCTS + OPTIONAL_PRODUCTS)
+    # run_scan refuses an output folder that would touch an input (the input's files, the
+    # configuration file, --sidecar, which the configuration carries) before any work
     config = load_config_from_args(args, {**reader_overrides(args), **crop_overrides(args),
                                           **_image_overrides(args)})
     t0 = time.perf_counter()

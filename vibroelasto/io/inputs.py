@@ -91,3 +91,31 @@ def input_files(spec) -> InputFiles:
     for f in found:
         files += _one_file(Path(f), f"a member of the input{whole}")
     return InputFiles(tuple(files), tuple(folders), tuple(patterns))
+
+
+def check_rf_output_file(path, rf, *, inputs=(), flag: str = "--out",
+                         example: str = "") -> Path:
+    """:func:`~vibroelasto._util.outputs.check_output_file` of an output written from the
+    RF input ``rf``: every file ``rf`` consists of (:func:`input_files`) is an input, its
+    folders and patterns are ones the output may not join; ``inputs`` are the command's
+    other inputs (a path or ``(path, role)`` each)."""
+    from vibroelasto._util.outputs import check_output_file
+
+    found = input_files(rf)
+    return check_output_file(path, inputs=[*found.files, *inputs],
+                             input_folders=found.folders, input_patterns=found.patterns,
+                             flag=flag, example=example)
+
+
+def check_rf_output_folder(folder, rf, *, inputs=(), products=(), flag: str = "--out",
+                           found: InputFiles | None = None) -> Path:
+    """:func:`~vibroelasto._util.outputs.check_output_folder` of a folder the products of
+    the RF input ``rf`` go into (``run``, :func:`vibroelasto.pipeline.run_scan`): the folder
+    may not lie inside the input (a frame sequence's folder, a glob's), and no file ``rf``
+    consists of (:func:`input_files`, or ``found`` where the caller has it), nor one of
+    ``inputs``, may be one of ``products`` (by path, hard link or symbolic link)."""
+    from vibroelasto._util.outputs import check_output_folder
+
+    found = input_files(rf) if found is None else found
+    return check_output_folder(folder, inputs=[*found.folders, *found.patterns, *found.files,
+                                               *inputs], products=products, flag=flag)

@@ -299,9 +299,14 @@ def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None 
     from vibroelasto.pipeline.executors import default_workers
 
     t0 = time.perf_counter()
+    from vibroelasto.pipeline.runner import config_inputs
+
     out = check_output_folder(out_dir, inputs=input_folders(inputs, sequences=sequences))
     # inputs that name no scan are refused before the output folder is made
     paths = expand_inputs(inputs, exclude=[out], sequences=sequences)
+    # nor may an input be a file the batch writes into its folder; each scan's folder is
+    # checked as run_scan checks it (runner.check_run_folder), as the scan starts
+    check_output_folder(out, inputs=[*paths, *config_inputs(config)], products=RESERVED_NAMES)
     out.mkdir(parents=True, exist_ok=True)
     b = config.batch
     executor = b.executor if executor is None else executor

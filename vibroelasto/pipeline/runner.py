@@ -38,7 +38,7 @@ from pathlib import Path
 
 from vibroelasto.errors import ConfigError, InputError
 from vibroelasto._util.atomic import remove_stale_temporaries as _remove_stale
-from vibroelasto._util.outputs import check_output_folder, output_folder
+from vibroelasto._util.outputs import output_folder
 import vibroelasto.pipeline.stages as stages
 from vibroelasto.pipeline.config import PipelineConfig, default_config
 from vibroelasto.io.sequence import is_sequence
@@ -147,6 +147,8 @@ def remove_stale_temporaries(folder, *, keep=()) -> list[Path]:
 
 
 LOCK_NAME = ".vibroelasto-lock"
+#: Every name a run may write into its folder: the products and the lock file.
+RUN_PRODUCTS = ALL_PRODUCTS + OPTIONAL_PRODUCTS + (LOCK_NAME,)
 
 
 @contextlib.contextmanager
@@ -243,18 +245,46 @@ def run_scan(input_path, out_dir, config: PipelineConfig | None = None, *,
     """
     config = default_config() if config is None else config
     input_path = Path(input_path)
-    out = check_output_folder(out_dir, inputs=[input_path],
-                              products=ALL_PRODUCTS + OPTIONAL_PRODUCTS + (LOCK_NAME,))
+    out, found = check_run_folder(input_path, out_dir, config)
     if not input_path.is_file() and not is_sequence(input_path):
         raise InputError("no such file" if not input_path.exists() else "is not a file",
                          path=input_path)
     with output_folder(out, leftovers=(LOCK_NAME,)), folder_lock(out):
         return _run_locked(input_path, out, config, force=force, progress=progress,
-                           input_sha256=input_sha256)
+                           input_sha256=input_sha256,
+                           keep=[input_path, *(f for f, _ in found.files)])
 
 
-def _run_locked(input_path, out, config, *, force, progress, input_sha256) -> dict:
-    remove_stale_temporaries(out, keep=[input_path])   # a dead writer's only
+def config_inputs(config: PipelineConfig) -> list:
+    """The files a run reads besides its RF input, as ``(path, role)``: the configuration
+    file (``config.source``) and a sidecar the configuration names
+    (``[ingest] reader.sidecar``, ``--sidecar``)."""
+    out = []
+    if config.source != "defaults":
+        out.append((Path(config.source), f"the configuration file {config.source}"))
+    side = params(config, "ingest").reader.get("sidecar")
+    if side:
+        out.append((Path(side), f"the sidecar {side}"))
+    return out
+
+
+def check_run_folder(input_path, out_dir, config: PipelineConfig):
+    """Refuse a run's output folder by the output rule (docs/FORMATS.md, "Output paths";
+    :func:`vibroelasto.io.inputs.check_rf_output_folder`): not inside the input (a frame
+    sequence's folder), and none of the files the run reads, by path, hard link or symbolic
+    link (every file of the input: a header's data files, a sequence's members, the sidecar
+    beside it; the configuration file and a sidecar it names), one of the products the run
+    writes there. A :class:`~vibroelasto.errors.ConfigError` (exit 2) before any work.
+    Returns the folder and the input's files (:class:`~vibroelasto.io.inputs.InputFiles`)."""
+    from vibroelasto.io.inputs import check_rf_output_folder, input_files
+
+    found = input_files(input_path)
+    return check_rf_output_folder(out_dir, input_path, inputs=config_inputs(config),
+                                  products=RUN_PRODUCTS, found=found), found
+
+
+def _run_locked(input_path, out, config, *, force, progress, input_sha256, keep) -> dict:
+    remove_stale_temporaries(out, keep=keep)   # a dead writer's only, never an input
     try:
         sha = input_sha256 or input_content_sha256(input_path)
     except OSError as exc:
