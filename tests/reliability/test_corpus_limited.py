@@ -11,6 +11,7 @@ from pathlib import Path
 import h5py
 import pytest
 
+from vibroelasto import testing as fx
 from vibroelasto.testing import example_rf, write_npz_fixture
 
 from . import hostile
@@ -41,6 +42,30 @@ def _external(d):
 
 def _scan(d):
     return write_npz_fixture(d / "scan.npz", example_rf(32, 6, 1024, seed=1), META)
+
+
+def _chain_motion(d):
+    # the three-layer chains' exact motion (testing.chain_displacements): 40 windows
+    from vibroelasto.tracking.product import write_displacement
+
+    return write_displacement(d / "d.h5", fx.chain_displacements(n_lines=2, duration_s=2.0))
+
+
+def _fifo_sidecar(d):
+    os.mkfifo(d / "scan.toml")            # found beside the input: read, it would block
+    return write_npz_fixture(d / "scan.npz", hostile.RF, META)
+
+
+def _fifo_config(d):
+    os.mkfifo(d / "c.toml")
+    return write_npz_fixture(d / "scan.npz", hostile.RF, META)
+
+
+def _fifo_data_file(d):
+    header = fx.write_metaimage_fixture(d / "s.mhd", hostile.RF)
+    os.unlink(d / "s.raw")
+    os.mkfifo(d / "s.raw")
+    return header
 
 
 def _lowpass(d):
@@ -80,6 +105,24 @@ CASES = [
      ["controlsim", "simulate", "--duration-s", "3", "--params", "{in}"], 0, None),
     ("default scan past the file-size limit, simulate", None,
      ["simulate", "--out", "{d}/s.h5"], 1, "(File too large); nothing was written"),
+    # test_exit_codes.py: a node_stride leaving fewer than 3 nodes is the user's to change
+    ("node_stride past the column, identify", _chain_motion,
+     ["identify", "{in}", "--out", "{d}/out/r.h5", "--method", "tf", "--node-stride", "40",
+      "--no-progress"], 2, "node_stride=40 leaves 1 node(s) per line on 40 tracking windows"),
+    # test_messages.py: --sequences over a pattern that matches files alone
+    ("batch --sequences over files alone", _scan,
+     ["batch", "{d}/*.npz", "--sequences", "--out", "{d}/out/b", "--no-progress"], 2,
+     "matches 1 file(s) and no folder"),
+    # FIFOs are refused unopened, never blocked on (test_readers_hostile.py,
+    # test_cli_boundary.py; FORMATS.md, "Input formats")
+    ("a FIFO sidecar beside the input, info", _fifo_sidecar, ["info", "{in}"], 2,
+     "scan.toml is a FIFO (named pipe), not a regular file"),
+    ("a FIFO configuration file, run", _fifo_config,
+     ["run", "{in}", "--out", "{d}/out", "--config", "{d}/c.toml"], 2,
+     "c.toml: is a FIFO (named pipe), not a regular file"),
+    ("a FIFO MetaImage data file, convert", _fifo_data_file,
+     ["convert", "{in}", "{d}/out/rf.h5", "--center-frequency", "5e6", "--frame-rate", "100"],
+     1, "named by s.mhd is a FIFO (named pipe), not a regular file"),
 ]
 
 

@@ -116,14 +116,47 @@ SWEEP = [
      "inside the input folder"),
     ("batch of sequences into one", ["batch", "{d}/seq", "--sequences", "--out",
                                      "{d}/seq/out"], "inside the input folder"),
+    # test_a_data_file_is_refused_by_path_and_by_link, as the commands meet it
+    ("convert onto a hard link to a pattern's file", ["convert", "{d}/p.mhd", "{d}/hard.raw"],
+     "a data file of"),
+    ("track onto a symbolic link to a LIST's file", ["track", "{d}/l.mhd", "--out",
+                                                     "{d}/soft.raw"], "a data file of"),
+    ("convert onto a hard link to the sidecar", ["convert", "{d}/s.mhd", "{d}/side.toml"],
+     "the sidecar read"),
+    # run_scan's own check (tests/pipeline/test_run_outputs.py), which run relies on
+    ("run with a data file linked as its product", ["run", "{d}/s.mhd", "--out", "{d}/out"],
+     "a data file of the input"),
+    ("run with its configuration linked as a product", ["run", "{d}/p.mhd", "--out",
+                                                        "{d}/out2", "--config", "{d}/c.toml"],
+     "the configuration file"),
+    ("run with --sidecar linked as a product", ["run", "{d}/p.mhd", "--out", "{d}/out2",
+                                                "--sidecar", "{d}/given.toml"], "the sidecar"),
 ]
+
+
+def _links(d: Path) -> None:
+    """Links into the inputs of ``_inputs(d)`` the sweep's cases write onto: a member's and
+    a pattern's data file by hard link, a LIST's by symbolic link, the sidecar by hard
+    link; in out/ a data file as a run's product; in out2/ a configuration file and a
+    sidecar given by flag, each as a product."""
+    os.link(d / "seq" / "f0.mha", d / "hard.mha")
+    os.link(d / "p_03.raw", d / "hard.raw")
+    os.symlink(d / "l_02.raw", d / "soft.raw")
+    os.link(d / "s.toml", d / "side.toml")
+    (d / "out").mkdir()
+    os.link(d / "s.raw", d / "out" / "displacement.h5")
+    (d / "out2").mkdir()
+    (d / "c.toml").write_text("[image]\ndpi = 30\n")
+    os.link(d / "c.toml", d / "out2" / "report.html")
+    (d / "given.toml").write_text("center_frequency_hz = 5e6\n")
+    os.link(d / "given.toml", d / "out2" / "bmode.png")
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("argv, fragment", [c[1:] for c in SWEEP], ids=[c[0] for c in SWEEP])
 def test_no_command_writes_over_a_file_of_its_input(tmp_path, argv, fragment):
     d = _inputs(tmp_path)
-    os.link(d / "seq" / "f0.mha", d / "hard.mha")
+    _links(d)
     files = sorted(p for p in d.rglob("*") if p.is_file())
     before = {p: sha(p) for p in files}
     res = run_limited([a.format(d=d) for a in argv] + META, cwd=ROOT, timeout=60)

@@ -150,6 +150,12 @@ def _million_missing(d):
                    + "".join(f"m{k}.raw\n" for k in range(1_000_000)))
 
 
+def _listed_twice(d, second):
+    for n in "abc":
+        (d / f"{n}.raw").write_bytes(bytes(2048))
+    return _header(d, HEAD + f"ElementDataFile = LIST\na.raw\n{second}\nb.raw\nc.raw\n")
+
+
 SWEEP = [
     ("a trillion-name pattern", lambda d: _header(
         d, HEAD + "ElementDataFile = f%d.raw 0 1000000000000\n"), 1, "DimSize implies 4"),
@@ -158,6 +164,11 @@ SWEEP = [
      1, "twice"),
     ("blanks in a value", _quadratic, 1, "d.raw (frames 0-3) named by h.mhd does not exist"),
     ("a million missing names", _million_missing, 1, "m0.raw (frame 0) named by h.mhd does not"),
+    # test_a_file_named_twice_is_refused, as the command meets them
+    ("a LIST naming a file twice", lambda d: _listed_twice(d, "a.raw"), 1,
+     "names the data file a.raw twice (frames 0 and 1)"),
+    ("a LIST naming a file twice by another path", lambda d: _listed_twice(d, "./a.raw"), 1,
+     "a.raw (file 1) is a.raw (file 0)"),
 ]
 
 
