@@ -294,13 +294,11 @@ def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None 
     >>> b.n_scans, b.n_ok, b.n_failed
     (2, 2, 0)
     """
-    from vibroelasto.pipeline.runner import folder_lock
+    from vibroelasto.pipeline.runner import config_inputs, folder_lock
 
     from vibroelasto.pipeline.executors import default_workers
 
     t0 = time.perf_counter()
-    from vibroelasto.pipeline.runner import config_inputs
-
     out = check_output_folder(out_dir, inputs=input_folders(inputs, sequences=sequences))
     # inputs that name no scan are refused before the output folder is made
     paths = expand_inputs(inputs, exclude=[out], sequences=sequences)
