@@ -294,7 +294,7 @@ def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None 
     >>> b.n_scans, b.n_ok, b.n_failed
     (2, 2, 0)
     """
-    from vibroelasto.pipeline.runner import folder_lock
+    from vibroelasto.pipeline.runner import config_inputs, folder_lock
 
     from vibroelasto.pipeline.executors import default_workers
 
@@ -302,6 +302,9 @@ def run_batch(inputs, out_dir, config: PipelineConfig, *, progress: bool | None 
     out = check_output_folder(out_dir, inputs=input_folders(inputs, sequences=sequences))
     # inputs that name no scan are refused before the output folder is made
     paths = expand_inputs(inputs, exclude=[out], sequences=sequences)
+    # nor may an input be a file the batch writes into its folder; each scan's folder is
+    # checked as run_scan checks it (runner.check_run_folder), as the scan starts
+    check_output_folder(out, inputs=[*paths, *config_inputs(config)], products=RESERVED_NAMES)
     out.mkdir(parents=True, exist_ok=True)
     b = config.batch
     executor = b.executor if executor is None else executor
