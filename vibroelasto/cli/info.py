@@ -66,6 +66,7 @@ def summary(scan) -> dict:
                             float(scan.lateral_positions_m[-1])],
         "has_probe_displacement": scan.probe_displacement_m is not None,
         "has_probe_acceleration": scan.probe_acceleration_m_s2 is not None,
+        "has_probe_force": scan.probe_force_n is not None,
         "has_truth": scan.truth is not None,
         "defaults_used": list(scan.defaults_used),
         "notes": list(scan.notes),
@@ -84,6 +85,7 @@ def _print_summary(s: dict) -> None:
           f"{s['depth_range_m'][1] * 1e3:.3g} mm")
     extras = [name for key, name in (("has_probe_displacement", "probe displacement record"),
                                      ("has_probe_acceleration", "probe acceleration record"),
+                                     ("has_probe_force", "probe force record"),
                                      ("has_truth", "ground truth")) if s[key]]
     if extras:
         print("  also holds: " + ", ".join(extras))

@@ -39,18 +39,27 @@ LINE_PITCH_RANGE_M = (1e-6, 1e-2)
 #: finite float32, overflows to inf and then NaN. No acquisition writes such values.
 RF_SAMPLE_LIMIT = 1e15
 #: Largest plausible |value| of the external probe records: a hand-held probe moves by
-#: millimetres (5 cm is already an arm's swing), and its accelerometer sees well under
-#: 2000 m/s^2 (200 g, a drop onto a hard floor). Beyond these the record is in other units.
+#: millimetres (5 cm is already an arm's swing), its accelerometer sees well under
+#: 2000 m/s^2 (200 g, a drop onto a hard floor), and a hand presses it onto the skin with
+#: newtons, tens at most (200 N is the weight of 20 kg). Beyond these the record is in
+#: other units.
 PROBE_DISPLACEMENT_LIMIT_M = 0.05
 PROBE_ACCELERATION_LIMIT_M_S2 = 2000.0
-#: The external probe records an RF scan may carry, ``(n_frames,)`` each, + into the tissue.
-PROBE_RECORD_FIELDS = ("probe_displacement_m", "probe_acceleration_m_s2")
+PROBE_FORCE_LIMIT_N = 200.0
+#: The records of the probe's motion (the MSD methods' ``probe="external"``).
+PROBE_MOTION_RECORD_FIELDS = ("probe_displacement_m", "probe_acceleration_m_s2")
+#: The external probe records an RF scan may carry, ``(n_frames,)`` each, + into the tissue:
+#: the motion records and the force sensor's ``probe_force_n`` (the total force the probe
+#: face applies to the tissue, newtons).
+PROBE_RECORD_FIELDS = PROBE_MOTION_RECORD_FIELDS + ("probe_force_n",)
 #: Each record's plausible range: (limit, unit, the fix the error names).
 _PROBE_RECORD_RULES = {
     "probe_displacement_m": (PROBE_DISPLACEMENT_LIMIT_M, "m", "metres-sized motion: is "
                              "the record in mm or um? the format wants metres"),
     "probe_acceleration_m_s2": (PROBE_ACCELERATION_LIMIT_M_S2, "m/s^2", "is the record in "
                                 "mm/s^2 or um/s^2? the format wants m/s^2"),
+    "probe_force_n": (PROBE_FORCE_LIMIT_N, "N", "is the record in mN, or in grams-force? "
+                      "the format wants newtons"),
 }
 
 
@@ -182,6 +191,10 @@ def as_source(data) -> FrameSource:
     return data if isinstance(data, FrameSource) else FrameSource(data)
 
 
+#: The optional noise-free twins of the probe records in :class:`Truth` (``/truth/<name>``).
+TRUTH_RECORDS = ("probe_acceleration_m_s2", "probe_force_n")
+
+
 @dataclass(frozen=True)
 class Truth:
     """Ground truth of a simulated scan (the ``/truth`` group of a native file).
@@ -197,6 +210,8 @@ class Truth:
     relative_modulus_depth_m : (n_depths,) depth of each row of ``relative_modulus``.
     probe_acceleration_m_s2 : (n_frames,) or None, the probe's noise-free acceleration,
         m/s^2, + into the tissue (present when the scan has an accelerometer record).
+    probe_force_n : (n_frames,) or None, the noise-free total force of the probe face on
+        the tissue, N, + into the tissue (present when the scan has a force record).
     extra : further named arrays of the group (kept as read).
     """
     node_depth_m: np.ndarray
@@ -208,6 +223,7 @@ class Truth:
     relative_modulus: np.ndarray
     relative_modulus_depth_m: np.ndarray
     probe_acceleration_m_s2: np.ndarray | None = None
+    probe_force_n: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
 
     def frames(self, start: int, stop: int, n_frames: int) -> "Truth":
@@ -219,7 +235,7 @@ class Truth:
         return dataclasses.replace(
             self, node_displacement_m=_frame_slice(self.node_displacement_m, start, stop),
             probe_displacement_m=_frame_slice(self.probe_displacement_m, start, stop),
-            probe_acceleration_m_s2=_frame_slice(self.probe_acceleration_m_s2, start, stop),
+            **{n: _frame_slice(getattr(self, n), start, stop) for n in TRUTH_RECORDS},
             extra=extra)
 
     def validate(self, n_frames: int, n_lines: int, *, where=None) -> None:
@@ -228,8 +244,7 @@ class Truth:
             "node_displacement_m": (n_frames, n_lines, n_nodes),
             "probe_displacement_m": (n_frames,),
         }
-        if self.probe_acceleration_m_s2 is not None:
-            expect["probe_acceleration_m_s2"] = (n_frames,)
+        expect.update({n: (n_frames,) for n in TRUTH_RECORDS if getattr(self, n) is not None})
         for name, shape in expect.items():
             got = _shape(getattr(self, name))
             if got != shape:
@@ -374,6 +389,9 @@ class RFScan:
     probe_acceleration_m_s2 : (n_frames,) array, optional
         Axial probe acceleration from an accelerometer on the probe, m/s^2, on the same
         axis and with the same sign as ``probe_displacement_m``; |value| <= 2000 m/s^2.
+    probe_force_n : (n_frames,) array, optional
+        Total axial force of the probe face on the tissue from a force sensor between the
+        hand (or exciter) and the face, newtons, + pushing into the tissue; |value| <= 200 N.
     truth : Truth, optional
         Ground truth of a simulated scan.
     lateral_m : (n_lines,) array, optional
@@ -401,6 +419,7 @@ class RFScan:
     start_depth_m: float = 0.0
     probe_displacement_m: np.ndarray | None = None
     probe_acceleration_m_s2: np.ndarray | None = None
+    probe_force_n: np.ndarray | None = None
     truth: Truth | None = None
     lateral_m: np.ndarray | None = None
     source: str = ""
@@ -555,9 +574,8 @@ class RFScan:
             with sequence_member():      # one frame is a scan to look at, not to track
                 return dataclasses.replace(
                     self, rf=self.rf.view(start, stop),
-                    probe_displacement_m=_frame_slice(self.probe_displacement_m, start, stop),
-                    probe_acceleration_m_s2=_frame_slice(self.probe_acceleration_m_s2,
-                                                         start, stop),
+                    **{n: _frame_slice(getattr(self, n), start, stop)
+                       for n in PROBE_RECORD_FIELDS},
                     truth=None if self.truth is None else self.truth.frames(start, stop, n),
                     sequence=(), notes=self.notes + (f"frames={start}:{stop} of {n}",))
         if isinstance(key, (int, np.integer)) and not isinstance(key, bool):

@@ -3,7 +3,8 @@
 Schema (see docs/FORMATS.md): dataset ``/rf`` ``(n_frames, n_lines, n_samples)`` int16 or
 float32, chunked one frame per chunk with the Fletcher-32 checksum filter; root attributes
 ``format = "vibroelasto.rf"``, ``format_version = 1`` and the acquisition metadata; optional
-``/probe_displacement_m``, ``/probe_acceleration_m_s2``, ``/lateral_m`` and ``/truth`` group.
+``/probe_displacement_m``, ``/probe_acceleration_m_s2``, ``/probe_force_n``, ``/lateral_m`` and
+``/truth`` group.
 """
 from __future__ import annotations
 
@@ -14,8 +15,8 @@ import numpy as np
 
 from vibroelasto.errors import SchemaError
 from vibroelasto.io.chunks import FrameChunks
-from vibroelasto.io.container import (METADATA_FIELDS, PROBE_RECORD_FIELDS, FrameSource,
-                                      RFScan, Truth)
+from vibroelasto.io.container import (METADATA_FIELDS, PROBE_RECORD_FIELDS, TRUTH_RECORDS,
+                                      FrameSource, RFScan, Truth)
 from vibroelasto.io.h5access import (check_dataset, members, number_attr, open_dataset,
                                      open_group, read_array, read_vector, real_kind, text_attr)
 from vibroelasto.io.hdf5 import (FrameBlockWriter, check_product_format, open_hdf5,
@@ -28,7 +29,7 @@ TRUTH_ARRAYS = ("node_depth_m", "node_displacement_m", "probe_displacement_m", "
                 "damping_n_s_per_m", "stiffness_n_per_m", "relative_modulus", "depth_m")
 REQUIRED_ATTRS = METADATA_FIELDS[:-1]  # start_depth_m defaults to 0
 #: Optional ``/truth`` datasets read into their own :class:`Truth` field.
-TRUTH_OPTIONAL = ("probe_acceleration_m_s2",)
+TRUTH_OPTIONAL = TRUTH_RECORDS
 
 
 def _attr(f, name, path):
@@ -160,11 +161,11 @@ class NativeRFWriter(FrameBlockWriter):
 
     def write_array(self, name: str, data, *, chunk_frames: bool = False) -> None:
         """Write a whole dataset (``probe_displacement_m``, ``probe_acceleration_m_s2``,
-        ``lateral_m``, ``truth/...``)."""
+        ``probe_force_n``, ``lateral_m``, ``truth/...``); returns it (for its attributes)."""
         data = np.asarray(data)
         chunks = ((1,) + data.shape[1:]) if chunk_frames and data.ndim > 1 else True
-        self.file.create_dataset(name, data=data, chunks=chunks if data.size else None,
-                                 fletcher32=bool(data.size))
+        return self.file.create_dataset(name, data=data, chunks=chunks if data.size else None,
+                                        fletcher32=bool(data.size))
 
     def create_truth_displacement(self, n_nodes: int, dtype="float32") -> h5py.Dataset:
         """The ``/truth/node_displacement_m`` dataset, to fill block by block."""
