@@ -25,6 +25,7 @@ from vibroelasto.identification.derivatives import (ESTIMATORS, GAUSSIAN_RATE,
                                                     default_cutoff_hz, make_estimator)
 from vibroelasto.identification.probe_band import detect_probe_band
 from vibroelasto.identification.result import IdentificationResult, ProbeChoice
+from vibroelasto.io.container import PROBE_MOTION_RECORD_FIELDS
 
 METHODS = ("msd-ls", "msd-iv", "msd-vp")
 PROBES = ("auto", "unknown", "external", "rigid-boundary", "stationary")
@@ -227,7 +228,8 @@ def choose_probe(p: MSDParams, motion_reference: str, records: dict, x, fs: floa
                  ) -> ProbeChoice:
     """The probe model for motion ``x`` relative to ``motion_reference`` ("probe" or
     "inertial": motion relative to a tissue node is refused before this), with the probe
-    ``records`` the motion carries."""
+    motion ``records`` the motion carries (:data:`~vibroelasto.io.container.
+    PROBE_MOTION_RECORD_FIELDS`)."""
     mode = p.probe
     given = None if p.probe_band_hz is None else (tuple(p.probe_band_hz),)
     source = "given" if given else "none"
@@ -239,7 +241,7 @@ def choose_probe(p: MSDParams, motion_reference: str, records: dict, x, fs: floa
         if records:
             return ProbeChoice("external", f"the file carries {_record_kind(records)}",
                                record=_used_record(records), band_source=source)
-        why = "the file carries no probe record"
+        why = "the file carries no record of the probe's motion"
         if given is not None or x.shape[2] < 4:
             return ProbeChoice("unknown", why, band_source=source, bands_hz=given or ())
         dec = detect_probe_band(x, fs, max_hz=fs / 2)
@@ -336,8 +338,9 @@ def identify(m, params, est) -> IdentificationResult:
     kin = est(x, dt)
     tr = kin.trim
     sl = slice(tr, n_frames - tr)
-    probe = choose_probe(p, m.motion_reference, m.records, x, fs)
-    records = m.records
+    # the records of the probe's motion: a force record says nothing of how the probe moves
+    records = {k: v for k, v in m.records.items() if k in PROBE_MOTION_RECORD_FIELDS}
+    probe = choose_probe(p, m.motion_reference, records, x, fs)
     acs = acs_lines = None
     exclude = None
     if probe.model == "external":

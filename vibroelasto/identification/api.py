@@ -27,7 +27,9 @@ class Motion:
 
     ``x`` ``(n_frames, n_lines, n_nodes)`` float64 metres; ``good`` ``(n_lines, n_nodes)``
     and ``reliable`` ``(n_lines, n_elements)`` bool from the tracker's flags (None
-    without flags); ``records`` the probe records given, checked; ``lateral_m`` the
+    without flags); ``records`` the probe records given, checked, by their name in the
+    RF file (``probe_displacement_m``, ``probe_acceleration_m_s2``, ``probe_force_n``:
+    :data:`~vibroelasto.io.container.PROBE_RECORD_FIELDS`); ``lateral_m`` the
     lines' positions (0, 1, ... when not given, ``given_lateral_m`` None).
     """
     x: np.ndarray
@@ -118,7 +120,8 @@ def _check_motion(x, frame_rate_hz) -> float:
 
 def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=None,
                    params: IdentificationParams | None = None, method: str | None = None,
-                   probe_displacement_m=None, probe_acceleration_m_s2=None, outlier=None,
+                   probe_displacement_m=None, probe_acceleration_m_s2=None,
+                   probe_force_n=None, outlier=None,
                    motion_reference: str = "probe", motion_reference_node: int = 0,
                    progress=None, **options) -> IdentificationResult:
     """Identify every line of ``displacement_m`` ``(n_frames, n_lines, n_windows)``.
@@ -141,6 +144,10 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
     probe_displacement_m, probe_acceleration_m_s2 : (n_frames,) arrays, optional
         External probe records (the MSD methods' ``probe="external"``; the acceleration
         is used when both are given), + into the tissue.
+    probe_force_n : (n_frames,) array, optional
+        The force sensor's record, the total force of the probe face on the tissue, N, +
+        pushing into the tissue; checked and handed to the method in ``Motion.records``
+        (no method uses it yet; it is not a record of the probe's motion).
     outlier : (n_frames, n_lines, n_windows) bool array, optional
         The tracker's flags (``Displacements.outlier``): they choose the ``tf`` reference
         region and leave windows out of the ``fem`` fit; None: every window is reliable.
@@ -205,7 +212,8 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
             reliable = good[:, :-1] & good[:, 1:]                  # both nodes of e
     records = {name: check_probe_record(name, rec, n_frames)
                for name, rec in zip(PROBE_RECORD_FIELDS,
-                                    (probe_displacement_m, probe_acceleration_m_s2))
+                                    (probe_displacement_m, probe_acceleration_m_s2,
+                                     probe_force_n))
                if rec is not None}
     m = Motion(x=x, frame_rate_hz=fs, node_depth_m=node_depth,
                lateral_m=np.arange(n_lines, dtype=float) if given is None else given,
@@ -278,6 +286,7 @@ def identify(disp, params: IdentificationParams | None = None, *, method: str | 
                          depth_m=disp.depth_m, lateral_m=disp.lateral_m, params=params,
                          probe_displacement_m=disp.probe_displacement_m,
                          probe_acceleration_m_s2=disp.probe_acceleration_m_s2,
+                         probe_force_n=disp.probe_force_n,
                          outlier=disp.outlier, motion_reference=disp.motion_reference,
                          motion_reference_node=disp.motion_reference_node,
                          progress=progress)

@@ -124,6 +124,7 @@ def track(scan, out_path, params, *, provenance: dict, progress=None,
                             frame_rate_hz=scan.frame_rate_hz, params=params,
                             probe_displacement_m=scan.probe_displacement_m,
                             probe_acceleration_m_s2=scan.probe_acceleration_m_s2,
+                            probe_force_n=scan.probe_force_n,
                             provenance={**provenance, **crop_attrs(scan)}) as w:
         for first, disp, corr, out, rep in iter_track_scan(scan, params, progress=progress,
                                                            tracker=tracker):
@@ -176,7 +177,7 @@ def compensate(displacement_path, out_path, params, *, provenance: dict,
                  **{f"quality_{k}": v for k, v in quality.items()}}
         with src.writer(out_path, probe_displacement_m=src.probe_displacement_m,
                         probe_acceleration_m_s2=src.probe_acceleration_m_s2,
-                        provenance=attrs) as w, \
+                        probe_force_n=src.probe_force_n, provenance=attrs) as w, \
                 progress_bar(total=src.n_frames, desc="compensate", unit="frame",
                              enabled=progress) as bar:
             for first, disp, corr, out, rep in src.iter_blocks(w.chunk_frames):

@@ -4,7 +4,7 @@ and reader.
 Schema (see docs/FORMATS.md, "Displacement product"): ``/displacement_m``,
 ``/correlation`` and ``/outlier`` ``(n_frames, n_lines, n_windows)``, ``/depth_m``,
 ``/time_s``, ``/lateral_m``, optional ``/probe_displacement_m``, ``/probe_acceleration_m_s2``,
-``/replaced`` and ``/lateral_displacement_m``; root attributes ``format = "vibroelasto.displacement"``,
+``/probe_force_n``, ``/replaced`` and ``/lateral_displacement_m``; root attributes ``format = "vibroelasto.displacement"``,
 ``format_version``, ``frame_rate_hz``, the tracking parameters as ``tracking_<name>``, the
 provenance attributes and, for compensated motion, ``motion_reference`` (+
 ``motion_reference_node``).
@@ -47,8 +47,8 @@ class DisplacementWriter(FrameBlockWriter):
 
     def __init__(self, path, *, n_frames: int, depth_m, time_s, lateral_m,
                  frame_rate_hz: float, params, probe_displacement_m=None,
-                 probe_acceleration_m_s2=None, provenance: dict | None = None,
-                 chunk_frames: int = 16):
+                 probe_acceleration_m_s2=None, probe_force_n=None,
+                 provenance: dict | None = None, chunk_frames: int = 16):
         self.path = Path(path)
         self.depth_m = np.asarray(depth_m, float)
         self.time_s = np.asarray(time_s, float)
@@ -60,7 +60,8 @@ class DisplacementWriter(FrameBlockWriter):
         self.frame_rate_hz = float(frame_rate_hz)
         self.params = params
         self.records = {}
-        for name, rec in zip(PROBE_RECORDS, (probe_displacement_m, probe_acceleration_m_s2)):
+        for name, rec in zip(PROBE_RECORDS, (probe_displacement_m, probe_acceleration_m_s2,
+                                             probe_force_n)):
             if rec is not None:
                 rec = self.records[name] = np.asarray(rec, float)
                 if rec.shape != (self.shape[0],):
@@ -149,7 +150,7 @@ def write_displacement(path, disp, *, provenance: dict | None = None) -> Path:
                             frame_rate_hz=disp.frame_rate_hz, params=disp.params,
                             probe_displacement_m=disp.probe_displacement_m,
                             probe_acceleration_m_s2=disp.probe_acceleration_m_s2,
-                            provenance=prov) as w:
+                            probe_force_n=disp.probe_force_n, provenance=prov) as w:
         step = w.chunk_frames
         for i in range(0, disp.n_frames, step):
             sl = slice(i, i + step)
@@ -181,7 +182,7 @@ class DisplacementFile:
 
     Use as a context manager: ``with DisplacementFile(path) as src:``; then ``src.depth_m``,
     ``time_s``, ``lateral_m``, ``frame_rate_hz``, ``params``, ``probe_displacement_m``,
-    ``probe_acceleration_m_s2`` (None when absent), ``source``, ``n_frames``,
+    ``probe_acceleration_m_s2``, ``probe_force_n`` (None when absent), ``source``, ``n_frames``,
     ``has_replaced``, ``has_lateral`` describe the product (:meth:`lateral` reads
     ``/lateral_displacement_m``) and :meth:`iter_blocks` yields its frames.
     """
@@ -308,7 +309,8 @@ class DisplacementFile:
                 time_s=self.time_s, lateral_m=self.lateral_m,
                 frame_rate_hz=self.frame_rate_hz, params=self.params,
                 probe_displacement_m=self.probe_displacement_m,
-                probe_acceleration_m_s2=self.probe_acceleration_m_s2, replaced=rep,
+                probe_acceleration_m_s2=self.probe_acceleration_m_s2,
+                probe_force_n=self.probe_force_n, replaced=rep,
                 source=self.source, motion_reference=self.motion_reference,
                 motion_reference_node=self.motion_reference_node, quality=self.quality,
                 lateral_shift_m=self.lateral_shift_m,
@@ -317,7 +319,7 @@ class DisplacementFile:
             raise SchemaError(str(exc), path=self.path) from None
 
     def writer(self, path, *, probe_displacement_m=None, probe_acceleration_m_s2=None,
-               provenance: dict | None = None):
+               probe_force_n=None, provenance: dict | None = None):
         """A :class:`DisplacementWriter` for a product on the same grid (frames, lines,
         windows, tracking parameters), with other probe records (none unless given)."""
         return DisplacementWriter(path, n_frames=self.n_frames, depth_m=self.depth_m,
@@ -325,6 +327,7 @@ class DisplacementFile:
                                   frame_rate_hz=self.frame_rate_hz, params=self.params,
                                   probe_displacement_m=probe_displacement_m,
                                   probe_acceleration_m_s2=probe_acceleration_m_s2,
+                                  probe_force_n=probe_force_n,
                                   provenance={**provenance_attrs(self.source or None),
                                               **(provenance or {})})
 

@@ -102,6 +102,8 @@ class Displacements:
     probe_displacement_m : (n_frames,) or None, the probe motion record of the RF file.
     probe_acceleration_m_s2 : (n_frames,) or None, the accelerometer record of the RF file,
         m/s^2, + into the tissue.
+    probe_force_n : (n_frames,) or None, the force-sensor record of the RF file, N, +
+        pushing into the tissue.
     replaced : (n_frames, n_lines, n_windows) bool or None
         Estimates replaced from their neighbours (``params.replace_outliers``).
     source : str, the RF file tracked.
@@ -147,6 +149,7 @@ class Displacements:
     params: TrackingParams
     probe_displacement_m: np.ndarray | None = None
     probe_acceleration_m_s2: np.ndarray | None = None
+    probe_force_n: np.ndarray | None = None
     replaced: np.ndarray | None = None
     source: str = ""
     motion_reference: str = "probe"

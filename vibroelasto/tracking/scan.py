@@ -67,5 +67,6 @@ def track_scan(scan, params: TrackingParams | None = None, *, progress=None,
                          time_s=scan.time_s, lateral_m=scan.lateral_positions_m,
                          frame_rate_hz=float(scan.frame_rate_hz), params=params,
                          probe_displacement_m=scan.probe_displacement_m,
-                         probe_acceleration_m_s2=scan.probe_acceleration_m_s2, replaced=rep,
+                         probe_acceleration_m_s2=scan.probe_acceleration_m_s2,
+                         probe_force_n=scan.probe_force_n, replaced=rep,
                          source=scan.source, quality=quality, lateral_shift_m=shift)

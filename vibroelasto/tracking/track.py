@@ -242,7 +242,7 @@ def collect(parts, n_frames, shape, tally=None):
 def track(rf, *, sampling_frequency_hz: float, speed_of_sound_m_s: float,
           params: TrackingParams = TrackingParams(),
           start_depth_m: float = 0.0, frame_rate_hz: float = 1.0, lateral_m=None,
-          probe_displacement_m=None, probe_acceleration_m_s2=None,
+          probe_displacement_m=None, probe_acceleration_m_s2=None, probe_force_n=None,
           line_pitch_m: float | None = None) -> Displacements:
     """Track the axial displacement of every window of every A-line.
 
@@ -261,8 +261,9 @@ def track(rf, *, sampling_frequency_hz: float, speed_of_sound_m_s: float,
         Frames per second (for ``time_s``).
     lateral_m : (n_lines,) array, optional
         Lateral line positions, metres; default 0, 1, 2, ... x nothing (zeros).
-    probe_displacement_m, probe_acceleration_m_s2 : (n_frames,) arrays, optional
-        The scan's external probe records (metres; m/s^2), carried into the result.
+    probe_displacement_m, probe_acceleration_m_s2, probe_force_n : (n_frames,) arrays, optional
+        The scan's external probe records (metres; m/s^2; newtons), carried into the
+        result.
     line_pitch_m : float, optional
         Distance between neighbouring lines, in metres, for ``params.lateral`` (default:
         the spacing of ``lateral_m``).
@@ -314,7 +315,8 @@ def track(rf, *, sampling_frequency_hz: float, speed_of_sound_m_s: float,
                          time_s=np.arange(n_frames) / float(frame_rate_hz), lateral_m=lat,
                          frame_rate_hz=float(frame_rate_hz), params=params,
                          probe_displacement_m=probe_displacement_m,
-                         probe_acceleration_m_s2=probe_acceleration_m_s2, replaced=rep)
+                         probe_acceleration_m_s2=probe_acceleration_m_s2,
+                         probe_force_n=probe_force_n, replaced=rep)
 
 
 def lateral_for(rf, displacement_m, grid: SampleGrid, params: TrackingParams,
