@@ -13,7 +13,10 @@ DEST = {"frequency_hz": "frequency", "band_high_hz": "band", "band_low_hz": "ban
         "force_n": "force", "duration_s": "duration", "frame_rate_hz": "frame_rate",
         "n_lines": "lines", "snr_db": "snr", "attenuation_db_per_cm_mhz": "attenuation",
         "out_of_plane_fraction": "out_of_plane", "tune_hz": "tune",
-        "accelerometer_noise_m_s2": "accelerometer_noise"}
+        "accelerometer_noise_m_s2": "accelerometer_noise", "force_noise_n": "force_noise",
+        "probe_elevation_m": "probe_elevation_mm"}
+#: Flags given in other units than their option's: the factor to SI.
+TO_SI = {"probe_elevation_m": 1e-3}
 
 
 class _Preset(argparse.Action):
@@ -98,6 +101,18 @@ def register(sub) -> None:
                    help="RMS of the accelerometer's white noise, m/s^2 (default 0.05, a MEMS "
                         "accelerometer over the frames' bandwidth); only with "
                         "--probe-acceleration")
+    p.add_argument("--probe-force", action="store_true",
+                   help="also write a force-sensor record /probe_force_n: the total force the "
+                        "probe face applies to the tissue at the frame instants, N (the "
+                        "exciter's pressure over the face, --lines x 0.3 mm by "
+                        "--probe-elevation-mm), plus white noise of RMS --force-noise (the "
+                        "noise-free one goes to /truth)")
+    p.add_argument("--force-noise", type=float, default=None, metavar="N",
+                   help="RMS of the force sensor's white noise, N (default 0.001, a small "
+                        "load cell over the frames' bandwidth); only with --probe-force")
+    p.add_argument("--probe-elevation-mm", type=float, default=None, metavar="MM",
+                   help="length of the probe face across the imaging plane, mm (default "
+                        "10), which the force is taken over; only with --probe-force")
     p.add_argument("--seed", type=seed_int, default=0, metavar="N", help="random seed (default 0)")
     p.add_argument("--out", type=Path, required=True, help="output rf.h5")
     p.add_argument("--json", action="store_true", help="machine-readable summary on stdout")
@@ -112,9 +127,12 @@ def config_from_args(args):
 
     from vibroelasto.data.simulate import SimulationOptions, scan_config
 
+    def value(name):
+        v = getattr(args, DEST.get(name, name))
+        return v * TO_SI[name] if name in TO_SI and v is not None else v
+
     return scan_config(SimulationOptions(**{
-        f.name: getattr(args, DEST.get(f.name, f.name))
-        for f in dataclasses.fields(SimulationOptions)}))
+        f.name: value(f.name) for f in dataclasses.fields(SimulationOptions)}))
 
 
 def _simulate(args) -> int:
@@ -146,12 +164,17 @@ def _simulate(args) -> int:
             "relative_modulus_range": [float(t.relative_modulus.min()),
                                        float(t.relative_modulus.max())],
             "probe_acceleration_record": scan.probe_acceleration_m_s2 is not None,
+            "probe_force_record": scan.probe_force_n is not None,
             "seconds": elapsed,
         }
         if t.probe_acceleration_m_s2 is not None:
             acc = t.probe_acceleration_m_s2
             summary["probe_acceleration_rms_m_s2"] = float(np.sqrt(np.mean(acc ** 2)))
             summary["accelerometer_noise_m_s2"] = config.accelerometer_noise_m_s2
+        if t.probe_force_n is not None:
+            summary["probe_force_rms_n"] = float(np.sqrt(np.mean(t.probe_force_n ** 2)))
+            summary["force_noise_n"] = config.force_noise_n
+            summary["probe_face_m"] = [config.probe_face_width_m, config.probe_elevation_m]
     if args.json:
         print_json(summary)
     else:
@@ -166,4 +189,9 @@ def _simulate(args) -> int:
             print(f"  accelerometer record /probe_acceleration_m_s2: probe acceleration RMS "
                   f"{summary['probe_acceleration_rms_m_s2']:.3g} m/s^2, noise RMS "
                   f"{summary['accelerometer_noise_m_s2']:.3g} m/s^2")
+        if "probe_force_rms_n" in summary:
+            width, elevation = summary["probe_face_m"]
+            print(f"  force record /probe_force_n: probe face force RMS "
+                  f"{summary['probe_force_rms_n']:.3g} N over {width * 1e3:.3g} x "
+                  f"{elevation * 1e3:.3g} mm, noise RMS {summary['force_noise_n']:.3g} N")
     return 0

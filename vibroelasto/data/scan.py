@@ -6,7 +6,10 @@ the skin by ``F(t) column_area_m2 / force_area_m2``. The probe feels the reactio
 ``-F(t)`` (positive into the tissue), and moves according to controlsim's probe + hand +
 absorber model (or a motion the user gives). Every echo is timed from the moving probe.
 An accelerometer on the probe may be simulated too: the probe's acceleration at the frame
-instants plus white noise.
+instants plus white noise; and a force sensor between the exciter and the probe face: the
+force the face applies to the tissue, ``F(t) / force_area_m2`` over the face's area
+(``n_lines * line_pitch_m`` by ``probe_elevation_m``), at the frame instants plus white
+noise.
 """
 from __future__ import annotations
 
@@ -25,7 +28,7 @@ from vibroelasto.data.excitation import Excitation, ForceSignal, make_force
 from vibroelasto.data.phantom import ChainParameters, Phantom, named_phantom, phantom_chains
 from vibroelasto.data.rf import RFParams, RFRenderer, make_scatterers
 from vibroelasto.errors import ConfigError
-from vibroelasto.io.container import PROBE_ACCELERATION_LIMIT_M_S2
+from vibroelasto.io.container import PROBE_ACCELERATION_LIMIT_M_S2, PROBE_FORCE_LIMIT_N
 
 ABSORBER_CHOICES = ("none", "passive", "dr", "pi")
 TISSUE_CHOICES = ("chain", "fem")
@@ -37,6 +40,16 @@ FEM_ROWS_PER_ELEMENT = 4
 ACCELEROMETER_NOISE_M_S2 = 0.05
 #: The noisiest accelerometer simulated (RMS, m/s^2: 10 g); far beyond any real one.
 MAX_ACCELEROMETER_NOISE_M_S2 = 100.0
+#: RMS of the force sensor's white noise, N: a small strain-gauge load cell (a few newtons
+#: full scale) over the bandwidth of the frames.
+FORCE_NOISE_N = 1e-3
+#: The noisiest force sensor simulated (RMS, N); far beyond any real one.
+MAX_FORCE_NOISE_N = 10.0
+#: Length of the probe face across the imaging plane (elevation), m: a linear array's
+#: elevational aperture is 4-10 mm; the face's other side is ``n_lines * line_pitch_m``.
+PROBE_ELEVATION_M = 0.01
+#: The range of elevations accepted, m (a needle's 0.1 mm to a 10 cm exciter plate).
+PROBE_ELEVATION_RANGE_M = (1e-4, 0.1)
 #: Tuning frequency of an active absorber when the excitation has no single frequency.
 DEFAULT_TUNE_HZ = 10.0
 
@@ -92,6 +105,19 @@ class ScanConfig:
     accelerometer_noise_m_s2 : float
         RMS of the accelerometer's white noise, m/s^2, >= 0 (0.05: a MEMS accelerometer
         over the frames' bandwidth).
+    write_probe_force : bool
+        Also write a force-sensor record ``/probe_force_n``: the total force the probe face
+        applies to the tissue at the frame instants (N, + pushing into the tissue; see
+        :attr:`probe_force_per_exciter_n`) plus white noise of RMS ``force_noise_n``; the
+        noise-free force goes to ``/truth/probe_force_n``.
+    force_noise_n : float
+        RMS of the force sensor's white noise, N, in [0, 10] (0.001: a small load cell over
+        the frames' bandwidth).
+    probe_elevation_m : float
+        Length of the probe face across the imaging plane, m (0.01): the face is
+        ``n_lines * line_pitch_m`` by this, and its force is the exciter's pressure over
+        that area (for ``tissue="fem"``, a plane-strain model whose face force is per metre
+        of elevation, the force per metre times this length).
     chunk_frames : int
         Frames simulated and written at a time (memory does not grow with the scan).
     tissue : str
@@ -128,6 +154,9 @@ class ScanConfig:
     write_probe_record: bool = False
     write_probe_acceleration: bool = False
     accelerometer_noise_m_s2: float = ACCELEROMETER_NOISE_M_S2
+    write_probe_force: bool = False
+    force_noise_n: float = FORCE_NOISE_N
+    probe_elevation_m: float = PROBE_ELEVATION_M
     chunk_frames: int = 16
     tissue: str = "chain"
     fem: object = None
@@ -176,6 +205,13 @@ class ScanConfig:
             MAX_ACCELEROMETER_NOISE_M_S2, unit="m/s^2",
             fix="the RMS of the accelerometer's noise in m/s^2 (a record beyond "
                 f"{PROBE_ACCELERATION_LIMIT_M_S2:g} m/s^2 is refused as one in other units)"))
+        object.__setattr__(self, "force_noise_n", check_range(
+            "force_noise_n", self.force_noise_n, 0, MAX_FORCE_NOISE_N, unit="N",
+            fix="the RMS of the force sensor's noise in newtons (a record beyond "
+                f"{PROBE_FORCE_LIMIT_N:g} N is refused as one in other units)"))
+        object.__setattr__(self, "probe_elevation_m", check_range(
+            "probe_elevation_m", self.probe_elevation_m, *PROBE_ELEVATION_RANGE_M, unit="m",
+            fix="the probe face's length across the imaging plane, in metres (1 cm: 0.01)"))
         if self.write_probe_acceleration and self.probe_displacement_m is not None:
             raise ConfigError("write_probe_acceleration needs the simulated probe motion: a "
                               "probe_displacement_m given at the frame instants has no finer "
@@ -222,6 +258,21 @@ class ScanConfig:
         return 1.0 / (self.frame_rate_hz * self.steps_per_frame)
 
     @property
+    def probe_face_width_m(self) -> float:
+        """Width of the probe face in the imaging plane, m: the lines' aperture,
+        ``n_lines * line_pitch_m`` (the continuum's loaded face)."""
+        return self.n_lines * self.rf.line_pitch_m
+
+    @property
+    def probe_force_per_exciter_n(self) -> float:
+        """The probe face's force on the tissue per newton of the exciter's force ``F``:
+        the face's area over ``force_area_m2`` (the exciter's pressure ``F / force_area_m2``
+        over ``probe_face_width_m`` by ``probe_elevation_m``), for the chains and the
+        continuum alike (whose face :class:`~vibroelasto.data.fem.FEMModel` loads with the
+        same pressure; the sum of its load vector over the face is the width)."""
+        return self.probe_face_width_m * self.probe_elevation_m / self.force_area_m2
+
+    @property
     def lateral_m(self) -> np.ndarray:
         return (np.arange(self.n_lines) - (self.n_lines - 1) / 2.0) * self.rf.line_pitch_m
 
@@ -245,6 +296,9 @@ class ScanMotion:
     probe_acceleration_m_s2 : (n_frames,) or None
         The probe's acceleration, m/s^2, + into the tissue (noise-free; see
         :func:`probe_acceleration_at_frames`); None for a user-given probe motion.
+    probe_force_n : (n_frames,) or None
+        The probe face's force on the tissue, N, + into the tissue (noise-free;
+        ``total_force_n * ScanConfig.probe_force_per_exciter_n``).
     """
     time_s: np.ndarray
     node_displacement_m: np.ndarray
@@ -253,6 +307,7 @@ class ScanMotion:
     total_force_n: np.ndarray
     chains: ChainParameters
     probe_acceleration_m_s2: np.ndarray | None = None
+    probe_force_n: np.ndarray | None = None
 
 
 def check_motion(what: str, displacement_m, config: ScanConfig) -> None:
@@ -286,6 +341,13 @@ def _accelerometer_rng(seed: int) -> np.random.Generator:
     ``SeedSequence(seed).spawn(4)[3]`` (the first three are :func:`_seeds`' streams, which
     stay as they were)."""
     return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(3,)))
+
+
+def _force_sensor_rng(seed: int) -> np.random.Generator:
+    """The force sensor noise's own stream: the sixth child of the scan's seed sequence,
+    ``SeedSequence(seed).spawn(6)[5]`` (the first five, :func:`_seeds`', the
+    accelerometer's and the lateral scatterers', stay as they were)."""
+    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(5,)))
 
 
 def probe_acceleration_at_frames(probe_displacement_m, dt_s: float,
@@ -403,7 +465,7 @@ class _Simulation:
             dl = self.chains.element_length_m
             self.field_depth_m = np.arange(c.n_elements * FEM_ROWS_PER_ELEMENT + 1) * (
                 dl / FEM_ROWS_PER_ELEMENT)
-            self.stepper = FEMStepper(c.phantom, aperture_m=c.n_lines * c.rf.line_pitch_m,
+            self.stepper = FEMStepper(c.phantom, aperture_m=c.probe_face_width_m,
                                       dt_s=c.dt_s, output_every=q,
                                       grid_depth_m=self.field_depth_m,
                                       grid_lateral_m=self.field_lateral_m, params=c.fem,
@@ -424,6 +486,10 @@ class _Simulation:
             self.absorber_frames = absorber[::q].copy()
             self.probe_acceleration_frames = probe_acceleration_at_frames(probe, c.dt_s, q)
         self.column_force_n = self.force.force_n * (c.column_area_m2 / c.force_area_m2)
+        # the probe face is pushed with the exciter's pressure (a prescribed force, not a
+        # prescribed motion), so the force it applies is that pressure over its area, at the
+        # frame instants (the value the step starting there holds, as /truth/total_force_n)
+        self.probe_force_frames = self.force.force_n[::q] * c.probe_force_per_exciter_n
 
     def accelerometer_record(self) -> np.ndarray:
         """``/probe_acceleration_m_s2``: the true acceleration plus white noise of RMS
@@ -431,6 +497,13 @@ class _Simulation:
         c = self.config
         noise = _accelerometer_rng(c.seed).standard_normal(c.n_frames)
         return self.probe_acceleration_frames + c.accelerometer_noise_m_s2 * noise
+
+    def force_sensor_record(self) -> np.ndarray:
+        """``/probe_force_n``: the true force of the probe face plus white noise of RMS
+        ``force_noise_n``, from the force sensor's own stream."""
+        c = self.config
+        noise = _force_sensor_rng(c.seed).standard_normal(c.n_frames)
+        return self.probe_force_frames + c.force_noise_n * noise
 
     def motion_chunks(self):
         """Yield ``(first_frame, node_displacement (F, L, n), field)`` in chunks of
@@ -467,7 +540,8 @@ def simulate_motion(config: ScanConfig) -> ScanMotion:
                       node_displacement_m=disp, probe_displacement_m=sim.probe_frames,
                       absorber_displacement_m=sim.absorber_frames,
                       total_force_n=sim.force.force_n[::q].copy(), chains=sim.chains,
-                      probe_acceleration_m_s2=sim.probe_acceleration_frames)
+                      probe_acceleration_m_s2=sim.probe_acceleration_frames,
+                      probe_force_n=sim.probe_force_frames)
 
 
 def _config_attrs(config: ScanConfig) -> dict:
@@ -580,6 +654,10 @@ def simulate_scan(config: ScanConfig, out_path, *, progress=None,
             w.write_array("probe_displacement_m", sim.probe_frames)
         if c.write_probe_acceleration:
             w.write_array("probe_acceleration_m_s2", sim.accelerometer_record())
+        face = {"probe_elevation_m": float(c.probe_elevation_m),
+                "probe_face_width_m": float(c.probe_face_width_m)}
+        if c.write_probe_force:
+            w.write_array("probe_force_n", sim.force_sensor_record()).attrs.update(face)
         q = c.steps_per_frame
         for name, arr in (("node_depth_m", ch.node_depth_m),
                           ("probe_displacement_m", sim.probe_frames),
@@ -594,6 +672,8 @@ def simulate_scan(config: ScanConfig, out_path, *, progress=None,
             w.write_array(f"truth/{name}", np.asarray(arr, dtype=np.float64))
         if c.write_probe_acceleration:
             w.write_array("truth/probe_acceleration_m_s2", sim.probe_acceleration_frames)
+        if c.write_probe_force:
+            w.write_array("truth/probe_force_n", sim.probe_force_frames).attrs.update(face)
         if fem:
             w.write_array("truth/field_depth_m", sim.field_depth_m)
             w.write_array("truth/field_lateral_m", sim.field_lateral_m)
@@ -611,4 +691,6 @@ def simulate_scan(config: ScanConfig, out_path, *, progress=None,
             g.attrs[k] = v
         if c.write_probe_acceleration:
             g.attrs["accelerometer_noise_m_s2"] = float(c.accelerometer_noise_m_s2)
+        if c.write_probe_force:
+            g.attrs["force_noise_n"] = float(c.force_noise_n)
     return Path(out_path)

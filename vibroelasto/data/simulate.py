@@ -73,6 +73,15 @@ class SimulationOptions:
     accelerometer_noise_m_s2 : float, optional
         RMS of the accelerometer's white noise, in m/s^2 (default 0.05); only with
         ``probe_acceleration`` (given without it, it would do nothing: refused).
+    probe_force : bool
+        Also write a force-sensor record ``/probe_force_n``, the total force of the probe
+        face on the tissue (the noise-free one goes to ``/truth``).
+    force_noise_n : float, optional
+        RMS of the force sensor's white noise, in N (default 0.001); only with
+        ``probe_force`` (refused without it).
+    probe_elevation_m : float, optional
+        Length of the probe face across the imaging plane, in m (default 0.01), which the
+        force is taken over; only with ``probe_force`` (refused without it).
     seed : int
         Seeds every random stream of the simulation.
     """
@@ -96,6 +105,9 @@ class SimulationOptions:
     probe_record: bool = False
     probe_acceleration: bool = False
     accelerometer_noise_m_s2: float | None = None
+    probe_force: bool = False
+    force_noise_n: float | None = None
+    probe_elevation_m: float | None = None
     seed: int = 0
 
 
@@ -120,7 +132,8 @@ def scan_config(opts: SimulationOptions):
     from vibroelasto.data.rf import RFParams
     from vibroelasto.data.scan import ScanConfig
 
-    from vibroelasto.data.scan import ACCELEROMETER_NOISE_M_S2
+    from vibroelasto.data.scan import (ACCELEROMETER_NOISE_M_S2, FORCE_NOISE_N,
+                                       PROBE_ELEVATION_M)
 
     o = opts
     if o.accelerometer_noise_m_s2 is not None and not o.probe_acceleration:
@@ -128,6 +141,12 @@ def scan_config(opts: SimulationOptions):
                           "command's --accelerometer-noise) does nothing without an "
                           "accelerometer record: add probe_acceleration=True "
                           "(--probe-acceleration), or drop it")
+    for name, flag in (("force_noise_n", "--force-noise"),
+                       ("probe_elevation_m", "--probe-elevation-mm")):
+        if getattr(o, name) is not None and not o.probe_force:
+            raise ConfigError(f"{name}={getattr(o, name)!r} (the command's {flag}) does "
+                              "nothing without a force record: add probe_force=True "
+                              "(--probe-force), or drop it")
     noise = ACCELEROMETER_NOISE_M_S2 if o.accelerometer_noise_m_s2 is None \
         else o.accelerometer_noise_m_s2
     if isinstance(o.phantom, Phantom):
@@ -149,7 +168,11 @@ def scan_config(opts: SimulationOptions):
                                   tgc=o.tgc, out_of_plane_fraction=o.out_of_plane_fraction),
                       write_probe_record=o.probe_record,
                       write_probe_acceleration=o.probe_acceleration,
-                      accelerometer_noise_m_s2=noise, tissue=o.tissue)
+                      accelerometer_noise_m_s2=noise, write_probe_force=o.probe_force,
+                      force_noise_n=FORCE_NOISE_N if o.force_noise_n is None
+                      else o.force_noise_n,
+                      probe_elevation_m=PROBE_ELEVATION_M if o.probe_elevation_m is None
+                      else o.probe_elevation_m, tissue=o.tissue)
 
 
 def simulate(out_path, *, preset: str | None = None, progress=None, **changes):
