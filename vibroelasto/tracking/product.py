@@ -4,10 +4,10 @@ and reader.
 Schema (see docs/FORMATS.md, "Displacement product"): ``/displacement_m``,
 ``/correlation`` and ``/outlier`` ``(n_frames, n_lines, n_windows)``, ``/depth_m``,
 ``/time_s``, ``/lateral_m``, optional ``/probe_displacement_m``, ``/probe_acceleration_m_s2``,
-``/probe_force_n``, ``/replaced`` and ``/lateral_displacement_m``; root attributes ``format = "vibroelasto.displacement"``,
-``format_version``, ``frame_rate_hz``, the tracking parameters as ``tracking_<name>``, the
-provenance attributes and, for compensated motion, ``motion_reference`` (+
-``motion_reference_node``).
+``/probe_force_n``, ``/replaced`` and ``/lateral_displacement_m``; root attributes
+``format = "vibroelasto.displacement"``, ``format_version``, ``frame_rate_hz``, the
+tracking parameters as ``tracking_<name>``, the provenance attributes and, for compensated
+motion, ``motion_reference`` (+ ``motion_reference_node``).
 """
 from __future__ import annotations
 
