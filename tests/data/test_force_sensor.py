@@ -11,7 +11,9 @@ import pytest
 from vibroelasto.cli import main
 from vibroelasto.data import (Excitation, RFParams, ScanConfig, named_phantom,
                               simulate_motion, simulate_scan)
+from vibroelasto.data.excitation import make_force
 from vibroelasto.data.fem import FEMModel, FEMParams
+from vibroelasto.data.scan import probe_force_at_frames
 from vibroelasto.data.simulate import options, scan_config
 from vibroelasto.errors import ConfigError
 
@@ -48,6 +50,18 @@ def _read(path):
                     noise=float(f["truth"].attrs["force_noise_n"]))
 
 
+def _face_force(c):
+    """Oracle: the exciter's force sampled again (``make_force``; the kinds here draw no
+    random numbers), the mean of the steps either side of each frame instant (0 before
+    t = 0), over the face's share of the area."""
+    q = c.steps_per_frame
+    f = make_force(c.excitation, c.n_frames * q, c.dt_s,
+                   rng=np.random.default_rng(0)).force_n
+    before = np.concatenate([[0.0], f[q * np.arange(1, c.n_frames) - 1]])
+    return 0.5 * (f[::q] + before) * c.probe_face_width_m * c.probe_elevation_m \
+        / c.force_area_m2
+
+
 # float32 truth displacements (a relative 2^-24 = 6e-8) and the push's transient decayed
 # by e^-17 at least by the end (0.7 s of hold over a 0.04 s decay time): 1e-6 is generous
 STATIC_RTOL = 1e-6
@@ -76,10 +90,12 @@ def test_chain_force_is_the_series_stiffness_times_the_skin_push(tmp_path, phant
     assert np.all(d > 0)                                  # pushed deeper (+ into the tissue)
     assert r["record"][-1] == pytest.approx(PUSH_N * area / c.force_area_m2, rel=1e-12)
     np.testing.assert_allclose(r["record"][-1], area * d / compliance, rtol=STATIC_RTOL)
-    # at every frame: the exciter's pressure over the face (the same instants as the
-    # exciter's /truth/total_force_n), + into the tissue as the exciter's force
-    np.testing.assert_allclose(r["record"], r["total"] * area / c.force_area_m2,
-                               rtol=1e-15, atol=0)
+    # at every frame: the exciter's pressure over the face, + into the tissue as the
+    # exciter's force; where it holds, the exciter's own /truth/total_force_n
+    np.testing.assert_allclose(r["record"], _face_force(c), rtol=1e-14, atol=0)
+    hold = np.arange(c.n_frames) / c.frame_rate_hz > PUSH_S + 0.02
+    np.testing.assert_allclose(r["record"][hold], r["total"][hold] * area / c.force_area_m2,
+                               rtol=1e-14)
     assert r["record"].min() >= 0 and r["record"].max() > 0
 
 
@@ -120,10 +136,24 @@ def test_fem_load_on_the_face_sums_to_its_width():
 
 
 def test_simulate_motion_holds_the_noise_free_force():
-    c = _config(write_probe_force=False)
-    m = simulate_motion(c)
-    np.testing.assert_array_equal(m.probe_force_n,
-                                  m.total_force_n * c.probe_force_per_exciter_n)
+    c = _config(write_probe_force=False, excitation=Excitation(kind="tone"))
+    np.testing.assert_allclose(simulate_motion(c).probe_force_n, _face_force(c), rtol=1e-14,
+                               atol=1e-18)
+
+
+def test_the_force_at_a_frame_is_the_mean_of_the_steps_either_side():
+    # construction: a force that steps at every instant; frame k is step 3 k, and before
+    # t = 0 the force is 0
+    f = np.arange(1.0, 13.0)                      # 12 steps, 4 frames of 3
+    np.testing.assert_array_equal(probe_force_at_frames(f, 3), [0.5, 3.5, 6.5, 9.5])
+    np.testing.assert_array_equal(probe_force_at_frames(f, 1), np.r_[0.5, f[1:] - 0.5])
+    # a tone held over steps of dt lags its samples by dt / 2: the mean of the steps
+    # either side, g(t - dt) and g(t), is within (w dt)^2 / 8 of g(t - dt / 2)
+    dt, w, q = 1e-3, 2 * np.pi * 25.0, 10
+    t = np.arange(1000) * dt
+    got = probe_force_at_frames(np.sin(w * t), q)[1:]
+    np.testing.assert_allclose(got, np.sin(w * (t[::q][1:] - dt / 2)), rtol=0,
+                               atol=(w * dt) ** 2 / 8)
 
 
 def _tone(**kw):
@@ -210,7 +240,10 @@ def test_simulate_command_flags(tmp_path, capsys):
     assert r["attrs"]["probe_elevation_m"] == pytest.approx(0.005)
     # the default sweep's force over 2 lines x 0.3 mm by 5 mm of the 100 cm^2 it is spread
     # over: 3e-4 of the exciter's
-    np.testing.assert_allclose(r["truth"], r["total"] * 0.6e-3 * 5e-3 / 1e-2, rtol=1e-12)
+    c = scan_config(options(duration_s=0.2, n_lines=2, probe_force=True,
+                            probe_elevation_m=5e-3))
+    assert c.probe_force_per_exciter_n == pytest.approx(3e-4, rel=1e-12)
+    np.testing.assert_allclose(r["truth"], _face_force(c), rtol=1e-14, atol=1e-18)
     assert main(["simulate", "--duration", "0.2", "--lines", "2", "--out",
                  str(tmp_path / "j.h5"), "--probe-force", "--json"]) == 0
     s = json.loads(capsys.readouterr().out)

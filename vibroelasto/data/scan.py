@@ -297,8 +297,9 @@ class ScanMotion:
         The probe's acceleration, m/s^2, + into the tissue (noise-free; see
         :func:`probe_acceleration_at_frames`); None for a user-given probe motion.
     probe_force_n : (n_frames,) or None
-        The probe face's force on the tissue, N, + into the tissue (noise-free;
-        ``total_force_n * ScanConfig.probe_force_per_exciter_n``).
+        The probe face's force on the tissue, N, + into the tissue (noise-free; the
+        exciter's force at the frame instants, :func:`probe_force_at_frames`, times
+        ``ScanConfig.probe_force_per_exciter_n``).
     """
     time_s: np.ndarray
     node_displacement_m: np.ndarray
@@ -394,6 +395,38 @@ def probe_acceleration_at_frames(probe_displacement_m, dt_s: float,
     return a
 
 
+def probe_force_at_frames(force_n, steps_per_frame: int) -> np.ndarray:
+    """The exciter's force at the frame instants, from its value over every force step.
+
+    Parameters
+    ----------
+    force_n : (n_frames * steps_per_frame,) array
+        The force held over each step ``[j dt, (j + 1) dt)``, N (as :func:`make_force`
+        samples it), 0 before ``t = 0``.
+    steps_per_frame : int
+        Force steps per frame (frame ``k`` is step ``k steps_per_frame``).
+
+    Returns
+    -------
+    (n_frames,) array, N: ``(f[j - 1] + f[j]) / 2`` at ``j = k steps_per_frame``.
+
+    Notes
+    -----
+    The probe face is pushed with the exciter's pressure, a prescribed force (not a
+    prescribed motion), so the force it applies is that force (over its share of the
+    area, :attr:`ScanConfig.probe_force_per_exciter_n`). The force steps at the frame
+    instant; the mean of the values on either side is its triangle-weighted mean over one
+    step either side, the accelerometer's weighting (:func:`probe_acceleration_at_frames`),
+    and is in phase with the motion the held force drives to second order in the step (a
+    held force lags its samples by half a step, so ``f[j]`` alone, ``/truth/total_force_n``,
+    leads the motion by ``pi f dt``: 4.5 degrees at 25 Hz with the 1 ms step).
+    """
+    q = int(steps_per_frame)
+    f = np.asarray(force_n, dtype=float)
+    before = np.concatenate([[0.0], f[q - 1::q]])[:f[::q].size]    # f[kq - 1]; 0 at rest
+    return 0.5 * (f[::q] + before)
+
+
 def _tuning(config: ScanConfig, force: ForceSignal):
     """(tune_frequency_hz, instantaneous_frequency_hz) for an active absorber."""
     if config.absorber_tune_hz is not None:
@@ -486,10 +519,8 @@ class _Simulation:
             self.absorber_frames = absorber[::q].copy()
             self.probe_acceleration_frames = probe_acceleration_at_frames(probe, c.dt_s, q)
         self.column_force_n = self.force.force_n * (c.column_area_m2 / c.force_area_m2)
-        # the probe face is pushed with the exciter's pressure (a prescribed force, not a
-        # prescribed motion), so the force it applies is that pressure over its area, at the
-        # frame instants (the value the step starting there holds, as /truth/total_force_n)
-        self.probe_force_frames = self.force.force_n[::q] * c.probe_force_per_exciter_n
+        self.probe_force_frames = probe_force_at_frames(self.force.force_n, q) \
+            * c.probe_force_per_exciter_n
 
     def accelerometer_record(self) -> np.ndarray:
         """``/probe_acceleration_m_s2``: the true acceleration plus white noise of RMS
