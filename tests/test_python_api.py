@@ -116,6 +116,10 @@ def test_an_option_of_another_method_is_refused_naming_it(session):
         ve.identify(d, method="tf", element_m=1e-3)
     with pytest.raises(ConfigError, match="'bandhz' is not an option of method='tf' .*did "
                                           "you mean 'band_hz'"):
+        ve.identify(d, method="tf", bandhz=(1, 2))
+    # the default, method 'auto', names the methods it may pick
+    with pytest.raises(ConfigError, match="'bandhz' is not an option of method='auto' "
+                                          r"\(of tf or fem.*did you mean 'band_hz'"):
         ve.identify(d, bandhz=(1, 2))
     with pytest.raises(ConfigError, match="is not an option of tracking"):
         ve.track(None, window=1e-3)
@@ -126,11 +130,14 @@ def test_options_as_keywords_give_the_params_object(session):
     from vibroelasto.identification import IdentificationParams, TFParams
 
     c = ve.compensate(d)
-    a = ve.identify(c, band_hz=(5.0, 8.0))
-    b = ve.identify(c, IdentificationParams(tf=TFParams(band_hz=(5.0, 8.0))))
+    a = ve.identify(c, method="tf", band_hz=(5.0, 8.0))
+    b = ve.identify(c, IdentificationParams(method="tf", tf=TFParams(band_hz=(5.0, 8.0))))
     np.testing.assert_array_equal(a.relative_stiffness, b.relative_stiffness)
     assert a.params == b.params and a.params.tf.band_hz == (5.0, 8.0)
-    assert r.params == IdentificationParams()
+    # the default picks tf for this scan's few lines, and says so
+    assert d.displacement_m.shape[1] < 16
+    assert r.params == IdentificationParams(method="tf")
+    assert r.notes[0].startswith("method 'auto' chose tf")
 
 
 def test_msd_takes_the_tracked_motion_a_compensated_one_came_from(session):

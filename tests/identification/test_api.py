@@ -195,7 +195,7 @@ def test_identify_command(tmp_path, motion, capsys):
     assert cli.main(["identify", str(tmp_path / "n.h5"), "--probe", "external",
                      "--out", str(tmp_path / "p.h5")]) == 2
     err = capsys.readouterr().err
-    assert "--probe: probe is an option of the MSD methods" in err and "method='tf'" in err
+    assert "--probe: probe is an option of the MSD methods" in err and "method='auto' never picks" in err
     bad = rel.copy()
     bad[5, 2] = np.nan
     write_displacement(tmp_path / "bad.h5", _disp(bad))

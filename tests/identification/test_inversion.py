@@ -104,7 +104,8 @@ def _scan(n_lines=6, n_frames=200, fs=100.0, seed=0):
 def test_identify_array_returns_an_image_on_the_windows_grid():
     x, fs, depth, lateral = _scan()
     res = identify_array(x, frame_rate_hz=fs, depth_m=depth, lateral_m=lateral,
-                         params=IdentificationParams(method="fem", max_iter=30))
+                         params=IdentificationParams(method="fem", model="margins",
+                                                     max_iter=30))
     assert res.method == "fem"
     assert res.relative_stiffness.shape == (depth.size - 1, lateral.size)
     np.testing.assert_allclose(res.element_depth_m, 0.5 * (depth[1:] + depth[:-1]))
@@ -118,7 +119,7 @@ def test_identify_array_returns_an_image_on_the_windows_grid():
 
 def test_identify_array_refuses_what_the_inversion_cannot_use():
     x, fs, depth, lateral = _scan()
-    p = IdentificationParams(method="fem")
+    p = IdentificationParams(method="fem", model="margins")
     with pytest.raises(ConfigError, match="reference-node compensation"):
         identify_array(x, frame_rate_hz=fs, depth_m=depth, lateral_m=lateral, params=p,
                        motion_reference="node")

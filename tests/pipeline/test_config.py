@@ -136,7 +136,7 @@ def test_identify_sections_from_a_file_and_flags_are_built_once(tmp_path):
     # the same file with the default method: its [identify.msd] is not read by tf, refused
     # naming what it sets and the file
     with pytest.raises(ConfigError, match=r"\[identify.msd\] sets probe='external', "
-                                          r"max_iter=20, but method='tf' does not read it"):
+                                          r"max_iter=20, but method='auto' does not read it"):
         load_config(p)
     with pytest.raises(ConfigError, match="unknown key 'identify.msd.probes' .*did you mean 'probe'"):
         load_config(overrides=["identify.msd.probes=1"])

@@ -322,6 +322,8 @@ def _demo(args) -> int:
     else:
         print(f"reused {out['scan_file']} ({out['scan_description']}; the same settings and "
               f"code); pipeline in {out['pipeline_s']:.1f} s ({stages_line(out['run'])})")
+    if out["method_note"]:
+        print(out["method_note"])
     for line in _figures_lines(out["run"]["figures"]):
         print(line)
     if out["elastogram"] is None:   # too short to identify: no elastogram was written

@@ -1,10 +1,10 @@
 """Method ``fem``: the 2-D model-based inversion of the whole image (docs/theory.md,
 "2-D inversion"; docs/identification.md, "2-D inversion"): its options
-(:class:`InversionParams`) and its drivers, one per model: ``model="margins"`` (default),
-the quasi-static continuum with modelled margins (:mod:`vibroelasto.identification.
-inversion`), and ``model="image"``, the dynamic viscoelastic continuum of the image alone,
-its edges from the measured motion, in Pa where inertia fixes the scale
-(:mod:`vibroelasto.identification.continuum`).
+(:class:`InversionParams`) and its drivers, one per model: ``model="image"`` (default),
+the dynamic viscoelastic continuum of the image alone, its edges from the measured motion,
+in Pa where inertia fixes the scale (:mod:`vibroelasto.identification.continuum`), and
+``model="margins"``, the quasi-static continuum with modelled margins
+(:mod:`vibroelasto.identification.inversion`).
 """
 from __future__ import annotations
 
@@ -43,12 +43,13 @@ class InversionParams:
 
     Parameters
     ----------
-    model : "margins" or "image"
-        ``margins`` (default): quasi-static, the image plus modelled tissue beyond its sides
-        and a held bottom; relative moduli. ``image``: dynamic (inertia, Kelvin-Voigt
-        viscosity) on the image alone, its edges from the measured motion; Young's
-        modulus in Pa and shear viscosity in Pa s where inertia fixes the scale. Which
-        fits which data: docs/identification.md, "2-D inversion".
+    model : "image" or "margins"
+        ``image`` (default): dynamic (inertia, Kelvin-Voigt viscosity) on the image alone,
+        its edges from the measured motion; Young's modulus in Pa and shear viscosity in
+        Pa s where inertia fixes the scale. ``margins``: quasi-static, the image plus
+        modelled tissue beyond its sides and a held bottom; relative moduli (it reads an
+        image narrower than the structures in it better: docs/identification.md, "2-D
+        inversion").
     element_m : float or None
         Size of the cells with one modulus each, in metres (margins: legs of right
         triangles, 1 mm; image: squares, 2 mm).
@@ -104,7 +105,7 @@ class InversionParams:
     ...
     vibroelasto.errors.ConfigError: element_m=1.0 must be in [0.0001, 0.02] m; a few tracking windows: 0.5-2 mm
     """
-    model: str = "margins"
+    model: str = "image"
     element_m: float | None = None
     regularization: float | None = None
     pad_m: float | None = None

@@ -94,8 +94,8 @@ class TFParams:
     Examples
     --------
     >>> from vibroelasto.identification import IdentificationParams, TFParams
-    >>> p = IdentificationParams(tf=TFParams(band_hz=(4.0, 8.0)))
-    >>> p == IdentificationParams(band_hz=(4.0, 8.0))            # the keyword form
+    >>> p = IdentificationParams(method="tf", tf=TFParams(band_hz=(4.0, 8.0)))
+    >>> p == IdentificationParams(method="tf", band_hz=(4.0, 8.0))   # the keyword form
     True
     >>> TFParams(reference="node")
     Traceback (most recent call last):

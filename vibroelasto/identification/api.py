@@ -15,7 +15,7 @@ import numpy as np
 from vibroelasto._util.validate import check_all_finite, check_option, check_positive
 from vibroelasto.errors import ConfigError, InputError, SchemaError
 from vibroelasto.identification import _fem, _msd, _tf
-from vibroelasto.identification.params import IdentificationParams, section_of
+from vibroelasto.identification.params import AUTO_MIN_LINES, IdentificationParams, section_of
 from vibroelasto.identification.result import IdentificationResult
 from vibroelasto.io.container import PROBE_RECORD_FIELDS, check_probe_record
 from vibroelasto.tracking.result import MOTION_REFERENCES
@@ -52,7 +52,7 @@ def as_params(params: IdentificationParams | None, method: str | None, options: 
               ) -> IdentificationParams:
     """``params`` (default: the defaults) with ``method`` and keyword ``options`` applied."""
     if params is None:
-        return IdentificationParams(method=method or "tf", **options)
+        return IdentificationParams(method=method or "auto", **options)
     if not isinstance(params, IdentificationParams):
         raise ConfigError(f"params must be an IdentificationParams, not "
                           f"{type(params).__name__}")
@@ -183,6 +183,10 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
     ('external', array([1., 1., 1., 2., 3., 3., 2., 1., 1.]))
     """
     params = as_params(params, method, options)
+    x_shape = np.shape(displacement_m)
+    auto = params.method == "auto"
+    if auto:
+        params = params.for_scan(x_shape[1] if len(x_shape) == 3 else 1)
     check_option("motion_reference", motion_reference, MOTION_REFERENCES)
     if motion_reference == "node" and needs_tracked_motion(params):
         raise motion_rule_error(params.method, motion_reference_node)
@@ -220,10 +224,24 @@ def identify_array(displacement_m, *, frame_rate_hz: float, depth_m, lateral_m=N
                given_lateral_m=given, good=good, reliable=reliable, records=records,
                motion_reference=motion_reference, node_stride=stride)
     if params.method == "fem":
-        return _fem.identify(m, params, progress=progress)
-    if params.method == "tf":
-        return _tf.identify(m, params)
-    return _msd.identify(m, params, est)
+        res = _fem.identify(m, params, progress=progress)
+    elif params.method == "tf":
+        res = _tf.identify(m, params)
+    else:
+        res = _msd.identify(m, params, est)
+    if auto:
+        res = dataclasses.replace(res, notes=(auto_note(params.method, n_lines),) + res.notes)
+    return res
+
+
+def auto_note(method: str, n_lines: int) -> str:
+    """What ``method="auto"`` picked for a scan of ``n_lines`` lines, and why."""
+    if method == "fem":
+        return (f"method 'auto' chose fem, the 2-D inversion: {n_lines} lines (at least "
+                f"{AUTO_MIN_LINES}) image a continuum; identify.method=\"tf\" reads each "
+                "line as a 1-D chain instead")
+    return (f"method 'auto' chose tf: {n_lines} line(s), fewer than the {AUTO_MIN_LINES} a "
+            "2-D inversion needs; each line is read as a 1-D chain")
 
 
 def identify(disp, params: IdentificationParams | None = None, *, method: str | None = None,
@@ -274,12 +292,16 @@ def identify(disp, params: IdentificationParams | None = None, *, method: str | 
     """
     params = as_params(params, method, options)
     notes = ()
+    if params.method == "auto":
+        n_lines = disp.displacement_m.shape[1]
+        params = params.for_scan(n_lines)
+        notes = (auto_note(params.method, n_lines),)
     if disp.motion_reference == "node" and needs_tracked_motion(params):
         tracked = getattr(disp, "tracked", None)
         if tracked is None:
             raise motion_rule_error(params.method, disp.motion_reference_node)
         disp = tracked
-        notes = (f"identified the tracked motion relative to the probe (the motion this "
+        notes += (f"identified the tracked motion relative to the probe (the motion this "
                  f"compensated one came from), as `vibroelasto run` does: {params.method} "
                  "needs the probe's part of the motion",)
     res = identify_array(disp.displacement_m, frame_rate_hz=disp.frame_rate_hz,

@@ -26,9 +26,15 @@ from vibroelasto.identification._fem import InversionParams
 from vibroelasto.identification._msd import METHODS as MSD_METHODS, MSDParams
 from vibroelasto.identification._tf import TFParams
 
-METHODS = ("tf",) + MSD_METHODS + ("fem",)
-#: The section of each method: its name in ``IdentificationParams`` and in ``[identify.*]``.
+METHODS = ("auto", "tf") + MSD_METHODS + ("fem",)
+#: The section of each method: its name in ``IdentificationParams`` and in ``[identify.*]``
+#: (``auto`` has none of its own: it reads the section of the method it picks).
 SECTION_OF = {"tf": "tf", "msd-ls": "msd", "msd-iv": "msd", "msd-vp": "msd", "fem": "fem"}
+#: ``method="auto"``: the 2-D inversion (``fem``) on scans of at least this many lines,
+#: ``tf`` on fewer (a line or a few: each read as a 1-D chain).
+AUTO_MIN_LINES = 16
+#: The sections ``method="auto"`` may read (the methods it picks).
+AUTO_SECTIONS = ("tf", "fem")
 SECTION_CLASSES = {"tf": TFParams, "msd": MSDParams, "fem": InversionParams}
 #: The methods that read each section, as a message names them.
 _READERS = {"tf": "method 'tf'", "msd": "the MSD methods ('msd-ls', 'msd-iv', 'msd-vp')",
@@ -48,6 +54,11 @@ def _options(section: str) -> tuple:
 def section_of(method: str) -> str:
     """The section (``tf``, ``msd`` or ``fem``) of ``method``."""
     check_option("method", method, METHODS)
+    if method == "auto":
+        raise ConfigError("method='auto' has no section of its own: it reads [identify.tf] "
+                          f"or [identify.fem], for the method it picks per scan (fem on "
+                          f"{AUTO_MIN_LINES} lines or more, else tf); choose a method to "
+                          "set options by name")
     return SECTION_OF[method]
 
 
@@ -58,6 +69,8 @@ def route(method: str, key: str, *, where: str = "") -> tuple:
     naming the new one; an option of another method, or of none, is a
     :class:`ConfigError` naming it.
     """
+    if method == "auto":
+        return route_auto(key, where=where)[0]
     own = section_of(method)
     if key in RENAMED:
         sec, new = RENAMED[key]
@@ -78,6 +91,27 @@ def route(method: str, key: str, *, where: str = "") -> tuple:
                       f"its options: {', '.join(valid)}")
 
 
+def route_auto(key: str, *, where: str = "") -> list:
+    """The options ``[(section, option), ...]`` the keyword ``key`` sets for
+    ``method="auto"``: in each of the sections of the methods it may pick (``tf``,
+    ``fem``) that has it; one that only the MSD methods have is refused."""
+    if key in RENAMED and RENAMED[key][0] in AUTO_SECTIONS:
+        return [route(RENAMED[key][0] if RENAMED[key][0] != "fem" else "fem", key,
+                      where=where)]
+    having = [(sec, key) for sec in AUTO_SECTIONS if key in _options(sec)]
+    if having:
+        return having
+    if key in _options("msd") or key in RENAMED:
+        raise ConfigError(f"{key} is an option of the MSD methods, which "
+                          f"method='auto'{where} never picks: choose one (method='msd-iv', "
+                          "say) to set it")
+    valid = sorted(set(_options("tf")) | set(_options("fem")))
+    close = difflib.get_close_matches(key, valid, n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    raise ConfigError(f"{shorten(key)} is not an option of method='auto'{where} (of tf or "
+                      f"fem, which it picks){hint}; their options: {', '.join(valid)}")
+
+
 def _foreign(method: str, key: str, sections: list, where: str) -> ConfigError:
     methods = [m for m, s in SECTION_OF.items() if s in sections]
     readers = " and ".join(_READERS[s] for s in sections)
@@ -91,8 +125,10 @@ class IdentificationParams:
 
     Parameters
     ----------
-    method : "tf", "msd-ls", "msd-iv", "msd-vp" or "fem"
-        ``tf``: transfer-function elasticity (thesis 5.2), relative stiffness per element
+    method : "auto", "tf", "msd-ls", "msd-iv", "msd-vp" or "fem"
+        ``auto`` (default): ``fem`` on a 2-D scan (``AUTO_MIN_LINES``, 16, lines or more),
+        ``tf`` on fewer (:meth:`for_scan`); tissue is a continuum, and only the 2-D
+        inversion reads it as one. ``tf``: transfer-function elasticity (thesis 5.2), relative stiffness per element
         of every line; ``msd-ls``, ``msd-iv``: the thesis iteration (5.1.3.1) for the
         mass-spring-damper chain of every line, each step by least squares or by
         instrumental variables; ``msd-vp``: the same chain by variable projection on the
@@ -123,12 +159,12 @@ class IdentificationParams:
 'msd-iv', 'msd-vp'), not of method='tf': drop it, or choose method='msd-ls' or 'msd-iv' \
 or 'msd-vp'
     """
-    method: str = "tf"
+    method: str = "auto"
     tf: TFParams = field(default_factory=TFParams)
     msd: MSDParams = field(default_factory=MSDParams)
     fem: InversionParams = field(default_factory=InversionParams)
 
-    def __init__(self, method: str = "tf", tf: TFParams | None = None,
+    def __init__(self, method: str = "auto", tf: TFParams | None = None,
                  msd: MSDParams | None = None, fem: InversionParams | None = None,
                  **options):
         check_option("method", method, METHODS)
@@ -142,8 +178,9 @@ or 'msd-vp'
                                   f"{type(value).__name__}")
         changes: dict = {}
         for key, value in options.items():
-            sec, opt = route(method, key)
-            changes.setdefault(sec, {})[opt] = value
+            targets = route_auto(key) if method == "auto" else [route(method, key)]
+            for sec, opt in targets:
+                changes.setdefault(sec, {})[opt] = value
         for sec, kw in changes.items():
             try:
                 sections[sec] = dataclasses.replace(sections[sec], **kw)
@@ -155,10 +192,10 @@ or 'msd-vp'
         self.__post_init__()
 
     def __post_init__(self):
-        own = section_of(self.method)
+        own = AUTO_SECTIONS if self.method == "auto" else (section_of(self.method),)
         for name, cls in SECTION_CLASSES.items():
             value = getattr(self, name)
-            if name == own or value == cls():
+            if name in own or value == cls():
                 continue
             changed = [f"{f.name}={getattr(value, f.name)!r}"
                        for f in dataclasses.fields(cls)
@@ -173,19 +210,35 @@ or 'msd-vp'
         """The options of the chosen method (``tf``, ``msd`` or ``fem``)."""
         return getattr(self, section_of(self.method))
 
+    def for_scan(self, n_lines: int) -> "IdentificationParams":
+        """The parameters for a scan of ``n_lines`` lines: ``method="auto"`` made the
+        method it picks (``fem`` on ``AUTO_MIN_LINES`` lines or more, else ``tf``), its
+        section kept; any other method as it is.
+
+        >>> from vibroelasto.identification import IdentificationParams
+        >>> IdentificationParams().for_scan(128).method, IdentificationParams().for_scan(4).method
+        ('fem', 'tf')
+        """
+        if self.method != "auto":
+            return self
+        if int(n_lines) >= AUTO_MIN_LINES:
+            return IdentificationParams(method="fem", fem=self.fem)
+        return IdentificationParams(method="tf", tf=self.tf)
+
     @property
     def msd_method(self) -> bool:
         """The method is one of the MSD methods."""
-        return section_of(self.method) == "msd"
+        return self.method in MSD_METHODS
 
     def __repr__(self) -> str:
-        name = section_of(self.method)
-        sec = getattr(self, name)
-        cls = type(sec)
-        changed = ", ".join(f"{f.name}={getattr(sec, f.name)!r}"
-                            for f in dataclasses.fields(cls)
-                            if getattr(sec, f.name) != getattr(cls(), f.name))
-        inner = f", {name}={cls.__name__}({changed})" if changed else ""
+        inner = ""
+        for name in (AUTO_SECTIONS if self.method == "auto" else (section_of(self.method),)):
+            sec = getattr(self, name)
+            cls = type(sec)
+            changed = ", ".join(f"{f.name}={getattr(sec, f.name)!r}"
+                                for f in dataclasses.fields(cls)
+                                if getattr(sec, f.name) != getattr(cls(), f.name))
+            inner += f", {name}={cls.__name__}({changed})" if changed else ""
         return f"IdentificationParams(method={self.method!r}{inner})"
 
     def as_dict(self) -> dict:

@@ -88,6 +88,7 @@ def _run_demo(out, sc, config, *, absorber, progress) -> dict:
         scan_file = simulate_scan(sc, scan_file, progress=progress,
                                   provenance={KEY_ATTR: key})
     t1 = time.perf_counter()
+    config, method_note = demo_method(sc, config)
     run = run_scan(scan_file, out, config, progress=progress)
     t2 = time.perf_counter()
     desc = (f"{sc.phantom.name} phantom, absorber {absorber}, {sc.n_lines} lines, "
@@ -95,5 +96,22 @@ def _run_demo(out, sc, config, *, absorber, progress) -> dict:
     return {"scan_file": str(scan_file), "scan_description": desc, "simulated": simulated,
             "simulate_s": round(t1 - t0, 3), "pipeline_s": round(t2 - t1, 3),
             "elastogram": str(out / "elastogram.png") if run["identification"]["run"]
-            else None, "report": str(out / "report.html"),
+            else None, "report": str(out / "report.html"), "method_note": method_note,
             "run": run}
+
+
+def demo_method(sc, config):
+    """``(config, note)``: the demo's phantom simulated as 1-D chains (``tissue="chain"``,
+    one per line: tissue 1-D by construction) is identified by ``tf``, the model of that
+    tissue, where the identification method is left at ``auto`` (which would choose the
+    2-D inversion for its 64 lines); the note says so ("" where nothing was changed)."""
+    from vibroelasto.identification import IdentificationParams
+    from vibroelasto.pipeline.config import PipelineConfig
+
+    config = PipelineConfig() if config is None else config
+    if sc.tissue != "chain" or config.identify.method != "auto":
+        return config, ""
+    config = config.replace(identify=IdentificationParams(method="tf", tf=config.identify.tf))
+    return config, ("method: tf, since the demo's phantom is simulated as 1-D chains, one "
+                    "per line (a continuum scan of 16 lines or more gets the 2-D inversion, "
+                    "method 'auto'; `vibroelasto simulate --tissue fem` makes one)")

@@ -126,7 +126,8 @@ def check_node_stride(params, n_windows: int) -> None:
 
     if params is None:
         return
-    name = section_of(params.method)
+    # method "auto" picks tf or fem (every window a node): tf's stride is the one to check
+    name = "tf" if params.method == "auto" else section_of(params.method)
     if name == "tf":
         stride, key = params.tf.node_stride, "identify.tf.node_stride"
     elif name == "msd":

@@ -105,7 +105,11 @@ def stage_compensate(ctx, key: StageKey) -> None:
 
 def stage_identify(ctx, key: StageKey) -> None:
     p = params(ctx.config, "identify")
-    stages.identify(ctx.out / stages.identify_input(p, params(ctx.config, "compensate")),
+    from vibroelasto.tracking.product import DisplacementFile
+
+    with DisplacementFile(ctx.out / "displacement.h5") as src:     # method "auto": per scan
+        picked = p.for_scan(src.lateral_m.size)
+    stages.identify(ctx.out / stages.identify_input(picked, params(ctx.config, "compensate")),
                     ctx.out / "results.h5", p, provenance=ctx.attrs(key),
                     progress=ctx.progress)
 
