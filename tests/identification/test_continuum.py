@@ -10,6 +10,8 @@ from vibroelasto.identification import IdentificationParams, identify_array
 from vibroelasto.identification.continuum import (ContinuumModel, HarmonicField, Problem,
                                                   harmonic_field, invert)
 
+from vibroelasto.identification._fem import MODEL_DEFAULTS
+
 from . import _q1_continuum as q1
 
 
@@ -105,7 +107,8 @@ def _invert_q1(modulus):
     depth, lateral = np.linspace(1e-3, 40e-3, 80), (np.arange(128) - 63.5) * 0.3e-3
     data = _q1_field(modulus, freqs, depth, lateral)
     fit = invert(data, depth, lateral, element_m=2e-3, knot_m=4e-3, density_kg_m3=1000.0,
-                 regularization=None, max_iter=60, poisson_ratio=q1.NU)
+                 regularization=None, max_iter=MODEL_DEFAULTS["image"]["max_iter"],
+                 poisson_ratio=q1.NU)
     return fit, np.exp(fit.log_modulus).reshape(fit.model.shape)
 
 
@@ -124,8 +127,9 @@ def test_a_3x_inclusion_in_an_independent_continuum_is_recovered():
     below = np.median(g[out & (cz > 0.028)]) / np.median(g[out & (cz < 0.012)])
     assert contrast == pytest.approx(3.0, rel=0.15)
     assert below == pytest.approx(1.0, abs=0.15)
-    # not asserted: its E, which reads 14 kPa for 10 with the scale claimed identified
-    # (docs/identification.md: the scale's error from the curvature is overconfident)
+    # a scale claimed must be right (E = 3 G within 15 %); check_scale may decline it
+    if fit.scale_identified:
+        assert 3 * np.median(g[out]) == pytest.approx(10e3, rel=0.15)
 
 
 @pytest.mark.slow                 # a minute or two

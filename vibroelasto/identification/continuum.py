@@ -78,10 +78,15 @@ u_e) / N`` with ``A_ff mu = P_f^T W conj(r)`` (``A`` complex symmetric): one fac
 per frequency per evaluation serves the solution, the eliminated unknowns and the adjoint.
 Minimised by L-BFGS-B in log space.
 
-Regularisation from the data (discrepancy principle): ``alpha`` decreases from
-``REG_START`` by ``REG_STEP`` (each fit warm-started from the last) until the data term
-reaches the noise level (1, within ``DISCREPANCY``) or ``REG_MIN``; ``alpha_eta`` is
-``ETA_REG`` times ``alpha`` (the viscosity is the weaker part of the field).
+Regularisation from the data (the L-curve's corner): ``alpha`` decreases from
+``REG_START`` by ``REG_STEP`` (each fit warm-started from the last) until a step lowers
+the data term by less than ``REG_GAIN`` (or ``REG_MIN``), and the fit at that ``alpha`` is
+taken to convergence; ``alpha_eta`` is ``ETA_REG`` times ``alpha`` (the viscosity is the
+weaker part of the field). Why not the discrepancy principle (stop where the data term
+reaches the noise level): the noise estimate is good to 15-60 % (``pixel_noise``), and on
+benchmarks/continuum_rf.py's three layers the data term reached the estimated noise level
+at ``alpha = 0.025`` with the 3x layer at 2.0; the corner rule went on to 4e-4, where it
+reads 3.0.
 
 Scale. Multiplying ``G*`` everywhere by ``s`` changes the field only through inertia, by
 ``w^2 rho L^2 / |G*|``. The moduli are reported in Pa (``scale_source = "inertia"``) only
@@ -110,14 +115,14 @@ NOISE_PATCH = (5, 9)
 TONE_RESIDUAL = 0.02
 #: Bounds of log(G / G_start) and log(eta / eta_start): a factor of 100 either way.
 LOG_BOUND = np.log(100.0)
-#: Discrepancy principle: first regularisation, factor between steps, smallest.
-REG_START, REG_STEP, REG_MIN = 1e-1, 0.25, 1e-4
-#: The data term is at the noise level when it is within this many of its standard
-#: deviations (sqrt(2 / N) for N complex data of unit variance) of 1; the steps also stop
-#: when one lowers it by less than ``REG_GAIN`` (the rest is model error, not signal).
-DISCREPANCY_SD, REG_GAIN = 3.0, 0.01
-#: Most iterations of each step before the last (each warm-starts the next).
-STEP_ITER = 30
+#: The regularisation's choice: first, factor between steps, smallest.
+REG_START, REG_STEP, REG_MIN = 2.5e-2, 0.25, 3e-4
+#: The steps stop at the first that lowers the data term by less than this fraction (the
+#: L-curve's corner, approached from the smooth side: below it the fit buys little misfit
+#: with a lot of structure).
+REG_GAIN = 0.02
+#: Iterations of each step of the choice (each warm-starts the next).
+STEP_ITER = 20
 #: Viscosity penalty relative to the modulus penalty.
 ETA_REG = 10.0
 #: Largest relative error (2 standard errors, on log scale) at which the scale is reported.
@@ -127,6 +132,8 @@ PAD_GROWTH = 1.3
 #: Prior standard deviation of the corrections to the lateral motion on the edges that
 #: incompressibility implies, relative to that motion's RMS.
 LATERAL_PRIOR = 0.02
+#: The same for the corrections on the top edge, under the probe face (None: as the rest)
+TOP_PRIOR = 0.3
 #: Prior standard deviation of the middle line's lateral motion (relative to the same RMS;
 #: None: free).
 CENTRE_PRIOR = 0.02
@@ -488,6 +495,10 @@ class ContinuumModel:
             free_cols = _hats(lz, z[0], z[-1], knot_m)
             corr = _perimeter_hats(locs[:, lateral], xl[0], xl[-1], z[0], z[-1], knot_m)
         self.lateral_knots = np.hstack([free_cols, corr])
+        #: the correction knots (columns of corr) that carry the top edge (None: padded)
+        on_top = np.abs(lz - z[0]) < 1e-9 * max(z[-1] - z[0], 1e-300)
+        self.top_knots = (None if pad_m > 0 or lateral_edges == "fitted" else
+                          np.flatnonzero(np.abs(corr[on_top]).sum(axis=0) > 0))
         #: columns of lateral_knots that are free (the rest: corrections, with a prior)
         self.n_free_knots = free_cols.shape[1]
         zz, xx = np.meshgrid(z, xl, indexing="ij")
@@ -627,10 +638,22 @@ def lateral_from_axial(field, depth_m, lateral_m, xz, *, kernel_m):
     from vibroelasto.tracking.strain import axial_strain
 
     step = float(np.median(np.diff(depth_m)))
-    k = max(3, int(round(kernel_m / step)) | 1)
-    k = min(k, depth_m.size)
-    e = np.stack([axial_strain(part.T, depth_m, n_windows=k).T
-                  for part in (field.real, field.imag)])        # (2, n_depths, n_lines)
+    k = max(5, int(round(kernel_m / step)) | 1)
+    if depth_m.size >= k and np.allclose(np.diff(depth_m), step, rtol=1e-6):
+        # the slope of a local quadratic, at each window's own depth, the first and last
+        # windows' from the quadratic through the first and last k (a straight line's
+        # slope there is the strain half a kernel inside: under a bonded face the strain
+        # grows from 0 at the face, and the implied lateral motion on the image's top
+        # edge came out 1.9 times the truth's on benchmarks/continuum_rf.py's layers, the
+        # top row of cells 1.6-1.9 times too stiff; with the truth's lateral motion there,
+        # 1.02)
+        e = np.stack([signal.savgol_filter(part, k, 2, deriv=1, delta=step, axis=0,
+                                           mode="interp")
+                      for part in (field.real, field.imag)])    # (2, n_depths, n_lines)
+    else:
+        k = min(max(3, int(round(kernel_m / step)) | 1), depth_m.size)
+        e = np.stack([axial_strain(part.T, depth_m, n_windows=k).T
+                      for part in (field.real, field.imag)])
     mid = 0.5 * (lateral_m[0] + lateral_m[-1])
     integral = cumulative_trapezoid(e, lateral_m, axis=2, initial=0.0)
     at_mid = np.stack([[np.interp(mid, lateral_m, row) for row in part] for part in integral])
@@ -675,6 +698,9 @@ class Problem:
                 rms = max(float(np.sqrt(np.mean(np.abs(lat) ** 2))), 1e-300)
                 p[model.n_free_knots:model.lateral_knots.shape[1]] = \
                     1.0 / (LATERAL_PRIOR * rms) ** 2
+                top = model.top_knots
+                if top is not None and TOP_PRIOR is not None:
+                    p[model.n_free_knots + top] = 1.0 / (TOP_PRIOR * rms) ** 2
                 if CENTRE_PRIOR is not None:          # the middle line's own motion: small
                     p[:model.n_free_knots] = 1.0 / (CENTRE_PRIOR * rms) ** 2
             self.prior.append(p)
@@ -879,10 +905,26 @@ def check_scale(problem, theta, phi, step=0.1) -> ScaleCheck:
 
 def invert(data: HarmonicField, depth_m, lateral_m, *, element_m: float, knot_m: float,
            density_kg_m3: float, regularization: float | None, max_iter: int,
-           tol: float = 1e-6, progress=None, **model_kw) -> InversionFit:
+           tol: float = 1e-4, progress=None, **model_kw) -> InversionFit:
     """Fit ``log G`` and ``log eta`` per cell to the harmonic fields (see the module
-    docstring). ``regularization`` None: chosen by the discrepancy principle.
-    ``progress(step, n_steps)`` is called after each fit."""
+    docstring). ``regularization`` None: chosen from the data (the L-curve's corner).
+    ``progress(step, n_steps)`` is called after each fit.
+
+    With one BLAS thread (:func:`~vibroelasto._util.blas.single_blas_thread`): its
+    products are small (SuperLU's supernodes, the 51-column eliminations), and OpenBLAS's
+    threads waited on each other for most of the time: the 3x inclusion of
+    benchmarks/continuum_rf.py took 71.5 s with the default threads, 20.6 s with one, on
+    this 2-core machine."""
+    from vibroelasto._util.blas import single_blas_thread
+
+    with single_blas_thread():
+        return _invert(data, depth_m, lateral_m, element_m=element_m, knot_m=knot_m,
+                       density_kg_m3=density_kg_m3, regularization=regularization,
+                       max_iter=max_iter, tol=tol, progress=progress, **model_kw)
+
+
+def _invert(data, depth_m, lateral_m, *, element_m, knot_m, density_kg_m3, regularization,
+            max_iter, tol, progress, **model_kw) -> InversionFit:
     model = ContinuumModel(depth_m, lateral_m, element_m=element_m, knot_m=knot_m,
                            density_kg_m3=density_kg_m3, **model_kw)
     problem = Problem(model, data)
@@ -899,18 +941,25 @@ def invert(data: HarmonicField, depth_m, lateral_m, *, element_m: float, knot_m:
             a *= REG_STEP
     else:
         alphas = [float(regularization)]
-    history, nit, res = [], 0, None
-    for i, a in enumerate(alphas):
-        last = i == len(alphas) - 1
-        res = _fit(problem, x, a, bounds, max_iter if last else STEP_ITER, tol)
-        x, nit = _rescaled(problem, res.x, bounds), nit + int(res.nit)
+    history, nit = [], 0
+    # the steps of the choice, each warm-started from the last, STEP_ITER iterations each;
+    # then the one chosen fitted to convergence
+    for i, a in enumerate(alphas[:-1] if regularization is not None else alphas):
+        res = _fit(problem, x, a, bounds, STEP_ITER, tol)
+        x, nit = (_rescaled(problem, res.x, bounds) if i == 0 else res.x), nit + int(res.nit)
         chi = problem.evaluate(x[:n], x[n:], gradient=False).chi2 / problem.n_data
         history.append((a, chi))
         if progress is not None:
-            progress(i + 1, len(alphas))
-        if chi <= 1.0 + DISCREPANCY_SD * np.sqrt(2.0 / problem.n_data) or (
-                len(history) > 1 and chi > (1.0 - REG_GAIN) * history[-2][1]):
+            progress(i + 1, len(alphas) + 1)
+        if len(history) > 1 and chi > (1.0 - REG_GAIN) * history[-2][1]:
             break
+    chosen = history[-1][0] if regularization is None else alphas[0]
+    res = _fit(problem, x, chosen, bounds, max_iter, 0.1 * tol)
+    x, nit = res.x, nit + int(res.nit)
+    chi = problem.evaluate(x[:n], x[n:], gradient=False).chi2 / problem.n_data
+    history.append((chosen, chi))
+    if progress is not None:
+        progress(len(alphas) + 1, len(alphas) + 1)
     theta, phi = x[:n], x[n:]
     scale = check_scale(problem, theta, phi)
     return InversionFit(model, theta, phi, history[-1][1], history[-1][0], scale.error,
