@@ -19,7 +19,13 @@ from vibroelasto.identification._tf import check_band_rules
 from vibroelasto.identification.result import IdentificationResult
 
 BOTTOMS = ("fixed", "slip")
-MODELS = ("margins", "image")
+MODELS = ("auto", "image", "margins")
+#: ``model="auto"``: ``image`` where the image is at least this wide for its depth, else
+#: ``margins``. Measured: a 3x inclusion 12 mm across at 20 mm depth, on the project's FEM
+#: scan 9.6 mm wide and 40 mm deep (0.24), read -66 % by ``image`` (what crosses the edges
+#: is in the prescribed motion, not in the fit) and 3.04 by ``margins``; 38 mm wide and 40 mm
+#: deep (0.95), 3.08 by ``image`` on RF from an independent generator.
+IMAGE_MIN_ASPECT = 0.5
 LATERAL_EDGES = ("incompressible", "fitted")
 NORMALISATION = ("relative modulus G/G_ref of the 2-D inversion (method fem), G_ref the "
                  "median modulus over the n_reference shallowest element rows of every line")
@@ -32,6 +38,7 @@ MODEL_DEFAULTS = {
     "image": dict(element_m=2e-3, regularization=None, max_iter=150, max_band_hz=30.0,
                   segment_s=1.0),
 }
+MODEL_DEFAULTS["auto"] = MODEL_DEFAULTS["image"]      # checked as image; resolved per scan
 
 
 @dataclass(frozen=True)
@@ -43,8 +50,10 @@ class InversionParams:
 
     Parameters
     ----------
-    model : "image" or "margins"
-        ``image`` (default): dynamic (inertia, Kelvin-Voigt viscosity) on the image alone,
+    model : "auto", "image" or "margins"
+        ``auto`` (default): ``image`` where the image is at least ``IMAGE_MIN_ASPECT`` (0.5)
+        times as wide as it is deep, else ``margins`` (said in the result's notes).
+        ``image``: dynamic (inertia, Kelvin-Voigt viscosity) on the image alone,
         its edges from the measured motion; Young's modulus in Pa and shear viscosity in
         Pa s where inertia fixes the scale. ``margins``: quasi-static, the image plus
         modelled tissue beyond its sides and a held bottom; relative moduli (it reads an
@@ -105,7 +114,7 @@ class InversionParams:
     ...
     vibroelasto.errors.ConfigError: element_m=1.0 must be in [0.0001, 0.02] m; a few tracking windows: 0.5-2 mm
     """
-    model: str = "image"
+    model: str = "auto"
     element_m: float | None = None
     regularization: float | None = None
     pad_m: float | None = None
@@ -180,9 +189,24 @@ def identify(m, params, progress=None) -> IdentificationResult:
     """Method ``fem`` on the prepared motion ``m`` (:class:`~vibroelasto.identification.
     api.Motion`), by the model ``params.fem.model``; ``progress(step, n_steps)`` as the
     dynamic model's fits go on."""
-    if params.fem.model == "image":
-        return _identify_image(m, params, progress)
-    return _identify_margins(m, params)
+    note = ()
+    if params.fem.model == "auto":
+        import dataclasses
+
+        width = float(np.ptp(m.given_lateral_m)) if m.given_lateral_m is not None else 0.0
+        depth = float(np.ptp(m.node_depth_m))
+        model = "image" if width >= IMAGE_MIN_ASPECT * depth else "margins"
+        params = dataclasses.replace(params, fem=dataclasses.replace(params.fem, model=model))
+        note = (f"fem model 'auto' chose {model}: the image is {width * 1e3:.3g} mm wide and "
+                f"{depth * 1e3:.3g} mm deep ({'at least' if model == 'image' else 'under'} "
+                f"{IMAGE_MIN_ASPECT:g} times as wide as deep; identify.fem.model sets it)",)
+    res = (_identify_image(m, params, progress) if params.fem.model == "image"
+           else _identify_margins(m, params))
+    if note:
+        import dataclasses
+
+        res = dataclasses.replace(res, notes=note + res.notes)
+    return res
 
 
 def _identify_margins(m, params) -> IdentificationResult:

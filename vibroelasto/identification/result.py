@@ -287,7 +287,8 @@ class IdentificationResult:
         kw.update(kwargs)
         return plotting.draw_image(
             image * _SHOWN.get(quantity, 1.0), depth_m=depth, lateral_m=self.lateral_m, ax=ax, cax=cax, label=label,
-            title=f"{quantity.replace('_', ' ')} ({self.method})" if title is None else title,
+            title=(f"{_TITLES.get(quantity, quantity.replace('_', ' '))} ({self.method})"
+                   if title is None else title),
             **kw)
 
 
@@ -303,3 +304,5 @@ _QUANTITIES = {
 }
 #: Factor from a quantity's stored unit to the one its image shows.
 _SHOWN = {"youngs_modulus_pa": 1e-3}
+#: Plot titles of the quantities whose names are not words.
+_TITLES = {"youngs_modulus_pa": "Young's modulus", "shear_viscosity_pa_s": "shear viscosity"}
