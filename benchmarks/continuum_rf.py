@@ -238,7 +238,7 @@ def score_arrays(rel, z, x, e, eta, name):
         out["last row/interior"] = float(np.median(rel[-1]) / np.median(rel[interior]))
     if e is not None:
         out["E_kPa"] = float(np.median(e[bg]) / 1e3)
-        out["eta_Pa_s"] = float(np.median(eta[bg]))
+        out["eta_Pa_s"] = None if eta is None else float(np.median(eta[bg]))
     return out
 
 

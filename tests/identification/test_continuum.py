@@ -218,7 +218,7 @@ def test_identify_array_refuses_what_the_inversion_cannot_use():
     x = np.zeros((40, 2, 8))
     x[:, :, 1:] = np.sin(np.arange(40) / 3)[:, None, None] * np.arange(1, 8)
     depth = np.arange(8) * 1e-3
-    with pytest.raises(InputError, match="at least 3 lines"):
+    with pytest.raises(ConfigError, match="at least 3 lines"):
         identify_array(x, frame_rate_hz=50.0, depth_m=depth, lateral_m=[0.0, 1e-3],
                        method="fem", model="image")
     with pytest.raises(SchemaError, match="lateral positions"):

@@ -125,7 +125,7 @@ def test_identify_array_refuses_what_the_inversion_cannot_use():
                        motion_reference="node")
     with pytest.raises(SchemaError, match="lateral positions in metres"):
         identify_array(x, frame_rate_hz=fs, depth_m=depth, params=p)
-    with pytest.raises(InputError, match="at least 3 lines"):
+    with pytest.raises(ConfigError, match="at least 3 lines"):
         identify_array(x[:, :2], frame_rate_hz=fs, depth_m=depth, lateral_m=lateral[:2],
                        params=p)
     with pytest.raises(InputError, match="no frequency bin"):

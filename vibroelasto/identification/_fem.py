@@ -14,7 +14,7 @@ import numpy as np
 
 from vibroelasto._util.limits import check_ceiling
 from vibroelasto._util.validate import check_integer, check_option, check_range
-from vibroelasto.errors import InputError, SchemaError
+from vibroelasto.errors import ConfigError, InputError, SchemaError
 from vibroelasto.identification._tf import check_band_rules
 from vibroelasto.identification.result import IdentificationResult
 
@@ -178,9 +178,13 @@ def check_motion(m) -> None:
     n_lines = m.x.shape[1]
     lateral = m.given_lateral_m
     if n_lines < 3 or lateral.shape != (n_lines,) or not np.all(np.diff(lateral) > 0):
-        raise InputError(f"method='fem' needs at least 3 lines at increasing lateral "
-                         f"positions; this scan has {n_lines} (lateral_m {lateral.shape}): "
-                         "use a per-line method (tf, msd-*) for a single line")
+        if n_lines < 3:       # the setting is wrong for this scan, not the file
+            raise ConfigError(f"identify.method='fem' needs at least 3 lines (a 2-D image); "
+                              f"this scan has {n_lines}: set identify.method to 'auto' or a "
+                              "per-line method (tf, msd-*)")
+        raise InputError(f"method='fem' needs the lines at increasing lateral positions; "
+                         f"lateral_m has shape {lateral.shape} for {n_lines} lines, or "
+                         "does not increase")
     if not np.all(np.diff(m.node_depth_m) > 0):
         raise SchemaError("method='fem' needs the windows' depths increasing (depth_m)")
 
@@ -288,6 +292,10 @@ def _identify_image(m, params, progress=None) -> IdentificationResult:
             "relative only; a scan with more of the band's high frequencies, or deeper, "
             "carries more inertia")
     youngs = 2 * (1 + p.poisson_ratio) * g if scale != "none" else None
+    viscous = scale != "none" and fit.viscosity_identified
+    if scale != "none" and not viscous:
+        notes.append(f"the shear viscosity is not written: its own scale is not identified "
+                     f"({fit.viscosity_reason}); Young's modulus is")
     return IdentificationResult(
         method="fem", params=params, relative_stiffness=k_img, coherence=coh,
         element_depth_m=el_depth, lateral_m=lateral, node_depth_m=node_depth,
@@ -295,7 +303,7 @@ def _identify_image(m, params, progress=None) -> IdentificationResult:
         converged=fit.converged, n_iterations=fit.n_iterations, message=fit.message,
         notes=tuple(notes), node_stride=m.node_stride, motion_reference=m.motion_reference,
         frequency_hz=f, misfit=fit.misfit, model_elements=int(fit.model.edofs.shape[0]),
-        youngs_modulus_pa=youngs, shear_viscosity_pa_s=eta if scale != "none" else None,
+        youngs_modulus_pa=youngs, shear_viscosity_pa_s=eta if viscous else None,
         density_kg_m3=p.density_kg_m3, scale_source=scale,
         regularization=fit.regularization, scale_error=fit.scale_error)
 

@@ -787,6 +787,8 @@ class InversionFit:
     alphas: tuple = ()             # (alpha, misfit) of each step of the choice
     scale_reason: str = ""         # why the scale is not identified ("" when it is)
     estimate: str = "welch"        # how the harmonic fields were read (HarmonicField)
+    viscosity_identified: bool = False   # the viscosity's own scale too (check_scale)
+    viscosity_reason: str = ""
 
 
 def _fit(problem, x0, alpha, bounds, max_iter, tol):
@@ -853,7 +855,8 @@ class ScaleCheck:
     reason: str                    # why not identified ("" when identified)
 
 
-def check_scale(problem, theta, phi, step=0.1) -> ScaleCheck:
+def check_scale(problem, theta, phi, step=0.1, *, viscosity_only: bool = False
+                ) -> ScaleCheck:
     """Whether the data fix the scale of ``G*`` (multiplied everywhere, the structure held).
 
     From the data term's second difference along ``log s`` each frequency gives its own
@@ -866,8 +869,13 @@ def check_scale(problem, theta, phi, step=0.1) -> ScaleCheck:
     (benchmarks/continuum_rf.py, a 3x inclusion at 10 kPa) a fit at 7.7 times the true
     scale had a curvature error of 0.06, while its 25 Hz data term curved downwards and
     the others pointed away by 0.1-1.0; the true structure's frequencies agreed (18 and
-    25 Hz within 0.01 of each other, 5 and 12 Hz within their errors)."""
-    c = np.array([problem.evaluate(theta + s, phi + s, gradient=False).chi2_by_frequency
+    25 Hz within 0.01 of each other, 5 and 12 Hz within their errors).
+
+    ``viscosity_only``: the same test of ``eta`` alone scaled (``G`` held), which the
+    viscosity must pass besides: it is the field's weaker part, and on the same scan's
+    fit it read 4.3 times the truth with the common scale within 16 %."""
+    shift = 0.0 if viscosity_only else 1.0
+    c = np.array([problem.evaluate(theta + shift * s, phi + s, gradient=False).chi2_by_frequency
                   for s in (-step, 0.0, step)])                  # (3, n_freq)
     freqs = problem.data.frequency_hz
 
@@ -962,6 +970,8 @@ def _invert(data, depth_m, lateral_m, *, element_m, knot_m, density_kg_m3, regul
         progress(len(alphas) + 1, len(alphas) + 1)
     theta, phi = x[:n], x[n:]
     scale = check_scale(problem, theta, phi)
+    visc = check_scale(problem, theta, phi, viscosity_only=True) if scale.identified else scale
     return InversionFit(model, theta, phi, history[-1][1], history[-1][0], scale.error,
                         scale.identified, nit, bool(res.success), str(res.message),
-                        tuple(history), scale.reason, data.estimate)
+                        tuple(history), scale.reason, data.estimate, visc.identified,
+                        visc.reason)
