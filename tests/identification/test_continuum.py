@@ -272,3 +272,32 @@ def test_the_absolute_moduli_round_trip_through_results_h5(tmp_path):
     ax = back.plot(quantity="youngs_modulus_pa")
     assert "kPa" in ax.figure.axes[-1].get_ylabel()
     assert np.nanmax(ax.images[0].get_array()) == pytest.approx(e.max() / 1e3)
+
+
+@pytest.mark.slow                 # about 10 s: 40 fits of a small model
+def test_the_modulus_error_is_a_lower_bound_within_a_factor_of_two_of_the_scatter():
+    # construction: one small Q1 continuum (a 3 mm inclusion 3x at 9 mm; 10 and 25 Hz on 17
+    # x 17 pixels, 4 mm cells) with 40 draws of 1 % complex white noise, fitted at a fixed
+    # regularisation; the fits' scatter of each cell's log G (less the cells' mean: the
+    # scale is relative here) against the standard error the fit reports. The error leaves
+    # out the noise of the edges' measured motion, which the model takes as its boundary:
+    # measured, the scatter is 1.6 times it (median over the cells)
+    freqs = np.array([10.0, 25.0])
+    depth, lateral = np.linspace(1e-3, 17e-3, 17), np.linspace(-8e-3, 8e-3, 17)
+    f, z, x = q1.solve(q1.inclusion(radius=3e-3, centre_z=9e-3), freqs, h_m=1e-3,
+                       half_width_m=0.03, depth_m=0.04, aperture_m=0.02)
+    d0 = q1.sample(f, z, x, depth, lateral)
+    sd = 0.01 * np.sqrt(np.mean(np.abs(d0) ** 2, axis=(1, 2)))[:, None, None]
+    th, se = [], []
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        d = d0 + sd * (rng.normal(size=d0.shape) + 1j * rng.normal(size=d0.shape)) / np.sqrt(2)
+        data = HarmonicField(d, np.broadcast_to(1 / sd ** 2, d.shape).copy(),
+                             np.ones(d.shape[1:]), freqs, np.ones(2, complex))
+        fit = invert(data, depth, lateral, element_m=4e-3, knot_m=4e-3, density_kg_m3=1000.0,
+                     regularization=1e-3, max_iter=200, poisson_ratio=q1.NU)
+        assert not fit.scale_identified
+        th.append(fit.log_modulus - np.mean(fit.log_modulus))
+        se.append(fit.log_modulus_error)
+    ratio = np.median(np.std(th, axis=0, ddof=1) / np.median(se, axis=0))
+    assert 1.0 <= ratio <= 2.0

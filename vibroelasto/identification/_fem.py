@@ -275,6 +275,8 @@ def _identify_image(m, params, progress=None) -> IdentificationResult:
     el_depth = m.element_depth_m
     g = np.exp(fit.model.cell_values(fit.log_modulus, el_depth, lateral))
     eta = np.exp(fit.model.cell_values(fit.log_viscosity, el_depth, lateral))
+    err = (None if fit.log_modulus_error is None else
+           fit.model.cell_values(fit.log_modulus_error, el_depth, lateral))
     # the unit: the image's median (its shallowest rows, the margins model's unit, are
     # the edge the measured motion prescribes, where the cells are least constrained)
     k_img = g / np.median(g)                                      # (n_elements, n_lines)
@@ -304,6 +306,7 @@ def _identify_image(m, params, progress=None) -> IdentificationResult:
         notes=tuple(notes), node_stride=m.node_stride, motion_reference=m.motion_reference,
         frequency_hz=f, misfit=fit.misfit, model_elements=int(fit.model.edofs.shape[0]),
         youngs_modulus_pa=youngs, shear_viscosity_pa_s=eta if viscous else None,
+        stiffness_error=err,
         density_kg_m3=p.density_kg_m3, scale_source=scale,
         regularization=fit.regularization, scale_error=fit.scale_error)
 

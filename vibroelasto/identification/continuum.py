@@ -762,6 +762,62 @@ class Problem:
         return Evaluation(chi2, gt, gp, self.n_data, tuple(by_f))
 
 
+    def modulus_precision(self, theta, phi) -> np.ndarray:
+        """The Gauss-Newton precision of the cells' log G and log eta (2 n_cells square):
+        ``2 Re(D^H W D)`` summed over the frequencies (the data term's Hessian; its noise,
+        complex with the weights' inverse variances, has the log-likelihood ``-chi2``), ``D``
+        the pixels' sensitivities to each cell's log G and log eta at the fit with the
+        edges' unknowns eliminated as the fit eliminates them (their weighted least-squares
+        projection taken out of ``D``, the variable projection's Jacobian)."""
+        m = self.model
+        g, eta = np.exp(theta)[m.cell], np.exp(phi)[m.cell]
+        hats = m.lateral_knots
+        pos = np.full(m.n_dofs, -1)
+        pos[m.free] = np.arange(m.free.size)
+        n = m.n_cells
+        out = np.zeros((2 * n, 2 * n))
+        rows = pos[m.edofs]
+        keep = rows >= 0
+        cells = np.broadcast_to(m.cell[:, None], rows.shape)[keep]
+        for k, w in enumerate(self.omega):
+            gstar = g + 1j * w * eta
+            a_ff, a_fp = m.blocks(gstar, w)
+            lu = spla.splu(a_ff.tocsc(), permc_spec="MMD_AT_PLUS_A")
+            pre0 = np.concatenate([self.bc[k], self.lat[k]])
+            pre_cols = np.zeros((m.prescribed.size, hats.shape[1]))
+            pre_cols[m.axial_bc.size:] = hats
+            probe = None if self.data.probe is None else self.data.probe[k]
+            body = (w ** 2) * m.mass_ones
+            rhs = [-(a_fp @ pre0) + (0.0 if probe is None else body * probe),
+                   -(a_fp @ pre_cols)] + ([body[:, None]] if probe is None else [])
+            rhs = np.column_stack([rhs[0][:, None]] + rhs[1:])
+            sol = lu.solve(rhs)
+            pred = m.data_op_free @ sol
+            pred[:, 0] += m.data_op_pre @ pre0
+            pred[:, 1:1 + hats.shape[1]] += m.data_op_pre @ pre_cols
+            sw = np.sqrt(self.w[k])
+            au = sw[:, None] * pred[:, 1:]                    # the eliminated unknowns' columns
+            c = _weighted_lstsq(au, sw * (self.d[k] - pred[:, 0]), self.prior[k])
+            u = np.zeros(m.n_dofs, dtype=complex)
+            u[m.free] = sol[:, 0] + sol[:, 1:] @ c
+            u[m.prescribed] = pre0 + pre_cols @ c[:hats.shape[1]]
+            # dA/dlog G_e u = G_e K_e u_e, dA/dlog eta_e u = i w eta_e K_e u_e, on the free
+            # rows, summed into the element's cell
+            ku = np.einsum("eij,ej->ei", m.k_loc, u[m.edofs])              # (n_el, 12)
+            cols = []
+            for scale in (g, 1j * w * eta):
+                v = scale[:, None] * ku
+                b = sp.csr_matrix((v[keep], (rows[keep], cells)), shape=(m.free.size, n))
+                cols.append(m.data_op_free @ lu.solve(-b.toarray()))         # (n_pix, n)
+            dw = sw[:, None] * np.hstack(cols)
+            ah = au.conj().T
+            nrm = ah @ au
+            ridge = 1e-10 * max(float(np.real(np.trace(nrm))) / max(nrm.shape[0], 1), 1e-300)
+            dw = dw - au @ np.linalg.solve(nrm + np.diag(ridge + self.prior[k]), ah @ dw)
+            out += 2.0 * (dw.conj().T @ dw).real
+        return out
+
+
 def _weighted_lstsq(a, b, prior):
     """Least squares with a ridge: ``prior`` (n_columns,) the inverse prior variances of
     the unknowns (0: free), plus a faint one (the knots' columns may be nearly dependent)."""
@@ -789,6 +845,7 @@ class InversionFit:
     estimate: str = "welch"        # how the harmonic fields were read (HarmonicField)
     viscosity_identified: bool = False   # the viscosity's own scale too (check_scale)
     viscosity_reason: str = ""
+    log_modulus_error: np.ndarray | None = None   # (n_cells,) standard error of log G
 
 
 def _fit(problem, x0, alpha, bounds, max_iter, tol):
@@ -911,6 +968,27 @@ def check_scale(problem, theta, phi, step=0.1, *, viscosity_only: bool = False
     return ScaleCheck(float(err), not reason, by_f, reason)
 
 
+def modulus_error(problem, theta, phi, alpha, *, relative: bool) -> np.ndarray:
+    """Standard error of each cell's log G (n_cells,): the Gauss-Newton covariance of the
+    objective at the fit (:meth:`Problem.modulus_precision`, log G and log eta together,
+    plus the regularisation's precision ``N alpha L`` and ``N ETA_REG alpha L``: ``N J`` is
+    the negative log-posterior), its log G block, inflated by the misfit's square root
+    where it is over 1 (model error), and, for ``relative`` moduli, of log G less its mean
+    over the cells (the common scale, which the data do not fix, left out)."""
+    n_data = problem.n_data
+    lap = problem.model.laplacian.toarray()
+    n = lap.shape[0]
+    prec = problem.modulus_precision(theta, phi)
+    prec[:n, :n] += n_data * alpha * lap
+    prec[n:, n:] += n_data * ETA_REG * alpha * lap
+    cov = np.linalg.pinv(prec, hermitian=True, rcond=1e-12)[:n, :n]
+    if relative:              # the common mode has no precision but the data's: project it out
+        q = np.eye(n) - 1.0 / n
+        cov = q @ cov @ q
+    misfit = problem.evaluate(theta, phi, gradient=False).chi2 / n_data
+    return np.sqrt(np.clip(np.diag(cov), 0.0, None) * max(misfit, 1.0))
+
+
 def invert(data: HarmonicField, depth_m, lateral_m, *, element_m: float, knot_m: float,
            density_kg_m3: float, regularization: float | None, max_iter: int,
            tol: float = 1e-4, progress=None, **model_kw) -> InversionFit:
@@ -971,7 +1049,8 @@ def _invert(data, depth_m, lateral_m, *, element_m, knot_m, density_kg_m3, regul
     theta, phi = x[:n], x[n:]
     scale = check_scale(problem, theta, phi)
     visc = check_scale(problem, theta, phi, viscosity_only=True) if scale.identified else scale
+    error = modulus_error(problem, theta, phi, chosen, relative=not scale.identified)
     return InversionFit(model, theta, phi, history[-1][1], history[-1][0], scale.error,
                         scale.identified, nit, bool(res.success), str(res.message),
                         tuple(history), scale.reason, data.estimate, visc.identified,
-                        visc.reason)
+                        visc.reason, error)

@@ -28,7 +28,7 @@ REQUIRED = ("relative_stiffness", "coherence", "element_depth_m", "lateral_m")
 OPTIONAL = ("node_depth_m", "band_hz", "mass", "damping", "stiffness", "probe_acceleration",
             "line_converged", "line_iterations", "frequency_hz", "transfer_magnitude",
             "coherence_spectra", "reference_elements", "youngs_modulus_pa",
-            "shear_viscosity_pa_s")
+            "shear_viscosity_pa_s", "stiffness_error")
 BOOLEAN = ("line_converged", "reference_elements")
 GROUPS = ("history", "relative_se")
 #: Scalar diagnostics stored as root attributes of the same name (None: not written).
@@ -40,11 +40,13 @@ UNITS = {"relative_stiffness": "1 (k_e / k_ref)", "coherence": "1", "element_dep
          "lateral_m": "m", "node_depth_m": "m", "band_hz": "Hz",
          "mass": "s^2 (m / k_ref)", "damping": "s (b / k_ref)", "stiffness": "1 (k / k_ref)",
          "probe_acceleration": "m/s^2", "frequency_hz": "Hz", "transfer_magnitude": "1",
-         "coherence_spectra": "1", "youngs_modulus_pa": "Pa", "shear_viscosity_pa_s": "Pa s"}
+         "coherence_spectra": "1", "youngs_modulus_pa": "Pa", "shear_viscosity_pa_s": "Pa s",
+         "stiffness_error": "1 (standard error of ln modulus)"}
 AXES = {"relative_stiffness": "element, line", "coherence": "element, line",
         "mass": "element, line", "damping": "element, line", "stiffness": "element, line",
         "reference_elements": "element, line", "probe_acceleration": "frame, line",
         "youngs_modulus_pa": "element, line", "shear_viscosity_pa_s": "element, line",
+        "stiffness_error": "element, line",
         "transfer_magnitude": "element, line, frequency",
         "coherence_spectra": "element, line, frequency", "band_hz": "line, (lo, hi)"}
 FIX_V1 = ("it was written by an earlier vibroelasto (per-element arrays (n_lines, "

@@ -140,6 +140,10 @@ class IdentificationResult:
         ``fem``: triangles in the inversion's mesh.
     pad_m : float or None
         Not used since 0.2 (``fem`` models the image alone); read from older files.
+    stiffness_error : (n_elements, n_lines) or None
+        fem, model ``image``: the standard error of each element's log modulus from the
+        fit's curvature (Gauss-Newton, the edges and viscosities held, inflated by the
+        misfit), of the relative modulus where the scale is not identified.
     youngs_modulus_pa, shear_viscosity_pa_s : (n_elements, n_lines) or None
         ``fem``: Young's modulus (``E = 2 (1 + nu) G``) in Pa and shear viscosity in Pa s,
         where the data fix the scale (``scale_source``); None otherwise.
@@ -202,6 +206,7 @@ class IdentificationResult:
     pad_m: float | None = None
     youngs_modulus_pa: np.ndarray | None = None
     shear_viscosity_pa_s: np.ndarray | None = None
+    stiffness_error: np.ndarray | None = None
     density_kg_m3: float | None = None
     scale_source: str | None = None
     regularization: float | None = None
@@ -284,6 +289,8 @@ class IdentificationResult:
         kw = dict(cmap=cmap, log=log)
         if quantity == "coherence":
             kw.update(vmin=0.0, vmax=1.0)
+        if quantity == "stiffness_error":
+            kw.update(vmin=0.0)
         kw.update(kwargs)
         return plotting.draw_image(
             image * _SHOWN.get(quantity, 1.0), depth_m=depth, lateral_m=self.lateral_m, ax=ax, cax=cax, label=label,
@@ -301,8 +308,11 @@ _QUANTITIES = {
     "mass": ("mass relative to the reference stiffness (s^2, log scale)", True, "cividis"),
     "youngs_modulus_pa": ("Young's modulus (kPa, log scale)", True, "viridis"),
     "shear_viscosity_pa_s": ("shear viscosity (Pa s, log scale)", True, "plasma"),
+    "stiffness_error": ("standard error of the modulus (%, from the fit's curvature)", False,
+                        "magma"),
 }
 #: Factor from a quantity's stored unit to the one its image shows.
-_SHOWN = {"youngs_modulus_pa": 1e-3}
+_SHOWN = {"youngs_modulus_pa": 1e-3, "stiffness_error": 100.0}
 #: Plot titles of the quantities whose names are not words.
-_TITLES = {"youngs_modulus_pa": "Young's modulus", "shear_viscosity_pa_s": "shear viscosity"}
+_TITLES = {"youngs_modulus_pa": "Young's modulus", "shear_viscosity_pa_s": "shear viscosity",
+           "stiffness_error": "uncertainty of the modulus"}

@@ -157,6 +157,10 @@ def render_scan(out, p, *, provenance: dict, config=None, input_path=None, rf_pa
             written["viscosity.png"] = draw.write_image(
                 out / "viscosity.png", lambda **kw: res.plot(
                     quantity="shear_viscosity_pa_s", **kw), **extent)
+        if getattr(res, "stiffness_error", None) is not None:
+            written["uncertainty.png"] = draw.write_image(
+                out / "uncertainty.png", lambda **kw: res.plot(
+                    quantity="stiffness_error", **kw), **extent)
         written["coherence.png"] = draw.write_image(
             out / "coherence.png", lambda **kw: res.plot(
                 quantity="coherence", title="coherence over the identification band", **kw),

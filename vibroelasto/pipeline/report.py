@@ -27,6 +27,11 @@ CAPTIONS = {
                         "and the deepest window's motion relative to the probe.",
     "damping.png": "Damping of each element relative to the reference stiffness (b / k_ref, "
                    "in s; viscosity x element length / modulus), logarithmic colour scale.",
+    "uncertainty.png": "Standard error of each element's modulus (%), from the 2-D "
+                       "inversion's curvature (Gauss-Newton, its edges and viscosities held, "
+                       "inflated by the misfit); of the relative modulus where the scale is "
+                       "not identified.",
+    "viscosity.png": "Shear viscosity (Pa s) of the 2-D inversion, logarithmic colour scale.",
     "mass.png": "Mass of each node relative to the reference stiffness (m / k_ref, in s^2; "
                 "density x element length^2 / modulus), at the node's depth, logarithmic "
                 "colour scale.",
@@ -205,8 +210,8 @@ def write_scan_report(path, *, summary: dict, images: dict, lines, config, input
                        f"{esc(provenance.get('created_utc', ''))} UTC</p>"),
                 ("Key figures", _key_figures(fig)
                  + f'<p class="def">{esc(DEFINITIONS["lost"])}</p>')]
-    main = [n for n in ("elastogram.png", "bmode.png", "displacement.png", "strain.png",
-                        "coherence.png") if n in images]
+    main = [n for n in ("elastogram.png", "viscosity.png", "uncertainty.png", "bmode.png",
+                        "displacement.png", "strain.png", "coherence.png") if n in images]
     captions = {**CAPTIONS, **motion_captions(fig)}
     sections.append(("Images", '<div class="figs">' + "".join(
         figure(images[n], captions[n]) for n in main) + "</div>"))

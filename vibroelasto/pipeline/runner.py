@@ -56,7 +56,8 @@ PRODUCTS = {
 }
 ALL_PRODUCTS = tuple(p for s in STAGES for p in PRODUCTS[s])
 #: Products the image stage writes for some methods only (MSD, transfer functions).
-OPTIONAL_PRODUCTS = ("transfer_functions.png", "damping.png", "mass.png", "viscosity.png")
+OPTIONAL_PRODUCTS = ("transfer_functions.png", "damping.png", "mass.png", "viscosity.png",
+                     "uncertainty.png")
 #: The stages left out when a scan is too short to identify, and the products that then
 #: exist for no scan (the image stage's come from results.h5).
 IDENTIFICATION_STAGES = ("compensate", "identify")
