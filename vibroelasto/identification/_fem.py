@@ -35,7 +35,7 @@ NORMALISATION_IMAGE = ("relative modulus G/G_ref of the 2-D inversion (method fe
 MODEL_DEFAULTS = {
     "margins": dict(element_m=1e-3, regularization=1e-3, max_iter=300, max_band_hz=10.0,
                     segment_s=2.0),
-    "image": dict(element_m=2e-3, regularization=None, max_iter=150, max_band_hz=30.0,
+    "image": dict(element_m=2e-3, regularization=None, max_iter=220, max_band_hz=30.0,
                   segment_s=1.0),
 }
 MODEL_DEFAULTS["auto"] = MODEL_DEFAULTS["image"]      # checked as image; resolved per scan
