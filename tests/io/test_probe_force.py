@@ -84,19 +84,7 @@ def test_npz_default_name_and_variable_mapping(tmp_path, compressed):
         read_rf(mapped, variables={"probe_force_n": "absent"})
 
 
-@pytest.mark.parametrize("version", ["v5", "v7.3"])
-def test_mat_default_name_and_sidecar_mapping(tmp_path, version):
-    write = fx.write_mat_v5_fixture if version == "v5" else fx.write_mat_v73_fixture
-    path = write(tmp_path / "scan.mat", RF, META, extra={"probe_force_n": FORCE_N})
-    with read_rf(path) as s:
-        np.testing.assert_array_equal(s.probe_force_n, FORCE_N)
-    extra = ({"sensor": {"force": FORCE_N[:, None]}} if version == "v5"
-             else {"sensor_force": FORCE_N})
-    name = "sensor.force" if version == "v5" else "sensor_force"
-    other = write(tmp_path / "other.mat", RF, META, extra=extra)
-    (tmp_path / "other.toml").write_text(f'[variables]\nprobe_force_n = "{name}"\n')
-    with read_rf(other) as s:
-        np.testing.assert_array_equal(s.probe_force_n, FORCE_N)
+# the .mat default name and sidecar mapping: tests/io/test_probe_records.py, for every record
 
 
 def test_a_sequence_joins_the_records_when_every_file_has_one(tmp_path):

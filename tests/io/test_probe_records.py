@@ -68,20 +68,26 @@ def test_npz_default_name_and_variable_mapping(tmp_path, compressed):
         np.testing.assert_array_equal(s.probe_displacement_m, DISP_M)
 
 
+#: A force-sensor record (N, + into the tissue), the third probe record.
+FORCE_N = 2.0 + 0.5 * np.sin(W * T_S + 0.3)
+
+
 @pytest.mark.parametrize("version", ["v5", "v7.3"])
-def test_mat_default_name_and_sidecar_mapping(tmp_path, version):
+@pytest.mark.parametrize("record, values", [("probe_acceleration_m_s2", ACC_M_S2),
+                                            ("probe_force_n", FORCE_N)])
+def test_mat_default_name_and_sidecar_mapping(tmp_path, version, record, values):
     write = fx.write_mat_v5_fixture if version == "v5" else fx.write_mat_v73_fixture
-    path = write(tmp_path / "scan.mat", RF, META, extra={"probe_acceleration_m_s2": ACC_M_S2})
+    path = write(tmp_path / "scan.mat", RF, META, extra={record: values})
     with read_rf(path) as s:
-        np.testing.assert_array_equal(s.probe_acceleration_m_s2, ACC_M_S2)
+        np.testing.assert_array_equal(getattr(s, record), values)
     # a struct field named in the sidecar's [variables] table (v5: a MATLAB struct)
-    extra = ({"imu": {"acc": ACC_M_S2[:, None]}} if version == "v5"
-             else {"imu_acc": ACC_M_S2})
-    name = "imu.acc" if version == "v5" else "imu_acc"
+    extra = ({"sensor": {"rec": values[:, None]}} if version == "v5"
+             else {"sensor_rec": values})
+    name = "sensor.rec" if version == "v5" else "sensor_rec"
     other = write(tmp_path / "other.mat", RF, META, extra=extra)
-    (tmp_path / "other.toml").write_text(f'[variables]\nprobe_acceleration_m_s2 = "{name}"\n')
+    (tmp_path / "other.toml").write_text(f'[variables]\n{record} = "{name}"\n')
     with read_rf(other) as s:
-        np.testing.assert_array_equal(s.probe_acceleration_m_s2, ACC_M_S2)
+        np.testing.assert_array_equal(getattr(s, record), values)
 
 
 def test_convert_and_info_carry_the_record(tmp_path, capsys):
