@@ -3,7 +3,6 @@ the probe records (native with its truth, .npz, .mat v5 and v7.3, a frame sequen
 convert, info), sliced with the frames, and the wrong-length, non-finite and wrong-unit
 records refused (exit 1, the message naming the record, the rule and the fix)."""
 import json
-import re
 
 import h5py
 import numpy as np
@@ -15,7 +14,6 @@ from vibroelasto.errors import PhysicalRangeError, SchemaError
 from vibroelasto.io import RFScan, read_native, read_rf, write_native
 from vibroelasto.io.container import PROBE_RECORD_FIELDS, Truth, check_probe_record
 
-from .conftest import listing
 
 META = fx.EXAMPLE_METADATA
 RF = fx.example_rf(4, 8, 64, seed=3)
@@ -119,69 +117,7 @@ def test_convert_and_info_carry_the_record(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["has_probe_force"] is False
 
 
-# -- records the readers refuse --------------------------------------------------------------
-def _native_with(p, values):
-    path = write_native(p / "scan.h5", RFScan(rf=RF, **META))
-    with h5py.File(path, "a") as f:
-        f["probe_force_n"] = values
-    return path
-
-
-def _npz_with(p, values):
-    return fx.write_npz_fixture(p / "scan.npz", RF, META, extra={"probe_force_n": values})
-
-
-def _mat_with(p, values):
-    return fx.write_mat_v5_fixture(p / "scan.mat", RF, META, extra={"probe_force_n": values})
-
-
-def _nan_at_2(values):
-    v = np.array(values, dtype=float)
-    v[2] = np.nan
-    return v
-
-
-BAD = {
-    # (writer, values, the message expected)
-    "too-short-native": (_native_with, FORCE_N[:3],
-                         r"probe_force_n has shape \(3,\), expected \(n_frames=4,\)"),
-    "too-long-npz": (_npz_with, np.zeros(5),
-                     r"probe_force_n has shape \(5,\), expected \(n_frames=4,\)"),
-    "two-axes-native": (_native_with, np.zeros((4, 2)),
-                        r"dataset /probe_force_n has shape \(4, 2\), expected a vector"),
-    "nan-native": (_native_with, _nan_at_2(FORCE_N),
-                   r"probe_force_n holds 1 non-finite value\(s\).*index \(2,\)"),
-    "nan-mat": (_mat_with, _nan_at_2(FORCE_N),
-                r"probe_force_n holds 1 non-finite value\(s\).*index \(2,\)"),
-    # the record in mN: 2.49998 N at frame 2 written as 2499.98, beyond 200
-    "in-mn-npz": (_npz_with, 1e3 * FORCE_N,
-                  rf"probe_force_n\[2\]={1e3 * FORCE_N[2]:g} N must be within \+-200 N \(a "
-                  r"hand-held probe\); is the record in mN, or in grams-force\? the format "
-                  r"wants newtons"),
-    # grams-force: 2.5 N is 255 gf
-    "in-grams-force-mat": (_mat_with, FORCE_N / 9.80665e-3,
-                           r"probe_force_n\[2\]=254\.9\d* N must be within \+-200 N"),
-}
-
-
-@pytest.mark.parametrize("case", BAD)
-def test_bad_record_exit_1_naming_it(tmp_path, case, capsys):
-    write, values, match = BAD[case]
-    inp = tmp_path / "in"
-    inp.mkdir()
-    path = write(inp, values)
-    before = listing(inp)
-    assert cli.main(["info", str(path)]) == 1
-    out, err = capsys.readouterr()
-    assert out == "" and len(err.strip().splitlines()) == 1, err
-    assert err.startswith(f"vibroelasto info: error: {path}: ")
-    assert re.search(match, err), err
-    out_dir = tmp_path / "out"
-    out_dir.mkdir()
-    assert cli.main(["convert", str(path), str(out_dir / "rf.h5")]) == 1
-    _, err = capsys.readouterr()
-    assert re.search(match, err), err
-    assert listing(out_dir) == [] and listing(inp) == before
+# -- records the readers refuse: tests/io/test_probe_records.py (BAD), for every record
 
 
 def test_the_limit_itself_passes_and_beyond_it_is_refused():

@@ -26,6 +26,9 @@ T_S = np.arange(N_FRAMES) / META["frame_rate_hz"]
 W = 2 * np.pi * 10.0
 DISP_M = 1e-4 * np.sin(W * T_S + 0.3)
 ACC_M_S2 = -W ** 2 * DISP_M
+# a force-sensor record (N, + into the tissue): a 2 N press with a 0.5 N vibration at
+# 10 Hz; its largest value is at frame 2 (phase 0.3 + 4 pi / 10 = 1.557 rad): 2.49998 N
+FORCE_N = 2.0 + 0.5 * np.sin(W * T_S + 0.3)
 
 
 def test_native_round_trip_of_the_records_and_the_truth(tmp_path):
@@ -66,10 +69,6 @@ def test_npz_default_name_and_variable_mapping(tmp_path, compressed):
                                     "probe_displacement_m": "xp"}) as s:
         np.testing.assert_array_equal(s.probe_acceleration_m_s2, ACC_M_S2)
         np.testing.assert_array_equal(s.probe_displacement_m, DISP_M)
-
-
-#: A force-sensor record (N, + into the tissue), the third probe record.
-FORCE_N = 2.0 + 0.5 * np.sin(W * T_S + 0.3)
 
 
 @pytest.mark.parametrize("version", ["v5", "v7.3"])
@@ -166,6 +165,24 @@ BAD = {
     "displacement-in-mm-native": (
         _native_with, "probe_displacement_m", np.full(4, 0.2),   # 0.2 mm written as 0.2
         r"probe_displacement_m\[0\]=0\.2 m must be within \+-0\.05 m"),
+    "force-too-short-native": (_native_with, "probe_force_n", FORCE_N[:3],
+                               r"probe_force_n has shape \(3,\), expected \(n_frames=4,\)"),
+    "force-too-long-npz": (_npz_with, "probe_force_n", np.zeros(5),
+                           r"probe_force_n has shape \(5,\), expected \(n_frames=4,\)"),
+    "force-two-axes-native": (_native_with, "probe_force_n", np.zeros((4, 2)),
+                              r"dataset /probe_force_n has shape \(4, 2\), expected a vector"),
+    "force-nan-native": (_native_with, "probe_force_n", _nan_at_2(FORCE_N),
+                         r"probe_force_n holds 1 non-finite value\(s\).*index \(2,\)"),
+    "force-nan-mat": (_mat_with, "probe_force_n", _nan_at_2(FORCE_N),
+                      r"probe_force_n holds 1 non-finite value\(s\).*index \(2,\)"),
+    # the force in mN: 2.49998 N at frame 2 written as 2499.98, beyond 200
+    "force-in-mn-npz": (_npz_with, "probe_force_n", 1e3 * FORCE_N,
+                        rf"probe_force_n\[2\]={1e3 * FORCE_N[2]:g} N must be within \+-200 N "
+                        r"\(a hand-held probe\); is the record in mN, or in grams-force\? the "
+                        r"format wants newtons"),
+    # grams-force: 2.5 N is 255 gf
+    "force-in-grams-force-mat": (_mat_with, "probe_force_n", FORCE_N / 9.80665e-3,
+                                 r"probe_force_n\[2\]=254\.9\d* N must be within \+-200 N"),
 }
 
 
