@@ -706,41 +706,53 @@ class Problem:
             self.prior.append(p)
         self.omega = 2 * np.pi * np.asarray(data.frequency_hz, dtype=float)
 
+    def _frequency_fit(self, k, g, eta):
+        """The field of frequency ``k`` for element moduli ``g`` and viscosities ``eta``
+        with the edges' unknowns eliminated: ``(lu, u, r, c, au)``, the factorised
+        free-free block, the full displacement, the residual at the pixels, the eliminated
+        unknowns and their weighted columns at the pixels."""
+        m = self.model
+        w = self.omega[k]
+        hats = m.lateral_knots
+        a_ff, a_fp = m.blocks(g + 1j * w * eta, w)
+        # complex and indefinite: partial pivoting (4 times faster than symmetric mode)
+        lu = spla.splu(a_ff.tocsc(), permc_spec="MMD_AT_PLUS_A")
+        # columns: the data's axial edges, each lateral knot, the probe (if unknown)
+        pre0 = np.concatenate([self.bc[k], self.lat[k]])
+        rhs = [-(a_fp @ pre0)]
+        pre_cols = np.zeros((m.prescribed.size, hats.shape[1]))
+        pre_cols[m.axial_bc.size:] = hats
+        rhs.append(-(a_fp @ pre_cols))
+        probe = None if self.data.probe is None else self.data.probe[k]
+        body = (w ** 2) * m.mass_ones                             # per unit probe motion
+        if probe is None:
+            rhs.append(body[:, None])
+        else:
+            rhs[0] = rhs[0] + body * probe
+        rhs = np.column_stack([rhs[0][:, None]] + rhs[1:])
+        sol = lu.solve(rhs)
+        pred = m.data_op_free @ sol                               # (n_pix, 1 + n_c)
+        pred[:, 0] += m.data_op_pre @ pre0
+        pred[:, 1:1 + hats.shape[1]] += m.data_op_pre @ pre_cols
+        sw = np.sqrt(self.w[k])
+        au = sw[:, None] * pred[:, 1:]
+        c = _weighted_lstsq(au, sw * (self.d[k] - pred[:, 0]), self.prior[k])
+        r = pred[:, 0] + pred[:, 1:] @ c - self.d[k]
+        u = np.zeros(m.n_dofs, dtype=complex)
+        u[m.free] = sol[:, 0] + sol[:, 1:] @ c
+        u[m.prescribed] = pre0 + pre_cols @ c[:hats.shape[1]]
+        return lu, u, r, c, au
+
     def evaluate(self, theta, phi, *, gradient=True) -> Evaluation:
         m = self.model
         g, eta = np.exp(theta)[m.cell], np.exp(phi)[m.cell]
         chi2 = 0.0
         gt = np.zeros(m.n_cells)
         gp = np.zeros(m.n_cells)
-        hats = m.lateral_knots
         by_f = []
         for k, w in enumerate(self.omega):
-            gstar = g + 1j * w * eta
-            a_ff, a_fp = m.blocks(gstar, w)
-            # complex and indefinite: partial pivoting (4 times faster than symmetric mode)
-            lu = spla.splu(a_ff.tocsc(), permc_spec="MMD_AT_PLUS_A")
-            # columns: the data's axial edges, each lateral knot, the probe (if unknown)
-            pre0 = np.concatenate([self.bc[k], self.lat[k]])
-            rhs = [-(a_fp @ pre0)]
-            pre_cols = np.zeros((m.prescribed.size, hats.shape[1]))
-            pre_cols[m.axial_bc.size:] = hats
-            rhs.append(-(a_fp @ pre_cols))
-            probe = None if self.data.probe is None else self.data.probe[k]
-            body = (w ** 2) * m.mass_ones                         # per unit probe motion
-            if probe is None:
-                rhs.append(body[:, None])
-            else:
-                rhs[0] = rhs[0] + body * probe
-            rhs = np.column_stack([rhs[0][:, None]] + rhs[1:])
-            sol = lu.solve(rhs)
-            pred = m.data_op_free @ sol                           # (n_pix, 1 + n_c)
-            pred[:, 0] += m.data_op_pre @ pre0
-            pred[:, 1:1 + hats.shape[1]] += m.data_op_pre @ pre_cols
+            lu, u, r, c, _ = self._frequency_fit(k, g, eta)
             wk = self.w[k]
-            sw = np.sqrt(wk)
-            c = _weighted_lstsq(sw[:, None] * pred[:, 1:], sw * (self.d[k] - pred[:, 0]),
-                                self.prior[k])
-            r = pred[:, 0] + pred[:, 1:] @ c - self.d[k]
             # the prior on the corrections is part of the eliminated objective, so that
             # the partial gradient below is its gradient (variable projection)
             ck = float(np.sum(wk * np.abs(r) ** 2) + np.sum(self.prior[k] * np.abs(c) ** 2))
@@ -748,9 +760,6 @@ class Problem:
             by_f.append(ck)
             if not gradient:
                 continue
-            u = np.zeros(m.n_dofs, dtype=complex)
-            u[m.free] = sol[:, 0] + sol[:, 1:] @ c
-            u[m.prescribed] = pre0 + pre_cols @ c[:hats.shape[1]]
             mu = np.zeros(m.n_dofs, dtype=complex)
             mu[m.free] = lu.solve(m.data_op_free.T @ (wk * np.conj(r)))
             ue, me = u[m.edofs], mu[m.edofs]                      # (n_el, 12)
@@ -761,7 +770,6 @@ class Problem:
             gp += np.bincount(m.cell, eta * de, minlength=m.n_cells)
         return Evaluation(chi2, gt, gp, self.n_data, tuple(by_f))
 
-
     def modulus_precision(self, theta, phi) -> np.ndarray:
         """The Gauss-Newton precision of the cells' log G and log eta (2 n_cells square):
         ``2 Re(D^H W D)`` summed over the frequencies (the data term's Hessian; its noise,
@@ -771,7 +779,6 @@ class Problem:
         projection taken out of ``D``, the variable projection's Jacobian)."""
         m = self.model
         g, eta = np.exp(theta)[m.cell], np.exp(phi)[m.cell]
-        hats = m.lateral_knots
         pos = np.full(m.n_dofs, -1)
         pos[m.free] = np.arange(m.free.size)
         n = m.n_cells
@@ -780,27 +787,7 @@ class Problem:
         keep = rows >= 0
         cells = np.broadcast_to(m.cell[:, None], rows.shape)[keep]
         for k, w in enumerate(self.omega):
-            gstar = g + 1j * w * eta
-            a_ff, a_fp = m.blocks(gstar, w)
-            lu = spla.splu(a_ff.tocsc(), permc_spec="MMD_AT_PLUS_A")
-            pre0 = np.concatenate([self.bc[k], self.lat[k]])
-            pre_cols = np.zeros((m.prescribed.size, hats.shape[1]))
-            pre_cols[m.axial_bc.size:] = hats
-            probe = None if self.data.probe is None else self.data.probe[k]
-            body = (w ** 2) * m.mass_ones
-            rhs = [-(a_fp @ pre0) + (0.0 if probe is None else body * probe),
-                   -(a_fp @ pre_cols)] + ([body[:, None]] if probe is None else [])
-            rhs = np.column_stack([rhs[0][:, None]] + rhs[1:])
-            sol = lu.solve(rhs)
-            pred = m.data_op_free @ sol
-            pred[:, 0] += m.data_op_pre @ pre0
-            pred[:, 1:1 + hats.shape[1]] += m.data_op_pre @ pre_cols
-            sw = np.sqrt(self.w[k])
-            au = sw[:, None] * pred[:, 1:]                    # the eliminated unknowns' columns
-            c = _weighted_lstsq(au, sw * (self.d[k] - pred[:, 0]), self.prior[k])
-            u = np.zeros(m.n_dofs, dtype=complex)
-            u[m.free] = sol[:, 0] + sol[:, 1:] @ c
-            u[m.prescribed] = pre0 + pre_cols @ c[:hats.shape[1]]
+            lu, u, _, _, au = self._frequency_fit(k, g, eta)
             # dA/dlog G_e u = G_e K_e u_e, dA/dlog eta_e u = i w eta_e K_e u_e, on the free
             # rows, summed into the element's cell
             ku = np.einsum("eij,ej->ei", m.k_loc, u[m.edofs])              # (n_el, 12)
@@ -809,7 +796,7 @@ class Problem:
                 v = scale[:, None] * ku
                 b = sp.csr_matrix((v[keep], (rows[keep], cells)), shape=(m.free.size, n))
                 cols.append(m.data_op_free @ lu.solve(-b.toarray()))         # (n_pix, n)
-            dw = sw[:, None] * np.hstack(cols)
+            dw = np.sqrt(self.w[k])[:, None] * np.hstack(cols)
             ah = au.conj().T
             nrm = ah @ au
             ridge = 1e-10 * max(float(np.real(np.trace(nrm))) / max(nrm.shape[0], 1), 1e-300)
