@@ -672,6 +672,25 @@ def test_sidecar_fifo_found_beside_the_input_does_not_hang(tmp_path):
     assert "is a FIFO (named pipe)" in str(box["error"])
 
 
+def test_a_fifo_named_like_a_frame_in_a_folder_sequence_is_refused_not_skipped(tmp_path,
+                                                                                capsys):
+    # construction: frames f0 and f1, and a FIFO f2.npz between them in natural order;
+    # skipped, the scan would have two frames and say nothing
+    d = tmp_path / "d"
+    d.mkdir()
+    for i in (0, 1):
+        write_npz_fixture(d / f"f{i}.npz", example_rf(1, 8, 64, seed=i), META)
+    os.mkfifo(d / "f2.npz")
+    box = _finishes(lambda: read_rf(d))
+    assert isinstance(box.get("error"), InputError), box
+    assert "f2.npz is named like a frame of this sequence but is a FIFO" in str(box["error"])
+    out = tmp_path / "out"
+    out.mkdir()
+    assert _finishes(lambda: main(["convert", str(d), str(out / "rf.h5")]))["value"] == 1
+    assert "f2.npz" in capsys.readouterr().err
+    assert list(out.iterdir()) == []
+
+
 def test_recursive_glob_does_not_follow_a_symlink_loop(tmp_path):
     d = tmp_path / "d"
     (d / "sub").mkdir(parents=True)

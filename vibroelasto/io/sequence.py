@@ -130,9 +130,19 @@ def members(spec, suffixes) -> list[Path]:
         files = [Path(p) for p in spec]
     elif Path(spec).is_dir():
         folder = Path(spec)
-        files = sorted((f for f in folder.iterdir() if f.is_file()
-                        and f.suffix.lower() in suffixes and not f.name.startswith(".")),
-                       key=natural_key)
+        named = [f for f in folder.iterdir()
+                 if f.suffix.lower() in suffixes and not f.name.startswith(".")]
+        # an entry named like a frame that is no regular file (a FIFO, a socket, a device)
+        # is refused, never skipped: skipped, the scan would lose that frame silently
+        from vibroelasto.io.guard import not_regular
+
+        for f in sorted(named, key=natural_key):
+            kind = not_regular(f)
+            if kind is not None and kind != "a folder":
+                raise InputError(f"{f.name} is named like a frame of this sequence but is "
+                                 f"{kind}, not a regular file: move it out of the folder, or "
+                                 "pass the frames as a quoted glob or a list", path=folder)
+        files = sorted((f for f in named if f.is_file()), key=natural_key)
         if not files:
             raise InputError(f"the folder holds no RF file (suffixes {', '.join(suffixes)})",
                              path=folder)
