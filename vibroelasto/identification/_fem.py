@@ -26,6 +26,12 @@ MODELS = ("auto", "image", "margins")
 #: is in the prescribed motion, not in the fit) and 3.04 by ``margins``; 38 mm wide and 40 mm
 #: deep (0.95), 3.08 by ``image`` on RF from an independent generator.
 IMAGE_MIN_ASPECT = 0.5
+#: ``model="auto"``: ``image`` needs at least this many coherent frequencies, else
+#: ``margins``. Measured: the project's FEM three-layer scan (`simulate --tissue fem
+#: --phantom three-layer --absorber pi --duration 2 --frame-rate 200 --lines 128`: its sweep
+#: coherent at 5 Hz alone) read 3x layer -37 % by ``image`` and -16 % by ``margins``; on four
+#: tones of ten, ``image`` read every layer within 6 % (benchmarks/continuum_rf.py).
+IMAGE_MIN_FREQUENCIES = 2
 LATERAL_EDGES = ("incompressible", "fitted")
 NORMALISATION = ("relative modulus G/G_ref of the 2-D inversion (method fem), G_ref the "
                  "median modulus over the n_reference shallowest element rows of every line")
@@ -52,7 +58,9 @@ class InversionParams:
     ----------
     model : "auto", "image" or "margins"
         ``auto`` (default): ``image`` where the image is at least ``IMAGE_MIN_ASPECT`` (0.5)
-        times as wide as it is deep, else ``margins`` (said in the result's notes).
+        times as wide as it is deep and the motion carries at least
+        ``IMAGE_MIN_FREQUENCIES`` (2) coherent frequencies, else ``margins`` (said in the
+        result's notes).
         ``image``: dynamic (inertia, Kelvin-Voigt viscosity) on the image alone,
         its edges from the measured motion; Young's modulus in Pa and shear viscosity in
         Pa s where inertia fixes the scale. ``margins``: quasi-static, the image plus
@@ -194,17 +202,28 @@ def identify(m, params, progress=None) -> IdentificationResult:
     api.Motion`), by the model ``params.fem.model``; ``progress(step, n_steps)`` as the
     dynamic model's fits go on."""
     note = ()
+    data = None
     if params.fem.model == "auto":
         import dataclasses
 
-        width = float(np.ptp(m.given_lateral_m)) if m.given_lateral_m is not None else 0.0
+        check_motion(m)
+        width = float(np.ptp(m.given_lateral_m))
         depth = float(np.ptp(m.node_depth_m))
         model = "image" if width >= IMAGE_MIN_ASPECT * depth else "margins"
+        why = (f"the image is {width * 1e3:.3g} mm wide and {depth * 1e3:.3g} mm deep "
+               f"({'at least' if model == 'image' else 'under'} {IMAGE_MIN_ASPECT:g} times "
+               "as wide as deep)")
+        if model == "image":
+            data = _image_data(m, params.fem)
+            if data.frequency_hz.size < IMAGE_MIN_FREQUENCIES:
+                model = "margins"
+                why = (f"the motion carries one coherent frequency "
+                       f"({data.frequency_hz[0]:.3g} Hz), and the dynamic model needs "
+                       f"{IMAGE_MIN_FREQUENCIES} or more")
+                data = None
         params = dataclasses.replace(params, fem=dataclasses.replace(params.fem, model=model))
-        note = (f"fem model 'auto' chose {model}: the image is {width * 1e3:.3g} mm wide and "
-                f"{depth * 1e3:.3g} mm deep ({'at least' if model == 'image' else 'under'} "
-                f"{IMAGE_MIN_ASPECT:g} times as wide as deep; identify.fem.model sets it)",)
-    res = (_identify_image(m, params, progress) if params.fem.model == "image"
+        note = (f"fem model 'auto' chose {model}: {why}; identify.fem.model sets it",)
+    res = (_identify_image(m, params, progress, data) if params.fem.model == "image"
            else _identify_margins(m, params))
     if note:
         import dataclasses
@@ -250,22 +269,28 @@ def _identify_margins(m, params) -> IdentificationResult:
         frequency_hz=f, misfit=fit.misfit, model_elements=fit.model.n_elements, pad_m=pad)
 
 
-def _identify_image(m, params, progress=None) -> IdentificationResult:
-    """``model="image"`` on the prepared motion ``m``; ``progress(step, n_steps)`` after
-    each fit of the regularisation's choice."""
+def _image_data(m, p):
+    """The harmonic fields ``model="image"`` fits (its options ``p``) from the motion ``m``."""
+    from vibroelasto.identification import continuum as inversion
+
+    return inversion.harmonic_field(m.x, m.frame_rate_hz, segment_s=p.setting("segment_s"),
+                                    band_hz=p.band_hz, max_band_hz=p.setting("max_band_hz"),
+                                    min_coherence=p.min_coherence,
+                                    max_frequencies=p.max_frequencies,
+                                    unreliable=None if m.good is None else ~m.good,
+                                    probe_displacement_m=_probe_displacement(m))
+
+
+def _identify_image(m, params, progress=None, data=None) -> IdentificationResult:
+    """``model="image"`` on the prepared motion ``m`` (``data``: its harmonic fields, when
+    already read); ``progress(step, n_steps)`` after each fit of the regularisation's
+    choice."""
     from vibroelasto.identification import continuum as inversion
 
     p = params.fem
     check_motion(m)
     node_depth, lateral = m.node_depth_m, m.given_lateral_m
-    probe = _probe_displacement(m)
-    data = inversion.harmonic_field(m.x, m.frame_rate_hz, segment_s=p.setting("segment_s"),
-                                    band_hz=p.band_hz,
-                                    max_band_hz=p.setting("max_band_hz"),
-                                    min_coherence=p.min_coherence,
-                                    max_frequencies=p.max_frequencies,
-                                    unreliable=None if m.good is None else ~m.good,
-                                    probe_displacement_m=probe)
+    data = _image_data(m, p) if data is None else data
     fit = inversion.invert(data, node_depth, lateral, element_m=p.setting("element_m"),
                            knot_m=p.knot_m, density_kg_m3=p.density_kg_m3,
                            regularization=p.setting("regularization"),
