@@ -5,7 +5,7 @@ assembled in numpy, nothing shared with the inversion's quadratic triangles)."""
 import numpy as np
 import pytest
 
-from vibroelasto.errors import ConfigError, InputError, SchemaError
+from vibroelasto.errors import ConfigError, SchemaError
 from vibroelasto.identification import IdentificationParams, identify_array
 from vibroelasto.identification.continuum import (ContinuumModel, HarmonicField, Problem,
                                                   harmonic_field, invert)

@@ -8,6 +8,7 @@ in Pa where inertia fixes the scale (:mod:`vibroelasto.identification.continuum`
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,7 +75,7 @@ class InversionParams:
         Weight of the penalty on the differences of log modulus between neighbouring
         cells (larger: smoother); margins: relative to the misfit a homogeneous tissue
         leaves (1e-3); image: relative to the data term at the noise level, None choosing
-        it per scan by the discrepancy principle.
+        it per scan at the L-curve's corner.
     pad_m : float or None
         margins: tissue modelled beyond each side of the image, in metres (the elements
         there are fitted with the rest; their top is free skin). None: the image's depth.
@@ -204,8 +205,6 @@ def identify(m, params, progress=None) -> IdentificationResult:
     note = ()
     data = None
     if params.fem.model == "auto":
-        import dataclasses
-
         check_motion(m)
         width = float(np.ptp(m.given_lateral_m))
         depth = float(np.ptp(m.node_depth_m))
@@ -226,8 +225,6 @@ def identify(m, params, progress=None) -> IdentificationResult:
     res = (_identify_image(m, params, progress, data) if params.fem.model == "image"
            else _identify_margins(m, params))
     if note:
-        import dataclasses
-
         res = dataclasses.replace(res, notes=note + res.notes)
     return res
 

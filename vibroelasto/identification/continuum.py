@@ -798,9 +798,7 @@ class Problem:
                 cols.append(m.data_op_free @ lu.solve(-b.toarray()))         # (n_pix, n)
             dw = np.sqrt(self.w[k])[:, None] * np.hstack(cols)
             ah = au.conj().T
-            nrm = ah @ au
-            ridge = 1e-10 * max(float(np.real(np.trace(nrm))) / max(nrm.shape[0], 1), 1e-300)
-            dw = dw - au @ np.linalg.solve(nrm + np.diag(ridge + self.prior[k]), ah @ dw)
+            dw = dw - au @ np.linalg.solve(_normal_matrix(au, self.prior[k]), ah @ dw)
             out += 2.0 * (dw.conj().T @ dw).real
         return out
 
@@ -808,10 +806,14 @@ class Problem:
 def _weighted_lstsq(a, b, prior):
     """Least squares with a ridge: ``prior`` (n_columns,) the inverse prior variances of
     the unknowns (0: free), plus a faint one (the knots' columns may be nearly dependent)."""
-    ah = a.conj().T
-    n = ah @ a
+    return np.linalg.solve(_normal_matrix(a, prior), a.conj().T @ b)
+
+
+def _normal_matrix(a, prior):
+    """``a^H a`` with the ridge of :func:`_weighted_lstsq` on its diagonal."""
+    n = a.conj().T @ a
     ridge = 1e-10 * max(float(np.real(np.trace(n))) / max(n.shape[0], 1), 1e-300)
-    return np.linalg.solve(n + np.diag(ridge + prior), ah @ b)
+    return n + np.diag(ridge + prior)
 
 
 @dataclass(frozen=True)
@@ -829,7 +831,6 @@ class InversionFit:
     message: str
     alphas: tuple = ()             # (alpha, misfit) of each step of the choice
     scale_reason: str = ""         # why the scale is not identified ("" when it is)
-    estimate: str = "welch"        # how the harmonic fields were read (HarmonicField)
     viscosity_identified: bool = False   # the viscosity's own scale too (check_scale)
     viscosity_reason: str = ""
     log_modulus_error: np.ndarray | None = None   # (n_cells,) standard error of log G
@@ -1017,7 +1018,7 @@ def _invert(data, depth_m, lateral_m, *, element_m, knot_m, density_kg_m3, regul
     history, nit = [], 0
     # the steps of the choice, each warm-started from the last, STEP_ITER iterations each;
     # then the one chosen fitted to convergence
-    for i, a in enumerate(alphas[:-1] if regularization is not None else alphas):
+    for i, a in enumerate(alphas if regularization is None else ()):
         res = _fit(problem, x, a, bounds, STEP_ITER, tol)
         x, nit = (_rescaled(problem, res.x, bounds) if i == 0 else res.x), nit + int(res.nit)
         chi = problem.evaluate(x[:n], x[n:], gradient=False).chi2 / problem.n_data
@@ -1039,5 +1040,5 @@ def _invert(data, depth_m, lateral_m, *, element_m, knot_m, density_kg_m3, regul
     error = modulus_error(problem, theta, phi, chosen, relative=not scale.identified)
     return InversionFit(model, theta, phi, history[-1][1], history[-1][0], scale.error,
                         scale.identified, nit, bool(res.success), str(res.message),
-                        tuple(history), scale.reason, data.estimate, visc.identified,
+                        tuple(history), scale.reason, visc.identified,
                         visc.reason, error)

@@ -96,8 +96,7 @@ def route_auto(key: str, *, where: str = "") -> list:
     ``method="auto"``: in each of the sections of the methods it may pick (``tf``,
     ``fem``) that has it; one that only the MSD methods have is refused."""
     if key in RENAMED and RENAMED[key][0] in AUTO_SECTIONS:
-        return [route(RENAMED[key][0] if RENAMED[key][0] != "fem" else "fem", key,
-                      where=where)]
+        return [route(RENAMED[key][0], key, where=where)]   # the section's own method
     having = [(sec, key) for sec in AUTO_SECTIONS if key in _options(sec)]
     if having:
         return having

@@ -18,7 +18,6 @@ from __future__ import annotations
 import hashlib
 import sys
 import time
-from pathlib import Path
 
 DEMO_SCAN = "simulated_scan.h5"
 DEMO = {"phantom": "three-layer", "duration_s": 3.0, "frame_rate_hz": 200.0, "n_lines": 64,
